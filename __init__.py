@@ -1,0 +1,1 @@
+"""Impostor Clouds: real-time particle clouds with hierarchical depth impostors."""

@@ -1,0 +1,172 @@
+"""The data every layer shares: settings, prototype blocks, block instances, lights, views.
+
+Pure numpy, no ``bpy``. Units: world lengths are Blender units; extinction density ``tau``
+is per world unit of length; a prototype lives in block-local units where the block radius is 1.
+"""
+
+from dataclasses import dataclass, field, fields, replace
+import math
+
+import numpy as np
+
+
+class CloudError(ValueError):
+    """A user error: the message names the problem and how to fix it."""
+
+
+DISTRIBUTIONS = ("UNIFORM", "GAUSSIAN", "CLUMPED")
+OCCLUSION_MODES = ("DEPTH_IMPOSTOR", "BILLBOARD")
+
+
+@dataclass(frozen=True)
+class CloudSettings:
+    """Every setting of one cloud source (the Blender PropertyGroup mirrors these names)."""
+
+    particles_per_block: int = 200          # b, particles in each prototype block
+    block_radius: float = 0.5               # world radius of a block
+    prototype_count: int = 4                # distinct prototype blocks (different seeds)
+    rotations_per_prototype: int = 4        # rotated copies of each prototype
+    seed: int = 0
+    distribution: str = "GAUSSIAN"          # one of DISTRIBUTIONS
+    particle_radius: float = 0.12           # world radius of a particle
+    radius_variation: float = 0.3           # relative spread of particle radii, 0..1
+    density: float = 2.0                    # extinction tau per world unit
+    density_variation: float = 0.3          # relative spread of particle densities, 0..1
+    albedo: tuple = (0.9, 0.9, 0.9)
+    anisotropy: float = 0.0                 # Henyey-Greenstein g, -1 < g < 1
+    slices: int = 16                        # light slices S, 1..64
+    impostor_resolution: int = 64           # impostor texture size in pixels
+    self_shadowing: bool = True             # each particle's shadowing of itself
+    multiple_scattering: bool = False       # the paper's neighbouring-texel forward scattering
+    object_occlusion: bool = True           # opaque objects inside the cloud
+    occlusion_mode: str = "DEPTH_IMPOSTOR"  # one of OCCLUSION_MODES
+    swirl_speed: float = 0.0                # radians per second about the cloud's axis
+
+    def validated(self):
+        """Return self, or raise CloudError naming the first bad setting and its fix."""
+        _require_int(self.particles_per_block, "particles_per_block", 1, 10000)
+        _require_int(self.prototype_count, "prototype_count", 1, 64)
+        _require_int(self.rotations_per_prototype, "rotations_per_prototype", 1, 64)
+        _require_int(self.slices, "slices", 1, 64)
+        _require_int(self.impostor_resolution, "impostor_resolution", 8, 1024)
+        _require_positive(self.block_radius, "block_radius")
+        _require_positive(self.particle_radius, "particle_radius")
+        _require_range(self.radius_variation, "radius_variation", 0.0, 1.0)
+        _require_range(self.density_variation, "density_variation", 0.0, 1.0)
+        _require_range(self.density, "density", 0.0, 1e6)
+        if not (-1.0 < float(self.anisotropy) < 1.0):
+            raise CloudError(f"anisotropy is {self.anisotropy}: set it strictly between -1 and 1")
+        albedo = np.asarray(self.albedo, dtype=float)
+        if albedo.shape != (3,) or not np.all(np.isfinite(albedo)) or np.any(albedo < 0) or np.any(albedo > 1):
+            raise CloudError(f"albedo is {tuple(self.albedo)}: give three values between 0 and 1")
+        if self.distribution not in DISTRIBUTIONS:
+            raise CloudError(f"distribution is {self.distribution!r}: use one of {', '.join(DISTRIBUTIONS)}")
+        if self.occlusion_mode not in OCCLUSION_MODES:
+            raise CloudError(f"occlusion_mode is {self.occlusion_mode!r}: use one of {', '.join(OCCLUSION_MODES)}")
+        if not math.isfinite(float(self.swirl_speed)):
+            raise CloudError("swirl_speed is not finite: give a number of radians per second")
+        return self
+
+    @classmethod
+    def names(cls):
+        return tuple(f.name for f in fields(cls))
+
+    def with_changes(self, **changes):
+        unknown = set(changes) - set(self.names())
+        if unknown:
+            raise CloudError(f"unknown cloud setting(s) {', '.join(sorted(unknown))}: "
+                             f"use one of {', '.join(self.names())}")
+        return replace(self, **changes)
+
+
+def _require_int(value, name, lo, hi):
+    if isinstance(value, bool) or int(value) != value or not (lo <= value <= hi):
+        raise CloudError(f"{name} is {value}: set a whole number from {lo} to {hi}")
+
+
+def _require_positive(value, name):
+    if not (math.isfinite(float(value)) and value > 0):
+        raise CloudError(f"{name} is {value}: set a positive, finite length")
+
+
+def _require_range(value, name, lo, hi):
+    v = float(value)
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise CloudError(f"{name} is {value}: set a finite value from {lo} to {hi}")
+
+
+@dataclass
+class Prototype:
+    """One prototype block in block-local units (block radius 1).
+
+    ``rotation`` takes local coordinates to world orientation; all instances of a prototype
+    share it, which is what lets one impostor per direction serve all of them.
+    """
+
+    positions: np.ndarray   # (b, 3) particle centres, local units
+    radii: np.ndarray       # (b,) particle radii, local units
+    densities: np.ndarray   # (b,) extinction tau per WORLD unit
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # (3, 3) local -> world
+
+    @property
+    def extent(self):
+        """Radius of the sphere about the block centre that holds every particle."""
+        return float(np.max(np.linalg.norm(self.positions, axis=1) + self.radii))
+
+
+@dataclass
+class BlockSet:
+    """Instanced blocks: M instances of a few prototypes. The whole cloud (or several merged)."""
+
+    prototypes: list            # list[Prototype]
+    centers: np.ndarray         # (M, 3) world block centres
+    scales: np.ndarray          # (M,) world units per local unit
+    prototype_ids: np.ndarray   # (M,) int index into prototypes
+    density_scales: np.ndarray  # (M,) multiplier on particle densities
+    albedo: np.ndarray          # (M, 3)
+    anisotropy: np.ndarray      # (M,)
+
+    def __len__(self):
+        return len(self.centers)
+
+
+@dataclass(frozen=True)
+class SunLight:
+    direction: np.ndarray   # (3,) unit vector the light TRAVELS along (Blender: -Z of the lamp)
+    radiance: np.ndarray    # (3,) colour times strength (irradiance, W/m^2 in Blender terms)
+
+
+@dataclass(frozen=True)
+class View:
+    """A camera: Blender's view (world -> camera) and projection matrices and the image size."""
+
+    view_matrix: np.ndarray        # (4, 4)
+    projection_matrix: np.ndarray  # (4, 4) OpenGL clip space, as calc_matrix_camera returns
+    width: int
+    height: int
+
+    @property
+    def is_perspective(self):
+        return abs(self.projection_matrix[3, 3]) < 0.5
+
+    @property
+    def camera_position(self):
+        return np.linalg.inv(self.view_matrix)[:3, 3]
+
+    @property
+    def forward(self):
+        """World direction the camera looks along (its -Z axis)."""
+        f = -np.linalg.inv(self.view_matrix)[:3, 2]
+        return f / np.linalg.norm(f)
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """Frame-wide quality settings (several clouds in one scene share one set: the maximum)."""
+
+    slices: int = 16
+    impostor_resolution: int = 64
+    self_shadowing: bool = True
+    multiple_scattering: bool = False
+    object_occlusion: bool = True
+    occlusion_mode: str = "DEPTH_IMPOSTOR"

@@ -1,0 +1,8 @@
+import gpu
+from impostor_clouds.core.model import CloudSettings
+
+
+def test_gpu_is_up():
+    tex = gpu.types.GPUTexture((4, 4), format="RGBA32F")
+    assert tex.width == 4
+    assert CloudSettings().validated().slices == 16
