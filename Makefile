@@ -18,5 +18,13 @@ test: venvs
 demo: venvs
 	$(PY) scripts/make_demo.py --output out/demo
 
+# The installable zip, built and validated by Blender's own extension tool (shipped in the wheel).
+BLENDER_EXT := .venv-5.0/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
+EXT_VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' blender_manifest.toml)
+extension: venvs
+	@mkdir -p build
+	$(PY) $(BLENDER_EXT) build --source-dir . --output-dir build
+	$(PY) $(BLENDER_EXT) validate build/impostor_clouds-$(EXT_VERSION).zip
+
 clean:
 	rm -rf out build .pytest_pkgroot
