@@ -16,8 +16,8 @@ _STREAM_ROTATION = 2
 _STREAM_INSTANCE = 3
 
 _GAUSSIAN_SIGMA = 0.4    # falloff of GAUSSIAN blocks, in block radii (about 10% rejected at the ball)
-_CLUMP_SIGMA = 0.22      # spread of one clump of a CLUMPED block, in block radii
-_CLUMP_CENTER_RADIUS = 0.65  # clump centres lie within this radius so their particles fill the ball
+_CLUMP_SIGMA = 0.15      # spread of one clump of a CLUMPED block, in block radii
+_CLUMP_CENTER_RADIUS = 0.7  # clump centres lie within this radius so their particles fill the ball
 
 
 def _rng(seed, stream, index=0):

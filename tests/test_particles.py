@@ -71,11 +71,11 @@ def test_distributions_differ_in_shape():
         return np.linalg.norm(p, axis=1).mean(), _nearest_neighbour_distances(p).mean()
 
     uniform_radius, uniform_gap = stats("UNIFORM")
-    gaussian_radius, _ = stats("GAUSSIAN")
+    gaussian_radius, gaussian_gap = stats("GAUSSIAN")
     _, clumped_gap = stats("CLUMPED")
     assert uniform_radius == pytest.approx(0.75, abs=0.03)      # E|p| in the unit ball
     assert gaussian_radius < 0.65                                # falls off from the centre
-    assert clumped_gap < 0.85 * uniform_gap                      # lumps: neighbours are closer
+    assert clumped_gap < 0.85 * min(uniform_gap, gaussian_gap)  # lumps: neighbours are closer
 
 
 @pytest.mark.parametrize("changes", [

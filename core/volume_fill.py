@@ -1,0 +1,167 @@
+"""Block centres filling the inside of a closed triangle mesh (a Blender mesh used as a cloud volume).
+
+The inside test is the generalized winding number (sum of the triangles' solid angles seen from
+the point, over 4 pi): exactly 1 inside and 0 outside a closed, consistently oriented mesh, with
+no special cases for points whose rays would graze edges or vertices.
+"""
+
+import numpy as np
+
+from .model import CloudError
+
+_PAIRS_PER_CHUNK = 1 << 18   # point-triangle pairs evaluated at once (about 50 MB of temporaries)
+_MAX_GRID_POINTS = 2_000_000
+_REFINEMENTS = 6             # halvings of the spacing tried for a mesh smaller than one cell
+
+
+def _as_triangles(triangles, vertex_count=None):
+    tris = np.asarray(triangles)
+    if tris.size == 0:
+        raise CloudError("the mesh has no faces: give the cloud a mesh with a closed volume, "
+                         "or use a particle system")
+    if tris.ndim != 2 or tris.shape[1] != 3 or not np.issubdtype(tris.dtype, np.integer):
+        raise CloudError(f"triangles have shape {tris.shape} and type {tris.dtype}: give a (T, 3) "
+                         "integer array of vertex indices (the mesh's loop triangles)")
+    if vertex_count is not None and (tris.min() < 0 or tris.max() >= vertex_count):
+        raise CloudError(f"triangle indices run from {tris.min()} to {tris.max()} but there are "
+                         f"{vertex_count} vertices: pass the vertices the triangles index")
+    return tris.astype(np.int64)
+
+
+def _as_vertices(vertices):
+    verts = np.asarray(vertices, dtype=float)
+    if verts.ndim != 2 or verts.shape[1] != 3 or len(verts) == 0:
+        raise CloudError(f"vertices have shape {verts.shape}: give a (V, 3) array of world positions")
+    if not np.all(np.isfinite(verts)):
+        raise CloudError("the mesh has NaN or infinite vertex coordinates: fix the mesh or its "
+                         "object transform (a zero scale axis or a broken modifier)")
+    return verts
+
+
+def check_closed_mesh(triangles):
+    """Raise CloudError unless every edge belongs to exactly two faces, traversed once each way
+    (a closed, consistently oriented surface, which the winding-number inside test needs)."""
+    tris = _as_triangles(triangles)
+    directed = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    if np.any(directed[:, 0] == directed[:, 1]):
+        raise CloudError("the mesh has degenerate faces that repeat a vertex: remove them "
+                         "(Mesh > Clean Up > Degenerate Dissolve)")
+    undirected = np.sort(directed, axis=1)
+    _, faces_per_edge = np.unique(undirected, axis=0, return_counts=True)
+    open_edges = int(np.count_nonzero(faces_per_edge == 1))
+    if open_edges:
+        raise CloudError(f"the cloud mesh is not closed: {open_edges} edges belong to only one face; "
+                         "close the holes (Mesh > Clean Up > Fill Holes), merge split vertices "
+                         "(Mesh > Clean Up > Merge by Distance), or use a particle system")
+    crowded_edges = int(np.count_nonzero(faces_per_edge > 2))
+    if crowded_edges:
+        raise CloudError(f"the cloud mesh is not a closed volume: {crowded_edges} edges belong to more "
+                         "than two faces; separate the touching parts or remove inner faces "
+                         "(Select > Select All by Trait > Non Manifold)")
+    if len(np.unique(directed, axis=0)) != len(directed):
+        raise CloudError("the cloud mesh's faces point different ways: make the normals consistent "
+                         "(Mesh > Normals > Recalculate Outside)")
+
+
+def _winding_inside(points, verts, tris):
+    """|winding number| > 1/2 for each point (the mesh already checked closed)."""
+    inside = np.zeros(len(points), dtype=bool)
+    lo, hi = verts.min(axis=0), verts.max(axis=0)
+    candidates = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
+    # Per-corner coordinate rows (3 corners x 3 axes of (T,)), so each pair costs a few
+    # broadcasts of (C, T) arrays.
+    corners = [[verts[tris[:, k], axis] for axis in range(3)] for k in range(3)]
+    chunk = max(1, _PAIRS_PER_CHUNK // len(tris))
+    for start in range(0, len(candidates), chunk):
+        index = candidates[start:start + chunk]
+        p = points[index]
+        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = (
+            [corner[axis][None, :] - p[:, axis, None] for axis in range(3)] for corner in corners)
+        la = np.sqrt(ax * ax + ay * ay + az * az)
+        lb = np.sqrt(bx * bx + by * by + bz * bz)
+        lc = np.sqrt(cx * cx + cy * cy + cz * cz)
+        det = ax * (by * cz - bz * cy) + ay * (bz * cx - bx * cz) + az * (bx * cy - by * cx)
+        denom = (la * lb * lc + (ax * bx + ay * by + az * bz) * lc
+                 + (ax * cx + ay * cy + az * cz) * lb + (bx * cx + by * cy + bz * cz) * la)
+        # Van Oosterom-Strackee: solid angle = 2 atan2(det, denom); winding = sum / (4 pi).
+        winding = np.arctan2(det, denom).sum(axis=1) / (2.0 * np.pi)
+        inside[index] = np.abs(winding) > 0.5
+    return inside
+
+
+def points_inside_mesh(points, vertices, triangles):
+    """(P,) bool: which points lie inside the closed triangle mesh (vertices (V,3), triangles (T,3) int).
+
+    Points exactly on the surface may go either way. Raises CloudError for an open or badly
+    shaped mesh (see ``check_closed_mesh``)."""
+    verts = _as_vertices(vertices)
+    tris = _as_triangles(triangles, len(verts))
+    check_closed_mesh(tris)
+    points = np.asarray(points, dtype=float)
+    if points.size == 0:
+        return np.zeros(0, dtype=bool)
+    if points.ndim != 2 or points.shape[1] != 3 or not np.all(np.isfinite(points)):
+        raise CloudError(f"query points have shape {points.shape} or are not finite: give a finite (P, 3) array")
+    return _winding_inside(points, verts, tris)
+
+
+def _volume_centroid(verts, tris):
+    """Centroid of the enclosed volume (signed tetrahedra from the origin); the vertex mean
+    when the volume is (numerically) zero."""
+    a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
+    volumes = np.einsum("tk,tk->t", a, np.cross(b, c)) / 6.0
+    total = volumes.sum()
+    if abs(total) <= 1e-12 * np.ptp(verts, axis=0).prod() or total == 0.0:
+        return verts.mean(axis=0)
+    return (volumes[:, None] * (a + b + c)).sum(axis=0) / (4.0 * total)
+
+
+def _jittered_grid(lo, hi, spacing, rng, jitter):
+    counts = np.maximum(np.ceil((hi - lo) / spacing).astype(np.int64), 1)
+    total = int(np.prod(counts))
+    if total > _MAX_GRID_POINTS:
+        raise CloudError(f"filling the mesh at block spacing {spacing:g} would test {total} grid points: "
+                         "raise block_radius or make the object smaller")
+    middle = 0.5 * (lo + hi)
+    axes = [middle[k] + (np.arange(counts[k]) - 0.5 * (counts[k] - 1)) * spacing for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return grid + rng.uniform(-jitter, jitter, grid.shape) * spacing
+
+
+def fill_mesh_volume(vertices, triangles, spacing, seed=0, jitter=0.35):
+    """(M,3) block centres filling a closed mesh: a cubic grid of ``spacing``, centred on the
+    mesh bounds, each point jittered by up to ``jitter * spacing`` per axis (seeded), kept where
+    inside the mesh.
+
+    The caller passes WORLD-space vertices (V,3) of the evaluated mesh (modifiers and object
+    transform applied) and its loop-triangle vertex indices (T,3); ``spacing`` = the world block
+    radius, so each block overlaps its neighbours and the cloud has no gaps.
+
+    A mesh too small for any grid point to fall inside still gives one block: the centroid of
+    its volume if that is inside, otherwise the inside point nearest the centroid on a grid of
+    halved spacing (halved up to 6 times); empty only if even that finds none (a sliver).
+    """
+    verts = _as_vertices(vertices)
+    tris = _as_triangles(triangles, len(verts))
+    check_closed_mesh(tris)
+    if not (np.isfinite(spacing) and spacing > 0):
+        raise CloudError(f"block spacing is {spacing}: set a positive, finite block_radius")
+    if not (0.0 <= jitter <= 0.5):
+        raise CloudError(f"jitter is {jitter}: give a fraction of the spacing from 0 to 0.5")
+    rng = np.random.default_rng(seed)
+    lo, hi = verts.min(axis=0), verts.max(axis=0)
+    grid = _jittered_grid(lo, hi, spacing, rng, jitter)
+    centers = grid[_winding_inside(grid, verts, tris)]
+    if len(centers):
+        return centers
+    centroid = _volume_centroid(verts, tris)
+    if _winding_inside(centroid[None], verts, tris)[0]:
+        return centroid[None]
+    finer = spacing
+    for _ in range(_REFINEMENTS):
+        finer *= 0.5
+        grid = _jittered_grid(lo, hi, finer, rng, 0.0)
+        inside = grid[_winding_inside(grid, verts, tris)]
+        if len(inside):
+            return inside[[np.argmin(np.linalg.norm(inside - centroid, axis=1))]]
+    return np.zeros((0, 3))
