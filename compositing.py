@@ -1,0 +1,163 @@
+"""Clouds over Blender's own render: the scene image, the composite, and the image files.
+
+The scene is rendered by the engine the user chose, with the cloud sources hidden; the cloud is
+laid over it in premultiplied linear light, ``final = cloud + (1 - cloud alpha) * scene``.
+PNG output goes through Blender's own colour management (a float image saved with the scene's
+view transform, look, exposure, gamma, curves and dither); EXR output is linear, with the
+composite, the cloud alone and the scene depth as separate layers. Every file is written to a
+temporary name in its folder first and then renamed, so a killed render leaves no partial file.
+"""
+
+from contextlib import contextmanager
+import os
+import sys
+import tempfile
+
+import bpy
+import numpy as np
+
+from .core.model import CloudError
+
+# EXR layers beside the default (unnamed) composite RGBA.
+EXR_CLOUD_LAYER = "cloud"
+EXR_DEPTH_CHANNEL = "depth.Z"
+
+
+def oiio():
+    """OpenImageIO as bundled with Blender (on sys.path inside Blender, not in the bpy wheel)."""
+    try:
+        import OpenImageIO
+    except ImportError:
+        sys.path.append(os.path.join(bpy.utils.system_resource("PYTHON"), "lib", "python3.11", "site-packages"))
+        import OpenImageIO
+    return OpenImageIO
+
+
+@contextmanager
+def atomic_output(path):
+    """Yield a temporary path in ``path``'s folder; on success it replaces ``path`` in one step."""
+    folder, name = os.path.split(os.path.abspath(path))
+    stem, extension = os.path.splitext(name)
+    # The extension stays last: writers choose the format by it.
+    temporary = os.path.join(folder, f".{stem}.partial-{os.getpid()}{extension}")
+    try:
+        yield temporary
+        os.replace(temporary, path)
+    finally:
+        if os.path.exists(temporary):
+            os.remove(temporary)
+
+
+@contextmanager
+def _temporarily(owner, **values):
+    """Set RNA attributes of ``owner`` for the duration of the block, then restore them."""
+    saved = {name: getattr(owner, name) for name in values}
+    try:
+        for name, value in values.items():
+            setattr(owner, name, value)
+        yield
+    finally:
+        for name, value in saved.items():
+            setattr(owner, name, value)
+
+
+def _exr_settings(scene):
+    return _temporarily(scene.render.image_settings, file_format="OPEN_EXR", color_mode="RGBA", color_depth="32")
+
+
+def _png_settings(scene):
+    return _temporarily(scene.render.image_settings, file_format="PNG", color_mode="RGBA", color_depth="8")
+
+
+def read_image(path):
+    """(H, W, C) float32 pixels of an image file, row 0 at the bottom (GL order)."""
+    buffer = oiio().ImageBuf(path)
+    if buffer.has_error:
+        raise CloudError(f"cannot read {path}: {buffer.geterror()}")
+    return np.ascontiguousarray(np.asarray(buffer.get_pixels(oiio().FLOAT))[::-1], dtype=np.float32)
+
+
+def render_scene(scene, hidden=()):
+    """The scene rendered by its own engine at its render size: (H, W, 4) float32 premultiplied
+    linear RGBA, row 0 at the bottom. ``hidden`` objects (the cloud sources) stay out of it."""
+    if scene.camera is None:
+        raise CloudError(f"scene {scene.name!r} has no camera: add one and set it as the scene camera")
+    hidden = [obj for obj in hidden if not obj.hide_render]
+    try:
+        for obj in hidden:
+            obj.hide_render = True
+        bpy.ops.render.render(write_still=False, scene=scene.name)
+    finally:
+        for obj in hidden:
+            obj.hide_render = False
+    result = bpy.data.images["Render Result"]
+    descriptor, path = tempfile.mkstemp(suffix=".exr")
+    os.close(descriptor)
+    try:
+        with _exr_settings(scene):
+            result.save_render(path, scene=scene)
+        return read_image(path)
+    finally:
+        os.remove(path)
+
+
+def composite(cloud, scene_image):
+    """Premultiplied ``cloud`` (H, W, 4) over ``scene_image`` (H, W, 4): cloud + (1 - alpha) * scene."""
+    cloud = np.asarray(cloud, dtype=np.float32)
+    scene_image = np.asarray(scene_image, dtype=np.float32)
+    if cloud.shape != scene_image.shape:
+        raise CloudError(f"the cloud image is {cloud.shape[1]}x{cloud.shape[0]} but the scene render is "
+                         f"{scene_image.shape[1]}x{scene_image.shape[0]}: render both at the scene's resolution")
+    return cloud + (1.0 - cloud[..., 3:4]) * scene_image
+
+
+def write_png(path, image, scene):
+    """8-bit display-referred PNG of the premultiplied linear ``image`` (H, W, 4), colour-managed
+    exactly as Blender saves a render of ``scene`` (view transform, look, exposure, dither)."""
+    height, width = image.shape[:2]
+    buffer = bpy.data.images.new("impostor_clouds_output", width, height, alpha=True, float_buffer=True)
+    try:
+        # Float image buffers hold premultiplied linear pixels, bottom row first, as ours do.
+        buffer.pixels.foreach_set(np.ascontiguousarray(image, dtype=np.float32).ravel())
+        with atomic_output(path) as temporary, _png_settings(scene):
+            buffer.save_render(temporary, scene=scene)
+    finally:
+        bpy.data.images.remove(buffer)
+
+
+def write_exr(path, composite_image, cloud, depth):
+    """Linear float EXR: composite RGBA, cloud RGBA (layer ``cloud``) and scene depth (``depth.Z``,
+    view depth, inf where no surface)."""
+    io = oiio()
+    height, width = composite_image.shape[:2]
+    names = ["R", "G", "B", "A"] + [f"{EXR_CLOUD_LAYER}.{c}" for c in "RGBA"] + [EXR_DEPTH_CHANNEL]
+    pixels = np.concatenate([composite_image, cloud, np.asarray(depth, dtype=np.float32)[..., None]], axis=2)
+    spec = io.ImageSpec(width, height, len(names), io.FLOAT)
+    spec.channelnames = tuple(names)
+    spec.alpha_channel = 3
+    spec.attribute("compression", "zip")
+    # EXR rows run top-down.
+    pixels = np.ascontiguousarray(pixels[::-1], dtype=np.float32)
+    with atomic_output(path) as temporary:
+        output = io.ImageOutput.create(temporary)
+        if output is None or not output.open(temporary, spec) or not output.write_image(pixels):
+            raise CloudError(f"cannot write {path}: {io.geterror()}")
+        output.close()
+
+
+def read_exr_layers(path):
+    """The layers ``write_exr`` wrote: dict with ``composite`` and ``cloud`` (H, W, 4) and
+    ``depth`` (H, W), row 0 at the bottom."""
+    io = oiio()
+    buffer = io.ImageBuf(path)
+    names = list(buffer.spec().channelnames)
+    pixels = read_image(path)
+
+    def channels(wanted):
+        return pixels[..., [names.index(name) for name in wanted]]
+
+    return {
+        "composite": channels(["R", "G", "B", "A"]),
+        "cloud": channels([f"{EXR_CLOUD_LAYER}.{c}" for c in "RGBA"]),
+        "depth": channels([EXR_DEPTH_CHANNEL])[..., 0],
+    }

@@ -1,0 +1,4 @@
+void main()
+{
+  depth_out = view_depth;
+}
