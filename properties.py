@@ -1,0 +1,184 @@
+"""The cloud settings stored in the .blend: one PropertyGroup per object, one per scene.
+
+``IMPOSTOR_CLOUDS_PG_cloud`` mirrors ``CloudSettings`` field by field (same names), plus
+``enabled`` and ``source``. Changing a property tells ``scene_bridge`` what it invalidates
+(the built blocks, or only the rendered frame) and redraws the 3D viewports.
+"""
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
+
+from . import scene_bridge
+from .core.model import DISTRIBUTIONS, OCCLUSION_MODES, CloudError, CloudSettings
+
+_DEFAULTS = CloudSettings()
+
+SOURCES = (
+    ("VOLUME", "Mesh Volume", "Fill the inside of the object's closed mesh with blocks"),
+    ("PARTICLES", "Particles", "One block per alive particle of the object's first particle system"),
+)
+
+_DISTRIBUTION_ITEMS = (
+    ("UNIFORM", "Uniform", "Particles spread evenly through the block's ball"),
+    ("GAUSSIAN", "Gaussian", "Particles denser towards the block centre"),
+    ("CLUMPED", "Clumped", "Particles gathered in a few clumps inside the block"),
+)
+_OCCLUSION_ITEMS = (
+    ("DEPTH_IMPOSTOR", "Depth Impostor",
+     "Clip each block's depth interval against the scene depth (objects inside the cloud, no clipping seams)"),
+    ("BILLBOARD", "Billboard", "Hide a whole block behind the nearest surface (classic billboards, shows seams)"),
+)
+assert tuple(item[0] for item in _DISTRIBUTION_ITEMS) == DISTRIBUTIONS
+assert tuple(item[0] for item in _OCCLUSION_ITEMS) == OCCLUSION_MODES
+
+
+def _tag_viewports(context):
+    window_manager = getattr(context, "window_manager", None)
+    for window in (window_manager.windows if window_manager else ()):
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+
+
+def _rebuild_blocks(self, context):
+    scene_bridge.invalidate(self.id_data, scene_bridge.BLOCKS)
+    _tag_viewports(context)
+
+
+def _rerender(self, context):
+    scene_bridge.invalidate(self.id_data, scene_bridge.RENDER)
+    _tag_viewports(context)
+
+
+class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
+    """Per-object cloud settings; the names after ``source`` are exactly ``CloudSettings``'s."""
+
+    enabled: BoolProperty(
+        name="Cloud", default=False, update=_rebuild_blocks,
+        description="Render this object as an impostor cloud")
+    source: EnumProperty(
+        name="Source", items=SOURCES, default="VOLUME", update=_rebuild_blocks,
+        description="Where the blocks come from (Make Cloud picks Particles when the object has a particle system)")
+
+    # Block geometry: a change rebuilds the blocks.
+    particles_per_block: IntProperty(
+        name="Particles per Block", default=_DEFAULTS.particles_per_block, min=1, max=10000,
+        soft_min=1, soft_max=1000, update=_rebuild_blocks,
+        description="Particles in each prototype block (the paper's b)")
+    block_radius: FloatProperty(
+        name="Block Radius", default=_DEFAULTS.block_radius, min=1e-4, max=1e4, soft_min=0.01, soft_max=10.0,
+        subtype="DISTANCE", unit="LENGTH", precision=3, update=_rebuild_blocks,
+        description="World radius of one block; also the spacing of the blocks filling a mesh volume")
+    prototype_count: IntProperty(
+        name="Prototypes", default=_DEFAULTS.prototype_count, min=1, max=64, soft_max=16,
+        update=_rebuild_blocks, description="Distinct prototype blocks (each drawn from its own seed)")
+    rotations_per_prototype: IntProperty(
+        name="Rotations", default=_DEFAULTS.rotations_per_prototype, min=1, max=64, soft_max=16,
+        update=_rebuild_blocks,
+        description="Randomly rotated copies of each prototype (more variety, one impostor per copy)")
+    seed: IntProperty(
+        name="Seed", default=_DEFAULTS.seed, min=0, max=2**31 - 1, update=_rebuild_blocks,
+        description="Random seed of the prototypes, their rotations and the block placement")
+    distribution: EnumProperty(
+        name="Distribution", items=_DISTRIBUTION_ITEMS, default=_DEFAULTS.distribution, update=_rebuild_blocks,
+        description="How particles are spread inside a block")
+    particle_radius: FloatProperty(
+        name="Particle Radius", default=_DEFAULTS.particle_radius, min=1e-5, max=1e4, soft_min=0.001,
+        soft_max=5.0, subtype="DISTANCE", unit="LENGTH", precision=3, update=_rebuild_blocks,
+        description="World radius of one particle")
+    radius_variation: FloatProperty(
+        name="Radius Variation", default=_DEFAULTS.radius_variation, min=0.0, max=1.0, subtype="FACTOR",
+        update=_rebuild_blocks, description="Relative spread of the particle radii")
+    density: FloatProperty(
+        name="Density", default=_DEFAULTS.density, min=0.0, max=1e6, soft_max=50.0, precision=3,
+        update=_rebuild_blocks, description="Extinction coefficient of a particle, per world unit of length")
+    density_variation: FloatProperty(
+        name="Density Variation", default=_DEFAULTS.density_variation, min=0.0, max=1.0, subtype="FACTOR",
+        update=_rebuild_blocks, description="Relative spread of the particle densities")
+    albedo: FloatVectorProperty(
+        name="Albedo", default=_DEFAULTS.albedo, size=3, min=0.0, max=1.0, subtype="COLOR",
+        update=_rebuild_blocks, description="Fraction of the extinguished light that is scattered, per channel")
+    anisotropy: FloatProperty(
+        name="Anisotropy", default=_DEFAULTS.anisotropy, min=-0.999, max=0.999, soft_min=-0.9, soft_max=0.9,
+        update=_rebuild_blocks,
+        description="Henyey-Greenstein g: above 0 scatters forward (bright looking towards the sun)")
+    swirl_speed: FloatProperty(
+        name="Swirl Speed", default=_DEFAULTS.swirl_speed, soft_min=-6.283, soft_max=6.283, subtype="ANGLE",
+        update=_rebuild_blocks,
+        description="Turn of the cloud about its object's local Z axis, per second of scene time")
+
+    # Shading and quality: a change only re-renders.
+    slices: IntProperty(
+        name="Light Slices", default=_DEFAULTS.slices, min=1, max=64, soft_max=32, update=_rerender,
+        description="Depth slices of the light attenuation map (more: finer shadows, slower)")
+    impostor_resolution: IntProperty(
+        name="Impostor Resolution", default=_DEFAULTS.impostor_resolution, min=8, max=1024, soft_min=16,
+        soft_max=256, subtype="PIXEL", update=_rerender,
+        description="Size in pixels of each block's depth impostor")
+    self_shadowing: BoolProperty(
+        name="Self-Shadowing", default=_DEFAULTS.self_shadowing, update=_rerender,
+        description="Each particle shadows its own far side")
+    multiple_scattering: BoolProperty(
+        name="Multiple Scattering", default=_DEFAULTS.multiple_scattering, update=_rerender,
+        description="Approximate forward multiple scattering from neighbouring light-map texels")
+    object_occlusion: BoolProperty(
+        name="Object Occlusion", default=_DEFAULTS.object_occlusion, update=_rerender,
+        description="Opaque scene objects hide the parts of the cloud behind them")
+    occlusion_mode: EnumProperty(
+        name="Occlusion", items=_OCCLUSION_ITEMS, default=_DEFAULTS.occlusion_mode, update=_rerender,
+        description="How opaque objects inside the cloud cut it")
+
+    def to_settings(self):
+        """These settings as a ``CloudSettings`` (not validated)."""
+        values = {name: getattr(self, name) for name in CloudSettings.names()}
+        values["albedo"] = tuple(values["albedo"])
+        return CloudSettings(**values)
+
+
+class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
+    """Frame-wide settings shared by every cloud of the scene."""
+
+    light_resolution: IntProperty(
+        name="Light Map Resolution", default=128, min=8, max=2048, soft_min=32, soft_max=1024,
+        subtype="PIXEL", update=lambda self, context: _tag_viewports(context),
+        description="Size in pixels of the light slice maps (one set per sun)")
+
+
+CLASSES = (IMPOSTOR_CLOUDS_PG_cloud, IMPOSTOR_CLOUDS_PG_scene)
+
+
+def register_properties():
+    """Attach the property groups (their classes must be registered first)."""
+    bpy.types.Object.impostor_cloud = PointerProperty(type=IMPOSTOR_CLOUDS_PG_cloud)
+    bpy.types.Scene.impostor_clouds = PointerProperty(type=IMPOSTOR_CLOUDS_PG_scene)
+
+
+def unregister_properties():
+    del bpy.types.Scene.impostor_clouds
+    del bpy.types.Object.impostor_cloud
+
+
+def settings_from_object(obj):
+    """The object's cloud settings as a ``CloudSettings`` (not validated)."""
+    return obj.impostor_cloud.to_settings()
+
+
+def apply_settings(obj, **settings):
+    """Set some of the object's cloud settings by their ``CloudSettings`` names.
+
+    The new whole set is validated first; an unknown name, a bad value or one outside the
+    property's range raises CloudError and changes nothing.
+    """
+    new = settings_from_object(obj).with_changes(**settings).validated()
+    rna = IMPOSTOR_CLOUDS_PG_cloud.bl_rna.properties
+    for name in settings:
+        value = getattr(new, name)
+        prop = rna[name]
+        if prop.type in {"INT", "FLOAT"}:
+            values = value if prop.type == "FLOAT" and prop.array_length else (value,)
+            if any(not (prop.hard_min <= v <= prop.hard_max) for v in values):
+                raise CloudError(f"{name} is {value}: this add-on accepts {prop.hard_min:g} to {prop.hard_max:g}")
+    group = obj.impostor_cloud
+    for name in settings:
+        setattr(group, name, getattr(new, name))
+    return new
