@@ -1,0 +1,150 @@
+"""Scene depth: our triangles and matrices against Blender's own render of the same meshes."""
+
+import math
+
+import bpy
+import numpy as np
+import pytest
+
+from impostor_clouds.compositing import render_scene
+from impostor_clouds.gpu_shaders.scene_depth_pass import SceneDepthPass
+from impostor_clouds.scene_bridge import view_from_camera
+from impostor_clouds.scene_depth import opaque_triangles
+
+
+def _camera(scene, location, rotation):
+    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
+    scene.collection.objects.link(camera)
+    camera.location = location
+    camera.rotation_euler = rotation
+    scene.camera = camera
+    return camera
+
+
+def _workbench_silhouette_scene():
+    """A monkey, a subdivided cube with an array modifier, a collection instance of a cone, and a
+    hidden-from-render sphere; a flat Workbench render without anti-aliasing."""
+    scene = bpy.context.scene
+    bpy.ops.mesh.primitive_monkey_add(location=(-0.6, 0.0, 0.2), rotation=(0.3, 0.2, 0.1))
+    bpy.ops.mesh.primitive_cube_add(size=0.6, location=(0.9, 0.8, -0.6))
+    cube = bpy.context.object
+    subsurf = cube.modifiers.new("subsurf", "SUBSURF")
+    subsurf.levels = subsurf.render_levels = 1
+    array = cube.modifiers.new("array", "ARRAY")
+    array.count = 3
+    array.relative_offset_displace = (0.0, 0.0, 1.6)
+    bpy.ops.mesh.primitive_cone_add(radius1=0.4, depth=0.8, location=(0.0, 0.0, 0.0))
+    cone = bpy.context.object
+    group = bpy.data.collections.new("instanced")
+    group.objects.link(cone)
+    scene.collection.objects.unlink(cone)
+    empty = bpy.data.objects.new("instancer", None)
+    empty.instance_type = "COLLECTION"
+    empty.instance_collection = group
+    empty.location = (1.2, -0.5, 0.9)
+    empty.rotation_euler = (0.5, 0.0, 0.7)
+    scene.collection.objects.link(empty)
+    bpy.ops.mesh.primitive_uv_sphere_add(radius=0.3, location=(-1.0, -0.5, -0.8))
+    bpy.context.object.hide_render = True
+    camera = _camera(scene, (0.4, -6.0, 0.5), (math.radians(88), 0.0, math.radians(3)))
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.display.render_aa = "OFF"
+    scene.render.film_transparent = True
+    scene.render.resolution_percentage = 100
+    return scene, camera
+
+
+@pytest.mark.parametrize("case", [
+    dict(name="perspective", size=(64, 48)),
+    dict(name="orthographic", size=(56, 72), ortho=True),
+    dict(name="non-square pixels", size=(64, 64), aspect=(1.0, 2.0)),
+    dict(name="lens shift", size=(80, 40), shift=(0.2, -0.1)),
+    dict(name="orthographic, shift, wide pixels", size=(64, 64), ortho=True, shift=(0.1, 0.3), aspect=(2.0, 1.0)),
+], ids=lambda case: case["name"])
+def test_silhouette_matches_blender_render_exactly(case):
+    scene, camera = _workbench_silhouette_scene()
+    width, height = case["size"]
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.pixel_aspect_x, scene.render.pixel_aspect_y = case.get("aspect", (1.0, 1.0))
+    camera.data.type = "ORTHO" if case.get("ortho") else "PERSP"
+    camera.data.ortho_scale = 4.5
+    camera.data.shift_x, camera.data.shift_y = case.get("shift", (0.0, 0.0))
+    blender_alpha = render_scene(scene)[..., 3]
+    assert set(np.unique(blender_alpha)) == {0.0, 1.0}, "the reference render must be unfiltered"
+
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    view = view_from_camera(scene, camera, width, height, depsgraph)
+    depth = SceneDepthPass().render(opaque_triangles(depsgraph, render=True), view).depth
+    ours = np.isfinite(depth)
+    theirs = blender_alpha > 0.5
+    assert theirs.sum() > 0.1 * width * height
+    assert np.count_nonzero(ours != theirs) == 0
+
+
+def test_depth_is_linear_view_depth_of_a_plane():
+    scene = bpy.context.scene
+    # A plane facing the camera at distance 3, tilted plane behind it at 4..6.
+    bpy.ops.mesh.primitive_plane_add(size=1.0, location=(0.0, 0.0, -3.0))
+    bpy.ops.mesh.primitive_plane_add(size=20.0, location=(0.0, 0.0, -5.0), rotation=(0.0, math.atan(0.5), 0.0))
+    camera = _camera(scene, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    for camera_type in ("PERSP", "ORTHO"):
+        camera.data.type = camera_type
+        camera.data.ortho_scale = 6.0
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        view = view_from_camera(scene, camera, 64, 48, depsgraph)
+        depth = SceneDepthPass().render(opaque_triangles(depsgraph), view).depth
+        assert depth.shape == (48, 64) and depth.dtype == np.float32
+        # Exact view depth at each pixel centre: the near plane where it covers, else the tilted one
+        # (z = -5 - 0.5 x in camera space, x from unprojecting the pixel centre at that depth).
+        ys, xs = np.mgrid[0:48, 0:64]
+        ndc = np.stack([2 * (xs + 0.5) / 64 - 1, 2 * (ys + 0.5) / 48 - 1], axis=-1)
+        if camera_type == "PERSP":
+            # Camera space direction (dx, dy, -1) per pixel: z = -t, x = t dx on the plane t = 5 + 0.5 t dx.
+            direction_x = ndc[..., 0] / view.projection_matrix[0, 0]
+            tilted = 5.0 / (1.0 - 0.5 * direction_x)
+            x_on_near = 3.0 * direction_x
+            y_on_near = 3.0 * ndc[..., 1] / view.projection_matrix[1, 1]
+        else:
+            x_cam = (ndc[..., 0] - view.projection_matrix[0, 3]) / view.projection_matrix[0, 0]
+            tilted = 5.0 + 0.5 * x_cam
+            x_on_near, y_on_near = x_cam, (ndc[..., 1] - view.projection_matrix[1, 3]) / view.projection_matrix[1, 1]
+        on_near = (np.abs(x_on_near) < 0.5) & (np.abs(y_on_near) < 0.5)
+        expected = np.where(on_near, 3.0, tilted)
+        # Pixels whose centre lies within a texel of the small plane's edge may go either way.
+        edge = (np.abs(np.abs(x_on_near) - 0.5) < 0.1) | (np.abs(np.abs(y_on_near) - 0.5) < 0.1)
+        error = np.abs(depth - expected)[~edge]
+        assert error.max() < 1e-4 * 6, (camera_type, error.max())
+
+
+def test_no_pass_when_nothing_opaque_is_in_view():
+    scene = bpy.context.scene
+    camera = _camera(scene, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    view = view_from_camera(scene, camera, 32, 32, depsgraph)
+    depth_pass = SceneDepthPass()
+    assert depth_pass.render(opaque_triangles(depsgraph), view) is None
+    # Behind the camera and far off to the side: still nothing to draw.
+    bpy.ops.mesh.primitive_cube_add(location=(0.0, 0.0, 5.0))
+    bpy.ops.mesh.primitive_cube_add(location=(40.0, 0.0, -5.0))
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    triangles = opaque_triangles(depsgraph)
+    assert len(triangles) == 24
+    assert depth_pass.render(triangles, view) is None
+
+
+def test_cloud_sources_and_their_instances_are_left_out():
+    scene = bpy.context.scene
+    bpy.ops.mesh.primitive_cube_add(location=(0.0, 0.0, -4.0))
+    cloud = bpy.context.object
+    bpy.ops.mesh.primitive_plane_add(size=0.2, location=(0.0, 0.0, 0.0))
+    leaf = bpy.context.object
+    leaf.parent = cloud
+    cloud.instance_type = "VERTS"  # the cube instances the plane on its 8 corners
+    bpy.ops.mesh.primitive_ico_sphere_add(location=(3.0, 0.0, -4.0))
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    everything = opaque_triangles(depsgraph)
+    without_cloud = opaque_triangles(depsgraph, exclude=[cloud])
+    # sphere 80, cube 12, the plane itself 2 and on each of the 8 corners 2.
+    assert len(everything) == 80 + 12 + 2 + 8 * 2
+    assert len(without_cloud) == 80 + 2
