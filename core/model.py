@@ -166,7 +166,22 @@ class RenderSettings:
 
     slices: int = 16
     impostor_resolution: int = 64
+    light_resolution: int = 128             # light slice texture size in pixels
     self_shadowing: bool = True
     multiple_scattering: bool = False
     object_occlusion: bool = True
     occlusion_mode: str = "DEPTH_IMPOSTOR"
+
+
+def orthonormal_basis(direction):
+    """(u, v, d): a right-handed frame whose third axis is ``direction``.
+
+    The one frame every impostor and light map uses, on the CPU and (passed as uniforms) on the GPU.
+    """
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(helper, d)
+    u /= np.linalg.norm(u)
+    v = np.cross(d, u)
+    return u, v, d
