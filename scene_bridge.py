@@ -20,10 +20,14 @@ from .core.volume_fill import fill_mesh_volume
 # What a settings change invalidates (see ``invalidate``).
 BLOCKS = "BLOCKS"   # the blocks themselves: rebuild them
 RENDER = "RENDER"   # only the image: re-render with the same blocks
+# The CloudSettings fields that do not enter the BlockSet (their properties tag RENDER).
+RENDER_ONLY = ("slices", "impostor_resolution", "self_shadowing", "multiple_scattering",
+               "object_occlusion", "occlusion_mode")
 
 
 @dataclass
 class _Built:
+    geometry: tuple         # the settings the blocks depend on (see ``_geometry``)
     settings: object        # the validated CloudSettings the prototypes were made from
     source: str
     prototypes: list
@@ -72,6 +76,18 @@ def invalidate_all():
 def generation():
     """A counter that changes whenever a cloud setting changed since it was last read."""
     return _generation
+
+
+def _default_view_layer(scene):
+    return bpy.context.view_layer if bpy.context.scene == scene else scene.view_layers[0]
+
+
+def evaluated_depsgraph(scene, view_layer=None):
+    """The evaluated (viewport) depsgraph of ``scene``'s ``view_layer`` (default: the context's
+    for the context scene, else the first), made up to date; works for any scene of the file."""
+    view_layer = view_layer or _default_view_layer(scene)
+    with bpy.context.temp_override(scene=scene, view_layer=view_layer):
+        return bpy.context.evaluated_depsgraph_get()
 
 
 # -- camera and lights -------------------------------------------------------------------------
@@ -123,8 +139,7 @@ def cloud_objects(scene, view_layer=None, for_viewport=False):
     """The scene's visible cloud sources (``impostor_cloud.enabled``), by name.
 
     ``view_layer`` defaults to the context's when ``scene`` is the context scene, else the first."""
-    if view_layer is None:
-        view_layer = bpy.context.view_layer if bpy.context.scene == scene else scene.view_layers[0]
+    view_layer = view_layer or _default_view_layer(scene)
     return [obj for obj in sorted(view_layer.objects, key=lambda o: o.name)
             if obj.impostor_cloud.enabled and _visible(obj, view_layer, for_viewport)]
 
@@ -228,6 +243,10 @@ def _subset(blocks, keep):
                     albedo=blocks.albedo[keep], anisotropy=blocks.anisotropy[keep])
 
 
+def _geometry(settings):
+    return tuple((name, getattr(settings, name)) for name in settings.names() if name not in RENDER_ONLY)
+
+
 def block_set(obj, depsgraph):
     """The world BlockSet of one cloud source at the depsgraph's frame (CloudError naming the
     object when it cannot be a cloud).
@@ -246,8 +265,10 @@ def block_set(obj, depsgraph):
         raise CloudError(f"cloud {obj.name!r}: {error}") from None
     key = _cache_key(obj)
     entry = _cache.get(key)
-    if entry is None or entry.settings != settings or entry.source != group.source:
-        entry = _cache[key] = _Built(settings=settings, source=group.source, prototypes=make_prototypes(settings))
+    geometry = _geometry(settings)
+    if entry is None or entry.geometry != geometry or entry.source != group.source:
+        entry = _cache[key] = _Built(geometry=geometry, settings=settings, source=group.source,
+                                     prototypes=make_prototypes(settings))
     obj_eval = obj.evaluated_get(depsgraph)
     matrix = np.array(obj_eval.matrix_world, dtype=float)
     rotation = np.array(obj_eval.matrix_world.to_quaternion().to_matrix(), dtype=float)

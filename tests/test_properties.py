@@ -1,0 +1,149 @@
+"""The settings PropertyGroups: names and ranges against CloudSettings, validation, update tags, save/reload."""
+
+import math
+
+import bpy
+import pytest
+
+import impostor_clouds
+from impostor_clouds import properties, scene_bridge
+from impostor_clouds.core.model import CloudError, CloudSettings, RenderSettings
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    impostor_clouds.register()
+    yield
+    impostor_clouds.unregister()
+
+
+def _cube(name="Cube"):
+    bpy.ops.mesh.primitive_cube_add(size=2)
+    obj = bpy.context.object
+    obj.name = name
+    return obj
+
+
+def test_every_cloud_setting_is_a_property_with_the_same_default():
+    group = _cube().impostor_cloud
+    rna = properties.IMPOSTOR_CLOUDS_PG_cloud.bl_rna.properties
+    defaults = CloudSettings()
+    for name in CloudSettings.names():
+        assert name in rna, name
+        value = getattr(group, name)
+        expected = getattr(defaults, name)
+        if name == "albedo":
+            assert tuple(value) == pytest.approx(expected)
+        else:
+            assert value == pytest.approx(expected) if isinstance(expected, float) else value == expected, name
+    assert rna["block_radius"].unit == "LENGTH" and rna["particle_radius"].unit == "LENGTH"
+    assert rna["albedo"].subtype == "COLOR"
+    assert {item.identifier for item in rna["distribution"].enum_items} == {"UNIFORM", "GAUSSIAN", "CLUMPED"}
+    assert {item.identifier for item in rna["occlusion_mode"].enum_items} == {"DEPTH_IMPOSTOR", "BILLBOARD"}
+    # Every hard range admits only values CloudSettings accepts at its ends.
+    for name in ("particles_per_block", "prototype_count", "rotations_per_prototype", "slices",
+                 "impostor_resolution", "block_radius", "particle_radius", "density", "anisotropy"):
+        prop = rna[name]
+        for end in (prop.hard_min, prop.hard_max):
+            CloudSettings().with_changes(**{name: type(getattr(defaults, name))(end)}).validated()
+
+
+def test_settings_round_trip_through_apply_settings():
+    obj = _cube()
+    new = properties.apply_settings(obj, particles_per_block=37, density=4.5, albedo=(0.2, 0.4, 0.6),
+                                    distribution="CLUMPED", self_shadowing=False, swirl_speed=-0.5)
+    read = properties.settings_from_object(obj)
+    assert read.particles_per_block == 37 and read.distribution == "CLUMPED" and read.self_shadowing is False
+    assert read.density == pytest.approx(4.5) and read.swirl_speed == pytest.approx(-0.5)
+    assert read.albedo == pytest.approx((0.2, 0.4, 0.6))
+    assert new.particles_per_block == 37
+
+
+@pytest.mark.parametrize("bad", [
+    {"particles_per_block": 0}, {"density": -1.0}, {"anisotropy": 1.0}, {"albedo": (2.0, 0.0, 0.0)},
+    {"distribution": "SPIRAL"}, {"impostor_resolution": 4096},
+    # valid for CloudSettings but outside the property's hard range: must not be clamped silently
+    {"block_radius": 1e-6},
+])
+def test_bad_values_raise_and_change_nothing(bad):
+    obj = _cube()
+    properties.apply_settings(obj, particles_per_block=50, density=3.0)
+    before = properties.settings_from_object(obj)
+    with pytest.raises(CloudError):
+        properties.apply_settings(obj, slices=8, **bad)
+    assert properties.settings_from_object(obj) == before
+
+
+def test_unknown_setting_lists_the_valid_names():
+    obj = _cube()
+    with pytest.raises(CloudError, match="particles_per_block.*swirl_speed"):
+        properties.apply_settings(obj, densty=3.0)
+
+
+def test_geometry_changes_drop_the_built_blocks_and_quality_changes_do_not():
+    obj = _cube()
+    obj.impostor_cloud.enabled = True
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    first = scene_bridge.block_set(obj, depsgraph)
+    assert scene_bridge.block_set(obj, depsgraph) is first
+    generation = scene_bridge.generation()
+    obj.impostor_cloud.slices = 8           # quality: same blocks, but a new generation to redraw
+    assert scene_bridge.generation() > generation
+    assert scene_bridge.block_set(obj, depsgraph) is first
+    generation = scene_bridge.generation()
+    obj.impostor_cloud.particles_per_block = 17   # geometry: rebuilt
+    assert scene_bridge.generation() > generation
+    rebuilt = scene_bridge.block_set(obj, depsgraph)
+    assert rebuilt is not first
+    assert {len(p.radii) for p in rebuilt.prototypes} == {17}
+
+
+def test_render_settings_take_the_maximum_quality_and_the_first_cloud_switches():
+    a, b = _cube("A"), _cube("B")
+    properties.apply_settings(a, slices=8, impostor_resolution=128, self_shadowing=False)
+    properties.apply_settings(b, slices=24, impostor_resolution=32, self_shadowing=True)
+    bpy.context.scene.impostor_clouds.light_resolution = 200
+    settings = scene_bridge.render_settings(bpy.context.scene, [a, b])
+    assert settings == RenderSettings(slices=24, impostor_resolution=128, light_resolution=200,
+                                      self_shadowing=False)
+    with pytest.raises(CloudError):
+        scene_bridge.render_settings(bpy.context.scene, [])
+
+
+def test_settings_survive_save_and_reload(tmp_path):
+    obj = _cube("Cloudy")
+    obj.impostor_cloud.enabled = True
+    obj.impostor_cloud.source = "VOLUME"
+    properties.apply_settings(obj, particles_per_block=33, block_radius=0.25, albedo=(0.1, 0.2, 0.3),
+                              occlusion_mode="BILLBOARD", swirl_speed=math.pi)
+    bpy.context.scene.impostor_clouds.light_resolution = 96
+    saved = properties.settings_from_object(obj)
+    path = str(tmp_path / "cloud.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    assert "Cloudy" not in bpy.data.objects
+    bpy.ops.wm.open_mainfile(filepath=path)
+    assert hasattr(bpy.types.Object, "impostor_cloud")   # still registered after the load
+    loaded = bpy.data.objects["Cloudy"]
+    assert loaded.impostor_cloud.enabled and loaded.impostor_cloud.source == "VOLUME"
+    assert properties.settings_from_object(loaded) == saved
+    assert bpy.context.scene.impostor_clouds.light_resolution == 96
+
+
+def test_exactly_the_render_only_settings_tag_a_rerender(monkeypatch):
+    obj = _cube()
+    tags = []
+    monkeypatch.setattr(scene_bridge, "invalidate", lambda o, what: tags.append(what))
+    defaults = CloudSettings()
+    for name in CloudSettings.names():
+        tags.clear()
+        value = getattr(defaults, name)
+        changed = {bool: lambda v: not v, int: lambda v: v + 1, float: lambda v: v + 0.01,
+                   tuple: lambda v: tuple(x * 0.5 for x in v)}.get(type(value))
+        changed = changed(value) if changed else {"distribution": "UNIFORM", "occlusion_mode": "BILLBOARD"}[name]
+        setattr(obj.impostor_cloud, name, changed)
+        expected = scene_bridge.RENDER if name in scene_bridge.RENDER_ONLY else scene_bridge.BLOCKS
+        assert tags == [expected], name
+    tags.clear()
+    obj.impostor_cloud.source = "PARTICLES"
+    assert tags == [scene_bridge.BLOCKS]
