@@ -1,8 +1,10 @@
 """Block centres filling the inside of a closed triangle mesh (a Blender mesh used as a cloud volume).
 
-The inside test is the generalized winding number (sum of the triangles' solid angles seen from
-the point, over 4 pi): exactly 1 inside and 0 outside a closed, consistently oriented mesh, with
-no special cases for points whose rays would graze edges or vertices.
+The inside test is the parity of a +x ray's crossings, with triangles binned in (y, z) so it
+scales to many points. Where a ray grazes an edge or vertex (within rounding), the point is
+decided by the generalized winding number instead (sum of the triangles' solid angles seen from
+the point, over 4 pi: 1 inside, 0 outside a closed mesh, with no special cases), which is exact
+but costs every triangle per point.
 """
 
 import numpy as np
@@ -63,17 +65,21 @@ def check_closed_mesh(triangles):
                          "(Mesh > Normals > Recalculate Outside)")
 
 
+def _bounds(verts, tris):
+    """Bounds of the vertices the faces use (loose vertices do not widen them)."""
+    used = verts[tris].reshape(-1, 3)
+    return used.min(axis=0), used.max(axis=0)
+
+
 def _winding_inside(points, verts, tris):
     """|winding number| > 1/2 for each point (the mesh already checked closed)."""
     inside = np.zeros(len(points), dtype=bool)
-    lo, hi = verts.min(axis=0), verts.max(axis=0)
-    candidates = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
     # Per-corner coordinate rows (3 corners x 3 axes of (T,)), so each pair costs a few
     # broadcasts of (C, T) arrays.
     corners = [[verts[tris[:, k], axis] for axis in range(3)] for k in range(3)]
     chunk = max(1, _PAIRS_PER_CHUNK // len(tris))
-    for start in range(0, len(candidates), chunk):
-        index = candidates[start:start + chunk]
+    for start in range(0, len(points), chunk):
+        index = np.arange(start, min(start + chunk, len(points)))
         p = points[index]
         (ax, ay, az), (bx, by, bz), (cx, cy, cz) = (
             [corner[axis][None, :] - p[:, axis, None] for axis in range(3)] for corner in corners)
@@ -86,6 +92,83 @@ def _winding_inside(points, verts, tris):
         # Van Oosterom-Strackee: solid angle = 2 atan2(det, denom); winding = sum / (4 pi).
         winding = np.arctan2(det, denom).sum(axis=1) / (2.0 * np.pi)
         inside[index] = np.abs(winding) > 0.5
+    return inside
+
+
+def _ranges(starts, counts):
+    """Concatenated ``arange(starts[i], starts[i] + counts[i])`` for every i."""
+    total = int(counts.sum())
+    offsets = np.repeat(np.cumsum(counts) - counts - starts, counts)
+    return np.arange(total) - offsets
+
+
+def _ray_parity_inside(points, verts, tris):
+    """(inside, unsure) per point from the parity of +x ray crossings.
+
+    Triangles are binned on a (y, z) grid so each point meets only the few whose projection
+    could hold it. A point is ``unsure`` when its ray passes within rounding of a triangle's
+    edge or vertex, or it lies on the surface; the caller decides those by winding number.
+    """
+    lo, hi = _bounds(verts, tris)
+    size = max(float(np.max(hi - lo)), 1e-300)
+    tol = 1e-9 * size            # lengths; far above rounding, far below any modelled detail
+    edge_tol = tol * size        # edge functions are lengths squared
+    corner_x, corner_y, corner_z = (verts[tris][:, :, axis] for axis in range(3))   # (T, 3) each
+    bins = int(np.clip(np.sqrt(len(tris)), 1, 256))
+    cell = np.maximum((hi[1:] - lo[1:]) / bins, tol)
+
+    def bin_index(value, axis):
+        return np.clip(np.floor((value - lo[axis + 1]) / cell[axis]).astype(np.int64), 0, bins - 1)
+
+    # Every (triangle, cell) its tolerance-widened (y, z) box touches, grouped by cell.
+    y0, y1 = bin_index(corner_y.min(axis=1) - tol, 0), bin_index(corner_y.max(axis=1) + tol, 0)
+    z0, z1 = bin_index(corner_z.min(axis=1) - tol, 1), bin_index(corner_z.max(axis=1) + tol, 1)
+    ny, nz = y1 - y0 + 1, z1 - z0 + 1
+    tri_of = np.repeat(np.arange(len(tris)), ny * nz)
+    local = _ranges(np.zeros(len(tris), dtype=np.int64), ny * nz)
+    cell_of = (y0[tri_of] + local // nz[tri_of]) * bins + z0[tri_of] + local % nz[tri_of]
+    order = np.argsort(cell_of, kind="stable")
+    tri_by_cell = tri_of[order]
+    per_cell = np.bincount(cell_of, minlength=bins * bins)
+    cell_start = np.cumsum(per_cell) - per_cell
+
+    inside = np.zeros(len(points), dtype=bool)
+    unsure = np.zeros(len(points), dtype=bool)
+    point_cell = bin_index(points[:, 1], 0) * bins + bin_index(points[:, 2], 1)
+    chunk = max(1, _PAIRS_PER_CHUNK // max(1, int(per_cell.max())))
+    for start in range(0, len(points), chunk):
+        index = np.arange(start, min(start + chunk, len(points)))
+        counts = per_cell[point_cell[index]]
+        point = np.repeat(index, counts)
+        tri = tri_by_cell[_ranges(cell_start[point_cell[index]], counts)]
+        px, py, pz = points[point, 0], points[point, 1], points[point, 2]
+        ty, tz = corner_y[tri], corner_z[tri]
+        # Edge functions in the (y, z) plane: edge k runs from corner k to corner k+1.
+        edge = np.stack([(ty[:, (k + 1) % 3] - ty[:, k]) * (pz - tz[:, k])
+                         - (tz[:, (k + 1) % 3] - tz[:, k]) * (py - ty[:, k]) for k in range(3)], axis=1)
+        area = edge.sum(axis=1)
+        in_closure = np.all(edge >= -edge_tol, axis=1) | np.all(edge <= edge_tol, axis=1)
+        on_edge = in_closure & np.any(np.abs(edge) <= edge_tol, axis=1)
+        strictly = in_closure & ~on_edge & (np.abs(area) > 0)
+        # Barycentric x of the hit: corner k+2 is weighted by the edge function of edge k.
+        safe_area = np.where(strictly, area, 1.0)
+        hit_x = (edge[:, 0] * corner_x[tri, 2] + edge[:, 1] * corner_x[tri, 0]
+                 + edge[:, 2] * corner_x[tri, 1]) / safe_area
+        on_surface = strictly & (np.abs(hit_x - px) <= tol)
+        crossing = strictly & (hit_x > px)
+        inside[index] = np.bincount(point - start, weights=crossing, minlength=len(index)) % 2 == 1
+        unsure[index] = np.bincount(point - start, weights=on_edge | on_surface, minlength=len(index)) > 0
+    return inside, unsure
+
+
+def _inside(points, verts, tris):
+    """Inside test for an already checked closed mesh: ray parity, winding number where unsure."""
+    lo, hi = _bounds(verts, tris)
+    inside = np.zeros(len(points), dtype=bool)
+    candidates = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
+    ray_inside, unsure = _ray_parity_inside(points[candidates], verts, tris)
+    inside[candidates] = ray_inside
+    inside[candidates[unsure]] = _winding_inside(points[candidates[unsure]], verts, tris)
     return inside
 
 
@@ -102,17 +185,17 @@ def points_inside_mesh(points, vertices, triangles):
         return np.zeros(0, dtype=bool)
     if points.ndim != 2 or points.shape[1] != 3 or not np.all(np.isfinite(points)):
         raise CloudError(f"query points have shape {points.shape} or are not finite: give a finite (P, 3) array")
-    return _winding_inside(points, verts, tris)
+    return _inside(points, verts, tris)
 
 
 def _volume_centroid(verts, tris):
     """Centroid of the enclosed volume (signed tetrahedra from the origin); the vertex mean
-    when the volume is (numerically) zero."""
+    when the volume is zero."""
     a, b, c = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
     volumes = np.einsum("tk,tk->t", a, np.cross(b, c)) / 6.0
     total = volumes.sum()
-    if abs(total) <= 1e-12 * np.ptp(verts, axis=0).prod() or total == 0.0:
-        return verts.mean(axis=0)
+    if total == 0.0:
+        return verts[tris].reshape(-1, 3).mean(axis=0)
     return (volumes[:, None] * (a + b + c)).sum(axis=0) / (4.0 * total)
 
 
@@ -149,19 +232,19 @@ def fill_mesh_volume(vertices, triangles, spacing, seed=0, jitter=0.35):
     if not (0.0 <= jitter <= 0.5):
         raise CloudError(f"jitter is {jitter}: give a fraction of the spacing from 0 to 0.5")
     rng = np.random.default_rng(seed)
-    lo, hi = verts.min(axis=0), verts.max(axis=0)
+    lo, hi = _bounds(verts, tris)
     grid = _jittered_grid(lo, hi, spacing, rng, jitter)
-    centers = grid[_winding_inside(grid, verts, tris)]
+    centers = grid[_inside(grid, verts, tris)]
     if len(centers):
         return centers
     centroid = _volume_centroid(verts, tris)
-    if _winding_inside(centroid[None], verts, tris)[0]:
+    if _inside(centroid[None], verts, tris)[0]:
         return centroid[None]
     finer = spacing
     for _ in range(_REFINEMENTS):
         finer *= 0.5
         grid = _jittered_grid(lo, hi, finer, rng, 0.0)
-        inside = grid[_winding_inside(grid, verts, tris)]
+        inside = grid[_inside(grid, verts, tris)]
         if len(inside):
             return inside[[np.argmin(np.linalg.norm(inside - centroid, axis=1))]]
     return np.zeros((0, 3))

@@ -87,6 +87,26 @@ def test_concave_l_shape():
     assert not points_inside_mesh([[1.5, 1.5, 0.5]], verts, tris)[0]
 
 
+def _in_l_shape(points, strict):
+    below = np.less if strict else np.less_equal
+    x, y, z = points.T
+    in_box = below(0, z) & below(z, 1) & below(0, x) & below(0, y)
+    return in_box & ((below(x, 2) & below(y, 1)) | (below(x, 1) & below(y, 2)))
+
+
+def test_lattice_points_whose_rays_run_along_edges_and_faces():
+    # Points on the mesh's own lattice: their +x rays run through vertices, along edges, in face
+    # planes and across the triangles' diagonals.
+    verts, tris = voxel_mesh([(0, 0, 0), (1, 0, 0), (0, 1, 0)])
+    axis = np.arange(-0.25, 2.5, 0.25)
+    points = np.stack(np.meshgrid(axis, axis, axis[axis < 1.5], indexing="ij"), -1).reshape(-1, 3)
+    strictly_inside, inside_or_on = _in_l_shape(points, True), _in_l_shape(points, False)
+    off_surface = strictly_inside == inside_or_on
+    got = points_inside_mesh(points, verts, tris)
+    np.testing.assert_array_equal(got[off_surface], strictly_inside[off_surface])
+    assert strictly_inside.sum() > 50
+
+
 def test_open_mesh_raises():
     verts, tris = voxel_mesh([(0, 0, 0)])
     with pytest.raises(CloudError, match="not closed: 4 edges belong to only one face"):
