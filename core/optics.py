@@ -1,0 +1,164 @@
+"""Optics of constant-density spheres: ray chords, the phase function, self-shadowing, and the
+exact optical depth toward a sun through many spheres. Pure numpy, float64."""
+
+import math
+
+import numpy as np
+
+from .model import orthonormal_basis
+
+
+def sphere_chords(origins, directions, centers, radii):
+    """Entry and exit distances of rays ``o + t d`` (``d`` unit) through spheres.
+
+    ``origins``, ``directions`` (R, 3); ``centers`` (K, 3), ``radii`` (K,). Returns ``t0, t1``
+    (R, K) with ``t0 <= t1``; a ray that misses a sphere gets ``t0 == t1`` (its closest approach),
+    so every clipped chord length ``max(0, min(t1, hi) - max(t0, lo))`` is simply zero there.
+    """
+    origins = np.asarray(origins, dtype=float)
+    directions = np.asarray(directions, dtype=float)
+    centers = np.asarray(centers, dtype=float)
+    # Relative to a local point, so |c|^2 - 2 c.o + |o|^2 keeps its precision far from the origin.
+    local = centers.mean(axis=0) if len(centers) else np.zeros(3)
+    c = centers - local
+    o = origins - local
+    c_dot_d = directions @ c.T
+    o_dot_d = np.einsum("rc,rc->r", o, directions)
+    t_closest = c_dot_d - o_dot_d[:, None]
+    distance2 = np.einsum("kc,kc->k", c, c)[None, :] - 2.0 * (o @ c.T) + np.einsum("rc,rc->r", o, o)[:, None]
+    half2 = np.asarray(radii, dtype=float)[None, :] ** 2 - (distance2 - t_closest ** 2)
+    half = np.sqrt(np.maximum(half2, 0.0))
+    return t_closest - half, t_closest + half
+
+
+def henyey_greenstein(cos_theta, g):
+    """Henyey-Greenstein phase function, normalised over the sphere (g = 0 gives 1 / (4 pi)).
+
+    ``cos_theta`` is the cosine between the light's travel direction and the direction to the
+    eye, ``dot(light.direction, -ray_direction)``; broadcasts over both arguments.
+    """
+    cos_theta = np.asarray(cos_theta, dtype=float)
+    g = np.asarray(g, dtype=float)
+    denominator = np.maximum(1.0 + g * g - 2.0 * g * cos_theta, 1e-300)
+    return (1.0 - g * g) / (4.0 * math.pi * denominator ** 1.5)
+
+
+# f(a) = 3 sum_{k>=3} (-1)^(k+1) (k-1)/k! a^(k-3), a = 2x: the small-x series of the closed form,
+# which loses about eps / a^3 to cancellation there.
+_SERIES_COEFFS = np.array([3.0 * (-1) ** (k + 1) * (k - 1) / math.factorial(k) for k in range(3, 22)])
+_SERIES_LIMIT = 1.0
+
+
+def self_shadow_factor(optical_radius):
+    """Volume average over a uniform sphere of ``exp(-tau * distance to its surface toward the
+    light)``, a function of the optical radius ``x = tau * r`` only.
+
+    Closed form (a = 2x): ``3/(2x) * (1/2 - (1 - e^-a (1 + a)) / a^2)``; 1 at x = 0, about
+    ``1 - 3x/4`` for small x (the mean distance to the surface is 3r/4), ``3/(4x)`` for large x.
+    """
+    x = np.asarray(optical_radius, dtype=float)
+    a = 2.0 * np.maximum(x, 0.0)
+    small = a < _SERIES_LIMIT
+    a_small = np.where(small, a, 0.0)
+    series = np.polynomial.polynomial.polyval(a_small, _SERIES_COEFFS)
+    a_big = np.where(small, _SERIES_LIMIT, a)
+    closed = 3.0 / a_big * (0.5 + (np.expm1(-a_big) + a_big * np.exp(-a_big)) / (a_big * a_big))
+    return np.where(small, series, closed)
+
+
+class LightDepthGrid:
+    """Exact optical depth from points toward a sun through a set of constant-density spheres.
+
+    Spheres are binned in the light's (u, v) plane (``orthonormal_basis(light direction)``):
+    a cell lists every sphere whose disk overlaps it, so a point tests only the spheres of its
+    cell. Only the part of each chord on the light's side of the point counts.
+    """
+
+    _MAX_CELLS_PER_AXIS = 256
+    _PAIRS_PER_BATCH = 1 << 21
+
+    def __init__(self, centers, radii, densities, direction):
+        self.u, self.v, self.w = orthonormal_basis(direction)
+        centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+        self.radii = np.asarray(radii, dtype=float)
+        self.densities = np.asarray(densities, dtype=float)
+        self.cu = centers @ self.u
+        self.cv = centers @ self.v
+        self.cw = centers @ self.w
+        n = len(self.radii)
+        if n == 0:
+            self.cell_start = np.zeros(2, dtype=np.int64)
+            self.cell_members = np.zeros(0, dtype=np.int64)
+            self.origin = np.zeros(2)
+            self.cell = 1.0
+            self.shape = (1, 1)
+            return
+        self.origin = np.array([np.min(self.cu - self.radii), np.min(self.cv - self.radii)])
+        span = np.array([np.max(self.cu + self.radii), np.max(self.cv + self.radii)]) - self.origin
+        # Cells about a particle radius across: smaller cells mean fewer spheres tested per point
+        # but more (Python-level) cells to visit.
+        self.cell = max(0.75 * float(np.median(self.radii)), float(span.max()) / self._MAX_CELLS_PER_AXIS)
+        self.shape = tuple(np.maximum(np.ceil(span / self.cell).astype(int), 1))
+        lo_u = np.clip(((self.cu - self.radii - self.origin[0]) // self.cell).astype(int), 0, self.shape[0] - 1)
+        hi_u = np.clip(((self.cu + self.radii - self.origin[0]) // self.cell).astype(int), 0, self.shape[0] - 1)
+        lo_v = np.clip(((self.cv - self.radii - self.origin[1]) // self.cell).astype(int), 0, self.shape[1] - 1)
+        hi_v = np.clip(((self.cv + self.radii - self.origin[1]) // self.cell).astype(int), 0, self.shape[1] - 1)
+        nu = hi_u - lo_u + 1
+        nv = hi_v - lo_v + 1
+        counts = nu * nv
+        member = np.repeat(np.arange(n), counts)
+        local = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        iu = lo_u[member] + local // nv[member]
+        iv = lo_v[member] + local % nv[member]
+        # Keep only cells the disk really overlaps (nearest point of the cell within the radius).
+        near_u = np.clip(self.cu[member], self.origin[0] + iu * self.cell, self.origin[0] + (iu + 1) * self.cell)
+        near_v = np.clip(self.cv[member], self.origin[1] + iv * self.cell, self.origin[1] + (iv + 1) * self.cell)
+        overlaps = (near_u - self.cu[member]) ** 2 + (near_v - self.cv[member]) ** 2 <= self.radii[member] ** 2
+        cell_id = (iu * self.shape[1] + iv)[overlaps]
+        member = member[overlaps]
+        order = np.argsort(cell_id, kind="stable")
+        self.cell_members = member[order]
+        self.cell_start = np.concatenate(
+            [[0], np.cumsum(np.bincount(cell_id, minlength=self.shape[0] * self.shape[1]))])
+
+    def optical_depth(self, points, exclude=None):
+        """(P,) optical depth from each of ``points`` (P, 3) toward the light.
+
+        ``exclude`` (P,) int: a sphere index to leave out per point (-1 for none), e.g. the
+        particle whose centre the point is.
+        """
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        result = np.zeros(len(points))
+        if len(self.cell_members) == 0 or len(points) == 0:
+            return result
+        pu = points @ self.u
+        pv = points @ self.v
+        pw = points @ self.w
+        iu = np.floor((pu - self.origin[0]) / self.cell)
+        iv = np.floor((pv - self.origin[1]) / self.cell)
+        inside = (iu >= 0) & (iu < self.shape[0]) & (iv >= 0) & (iv < self.shape[1])
+        index = np.nonzero(inside)[0]
+        cell_id = (iu[index] * self.shape[1] + iv[index]).astype(np.int64)
+        order = np.argsort(cell_id, kind="stable")
+        index = index[order]
+        cell_id = cell_id[order]
+        cells, first = np.unique(cell_id, return_index=True)
+        last = np.append(first[1:], len(cell_id))
+        r2 = self.radii ** 2
+        for cell, begin, end in zip(cells, first, last):
+            members = self.cell_members[self.cell_start[cell]:self.cell_start[cell + 1]]
+            if len(members) == 0:
+                continue
+            step = max(1, self._PAIRS_PER_BATCH // len(members))
+            for b in range(begin, end, step):
+                at = index[b:min(end, b + step)]
+                du = pu[at, None] - self.cu[members]
+                dv = pv[at, None] - self.cv[members]
+                half = np.sqrt(np.maximum(r2[members] - du * du - dv * dv, 0.0))
+                # Toward the light is -w: sphere k's chord spans t in tc -+ half, tc = w_p - w_k;
+                # its part at t > 0 is clip(tc + half, 0, 2 half).
+                chord = np.clip(pw[at, None] - self.cw[members] + half, 0.0, 2.0 * half)
+                if exclude is not None:
+                    chord[exclude[at, None] == members[None, :]] = 0.0
+                result[at] = chord @ self.densities[members]
+        return result

@@ -1,0 +1,229 @@
+"""The exact CPU references: camera rays, the discrete model and the continuous integral."""
+
+import math
+
+import numpy as np
+import pytest
+
+from impostor_clouds.core.model import CloudError, SunLight, View
+from impostor_clouds.core.optics import henyey_greenstein, self_shadow_factor
+from impostor_clouds.core.rays import camera_rays, ray_t_from_view_depth
+from impostor_clouds.core.reference_discrete import light_transmittance, render_discrete
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)):
+    """World -> camera matrix of a camera at ``eye`` looking at ``target`` (camera -Z forward)."""
+    eye = np.asarray(eye, dtype=float)
+    forward = np.asarray(target, dtype=float) - eye
+    forward /= np.linalg.norm(forward)
+    side = np.cross(forward, up)
+    side /= np.linalg.norm(side)
+    matrix = np.eye(4)
+    matrix[0, :3] = side
+    matrix[1, :3] = np.cross(side, forward)
+    matrix[2, :3] = -forward
+    matrix[:3, 3] = -matrix[:3, :3] @ eye
+    return matrix
+
+
+def perspective(fov_y, aspect, near, far):
+    f = 1.0 / math.tan(fov_y / 2.0)
+    matrix = np.zeros((4, 4))
+    matrix[0, 0] = f / aspect
+    matrix[1, 1] = f
+    matrix[2, 2] = (far + near) / (near - far)
+    matrix[2, 3] = 2.0 * far * near / (near - far)
+    matrix[3, 2] = -1.0
+    return matrix
+
+
+def orthographic(half_width, half_height, near, far):
+    matrix = np.eye(4)
+    matrix[0, 0] = 1.0 / half_width
+    matrix[1, 1] = 1.0 / half_height
+    matrix[2, 2] = -2.0 / (far - near)
+    matrix[2, 3] = -(far + near) / (far - near)
+    return matrix
+
+
+def camera(kind, size=33, distance=5.0):
+    """A camera on -Y looking at the origin; odd sizes put a pixel centre on the axis."""
+    view_matrix = look_at((0.0, -distance, 0.0), (0.0, 0.0, 0.0))
+    if kind == "PERSP":
+        projection = perspective(0.6, 1.0, 0.1, 100.0)
+    else:
+        projection = orthographic(1.2, 1.2, 0.1, 100.0)
+    return View(view_matrix, projection, size, size)
+
+
+def cloud(positions, radii, densities, albedo=(0.9, 0.8, 0.7), anisotropy=0.0):
+    positions = np.asarray(positions, dtype=float).reshape(-1, 3)
+    n = len(positions)
+    return {"positions": positions,
+            "radii": np.broadcast_to(np.asarray(radii, dtype=float), (n,)).copy(),
+            "densities": np.broadcast_to(np.asarray(densities, dtype=float), (n,)).copy(),
+            "albedo": np.broadcast_to(np.asarray(albedo, dtype=float), (n, 3)).copy(),
+            "anisotropy": np.broadcast_to(np.asarray(anisotropy, dtype=float), (n,)).copy()}
+
+
+def random_cloud(n, seed, spread=0.5, radius=(0.1, 0.3), density=(1.0, 3.0)):
+    rng = np.random.default_rng(seed)
+    return cloud(rng.normal(0.0, spread, (n, 3)), rng.uniform(*radius, n), rng.uniform(*density, n),
+                 albedo=rng.uniform(0.5, 1.0, (n, 3)), anisotropy=rng.uniform(-0.5, 0.8, n))
+
+
+SUN = SunLight(np.array([0.0, 0.0, -1.0]), np.array([3.0, 2.0, 1.0]))
+
+
+@pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
+def test_camera_rays_hit_pixel_centres(kind):
+    view = camera(kind, size=9)
+    origins, directions = camera_rays(view)
+    assert origins.shape == directions.shape == (9, 9, 3)
+    assert np.allclose(np.linalg.norm(directions, axis=-1), 1.0)
+    # Project a point along each ray back: it lands on the pixel centre's NDC.
+    points = origins + 3.0 * directions
+    clip = np.concatenate([points, np.ones((9, 9, 1))], axis=-1) @ (view.projection_matrix @ view.view_matrix).T
+    ndc = clip[..., :2] / clip[..., 3:4]
+    ys, xs = np.mgrid[0:9, 0:9]
+    assert np.allclose(ndc[..., 0], 2 * (xs + 0.5) / 9 - 1)
+    assert np.allclose(ndc[..., 1], 2 * (ys + 0.5) / 9 - 1)  # row 0 at the bottom
+    assert np.allclose(origins[4, 4], [0.0, -4.9, 0.0])      # on the near plane
+    # A ray distance from a view depth lands at that depth.
+    depth = np.full((9, 9), 4.0)
+    t = ray_t_from_view_depth(view, depth)
+    p = origins + t[..., None] * directions
+    assert np.allclose(-(p @ view.view_matrix[2, :3] + view.view_matrix[2, 3]), 4.0)
+    assert np.all(np.isinf(ray_t_from_view_depth(view, np.full((9, 9), np.inf))))
+
+
+@pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
+@pytest.mark.parametrize("self_shadowing", [False, True])
+def test_one_particle_analytic(kind, self_shadowing):
+    tau, r, g = 2.0, 0.5, 0.4
+    particles = cloud([[0.0, 0.0, 0.0]], r, tau, anisotropy=g)
+    view = camera(kind)
+    image = render_discrete(particles, [SUN], view, self_shadowing=self_shadowing)
+    assert image.shape == (33, 33, 4) and image.dtype == np.float32
+    alpha = 1.0 - math.exp(-2 * tau * r)
+    # Looking along +Y, the sun travels along -Z: 90 degrees, cos = 0.
+    radiance = alpha * np.array([0.9, 0.8, 0.7]) * henyey_greenstein(0.0, g) * SUN.radiance
+    if self_shadowing:
+        radiance = radiance * self_shadow_factor(tau * r)
+    assert image[16, 16, 3] == pytest.approx(alpha, rel=1e-6)
+    assert np.allclose(image[16, 16, :3], radiance, rtol=1e-6)
+    assert image[0, 0, 3] == 0.0 and np.all(image[0, 0] == 0.0)
+    assert np.all(np.isfinite(image)) and image[..., 3].min() >= 0 and image[..., 3].max() <= 1
+
+
+def test_phase_uses_the_angle_to_the_light():
+    # The sun shining toward the camera (along -Y) with g > 0 is the forward peak: cos = +1.
+    g = 0.6
+    particles = cloud([[0.0, 0.0, 0.0]], 0.5, 0.2, anisotropy=g)
+    toward_camera = SunLight(np.array([0.0, -1.0, 0.0]), np.ones(3))
+    away = SunLight(np.array([0.0, 1.0, 0.0]), np.ones(3))
+    front = render_discrete(particles, [toward_camera], camera("ORTHO"))[16, 16]
+    back = render_discrete(particles, [away], camera("ORTHO"))[16, 16]
+    alpha = 1 - math.exp(-0.2)
+    assert front[0] == pytest.approx(alpha * 0.9 * henyey_greenstein(1.0, g), rel=1e-6)
+    assert back[0] == pytest.approx(alpha * 0.9 * henyey_greenstein(-1.0, g), rel=1e-6)
+    # Two lights add.
+    both = render_discrete(particles, [toward_camera, away], camera("ORTHO"))[16, 16]
+    assert np.allclose(both[:3], front[:3] + back[:3], rtol=1e-6)
+
+
+def test_particle_in_anothers_shadow():
+    tau, r = 1.5, 0.3
+    # The sun travels along -Z: the particle at z = 0 lies in the shadow of the one at z = 1.
+    particles = cloud([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [3.0, 0.0, 0.0]], r, tau)
+    transmittance = light_transmittance(particles, SUN)
+    assert transmittance == pytest.approx([math.exp(-2 * tau * r), 1.0, 1.0], rel=1e-9)
+    # Overlapping: only the part of the other's chord on the light's side of a centre counts.
+    level = light_transmittance(cloud([[0.0, 0.0, 0.0], [0.0, 0.0, 0.2]], r, tau), SUN)
+    assert level[0] == pytest.approx(math.exp(-tau * (r + 0.2)), rel=1e-9)
+    assert level[1] == pytest.approx(math.exp(-tau * (r - 0.2)), rel=1e-9)
+    # Seen from +X, the centre pixel crosses the lit particle at x = 3, then the shadowed one.
+    view = View(look_at((5.0, 0.0, 0.0), (0.0, 0.0, 0.0)), orthographic(2.0, 2.0, 0.1, 100.0), 33, 33)
+    image = render_discrete(particles, [SUN], view)
+    alpha = 1 - math.exp(-2 * tau * r)
+    lit = alpha * 0.9 * henyey_greenstein(0.0, 0.0) * 3.0
+    assert image[16, 16, 0] == pytest.approx(lit + (1 - alpha) * lit * math.exp(-2 * tau * r), rel=1e-6)
+    assert image[16, 16, 3] == pytest.approx(1 - (1 - alpha) ** 2, rel=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
+def test_scene_depth_hides_cuts_or_leaves_a_particle(kind):
+    tau, r = 2.0, 0.5
+    particles = cloud([[0.0, 0.0, 0.0]], r, tau)
+    view = camera(kind)   # the particle's centre is at view depth 5
+    full = render_discrete(particles, [SUN], view)
+
+    def at(depth):
+        return render_discrete(particles, [SUN], view, scene_depth=np.full((33, 33), depth, np.float32))
+
+    assert np.all(at(4.4) == 0.0)                      # surface in front: gone
+    assert np.array_equal(at(5.6), full)                # surface behind: untouched
+    cut = at(5.0)                                       # through the middle: half the chord
+    assert cut[16, 16, 3] == pytest.approx(1 - math.exp(-tau * r), rel=1e-6)
+    assert cut[16, 16, 0] == pytest.approx(full[16, 16, 0] * (1 - math.exp(-tau * r)) / full[16, 16, 3], rel=1e-6)
+    assert np.all(cut[..., 3] <= full[..., 3]) and np.all(cut[..., 3] >= 0)
+
+
+def _discrete_one_pixel(particles, light, transmittance, origin, direction, t_end, self_shadowing):
+    """The discrete model for one ray by the book: explicit back-to-front compositing."""
+    layers = []
+    for j, (c, r) in enumerate(zip(particles["positions"], particles["radii"])):
+        tc = np.dot(c - origin, direction)
+        d2 = np.dot(c - origin, c - origin) - tc * tc
+        if d2 >= r * r:
+            continue
+        half = math.sqrt(r * r - d2)
+        ds = max(0.0, min(tc + half, t_end) - max(tc - half, 0.0))
+        if ds <= 0:
+            continue
+        alpha = 1 - math.exp(-particles["densities"][j] * ds)
+        phase = henyey_greenstein(np.dot(light.direction, -direction), particles["anisotropy"][j])
+        c_j = particles["albedo"][j] * phase * light.radiance * transmittance[j]
+        if self_shadowing:
+            c_j = c_j * self_shadow_factor(particles["densities"][j] * r)
+        layers.append((tc, alpha, c_j))
+    colour, keep = np.zeros(3), 1.0
+    for _, alpha, c_j in sorted(layers, key=lambda layer: -layer[0]):
+        colour = colour * (1 - alpha) + alpha * c_j
+        keep *= 1 - alpha
+    return np.append(colour, 1 - keep)
+
+
+@pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
+def test_discrete_matches_per_ray_compositing(kind):
+    particles = random_cloud(60, seed=5)
+    light = SunLight(np.array([0.4, 0.3, -0.866]) / np.linalg.norm([0.4, 0.3, -0.866]), np.array([2.0, 1.5, 1.0]))
+    view = camera(kind, size=32)
+    depth = np.full((32, 32), np.inf, np.float32)
+    depth[:, 16:] = 5.1   # an opaque surface through the cloud on the right half
+    image = render_discrete(particles, [light], view, scene_depth=depth, self_shadowing=True)
+    assert np.all(np.isfinite(image)) and image[..., 3].min() >= 0 and image[..., 3].max() <= 1
+    assert image[..., 3].max() > 0.9
+    uncut = render_discrete(particles, [light], view, self_shadowing=True)
+    assert np.count_nonzero(image[:, 16:, 3] < uncut[:, 16:, 3] - 0.05) > 10
+    origins, directions = camera_rays(view)
+    ends = ray_t_from_view_depth(view, depth)
+    transmittance = light_transmittance(particles, light)
+    for y in range(1, 32, 3):
+        for x in range(0, 32, 3):
+            expected = _discrete_one_pixel(particles, light, transmittance, origins[y, x], directions[y, x],
+                                           ends[y, x], True)
+            assert np.allclose(image[y, x], expected, rtol=1e-5, atol=1e-7), (y, x)
+
+
+def test_bad_input_raises_cloud_error():
+    view = camera("ORTHO")
+    particles = cloud([[0.0, 0.0, 0.0]], 0.5, 1.0)
+    with pytest.raises(CloudError, match="scene depth"):
+        render_discrete(particles, [SUN], view, scene_depth=np.zeros((4, 4)))
+    with pytest.raises(CloudError, match="radii"):
+        render_discrete(cloud([[0.0, 0.0, 0.0]], -0.5, 1.0), [SUN], view)
+    with pytest.raises(CloudError, match="particle dict"):
+        render_discrete({"positions": np.zeros((1, 3))}, [SUN], view)
+    empty = render_discrete(cloud(np.zeros((0, 3)), 0.5, 1.0), [SUN], view)
+    assert empty.shape == (33, 33, 4) and np.all(empty == 0)
