@@ -6,16 +6,15 @@ hold ``EMPTY_DEPTH`` on the GPU and ``inf`` in the array handed back.
 """
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
+from .textures import shader_source
+
 # Far enough that no block interval reaches it, small enough to stay finite in float32 arithmetic.
 EMPTY_DEPTH = 1e30
-
-_HERE = Path(__file__).resolve().parent
 
 
 @dataclass
@@ -36,8 +35,8 @@ def _shader():
     info.vertex_in(0, "VEC3", "position")
     info.vertex_out(interface)
     info.fragment_out(0, "FLOAT", "depth_out")
-    info.vertex_source((_HERE / "scene_depth_pass.vert.glsl").read_text())
-    info.fragment_source((_HERE / "scene_depth_pass.frag.glsl").read_text())
+    info.vertex_source(shader_source("scene_depth_pass.vert.glsl"))
+    info.fragment_source(shader_source("scene_depth_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
 
 
