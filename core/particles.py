@@ -100,14 +100,13 @@ def make_prototypes(settings):
     b = int(settings.particles_per_block)
     local_radius = settings.particle_radius / settings.block_radius
     log_spread = np.log1p(settings.radius_variation)
-    rotation_rng = _rng(settings.seed, _STREAM_ROTATION)
     prototypes = []
     for k in range(settings.prototype_count):
         rng = _rng(settings.seed, _STREAM_PROTOTYPE, k)
         positions = _positions(rng, b, settings.distribution)
         radii = local_radius * np.exp(log_spread * rng.uniform(-1.0, 1.0, b))
         densities = settings.density * (1.0 + settings.density_variation * rng.uniform(-1.0, 1.0, b))
-        rotations = _random_rotations(rotation_rng, settings.rotations_per_prototype)
+        rotations = _random_rotations(_rng(settings.seed, _STREAM_ROTATION, k), settings.rotations_per_prototype)
         rotations[0] = np.eye(3)
         for rotation in rotations:
             prototypes.append(Prototype(positions, radii, densities, rotation))
@@ -146,7 +145,10 @@ def blocks_from_centers(settings, prototypes, centers, scales=None, object_rotat
     if not np.all(np.isfinite(centers)):
         raise CloudError("block centres contain NaN or infinity: check the source mesh or particle positions")
     m = len(centers)
-    scales = np.broadcast_to(np.asarray(settings.block_radius if scales is None else scales, dtype=float), (m,))
+    scales = np.asarray(settings.block_radius if scales is None else scales, dtype=float)
+    if scales.ndim > 1 or scales.size not in (1, m):
+        raise CloudError(f"block scales have shape {scales.shape} for {m} centres: give one scale or one per centre")
+    scales = np.broadcast_to(scales.reshape(-1) if scales.ndim else scales, (m,))
     if not np.all(np.isfinite(scales) & (scales > 0)):
         raise CloudError("block scales must be positive and finite: check the object scale and block_radius")
     if object_rotation is not None:

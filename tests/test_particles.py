@@ -158,7 +158,7 @@ def test_empty_and_bad_centres():
     for bad in (np.array([[0.0, np.nan, 0.0]]), np.array([[np.inf, 0.0, 0.0]]), np.zeros((4, 2))):
         with pytest.raises(CloudError):
             blocks_from_centers(settings, prototypes, bad)
-    for bad_scales in (np.array([0.5, -1.0]), np.array([0.5, np.nan]), 0.0):
+    for bad_scales in (np.array([0.5, -1.0]), np.array([0.5, np.nan]), 0.0, np.ones(3)):
         with pytest.raises(CloudError):
             blocks_from_centers(settings, prototypes, np.zeros((2, 3)), scales=bad_scales)
 
