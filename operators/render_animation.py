@@ -1,0 +1,103 @@
+"""Render Animation: every frame's clouds over the scene's own render, written to image files.
+
+``render_frames`` is the frame loop the operator and ``scripts/render_animation.py`` share.
+Frame f is written as ``frame_NNNN.png`` and/or ``frame_NNNN.exr`` (see ``compositing``), each
+file atomically, so an interrupted run can be resumed with ``skip_existing``.
+"""
+
+import os
+import time
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, StringProperty
+
+from .. import api, compositing
+from ..core.model import CloudError
+
+FORMATS = {"PNG": ("png",), "EXR": ("exr",), "BOTH": ("png", "exr")}
+
+
+def frame_paths(output_dir, frame, extensions):
+    """{extension: path} of one frame's files."""
+    return {extension: os.path.join(output_dir, f"frame_{frame:04d}.{extension}") for extension in extensions}
+
+
+def render_frames(scene, output_dir, frames, extensions=("png",), skip_existing=False, on_frame=None):
+    """Render ``frames`` of ``scene`` into ``output_dir`` (which must exist). Returns the frames
+    rendered. ``on_frame(index, frame, seconds, skipped)`` is called after each frame; seconds
+    is that frame's render time (0 when skipped)."""
+    frames = list(frames)
+    rendered = []
+    previous_frame = scene.frame_current
+    try:
+        for index, frame in enumerate(frames):
+            paths = frame_paths(output_dir, frame, extensions)
+            if skip_existing and all(os.path.exists(path) for path in paths.values()):
+                if on_frame:
+                    on_frame(index, frame, 0.0, True)
+                continue
+            start = time.perf_counter()
+            scene.frame_set(frame)
+            image, info = api.render_frame(scene, with_scene=True)
+            if "png" in paths:
+                compositing.write_png(paths["png"], image, scene)
+            if "exr" in paths:
+                compositing.write_exr(paths["exr"], image, info["cloud"], info["scene_depth"])
+            rendered.append(frame)
+            if on_frame:
+                on_frame(index, frame, time.perf_counter() - start, False)
+    finally:
+        scene.frame_set(previous_frame)
+    return rendered
+
+
+class IMPOSTOR_CLOUDS_OT_render_animation(bpy.types.Operator):
+    """Render the scene's frame range with its clouds into image files"""
+
+    bl_idname = "impostor_clouds.render_animation"
+    bl_label = "Render Cloud Animation"
+    bl_options = {"REGISTER"}
+
+    directory: StringProperty(
+        name="Output Folder", subtype="DIR_PATH", default="//clouds/",
+        description="Folder for frame_NNNN.png / .exr (// is the .blend's folder)")
+    file_format: EnumProperty(
+        name="Format", default="PNG",
+        items=(("PNG", "PNG", "8-bit PNG with the scene's view transform"),
+               ("EXR", "OpenEXR", "Linear EXR with composite, cloud and scene depth layers"),
+               ("BOTH", "Both", "PNG and EXR")))
+    skip_existing: BoolProperty(
+        name="Skip Existing", default=False, description="Keep frames already written (resume a render)")
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and context.scene.camera is not None
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        scene = context.scene
+        output_dir = bpy.path.abspath(self.directory)
+        try:
+            os.makedirs(output_dir, exist_ok=True)
+        except OSError as error:
+            self.report({"ERROR"}, f"cannot create the output folder {output_dir}: {error.strerror}; choose another")
+            return {"CANCELLED"}
+        frames = range(scene.frame_start, scene.frame_end + 1, max(1, scene.frame_step))
+        window_manager = context.window_manager
+        window_manager.progress_begin(0, len(frames))
+        try:
+            rendered = render_frames(
+                scene, output_dir, frames, FORMATS[self.file_format], self.skip_existing,
+                on_frame=lambda index, frame, seconds, skipped: window_manager.progress_update(index + 1))
+        except CloudError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        finally:
+            window_manager.progress_end()
+        self.report({"INFO"}, f"rendered {len(rendered)} frame(s) into {output_dir}")
+        return {"FINISHED"}
+
+
+CLASSES = (IMPOSTOR_CLOUDS_OT_render_animation,)
