@@ -31,7 +31,7 @@ class _Built:
     settings: object        # the validated CloudSettings the prototypes were made from
     source: str
     prototypes: list
-    fill_inputs: tuple = ()  # (vertices, triangles) in the object's rotation frame
+    fill_inputs: tuple = ((), (), None)  # (local vertices, triangles, frame matrix) of the fill
     fill_centers: np.ndarray = None
     placed_inputs: tuple = ()
     blocks: BlockSet = None
@@ -193,12 +193,14 @@ def _volume_centers(obj, obj_eval, entry, matrix, rotation):
     if len(vertices) == 0 or len(triangles) == 0:
         raise CloudError(f"the mesh of {obj.name!r} is empty (no faces): give it a closed mesh, "
                          "or use a particle system as the source")
-    # world = R @ (frame point) + t, so frame point = R^T (M3 @ local).
-    vertices = vertices @ (rotation.T @ matrix[:3, :3]).T
-    inputs = (vertices, triangles)
-    if not _same_arrays(entry.fill_inputs, inputs):
-        entry.fill_centers = fill_mesh_volume(vertices, triangles, entry.settings.block_radius, entry.settings.seed)
-        entry.fill_inputs = inputs
+    # world = R @ (frame point) + t, so frame point = R^T (M3 @ local): the object's scale and shear.
+    frame = rotation.T @ matrix[:3, :3]
+    # Rotating the object moves this frame matrix only by rounding: compare it with a tolerance.
+    if not (_same_arrays(entry.fill_inputs[:2], (vertices, triangles))
+            and np.allclose(entry.fill_inputs[2], frame, rtol=0.0, atol=1e-6 * np.abs(frame).max())):
+        entry.fill_centers = fill_mesh_volume(vertices @ frame.T, triangles, entry.settings.block_radius,
+                                              entry.settings.seed)
+        entry.fill_inputs = (vertices, triangles, frame)
     if len(entry.fill_centers) == 0:
         raise CloudError(f"the mesh of {obj.name!r} is thinner than a block: no block centre lies "
                          "inside it; lower block_radius or thicken the mesh")

@@ -1,0 +1,129 @@
+"""The scripting API: the functions the operators use, for scripts and the benchmark.
+
+    import impostor_clouds.api as clouds      # installed: bl_ext.<repo>.impostor_clouds.api
+    clouds.create_cloud(bpy.data.objects["Cube"], density=4.0)
+    image, info = clouds.render_frame(bpy.context.scene, width=256, height=256)
+
+Every function raises ``CloudError`` (a ValueError) with a message naming the problem and the
+fix, and then has changed nothing.
+"""
+
+import time
+
+import bpy
+import numpy as np
+
+from . import properties, scene_bridge
+from .core import particles
+from .core.model import CloudError
+from .gpu_shaders.renderer import CloudRenderer
+
+_renderer = None  # one CloudRenderer for every frame, so its GPU resources and caches are reused
+
+
+def _shared_renderer():
+    global _renderer
+    if _renderer is None:
+        _renderer = CloudRenderer()
+    return _renderer
+
+
+def release_gpu():
+    """Free the shared renderer's GPU resources (the next render_frame makes a new one)."""
+    global _renderer
+    if _renderer is not None:
+        _renderer.free()
+        _renderer = None
+
+
+def create_cloud(obj, source=None, **settings):
+    """Make ``obj`` a cloud source and return it.
+
+    ``source``: "VOLUME" (fill the closed mesh) or "PARTICLES" (one block per particle of its
+    first particle system); by default PARTICLES when the object has a particle system, else
+    VOLUME. ``settings``: any ``CloudSettings`` fields, e.g. ``density=4.0``. A VOLUME cloud is
+    built once here, so an open or empty mesh is reported now, not at the first render.
+    """
+    names = [item[0] for item in properties.SOURCES]
+    if source is None:
+        source = "PARTICLES" if len(obj.particle_systems) else "VOLUME"
+    if source not in names:
+        raise CloudError(f"source is {source!r}: use one of {', '.join(names)}")
+    if source == "PARTICLES" and len(obj.particle_systems) == 0:
+        raise CloudError(f"{obj.name!r} has no particle system: add one, or use source='VOLUME' on a closed mesh")
+    if source == "VOLUME" and obj.type != "MESH":
+        raise CloudError(f"{obj.name!r} is a {obj.type.lower()}, not a mesh: a VOLUME cloud needs a closed mesh")
+    group = obj.impostor_cloud
+    before = {name: _plain(getattr(group, name)) for name in ("enabled", "source", *settings)}
+    properties.apply_settings(obj, **settings)   # validates everything before changing anything
+    group.source = source
+    group.enabled = True
+    if source == "VOLUME":
+        try:
+            scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get())
+        except CloudError:
+            for name, value in before.items():
+                setattr(group, name, value)
+            raise
+    return obj
+
+
+def _plain(value):
+    return tuple(value) if hasattr(value, "__len__") and not isinstance(value, str) else value
+
+
+def remove_cloud(obj):
+    """Make ``obj`` an ordinary object again: its cloud settings go back to the defaults."""
+    obj.property_unset("impostor_cloud")
+    scene_bridge.invalidate(obj, scene_bridge.BLOCKS)
+
+
+def expand_particles(obj):
+    """The world particles of cloud ``obj`` at the current frame: dict of ``positions (N,3)``,
+    ``radii (N,)``, ``densities (N,)``, ``albedo (N,3)``, ``anisotropy (N,)`` (float64),
+    N = particles_per_block x blocks."""
+    if not obj.impostor_cloud.enabled:
+        raise CloudError(f"{obj.name!r} is not a cloud: make it one first (create_cloud)")
+    return particles.expand_particles(scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get()))
+
+
+def render_frame(scene, camera=None, width=None, height=None):
+    """Render every visible cloud of ``scene`` from ``camera`` (default the scene camera).
+
+    Size: the scene's resolution times its percentage unless ``width`` and ``height`` are
+    given. Returns ``(image, info)``: image ``(H, W, 4)`` float32 premultiplied linear RGBA,
+    background 0, row 0 at the bottom; info ``timings`` (ms: ``blocks`` for gathering the scene
+    data, then the renderer's per pass), ``counters`` (the renderer's), ``clouds`` (names),
+    ``blocks``, ``particles``, ``lights``, ``width``, ``height``.
+    """
+    camera = scene.camera if camera is None else camera
+    if camera is None:
+        raise CloudError(f"scene {scene.name!r} has no camera: add one and make it the active camera")
+    percent = scene.render.resolution_percentage / 100.0
+    width = round(scene.render.resolution_x * percent) if width is None else int(width)
+    height = round(scene.render.resolution_y * percent) if height is None else int(height)
+    if width < 1 or height < 1:
+        raise CloudError(f"the image size is {width} x {height}: set a resolution of at least 1 x 1")
+    start = time.perf_counter()
+    depsgraph = scene_bridge.evaluated_depsgraph(scene)
+    clouds = scene_bridge.cloud_objects(scene, depsgraph.view_layer)
+    if not clouds:
+        raise CloudError(f"scene {scene.name!r} has no visible cloud: make an object a cloud (create_cloud)")
+    view = scene_bridge.view_from_camera(scene, camera, width, height, depsgraph)
+    blocks = scene_bridge.merged_block_set(clouds, depsgraph)
+    lights = scene_bridge.sun_lights(scene, depsgraph)
+    settings = scene_bridge.render_settings(scene, clouds)
+    bridge_ms = (time.perf_counter() - start) * 1000.0
+    # Compositing over Blender's own render, with scene depth for object occlusion, plugs in here.
+    result = _shared_renderer().render(blocks, lights, view, settings)
+    info = {
+        "timings": {"blocks": bridge_ms, **result.timings},
+        "counters": dict(result.counters),
+        "clouds": [obj.name for obj in clouds],
+        "blocks": len(blocks),
+        "particles": int(np.array([len(p.radii) for p in blocks.prototypes])[blocks.prototype_ids].sum()),
+        "lights": len(lights),
+        "width": width,
+        "height": height,
+    }
+    return result.image, info
