@@ -140,7 +140,7 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
 
     light_resolution: IntProperty(
         name="Light Map Resolution", default=128, min=8, max=2048, soft_min=32, soft_max=1024,
-        subtype="PIXEL", update=lambda self, context: _tag_viewports(context),
+        subtype="PIXEL", update=_rerender,
         description="Size in pixels of the light slice maps (one set per sun)")
 
 

@@ -56,7 +56,7 @@ def _cache_key(obj):
 
 def invalidate(obj, what):
     """A setting of ``obj`` changed: ``BLOCKS`` drops its built blocks, ``RENDER`` only asks
-    for a new image. Both bump ``generation()``."""
+    for a new image (``obj`` may then be any ID, e.g. the scene). Both bump ``generation()``."""
     global _generation
     if what not in (BLOCKS, RENDER):
         raise ValueError(f"invalidate what={what!r}: use scene_bridge.BLOCKS or scene_bridge.RENDER")

@@ -147,3 +147,9 @@ def test_exactly_the_render_only_settings_tag_a_rerender(monkeypatch):
     tags.clear()
     obj.impostor_cloud.source = "PARTICLES"
     assert tags == [scene_bridge.BLOCKS]
+
+
+def test_scene_light_resolution_asks_for_a_new_image():
+    generation = scene_bridge.generation()
+    bpy.context.scene.impostor_clouds.light_resolution = 64
+    assert scene_bridge.generation() > generation
