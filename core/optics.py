@@ -157,7 +157,10 @@ class LightDepthGrid:
                 half = np.sqrt(np.maximum(r2[members] - du * du - dv * dv, 0.0))
                 # Toward the light is -w: sphere k's chord spans t in tc -+ half, tc = w_p - w_k;
                 # its part at t > 0 is clip(tc + half, 0, 2 half).
-                chord = np.clip(pw[at, None] - self.cw[members] + half, 0.0, 2.0 * half)
+                chord = pw[at, None] - self.cw[members]
+                chord += half
+                np.maximum(chord, 0.0, out=chord)
+                np.minimum(chord, 2.0 * half, out=chord)
                 if exclude is not None:
                     chord[exclude[at, None] == members[None, :]] = 0.0
                 result[at] = chord @ self.densities[members]

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from impostor_clouds.core.model import CloudError, SunLight, View
-from impostor_clouds.core.optics import henyey_greenstein, self_shadow_factor
+from impostor_clouds.core.optics import henyey_greenstein, self_shadow_factor, sphere_chords
 from impostor_clouds.core.rays import camera_rays, ray_t_from_view_depth
+from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.reference_discrete import light_transmittance, render_discrete
 
 
@@ -227,3 +228,93 @@ def test_bad_input_raises_cloud_error():
         render_discrete({"positions": np.zeros((1, 3))}, [SUN], view)
     empty = render_discrete(cloud(np.zeros((0, 3)), 0.5, 1.0), [SUN], view)
     assert empty.shape == (33, 33, 4) and np.all(empty == 0)
+
+
+@pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
+def test_continuous_one_particle_against_a_fine_integral(kind):
+    tau, r, g = 2.0, 0.5, 0.3
+    particles = cloud([[0.0, 0.0, 0.0]], r, tau, anisotropy=g)
+    image = render_continuous(particles, [SUN], camera(kind))
+    # The centre ray crosses the sphere through its centre, at right angles to the sun: at
+    # signed distance s from the centre the light travels sqrt(r^2 - s^2) inside, the view r + s.
+    nodes, weights = np.polynomial.legendre.leggauss(2000)
+    s = r * nodes
+    integral = r * np.sum(weights * tau * np.exp(-tau * np.sqrt(r * r - s * s)) * np.exp(-tau * (r + s)))
+    expected = integral * henyey_greenstein(0.0, g) * np.array([0.9, 0.8, 0.7]) * SUN.radiance
+    assert np.allclose(image[16, 16, :3], expected, rtol=5e-3)
+    assert image[16, 16, 3] == pytest.approx(1 - math.exp(-2 * tau * r), rel=1e-6)
+
+
+def test_continuous_overlap_mixes_by_density():
+    # Two coincident spheres are one sphere of summed density and density-weighted albedo x phase.
+    pair = cloud([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], 0.5, [1.0, 3.0], albedo=[[0.2, 0.4, 1.0], [1.0, 0.8, 0.0]])
+    mixed = cloud([[0.0, 0.0, 0.0]], 0.5, 4.0, albedo=[(0.2 + 3.0) / 4, (0.4 + 2.4) / 4, 1.0 / 4])
+    view = camera("ORTHO", size=17)
+    assert np.allclose(render_continuous(pair, [SUN], view), render_continuous(mixed, [SUN], view), rtol=1e-5, atol=1e-8)
+
+
+@pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
+def test_continuous_scene_depth(kind):
+    tau, r = 2.0, 0.5
+    particles = cloud([[0.0, 0.0, 0.0]], r, tau)
+    view = camera(kind)
+    full = render_continuous(particles, [SUN], view)
+
+    def at(depth):
+        return render_continuous(particles, [SUN], view, scene_depth=np.full((33, 33), depth, np.float32))
+
+    assert np.all(at(4.4) == 0.0)
+    assert np.array_equal(at(5.6), full)
+    cut = at(5.0)
+    assert cut[16, 16, 3] == pytest.approx(1 - math.exp(-tau * r), rel=1e-6)
+    # The front half scatters more than the back half it hides (the back is dimmed by the front).
+    assert 0.5 * full[16, 16, 0] < cut[16, 16, 0] < full[16, 16, 0]
+
+
+@pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
+def test_discrete_and_continuous_agree_on_a_thin_cloud(kind):
+    particles = random_cloud(40, seed=11, density=(0.5e-3, 1.5e-3))
+    light = SunLight(np.array([0.3, 0.6, -0.74]) / np.linalg.norm([0.3, 0.6, -0.74]), np.array([2.0, 1.5, 1.0]))
+    view = camera(kind, size=32)
+    discrete = render_discrete(particles, [light], view).astype(float)
+    continuous = render_continuous(particles, [light], view).astype(float)
+    # Both equal L1 = sum_j tau_j ds_j albedo_j HG_j E to first order in optical depth: every
+    # transmittance they apply (view, light, 1 - alpha vs tau ds) lies in [exp(-D), 1], with D the
+    # largest view depth plus the largest possible light depth, so both lie in [L1 exp(-D), L1].
+    origins, directions = camera_rays(view)
+    t0, t1 = sphere_chords(origins.reshape(-1, 3), directions.reshape(-1, 3), particles["positions"], particles["radii"])
+    chord = np.maximum(t1, 0.0) - np.maximum(t0, 0.0)
+    cos_theta = -(directions.reshape(-1, 3) @ light.direction)
+    phase = henyey_greenstein(cos_theta[:, None], particles["anisotropy"][None, :])
+    first_order = (chord * particles["densities"] * phase) @ particles["albedo"] * light.radiance
+    first_order = first_order.reshape(32, 32, 3)
+    view_depth = -math.log1p(-discrete[..., 3].max())
+    light_depth = np.sum(2 * particles["densities"] * particles["radii"])
+    spread = 1 - math.exp(-(view_depth + light_depth))
+    assert spread < 0.05 and first_order.max() > 0
+    slack = 1e-6 * first_order.max()   # float32 output
+    for image in (discrete, continuous):
+        assert np.all(image[..., :3] <= first_order + slack)
+        assert np.all(image[..., :3] >= first_order * (1 - spread) - slack)
+    assert np.all(np.abs(discrete[..., :3] - continuous[..., :3]) <= spread * first_order + slack)
+    # Alpha is the same exact view optical depth in both.
+    assert np.allclose(discrete[..., 3], continuous[..., 3], rtol=1e-5, atol=1e-9)
+
+
+def test_continuous_quadrature_error_by_refinement():
+    particles = random_cloud(50, seed=2)
+    light = SunLight(np.array([0.5, 0.2, -0.84]) / np.linalg.norm([0.5, 0.2, -0.84]), np.array([1.0, 1.0, 1.0]))
+    view = camera("ORTHO", size=40)
+    fine = render_continuous(particles, [light], view, samples_per_segment=16)
+    covered = fine[..., 3] > 0
+    assert np.count_nonzero(covered) > 300
+
+    def relative_rmse(samples):
+        image = render_continuous(particles, [light], view, samples_per_segment=samples)
+        assert np.all(np.isfinite(image)) and image[..., 3].min() >= 0 and image[..., 3].max() <= 1
+        error = image[covered, :3] - fine[covered, :3]
+        return math.sqrt(np.mean(error ** 2) / np.mean(fine[covered, :3] ** 2))
+
+    default_error = relative_rmse(4)
+    assert default_error < 0.005
+    assert relative_rmse(1) > default_error   # the refinement does converge

@@ -1,0 +1,124 @@
+"""The physical single-scattering integral of the particle density field, on the CPU.
+
+The medium is ``sigma(x) = sum of tau_k over the spheres holding x``; where spheres overlap the
+scattering adds, ``sum tau_k albedo_k HG(g_k)`` (the density-weighted mix of albedo x phase).
+Along a view ray sigma is piecewise constant between sphere entry and exit points, so the view
+transmittance is exact; each constant piece's in-scattering
+``int sigma albedo HG radiance T_light(x) T_view(x) dt`` is Gauss-Legendre quadrature, with
+T_light the exact transmittance toward the sun through every sphere (``LightDepthGrid``).
+"""
+
+import numpy as np
+
+from .model import CloudError
+from .optics import LightDepthGrid, henyey_greenstein
+from .rays import iter_tile_hits, ray_ends
+from .reference_discrete import checked_lights, particle_arrays
+
+# Longest piece one set of nodes covers, in particle radii and in optical depth: the light
+# transmittance bends on the scale of a radius, the view transmittance on one optical depth.
+_PIECE_RADII = 0.5
+_PIECE_OPTICAL_DEPTH = 1.0
+_SAMPLES_PER_FLUSH = 1 << 19
+
+
+def render_continuous(particles, lights, view, scene_depth=None, samples_per_segment=4):
+    """(H, W, 4) float32 premultiplied linear RGBA of the single-scattering integral, row 0 at
+    the bottom; alpha is ``1 - exp(-optical depth along the ray)``."""
+    if isinstance(samples_per_segment, bool) or int(samples_per_segment) != samples_per_segment \
+            or not 1 <= samples_per_segment <= 64:
+        raise CloudError(f"samples_per_segment is {samples_per_segment}: give a whole number from 1 to 64")
+    p = particle_arrays(particles)
+    lights = checked_lights(lights)
+    ray_end = ray_ends(view, scene_depth)
+    image = np.zeros((view.height * view.width, 4))
+    if len(p["radii"]) == 0:
+        return image.reshape(view.height, view.width, 4).astype(np.float32)
+    grids = [LightDepthGrid(p["positions"], p["radii"], p["densities"], direction) for direction, _ in lights]
+    nodes, weights = np.polynomial.legendre.leggauss(int(samples_per_segment))
+    piece = _PIECE_RADII * float(np.median(p["radii"]))
+    pending = []
+    pending_count = 0
+    for hits in iter_tile_hits(view, p["positions"], p["radii"], ray_end):
+        samples = _tile_samples(hits, p, lights, nodes, weights, piece, image)
+        pending.append(samples)
+        pending_count += len(samples["pixel"])
+        if pending_count >= _SAMPLES_PER_FLUSH:
+            _gather(pending, grids, image)
+            pending, pending_count = [], 0
+    _gather(pending, grids, image)
+    return image.reshape(view.height, view.width, 4).astype(np.float32)
+
+
+def _tile_samples(hits, p, lights, nodes, weights, piece, image):
+    """The tile's quadrature samples (and its alpha, written into ``image``).
+
+    Returns ``pixel`` (S,), ``points`` (S, 3), ``weight`` (S,) quadrature weight x view
+    transmittance, ``scatter`` (L, S, 3) sigma-weighted albedo x phase x radiance per light.
+    """
+    tau = p["densities"][hits["sphere"]]
+    ray_dirs = hits["directions"][hits["ray"]]
+    # Each sphere adds tau (and its scattering) at its entry and removes it at its exit.
+    scatter = np.stack([tau[:, None] * p["albedo"][hits["sphere"]] * radiance
+                        * henyey_greenstein(-(ray_dirs @ direction), p["anisotropy"][hits["sphere"]])[:, None]
+                        for direction, radiance in lights]) if lights else np.zeros((0, len(tau), 3))
+    ray = np.concatenate([hits["ray"], hits["ray"]])
+    t = np.concatenate([hits["t0"], hits["t1"]])
+    d_sigma = np.concatenate([tau, -tau])
+    d_scatter = np.concatenate([scatter, -scatter], axis=1)
+    order = np.lexsort((t, ray))
+    ray, t, d_sigma, d_scatter = ray[order], t[order], d_sigma[order], d_scatter[:, order]
+    first = np.flatnonzero(np.r_[True, ray[1:] != ray[:-1]])
+    counts = np.diff(np.r_[first, len(ray)])
+    sigma = _per_ray_cumsum(d_sigma, first, counts)
+    scatter = _per_ray_cumsum(d_scatter, first, counts, axis=1)
+    # Segment e runs from event e to event e + 1 of the same ray, with the sums after event e.
+    same_ray = np.r_[ray[1:] == ray[:-1], False]
+    length = np.where(same_ray, np.r_[t[1:], 0.0] - t, 0.0)
+    keep = same_ray & (length > 0) & (sigma > 1e-9 * p["densities"].max())
+    seg_ray, seg_t, seg_len, seg_sigma = ray[keep], t[keep], length[keep], sigma[keep]
+    seg_scatter = scatter[:, keep]
+    seg_depth = seg_sigma * seg_len
+    rays = len(hits["pixels"])
+    image[hits["pixels"], 3] = -np.expm1(-np.bincount(seg_ray, seg_depth, minlength=rays))
+    seg_first = np.flatnonzero(np.r_[True, seg_ray[1:] != seg_ray[:-1]]) if len(seg_ray) else np.zeros(0, int)
+    ahead = _per_ray_cumsum(seg_depth, seg_first, np.diff(np.r_[seg_first, len(seg_ray)])) - seg_depth
+    # Split each segment into pieces short against a radius and against one optical depth.
+    pieces = np.maximum(np.ceil(seg_len / np.minimum(piece, _PIECE_OPTICAL_DEPTH / seg_sigma)), 1).astype(np.int64)
+    seg = np.repeat(np.arange(len(seg_len)), pieces)
+    piece_index = np.arange(len(seg)) - np.repeat(np.cumsum(pieces) - pieces, pieces)
+    piece_len = seg_len[seg] / pieces[seg]
+    # Node offsets from the segment start, (pieces, nodes).
+    offset = (piece_index[:, None] + 0.5 * (nodes[None, :] + 1.0)) * piece_len[:, None]
+    seg = np.repeat(seg, len(nodes))
+    offset = offset.ravel()
+    t_sample = seg_t[seg] + offset
+    weight = np.tile(weights, len(piece_len)) * np.repeat(0.5 * piece_len, len(nodes))
+    weight *= np.exp(-(ahead[seg] + seg_sigma[seg] * offset))
+    sample_ray = seg_ray[seg]
+    return {"pixel": hits["pixels"][sample_ray],
+            "points": hits["origins"][sample_ray] + t_sample[:, None] * hits["directions"][sample_ray],
+            "weight": weight,
+            "scatter": seg_scatter[:, seg]}
+
+
+def _per_ray_cumsum(values, first, counts, axis=0):
+    """Inclusive cumulative sum restarting at each ray's first entry (rays are contiguous)."""
+    total = np.cumsum(values, axis=axis)
+    before = np.take(total, first, axis=axis) - np.take(values, first, axis=axis)
+    return total - np.repeat(before, counts, axis=axis)
+
+
+def _gather(pending, grids, image):
+    """Light each pending sample through each sun and add it to its pixel."""
+    if not pending:
+        return
+    pixel = np.concatenate([s["pixel"] for s in pending])
+    points = np.concatenate([s["points"] for s in pending])
+    weight = np.concatenate([s["weight"] for s in pending])
+    scatter = np.concatenate([s["scatter"] for s in pending], axis=1)
+    size = len(image)
+    for grid, scatter_l in zip(grids, scatter):
+        lit = weight * np.exp(-grid.optical_depth(points))
+        for channel in range(3):
+            image[:, channel] += np.bincount(pixel, lit * scatter_l[:, channel], minlength=size)
