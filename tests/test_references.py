@@ -318,3 +318,16 @@ def test_continuous_quadrature_error_by_refinement():
     default_error = relative_rmse(4)
     assert default_error < 0.005
     assert relative_rmse(1) > default_error   # the refinement does converge
+
+
+@pytest.mark.parametrize("render", [render_discrete, render_continuous])
+def test_near_plane_clips_only_the_part_behind_it(render):
+    tau, r = 2.0, 0.5
+    # The near plane (0.1 in front of the camera at y = -5) runs through the particle's centre.
+    particles = cloud([[0.0, -4.9, 0.0]], r, tau)
+    for kind in ("PERSP", "ORTHO"):
+        image = render(particles, [SUN], camera(kind))
+        assert image[16, 16, 3] == pytest.approx(1 - math.exp(-tau * r), rel=1e-6)
+    # No lights: alpha only.
+    dark = render(particles, [], camera("ORTHO"))
+    assert np.all(dark[..., :3] == 0) and dark[16, 16, 3] == pytest.approx(1 - math.exp(-tau * r), rel=1e-6)
