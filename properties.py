@@ -139,7 +139,7 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
     """Frame-wide settings shared by every cloud of the scene."""
 
     light_resolution: IntProperty(
-        name="Light Map Resolution", default=128, min=8, max=2048, soft_min=32, soft_max=1024,
+        name="Light Map Resolution", default=128, min=8, max=1024, soft_min=32, soft_max=1024,
         subtype="PIXEL", update=_rerender,
         description="Size in pixels of the light slice maps (one set per sun)")
 
