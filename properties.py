@@ -167,7 +167,7 @@ def apply_settings(obj, **settings):
     """Set some of the object's cloud settings by their ``CloudSettings`` names.
 
     The new whole set is validated first; an unknown name, a bad value or one outside the
-    property's range raises CloudError and changes nothing.
+    property's range raises CloudError and changes nothing. Returns the new CloudSettings.
     """
     new = settings_from_object(obj).with_changes(**settings).validated()
     rna = IMPOSTOR_CLOUDS_PG_cloud.bl_rna.properties

@@ -257,6 +257,7 @@ def block_set(obj, depsgraph):
     PARTICLES: one block per ALIVE particle of the first particle system, at the particle,
     of world radius ``block_radius * size / particle_size``; each particle keeps its prototype
     while it lives (prototypes are drawn over every particle, then the dead ones dropped).
+    Either way the prototypes turn with the object's rotation (for particles: the emitter's).
     Swirl: the whole cloud turned by ``swirl_speed * time`` (time = frame / fps) about the
     object's local Z axis through its origin.
     """
