@@ -6,11 +6,13 @@ list and unregistered in reverse.
 
 import bpy
 
-from . import properties, scene_bridge
+from . import handlers, operators, properties, scene_bridge, ui
 
 # Property groups first: the operators and panels refer to them.
 CLASSES = (
     *properties.CLASSES,
+    *operators.CLASSES,
+    *ui.CLASSES,
 )
 
 
@@ -18,11 +20,11 @@ def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     properties.register_properties()
-    # handlers.register() goes here (handlers.py keeps every draw handler, app handler and timer).
+    handlers.register()
 
 
 def unregister():
-    # handlers.unregister() goes here, before anything it uses is taken down.
+    handlers.unregister()
     properties.unregister_properties()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

@@ -1,0 +1,11 @@
+"""The add-on's operators (``impostor_clouds.*``), one file per operator."""
+
+from . import export_particles, make_cloud, refresh_cloud, remove_cloud, render_animation
+
+CLASSES = (
+    *make_cloud.CLASSES,
+    *remove_cloud.CLASSES,
+    *refresh_cloud.CLASSES,
+    *export_particles.CLASSES,
+    *render_animation.CLASSES,
+)

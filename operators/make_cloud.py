@@ -1,0 +1,78 @@
+"""Make Cloud: the active object becomes a cloud source, with settings sized to the object."""
+
+import bpy
+
+from .. import api
+from ..core.model import CloudError
+from ..ui.preferences import quality_settings
+
+# A volume cloud starts this many blocks across the object's largest dimension.
+_BLOCKS_ACROSS = 4
+# Particle and density defaults relative to the block radius, as CloudSettings' defaults
+# (particle_radius 0.12, density 2.0 for block_radius 0.5 and 200 particles per block).
+_PARTICLE_TO_BLOCK = 0.24
+_OPTICAL_DEPTH_SCALE = 1.0 * 200
+
+
+def _initial_block_radius(obj):
+    """World block radius for a new cloud on ``obj``: a few blocks across a volume, or about the
+    spacing of the particles for a particle system (so neighbouring blocks overlap)."""
+    size = max(obj.dimensions)
+    if len(obj.particle_systems):
+        count = max(1, obj.particle_systems[0].settings.count)
+        extent = [d for d in obj.dimensions if d > 1e-6] or [1.0]
+        volume = 1.0
+        for d in extent:
+            volume *= d
+        radius = (volume / count) ** (1.0 / len(extent))
+    else:
+        radius = size / _BLOCKS_ACROSS
+    return min(max(radius, 1e-3), 1e3)
+
+
+def initial_settings(obj, context):
+    """The settings a new cloud on ``obj`` starts with: the preferred quality preset, block and
+    particle sizes from the object's size, a density that keeps the look when the particle count
+    changes (a block's optical depth about the same at every preset)."""
+    settings = quality_settings(context)
+    radius = _initial_block_radius(obj)
+    settings["block_radius"] = radius
+    settings["particle_radius"] = _PARTICLE_TO_BLOCK * radius
+    settings["density"] = _OPTICAL_DEPTH_SCALE / (radius * settings["particles_per_block"])
+    return settings
+
+
+class IMPOSTOR_CLOUDS_OT_make_cloud(bpy.types.Operator):
+    """Make the active object a cloud: a closed mesh is filled with particle blocks, an object with a particle system gets one block per particle"""
+
+    bl_idname = "impostor_clouds.make_cloud"
+    bl_label = "Make Cloud"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if context.mode != "OBJECT":
+            cls.poll_message_set("Switch to Object Mode to make a cloud")
+            return False
+        return True
+
+    def execute(self, context):
+        obj = context.active_object
+        try:
+            if obj is None:
+                raise CloudError("there is no active object: select a closed mesh or an object with a particle system")
+            if obj.impostor_cloud.enabled:
+                raise CloudError(f"{obj.name!r} is already a cloud: use Refresh Cloud to rebuild it, "
+                                 "or Remove Cloud first to start again")
+            if len(obj.particle_systems) and obj.particle_systems[0].settings.count == 0:
+                raise CloudError(f"the particle system of {obj.name!r} emits no particles: "
+                                 "raise its Number of particles")
+            api.create_cloud(obj, **initial_settings(obj, context))
+        except CloudError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"{obj.name!r} is now a {obj.impostor_cloud.source.lower()} cloud")
+        return {"FINISHED"}
+
+
+CLASSES = (IMPOSTOR_CLOUDS_OT_make_cloud,)

@@ -1,0 +1,146 @@
+"""The "Clouds" tab of the 3D viewport's sidebar (N panel): source, blocks, shading, quality,
+statistics of the last viewport frame."""
+
+import bpy
+
+from .. import scene_bridge, viewport_draw
+from ..core.model import CloudError
+
+# Above this many particles the viewport slows down enough to say so.
+LARGE_PARTICLE_COUNT = 2_000_000
+
+
+class _CloudsPanel:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Clouds"
+
+
+def _active_cloud(context):
+    obj = context.active_object
+    return obj if obj is not None and obj.impostor_cloud.enabled else None
+
+
+def _warn(layout, text):
+    # Long messages are split so the narrow sidebar shows them whole.
+    column = layout.column(align=True)
+    words = text.split()
+    line, lines = [], []
+    for word in words:
+        if line and len(" ".join(line + [word])) > 40:
+            lines.append(" ".join(line))
+            line = []
+        line.append(word)
+    lines.append(" ".join(line))
+    for index, part in enumerate(lines):
+        column.label(text=part, icon="ERROR" if index == 0 else "BLANK1")
+
+
+def _has_sun(context):
+    try:
+        return bool(scene_bridge.sun_lights(context.scene, context.evaluated_depsgraph_get(), for_viewport=True))
+    except CloudError:
+        return True  # a broken sun is reported by the draw path, not as a missing one
+
+
+class IMPOSTOR_CLOUDS_PT_source(_CloudsPanel, bpy.types.Panel):
+    bl_label = "Source"
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.active_object
+        if obj is None:
+            layout.label(text="Select a closed mesh or a particle emitter", icon="INFO")
+            return
+        cloud = obj.impostor_cloud
+        if not cloud.enabled:
+            layout.label(text=obj.name, icon="OBJECT_DATA")
+            layout.operator("impostor_clouds.make_cloud", icon="OUTLINER_DATA_VOLUME")
+            return
+        layout.use_property_split = True
+        layout.prop(cloud, "source")
+        row = layout.row(align=True)
+        row.operator("impostor_clouds.refresh_cloud", icon="FILE_REFRESH")
+        row.operator("impostor_clouds.remove_cloud", icon="X")
+        layout.operator("impostor_clouds.export_particles", icon="EXPORT")
+        error = viewport_draw.runtime["errors"].get(obj.name)
+        if error:
+            _warn(layout, error)
+        if not _has_sun(context):
+            _warn(layout, "No sun light in the scene: the cloud is lit by nothing. Add a Sun light")
+        if viewport_draw.runtime["particles"] > LARGE_PARTICLE_COUNT:
+            _warn(layout, f"{viewport_draw.runtime['particles']:,} particles: the viewport will be slow. "
+                          "Raise the block radius or lower the particles per block")
+
+
+class _CloudSettingsPanel(_CloudsPanel):
+    """A panel of some of the active cloud's settings, shown while the active object is a cloud."""
+
+    properties = ()
+    # A setting greyed out while the switch it depends on is off.
+    depends_on = {"occlusion_mode": "object_occlusion"}
+
+    @classmethod
+    def poll(cls, context):
+        return _active_cloud(context) is not None
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        cloud = context.active_object.impostor_cloud
+        for name in self.properties:
+            row = layout.row()
+            if name in self.depends_on:
+                row.active = getattr(cloud, self.depends_on[name])
+            row.prop(cloud, name)
+
+
+class IMPOSTOR_CLOUDS_PT_blocks(_CloudSettingsPanel, bpy.types.Panel):
+    bl_label = "Blocks"
+    properties = ("block_radius", "particles_per_block", "particle_radius", "radius_variation",
+                  "distribution", "prototype_count", "rotations_per_prototype", "seed", "swirl_speed")
+
+
+class IMPOSTOR_CLOUDS_PT_shading(_CloudSettingsPanel, bpy.types.Panel):
+    bl_label = "Shading"
+    properties = ("density", "density_variation", "albedo", "anisotropy", "self_shadowing",
+                  "multiple_scattering", "object_occlusion", "occlusion_mode")
+
+
+class IMPOSTOR_CLOUDS_PT_quality(_CloudSettingsPanel, bpy.types.Panel):
+    bl_label = "Quality"
+    bl_options = {"DEFAULT_CLOSED"}
+    properties = ("slices", "impostor_resolution")
+
+    def draw(self, context):
+        super().draw(context)
+        self.layout.prop(context.scene.impostor_clouds, "light_resolution")
+
+
+class IMPOSTOR_CLOUDS_PT_statistics(_CloudsPanel, bpy.types.Panel):
+    bl_label = "Statistics"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        stats = viewport_draw.runtime
+        if not stats["clouds"]:
+            layout.label(text="No cloud drawn yet (Solid or Material shading)")
+            return
+        grid = layout.grid_flow(columns=2, even_columns=True, align=True)
+        rows = [("Clouds", f"{len(stats['clouds'])}"), ("Blocks", f"{stats['blocks']:,}"),
+                ("Particles", f"{stats['particles']:,}")]
+        rows += [(name.replace("_", " ").title(), f"{ms:.1f} ms") for name, ms in stats["timings"].items()]
+        for name, value in rows:
+            grid.label(text=name)
+            grid.label(text=value)
+
+
+CLASSES = (
+    IMPOSTOR_CLOUDS_PT_source,
+    IMPOSTOR_CLOUDS_PT_blocks,
+    IMPOSTOR_CLOUDS_PT_shading,
+    IMPOSTOR_CLOUDS_PT_quality,
+    IMPOSTOR_CLOUDS_PT_statistics,
+)

@@ -1,0 +1,63 @@
+"""The add-on's preferences: the quality Make Cloud starts a new cloud with, and how many 3D
+views keep their rendered impostors on the GPU."""
+
+import bpy
+from bpy.props import EnumProperty, IntProperty
+
+# The add-on's own module name (``impostor_clouds`` in tests, ``bl_ext.<repo>.impostor_clouds``
+# installed): Blender finds AddonPreferences by it.
+ADDON_PACKAGE = __package__.rpartition(".")[0]
+
+# Quality presets as CloudSettings fields: what a new cloud starts with.
+QUALITY_PRESETS = {
+    "DRAFT": {"particles_per_block": 100, "slices": 8, "impostor_resolution": 32},
+    "BALANCED": {"particles_per_block": 200, "slices": 16, "impostor_resolution": 64},
+    "HIGH": {"particles_per_block": 400, "slices": 32, "impostor_resolution": 128},
+}
+_QUALITY_ITEMS = (
+    ("DRAFT", "Draft", "Fewer particles, 8 light slices, 32 px impostors: fast on any GPU"),
+    ("BALANCED", "Balanced", "200 particles per block, 16 light slices, 64 px impostors"),
+    ("HIGH", "High", "More particles, 32 light slices, 128 px impostors: for final frames"),
+)
+assert tuple(item[0] for item in _QUALITY_ITEMS) == tuple(QUALITY_PRESETS)
+
+DEFAULT_IMPOSTOR_CACHE = 4
+
+
+class IMPOSTOR_CLOUDS_AP_preferences(bpy.types.AddonPreferences):
+    bl_idname = ADDON_PACKAGE
+
+    quality: EnumProperty(
+        name="Quality", items=_QUALITY_ITEMS, default="BALANCED",
+        description="Quality a new cloud starts with (Make Cloud); each cloud can change it afterwards")
+    impostor_cache_size: IntProperty(
+        name="Impostor Cache (Views)", default=DEFAULT_IMPOSTOR_CACHE, min=1, max=16,
+        description="3D views that keep their own impostors, light slices and last cloud image on the GPU; "
+                    "a view beyond this many renders them again when it is next drawn")
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.prop(self, "quality")
+        layout.prop(self, "impostor_cache_size")
+
+
+def addon_preferences(context=None):
+    """The add-on's preferences, or None where it is not enabled as an add-on (imported by a script)."""
+    context = context or bpy.context
+    addon = context.preferences.addons.get(ADDON_PACKAGE)
+    return addon.preferences if addon is not None else None
+
+
+def quality_settings(context=None):
+    """The CloudSettings fields of the preferred quality preset (BALANCED without preferences)."""
+    preferences = addon_preferences(context)
+    return dict(QUALITY_PRESETS[preferences.quality if preferences is not None else "BALANCED"])
+
+
+def impostor_cache_size(context=None):
+    preferences = addon_preferences(context)
+    return preferences.impostor_cache_size if preferences is not None else DEFAULT_IMPOSTOR_CACHE
+
+
+CLASSES = (IMPOSTOR_CLOUDS_AP_preferences,)

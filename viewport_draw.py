@@ -1,0 +1,205 @@
+"""The clouds in the 3D viewport: rendered with the region's own view and projection, softly
+occluded by what the viewport already drew, and laid over it as one premultiplied quad.
+
+``draw_clouds`` is the whole path and needs no viewport: it draws into whatever framebuffer is
+bound (a region's in ``draw_callback``, a GPUOffScreen in tests), reading that framebuffer's
+depth as the scene depth. Each view keeps its own renderer and last image; the image is
+re-rendered only when its key (view, projection, size, settings and scene generations, frame)
+changes, otherwise the quad is drawn again from the kept texture.
+"""
+
+from collections import OrderedDict
+import traceback
+
+import bpy
+import gpu
+import numpy as np
+from gpu_extras.batch import batch_for_shader
+
+from . import scene_bridge
+from .core.model import CloudError, View
+from .gpu_shaders.renderer import CloudRenderer
+from .ui.preferences import impostor_cache_size
+
+SHADINGS = {"SOLID", "MATERIAL"}
+
+# What the Statistics panel shows: the last viewport frame rendered.
+runtime = {"clouds": [], "blocks": 0, "particles": 0, "timings": {}, "errors": {}}
+
+
+class _ViewState:
+    def __init__(self):
+        self.renderer = CloudRenderer()
+        self.key = None
+        self.texture = None
+
+
+_views = OrderedDict()       # view id -> _ViewState
+_scene_generation = 0        # bumped by handlers on every depsgraph update that matters
+_quad = None                 # (shader, batch)
+_last_failure = None         # the last unexpected error printed (printed once, not per redraw)
+
+
+def scene_changed():
+    """Something the clouds depend on changed (an object, a light, a mesh): render again."""
+    global _scene_generation
+    _scene_generation += 1
+
+
+def linear_depth(window_depth, projection_matrix):
+    """View depth ``-(V p).z`` (H, W) float32 of window depths in [0, 1] drawn with
+    ``projection_matrix``; ``inf`` where nothing was drawn (depth 1)."""
+    p = np.asarray(projection_matrix, dtype=np.float64)
+    ndc = 2.0 * np.asarray(window_depth, dtype=np.float64) - 1.0
+    # ndc = (P22 z + P23) / (P32 z + P33), solved for the view-space z; holds for perspective
+    # and orthographic projections, with or without lens shift.
+    z = (p[2, 3] - ndc * p[3, 3]) / (ndc * p[3, 2] - p[2, 2])
+    depth = (-z).astype(np.float32)
+    depth[np.asarray(window_depth) >= 1.0] = np.inf
+    return depth
+
+
+def framebuffer_scene_depth(view):
+    """Linear view depth (H, W) of the bound framebuffer's depth buffer (what the viewport drew
+    so far), inf where it is empty; None when nothing at all was drawn."""
+    framebuffer = gpu.state.active_framebuffer_get()
+    buffer = framebuffer.read_depth(0, 0, view.width, view.height)
+    buffer.dimensions = view.width * view.height
+    depth = linear_depth(np.asarray(buffer, dtype=np.float32).reshape(view.height, view.width),
+                         view.projection_matrix)
+    return depth if np.any(np.isfinite(depth)) else None
+
+
+def _quad_shader():
+    global _quad
+    if _quad is None:
+        interface = gpu.types.GPUStageInterfaceInfo("impostor_clouds_quad_interface")
+        interface.smooth("VEC2", "uv")
+        info = gpu.types.GPUShaderCreateInfo()
+        info.vertex_in(0, "VEC2", "position")
+        info.vertex_out(interface)
+        info.sampler(0, "FLOAT_2D", "image")
+        info.fragment_out(0, "VEC4", "color")
+        # Clip-space positions: the quad covers the bound viewport whatever matrices are loaded.
+        info.vertex_source("void main() { uv = position * 0.5 + 0.5; gl_Position = vec4(position, 0.0, 1.0); }")
+        info.fragment_source("void main() { color = texture(image, uv); }")
+        shader = gpu.shader.create_from_info(info)
+        batch = batch_for_shader(shader, "TRI_FAN", {"position": ((-1, -1), (1, -1), (1, 1), (-1, 1))})
+        _quad = (shader, batch)
+    return _quad
+
+
+def _draw_quad(texture):
+    shader, batch = _quad_shader()
+    gpu.state.depth_test_set("NONE")
+    gpu.state.depth_mask_set(False)
+    gpu.state.blend_set("ALPHA_PREMULT")
+    shader.bind()
+    shader.uniform_sampler("image", texture)
+    batch.draw(shader)
+    gpu.state.blend_set("NONE")
+
+
+def _view_state(view_id):
+    """The view's kept state, most recent last; the least recently drawn views beyond the
+    preferred cache size give their impostors, targets and image back."""
+    state = _views.pop(view_id, None) or _ViewState()
+    _views[view_id] = state
+    while len(_views) > impostor_cache_size():
+        _, oldest = _views.popitem(last=False)
+        oldest.renderer.free()
+    return state
+
+
+def _renderable_clouds(clouds, depsgraph, errors):
+    """The clouds whose blocks build, each failure's message kept in ``errors`` by object name."""
+    good = []
+    for obj in clouds:
+        try:
+            scene_bridge.block_set(obj, depsgraph)
+            good.append(obj)
+        except CloudError as error:
+            errors[obj.name] = str(error)
+    return good
+
+
+def _render(state, scene, depsgraph, view, clouds):
+    errors = {}
+    clouds = _renderable_clouds(clouds, depsgraph, errors)
+    runtime.update(clouds=[obj.name for obj in clouds], errors=errors, blocks=0, particles=0, timings={})
+    if not clouds:
+        return None
+    settings = scene_bridge.render_settings(scene, clouds)
+    scene_depth = framebuffer_scene_depth(view) if settings.object_occlusion else None
+    blocks = scene_bridge.merged_block_set(clouds, depsgraph)
+    lights = scene_bridge.sun_lights(scene, depsgraph, for_viewport=True)
+    viewport = gpu.state.viewport_get()
+    try:
+        result = state.renderer.render_texture(blocks, lights, view, settings, scene_depth=scene_depth)
+    finally:
+        gpu.state.viewport_set(*viewport)
+    per_prototype = np.array([len(p.radii) for p in blocks.prototypes])
+    runtime.update(blocks=len(blocks), particles=int(per_prototype[blocks.prototype_ids].sum()),
+                   timings=dict(result.timings))
+    return result.texture
+
+
+def draw_clouds(scene, depsgraph, view, view_layer=None, view_id="offscreen"):
+    """Draw ``scene``'s clouds visible in the viewport as seen by ``view`` over the bound
+    framebuffer (its size must be the view's), occluded by the depth already in it.
+    ``view_id`` names the view whose renderer and last image are kept. Returns whether
+    anything was drawn; a cloud that cannot be built is skipped and its message kept in
+    ``runtime["errors"]``."""
+    clouds = scene_bridge.cloud_objects(scene, view_layer or depsgraph.view_layer, for_viewport=True)
+    if not clouds:
+        state = _views.pop(view_id, None)
+        if state is not None:
+            state.renderer.free()
+        runtime.update(clouds=[], blocks=0, particles=0, timings={}, errors={})
+        return False
+    state = _view_state(view_id)
+    key = (view.view_matrix.tobytes(), view.projection_matrix.tobytes(), view.width, view.height,
+           scene_bridge.generation(), _scene_generation, scene.frame_float, tuple(obj.name for obj in clouds))
+    if key != state.key:
+        # Set first: a frame that fails is not retried on every redraw, only when something changes.
+        state.key, state.texture = key, None
+        state.texture = _render(state, scene, depsgraph, view, clouds)
+    if state.texture is None:
+        return False
+    _draw_quad(state.texture)
+    return True
+
+
+def draw_callback():
+    """The SpaceView3D POST_VIEW handler: the region's clouds in Solid and Material shading."""
+    global _last_failure
+    context = bpy.context
+    space, region, region_3d = context.space_data, context.region, context.region_data
+    if space is None or region_3d is None or space.shading.type not in SHADINGS:
+        return
+    try:
+        view = View(view_matrix=np.array(region_3d.view_matrix, dtype=np.float64),
+                    projection_matrix=np.array(region_3d.window_matrix, dtype=np.float64),
+                    width=region.width, height=region.height)
+        draw_clouds(context.scene, context.evaluated_depsgraph_get(), view, context.view_layer,
+                    view_id=region.as_pointer())
+    except (CloudError, ReferenceError) as error:
+        # A scene the user is still setting up (a sun with zero scale, an object being deleted):
+        # say it in the panel, not a traceback on every redraw.
+        runtime["errors"]["scene"] = str(error)
+    except Exception as error:  # noqa: BLE001 - a draw callback must never flood the console
+        failure = f"{type(error).__name__}: {error}"
+        if failure != _last_failure:
+            _last_failure = failure
+            traceback.print_exc()
+
+
+def free():
+    """Give back every GPU resource the viewport drawing holds (renderers, kept images, shader)."""
+    global _quad, _last_failure
+    for state in _views.values():
+        state.renderer.free()
+    _views.clear()
+    _quad = None
+    _last_failure = None
+    runtime.update(clouds=[], blocks=0, particles=0, timings={}, errors={})
