@@ -1,0 +1,205 @@
+/* Final gathering of one block at one pixel: the camera impostor texel where the pixel's ray
+ * passes the block centre gives (od, front, back); the ray interval is clipped by the near and far
+ * planes and the scene depth; the sample point in the middle of [front, back] is lit through the
+ * light slices; equation 1 comes out premultiplied for ALPHA_PREMULT blending. */
+
+#define OCCLUSION_DEPTH_IMPOSTOR 1
+#define OCCLUSION_BILLBOARD 2
+#define PI 3.14159265358979
+
+float phase_hg(float cos_theta, float g)
+{
+  /* Same normalisation as core.optics.henyey_greenstein. */
+  float denominator = max(1.0 + g * g - 2.0 * g * cos_theta, 1e-30);
+  return (1.0 - g * g) / (4.0 * PI * pow(denominator, 1.5));
+}
+
+vec4 bank_texel(int bank, vec3 coord)
+{
+  /* Explicit LOD: the bank is chosen per fragment, outside uniform control flow. */
+  switch (bank) {
+    case 0: return textureLod(bank0, coord, 0.0);
+    case 1: return textureLod(bank1, coord, 0.0);
+    case 2: return textureLod(bank2, coord, 0.0);
+    case 3: return textureLod(bank3, coord, 0.0);
+    case 4: return textureLod(bank4, coord, 0.0);
+    default: return textureLod(bank5, coord, 0.0);
+  }
+}
+
+/* Optical depth from light `light` down to its slice k (0 is the light-side bound, OD 0). */
+float slice_optical_depth(int light, int k, vec2 uv)
+{
+  if (k <= 0) {
+    return 0.0;
+  }
+  int group = (k - 1) / 4;
+  float layer = P.lights[5 * light + 4].y + float(group / MAX_COLOR_SLOTS);
+  return bank_texel(group % MAX_COLOR_SLOTS, vec3(uv, layer))[(k - 1) % 4];
+}
+
+struct Block {
+  vec3 centre;
+  float scale;
+  float optical_depth_scale;
+  int prototype;
+  float self_shadow;
+  float exclusion_cap;
+  vec3 albedo;
+  float anisotropy;
+  float view_depth;
+};
+
+/* The block's own share of the slices at depth index kf (interpolated as the slices are), at most
+ * its exclusion cap: the particle at the sample point does not shadow itself in the discrete
+ * model (with b = 1 the block is that particle; otherwise its expected share, 3/4 of its mean
+ * optical radius). */
+float own_optical_depth(Block block, int light, vec3 point, int k_lo, int k_hi, float weight)
+{
+  int layer = light * P.counts.w + block.prototype;
+  vec4 frame_u = instance_texel(light_frames, P.counts.z, 2, layer, 0);
+  vec4 frame_v = instance_texel(light_frames, P.counts.z, 2, layer, 1);
+  vec3 offset = point - block.centre;
+  vec2 local = vec2(dot(offset, frame_u.xyz), dot(offset, frame_v.xyz)) / (block.scale * frame_u.w);
+  if (any(greaterThan(abs(local), vec2(1.0)))) {
+    return 0.0;
+  }
+  vec4 texel = textureLod(light_impostors, vec3(0.5 * local + 0.5, float(layer)), 0.0);
+  if (texel.a <= 0.0) {
+    return 0.0;
+  }
+  vec4 light_d = P.lights[5 * light + 2];
+  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w, slices = P.viewport.z;
+  float centre_depth = dot(block.centre, light_d.xyz);
+  float front = centre_depth + block.scale * texel.g / texel.a;
+  float back = centre_depth + block.scale * texel.b / texel.a;
+  float share = mix(fraction_before(slice_depth(float(k_lo), z0, z1, slices), front, back),
+                    fraction_before(slice_depth(float(k_hi), z0, z1, slices), front, back), weight);
+  return min(block.optical_depth_scale * texel.r * share, block.exclusion_cap);
+}
+
+/* Transmittance from light `light` to `point`: optical depth interpolated between the two
+ * enclosing slices, then exp. With multiple scattering: the transmittance of the slices' texels
+ * around the point, each weighted by the phase function toward the point where not negligible. */
+float light_transmittance(Block block, int light, vec3 point)
+{
+  vec4 light_u = P.lights[5 * light + 0];
+  vec4 light_v = P.lights[5 * light + 1];
+  vec4 light_d = P.lights[5 * light + 2];
+  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
+  float slices = P.viewport.z;
+  vec2 uv = (vec2(dot(point, light_u.xyz), dot(point, light_v.xyz)) - vec2(light_u.w, light_v.w)) / size;
+  float depth = dot(point, light_d.xyz);
+  float kf = clamp((depth - z0) / (z1 - z0) * slices, 0.0, slices);
+  int k_lo = min(int(floor(kf)), int(slices) - 1);
+  int k_hi = k_lo + 1;
+  float weight = kf - float(k_lo);
+  float excluded = own_optical_depth(block, light, point, k_lo, k_hi, weight);
+  if (P.options.y < 0.5) {
+    float optical_depth = mix(slice_optical_depth(light, k_lo, uv), slice_optical_depth(light, k_hi, uv), weight);
+    return exp(-max(optical_depth - excluded, 0.0));
+  }
+  float texel = 1.0 / P.options.w;
+  float spacing = (z1 - z0) / slices;
+  float transmittance = 0.0;
+  for (int side = 0; side < 2; side++) {
+    int k = (side == 0) ? k_lo : k_hi;
+    float slice_weight = (side == 0) ? 1.0 - weight : weight;
+    /* Distance along the light from the slice texel to the point, at least half a slice. */
+    float dz = max(abs(depth - slice_depth(float(k), z0, z1, slices)), 0.5 * spacing);
+    float peak = phase_hg(1.0, block.anisotropy);
+    float sum = 0.0, weights = 0.0;
+    for (int j = -MS_RADIUS; j <= MS_RADIUS; j++) {
+      for (int i = -MS_RADIUS; i <= MS_RADIUS; i++) {
+        float rho = length(vec2(i, j)) * texel * size;
+        float w = phase_hg(dz / sqrt(dz * dz + rho * rho), block.anisotropy);
+        if (w < 1e-2 * peak) {
+          continue;
+        }
+        float od = slice_optical_depth(light, k, uv + vec2(i, j) * texel);
+        sum += w * exp(-max(od - excluded, 0.0));
+        weights += w;
+      }
+    }
+    transmittance += slice_weight * ((weights > 0.0) ? sum / weights : exp(-max(slice_optical_depth(light, k, uv) - excluded, 0.0)));
+  }
+  return transmittance;
+}
+
+Block fetch_block(int index)
+{
+  vec4 r0 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 0);
+  vec4 r1 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 1);
+  vec4 r2 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 2);
+  vec4 r3 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 3);
+  return Block(r0.xyz, r0.w, r1.x, int(r1.y), r1.z, r1.w, r2.xyz, r2.w, r3.x);
+}
+
+void main()
+{
+  Block block = fetch_block(block_index);
+  vec2 ndc = 2.0 * gl_FragCoord.xy / P.viewport.xy - 1.0;
+  vec4 near4 = P.inverse_view_projection * vec4(ndc, -1.0, 1.0);
+  vec4 far4 = P.inverse_view_projection * vec4(ndc, 1.0, 1.0);
+  vec3 origin = near4.xyz / near4.w;
+  vec3 ray = far4.xyz / far4.w - origin;
+  float ray_length = length(ray);
+  ray /= ray_length;
+
+  /* The impostor seen along d stands in for the block seen along the ray: the ray's closest
+   * approach to the centre, turned by the rotation taking the ray onto d, gives the texel, and
+   * depths count along the ray from there (exact for a sphere under any projection). */
+  vec3 d = P.camera_direction.xyz;
+  float along = dot(ray, d);
+  if (along < -0.99) {
+    discard;
+  }
+  float t_centre = dot(block.centre - origin, ray);
+  vec3 offset = origin + t_centre * ray - block.centre;
+  vec3 axis = cross(ray, d);
+  vec3 turned = offset + cross(axis, offset) + cross(axis, cross(axis, offset)) / (1.0 + along);
+  vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, block.prototype, 0);
+  vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, block.prototype, 1);
+  vec2 local = vec2(dot(turned, frame_u.xyz), dot(turned, frame_v.xyz)) / (block.scale * frame_u.w);
+  if (any(greaterThan(abs(local), vec2(1.0)))) {
+    discard;
+  }
+  /* Bilinear; empty texels are all zero, so depth / coverage averages the covered neighbours. */
+  vec4 texel = textureLod(camera_impostors, vec3(0.5 * local + 0.5, float(block.prototype)), 0.0);
+  if (texel.a <= 0.0) {
+    discard;
+  }
+  float t_front = t_centre + block.scale * texel.g / texel.a;
+  float t_back = t_centre + block.scale * texel.b / texel.a;
+  float lo = max(t_front, 0.0);
+  float hi = min(t_back, ray_length);
+  int occlusion = int(P.options.z);
+  if (occlusion != 0) {
+    float scene = texelFetch(scene_depth, ivec2(gl_FragCoord.xy), 0).r;
+    if (occlusion == OCCLUSION_BILLBOARD) {
+      if (scene <= block.view_depth) {
+        discard;
+      }
+    }
+    else {
+      float origin_depth = dot(P.depth_row, vec4(origin, 1.0));
+      hi = min(hi, (scene - origin_depth) / dot(P.depth_row.xyz, ray));
+    }
+  }
+  /* Uniform density in the block: the optical depth scales with the visible part of [front, back]. */
+  float visible = (t_back > t_front) ? clamp((hi - lo) / (t_back - t_front), 0.0, 1.0) : float(hi >= lo);
+  float optical_depth = block.optical_depth_scale * texel.r * visible;
+  if (optical_depth <= 0.0) {
+    discard;
+  }
+  float alpha = 1.0 - exp(-optical_depth);
+  vec3 point = origin + 0.5 * (t_front + t_back) * ray;
+  vec3 colour = vec3(0.0);
+  for (int light = 0; light < int(P.viewport.w); light++) {
+    vec3 radiance = P.lights[5 * light + 3].xyz;
+    float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
+    colour += radiance * phase_hg(cos_theta, block.anisotropy) * light_transmittance(block, light, point);
+  }
+  colour *= block.albedo * block.self_shadow;
+  gather_out = vec4(alpha * colour, alpha);
+}

@@ -1,0 +1,230 @@
+"""Final gathering (architecture.md, Final gathering): blocks back to front, one quad each
+perpendicular to the camera impostor direction, equation 1 per fragment with the light slices'
+attenuation, ALPHA_PREMULT blending into an RGBA32F target.
+"""
+
+import gpu
+import numpy as np
+from gpu_extras.batch import batch_for_shader
+
+from ..core.model import OCCLUSION_MODES, CloudError
+from ..core.optics import self_shadow_factor
+from ..core.sorting import back_to_front, view_depths
+from .light_pass import MAX_COLOR_SLOTS
+from .textures import InstanceData, float_texture, shader_source, uniform_block, vec4
+
+MAX_LIGHTS = 8
+BLOCK_TEXELS = 4
+# Texels each side of the point in the multiple-scattering neighbourhood of a slice.
+MS_RADIUS = 2
+_LIGHT_RECORDS = 5
+_OCCLUSION_CODES = {"DEPTH_IMPOSTOR": 1, "BILLBOARD": 2}
+# Widest angle between the camera impostor direction and a ray through a block drawn as a quad;
+# beyond it (and near the near plane) a block is drawn over the whole screen.
+_MAX_QUAD_ANGLE = np.radians(60.0)
+
+
+def camera_direction(blocks, extents, view):
+    """The camera impostor direction: camera position toward the centre of the blocks' bounds
+    (perspective), the camera forward (orthographic, or with the camera at that centre)."""
+    if not view.is_perspective or len(blocks) == 0:
+        return view.forward
+    radius = np.asarray(blocks.scales, dtype=float) * extents[np.asarray(blocks.prototype_ids, dtype=np.int64)]
+    centers = np.asarray(blocks.centers, dtype=float).reshape(-1, 3)
+    middle = 0.5 * (np.min(centers - radius[:, None], axis=0) + np.max(centers + radius[:, None], axis=0))
+    direction = middle - view.camera_position
+    length = np.linalg.norm(direction)
+    return direction / length if length > 1e-9 * max(1.0, float(np.max(radius))) else view.forward
+
+
+def near_depth(view):
+    """View depth of the near plane (NDC z = -1 unprojected at the image centre)."""
+    matrix = np.asarray(view.projection_matrix, dtype=float) @ np.asarray(view.view_matrix, dtype=float)
+    point = np.linalg.inv(matrix) @ np.array([0.0, 0.0, -1.0, 1.0])
+    return float(view_depths(point[:3] / point[3], view)[0])
+
+
+def quad_widening(blocks, extents, view, direction):
+    """(M,) factor on each block's quad half-size so it holds every pixel whose ray meets the
+    block's sphere (a ray at angle theta to ``direction`` meets the centre plane within
+    s E / cos theta of the centre); inf where that angle passes _MAX_QUAD_ANGLE."""
+    count = len(blocks)
+    if not view.is_perspective:
+        return np.ones(count)
+    radius = np.asarray(blocks.scales, dtype=float) * extents[np.asarray(blocks.prototype_ids, dtype=np.int64)]
+    to_centre = np.asarray(blocks.centers, dtype=float).reshape(-1, 3) - view.camera_position
+    distance = np.linalg.norm(to_centre, axis=1)
+    inside = distance <= radius
+    safe = np.where(inside, 1.0, distance)
+    angle = np.arccos(np.clip(to_centre @ direction / safe, -1.0, 1.0)) + np.arcsin(np.clip(radius / safe, 0.0, 1.0))
+    with np.errstate(divide="ignore"):
+        return np.where(inside | (angle >= _MAX_QUAD_ANGLE), np.inf, 1.0 / np.cos(np.minimum(angle, _MAX_QUAD_ANGLE)))
+
+
+def block_gather_data(blocks, extents, view, direction, self_shadowing):
+    """(InstanceData in back-to-front order, instance count drawn, blocks drawn full screen).
+
+    Records: [centre, scale], [od scale, prototype, self-shadow factor, exclusion cap],
+    [albedo, anisotropy], [view depth of the centre, full-screen flag, quad widening]. Blocks
+    wholly behind the near plane are left out.
+    """
+    prototypes = blocks.prototypes
+    mean_optical_radius = np.array([np.mean(np.asarray(p.densities, float) * np.asarray(p.radii, float))
+                                    for p in prototypes])
+    single = np.array([len(p.radii) == 1 for p in prototypes])
+    ids = np.asarray(blocks.prototype_ids, dtype=np.int64)
+    scales = np.asarray(blocks.scales, dtype=float)
+    density_scales = np.asarray(blocks.density_scales, dtype=float)
+    optical_radius = scales * density_scales * mean_optical_radius[ids]
+    radius = scales * extents[ids]
+    widening = quad_widening(blocks, extents, view, direction)
+    depth = view_depths(blocks.centers, view)
+    near = near_depth(view)
+    order = back_to_front(blocks.centers, view)
+    order = order[depth[order] + radius[order] > near]
+    count = len(order)
+    # The quad's corners lie sqrt(2) widening s E from the centre: one behind the near plane
+    # would be clipped away with pixels that still see the block.
+    full_screen = depth[order] - np.sqrt(2.0) * widening[order] * radius[order] <= near
+    records = np.zeros((max(count, 1), BLOCK_TEXELS, 4))
+    records[:count, 0, :3] = np.asarray(blocks.centers, dtype=float).reshape(-1, 3)[order]
+    records[:count, 0, 3] = scales[order]
+    records[:count, 1, 0] = (scales * density_scales)[order]
+    records[:count, 1, 1] = ids[order]
+    records[:count, 1, 2] = self_shadow_factor(optical_radius[order]) if self_shadowing else 1.0
+    # The discrete model leaves a particle out of its own shadow: with b = 1 the block is the
+    # particle (exclude all of it), otherwise exclude its expected share, 3/4 of its optical radius.
+    records[:count, 1, 3] = np.where(single[ids], 1e30, 0.75 * optical_radius)[order]
+    records[:count, 2, :3] = np.asarray(blocks.albedo, dtype=float).reshape(-1, 3)[order]
+    records[:count, 2, 3] = np.asarray(blocks.anisotropy, dtype=float)[order]
+    records[:count, 3, 0] = depth[order]
+    records[:count, 3, 1] = full_screen
+    records[:count, 3, 2] = np.where(full_screen, 1.0, widening[order])
+    return InstanceData(records), count, int(np.count_nonzero(full_screen))
+
+
+def _typedefs():
+    return f"""
+struct GatherParams {{
+  mat4 view_projection;
+  mat4 inverse_view_projection;
+  vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
+  vec4 camera_direction;
+  vec4 viewport;           /* width, height, slices S, light count */
+  vec4 options;            /* -, multiple scattering, occlusion code, light resolution */
+  ivec4 counts;            /* per-row counts: blocks, camera frames, light frames; prototypes */
+  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|layer */
+}};
+"""
+
+
+def _shader():
+    interface = gpu.types.GPUStageInterfaceInfo("gather_interface")
+    interface.flat("INT", "block_index")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.typedef_source(_typedefs())
+    info.uniform_buf(0, "GatherParams", "P")
+    info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
+    info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
+    info.define("MS_RADIUS", str(MS_RADIUS))
+    samplers = [("FLOAT_2D", "blocks"), ("FLOAT_2D", "camera_frames"), ("FLOAT_2D_ARRAY", "camera_impostors"),
+                ("FLOAT_2D", "light_frames"), ("FLOAT_2D_ARRAY", "light_impostors"), ("FLOAT_2D", "scene_depth")]
+    samplers += [("FLOAT_2D_ARRAY", f"bank{slot}") for slot in range(MAX_COLOR_SLOTS)]
+    for slot, (kind, name) in enumerate(samplers):
+        info.sampler(slot, kind, name)
+    info.vertex_in(0, "VEC2", "corner")
+    info.vertex_out(interface)
+    info.fragment_out(0, "VEC4", "gather_out")
+    info.vertex_source(shader_source("instance_fetch.glsl", "gather_pass.vert.glsl"))
+    info.fragment_source(shader_source("instance_fetch.glsl", "slices.glsl", "gather_pass.frag.glsl"))
+    return gpu.shader.create_from_info(info)
+
+
+class GatherPass:
+    """Composites the blocks into an RGBA32F image; keeps its shader, batch, target and
+    placeholder textures (bound where a frame has no lights or no scene depth) between calls."""
+
+    def __init__(self):
+        self._shader = None
+        self._batch = None
+        self._target = None
+        self._framebuffer = None
+        self._placeholders = None
+
+    def _prepare(self, width, height):
+        if self._shader is None:
+            self._shader = _shader()
+            corners = np.array([(-1, -1), (1, -1), (-1, 1), (1, 1)], dtype=np.float32)
+            self._batch = batch_for_shader(self._shader, "TRI_STRIP", {"corner": corners})
+            self._placeholders = {
+                "2d": float_texture(np.zeros((1, 1, 4))),
+                "array": float_texture(np.zeros((1, 1, 1, 4))),
+                "depth": float_texture(np.full((1, 1, 1), 1e30), format="R32F"),
+            }
+        if self._target is None or (self._target.width, self._target.height) != (width, height):
+            self._target = gpu.types.GPUTexture((width, height), format="RGBA32F")
+            self._framebuffer = gpu.types.GPUFrameBuffer(color_slots=(self._target,))
+
+    def render(self, blocks, view, camera_impostors, light_impostors, light_slices, settings, scene_depth=None):
+        """The RGBA32F texture (view.width x view.height) of ``blocks``; returns
+        ``(texture, counters)``. ``camera_impostors``: Impostors with direction 0 the camera
+        impostor direction; ``light_impostors``/``light_slices``: per light (may be None with no
+        lights); ``scene_depth``: an R32F GPUTexture of linear view depth (1e30 where empty),
+        used when ``settings.object_occlusion``."""
+        if settings.occlusion_mode not in OCCLUSION_MODES:
+            raise CloudError(f"occlusion_mode is {settings.occlusion_mode!r}: use one of {', '.join(OCCLUSION_MODES)}")
+        maps = light_slices.maps if light_slices is not None else []
+        if len(maps) > MAX_LIGHTS:
+            raise CloudError(f"{len(maps)} sun lights with radiance: the cloud renderer takes at most "
+                             f"{MAX_LIGHTS}; turn some off or merge them")
+        width, height = int(view.width), int(view.height)
+        self._prepare(width, height)
+        block_data, count, full_screen = block_gather_data(
+            blocks, camera_impostors.extents, view, camera_impostors.directions[0], settings.self_shadowing)
+        camera_frames = camera_impostors.frame_data()
+        light_frames = light_impostors.frame_data() if maps else None
+        occlusion = _OCCLUSION_CODES[settings.occlusion_mode] if (
+            scene_depth is not None and settings.object_occlusion) else 0
+        lights = np.zeros((_LIGHT_RECORDS * MAX_LIGHTS, 4))
+        for index, light_map in enumerate(maps):
+            u0, v0, size = light_map.window
+            z0, z1 = light_map.depth_range
+            lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
+                vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
+                vec4(light_map.radiance, z1), (size, index * light_slices.passes, 0.0, 0.0)]
+        view_matrix = np.asarray(view.view_matrix, dtype=float)
+        view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
+        params = uniform_block(
+            view_projection, np.linalg.inv(view_projection), -view_matrix[2],
+            vec4(camera_impostors.directions[0]),
+            (width, height, light_slices.slices if maps else 1, len(maps)),
+            (0.0, float(settings.multiple_scattering), occlusion, light_slices.resolution if maps else 1),
+            np.array([block_data.per_row, camera_frames.per_row,
+                      light_frames.per_row if maps else 1, camera_impostors.prototype_count], dtype=np.int32),
+            lights)
+        placeholders = self._placeholders
+        shader = self._shader
+        with self._framebuffer.bind():
+            gpu.state.viewport_set(0, 0, width, height)
+            self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
+            if count:
+                gpu.state.depth_test_set("NONE")
+                gpu.state.depth_mask_set(False)
+                gpu.state.blend_set("ALPHA_PREMULT")
+                shader.bind()
+                shader.uniform_block("P", params)
+                shader.uniform_sampler("blocks", block_data.texture)
+                shader.uniform_sampler("camera_frames", camera_frames.texture)
+                shader.uniform_sampler("camera_impostors", camera_impostors.texture)
+                shader.uniform_sampler("light_frames", light_frames.texture if maps else placeholders["2d"])
+                shader.uniform_sampler("light_impostors", light_impostors.texture if maps else placeholders["array"])
+                shader.uniform_sampler("scene_depth", scene_depth if occlusion else placeholders["depth"])
+                banks = light_slices.banks if maps else []
+                for slot in range(MAX_COLOR_SLOTS):
+                    shader.uniform_sampler(f"bank{slot}", banks[slot] if slot < len(banks) else placeholders["array"])
+                self._batch.draw_instanced(shader, instance_start=0, instance_count=count)
+                gpu.state.blend_set("NONE")
+        return self._target, {"gather_blocks": count, "full_screen_blocks": full_screen}
+
+    def free(self):
+        self._shader = self._batch = self._target = self._framebuffer = self._placeholders = None

@@ -1,0 +1,212 @@
+"""Depth impostors (architecture.md, Impostors): per prototype and world direction, an RGBA32F
+image of the block's optical depth, front and back depth and coverage over [-E, E]^2.
+
+Three draws of the prototype's particles as instanced quads, each fragment the analytic chord
+of its sphere at the texel centre: optical depth by additive float blending (order independent),
+front depth by a LESS depth test, back depth by a GREATER one (no MIN/MAX blend in Blender's gpu).
+A colour mask keeps each draw to its channels of the one target.
+"""
+
+from dataclasses import dataclass
+
+import gpu
+import numpy as np
+from gpu_extras.batch import batch_for_shader
+
+from ..core.model import CloudError, orthonormal_basis
+from .textures import InstanceData, read_texture, shader_source, vec4
+
+_MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK = 0, 1, 2
+
+
+def impostor_frame(prototype, direction):
+    """World axes (u, v, d) of ``prototype``'s impostor for the world ``direction``: the local
+    frame ``orthonormal_basis(R^T d)`` turned back to world by R (so the third axis is ``direction``)."""
+    rotation = np.asarray(prototype.rotation, dtype=float)
+    local = orthonormal_basis(rotation.T @ np.asarray(direction, dtype=float))
+    return tuple(rotation @ axis for axis in local)
+
+
+@dataclass
+class Impostors:
+    """Impostors of every prototype for a few directions, in one RGBA32F array texture.
+
+    Layer ``d * prototype_count + p`` is prototype p seen along ``directions[d]``; ``frames``
+    (D, P, 3, 3) the world (u, v, d) axes of each; ``extents`` (P,) the local extents E.
+    """
+
+    texture: object
+    directions: np.ndarray
+    frames: np.ndarray
+    extents: np.ndarray
+    resolution: int
+
+    @property
+    def prototype_count(self):
+        return len(self.extents)
+
+    def layer(self, direction_index, prototype_index):
+        return int(direction_index) * self.prototype_count + int(prototype_index)
+
+    def frame_data(self):
+        """InstanceData of (D * P) records [u.xyz, E], [v.xyz, 0] in layer order, for shaders
+        that map world offsets into an impostor."""
+        count = len(self.directions) * self.prototype_count
+        records = np.zeros((count, 2, 4))
+        records[:, 0, :3] = self.frames[:, :, 0].reshape(count, 3)
+        records[:, 1, :3] = self.frames[:, :, 1].reshape(count, 3)
+        records[:, 0, 3] = np.tile(self.extents, len(self.directions))
+        return InstanceData(records)
+
+    def read(self, direction_index, prototype_index):
+        """(R, R, 4) float32 (od, front, back, covered) of one impostor, row 0 at v = -E."""
+        return read_texture(self.texture, self.layer(direction_index, prototype_index))
+
+
+def _shader():
+    interface = gpu.types.GPUStageInterfaceInfo("impostor_interface")
+    interface.smooth("VEC2", "disc_offset")
+    interface.flat("FLOAT", "particle_depth")
+    interface.flat("FLOAT", "particle_radius")
+    interface.flat("FLOAT", "particle_density")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.push_constant("VEC4", "axis_u")
+    info.push_constant("VEC4", "axis_v")
+    info.push_constant("VEC4", "axis_d")   # w: the extent E
+    info.push_constant("INT", "per_row")
+    info.push_constant("INT", "mode")
+    info.sampler(0, "FLOAT_2D", "particles")
+    info.vertex_in(0, "VEC2", "corner")
+    info.vertex_out(interface)
+    info.fragment_out(0, "VEC4", "impostor_out")
+    info.depth_write("ANY")
+    info.vertex_source(shader_source("instance_fetch.glsl", "impostor_pass.vert.glsl"))
+    info.fragment_source(shader_source("impostor_pass.frag.glsl"))
+    return gpu.shader.create_from_info(info)
+
+
+def _particle_data(prototype):
+    positions = np.asarray(prototype.positions, dtype=float).reshape(-1, 3)
+    records = np.zeros((len(positions), 2, 4))
+    records[:, 0, :3] = positions
+    records[:, 0, 3] = np.asarray(prototype.radii, dtype=float).reshape(-1)
+    records[:, 1, 0] = np.asarray(prototype.densities, dtype=float).reshape(-1)
+    return InstanceData(records)
+
+
+def check_prototypes(prototypes):
+    """Raise CloudError unless every prototype has finite particles of positive radius."""
+    if len(prototypes) == 0:
+        raise CloudError("no prototypes given: build them with core.particles.make_prototypes(settings)")
+    for index, prototype in enumerate(prototypes):
+        positions = np.asarray(prototype.positions, dtype=float)
+        radii = np.asarray(prototype.radii, dtype=float)
+        densities = np.asarray(prototype.densities, dtype=float)
+        rotation = np.asarray(prototype.rotation, dtype=float)
+        if positions.ndim != 2 or positions.shape[1] != 3 or len(positions) == 0 \
+                or radii.shape != (len(positions),) or densities.shape != (len(positions),):
+            raise CloudError(f"prototype {index} has positions {positions.shape}, radii {radii.shape}, "
+                             f"densities {densities.shape}: give (b, 3), (b,), (b,) with b >= 1")
+        if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(radii) & (radii > 0))
+                and np.all(np.isfinite(densities) & (densities >= 0))):
+            raise CloudError(f"prototype {index} has non-finite particles, radii <= 0 or negative "
+                             "densities: rebuild it with make_prototypes")
+        if rotation.shape != (3, 3) or not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-4):
+            raise CloudError(f"prototype {index} rotation is not a 3x3 rotation matrix: give an orthonormal one")
+
+
+class ImpostorPass:
+    """Renders Impostors; keeps its shader, quad batch and targets (per slot name) between calls."""
+
+    def __init__(self):
+        self._shader = None
+        self._batch = None
+        self._depth = {}     # resolution -> DEPTH_COMPONENT32F target
+        self._targets = {}   # slot -> ((resolution, layers), array texture)
+
+    def _prepare(self):
+        if self._shader is None:
+            self._shader = _shader()
+            corners = np.array([(-1, -1), (1, -1), (-1, 1), (1, 1)], dtype=np.float32)
+            self._batch = batch_for_shader(self._shader, "TRI_STRIP", {"corner": corners})
+
+    def _target(self, slot, resolution, layers):
+        key, texture = self._targets.get(slot, (None, None))
+        if key != (resolution, layers):
+            texture = gpu.types.GPUTexture((resolution, resolution), layers=layers, format="RGBA32F")
+            self._targets[slot] = ((resolution, layers), texture)
+        if resolution not in self._depth:
+            self._depth[resolution] = gpu.types.GPUTexture((resolution, resolution), format="DEPTH_COMPONENT32F")
+        return texture, self._depth[resolution]
+
+    def render(self, prototypes, directions, resolution, slot="camera"):
+        """Impostors of ``prototypes`` for the world ``directions`` (D, 3) at ``resolution``^2.
+
+        ``slot`` names the target kept for the next call (one per use, e.g. camera and lights),
+        so calls for other slots do not overwrite it.
+        """
+        check_prototypes(prototypes)
+        directions = np.asarray(directions, dtype=float).reshape(-1, 3)
+        lengths = np.linalg.norm(directions, axis=1)
+        if len(directions) == 0 or not np.all(np.isfinite(lengths) & (lengths > 0)):
+            raise CloudError("impostor directions must be finite non-zero 3-vectors: check the lights and camera")
+        directions = directions / lengths[:, None]
+        resolution = int(resolution)
+        if not 8 <= resolution <= 1024:
+            raise CloudError(f"impostor resolution is {resolution}: set a whole number from 8 to 1024")
+        self._prepare()
+        count = len(prototypes)
+        texture, depth = self._target(slot, resolution, len(directions) * count)
+        frames = np.array([[impostor_frame(p, d) for p in prototypes] for d in directions])
+        extents = np.array([p.extent for p in prototypes])
+        data = [_particle_data(p) for p in prototypes]
+        shader = self._shader
+        for d_index in range(len(directions)):
+            for p_index, particles in enumerate(data):
+                # The particles are local: the shader takes the frame in local axes.
+                local = np.asarray(prototypes[p_index].rotation, dtype=float).T @ frames[d_index, p_index].T
+                framebuffer = gpu.types.GPUFrameBuffer(
+                    color_slots=({"texture": texture, "layer": d_index * count + p_index},), depth_slot=depth)
+                with framebuffer.bind():
+                    gpu.state.viewport_set(0, 0, resolution, resolution)
+                    gpu.state.color_mask_set(True, True, True, True)
+                    framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+                    shader.bind()
+                    shader.uniform_float("axis_u", vec4(local[:, 0]))
+                    shader.uniform_float("axis_v", vec4(local[:, 1]))
+                    shader.uniform_float("axis_d", vec4(local[:, 2], extents[p_index]))
+                    shader.uniform_int("per_row", particles.per_row)
+                    shader.uniform_sampler("particles", particles.texture)
+                    self._draw_layers(framebuffer, particles.count)
+        gpu.state.color_mask_set(True, True, True, True)
+        return Impostors(texture=texture, directions=directions, frames=frames, extents=extents,
+                         resolution=resolution)
+
+    def _draw_layers(self, framebuffer, count):
+        shader, batch = self._shader, self._batch
+        gpu.state.depth_mask_set(True)
+        # Optical depth: every fragment adds (no depth test), red channel only.
+        gpu.state.depth_test_set("NONE")
+        gpu.state.blend_set("ADDITIVE_PREMULT")
+        gpu.state.color_mask_set(True, False, False, False)
+        shader.uniform_int("mode", _MODE_OPTICAL_DEPTH)
+        batch.draw_instanced(shader, instance_start=0, instance_count=count)
+        # Front depth and coverage: the nearest fragment wins.
+        gpu.state.blend_set("NONE")
+        gpu.state.depth_test_set("LESS")
+        gpu.state.color_mask_set(False, True, False, True)
+        shader.uniform_int("mode", _MODE_FRONT)
+        batch.draw_instanced(shader, instance_start=0, instance_count=count)
+        # Back depth: the farthest fragment wins.
+        framebuffer.clear(depth=0.0)
+        gpu.state.depth_test_set("GREATER")
+        gpu.state.color_mask_set(False, False, True, False)
+        shader.uniform_int("mode", _MODE_BACK)
+        batch.draw_instanced(shader, instance_start=0, instance_count=count)
+        gpu.state.depth_test_set("NONE")
+        gpu.state.depth_mask_set(False)
+
+    def free(self):
+        self._shader = self._batch = None
+        self._depth = {}
+        self._targets = {}

@@ -1,0 +1,192 @@
+"""Light slices (architecture.md, Light slices): per sun, the optical depth from the light down to
+S depths across the cloud, four slices per RGBA32F texel, by splatting every block's
+light-direction impostor with additive float blending (order independent).
+
+Blender's GPUFrameBuffer takes at most 6 colour slots and will not hold two layers of one
+texture, so the slice groups (4 slices each) live in up to 6 "bank" array textures: group g of
+light l is bank ``g % 6``, layer ``l * passes + g // 6``; one draw per light fills 6 groups (MRT).
+"""
+
+from dataclasses import dataclass
+
+import gpu
+import numpy as np
+from gpu_extras.batch import batch_for_shader
+
+from ..core.model import CloudError, orthonormal_basis
+from .textures import InstanceData, read_texture, shader_source, vec4
+
+MAX_COLOR_SLOTS = 6
+
+
+@dataclass
+class LightMap:
+    """Where one light's slices lie: ``frame`` (u, v, d) rows, the square window
+    ``(u0, v0, size)`` in (u, v), the depth range ``(z0, z1)`` along d, and ``radiance``."""
+
+    direction: np.ndarray
+    radiance: np.ndarray
+    frame: np.ndarray
+    window: tuple
+    depth_range: tuple
+
+
+@dataclass
+class LightSlices:
+    """Every light's slices: ``banks`` (array textures), ``maps`` (one LightMap per light, in the
+    order of the light impostors' directions), ``slices`` S and ``resolution``."""
+
+    banks: list
+    maps: list
+    slices: int
+    resolution: int
+
+    @property
+    def groups(self):
+        return -(-self.slices // 4)
+
+    @property
+    def passes(self):
+        return -(-self.groups // MAX_COLOR_SLOTS)
+
+    def read(self, light_index):
+        """(S, L, L) float32: slice k (1..S) of light ``light_index`` at index k - 1, row 0 at v0."""
+        layers = []
+        for group in range(self.groups):
+            layer = light_index * self.passes + group // MAX_COLOR_SLOTS
+            layers.append(read_texture(self.banks[group % MAX_COLOR_SLOTS], layer))
+        stacked = np.concatenate([np.moveaxis(texels, -1, 0) for texels in layers])
+        return stacked[:self.slices]
+
+
+def light_map_bounds(blocks, extents, direction):
+    """(frame (3, 3), window (u0, v0, size), (z0, z1)) of the light map for ``direction``: the
+    square (u, v) window and depth range holding every block's sphere (centre +- s E)."""
+    frame = np.array(orthonormal_basis(direction))
+    centers = np.asarray(blocks.centers, dtype=float).reshape(-1, 3)
+    radius = np.asarray(blocks.scales, dtype=float) * extents[np.asarray(blocks.prototype_ids, dtype=np.int64)]
+    local = centers @ frame.T
+    lo = np.min(local - radius[:, None], axis=0)
+    hi = np.max(local + radius[:, None], axis=0)
+    size = float(max(hi[0] - lo[0], hi[1] - lo[1]))
+    middle = 0.5 * (lo + hi)
+    return frame, (middle[0] - 0.5 * size, middle[1] - 0.5 * size, size), (float(lo[2]), float(hi[2]))
+
+
+def _shader():
+    interface = gpu.types.GPUStageInterfaceInfo("light_interface")
+    interface.smooth("VEC2", "impostor_uv")
+    interface.flat("FLOAT", "impostor_layer")
+    interface.flat("FLOAT", "block_depth")
+    interface.flat("FLOAT", "block_scale")
+    interface.flat("FLOAT", "optical_depth_scale")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.push_constant("VEC4", "light_u")       # w: u0
+    info.push_constant("VEC4", "light_v")       # w: v0
+    info.push_constant("VEC4", "light_d")       # w: z0
+    info.push_constant("VEC4", "depth_range")   # z1, window size, S
+    info.push_constant("INT", "light_index")
+    info.push_constant("INT", "prototype_count")
+    info.push_constant("INT", "blocks_per_row")
+    info.push_constant("INT", "frames_per_row")
+    info.push_constant("INT", "group_base")
+    info.sampler(0, "FLOAT_2D", "blocks")
+    info.sampler(1, "FLOAT_2D", "frames")
+    info.sampler(2, "FLOAT_2D_ARRAY", "impostors")
+    info.vertex_in(0, "VEC2", "corner")
+    info.vertex_out(interface)
+    for slot in range(MAX_COLOR_SLOTS):
+        info.fragment_out(slot, "VEC4", f"slices{slot}")
+    info.vertex_source(shader_source("instance_fetch.glsl", "light_pass.vert.glsl"))
+    info.fragment_source(shader_source("slices.glsl", "light_pass.frag.glsl"))
+    return gpu.shader.create_from_info(info)
+
+
+def block_light_data(blocks):
+    """InstanceData of per-block records [centre, scale], [optical depth scale, prototype id]."""
+    count = len(blocks)
+    records = np.zeros((count, 2, 4))
+    records[:, 0, :3] = np.asarray(blocks.centers, dtype=float).reshape(-1, 3)
+    records[:, 0, 3] = np.asarray(blocks.scales, dtype=float)
+    records[:, 1, 0] = records[:, 0, 3] * np.asarray(blocks.density_scales, dtype=float)
+    records[:, 1, 1] = np.asarray(blocks.prototype_ids, dtype=float)
+    return InstanceData(records)
+
+
+class LightPass:
+    """Renders LightSlices; keeps its shader, batch and bank textures between calls."""
+
+    def __init__(self):
+        self._shader = None
+        self._batch = None
+        self._banks = []
+        self._bank_key = None
+
+    def _prepare(self, resolution, layers, banks):
+        if self._shader is None:
+            self._shader = _shader()
+            corners = np.array([(-1, -1), (1, -1), (-1, 1), (1, 1)], dtype=np.float32)
+            self._batch = batch_for_shader(self._shader, "TRI_STRIP", {"corner": corners})
+        key = (resolution, layers, banks)
+        if self._bank_key != key:
+            self._banks = [gpu.types.GPUTexture((resolution, resolution), layers=layers, format="RGBA32F")
+                           for _ in range(banks)]
+            self._bank_key = key
+
+    def render(self, blocks, lights, light_impostors, slices, resolution):
+        """LightSlices of ``blocks`` for ``lights`` (SunLight, non-zero radiance), splatting
+        ``light_impostors`` (Impostors whose direction l is lights[l].direction)."""
+        slices, resolution = int(slices), int(resolution)
+        if not 1 <= slices <= 64:
+            raise CloudError(f"slices is {slices}: set a whole number from 1 to 64")
+        if not 8 <= resolution <= 1024:
+            raise CloudError(f"light resolution is {resolution}: set a whole number from 8 to 1024")
+        if len(lights) != len(light_impostors.directions):
+            raise CloudError(f"{len(lights)} lights but light impostors for {len(light_impostors.directions)} "
+                             "directions: render one impostor direction per light")
+        result = LightSlices(banks=[], maps=[], slices=slices, resolution=resolution)
+        if not lights or len(blocks) == 0:
+            return result
+        groups, passes = result.groups, result.passes
+        self._prepare(resolution, len(lights) * passes, min(groups, MAX_COLOR_SLOTS))
+        result.banks = self._banks
+        block_data = block_light_data(blocks)
+        frame_data = light_impostors.frame_data()
+        shader = self._shader
+        for light_index, light in enumerate(lights):
+            direction = light_impostors.directions[light_index]
+            frame, window, depth_range = light_map_bounds(blocks, light_impostors.extents, direction)
+            result.maps.append(LightMap(direction=direction, radiance=np.asarray(light.radiance, dtype=float),
+                                        frame=frame, window=window, depth_range=depth_range))
+            for pass_index in range(passes):
+                group_base = pass_index * MAX_COLOR_SLOTS
+                layer = light_index * passes + pass_index
+                count = min(MAX_COLOR_SLOTS, groups - group_base)
+                framebuffer = gpu.types.GPUFrameBuffer(
+                    color_slots=tuple({"texture": bank, "layer": layer} for bank in self._banks[:count]))
+                with framebuffer.bind():
+                    gpu.state.viewport_set(0, 0, resolution, resolution)
+                    framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
+                    gpu.state.depth_test_set("NONE")
+                    gpu.state.blend_set("ADDITIVE_PREMULT")
+                    shader.bind()
+                    shader.uniform_float("light_u", vec4(frame[0], window[0]))
+                    shader.uniform_float("light_v", vec4(frame[1], window[1]))
+                    shader.uniform_float("light_d", vec4(frame[2], depth_range[0]))
+                    shader.uniform_float("depth_range", (depth_range[1], window[2], float(slices), 0.0))
+                    shader.uniform_int("light_index", light_index)
+                    shader.uniform_int("prototype_count", light_impostors.prototype_count)
+                    shader.uniform_int("blocks_per_row", block_data.per_row)
+                    shader.uniform_int("frames_per_row", frame_data.per_row)
+                    shader.uniform_int("group_base", group_base)
+                    shader.uniform_sampler("blocks", block_data.texture)
+                    shader.uniform_sampler("frames", frame_data.texture)
+                    shader.uniform_sampler("impostors", light_impostors.texture)
+                    self._batch.draw_instanced(shader, instance_start=0, instance_count=len(blocks))
+                    gpu.state.blend_set("NONE")
+        return result
+
+    def free(self):
+        self._shader = self._batch = None
+        self._banks = []
+        self._bank_key = None
