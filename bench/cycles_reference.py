@@ -1,0 +1,380 @@
+"""The path-traced ground truth: the particles' density field in an OpenVDB grid, rendered by Cycles.
+
+The density field of a cloud is the SUM of its constant-density spheres. Geometry Nodes'
+"Points to Volume" cannot build it: it makes the union (two overlapping spheres of density 1
+give 1, not 2; see ``points_to_volume_overlap``), so the grid is voxelised here. A voxel holds
+the exact mean density over its cell (each sphere's overlap fraction by supersampling), and
+Cycles interpolates those values trilinearly; ``voxelisation_error`` measures what that costs in
+optical depth along the camera rays.
+
+Cycles settings for single scattering of the same model: Principled Volume with the grid as
+density (extinction per unit length), Color = albedo, Absorption Color black (so absorption =
+density * (1 - albedo)), the same Henyey-Greenstein g; a sun of angle 0 whose strength is the
+irradiance; volume bounces 0; transparent film; pixel filter 0.01 px (a ray through each pixel
+centre, as the references trace); no denoising, no adaptive sampling.
+
+Blender 5.0.1's Cycles renders a Volume object loaded from a .vdb file as almost empty (a few
+stray pixels), whether the file was written here or saved by Blender itself, while the same
+file renders in 4.5 and 5.0 renders Geometry Nodes volumes. So the benchmark renders Cycles
+with Blender 4.5: this file also runs as a script under the 4.5 venv (``render_jobs``), and it
+imports nothing from the add-on (only numpy, bpy and Blender's bundled modules).
+"""
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+import bpy
+from mathutils import Vector
+
+SUPERSAMPLE = 2          # sub-samples per voxel axis for the sphere/voxel overlap fractions
+# (4 per axis changed the measured optical-depth error by under 2 % of itself: the voxel size dominates)
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CYCLES_BLENDER = "4.5"   # the Blender whose Cycles renders .vdb files (see the module docstring)
+
+
+def bundled_modules():
+    """Make Blender's bundled openvdb and OpenImageIO importable (module-mode bpy hides them)."""
+    path = os.path.join(bpy.utils.system_resource("PYTHON"), "lib", "python3.11", "site-packages")
+    if path not in sys.path:
+        sys.path.append(path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Voxelisation
+
+def voxelise(positions, radii, densities, voxel_size, supersample=SUPERSAMPLE):
+    """The summed sphere densities as cell means on a grid of ``voxel_size``.
+
+    Returns ``(grid (nx, ny, nz) float32, origin (3,))``: voxel (i, j, k) covers the cube
+    centred on ``origin + voxel_size * (i, j, k)``. One empty voxel pads every side, so
+    trilinear interpolation falls to zero outside the cloud.
+    """
+    positions = np.asarray(positions, dtype=float).reshape(-1, 3)
+    radii = np.asarray(radii, dtype=float).reshape(-1)
+    densities = np.asarray(densities, dtype=float).reshape(-1)
+    h = float(voxel_size)
+    lo = (positions - radii[:, None]).min(axis=0) - h
+    hi = (positions + radii[:, None]).max(axis=0) + h
+    shape = tuple(int(n) for n in np.ceil((hi - lo) / h).astype(int) + 2)
+    origin = lo  # centre of voxel 0
+    grid = np.zeros(shape, dtype=np.float64)
+    s = int(supersample)
+    sub = (np.arange(s) + 0.5) / s - 0.5  # sub-sample offsets inside a voxel, in voxels
+    for p, r, tau in zip(positions, radii, densities):
+        first = np.maximum(np.floor((p - r - origin) / h + 0.5).astype(int), 0)
+        last = np.minimum(np.floor((p + r - origin) / h + 0.5).astype(int) + 1, shape)
+        axes = [((np.arange(first[a], last[a])[:, None] + sub[None, :]).ravel() * h + origin[a] - p[a]) ** 2
+                for a in range(3)]
+        inside = (axes[0][:, None, None] + axes[1][None, :, None] + axes[2][None, None, :]) <= r * r
+        n = last - first
+        fraction = inside.reshape(n[0], s, n[1], s, n[2], s).mean(axis=(1, 3, 5))
+        grid[first[0]:last[0], first[1]:last[1], first[2]:last[2]] += tau * fraction
+    return grid.astype(np.float32), origin
+
+
+def trilinear(grid, origin, voxel_size, points):
+    """Trilinear interpolation of voxel-centre values at world ``points`` (P, 3); 0 outside."""
+    index = (np.asarray(points, dtype=float) - origin) / voxel_size
+    base = np.floor(index).astype(np.int64)
+    frac = index - base
+    shape = np.array(grid.shape)
+    value = np.zeros(len(index))
+    for corner in range(8):
+        offset = np.array([(corner >> a) & 1 for a in range(3)])
+        at = base + offset
+        valid = np.all((at >= 0) & (at < shape), axis=1)
+        weight = np.prod(np.where(offset == 1, frac, 1.0 - frac), axis=1)
+        value[valid] += weight[valid] * grid[at[valid, 0], at[valid, 1], at[valid, 2]]
+    return value
+
+
+def grid_optical_depth(grid, origin, voxel_size, origins, directions, steps_per_voxel=4):
+    """(R,) optical depth along rays through the trilinearly interpolated grid (midpoint rule)."""
+    origins = np.asarray(origins, dtype=float).reshape(-1, 3)
+    directions = np.asarray(directions, dtype=float).reshape(-1, 3)
+    lo = origin - 0.5 * voxel_size
+    hi = origin + (np.array(grid.shape) - 0.5) * voxel_size
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_a = (lo - origins) / directions
+        t_b = (hi - origins) / directions
+    t_near = np.maximum(np.nanmax(np.minimum(t_a, t_b), axis=1), 0.0)
+    t_far = np.nanmin(np.maximum(t_a, t_b), axis=1)
+    dt = voxel_size / steps_per_voxel
+    result = np.zeros(len(origins))
+    hit = np.flatnonzero(t_far > t_near)
+    for start in range(0, len(hit), 256):
+        rays = hit[start:start + 256]
+        count = int(np.ceil((t_far[rays] - t_near[rays]).max() / dt))
+        t = t_near[rays, None] + (np.arange(count)[None, :] + 0.5) * dt
+        inside = t < t_far[rays, None]
+        points = origins[rays, None, :] + t[..., None] * directions[rays, None, :]
+        values = trilinear(grid, origin, voxel_size, points.reshape(-1, 3)).reshape(t.shape)
+        result[rays] = (values * inside).sum(axis=1) * dt
+    return result
+
+
+def voxelisation_error(exact_optical_depth, grid_depth):
+    """Relative errors of the grid against the exact optical depth per ray.
+
+    ``alpha_rel_rmse``: RMSE of ``1 - exp(-od)`` over rays with exact alpha > 0.01, divided by
+    their mean exact alpha; ``od_rel_rmse`` the same for the optical depth itself.
+    """
+    exact = np.asarray(exact_optical_depth, dtype=float).ravel()
+    approx = np.asarray(grid_depth, dtype=float).ravel()
+    alpha_exact = -np.expm1(-exact)
+    alpha_grid = -np.expm1(-approx)
+    covered = alpha_exact > 0.01
+    if not np.any(covered):
+        return {"alpha_rel_rmse": 0.0, "od_rel_rmse": 0.0, "covered_rays": 0}
+    alpha_rmse = np.sqrt(np.mean((alpha_grid[covered] - alpha_exact[covered]) ** 2))
+    od_rmse = np.sqrt(np.mean((approx[covered] - exact[covered]) ** 2))
+    return {"alpha_rel_rmse": float(alpha_rmse / alpha_exact[covered].mean()),
+            "od_rel_rmse": float(od_rmse / exact[covered].mean()),
+            "covered_rays": int(covered.sum())}
+
+
+def write_vdb(path, grid, origin, voxel_size):
+    """Write ``grid`` as the float grid "density" of a fog volume, voxel (i, j, k) centred on
+    ``origin + voxel_size * (i, j, k)`` as Blender renders it.
+
+    Blender takes a voxel's value at the centre of the index cell [i, i + 1), half a voxel
+    beyond where the OpenVDB convention (index i = voxel centre) puts it: written with the
+    plain transform, the Cycles image matched the continuous reference best with the particles
+    moved by +h/2 on every axis (relative RMSE 3.9 % -> 1.4 %), hence the -h/2 here.
+    """
+    bundled_modules()
+    import openvdb
+
+    vdb_grid = openvdb.FloatGrid()
+    vdb_grid.copyFromArray(np.ascontiguousarray(grid, dtype=np.float32), ijk=(0, 0, 0), tolerance=0.0)
+    vdb_grid.name = "density"
+    vdb_grid.gridClass = openvdb.GridClass.FOG_VOLUME
+    transform = openvdb.createLinearTransform(voxelSize=float(voxel_size))
+    transform.postTranslate(tuple(float(x) - 0.5 * float(voxel_size) for x in origin))
+    vdb_grid.transform = transform
+    openvdb.write(str(path), grids=[vdb_grid])
+
+
+# ---------------------------------------------------------------------------------------------
+# The Blender scene shared by Cycles and EEVEE
+
+def add_camera(scene, spec):
+    """A perspective camera from ``spec`` (dict: location, target, lens, sensor, clip_start,
+    clip_end, width, height), made the scene camera, the render size set to width x height."""
+    data = bpy.data.cameras.new("bench_camera")
+    data.lens = float(spec.get("lens", 50.0))
+    data.sensor_width = float(spec.get("sensor", 36.0))
+    data.sensor_fit = "AUTO"
+    data.clip_start = float(spec.get("clip_start", 0.1))
+    data.clip_end = float(spec.get("clip_end", 100.0))
+    camera = bpy.data.objects.new("bench_camera", data)
+    scene.collection.objects.link(camera)
+    location = Vector(spec["location"])
+    camera.location = location
+    camera.rotation_mode = "QUATERNION"
+    camera.rotation_quaternion = (Vector(spec["target"]) - location).to_track_quat("-Z", "Y")
+    scene.camera = camera
+    scene.render.resolution_x = int(spec["width"])
+    scene.render.resolution_y = int(spec["height"])
+    scene.render.resolution_percentage = 100
+    scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
+    return camera
+
+
+def add_sun(scene, direction, strength, color=(1.0, 1.0, 1.0)):
+    """A sun of angle 0 whose light travels along ``direction`` (the lamp's -Z)."""
+    data = bpy.data.lights.new("bench_sun", "SUN")
+    data.energy = float(strength)
+    data.color = tuple(float(c) for c in color)
+    data.angle = 0.0
+    sun = bpy.data.objects.new("bench_sun", data)
+    scene.collection.objects.link(sun)
+    sun.rotation_mode = "QUATERNION"
+    sun.rotation_quaternion = (-Vector(direction)).to_track_quat("Z", "Y")
+    return sun
+
+
+def add_volume(scene, vdb_path, albedo, anisotropy):
+    """The .vdb as a Volume object with a Principled Volume of the particles' optics."""
+    volume = bpy.data.volumes.new("bench_cloud")
+    volume.filepath = str(vdb_path)
+    material = bpy.data.materials.new("bench_cloud")
+    material.use_nodes = True
+    nodes = material.node_tree.nodes
+    nodes.clear()
+    shader = nodes.new("ShaderNodeVolumePrincipled")
+    output = nodes.new("ShaderNodeOutputMaterial")
+    material.node_tree.links.new(shader.outputs[0], output.inputs["Volume"])
+    shader.inputs["Density"].default_value = 1.0
+    shader.inputs["Density Attribute"].default_value = "density"
+    shader.inputs["Color"].default_value = (*[float(a) for a in albedo], 1.0)
+    shader.inputs["Absorption Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+    shader.inputs["Anisotropy"].default_value = float(anisotropy)
+    volume.materials.append(material)
+    obj = bpy.data.objects.new("bench_cloud", volume)
+    scene.collection.objects.link(obj)
+    return obj
+
+
+def volume_scene(job):
+    """A fresh scene holding the job's camera, sun and volume (the window shows it)."""
+    scene = bpy.data.scenes.new("bench_volume")
+    if bpy.context.window is not None:
+        bpy.context.window.scene = scene
+    scene.world = None
+    add_camera(scene, job["camera"])
+    for light in job["lights"]:
+        add_sun(scene, light["direction"], light["strength"], light.get("color", (1.0, 1.0, 1.0)))
+    add_volume(scene, job["vdb"], job["albedo"], job["anisotropy"])
+    scene.render.film_transparent = True
+    scene.view_settings.view_transform = "Standard"
+    scene.view_settings.look = "None"
+    scene.view_settings.exposure = 0.0
+    scene.view_settings.gamma = 1.0
+    settings = scene.render.image_settings
+    settings.file_format = "OPEN_EXR"
+    settings.color_mode = "RGBA"
+    settings.color_depth = "32"
+    return scene
+
+
+def read_exr(path):
+    """(H, W, 4) float32, row 0 at the bottom (GL order), as the renderers return."""
+    bundled_modules()
+    import OpenImageIO
+
+    buf = OpenImageIO.ImageBuf(str(path))
+    pixels = buf.get_pixels(OpenImageIO.FLOAT)
+    if pixels is None or buf.has_error:
+        raise RuntimeError(f"could not read {path}: {buf.geterror()}")
+    return np.ascontiguousarray(pixels[::-1].astype(np.float32))
+
+
+def render_cycles(scene, samples, seed, exr_path, threads=0):
+    """Render ``scene`` with Cycles on the CPU; returns ``(image, seconds)`` (seconds: the whole
+    ``render.render`` call, scene sync and volume load included)."""
+    scene.render.engine = "CYCLES"
+    cycles = scene.cycles
+    cycles.device = "CPU"
+    cycles.samples = int(samples)
+    cycles.seed = int(seed)
+    cycles.use_animated_seed = False
+    cycles.use_adaptive_sampling = False
+    cycles.use_denoising = False
+    cycles.volume_bounces = 0
+    cycles.filter_width = 0.01
+    cycles.sample_clamp_direct = 0.0
+    cycles.sample_clamp_indirect = 0.0
+    if threads:
+        scene.render.threads_mode = "FIXED"
+        scene.render.threads = int(threads)
+    scene.render.filepath = str(exr_path)
+    start = time.perf_counter()
+    bpy.ops.render.render(write_still=True, scene=scene.name)
+    seconds = time.perf_counter() - start
+    return read_exr(exr_path), seconds
+
+
+def points_to_volume_overlap(radius=0.5, separation=0.4, voxel_size=0.02):
+    """Geometry Nodes "Points to Volume" on two overlapping points of density 1: the grid value
+    in their overlap (2 would be a sum, 1 is a union) and the value where only one sphere is."""
+    bundled_modules()
+    import openvdb
+
+    scene = bpy.data.scenes.new("bench_points_to_volume")
+    mesh = bpy.data.meshes.new("bench_points")
+    mesh.from_pydata([(-0.5 * separation, 0, 0), (0.5 * separation, 0, 0)], [], [])
+    obj = bpy.data.objects.new("bench_points", mesh)
+    scene.collection.objects.link(obj)
+    tree = bpy.data.node_groups.new("bench_points_to_volume", "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    node = tree.nodes.new("GeometryNodePointsToVolume")
+    node.inputs["Density"].default_value = 1.0
+    node.inputs["Radius"].default_value = radius
+    mode = node.inputs.get("Resolution Mode")
+    if mode is not None:          # 5.0: a menu socket
+        mode.default_value = "Size"
+    elif hasattr(node, "resolution_mode"):
+        node.resolution_mode = "VOXEL_SIZE"
+    node.inputs["Voxel Size"].default_value = voxel_size
+    tree.links.new(tree.nodes.new("NodeGroupInput").outputs[0], node.inputs["Points"])
+    tree.links.new(node.outputs[0], tree.nodes.new("NodeGroupOutput").inputs[0])
+    obj.modifiers.new("bench", "NODES").node_group = tree
+    previous = bpy.context.window.scene
+    bpy.context.window.scene = scene
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    path = os.path.join(bpy.app.tempdir or "/tmp", "bench_points_to_volume.vdb")
+    for instance in depsgraph.object_instances:
+        if instance.object.type == "VOLUME":
+            instance.object.data.grids.load()
+            instance.object.data.grids.save(path)
+            break
+    grid = openvdb.read(path, "density")
+    accessor = grid.getConstAccessor()
+    value_at = lambda x: float(accessor.getValue(grid.transform.worldToIndexCellCentered((x, 0.0, 0.0))))
+    result = {"overlap_density": value_at(0.0),
+              "single_density": value_at(-0.5 * separation - 0.5 * (radius - 0.5 * separation) - 0.05),
+              "voxel_size": float(grid.transform.voxelSize()[0])}
+    bpy.context.window.scene = previous
+    bpy.data.scenes.remove(scene)
+    os.remove(path)
+    return result
+
+
+def cycles_python():
+    """The Python of the venv whose Blender renders the Cycles jobs (BENCH_CYCLES_PYTHON overrides)."""
+    return os.environ.get("BENCH_CYCLES_PYTHON", os.path.join(REPO, f".venv-{CYCLES_BLENDER}", "bin", "python"))
+
+
+def run_cycles_jobs(jobs, jobs_path, timeout=3600):
+    """Render ``jobs`` (see ``render_jobs``) in a separate Blender process; returns its result
+    dict (``blender`` version, per render ``exr`` and ``seconds``)."""
+    import subprocess
+
+    out_path = str(jobs_path) + ".out.json"
+    if os.path.exists(out_path):
+        os.remove(out_path)
+    with open(jobs_path, "w") as f:
+        json.dump(jobs, f)
+    completed = subprocess.run([cycles_python(), os.path.abspath(__file__), str(jobs_path)],
+                               capture_output=True, text=True, timeout=timeout)
+    if completed.returncode != 0 or not os.path.exists(out_path):
+        raise RuntimeError(f"Cycles jobs failed (exit {completed.returncode}):\n{completed.stderr[-3000:]}")
+    with open(out_path) as f:
+        return json.load(f)
+
+
+# ---------------------------------------------------------------------------------------------
+# Script mode: render the jobs of a JSON file (run by the benchmark under Blender 4.5)
+
+def render_jobs(jobs_path):
+    """Each job (dict): vdb, camera, lights, albedo, anisotropy, and ``renders``: a list of
+    {samples, seed, exr}. Writes ``<jobs_path>.out.json``: per render its seconds, and Blender's
+    version."""
+    with open(jobs_path) as f:
+        jobs = json.load(f)
+    results = {"blender": bpy.app.version_string, "renders": []}
+    threads = int(os.environ.get("BENCH_CYCLES_THREADS", "0"))
+    for job in jobs:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        scene = volume_scene(job)
+        for render in job["renders"]:
+            _, seconds = render_cycles(scene, render["samples"], render["seed"], render["exr"], threads)
+            results["renders"].append({"exr": render["exr"], "seconds": seconds})
+    with open(str(jobs_path) + ".out.json", "w") as f:
+        json.dump(results, f)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--points-to-volume":
+        with open(sys.argv[2], "w") as f:
+            json.dump({"blender": bpy.app.version_string, **points_to_volume_overlap()}, f)
+    else:
+        render_jobs(sys.argv[1])
+    sys.stdout.flush()
+    os._exit(0)
