@@ -13,7 +13,7 @@ import time
 import bpy
 import numpy as np
 
-from . import properties, scene_bridge
+from . import compositing, properties, scene_bridge
 from .core import particles
 from .core.model import CloudError
 from .gpu_shaders.renderer import CloudRenderer
@@ -34,6 +34,7 @@ def release_gpu():
     if _renderer is not None:
         _renderer.free()
         _renderer = None
+    compositing.release_gpu()  # with_scene (compositing.py): the scene depth targets
 
 
 def create_cloud(obj, source=None, **settings):
@@ -87,7 +88,7 @@ def expand_particles(obj):
     return particles.expand_particles(scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get()))
 
 
-def render_frame(scene, camera=None, width=None, height=None):
+def render_frame(scene, camera=None, width=None, height=None, with_scene=False):
     """Render every visible cloud of ``scene`` from ``camera`` (default the scene camera).
 
     Size: the scene's resolution times its percentage unless ``width`` and ``height`` are
@@ -95,6 +96,11 @@ def render_frame(scene, camera=None, width=None, height=None):
     background 0, row 0 at the bottom; info ``timings`` (ms: ``blocks`` for gathering the scene
     data, then the renderer's per pass), ``counters`` (the renderer's), ``clouds`` (names),
     ``blocks``, ``particles``, ``lights``, ``width``, ``height``.
+
+    ``with_scene``: the clouds over the scene rendered by its own engine (cloud sources left
+    out), opaque objects occluding the clouds; only at the scene's render size. The image is
+    then the composite; info adds ``cloud`` (the clouds alone) and ``scene_depth`` ((H, W)
+    linear view depth, inf where empty), and ``scene_depth``, ``scene_render``, ``composite`` timings.
     """
     camera = scene.camera if camera is None else camera
     if camera is None:
@@ -104,6 +110,8 @@ def render_frame(scene, camera=None, width=None, height=None):
     height = round(scene.render.resolution_y * percent) if height is None else int(height)
     if width < 1 or height < 1:
         raise CloudError(f"the image size is {width} x {height}: set a resolution of at least 1 x 1")
+    if with_scene:
+        compositing.check_scene_size(scene, width, height)
     start = time.perf_counter()
     depsgraph = scene_bridge.evaluated_depsgraph(scene)
     clouds = scene_bridge.cloud_objects(scene, depsgraph.view_layer)
@@ -114,8 +122,14 @@ def render_frame(scene, camera=None, width=None, height=None):
     lights = scene_bridge.sun_lights(scene, depsgraph)
     settings = scene_bridge.render_settings(scene, clouds)
     bridge_ms = (time.perf_counter() - start) * 1000.0
-    # Compositing over Blender's own render, with scene depth for object occlusion, plugs in here.
-    result = _shared_renderer().render(blocks, lights, view, settings)
+    # with_scene (compositing.py): scene depth for object occlusion, Blender's own render underneath.
+    depth = None
+    if with_scene:
+        depth_start = time.perf_counter()
+        depth = compositing.scene_depth(view, depsgraph, clouds)
+        depth_ms = (time.perf_counter() - depth_start) * 1000.0
+    result = _shared_renderer().render(blocks, lights, view, settings,
+                                       scene_depth=depth.texture if depth is not None else None)
     info = {
         "timings": {"blocks": bridge_ms, **result.timings},
         "counters": dict(result.counters),
@@ -126,4 +140,9 @@ def render_frame(scene, camera=None, width=None, height=None):
         "width": width,
         "height": height,
     }
+    if with_scene:
+        image, layers = compositing.over_scene(scene, camera, result.image, depth, clouds)
+        info["timings"].update(layers.pop("timings"), scene_depth=depth_ms)
+        info.update(layers)
+        return image, info
     return result.image, info

@@ -12,15 +12,20 @@ from contextlib import contextmanager
 import os
 import sys
 import tempfile
+import time
 
 import bpy
 import numpy as np
 
 from .core.model import CloudError
+from .gpu_shaders.scene_depth_pass import SceneDepthPass
+from .scene_depth import opaque_triangles
 
 # EXR layers beside the default (unnamed) composite RGBA.
 EXR_CLOUD_LAYER = "cloud"
 EXR_DEPTH_CHANNEL = "depth.Z"
+
+_depth_pass = None  # one SceneDepthPass for every frame, so its targets are reused
 
 
 def oiio():
@@ -77,16 +82,19 @@ def read_image(path):
     return np.ascontiguousarray(np.asarray(buffer.get_pixels(oiio().FLOAT))[::-1], dtype=np.float32)
 
 
-def render_scene(scene, hidden=()):
-    """The scene rendered by its own engine at its render size: (H, W, 4) float32 premultiplied
-    linear RGBA, row 0 at the bottom. ``hidden`` objects (the cloud sources) stay out of it."""
-    if scene.camera is None:
+def render_scene(scene, hidden=(), camera=None):
+    """The scene rendered by its own engine at its render size from ``camera`` (default the
+    scene camera): (H, W, 4) float32 premultiplied linear RGBA, row 0 at the bottom. ``hidden``
+    objects (the cloud sources) stay out of it."""
+    camera = camera or scene.camera
+    if camera is None:
         raise CloudError(f"scene {scene.name!r} has no camera: add one and set it as the scene camera")
     hidden = [obj for obj in hidden if not obj.hide_render]
     try:
         for obj in hidden:
             obj.hide_render = True
-        bpy.ops.render.render(write_still=False, scene=scene.name)
+        with _temporarily(scene, camera=camera):
+            bpy.ops.render.render(write_still=False, scene=scene.name)
     finally:
         for obj in hidden:
             obj.hide_render = False
@@ -99,6 +107,53 @@ def render_scene(scene, hidden=()):
         return read_image(path)
     finally:
         os.remove(path)
+
+
+def scene_depth(view, depsgraph, clouds):
+    """SceneDepth of everything the scene renders except the ``clouds``, or None when no opaque
+    object overlaps the view."""
+    global _depth_pass
+    if _depth_pass is None:
+        _depth_pass = SceneDepthPass()
+    return _depth_pass.render(opaque_triangles(depsgraph, exclude=clouds, render=True), view)
+
+
+def release_gpu():
+    """Free the scene depth pass's GPU targets (the next frame makes new ones)."""
+    global _depth_pass
+    if _depth_pass is not None:
+        _depth_pass.free()
+        _depth_pass = None
+
+
+def render_size(scene):
+    """(width, height) in pixels of the scene's render (resolution times percentage)."""
+    percent = scene.render.resolution_percentage / 100.0
+    return round(scene.render.resolution_x * percent), round(scene.render.resolution_y * percent)
+
+
+def check_scene_size(scene, width, height):
+    """Raise CloudError unless ``width`` x ``height`` is the scene's render size."""
+    if (width, height) != render_size(scene):
+        raise CloudError(f"the image is {width} x {height} but the scene renders at "
+                         f"{' x '.join(map(str, render_size(scene)))}: to composite over the scene, "
+                         "leave width and height out (or set the scene's resolution)")
+
+
+def over_scene(scene, camera, cloud, depth, clouds):
+    """The cloud image over the scene's own render: (composite, layers) with layers ``cloud``,
+    ``scene_depth`` ((H, W), inf where empty) and ``timings`` (ms: ``scene_render``, ``composite``)."""
+    start = time.perf_counter()
+    background = render_scene(scene, hidden=clouds, camera=camera)
+    rendered = time.perf_counter()
+    image = composite(cloud, background)
+    done = time.perf_counter()
+    height, width = cloud.shape[:2]
+    return image, {
+        "cloud": cloud,
+        "scene_depth": depth.depth if depth is not None else np.full((height, width), np.inf, dtype=np.float32),
+        "timings": {"scene_render": (rendered - start) * 1e3, "composite": (done - rendered) * 1e3},
+    }
 
 
 def composite(cloud, scene_image):

@@ -115,3 +115,161 @@ def test_composite_is_cloud_over_scene():
                                [[[0.7, 0.55, 0.525, 1.0], [0.6, 0.7, 0.8, 1.0]]], rtol=1e-6)
     with pytest.raises(compositing.CloudError, match="resolution"):
         compositing.composite(cloud, scene_image[:, :1])
+
+
+# -- opaque objects in the cloud: the scene depth through the gather ---------------------------
+
+from impostor_clouds import api  # noqa: E402
+from impostor_clouds.core.model import CloudSettings, RenderSettings, SunLight  # noqa: E402
+from impostor_clouds.core.particles import blocks_from_centers, expand_particles, make_prototypes  # noqa: E402
+from impostor_clouds.core.reference_discrete import render_discrete  # noqa: E402
+from impostor_clouds.gpu_shaders.renderer import CloudRenderer  # noqa: E402
+from impostor_clouds.gpu_shaders.scene_depth_pass import SceneDepthPass  # noqa: E402
+from impostor_clouds.scene_bridge import view_from_camera  # noqa: E402
+
+SIZE = 64
+SUN = SunLight(direction=np.array([0.0, 0.6, -0.8]), radiance=np.array([4.0, 4.0, 4.0]))
+
+
+def _quad(a, b, c, d):
+    return np.array([[a, b, c], [a, c, d]], dtype=np.float32)
+
+
+# Through the block centre, tilted 45 degrees: nearer than the centre below the image's middle
+# line, farther above it (camera at y = -5 looking along +Y, block centre at view depth 5).
+TILTED = _quad((-4, -4, -4), (4, -4, -4), (4, 4, 4), (-4, 4, 4))
+IN_FRONT = _quad((-4, -2, -4), (4, -2, -4), (4, -2, 4), (-4, -2, 4))   # view depth 3
+BEHIND = _quad((-4, 3, -4), (4, 3, -4), (4, 3, 4), (-4, 3, 4))        # view depth 8
+
+
+@pytest.fixture
+def one_block():
+    """One block of 150 particles at the origin and a 64x64 view of it from y = -5."""
+    scene = bpy.context.scene
+    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
+    scene.collection.objects.link(camera)
+    camera.location, camera.rotation_euler = (0.0, -5.0, 0.0), (math.pi / 2, 0.0, 0.0)
+    view = view_from_camera(scene, camera, SIZE, SIZE, bpy.context.evaluated_depsgraph_get())
+    settings = CloudSettings(particles_per_block=150, block_radius=1.0, particle_radius=0.25, density=3.0,
+                             distribution="UNIFORM", prototype_count=1, rotations_per_prototype=1,
+                             radius_variation=0.2, self_shadowing=False)
+    blocks = blocks_from_centers(settings, make_prototypes(settings), [[0.0, 0.0, 0.0]])
+    renderer = CloudRenderer()
+    yield blocks, view, renderer
+    renderer.free()
+
+
+def _gpu(renderer, blocks, view, mode, depth=None):
+    settings = RenderSettings(slices=16, impostor_resolution=64, light_resolution=128, self_shadowing=False,
+                              occlusion_mode=mode)
+    return renderer.render(blocks, [SUN], view, settings, scene_depth=depth).image
+
+
+def test_quad_through_block_matches_the_discrete_reference(one_block):
+    blocks, view, renderer = one_block
+    depth = SceneDepthPass().render(TILTED, view).depth
+    reference = render_discrete(expand_particles(blocks), [SUN], view, scene_depth=depth)
+    ours = _gpu(renderer, blocks, view, "DEPTH_IMPOSTOR", depth)
+    unoccluded = _gpu(renderer, blocks, view, "DEPTH_IMPOSTOR")
+    error = np.abs(ours - reference)
+    # Measured: mean |alpha error| 0.024, mean |rgb error| 0.030 (rgb up to 0.28); without the
+    # scene depth the alpha error is 0.071. Single silhouette pixels differ more (bilinear impostors).
+    assert error[..., 3].mean() < 0.035
+    assert error[..., :3].mean() < 0.045
+    assert error[..., 3].mean() < 0.5 * np.abs(unoccluded - reference)[..., 3].mean()
+
+
+def _line_steps(image, inside):
+    """Mean |alpha step| between adjacent rows over columns inside the cloud: (at the line
+    between rows 31 and 32, the mean at the four row pairs on either side)."""
+    steps = np.abs(np.diff(image[..., 3], axis=0))
+
+    def mean_step(row):
+        return steps[row][inside[row] & inside[row + 1]].mean()
+
+    return mean_step(31), np.mean([mean_step(row) for row in (27, 28, 29, 30, 32, 33, 34, 35)])
+
+
+def test_billboards_jump_at_the_intersection_line_depth_impostors_do_not(one_block):
+    blocks, view, renderer = one_block
+    depth = SceneDepthPass().render(TILTED, view).depth
+    inside = _gpu(renderer, blocks, view, "DEPTH_IMPOSTOR")[..., 3] > 0.5
+    billboard_step, _ = _line_steps(_gpu(renderer, blocks, view, "BILLBOARD", depth), inside)
+    impostor_step, impostor_elsewhere = _line_steps(_gpu(renderer, blocks, view, "DEPTH_IMPOSTOR", depth), inside)
+    reference_step, _ = _line_steps(render_discrete(expand_particles(blocks), [SUN], view, scene_depth=depth), inside)
+    # Measured: billboard 0.98, depth impostor 0.007 (0.013 at the rows beside it), reference 0.012.
+    assert billboard_step > 0.5
+    assert billboard_step > 20 * impostor_step
+    assert impostor_step < 2 * impostor_elsewhere
+    assert reference_step < 0.05
+
+
+@pytest.mark.parametrize("mode", ["DEPTH_IMPOSTOR", "BILLBOARD"])
+def test_object_in_front_hides_the_cloud_and_one_behind_leaves_it_whole(one_block, mode):
+    blocks, view, renderer = one_block
+    depth_pass = SceneDepthPass()
+    free = _gpu(renderer, blocks, view, mode)
+    assert free[..., 3].max() > 0.9
+    assert _gpu(renderer, blocks, view, mode, depth_pass.render(IN_FRONT, view).depth).max() == 0.0
+    np.testing.assert_allclose(_gpu(renderer, blocks, view, mode, depth_pass.render(BEHIND, view).texture),
+                               free, atol=1e-6)
+
+
+@pytest.fixture
+def registered():
+    import impostor_clouds
+    impostor_clouds.register()
+    yield
+    api.release_gpu()
+    impostor_clouds.unregister()
+
+
+def _flat_scene_with_cloud(wall_y):
+    """A cube cloud at the origin, a flat-coloured wall at ``wall_y``, a sun and a camera at
+    y = -6, Workbench with flat single-colour shading (the wall renders as one linear colour)."""
+    scene = bpy.context.scene
+    bpy.ops.mesh.primitive_cube_add(size=1.6)
+    api.create_cloud(bpy.context.object, density=2.0, block_radius=0.5, particles_per_block=40)
+    bpy.ops.mesh.primitive_plane_add(size=12.0, location=(0.0, wall_y, 0.0), rotation=(math.pi / 2, 0.0, 0.0))
+    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
+    scene.collection.objects.link(sun)
+    sun.data.energy = 3.0
+    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
+    scene.collection.objects.link(camera)
+    camera.location, camera.rotation_euler = (0.0, -6.0, 0.0), (math.pi / 2, 0.0, 0.0)
+    scene.camera = camera
+    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 48, 32, 100
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.display.shading.light = "FLAT"
+    scene.display.shading.color_type = "SINGLE"
+    scene.display.shading.single_color = (0.2, 0.5, 0.8)
+    scene.display.render_aa = "OFF"   # anti-aliasing accumulates in half floats: 1 becomes 0.998
+    return scene
+
+
+# Workbench renders into half floats: the wall's linear colour as it comes out.
+WALL = np.array([0.2, 0.5, 0.8, 1.0], dtype=np.float16).astype(np.float32)
+
+
+def test_composite_dims_an_object_behind_by_the_cloud_transmittance(registered):
+    scene = _flat_scene_with_cloud(wall_y=3.0)
+    composite, info = api.render_frame(scene, with_scene=True)
+    cloud_alone, _ = api.render_frame(scene)
+    np.testing.assert_allclose(info["cloud"], cloud_alone, atol=1e-6)   # nothing cut away
+    alpha = info["cloud"][..., 3:4]
+    assert alpha.max() > 0.5 and alpha.min() == 0.0
+    np.testing.assert_allclose(composite, info["cloud"] + (1.0 - alpha) * WALL, atol=2e-6)
+    assert np.allclose(info["scene_depth"], 9.0, rtol=1e-5)
+
+
+def test_composite_of_an_object_in_front_is_the_scene_alone(registered):
+    scene = _flat_scene_with_cloud(wall_y=-3.0)
+    composite, info = api.render_frame(scene, with_scene=True)
+    assert info["cloud"].max() == 0.0
+    np.testing.assert_allclose(composite, np.broadcast_to(WALL, composite.shape), atol=2e-6)
+
+
+def test_with_scene_needs_the_scene_render_size(registered):
+    scene = _flat_scene_with_cloud(wall_y=3.0)
+    with pytest.raises(compositing.CloudError, match="renders at 48 x 32"):
+        api.render_frame(scene, width=40, height=32, with_scene=True)
