@@ -84,7 +84,7 @@ def _quad_shader():
         info.vertex_source("void main() { uv = position * 0.5 + 0.5; gl_Position = vec4(position, 0.0, 1.0); }")
         info.fragment_source("void main() { color = texture(image, uv); }")
         shader = gpu.shader.create_from_info(info)
-        batch = batch_for_shader(shader, "TRI_FAN", {"position": ((-1, -1), (1, -1), (1, 1), (-1, 1))})
+        batch = batch_for_shader(shader, "TRI_STRIP", {"position": ((-1, -1), (1, -1), (-1, 1), (1, 1))})
         _quad = (shader, batch)
     return _quad
 

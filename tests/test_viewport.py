@@ -1,0 +1,244 @@
+"""The 3D viewport path: rendered with the view's own matrices, occluded by the depth already
+drawn, laid over it as a premultiplied quad; kept between redraws; its handlers."""
+
+import bpy
+import gpu
+import numpy as np
+import pytest
+from gpu_extras.batch import batch_for_shader
+from mathutils import Matrix
+
+import impostor_clouds
+from impostor_clouds import api, handlers, scene_bridge, viewport_draw
+from impostor_clouds.core.model import View
+from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+from impostor_clouds.scene_depth import opaque_triangles
+
+SIZE = 64
+CUBE_VERTICES = [(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
+CUBE_FACES = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def addon():
+    impostor_clouds.register()
+    yield
+    impostor_clouds.unregister()
+
+
+def mesh_object(name, vertices, faces):
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata(vertices, [], faces)
+    obj = bpy.data.objects.new(name, mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+@pytest.fixture
+def scene():
+    """A cube cloud lit by a sun, a wall cutting through it, a camera; Workbench for speed."""
+    scene = bpy.context.scene
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.resolution_x = scene.render.resolution_y = SIZE
+    scene.render.resolution_percentage = 100
+    api.create_cloud(mesh_object("Cloud", CUBE_VERTICES, CUBE_FACES))
+    wall = mesh_object("Wall", [(-3, 0.2, -3), (3, 0.2, -3), (3, 0.2, 3), (-3, 0.2, 3)], [(0, 1, 2, 3)])
+    wall.rotation_euler = (0.3, 0.0, 0.4)
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    scene.collection.objects.link(camera)
+    camera.location = (0.0, -7.0, 1.5)
+    camera.rotation_euler = (1.35, 0.0, 0.0)
+    scene.camera = camera
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    scene.collection.objects.link(sun)
+    sun.rotation_euler = (0.6, 0.2, 0.3)
+    sun.data.energy = 3.0
+    bpy.context.view_layer.update()
+    return scene
+
+
+def camera_view(scene):
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    return scene_bridge.view_from_camera(scene, scene.camera, SIZE, SIZE, depsgraph), depsgraph
+
+
+def draw_offscreen(scene, view, depsgraph, occluders=True, view_id="test"):
+    """What a viewport does: its objects' depth first, then the POST_VIEW clouds. Returns the
+    (H, W, 4) colour and draw_clouds' answer."""
+    offscreen = gpu.types.GPUOffScreen(SIZE, SIZE, format="RGBA32F")
+    clouds = scene_bridge.cloud_objects(scene, for_viewport=True)
+    triangles = opaque_triangles(depsgraph, exclude=clouds).reshape(-1, 3) if occluders else np.zeros((0, 3))
+    with offscreen.bind():
+        framebuffer = gpu.state.active_framebuffer_get()
+        framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+        with gpu.matrix.push_pop(), gpu.matrix.push_pop_projection():
+            gpu.matrix.load_matrix(Matrix(view.view_matrix.tolist()))
+            gpu.matrix.load_projection_matrix(Matrix(view.projection_matrix.tolist()))
+            if len(triangles):
+                shader = gpu.shader.from_builtin("UNIFORM_COLOR")
+                batch = batch_for_shader(shader, "TRIS", {"pos": triangles.astype(np.float32)})
+                gpu.state.depth_test_set("LESS")
+                gpu.state.depth_mask_set(True)
+                shader.bind()
+                shader.uniform_float("color", (0.0, 0.0, 0.0, 0.0))
+                batch.draw(shader)
+                gpu.state.depth_test_set("NONE")
+                gpu.state.depth_mask_set(False)
+            drawn = viewport_draw.draw_clouds(scene, depsgraph, view, view_id=view_id)
+            buffer = framebuffer.read_color(0, 0, SIZE, SIZE, 4, 0, "FLOAT")
+    offscreen.free()
+    buffer.dimensions = SIZE * SIZE * 4
+    return np.array(buffer, dtype=np.float32).reshape(SIZE, SIZE, 4), drawn
+
+
+def test_linear_depth_inverts_perspective_and_orthographic_projections():
+    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    bpy.context.scene.collection.objects.link(camera)
+    depths = np.array([0.5, 1.0, 7.25, 40.0])
+    for kind in ("PERSP", "ORTHO"):
+        camera.data.type = kind
+        camera.data.clip_start, camera.data.clip_end = 0.1, 100.0
+        camera.data.shift_x = 0.2   # lens shift moves x only, never the depth
+        projection = np.array(camera.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(), x=64, y=48))
+        points = np.stack([np.full(4, 0.3), np.full(4, -0.2), -depths, np.ones(4)])
+        clip = projection @ points
+        window = 0.5 * clip[2] / clip[3] + 0.5
+        recovered = viewport_draw.linear_depth(np.append(window, 1.0), projection)
+        np.testing.assert_allclose(recovered[:4], depths, rtol=1e-5)
+        assert recovered[4] == np.inf   # depth 1: nothing drawn there
+
+
+def test_viewport_path_matches_render_frame_for_the_camera_view(scene):
+    reference, info = api.render_frame(scene, with_scene=True)
+    cloud_alone = info["cloud"]
+    view, depsgraph = camera_view(scene)
+    image, drawn = draw_offscreen(scene, view, depsgraph)
+    assert drawn
+    # The wall really hides part of the cloud: without the viewport's depth it would differ.
+    unoccluded, _ = draw_offscreen(scene, view, depsgraph, occluders=False, view_id="unoccluded")
+    assert np.abs(unoccluded - cloud_alone).max() > 0.2
+    # Same renderer, same blocks; the depth read back from the viewport's 24/32-bit buffer
+    # and linearised matches the render path's drawn linear depth to about 1e-5 relative.
+    assert cloud_alone[..., 3].max() > 0.5
+    np.testing.assert_allclose(image, cloud_alone, atol=1e-3)
+    assert np.abs(image - cloud_alone).mean() < 1e-5
+
+
+def test_statistics_report_the_last_viewport_frame(scene):
+    view, depsgraph = camera_view(scene)
+    draw_offscreen(scene, view, depsgraph)
+    stats = viewport_draw.runtime
+    assert stats["clouds"] == ["Cloud"] and stats["errors"] == {}
+    blocks = scene_bridge.block_set(bpy.data.objects["Cloud"], depsgraph)
+    assert stats["blocks"] == len(blocks)
+    assert stats["particles"] == len(blocks) * bpy.data.objects["Cloud"].impostor_cloud.particles_per_block
+    assert {"impostor", "light", "gather", "scene_depth"} <= set(stats["timings"])
+
+
+def test_kept_image_is_drawn_again_until_something_changes(scene, monkeypatch):
+    calls = []
+    original = CloudRenderer.render_texture
+
+    def counting(self, *args, **kwargs):
+        calls.append(1)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(CloudRenderer, "render_texture", counting)
+    view, depsgraph = camera_view(scene)
+    first, _ = draw_offscreen(scene, view, depsgraph)
+    second, _ = draw_offscreen(scene, view, depsgraph)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(first, second)   # the kept texture, drawn again
+    scene.frame_set(2)
+    draw_offscreen(scene, view, depsgraph)
+    assert len(calls) == 2
+    bpy.data.objects["Cloud"].impostor_cloud.density = 5.0   # a parameter
+    draw_offscreen(scene, view, depsgraph)
+    assert len(calls) == 3
+    bpy.data.objects["Sun"].rotation_euler.x += 0.2          # a light (depsgraph update)
+    bpy.context.view_layer.update()
+    draw_offscreen(scene, view, depsgraph)
+    assert len(calls) == 4
+    shifted = view.view_matrix.copy()
+    shifted[0, 3] += 0.05
+    moved = View(shifted, view.projection_matrix, SIZE, SIZE)
+    draw_offscreen(scene, moved, depsgraph)                   # the view
+    assert len(calls) == 5
+    bpy.data.objects["Cloud"].select_set(True)               # selection alone does not re-render
+    bpy.context.view_layer.update()
+    draw_offscreen(scene, moved, depsgraph)
+    assert len(calls) == 5
+
+
+def test_a_deleted_source_or_a_reloaded_file_draws_nothing_quietly(scene, capsys):
+    view, depsgraph = camera_view(scene)
+    draw_offscreen(scene, view, depsgraph)
+    bpy.data.objects.remove(bpy.data.objects["Cloud"])
+    bpy.context.view_layer.update()
+    image, drawn = draw_offscreen(scene, view, bpy.context.evaluated_depsgraph_get())
+    assert not drawn and image.max() == 0.0
+    assert viewport_draw.runtime["clouds"] == [] and not viewport_draw._views
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    image, drawn = draw_offscreen(bpy.context.scene, view, bpy.context.evaluated_depsgraph_get())
+    assert not drawn
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_a_cloud_that_cannot_be_built_is_reported_and_the_others_drawn(scene):
+    broken = mesh_object("Open", [(-1, -1, 0), (1, -1, 0), (1, 1, 0)], [(0, 1, 2)])
+    broken.impostor_cloud.enabled = True   # made a cloud behind the operator's back, then opened
+    view, depsgraph = camera_view(scene)
+    _, drawn = draw_offscreen(scene, view, depsgraph)
+    assert drawn
+    assert viewport_draw.runtime["clouds"] == ["Cloud"]
+    assert "Open" in viewport_draw.runtime["errors"]["Open"]
+
+
+def _view3d_window():
+    area = next(a for a in bpy.context.window.screen.areas if a.type == "VIEW_3D")
+    return area, next(r for r in area.regions if r.type == "WINDOW")
+
+
+@pytest.mark.parametrize("shading, drawn", [("SOLID", True), ("MATERIAL", True), ("WIREFRAME", False),
+                                            ("RENDERED", False)])
+def test_draw_callback_uses_the_regions_matrices_in_solid_and_material(scene, monkeypatch, shading, drawn):
+    seen = []
+    monkeypatch.setattr(viewport_draw, "draw_clouds", lambda *args, **kwargs: seen.append((args, kwargs)))
+    area, region = _view3d_window()
+    if shading == "MATERIAL":   # offered only with an engine that has material previews
+        engines = bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items.keys()
+        scene.render.engine = "BLENDER_EEVEE_NEXT" if "BLENDER_EEVEE_NEXT" in engines else "BLENDER_EEVEE"
+    area.spaces.active.shading.type = shading
+    with bpy.context.temp_override(area=area, region=region, space_data=area.spaces.active):
+        viewport_draw.draw_callback()
+        region_3d = bpy.context.region_data
+        expected = (np.array(region_3d.view_matrix), np.array(region_3d.window_matrix))
+    assert bool(seen) == drawn
+    if drawn:
+        (_, _, view, _), kwargs = seen[0]
+        np.testing.assert_array_equal(view.view_matrix, expected[0])
+        np.testing.assert_array_equal(view.projection_matrix, expected[1])
+        assert (view.width, view.height) == (region.width, region.height)
+        assert kwargs["view_id"] == region.as_pointer()
+
+
+def test_handlers_are_installed_once_and_survive_a_file_load():
+    assert handlers.draw_handler_installed()
+    assert len(handlers.installed_app_handlers()) == 4
+    handlers.register()   # twice: still one of each
+    assert all(bpy.app.handlers.load_pre.count(f) == 1 for f in (handlers._on_load_pre,))
+    viewport_draw._view_state("some view")
+    bpy.ops.wm.read_factory_settings(use_empty=True)    # load_pre frees, load_post re-adds
+    assert not viewport_draw._views
+    assert handlers.draw_handler_installed()
+
+
+def test_unregister_removes_every_handler_and_register_restores_them():
+    impostor_clouds.unregister()
+    try:
+        assert not handlers.draw_handler_installed()
+        assert handlers.installed_app_handlers() == []
+        assert not hasattr(bpy.types.Object, "impostor_cloud")
+    finally:
+        impostor_clouds.register()
+    assert handlers.draw_handler_installed() and len(handlers.installed_app_handlers()) == 4
