@@ -6,7 +6,7 @@ list and unregistered in reverse.
 
 import bpy
 
-from . import handlers, operators, properties, scene_bridge, ui
+from . import handlers, operators, properties, ui
 
 # Property groups first: the operators and panels refer to them.
 CLASSES = (
@@ -24,8 +24,7 @@ def register():
 
 
 def unregister():
-    handlers.unregister()
+    handlers.unregister()   # also frees the GPU resources and the cached blocks
     properties.unregister_properties()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
-    scene_bridge.invalidate_all()
