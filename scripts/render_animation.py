@@ -119,6 +119,21 @@ def check_output_folder(path):
             from None
 
 
+def progress_printer(total, started):
+    """The per-frame callback of render_frames that prints frame, time and ETA."""
+    rendered_seconds = []
+
+    def report(index, frame, seconds, skipped):
+        if not skipped:
+            rendered_seconds.append(seconds)
+        mean = sum(rendered_seconds) / len(rendered_seconds) if rendered_seconds else 0.0
+        state = "kept (exists)" if skipped else f"{seconds:6.2f} s"
+        print(f"frame {frame:4d} ({index + 1}/{total}) {state}, elapsed {time.perf_counter() - started:6.1f} s, "
+              f"ETA {(total - index - 1) * mean:6.1f} s", flush=True)
+
+    return report
+
+
 def main():
     inside_blender = bool(bpy.app.binary_path)
     arguments = parse_arguments(inside_blender)
@@ -143,18 +158,8 @@ def main():
     extensions = ("png", "exr") if arguments.format == "both" else (arguments.format,)
     os.makedirs(arguments.output, exist_ok=True)
     started = time.perf_counter()
-    rendered_seconds = []
-
-    def report(index, frame, seconds, skipped):
-        if not skipped:
-            rendered_seconds.append(seconds)
-        left = len(frames) - index - 1
-        mean = sum(rendered_seconds) / len(rendered_seconds) if rendered_seconds else 0.0
-        state = "kept (exists)" if skipped else f"{seconds:6.2f} s"
-        print(f"frame {frame:4d} ({index + 1}/{len(frames)}) {state}, elapsed {time.perf_counter() - started:6.1f} s, "
-              f"ETA {left * mean:6.1f} s", flush=True)
-
-    rendered = animation.render_frames(scene, arguments.output, frames, extensions, arguments.skip_existing, report)
+    rendered = animation.render_frames(scene, arguments.output, frames, extensions, arguments.skip_existing,
+                                       progress_printer(len(frames), started))
     print(f"rendered {len(rendered)} frame(s) into {os.path.abspath(arguments.output)} "
           f"in {time.perf_counter() - started:.1f} s", flush=True)
 
