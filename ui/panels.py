@@ -114,7 +114,7 @@ class IMPOSTOR_CLOUDS_PT_quality(_CloudSettingsPanel, bpy.types.Panel):
     properties = ("slices", "impostor_resolution")
 
     def draw(self, context):
-        super().draw(context)
+        _CloudSettingsPanel.draw(self, context)
         self.layout.prop(context.scene.impostor_clouds, "light_resolution")
 
 
