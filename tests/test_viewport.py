@@ -222,14 +222,17 @@ def test_draw_callback_uses_the_regions_matrices_in_solid_and_material(scene, mo
         assert kwargs["view_id"] == region.as_pointer()
 
 
-def test_handlers_are_installed_once_and_survive_a_file_load():
+def test_handlers_are_installed_once_and_survive_a_file_load(scene):
     assert handlers.draw_handler_installed()
     assert len(handlers.installed_app_handlers()) == 4
     handlers.register()   # twice: still one of each
-    assert all(bpy.app.handlers.load_pre.count(f) == 1 for f in (handlers._on_load_pre,))
-    viewport_draw._view_state("some view")
-    bpy.ops.wm.read_factory_settings(use_empty=True)    # load_pre frees, load_post re-adds
-    assert not viewport_draw._views
+    assert all(handlers_list.count(function) == 1 for handlers_list, function in handlers.installed_app_handlers())
+    view, depsgraph = camera_view(scene)
+    draw_offscreen(scene, view, depsgraph)
+    api.render_frame(scene)
+    assert viewport_draw._views and api._renderer is not None
+    bpy.ops.wm.read_factory_settings(use_empty=True)    # load_pre frees every GPU resource, load_post re-adds
+    assert not viewport_draw._views and viewport_draw._quad is None and api._renderer is None
     assert handlers.draw_handler_installed()
 
 
