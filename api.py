@@ -126,7 +126,7 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False):
     depth = None
     if with_scene:
         depth_start = time.perf_counter()
-        depth = compositing.scene_depth(view, depsgraph, clouds)
+        depth = compositing.scene_depth(scene, view, clouds)
         depth_ms = (time.perf_counter() - depth_start) * 1000.0
     result = _shared_renderer().render(blocks, lights, view, settings,
                                        scene_depth=depth.texture if depth is not None else None)

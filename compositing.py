@@ -109,13 +109,45 @@ def render_scene(scene, hidden=(), camera=None):
         os.remove(path)
 
 
-def scene_depth(view, depsgraph, clouds):
-    """SceneDepth of everything the scene renders except the ``clouds``, or None when no opaque
-    object overlaps the view."""
+class _RenderGeometryEngine(bpy.types.RenderEngine):
+    """Renders nothing: it receives the scene as Blender's render evaluates it (render
+    subdivision levels and particle amounts, render visibility) and keeps its triangles."""
+
+    bl_idname = "IMPOSTOR_CLOUDS_RENDER_GEOMETRY"
+    bl_label = "Impostor Clouds scene geometry"
+    exclude = ()
+    triangles = None
+
+    def render(self, depsgraph):
+        type(self).triangles = opaque_triangles(depsgraph, exclude=type(self).exclude)
+        self.end_result(self.begin_result(0, 0, 1, 1))
+
+
+def render_triangles(scene, exclude=()):
+    """(T, 3, 3) world triangles of what the scene's render shows (its active view layer),
+    without the ``exclude`` objects and what they instance."""
+    engine = _RenderGeometryEngine
+    # Registered only for the call, so it never shows among the user's render engines.
+    bpy.utils.register_class(engine)
+    try:
+        engine.exclude, engine.triangles = tuple(exclude), None
+        with _temporarily(scene.render, engine=engine.bl_idname, use_single_layer=True):
+            bpy.ops.render.render(write_still=False, scene=scene.name)
+        if engine.triangles is None:
+            raise CloudError(f"scene {scene.name!r} rendered no view layer: enable its active view layer for rendering")
+        return engine.triangles
+    finally:
+        engine.exclude = engine.triangles = None
+        bpy.utils.unregister_class(engine)
+
+
+def scene_depth(scene, view, clouds):
+    """SceneDepth of everything the scene's render shows except the ``clouds``, or None when no
+    opaque object overlaps the view."""
     global _depth_pass
     if _depth_pass is None:
         _depth_pass = SceneDepthPass()
-    return _depth_pass.render(opaque_triangles(depsgraph, exclude=clouds, render=True), view)
+    return _depth_pass.render(render_triangles(scene, exclude=clouds), view)
 
 
 def release_gpu():

@@ -29,10 +29,9 @@ def _local_triangles(obj):
             obj.to_mesh_clear()
 
 
-def opaque_triangles(depsgraph, exclude=(), render=False):
+def opaque_triangles(depsgraph, exclude=()):
     """(T, 3, 3) float32 world triangles of everything the depsgraph shows, except the objects
-    in ``exclude`` (original or evaluated cloud source objects) and what they instance.
-    ``render``: also leave out objects hidden from renders (a viewport depsgraph still holds them)."""
+    in ``exclude`` (original or evaluated cloud source objects) and what they instance."""
     excluded = {obj.original.name_full if hasattr(obj, "original") else obj.name_full for obj in exclude}
     cache = {}
     parts = []
@@ -41,8 +40,6 @@ def opaque_triangles(depsgraph, exclude=(), render=False):
         if obj.type not in _SURFACE_TYPES or obj.original.name_full in excluded:
             continue
         if instance.is_instance and instance.parent is not None and instance.parent.original.name_full in excluded:
-            continue
-        if render and obj.original.hide_render:
             continue
         # Instances share evaluated meshes (owned by the depsgraph while it lives): triangulate
         # each mesh once. Other types are converted per instance.

@@ -136,3 +136,19 @@ def test_bad_invocations_exit_nonzero_with_a_message_and_write_nothing(blends, t
         assert process.returncode != 0, name
         assert cases[name][1] in err, (name, err)
     assert sorted(os.listdir(tmp_path)) == ["a_file", "notes.blend"]
+
+
+def test_operator_renders_the_frame_range(blends, tmp_path):
+    bpy.ops.wm.open_mainfile(filepath=blends["good"])
+    output = tmp_path / "operator"
+    assert bpy.ops.impostor_clouds.render_animation(directory=str(output), file_format="EXR") == {"FINISHED"}
+    names = sorted(os.listdir(output))
+    assert names == ["frame_0001.exr", "frame_0002.exr", "frame_0003.exr"]
+    assert bpy.context.scene.frame_current == 1   # the scene's frame is put back
+    written = {name: os.stat(output / name).st_mtime_ns for name in names}
+    bpy.ops.impostor_clouds.render_animation(directory=str(output), file_format="EXR", skip_existing=True)
+    assert {name: os.stat(output / name).st_mtime_ns for name in names} == written
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    with pytest.raises(RuntimeError, match="cannot create the output folder"):
+        bpy.ops.impostor_clouds.render_animation(directory=str(a_file / "frames"))

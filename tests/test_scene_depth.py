@@ -6,7 +6,7 @@ import bpy
 import numpy as np
 import pytest
 
-from impostor_clouds.compositing import render_scene
+from impostor_clouds.compositing import render_scene, render_triangles
 from impostor_clouds.gpu_shaders.scene_depth_pass import SceneDepthPass
 from impostor_clouds.scene_bridge import view_from_camera
 from impostor_clouds.scene_depth import opaque_triangles
@@ -22,14 +22,15 @@ def _camera(scene, location, rotation):
 
 
 def _workbench_silhouette_scene():
-    """A monkey, a subdivided cube with an array modifier, a collection instance of a cone, and a
-    hidden-from-render sphere; a flat Workbench render without anti-aliasing."""
+    """A monkey, a subdivided cube (finer in renders than in the viewport) with an array
+    modifier, a collection instance of a cone, a sphere hidden from renders and a torus hidden
+    only in the viewport; a flat Workbench render without anti-aliasing."""
     scene = bpy.context.scene
     bpy.ops.mesh.primitive_monkey_add(location=(-0.6, 0.0, 0.2), rotation=(0.3, 0.2, 0.1))
     bpy.ops.mesh.primitive_cube_add(size=0.6, location=(0.9, 0.8, -0.6))
     cube = bpy.context.object
     subsurf = cube.modifiers.new("subsurf", "SUBSURF")
-    subsurf.levels = subsurf.render_levels = 1
+    subsurf.levels, subsurf.render_levels = 0, 2
     array = cube.modifiers.new("array", "ARRAY")
     array.count = 3
     array.relative_offset_displace = (0.0, 0.0, 1.6)
@@ -46,6 +47,8 @@ def _workbench_silhouette_scene():
     scene.collection.objects.link(empty)
     bpy.ops.mesh.primitive_uv_sphere_add(radius=0.3, location=(-1.0, -0.5, -0.8))
     bpy.context.object.hide_render = True
+    bpy.ops.mesh.primitive_torus_add(major_radius=0.5, minor_radius=0.15, location=(-1.4, -0.5, 0.9))
+    bpy.context.object.hide_viewport = True
     camera = _camera(scene, (0.4, -6.0, 0.5), (math.radians(88), 0.0, math.radians(3)))
     scene.render.engine = "BLENDER_WORKBENCH"
     scene.display.render_aa = "OFF"
@@ -72,13 +75,15 @@ def test_silhouette_matches_blender_render_exactly(case):
     blender_alpha = render_scene(scene)[..., 3]
     assert set(np.unique(blender_alpha)) == {0.0, 1.0}, "the reference render must be unfiltered"
 
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    view = view_from_camera(scene, camera, width, height, depsgraph)
-    depth = SceneDepthPass().render(opaque_triangles(depsgraph, render=True), view).depth
+    view = view_from_camera(scene, camera, width, height, bpy.context.evaluated_depsgraph_get())
+    depth = SceneDepthPass().render(render_triangles(scene), view).depth
     ours = np.isfinite(depth)
     theirs = blender_alpha > 0.5
     assert theirs.sum() > 0.1 * width * height
     assert np.count_nonzero(ours != theirs) == 0
+    # The viewport evaluation differs (coarser cube, the torus missing, the sphere present).
+    viewport = SceneDepthPass().render(opaque_triangles(bpy.context.evaluated_depsgraph_get()), view).depth
+    assert np.count_nonzero(np.isfinite(viewport) != theirs) > 20
 
 
 def test_depth_is_linear_view_depth_of_a_plane():
