@@ -26,5 +26,12 @@ extension: venvs
 	$(PY) $(BLENDER_EXT) build --source-dir . --output-dir build
 	$(PY) $(BLENDER_EXT) validate build/impostor_clouds-$(EXT_VERSION).zip
 
+# The benchmark (docs/benchmarks.md): quick under 10 minutes on 2 cores, full under an hour.
+bench: venvs
+	$(PY) bench/run.py --plan quick --output bench/results
+
+bench-full: venvs
+	$(PY) bench/run.py --plan full --output bench/results
+
 clean:
 	rm -rf out build .pytest_pkgroot

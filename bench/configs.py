@@ -145,6 +145,7 @@ class Plan:
     image_sizes: tuple = (128, 256, 512, 1024)
     growth: tuple = ()                # (blocks, particles per block) pairs for N growth
     headline_size: int = 512
+    flat_growth_limit: int = 40000    # largest N the flat method is timed at in the growth sweep
     render: RenderSettings = field(default_factory=RenderSettings)
     eevee: bool = True
 
@@ -188,6 +189,33 @@ FULL = replace(
     image_sizes=(128, 256, 512, 1024),
     growth=((40, 200), (200, 200), (1000, 200), (2000, 500), (5000, 200)),
     eevee_frames=3,
+    flat_growth_limit=200000,
 )
 
-PLANS = {"quick": QUICK, "full": FULL}
+# For the tests: every section, in seconds (tiny images, few particles, Cycles at 4 samples, no EEVEE).
+_TINY_CLOUD = CloudCase("tiny", particles=200, blocks=4, density=1.0, particle_radius=0.25)
+TINY = replace(
+    QUICK,
+    name="tiny",
+    validation_cases=(_TINY_CLOUD,),
+    validation_shot=Shot(32, 32),
+    voxel_sizes=(0.08,),
+    voxel_size=0.08,
+    cycles_samples=4,
+    cycles_low_samples=2,
+    contender_case=_TINY_CLOUD,
+    contender_shot=Shot(32, 32),
+    block_counts=(1, 4),
+    fig5_case=_TINY_CLOUD,
+    fig5_shot=Shot(32, 32),
+    frames=2,
+    eevee_frames=1,
+    slices=(4,),
+    impostor_resolutions=(16,),
+    image_sizes=(32,),
+    growth=((4, 50), (8, 50)),
+    headline_size=40,
+    eevee=False,
+)
+
+PLANS = {"quick": QUICK, "full": FULL, "tiny": TINY}

@@ -202,6 +202,7 @@ def add_volume(scene, vdb_path, albedo, anisotropy):
     """The .vdb as a Volume object with a Principled Volume of the particles' optics."""
     volume = bpy.data.volumes.new("bench_cloud")
     volume.filepath = str(vdb_path)
+    volume.render.precision = "FULL"   # not half floats: the grid is the ground truth
     material = bpy.data.materials.new("bench_cloud")
     material.use_nodes = True
     nodes = material.node_tree.nodes
@@ -230,6 +231,9 @@ def volume_scene(job):
     for light in job["lights"]:
         add_sun(scene, light["direction"], light["strength"], light.get("color", (1.0, 1.0, 1.0)))
     add_volume(scene, job["vdb"], job["albedo"], job["anisotropy"])
+    # Cycles ray-marches the grid in steps of voxel size x this rate (4.5).
+    scene.cycles.volume_step_rate = float(job.get("step_rate", 1.0))
+    scene.cycles.volume_max_steps = 4096
     scene.render.film_transparent = True
     scene.view_settings.view_transform = "Standard"
     scene.view_settings.look = "None"

@@ -1,0 +1,478 @@
+"""The benchmark driver: frame time against error for our hierarchical renderer, the flat (b = 1)
+method, EEVEE and Cycles; the paper's block-count curve; quality sweeps; cost growth with N.
+
+    .venv-5.0/bin/python bench/run.py --plan quick --output bench/results     (make bench)
+    .venv-5.0/bin/python bench/run.py --plan full  --output bench/results     (make bench-full)
+
+Ground truths: the continuous single-scattering reference (core.reference_continuous) for
+every configuration, and Cycles (Blender 4.5, see cycles_reference) where the plan says so,
+the mean of two seeds, its noise measured from their difference. Tables go to
+``<output>/<plan>_*.csv`` with a comment header naming the machine, Blender and renderer.
+"""
+
+if __name__ == "__main__" and not __package__:
+    # Run as a script: import the repository as the package ``impostor_clouds`` (as the tests do).
+    import pathlib
+    import runpy
+    import sys
+
+    _repo = pathlib.Path(__file__).resolve().parent.parent
+    _root = _repo / ".pytest_pkgroot"
+    _root.mkdir(exist_ok=True)
+    if not (_root / "impostor_clouds").exists():
+        (_root / "impostor_clouds").symlink_to(_repo, target_is_directory=True)
+    sys.path.insert(0, str(_root))
+    runpy.run_module("impostor_clouds.bench.run", run_name="__main__", alter_sys=True)
+    raise SystemExit(0)
+
+import argparse
+import csv
+import os
+import platform
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import bpy
+import gpu
+import numpy as np
+
+from .. import scene_bridge
+from ..core.model import RenderSettings
+from ..core.particles import expand_particles, flat_blocks
+from ..core.rays import camera_rays, iter_tile_hits
+from ..core.reference_continuous import render_continuous
+from ..core.reference_discrete import render_discrete
+from ..gpu_shaders.context import ensure_gpu
+from ..gpu_shaders.renderer import CloudRenderer
+from . import configs, cycles_reference, eevee_contender, metrics, plots
+
+PASSES = ("impostor", "light", "gather", "readback")
+ERROR_PREFIXES = ("cyc_", "cont_")
+COLUMNS = (
+    ("experiment", "case", "method", "particles", "blocks", "particles_per_block", "width", "height",
+     "slices", "impostor_resolution", "light_resolution", "self_shadowing", "samples",
+     "frame_ms_median", "frame_ms_min", "frame_ms_max", "frames", "python_ms_median")
+    + tuple(f"pass_{name}_ms" for name in PASSES)
+    + ("first_frame_ms", "texture_mb", "peak_rss_mb", "cycles_noise_rel")
+    + tuple(prefix + name for prefix in ERROR_PREFIXES for name in metrics.ERROR_FIELDS)
+)
+VOXEL_COLUMNS = ("case", "voxel_size", "voxels", "voxelise_s", "alpha_rel_rmse", "od_rel_rmse", "covered_rays")
+
+
+def machine_header(plan_name, cycles_blender):
+    """Comment lines naming where and with what the numbers were measured."""
+    return [
+        f"plan: {plan_name}",
+        f"date: {time.strftime('%Y-%m-%d %H:%M:%S')}",
+        f"platform: {platform.platform()}",
+        f"cpu_count: {os.cpu_count()}",
+        f"processor: {platform.processor() or platform.machine()}",
+        f"blender: {bpy.app.version_string}",
+        f"gpu_renderer: {gpu.platform.renderer_get()}",
+        f"gpu_version: {gpu.platform.version_get()}",
+        f"cycles_blender: {cycles_blender}",
+    ]
+
+
+def write_csv(path, header, columns, rows):
+    with open(path, "w", newline="") as f:
+        for line in header:
+            f.write(f"# {line}\n")
+        writer = csv.DictWriter(f, fieldnames=list(columns), extrasaction="raise")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({name: _cell(row.get(name, "")) for name in columns})
+
+
+def _cell(value):
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return value
+
+
+def read_csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(line for line in f if not line.startswith("#")))
+
+
+def texture_bytes(renderer):
+    """GPU bytes of the targets the renderer keeps between frames (its impostor, light-slice and
+    gather targets; the per-frame instance-data textures are not counted). CloudRenderer does not
+    report this itself, so it is computed from what it holds."""
+    total = 0
+    impostor = renderer.impostor_pass
+    for (resolution, layers), _ in getattr(impostor, "_targets", {}).values():
+        total += resolution * resolution * layers * 16
+    for resolution in getattr(impostor, "_depth", {}):
+        total += resolution * resolution * 4
+    key = getattr(renderer.light_pass, "_bank_key", None)
+    if key:
+        resolution, layers, banks = key
+        total += resolution * resolution * layers * 16 * banks
+    target = getattr(renderer.gather_pass, "_target", None)
+    if target is not None:
+        total += target.width * target.height * 16
+    return total
+
+
+class Bench:
+    def __init__(self, plan, output, work, use_cycles=True, use_eevee=True):
+        self.plan = plan
+        self.output = Path(output)
+        self.work = Path(work)
+        self.output.mkdir(parents=True, exist_ok=True)
+        self.work.mkdir(parents=True, exist_ok=True)
+        self.use_cycles = use_cycles
+        self.use_eevee = use_eevee and plan.eevee
+        self.renderer = CloudRenderer()
+        self.cycles_blender = "not run"
+        self.tables = {}
+        self.notes = []
+        self._views = {}
+        self._continuous = {}
+
+    # -- shared pieces ----------------------------------------------------------------------
+
+    def log(self, message):
+        print(f"[bench {time.strftime('%H:%M:%S')}] {message}", flush=True)
+
+    def view(self, shot):
+        """The View of ``shot``'s camera, built by the add-on's scene bridge from a Blender camera."""
+        if shot not in self._views:
+            bpy.ops.wm.read_factory_settings(use_empty=True)
+            scene = bpy.context.scene
+            camera = cycles_reference.add_camera(scene, shot.camera_spec())
+            depsgraph = bpy.context.evaluated_depsgraph_get()
+            self._views[shot] = scene_bridge.view_from_camera(scene, camera, shot.width, shot.height, depsgraph)
+        return self._views[shot]
+
+    def time_ours(self, blocks, shot, settings, frames=None):
+        """Render ``frames`` warm frames (after one warm-up); returns (image, timing row)."""
+        view = self.view(shot)
+        lights = shot.lights()
+        start = time.perf_counter()
+        result = self.renderer.render(blocks, lights, view, settings)
+        first_ms = (time.perf_counter() - start) * 1e3
+        frame_ms, pass_ms, python_ms = [], [], []
+        for _ in range(frames or self.plan.frames):
+            start = time.perf_counter()
+            result = self.renderer.render(blocks, lights, view, settings)
+            wall = (time.perf_counter() - start) * 1e3
+            frame_ms.append(wall)
+            pass_ms.append(result.timings)
+            python_ms.append(wall - sum(result.timings.values()))
+        row = metrics.timing_summary(frame_ms, pass_ms, python_ms)
+        row.update(first_frame_ms=first_ms, texture_mb=texture_bytes(self.renderer) / 2 ** 20,
+                   peak_rss_mb=metrics.peak_memory_mb(), slices=settings.slices,
+                   impostor_resolution=settings.impostor_resolution,
+                   light_resolution=settings.light_resolution, self_shadowing=int(settings.self_shadowing))
+        return result.image, row
+
+    @staticmethod
+    def describe(case, blocks, shot, **extra):
+        ids = np.asarray(blocks.prototype_ids)
+        counts = np.array([len(p.radii) for p in blocks.prototypes])
+        return {"case": case.name, "particles": int(counts[ids].sum()), "blocks": len(blocks),
+                "particles_per_block": int(counts.max()), "width": shot.width, "height": shot.height, **extra}
+
+    @staticmethod
+    def errors(row, image, truths):
+        """Add the errors of ``image`` against each ground truth present (cyc_, cont_)."""
+        for prefix, truth in truths.items():
+            if truth is not None and truth is not image:
+                for name, value in metrics.image_errors(image, truth).items():
+                    row[prefix + name] = value
+        return row
+
+    def continuous(self, particles, shot, key=None):
+        """The continuous reference of ``particles`` from ``shot`` (kept under ``key`` if given)."""
+        if key is not None and (key, shot) in self._continuous:
+            return self._continuous[(key, shot)]
+        start = time.perf_counter()
+        image = render_continuous(particles, shot.lights(), self.view(shot))
+        self.log(f"continuous reference {shot.width}x{shot.height}, {len(particles['radii'])} particles: "
+                 f"{time.perf_counter() - start:.1f} s")
+        if key is not None:
+            self._continuous[(key, shot)] = image
+        return image
+
+    def cycles_job(self, name, case, particles, shot, voxel_size, renders):
+        """A Cycles job for ``particles`` (the VDB written now); ``renders``: [(tag, samples, seed)]."""
+        start = time.perf_counter()
+        grid, origin = cycles_reference.voxelise(particles["positions"], particles["radii"],
+                                                 particles["densities"], voxel_size)
+        vdb = self.work / f"{name}.vdb"
+        cycles_reference.write_vdb(vdb, grid, origin, voxel_size)
+        self.log(f"voxelised {name}: {grid.shape} at {voxel_size} in {time.perf_counter() - start:.1f} s")
+        return {"vdb": str(vdb), "camera": shot.camera_spec(), "lights": shot.light_specs(),
+                "albedo": list(case.albedo), "anisotropy": case.anisotropy, "name": name,
+                "renders": [{"tag": tag, "samples": samples, "seed": seed,
+                             "exr": str(self.work / f"{name}_{tag}.exr")} for tag, samples, seed in renders]}, grid
+
+    def run_cycles(self, jobs):
+        """Render the jobs in Blender 4.5; returns {(job name, tag): (image, seconds)}."""
+        start = time.perf_counter()
+        result = cycles_reference.run_cycles_jobs(jobs, self.work / "cycles_jobs.json")
+        self.cycles_blender = result["blender"]
+        seconds = {item["exr"]: item["seconds"] for item in result["renders"]}
+        self.log(f"Cycles ({self.cycles_blender}): {len(seconds)} renders in {time.perf_counter() - start:.0f} s")
+        return {(job["name"], r["tag"]): (cycles_reference.read_exr(r["exr"]), seconds[r["exr"]])
+                for job in jobs for r in job["renders"]}
+
+    def cycles_truth(self, rendered, name, rows_extra):
+        """The reference (mean of seeds 0 and 1) and the Cycles rows (reference and low samples)."""
+        first, first_s = rendered[(name, "ref0")]
+        second, second_s = rendered[(name, "ref1")]
+        truth = 0.5 * (first + second)
+        _, noise_rel = metrics.seed_noise(first, second)
+        # The mean of the two seeds has 1/sqrt(2) of one image's noise.
+        truth_noise = noise_rel / np.sqrt(2.0)
+        low, low_s = rendered[(name, "low")]
+        rows = []
+        for method, image, seconds, samples, noise in (
+                ("cycles_ref", truth, first_s + second_s, 2 * self.plan.cycles_samples, truth_noise),
+                ("cycles_low", low, low_s, self.plan.cycles_low_samples, None)):
+            rows.append({**rows_extra, "method": method, "samples": samples, "frames": 1,
+                         "frame_ms_median": seconds * 1e3, "frame_ms_min": seconds * 1e3,
+                         "frame_ms_max": seconds * 1e3, "cycles_noise_rel": noise if noise is not None else "",
+                         "_image": image})
+        return truth, truth_noise, rows
+
+    def cycles_renders(self):
+        return [("ref0", self.plan.cycles_samples, 0), ("ref1", self.plan.cycles_samples, 1),
+                ("low", self.plan.cycles_low_samples, 2)]
+
+    # -- experiments --------------------------------------------------------------------------
+
+    def validation(self):
+        """References against Cycles on three clouds; self-shadowing on and off; voxel sizes."""
+        plan = self.plan
+        rows, voxel_rows, jobs, inputs = [], [], [], []
+        for case in plan.validation_cases:
+            shot = configs.backlit(plan.validation_shot) if case.anisotropy > 0.5 else plan.validation_shot
+            blocks = configs.cloud_blocks(case)
+            particles = expand_particles(blocks)
+            view = self.view(shot)
+            origins, directions = camera_rays(view)
+            exact = np.zeros(view.width * view.height)
+            ray_end = np.full((view.height, view.width), np.inf)
+            for hits in iter_tile_hits(view, particles["positions"], particles["radii"], ray_end):
+                exact[hits["pixels"]] += np.bincount(
+                    hits["ray"], particles["densities"][hits["sphere"]] * (hits["t1"] - hits["t0"]),
+                    minlength=len(hits["pixels"]))
+            for voxel_size in plan.voxel_sizes:
+                start = time.perf_counter()
+                grid, origin = cycles_reference.voxelise(particles["positions"], particles["radii"],
+                                                         particles["densities"], voxel_size)
+                seconds = time.perf_counter() - start
+                depth = cycles_reference.grid_optical_depth(grid, origin, voxel_size, origins.reshape(-1, 3),
+                                                            directions.reshape(-1, 3))
+                voxel_rows.append({"case": case.name, "voxel_size": voxel_size, "voxels": grid.size,
+                                   "voxelise_s": seconds, **cycles_reference.voxelisation_error(exact, depth)})
+            if self.use_cycles:
+                job, _ = self.cycles_job(f"validation_{case.name}", case, particles, shot, plan.voxel_size,
+                                         self.cycles_renders())
+                jobs.append(job)
+            inputs.append((case, shot, blocks, particles))
+        rendered = self.run_cycles(jobs) if jobs else {}
+        for case, shot, blocks, particles in inputs:
+            base = self.describe(case, blocks, shot, experiment="validation")
+            continuous = self.continuous(particles, shot)
+            truth = None
+            if rendered:
+                truth, _, cycles_rows = self.cycles_truth(rendered, f"validation_{case.name}", base)
+                rows += cycles_rows
+            truths = {"cyc_": truth, "cont_": continuous}
+            rows.append({**base, "method": "continuous_ref", "_image": continuous})
+            for shadowing in (False, True):
+                start = time.perf_counter()
+                image = render_discrete(particles, shot.lights(), self.view(shot), self_shadowing=shadowing)
+                ms = (time.perf_counter() - start) * 1e3
+                rows.append({**base, "method": "discrete_ref", "self_shadowing": int(shadowing), "frames": 1,
+                             "frame_ms_median": ms, "frame_ms_min": ms, "frame_ms_max": ms, "_image": image})
+                for method, these in (("hierarchical", blocks), ("flat", flat_blocks(blocks))):
+                    image, timing = self.time_ours(these, shot, replace(plan.render, self_shadowing=shadowing),
+                                                   frames=3)
+                    rows.append({**base, **timing, "method": method, "_image": image})
+            for row in rows:
+                if row["case"] == case.name and "_image" in row:
+                    self.errors(row, row["_image"], truths)
+        self.tables["validation"] = rows
+        self.tables["voxels"] = voxel_rows
+
+    def contenders(self):
+        """Every method on the N = 8000 cloud at one resolution, and the headline at 512 x 512."""
+        plan = self.plan
+        case, shot = plan.contender_case, plan.contender_shot
+        blocks = configs.cloud_blocks(case)
+        particles = expand_particles(blocks)
+        flat = flat_blocks(blocks)
+        base = self.describe(case, blocks, shot, experiment="contenders")
+        rows, truth, job = [], None, None
+        if self.use_cycles or self.use_eevee:
+            job, _ = self.cycles_job("contenders", case, particles, shot, plan.voxel_size,
+                                     self.cycles_renders() if self.use_cycles else [])
+        if self.use_cycles:
+            truth, _, rows = self.cycles_truth(self.run_cycles([job]), "contenders", base)
+        continuous = self.continuous(particles, shot, key=case.name)
+        truths = {"cyc_": truth, "cont_": continuous}
+        rows.append({**base, "method": "continuous_ref", "_image": continuous})
+        sweep = {(s, plan.render.impostor_resolution) for s in plan.slices}
+        sweep |= {(plan.render.slices, r) for r in plan.impostor_resolutions}
+        for slices, resolution in sorted(sweep):
+            for shadowing in (True, False):
+                settings = replace(plan.render, slices=slices, impostor_resolution=resolution,
+                                   self_shadowing=shadowing)
+                image, timing = self.time_ours(blocks, shot, settings)
+                rows.append({**base, **timing, "method": "hierarchical", "_image": image})
+                if resolution == plan.render.impostor_resolution:
+                    image, timing = self.time_ours(flat, shot, settings)
+                    rows.append({**base, **timing, "method": "flat", "_image": image})
+        if self.use_eevee:
+            distance = float(np.linalg.norm(np.subtract(shot.location, shot.target)))
+            for name, settings in eevee_contender.variants(distance, case.cloud_radius).items():
+                image, first, seconds = eevee_contender.render_eevee(job, settings, plan.eevee_frames,
+                                                                     self.work / f"{name}.exr")
+                ms = [s * 1e3 for s in seconds]
+                self.log(f"{name}: first {first:.1f} s, warm {np.median(seconds):.1f} s")
+                rows.append({**base, "method": name, "frames": len(ms), "frame_ms_median": float(np.median(ms)),
+                             "frame_ms_min": min(ms), "frame_ms_max": max(ms), "first_frame_ms": first * 1e3,
+                             "_image": image})
+        for row in rows:
+            self.errors(row, row["_image"], truths)
+        # The headline size: our two methods (and EEVEE's defaults) timed at 512 x 512, errors
+        # against the continuous reference there.
+        big = shot.sized(plan.headline_size)
+        big_truth = {"cont_": self.continuous(particles, big, key=case.name)}
+        big_base = self.describe(case, blocks, big, experiment="headline")
+        for method, these in (("hierarchical", blocks), ("flat", flat)):
+            image, timing = self.time_ours(these, big, plan.render)
+            rows.append(self.errors({**big_base, **timing, "method": method}, image, big_truth))
+        if self.use_eevee:
+            big_job = {**job, "camera": big.camera_spec()}
+            image, first, seconds = eevee_contender.render_eevee(big_job, {}, plan.eevee_frames,
+                                                                 self.work / "eevee_headline.exr")
+            ms = [s * 1e3 for s in seconds]
+            rows.append(self.errors({**big_base, "method": "eevee_default", "frames": len(ms),
+                                     "frame_ms_median": float(np.median(ms)), "frame_ms_min": min(ms),
+                                     "frame_ms_max": max(ms), "first_frame_ms": first * 1e3}, image, big_truth))
+        self.tables["contenders"] = rows
+
+    def figure5(self):
+        """N = 8000 particles in 1 to 8000 blocks: frame time and error of ours and of flat."""
+        plan = self.plan
+        rows = []
+        for count in plan.block_counts:
+            case = plan.fig5_case.with_blocks(count)
+            blocks = configs.cloud_blocks(case)
+            particles = expand_particles(blocks)
+            truths = {"cont_": self.continuous(particles, plan.fig5_shot)}
+            base = self.describe(case, blocks, plan.fig5_shot, experiment="figure5")
+            for method, these in (("hierarchical", blocks), ("flat", flat_blocks(blocks))):
+                image, timing = self.time_ours(these, plan.fig5_shot, plan.render)
+                rows.append(self.errors({**base, **timing, "method": method}, image, truths))
+            self.log(f"figure 5: M = {count}: {rows[-2]['frame_ms_median']:.1f} ms, flat "
+                     f"{rows[-1]['frame_ms_median']:.1f} ms")
+        self.tables["figure5"] = rows
+
+    def sweeps(self):
+        """Image size (time; error against the continuous reference up to 512) and N growth."""
+        plan = self.plan
+        case = plan.contender_case
+        blocks = configs.cloud_blocks(case)
+        particles = expand_particles(blocks)
+        rows = []
+        for size in plan.image_sizes:
+            shot = plan.contender_shot.sized(size)
+            truths = {"cont_": self.continuous(particles, shot, key=case.name) if size <= 512 else None}
+            base = self.describe(case, blocks, shot, experiment="image_size")
+            for method, these in (("hierarchical", blocks), ("flat", flat_blocks(blocks))):
+                image, timing = self.time_ours(these, shot, plan.render)
+                rows.append(self.errors({**base, **timing, "method": method}, image, truths))
+        for count, per_block in plan.growth:
+            n = count * per_block
+            # The same ball and optical thickness at every N: particle volume x count fixed.
+            grown = replace(case, name=f"growth_N{n}", particles=n, blocks=count,
+                            particle_radius=case.particle_radius * (case.particles / n) ** (1.0 / 3.0))
+            grown_blocks = configs.cloud_blocks(grown)
+            base = self.describe(grown, grown_blocks, plan.contender_shot, experiment="growth")
+            methods = [("hierarchical", grown_blocks)]
+            if n <= plan.flat_growth_limit:
+                methods.append(("flat", flat_blocks(grown_blocks)))
+            for method, these in methods:
+                _, timing = self.time_ours(these, plan.contender_shot, plan.render)
+                rows.append({**base, **timing, "method": method})
+            self.log(f"growth N = {n}: " + ", ".join(f"{r['method']} {r['frame_ms_median']:.0f} ms"
+                                                      for r in rows[-len(methods):]))
+        self.tables["sweeps"] = rows
+
+    # -- output -------------------------------------------------------------------------------
+
+    def points_to_volume(self):
+        result = cycles_reference.points_to_volume_overlap()
+        self.notes.append(f"Geometry Nodes Points to Volume, two spheres of density 1 overlapping: "
+                          f"{result['overlap_density']:.3g} in the overlap, {result['single_density']:.3g} "
+                          f"in one sphere ({'a union' if result['overlap_density'] < 1.5 else 'a sum'})")
+
+    def write(self):
+        header = machine_header(self.plan.name, self.cycles_blender) + [f"note: {n}" for n in self.notes]
+        written = []
+        for name, rows in self.tables.items():
+            path = self.output / f"{self.plan.name}_{name}.csv"
+            clean = [{k: v for k, v in row.items() if not k.startswith("_")} for row in rows]
+            write_csv(path, header, VOXEL_COLUMNS if name == "voxels" else COLUMNS, clean)
+            written.append(path)
+        self.plot()
+        return written
+
+    def plot(self):
+        name = self.plan.name
+        rows = [{k: v for k, v in r.items() if not k.startswith("_")} for r in self.tables.get("contenders", [])]
+        rows = [r for r in rows if r.get("experiment") == "contenders" and r["method"] != "continuous_ref"]
+        if rows:
+            for field, label in (("cyc_rel_rmse_covered", "Cycles"), ("cont_rel_rmse_covered", "continuous reference")):
+                plots.time_against_error(rows, self.output / f"{name}_pareto_{field[:4].strip('_')}.png", field,
+                                         f"Frame time against error vs {label} "
+                                         f"(N = {rows[0]['particles']}, {rows[0]['width']}x{rows[0]['height']})")
+        if self.tables.get("figure5"):
+            first = self.tables["figure5"][0]
+            plots.figure5(self.tables["figure5"], self.output / f"{name}_figure5.png",
+                          f"N = {first['particles']} particles, {first['width']}x{first['height']}")
+        growth = [r for r in self.tables.get("sweeps", []) if r["experiment"] == "growth"]
+        if growth:
+            plots.time_against_n(growth, self.output / f"{name}_time_vs_n.png",
+                                 f"Frame time against N ({growth[0]['width']}x{growth[0]['height']})")
+
+
+SECTIONS = ("validation", "contenders", "figure5", "sweeps")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--plan", choices=sorted(configs.PLANS), default="quick")
+    parser.add_argument("--output", default="bench/results")
+    parser.add_argument("--work", default="out/bench", help="VDB files and EXR images (not committed)")
+    parser.add_argument("--only", nargs="*", choices=SECTIONS, default=list(SECTIONS))
+    parser.add_argument("--no-cycles", action="store_true", help="continuous reference only")
+    parser.add_argument("--no-eevee", action="store_true")
+    args = parser.parse_args(argv)
+    ensure_gpu()
+    bench = Bench(configs.PLANS[args.plan], args.output, args.work, not args.no_cycles, not args.no_eevee)
+    start = time.perf_counter()
+    bench.log(f"plan {args.plan}: {', '.join(args.only)} on {gpu.platform.renderer_get()}")
+    bench.points_to_volume()
+    for section in args.only:
+        getattr(bench, section)()
+        bench.write()
+        bench.log(f"{section} done at {time.perf_counter() - start:.0f} s")
+    for path in bench.write():
+        print(path)
+    return bench
+
+
+if __name__ == "__main__":
+    main()
+    sys.stdout.flush()
+    os._exit(0)
