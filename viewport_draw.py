@@ -24,7 +24,15 @@ from .ui.preferences import impostor_cache_size
 SHADINGS = {"SOLID", "MATERIAL"}
 
 # What the Statistics panel shows: the last viewport frame rendered.
-runtime = {"clouds": [], "blocks": 0, "particles": 0, "timings": {}, "errors": {}}
+# ``errors``: by cloud object name, why it could not be built; ``error``: why the whole frame failed.
+runtime = {}
+
+
+def _reset_runtime(**values):
+    runtime.update({"clouds": [], "blocks": 0, "particles": 0, "timings": {}, "errors": {}, "error": ""}, **values)
+
+
+_reset_runtime()
 
 
 class _ViewState:
@@ -126,7 +134,7 @@ def _renderable_clouds(clouds, depsgraph, errors):
 def _render(state, scene, depsgraph, view, clouds):
     errors = {}
     clouds = _renderable_clouds(clouds, depsgraph, errors)
-    runtime.update(clouds=[obj.name for obj in clouds], errors=errors, blocks=0, particles=0, timings={})
+    _reset_runtime(clouds=[obj.name for obj in clouds], errors=errors)
     if not clouds:
         return None
     settings = scene_bridge.render_settings(scene, clouds)
@@ -155,7 +163,7 @@ def draw_clouds(scene, depsgraph, view, view_layer=None, view_id="offscreen"):
         state = _views.pop(view_id, None)
         if state is not None:
             state.renderer.free()
-        runtime.update(clouds=[], blocks=0, particles=0, timings={}, errors={})
+        _reset_runtime()
         return False
     state = _view_state(view_id)
     key = (view.view_matrix.tobytes(), view.projection_matrix.tobytes(), view.width, view.height,
@@ -186,7 +194,7 @@ def draw_callback():
     except (CloudError, ReferenceError) as error:
         # A scene the user is still setting up (a sun with zero scale, an object being deleted):
         # say it in the panel, not a traceback on every redraw.
-        runtime["errors"]["scene"] = str(error)
+        runtime["error"] = str(error)
     except Exception as error:  # noqa: BLE001 - a draw callback must never flood the console
         failure = f"{type(error).__name__}: {error}"
         if failure != _last_failure:
@@ -202,4 +210,4 @@ def free():
     _views.clear()
     _quad = None
     _last_failure = None
-    runtime.update(clouds=[], blocks=0, particles=0, timings={}, errors={})
+    _reset_runtime()

@@ -196,3 +196,12 @@ def test_preferences_draw_and_their_presets_are_valid_settings():
     # Not enabled as an add-on here (imported by the tests): the balanced defaults.
     assert preferences.quality_settings() == preferences.QUALITY_PRESETS["BALANCED"]
     assert preferences.impostor_cache_size() == preferences.DEFAULT_IMPOSTOR_CACHE
+
+
+def test_source_panel_shows_why_the_last_frame_failed():
+    obj = cube()
+    api.create_cloud(obj)
+    add_sun()
+    viewport_draw.runtime["error"] = "3 sun lights with radiance: the cloud renderer takes at most 2"
+    _, log = draw(panels.IMPOSTOR_CLOUDS_PT_source, obj)
+    assert "takes at most 2" in labels(log)

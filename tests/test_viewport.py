@@ -10,7 +10,7 @@ from mathutils import Matrix
 
 import impostor_clouds
 from impostor_clouds import api, handlers, scene_bridge, viewport_draw
-from impostor_clouds.core.model import View
+from impostor_clouds.core.model import CloudError, View
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from impostor_clouds.scene_depth import opaque_triangles
 
@@ -245,3 +245,22 @@ def test_unregister_removes_every_handler_and_register_restores_them():
     finally:
         impostor_clouds.register()
     assert handlers.draw_handler_installed() and len(handlers.installed_app_handlers()) == 4
+
+
+def test_draw_callback_reports_scene_errors_in_the_panel_and_prints_a_bug_once(monkeypatch, capsys):
+    area, region = _view3d_window()
+    area.spaces.active.shading.type = "SOLID"
+    failures = [CloudError("sun 'Sun' has no direction: give it a non-zero scale"), RuntimeError("a bug"),
+                RuntimeError("a bug")]
+
+    def failing(*args, **kwargs):
+        raise failures.pop(0)
+
+    monkeypatch.setattr(viewport_draw, "draw_clouds", failing)
+    with bpy.context.temp_override(area=area, region=region, space_data=area.spaces.active):
+        viewport_draw.draw_callback()
+        assert "no direction" in viewport_draw.runtime["error"]
+        assert "Traceback" not in capsys.readouterr().err
+        viewport_draw.draw_callback()
+        viewport_draw.draw_callback()
+    assert capsys.readouterr().err.count("RuntimeError: a bug") == 1   # no flood on every redraw

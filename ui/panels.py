@@ -63,9 +63,9 @@ class IMPOSTOR_CLOUDS_PT_source(_CloudsPanel, bpy.types.Panel):
         row.operator("impostor_clouds.refresh_cloud", icon="FILE_REFRESH")
         row.operator("impostor_clouds.remove_cloud", icon="X")
         layout.operator("impostor_clouds.export_particles", icon="EXPORT")
-        error = viewport_draw.runtime["errors"].get(obj.name)
-        if error:
-            _warn(layout, error)
+        for error in (viewport_draw.runtime["errors"].get(obj.name), viewport_draw.runtime["error"]):
+            if error:
+                _warn(layout, error)
         if not _has_sun(context):
             _warn(layout, "No sun light in the scene: the cloud is lit by nothing. Add a Sun light")
         if viewport_draw.runtime["particles"] > LARGE_PARTICLE_COUNT:
