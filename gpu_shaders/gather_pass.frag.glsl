@@ -1,7 +1,7 @@
 /* Final gathering of one block at one pixel: the camera impostor texel where the pixel's ray
  * passes the block centre gives (od, front, back); the ray interval is clipped by the near and far
- * planes and the scene depth; the sample point in the middle of [front, back] is lit through the
- * light slices; equation 1 comes out premultiplied for ALPHA_PREMULT blending. */
+ * planes and the scene depth; sample points in the block (see main) are lit through the light
+ * slices; equation 1 comes out premultiplied for ALPHA_PREMULT blending. */
 
 #define OCCLUSION_DEPTH_IMPOSTOR 1
 #define OCCLUSION_BILLBOARD 2
@@ -14,7 +14,7 @@ float phase_hg(float cos_theta, float g)
   return (1.0 - g * g) / (4.0 * PI * pow(denominator, 1.5));
 }
 
-vec4 bank_texel(int bank, vec3 coord)
+vec4 bank_texel(int bank, vec2 coord)
 {
   /* Explicit LOD: the bank is chosen per fragment, outside uniform control flow. */
   switch (bank) {
@@ -34,8 +34,8 @@ float slice_optical_depth(int light, int k, vec2 uv)
     return 0.0;
   }
   int group = (k - 1) / 4;
-  float layer = P.lights[5 * light + 4].y + float(group / MAX_COLOR_SLOTS);
-  return bank_texel(group % MAX_COLOR_SLOTS, vec3(uv, layer))[(k - 1) % 4];
+  int tile = int(P.lights[5 * light + 4].y) + group / MAX_COLOR_SLOTS;
+  return bank_texel(group % MAX_COLOR_SLOTS, atlas_coord(P.bank_atlas, tile, uv))[(k - 1) % 4];
 }
 
 struct Block {
@@ -48,6 +48,7 @@ struct Block {
   vec3 albedo;
   float anisotropy;
   float view_depth;
+  bool single_particle;
 };
 
 /* The block's own share of the slices at depth index kf (interpolated as the slices are), at most
@@ -56,15 +57,15 @@ struct Block {
  * optical radius). */
 float own_optical_depth(Block block, int light, vec3 point, int k_lo, int k_hi, float weight)
 {
-  int layer = light * P.counts.w + block.prototype;
-  vec4 frame_u = instance_texel(light_frames, P.counts.z, 2, layer, 0);
-  vec4 frame_v = instance_texel(light_frames, P.counts.z, 2, layer, 1);
+  int tile = light * P.counts.w + block.prototype;
+  vec4 frame_u = instance_texel(light_frames, P.counts.z, 2, tile, 0);
+  vec4 frame_v = instance_texel(light_frames, P.counts.z, 2, tile, 1);
   vec3 offset = point - block.centre;
   vec2 local = vec2(dot(offset, frame_u.xyz), dot(offset, frame_v.xyz)) / (block.scale * frame_u.w);
   if (any(greaterThan(abs(local), vec2(1.0)))) {
     return 0.0;
   }
-  vec4 texel = textureLod(light_impostors, vec3(0.5 * local + 0.5, float(layer)), 0.0);
+  vec4 texel = textureLod(light_impostors, atlas_coord(P.light_atlas, tile, 0.5 * local + 0.5), 0.0);
   if (texel.a <= 0.0) {
     return 0.0;
   }
@@ -132,7 +133,7 @@ Block fetch_block(int index)
   vec4 r1 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 1);
   vec4 r2 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 2);
   vec4 r3 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 3);
-  return Block(r0.xyz, r0.w, r1.x, int(r1.y), r1.z, r1.w, r2.xyz, r2.w, r3.x);
+  return Block(r0.xyz, r0.w, r1.x, int(r1.y), r1.z, r1.w, r2.xyz, r2.w, r3.x, r3.w > 0.5);
 }
 
 void main()
@@ -165,7 +166,7 @@ void main()
     discard;
   }
   /* Bilinear; empty texels are all zero, so depth / coverage averages the covered neighbours. */
-  vec4 texel = textureLod(camera_impostors, vec3(0.5 * local + 0.5, float(block.prototype)), 0.0);
+  vec4 texel = textureLod(camera_impostors, atlas_coord(P.camera_atlas, block.prototype, 0.5 * local + 0.5), 0.0);
   if (texel.a <= 0.0) {
     discard;
   }
@@ -193,12 +194,24 @@ void main()
     discard;
   }
   float alpha = 1.0 - exp(-optical_depth);
-  vec3 point = origin + 0.5 * (t_front + t_back) * ray;
+  /* A block of one particle is lit at its centre, as the discrete model lights a particle.
+   * A block of many: uniform density along the visible interval [lo, hi], so what reaches the
+   * eye comes from depth t with weight sigma exp(-sigma (t - lo)); samples at equal quantiles of
+   * that weight (the middle of the interval when the block is thin, nearer its front when dense). */
+  float sigma = block.optical_depth_scale * texel.r / max(t_back - t_front, 1e-30);
+  int samples = block.single_particle ? 1 : GATHER_SAMPLES;
   vec3 colour = vec3(0.0);
   for (int light = 0; light < int(P.viewport.w); light++) {
     vec3 radiance = P.lights[5 * light + 3].xyz;
     float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
-    colour += radiance * phase_hg(cos_theta, block.anisotropy) * light_transmittance(block, light, point);
+    float transmittance = 0.0;
+    for (int i = 0; i < samples; i++) {
+      float quantile = (float(i) + 0.5) / float(samples);
+      float depth = (sigma * (hi - lo) > 1e-4) ? -log(1.0 - quantile * alpha) / sigma : quantile * (hi - lo);
+      vec3 point = block.single_particle ? block.centre : origin + (lo + depth) * ray;
+      transmittance += light_transmittance(block, light, point);
+    }
+    colour += radiance * phase_hg(cos_theta, block.anisotropy) * transmittance / float(samples);
   }
   colour *= block.albedo * block.self_shadow;
   gather_out = vec4(alpha * colour, alpha);

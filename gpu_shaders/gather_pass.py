@@ -17,6 +17,8 @@ MAX_LIGHTS = 8
 BLOCK_TEXELS = 4
 # Texels each side of the point in the multiple-scattering neighbourhood of a slice.
 MS_RADIUS = 2
+# Light samples per fragment along the block's visible interval (see gather_pass.frag.glsl).
+GATHER_SAMPLES = 4
 _LIGHT_RECORDS = 5
 _OCCLUSION_CODES = {"DEPTH_IMPOSTOR": 1, "BILLBOARD": 2}
 # Widest angle between the camera impostor direction and a ray through a block drawn as a quad;
@@ -65,7 +67,7 @@ def block_gather_data(blocks, extents, view, direction, self_shadowing):
     """(InstanceData in back-to-front order, instance count drawn, blocks drawn full screen).
 
     Records: [centre, scale], [od scale, prototype, self-shadow factor, exclusion cap],
-    [albedo, anisotropy], [view depth of the centre, full-screen flag, quad widening]. Blocks
+    [albedo, anisotropy], [view depth of the centre, full-screen flag, quad widening, one particle]. Blocks
     wholly behind the near plane are left out.
     """
     prototypes = blocks.prototypes
@@ -100,6 +102,7 @@ def block_gather_data(blocks, extents, view, direction, self_shadowing):
     records[:count, 3, 0] = depth[order]
     records[:count, 3, 1] = full_screen
     records[:count, 3, 2] = np.where(full_screen, 1.0, widening[order])
+    records[:count, 3, 3] = single[ids][order]
     return InstanceData(records), count, int(np.count_nonzero(full_screen))
 
 
@@ -113,7 +116,10 @@ struct GatherParams {{
   vec4 viewport;           /* width, height, slices S, light count */
   vec4 options;            /* -, multiple scattering, occlusion code, light resolution */
   ivec4 counts;            /* per-row counts: blocks, camera frames, light frames; prototypes */
-  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|layer */
+  vec4 camera_atlas;       /* the Atlas layouts (textures.py) */
+  vec4 light_atlas;
+  vec4 bank_atlas;
+  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile */
 }};
 """
 
@@ -127,16 +133,16 @@ def _shader():
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
     info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
     info.define("MS_RADIUS", str(MS_RADIUS))
-    samplers = [("FLOAT_2D", "blocks"), ("FLOAT_2D", "camera_frames"), ("FLOAT_2D_ARRAY", "camera_impostors"),
-                ("FLOAT_2D", "light_frames"), ("FLOAT_2D_ARRAY", "light_impostors"), ("FLOAT_2D", "scene_depth")]
-    samplers += [("FLOAT_2D_ARRAY", f"bank{slot}") for slot in range(MAX_COLOR_SLOTS)]
-    for slot, (kind, name) in enumerate(samplers):
-        info.sampler(slot, kind, name)
+    info.define("GATHER_SAMPLES", str(GATHER_SAMPLES))
+    samplers = ["blocks", "camera_frames", "camera_impostors", "light_frames", "light_impostors", "scene_depth"]
+    samplers += [f"bank{slot}" for slot in range(MAX_COLOR_SLOTS)]
+    for slot, name in enumerate(samplers):
+        info.sampler(slot, "FLOAT_2D", name)
     info.vertex_in(0, "VEC2", "corner")
     info.vertex_out(interface)
     info.fragment_out(0, "VEC4", "gather_out")
     info.vertex_source(shader_source("instance_fetch.glsl", "gather_pass.vert.glsl"))
-    info.fragment_source(shader_source("instance_fetch.glsl", "slices.glsl", "gather_pass.frag.glsl"))
+    info.fragment_source(shader_source("instance_fetch.glsl", "atlas.glsl", "slices.glsl", "gather_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
 
 
@@ -157,8 +163,7 @@ class GatherPass:
             corners = np.array([(-1, -1), (1, -1), (-1, 1), (1, 1)], dtype=np.float32)
             self._batch = batch_for_shader(self._shader, "TRI_STRIP", {"corner": corners})
             self._placeholders = {
-                "2d": float_texture(np.zeros((1, 1, 4))),
-                "array": float_texture(np.zeros((1, 1, 1, 4))),
+                "rgba": float_texture(np.zeros((1, 1, 4))),
                 "depth": float_texture(np.full((1, 1, 1), 1e30), format="R32F"),
             }
         if self._target is None or (self._target.width, self._target.height) != (width, height):
@@ -201,6 +206,9 @@ class GatherPass:
             (0.0, float(settings.multiple_scattering), occlusion, light_slices.resolution if maps else 1),
             np.array([block_data.per_row, camera_frames.per_row,
                       light_frames.per_row if maps else 1, camera_impostors.prototype_count], dtype=np.int32),
+            camera_impostors.atlas.glsl(),
+            light_impostors.atlas.glsl() if maps else np.ones(4),
+            light_slices.atlas.glsl() if maps else np.ones(4),
             lights)
         placeholders = self._placeholders
         shader = self._shader
@@ -216,12 +224,12 @@ class GatherPass:
                 shader.uniform_sampler("blocks", block_data.texture)
                 shader.uniform_sampler("camera_frames", camera_frames.texture)
                 shader.uniform_sampler("camera_impostors", camera_impostors.texture)
-                shader.uniform_sampler("light_frames", light_frames.texture if maps else placeholders["2d"])
-                shader.uniform_sampler("light_impostors", light_impostors.texture if maps else placeholders["array"])
+                shader.uniform_sampler("light_frames", light_frames.texture if maps else placeholders["rgba"])
+                shader.uniform_sampler("light_impostors", light_impostors.texture if maps else placeholders["rgba"])
                 shader.uniform_sampler("scene_depth", scene_depth if occlusion else placeholders["depth"])
                 banks = light_slices.banks if maps else []
                 for slot in range(MAX_COLOR_SLOTS):
-                    shader.uniform_sampler(f"bank{slot}", banks[slot] if slot < len(banks) else placeholders["array"])
+                    shader.uniform_sampler(f"bank{slot}", banks[slot] if slot < len(banks) else placeholders["rgba"])
                 self._batch.draw_instanced(shader, instance_start=0, instance_count=count)
                 gpu.state.blend_set("NONE")
         return self._target, {"gather_blocks": count, "full_screen_blocks": full_screen}

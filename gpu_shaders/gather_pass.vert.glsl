@@ -12,9 +12,9 @@ void main()
     gl_Position = vec4(corner, 0.0, 1.0);
     return;
   }
-  int layer = int(block_extra.y);
-  vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, layer, 0);
-  vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, layer, 1);
+  int prototype = int(block_extra.y);
+  vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, prototype, 0);
+  vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, prototype, 1);
   vec3 world = block.xyz + block_place.z * block.w * frame_u.w * (corner.x * frame_u.xyz + corner.y * frame_v.xyz);
   gl_Position = P.view_projection * vec4(world, 1.0);
 }

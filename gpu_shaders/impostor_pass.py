@@ -4,7 +4,8 @@ image of the block's optical depth, front and back depth and coverage over [-E, 
 Three draws of the prototype's particles as instanced quads, each fragment the analytic chord
 of its sphere at the texel centre: optical depth by additive float blending (order independent),
 front depth by a LESS depth test, back depth by a GREATER one (no MIN/MAX blend in Blender's gpu).
-A colour mask keeps each draw to its channels of the one target.
+A colour mask keeps each draw to its channels of the one target; every impostor of a call is a
+tile of one atlas texture.
 """
 
 from dataclasses import dataclass
@@ -14,7 +15,7 @@ import numpy as np
 from gpu_extras.batch import batch_for_shader
 
 from ..core.model import CloudError, orthonormal_basis
-from .textures import InstanceData, read_texture, shader_source, vec4
+from .textures import Atlas, InstanceData, read_texture, shader_source, vec4
 
 _MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK = 0, 1, 2
 
@@ -29,13 +30,14 @@ def impostor_frame(prototype, direction):
 
 @dataclass
 class Impostors:
-    """Impostors of every prototype for a few directions, in one RGBA32F array texture.
+    """Impostors of every prototype for a few directions, as tiles of one RGBA32F atlas texture.
 
-    Layer ``d * prototype_count + p`` is prototype p seen along ``directions[d]``; ``frames``
+    Tile ``d * prototype_count + p`` is prototype p seen along ``directions[d]``; ``frames``
     (D, P, 3, 3) the world (u, v, d) axes of each; ``extents`` (P,) the local extents E.
     """
 
     texture: object
+    atlas: Atlas
     directions: np.ndarray
     frames: np.ndarray
     extents: np.ndarray
@@ -45,11 +47,11 @@ class Impostors:
     def prototype_count(self):
         return len(self.extents)
 
-    def layer(self, direction_index, prototype_index):
+    def tile(self, direction_index, prototype_index):
         return int(direction_index) * self.prototype_count + int(prototype_index)
 
     def frame_data(self):
-        """InstanceData of (D * P) records [u.xyz, E], [v.xyz, 0] in layer order, for shaders
+        """InstanceData of (D * P) records [u.xyz, E], [v.xyz, 0] in tile order, for shaders
         that map world offsets into an impostor."""
         count = len(self.directions) * self.prototype_count
         records = np.zeros((count, 2, 4))
@@ -60,7 +62,7 @@ class Impostors:
 
     def read(self, direction_index, prototype_index):
         """(R, R, 4) float32 (od, front, back, covered) of one impostor, row 0 at v = -E."""
-        return read_texture(self.texture, self.layer(direction_index, prototype_index))
+        return self.atlas.crop(read_texture(self.texture), self.tile(direction_index, prototype_index))
 
 
 def _shader():
@@ -116,13 +118,12 @@ def check_prototypes(prototypes):
 
 
 class ImpostorPass:
-    """Renders Impostors; keeps its shader, quad batch and targets (per slot name) between calls."""
+    """Renders Impostors; keeps its shader, quad batch and atlas targets (per slot name)."""
 
     def __init__(self):
         self._shader = None
         self._batch = None
-        self._depth = {}     # resolution -> DEPTH_COMPONENT32F target
-        self._targets = {}   # slot -> ((resolution, layers), array texture)
+        self._targets = {}   # slot -> ((resolution, tiles), colour atlas, depth texture, framebuffer)
 
     def _prepare(self):
         if self._shader is None:
@@ -130,20 +131,20 @@ class ImpostorPass:
             corners = np.array([(-1, -1), (1, -1), (-1, 1), (1, 1)], dtype=np.float32)
             self._batch = batch_for_shader(self._shader, "TRI_STRIP", {"corner": corners})
 
-    def _target(self, slot, resolution, layers):
-        key, texture = self._targets.get(slot, (None, None))
-        if key != (resolution, layers):
-            texture = gpu.types.GPUTexture((resolution, resolution), layers=layers, format="RGBA32F")
-            self._targets[slot] = ((resolution, layers), texture)
-        if resolution not in self._depth:
-            self._depth[resolution] = gpu.types.GPUTexture((resolution, resolution), format="DEPTH_COMPONENT32F")
-        return texture, self._depth[resolution]
+    def _target(self, slot, atlas):
+        key = (atlas.tile, atlas.count)
+        if slot not in self._targets or self._targets[slot][0] != key:
+            texture = atlas.texture()
+            depth = gpu.types.GPUTexture(atlas.size, format="DEPTH_COMPONENT32F")
+            framebuffer = gpu.types.GPUFrameBuffer(color_slots=(texture,), depth_slot=depth)
+            self._targets[slot] = (key, texture, depth, framebuffer)
+        return self._targets[slot][1], self._targets[slot][3]
 
     def render(self, prototypes, directions, resolution, slot="camera"):
         """Impostors of ``prototypes`` for the world ``directions`` (D, 3) at ``resolution``^2.
 
-        ``slot`` names the target kept for the next call (one per use, e.g. camera and lights),
-        so calls for other slots do not overwrite it.
+        ``slot`` names the target kept for the next call (one per use, e.g. camera and lights):
+        the Impostors returned stay valid until the next call for the same slot.
         """
         check_prototypes(prototypes)
         directions = np.asarray(directions, dtype=float).reshape(-1, 3)
@@ -154,59 +155,56 @@ class ImpostorPass:
         resolution = int(resolution)
         if not 8 <= resolution <= 1024:
             raise CloudError(f"impostor resolution is {resolution}: set a whole number from 8 to 1024")
-        self._prepare()
         count = len(prototypes)
-        texture, depth = self._target(slot, resolution, len(directions) * count)
+        atlas = Atlas(resolution, len(directions) * count)
+        self._prepare()
+        texture, framebuffer = self._target(slot, atlas)
         frames = np.array([[impostor_frame(p, d) for p in prototypes] for d in directions])
         extents = np.array([p.extent for p in prototypes])
         data = [_particle_data(p) for p in prototypes]
-        shader = self._shader
-        for d_index in range(len(directions)):
-            for p_index, particles in enumerate(data):
-                # The particles are local: the shader takes the frame in local axes.
-                local = np.asarray(prototypes[p_index].rotation, dtype=float).T @ frames[d_index, p_index].T
-                framebuffer = gpu.types.GPUFrameBuffer(
-                    color_slots=({"texture": texture, "layer": d_index * count + p_index},), depth_slot=depth)
-                with framebuffer.bind():
-                    gpu.state.viewport_set(0, 0, resolution, resolution)
-                    gpu.state.color_mask_set(True, True, True, True)
-                    framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
-                    shader.bind()
+        tiles = [(d_index * count + p_index, d_index, p_index)
+                 for d_index in range(len(directions)) for p_index in range(count)]
+        shader, batch = self._shader, self._batch
+        with framebuffer.bind():
+            gpu.state.color_mask_set(True, True, True, True)
+            framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+            gpu.state.depth_mask_set(True)
+            shader.bind()
+            for mode in (_MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK):
+                if mode == _MODE_OPTICAL_DEPTH:
+                    # Every fragment adds (no depth test), red channel only.
+                    gpu.state.depth_test_set("NONE")
+                    gpu.state.blend_set("ADDITIVE_PREMULT")
+                    gpu.state.color_mask_set(True, False, False, False)
+                elif mode == _MODE_FRONT:
+                    # Front depth and coverage: the nearest fragment wins.
+                    gpu.state.blend_set("NONE")
+                    gpu.state.depth_test_set("LESS")
+                    gpu.state.color_mask_set(False, True, False, True)
+                else:
+                    # Back depth: the farthest fragment wins.
+                    framebuffer.clear(depth=0.0)
+                    gpu.state.depth_test_set("GREATER")
+                    gpu.state.color_mask_set(False, False, True, False)
+                shader.uniform_int("mode", mode)
+                for tile, d_index, p_index in tiles:
+                    # The particles are local: the shader takes the frame in local axes.
+                    local = np.asarray(prototypes[p_index].rotation, dtype=float).T @ frames[d_index, p_index].T
+                    x, y = atlas.origin(tile)
+                    gpu.state.viewport_set(x, y, resolution, resolution)
                     shader.uniform_float("axis_u", vec4(local[:, 0]))
                     shader.uniform_float("axis_v", vec4(local[:, 1]))
                     shader.uniform_float("axis_d", vec4(local[:, 2], extents[p_index]))
-                    shader.uniform_int("per_row", particles.per_row)
-                    shader.uniform_sampler("particles", particles.texture)
-                    self._draw_layers(framebuffer, particles.count)
-        gpu.state.color_mask_set(True, True, True, True)
-        return Impostors(texture=texture, directions=directions, frames=frames, extents=extents,
+                    shader.uniform_int("per_row", data[p_index].per_row)
+                    shader.uniform_sampler("particles", data[p_index].texture)
+                    batch.draw_instanced(shader, instance_start=0, instance_count=data[p_index].count)
+            gpu.state.depth_test_set("NONE")
+            gpu.state.depth_mask_set(False)
+            gpu.state.blend_set("NONE")
+            gpu.state.color_mask_set(True, True, True, True)
+        return Impostors(texture=texture, atlas=atlas, directions=directions, frames=frames, extents=extents,
                          resolution=resolution)
-
-    def _draw_layers(self, framebuffer, count):
-        shader, batch = self._shader, self._batch
-        gpu.state.depth_mask_set(True)
-        # Optical depth: every fragment adds (no depth test), red channel only.
-        gpu.state.depth_test_set("NONE")
-        gpu.state.blend_set("ADDITIVE_PREMULT")
-        gpu.state.color_mask_set(True, False, False, False)
-        shader.uniform_int("mode", _MODE_OPTICAL_DEPTH)
-        batch.draw_instanced(shader, instance_start=0, instance_count=count)
-        # Front depth and coverage: the nearest fragment wins.
-        gpu.state.blend_set("NONE")
-        gpu.state.depth_test_set("LESS")
-        gpu.state.color_mask_set(False, True, False, True)
-        shader.uniform_int("mode", _MODE_FRONT)
-        batch.draw_instanced(shader, instance_start=0, instance_count=count)
-        # Back depth: the farthest fragment wins.
-        framebuffer.clear(depth=0.0)
-        gpu.state.depth_test_set("GREATER")
-        gpu.state.color_mask_set(False, False, True, False)
-        shader.uniform_int("mode", _MODE_BACK)
-        batch.draw_instanced(shader, instance_start=0, instance_count=count)
-        gpu.state.depth_test_set("NONE")
-        gpu.state.depth_mask_set(False)
 
     def free(self):
         self._shader = self._batch = None
-        self._depth = {}
         self._targets = {}

@@ -18,7 +18,7 @@ void main()
 {
   /* Bilinear: empty texels are all zero, so front and back divided by coverage are
    * coverage-weighted averages of the covered neighbours. */
-  vec4 texel = texture(impostors, vec3(impostor_uv, impostor_layer));
+  vec4 texel = texture(impostors, atlas_coord(impostor_atlas, impostor_tile, impostor_uv));
   if (texel.a <= 0.0) {
     discard;
   }

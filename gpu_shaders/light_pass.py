@@ -2,9 +2,9 @@
 S depths across the cloud, four slices per RGBA32F texel, by splatting every block's
 light-direction impostor with additive float blending (order independent).
 
-Blender's GPUFrameBuffer takes at most 6 colour slots and will not hold two layers of one
-texture, so the slice groups (4 slices each) live in up to 6 "bank" array textures: group g of
-light l is bank ``g % 6``, layer ``l * passes + g // 6``; one draw per light fills 6 groups (MRT).
+Blender's GPUFrameBuffer takes at most 6 colour slots, so the slice groups (4 slices each) live
+in up to 6 "bank" textures drawn together (MRT): group g of light l is bank ``g % 6``, tile
+``l * passes + g // 6`` of the bank's atlas; one draw per light and pass fills 6 groups.
 """
 
 from dataclasses import dataclass
@@ -14,7 +14,7 @@ import numpy as np
 from gpu_extras.batch import batch_for_shader
 
 from ..core.model import CloudError, orthonormal_basis
-from .textures import InstanceData, read_texture, shader_source, vec4
+from .textures import Atlas, InstanceData, read_texture, shader_source, vec4
 
 MAX_COLOR_SLOTS = 6
 
@@ -33,10 +33,11 @@ class LightMap:
 
 @dataclass
 class LightSlices:
-    """Every light's slices: ``banks`` (array textures), ``maps`` (one LightMap per light, in the
-    order of the light impostors' directions), ``slices`` S and ``resolution``."""
+    """Every light's slices: ``banks`` (textures laid out by ``atlas``), ``maps`` (one LightMap per
+    light, in the order of the light impostors' directions), ``slices`` S and ``resolution``."""
 
     banks: list
+    atlas: Atlas
     maps: list
     slices: int
     resolution: int
@@ -51,11 +52,10 @@ class LightSlices:
 
     def read(self, light_index):
         """(S, L, L) float32: slice k (1..S) of light ``light_index`` at index k - 1, row 0 at v0."""
-        layers = []
-        for group in range(self.groups):
-            layer = light_index * self.passes + group // MAX_COLOR_SLOTS
-            layers.append(read_texture(self.banks[group % MAX_COLOR_SLOTS], layer))
-        stacked = np.concatenate([np.moveaxis(texels, -1, 0) for texels in layers])
+        banks = [read_texture(bank) for bank in self.banks]
+        groups = [self.atlas.crop(banks[group % MAX_COLOR_SLOTS], light_index * self.passes + group // MAX_COLOR_SLOTS)
+                  for group in range(self.groups)]
+        stacked = np.concatenate([np.moveaxis(texels, -1, 0) for texels in groups])
         return stacked[:self.slices]
 
 
@@ -76,7 +76,7 @@ def light_map_bounds(blocks, extents, direction):
 def _shader():
     interface = gpu.types.GPUStageInterfaceInfo("light_interface")
     interface.smooth("VEC2", "impostor_uv")
-    interface.flat("FLOAT", "impostor_layer")
+    interface.flat("INT", "impostor_tile")
     interface.flat("FLOAT", "block_depth")
     interface.flat("FLOAT", "block_scale")
     interface.flat("FLOAT", "optical_depth_scale")
@@ -85,6 +85,7 @@ def _shader():
     info.push_constant("VEC4", "light_v")       # w: v0
     info.push_constant("VEC4", "light_d")       # w: z0
     info.push_constant("VEC4", "depth_range")   # z1, window size, S
+    info.push_constant("VEC4", "impostor_atlas")
     info.push_constant("INT", "light_index")
     info.push_constant("INT", "prototype_count")
     info.push_constant("INT", "blocks_per_row")
@@ -92,13 +93,13 @@ def _shader():
     info.push_constant("INT", "group_base")
     info.sampler(0, "FLOAT_2D", "blocks")
     info.sampler(1, "FLOAT_2D", "frames")
-    info.sampler(2, "FLOAT_2D_ARRAY", "impostors")
+    info.sampler(2, "FLOAT_2D", "impostors")
     info.vertex_in(0, "VEC2", "corner")
     info.vertex_out(interface)
     for slot in range(MAX_COLOR_SLOTS):
         info.fragment_out(slot, "VEC4", f"slices{slot}")
     info.vertex_source(shader_source("instance_fetch.glsl", "light_pass.vert.glsl"))
-    info.fragment_source(shader_source("slices.glsl", "light_pass.frag.glsl"))
+    info.fragment_source(shader_source("atlas.glsl", "slices.glsl", "light_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
 
 
@@ -120,22 +121,24 @@ class LightPass:
         self._shader = None
         self._batch = None
         self._banks = []
+        self._framebuffer = None
         self._bank_key = None
 
-    def _prepare(self, resolution, layers, banks):
+    def _prepare(self, atlas, banks):
         if self._shader is None:
             self._shader = _shader()
             corners = np.array([(-1, -1), (1, -1), (-1, 1), (1, 1)], dtype=np.float32)
             self._batch = batch_for_shader(self._shader, "TRI_STRIP", {"corner": corners})
-        key = (resolution, layers, banks)
+        key = (atlas.tile, atlas.count, banks)
         if self._bank_key != key:
-            self._banks = [gpu.types.GPUTexture((resolution, resolution), layers=layers, format="RGBA32F")
-                           for _ in range(banks)]
+            self._banks = [atlas.texture() for _ in range(banks)]
+            self._framebuffer = gpu.types.GPUFrameBuffer(color_slots=tuple(self._banks))
             self._bank_key = key
 
     def render(self, blocks, lights, light_impostors, slices, resolution):
         """LightSlices of ``blocks`` for ``lights`` (SunLight, non-zero radiance), splatting
-        ``light_impostors`` (Impostors whose direction l is lights[l].direction)."""
+        ``light_impostors`` (Impostors whose direction l is lights[l].direction). Valid until
+        the next call."""
         slices, resolution = int(slices), int(resolution)
         if not 1 <= slices <= 64:
             raise CloudError(f"slices is {slices}: set a whole number from 1 to 64")
@@ -144,49 +147,48 @@ class LightPass:
         if len(lights) != len(light_impostors.directions):
             raise CloudError(f"{len(lights)} lights but light impostors for {len(light_impostors.directions)} "
                              "directions: render one impostor direction per light")
-        result = LightSlices(banks=[], maps=[], slices=slices, resolution=resolution)
+        groups = -(-slices // 4)
+        passes = -(-groups // MAX_COLOR_SLOTS)
+        atlas = Atlas(resolution, max(1, len(lights)) * passes)
+        result = LightSlices(banks=[], atlas=atlas, maps=[], slices=slices, resolution=resolution)
         if not lights or len(blocks) == 0:
             return result
-        groups, passes = result.groups, result.passes
-        self._prepare(resolution, len(lights) * passes, min(groups, MAX_COLOR_SLOTS))
+        self._prepare(atlas, min(groups, MAX_COLOR_SLOTS))
         result.banks = self._banks
         block_data = block_light_data(blocks)
         frame_data = light_impostors.frame_data()
         shader = self._shader
-        for light_index, light in enumerate(lights):
-            direction = light_impostors.directions[light_index]
-            frame, window, depth_range = light_map_bounds(blocks, light_impostors.extents, direction)
-            result.maps.append(LightMap(direction=direction, radiance=np.asarray(light.radiance, dtype=float),
-                                        frame=frame, window=window, depth_range=depth_range))
-            for pass_index in range(passes):
-                group_base = pass_index * MAX_COLOR_SLOTS
-                layer = light_index * passes + pass_index
-                count = min(MAX_COLOR_SLOTS, groups - group_base)
-                framebuffer = gpu.types.GPUFrameBuffer(
-                    color_slots=tuple({"texture": bank, "layer": layer} for bank in self._banks[:count]))
-                with framebuffer.bind():
-                    gpu.state.viewport_set(0, 0, resolution, resolution)
-                    framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
-                    gpu.state.depth_test_set("NONE")
-                    gpu.state.blend_set("ADDITIVE_PREMULT")
-                    shader.bind()
-                    shader.uniform_float("light_u", vec4(frame[0], window[0]))
-                    shader.uniform_float("light_v", vec4(frame[1], window[1]))
-                    shader.uniform_float("light_d", vec4(frame[2], depth_range[0]))
-                    shader.uniform_float("depth_range", (depth_range[1], window[2], float(slices), 0.0))
-                    shader.uniform_int("light_index", light_index)
-                    shader.uniform_int("prototype_count", light_impostors.prototype_count)
-                    shader.uniform_int("blocks_per_row", block_data.per_row)
-                    shader.uniform_int("frames_per_row", frame_data.per_row)
-                    shader.uniform_int("group_base", group_base)
-                    shader.uniform_sampler("blocks", block_data.texture)
-                    shader.uniform_sampler("frames", frame_data.texture)
-                    shader.uniform_sampler("impostors", light_impostors.texture)
+        with self._framebuffer.bind():
+            self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
+            gpu.state.depth_test_set("NONE")
+            gpu.state.blend_set("ADDITIVE_PREMULT")
+            shader.bind()
+            shader.uniform_float("impostor_atlas", light_impostors.atlas.glsl())
+            shader.uniform_int("prototype_count", light_impostors.prototype_count)
+            shader.uniform_int("blocks_per_row", block_data.per_row)
+            shader.uniform_int("frames_per_row", frame_data.per_row)
+            shader.uniform_sampler("blocks", block_data.texture)
+            shader.uniform_sampler("frames", frame_data.texture)
+            shader.uniform_sampler("impostors", light_impostors.texture)
+            for light_index, light in enumerate(lights):
+                direction = light_impostors.directions[light_index]
+                frame, window, depth_range = light_map_bounds(blocks, light_impostors.extents, direction)
+                result.maps.append(LightMap(direction=direction, radiance=np.asarray(light.radiance, dtype=float),
+                                            frame=frame, window=window, depth_range=depth_range))
+                shader.uniform_float("light_u", vec4(frame[0], window[0]))
+                shader.uniform_float("light_v", vec4(frame[1], window[1]))
+                shader.uniform_float("light_d", vec4(frame[2], depth_range[0]))
+                shader.uniform_float("depth_range", (depth_range[1], window[2], float(slices), 0.0))
+                shader.uniform_int("light_index", light_index)
+                for pass_index in range(passes):
+                    x, y = atlas.origin(light_index * passes + pass_index)
+                    gpu.state.viewport_set(x, y, resolution, resolution)
+                    shader.uniform_int("group_base", pass_index * MAX_COLOR_SLOTS)
                     self._batch.draw_instanced(shader, instance_start=0, instance_count=len(blocks))
-                    gpu.state.blend_set("NONE")
+            gpu.state.blend_set("NONE")
         return result
 
     def free(self):
-        self._shader = self._batch = None
+        self._shader = self._batch = self._framebuffer = None
         self._banks = []
         self._bank_key = None

@@ -146,7 +146,7 @@ class CloudRenderer:
         light_impostors = self.impostor_pass.render(prototypes, directions, resolution, slot="lights") \
             if lights else None
         if self.sync_timings:
-            wait_for(camera.texture, 0)
+            wait_for(camera.texture)
         timings["impostor"] = (time.perf_counter() - start) * 1e3
         counters["impostors"] = len(prototypes) * (1 + len(lights))
 
@@ -156,7 +156,7 @@ class CloudRenderer:
             slices = self.light_pass.render(blocks, lights, light_impostors, settings.slices,
                                             settings.light_resolution)
             if self.sync_timings:
-                wait_for(slices.banks[0], 0)
+                wait_for(slices.banks[0])
         timings["light"] = (time.perf_counter() - start) * 1e3
         counters["light_passes"] = len(lights) * (slices.passes if slices else 0)
 

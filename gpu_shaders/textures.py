@@ -6,9 +6,13 @@ from pathlib import Path
 import gpu
 import numpy as np
 
-_HERE = Path(__file__).resolve().parent
+from ..core.model import CloudError
 
-# Widest instance-data texture row; rows wrap beyond it (GL 4.5 guarantees 16384).
+_HERE = Path(__file__).resolve().parent
+# GL 4.5 guarantees 16384 texels per side.
+_MAX_TEXTURE_SIZE = 16384
+
+# Widest instance-data texture row; rows wrap beyond it.
 _MAX_ROW_TEXELS = 4096
 
 
@@ -19,32 +23,54 @@ def shader_source(*filenames):
 
 
 def float_texture(array, format="RGBA32F"):
-    """A GPUTexture holding ``array`` (H, W, C) or (layers, H, W, C) float32; row 0 is the bottom.
+    """A 2D GPUTexture holding ``array`` (H, W, C) float32; row 0 is the bottom.
 
     The gpu.types.Buffer aliases a C-contiguous copy, so the data goes up in one piece
     (a multi-dimensional Buffer would expose Fortran strides instead).
     """
     data = np.ascontiguousarray(array, dtype=np.float32)
     buffer = gpu.types.Buffer("FLOAT", data.size, data.reshape(-1))
-    if data.ndim == 4:
-        layers, height, width = data.shape[:3]
-        return gpu.types.GPUTexture((width, height), layers=layers, format=format, data=buffer)
     height, width = data.shape[:2]
     return gpu.types.GPUTexture((width, height), format=format, data=buffer)
 
 
-def read_texture(texture, layer=None):
-    """(H, W, 4) float32 of an RGBA float texture (or one ``layer`` of an array texture)."""
-    width, height = texture.width, texture.height
-    if layer is None:
-        buffer = texture.read()
-    else:
-        # texture.read() returns layer 0 only; a framebuffer on the layer reads any of them.
-        framebuffer = gpu.types.GPUFrameBuffer(color_slots=({"texture": texture, "layer": int(layer)},))
-        with framebuffer.bind():
-            buffer = framebuffer.read_color(0, 0, width, height, 4, 0, "FLOAT")
-    buffer.dimensions = width * height * 4
-    return np.array(buffer, dtype=np.float32).reshape(height, width, 4)
+def read_texture(texture):
+    """(H, W, 4) float32 of an RGBA float texture, row 0 at the bottom."""
+    buffer = texture.read()
+    buffer.dimensions = texture.width * texture.height * 4
+    return np.array(buffer, dtype=np.float32).reshape(texture.height, texture.width, 4)
+
+
+class Atlas:
+    """``count`` square tiles of ``tile`` texels side by side in one 2D texture, row by row.
+
+    Used instead of array textures: Blender 4.5's GPUFrameBuffer cannot attach one layer of an
+    array texture. GLSL: ``atlas_coord(atlas, tile, uv)`` from atlas.glsl with ``glsl()``.
+    """
+
+    def __init__(self, tile, count):
+        self.tile = int(tile)
+        self.count = int(count)
+        self.columns = max(1, int(np.ceil(np.sqrt(self.count))))
+        rows = max(1, -(-self.count // self.columns))
+        self.size = (self.columns * self.tile, rows * self.tile)
+        if max(self.size) > _MAX_TEXTURE_SIZE:
+            raise CloudError(f"{self.count} tiles of {self.tile} texels need a {self.size[0]}x{self.size[1]} "
+                             "texture: lower the impostor or light resolution, or use fewer prototypes")
+
+    def origin(self, index):
+        """(x, y) texel of tile ``index``'s lower-left corner."""
+        return (index % self.columns) * self.tile, (index // self.columns) * self.tile
+
+    def crop(self, image, index):
+        x, y = self.origin(index)
+        return image[y:y + self.tile, x:x + self.tile]
+
+    def glsl(self):
+        return np.array([self.columns, self.tile, self.size[0], self.size[1]], dtype=np.float64)
+
+    def texture(self):
+        return gpu.types.GPUTexture(self.size, format="RGBA32F")
 
 
 class InstanceData:
@@ -91,10 +117,9 @@ def vec4(xyz, w=0.0):
     return np.append(np.asarray(xyz, dtype=np.float64).reshape(3), float(w))
 
 
-def wait_for(texture, layer=None):
-    """Return once the GPU has finished drawing into ``texture`` (or its ``layer`` for an array
-    texture) by reading one texel back, so a pass's wall-clock time covers its GPU work."""
-    slot = texture if layer is None else {"texture": texture, "layer": int(layer)}
-    framebuffer = gpu.types.GPUFrameBuffer(color_slots=(slot,))
+def wait_for(texture):
+    """Return once the GPU has finished drawing into ``texture`` by reading one texel back, so
+    a pass's wall-clock time covers its GPU work."""
+    framebuffer = gpu.types.GPUFrameBuffer(color_slots=(texture,))
     with framebuffer.bind():
         framebuffer.read_color(0, 0, 1, 1, 4, 0, "FLOAT")

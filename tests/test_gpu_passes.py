@@ -1,0 +1,272 @@
+"""The GPU passes against their contracts and the CPU references (llvmpipe, small images)."""
+
+import numpy as np
+import pytest
+
+from impostor_clouds.core.model import CloudError, CloudSettings, Prototype, RenderSettings, SunLight, View
+from impostor_clouds.core.particles import (blocks_from_centers, expand_particles, flat_blocks,
+                                            make_prototypes, single_particle_blocks)
+from impostor_clouds.core.optics import self_shadow_factor
+from impostor_clouds.core.reference_continuous import render_continuous
+from impostor_clouds.core.reference_discrete import render_discrete
+from impostor_clouds.gpu_shaders.impostor_pass import ImpostorPass
+from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+from impostor_clouds.gpu_shaders.textures import read_texture
+from test_references import look_at, orthographic, perspective
+
+SUN = SunLight(np.array([0.48, 0.6, -0.64]), np.array([3.0, 2.0, 1.0]))
+
+
+def view_of(kind, size=64, eye=(0.0, -5.0, 0.5), half_height=1.0, near=0.1):
+    projection = perspective(0.55, 1.0, near, 100.0) if kind == "PERSP" else \
+        orthographic(half_height, half_height, near, 100.0)
+    return View(look_at(eye, (0.0, 0.0, 0.0)), projection, size, size)
+
+
+def interior(alpha, margin=1):
+    """Covered pixels at least ``margin`` pixels from an uncovered one (off the silhouette)."""
+    covered = alpha > 0
+    inner = covered.copy()
+    for dy in range(-margin, margin + 1):
+        for dx in range(-margin, margin + 1):
+            inner &= np.roll(np.roll(covered, dy, 0), dx, 1)
+    return inner
+
+
+def relative_rmse(image, reference):
+    covered = reference[..., 3] > 1e-3
+    return float(np.sqrt(np.mean((image[covered, :3] - reference[covered, :3]) ** 2))
+                 / np.mean(reference[covered, :3]))
+
+
+def analytic_impostor(prototype, local_axes, resolution):
+    """Per texel (od, front, back, covered) of the contract, in numpy."""
+    u, v, d = local_axes
+    extent = prototype.extent
+    centres = extent * (-1.0 + (2.0 * np.arange(resolution) + 1.0) / resolution)
+    tu, tv = np.meshgrid(centres, centres)
+    p = prototype.positions
+    rho2 = (tu[..., None] - p @ u) ** 2 + (tv[..., None] - p @ v) ** 2
+    squared_half = prototype.radii ** 2 - rho2
+    inside = squared_half > 0
+    half = np.sqrt(np.maximum(squared_half, 0.0))
+    covered = inside.any(axis=-1)
+    front = np.where(inside, p @ d - half, np.inf).min(axis=-1)
+    back = np.where(inside, p @ d + half, -np.inf).max(axis=-1)
+    return np.stack([(2.0 * half * prototype.densities).sum(axis=-1), np.where(covered, front, 0.0),
+                     np.where(covered, back, 0.0), covered.astype(float)], axis=-1)
+
+
+def test_impostor_matches_the_analytic_chords():
+    prototypes = make_prototypes(CloudSettings(particles_per_block=30, prototype_count=1, rotations_per_prototype=2))
+    direction = np.array([0.3, 0.2, -1.0])
+    impostors = ImpostorPass().render(prototypes, [direction], 48)
+    for index, prototype in enumerate(prototypes):
+        local_axes = (prototype.rotation.T @ impostors.frames[0, index].T).T
+        expected = analytic_impostor(prototype, local_axes, 48)
+        got = impostors.read(0, index)
+        assert np.array_equal(got[..., 3], expected[..., 3])
+        assert np.max(np.abs(got[..., 0] - expected[..., 0])) < 1e-5 * max(1.0, expected[..., 0].max())
+        assert np.max(np.abs(got[..., 1:3] - expected[..., 1:3])) < 1e-5
+    # The frame's third axis is the direction itself, in world space.
+    assert np.allclose(impostors.frames[0, 1, 2], direction / np.linalg.norm(direction))
+
+
+def test_impostor_is_order_independent():
+    prototype = make_prototypes(CloudSettings(particles_per_block=200, prototype_count=1,
+                                              rotations_per_prototype=1))[0]
+    order = np.random.default_rng(5).permutation(len(prototype.radii))
+    shuffled = Prototype(prototype.positions[order], prototype.radii[order], prototype.densities[order],
+                         prototype.rotation)
+    impostor_pass = ImpostorPass()
+    first = impostor_pass.render([prototype], [(0.0, 1.0, 0.2)], 64).read(0, 0)
+    second = impostor_pass.render([shuffled], [(0.0, 1.0, 0.2)], 64).read(0, 0)
+    assert first[..., 0].max() > 1.0
+    assert np.max(np.abs(first - second) / np.maximum(1.0, np.abs(first))) < 1e-6
+
+
+@pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
+def test_one_particle_matches_the_discrete_reference(kind):
+    blocks = single_particle_blocks([[0.1, 0.0, 0.05]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.3)
+    view = view_of(kind)
+    settings = RenderSettings(slices=16, impostor_resolution=128, self_shadowing=False)
+    result = CloudRenderer().render(blocks, [SUN], view, settings)
+    reference = render_discrete(expand_particles(blocks), [SUN], view)
+    inner = interior(reference[..., 3])
+    assert inner.sum() > 300
+    error = np.abs(result.image - reference)[inner]
+    print(kind, "one particle: max abs error off the silhouette per channel", error.max(axis=0))
+    assert np.all(error.max(axis=0) < 1e-3)
+    assert set(result.timings) == {"impostor", "light", "gather", "readback"}
+
+
+def test_particle_crossing_the_near_plane_loses_only_the_clipped_part():
+    view = view_of("PERSP", eye=(0.0, -5.0, 0.0), near=4.9)
+    # Centre 0.1 beyond the near plane, radius 0.3: the front 0.2 of it is clipped.
+    blocks = single_particle_blocks([[0.0, -0.0, 0.0]], [0.3], [2.0], (0.9, 0.9, 0.9), 0.0)
+    settings = RenderSettings(slices=8, impostor_resolution=128, self_shadowing=False)
+    result = CloudRenderer().render(blocks, [SUN], view, settings)
+    reference = render_discrete(expand_particles(blocks), [SUN], view)
+    assert result.counters["full_screen_blocks"] == 1
+    inner = interior(reference[..., 3])
+    assert np.all(np.abs(result.image - reference)[inner].max(axis=0) < 1e-3)
+
+
+def test_particle_in_anothers_shadow():
+    light = SunLight(np.array([1.0, 0.0, 0.0]), np.array([2.0, 2.0, 2.0]))
+    view = view_of("ORTHO", size=96, eye=(0.0, -5.0, 0.0), half_height=1.6)
+    # A big particle on the light's side of a small one: the small one's light passes through
+    # the middle of the big one's chord, nearly constant over it.
+    positions = [[-1.2, 0.0, 0.0], [0.9, 0.0, 0.0]]
+    shadowed = single_particle_blocks(positions, [0.9, 0.12], [0.8, 1.0], (0.9, 0.9, 0.9), 0.0)
+    lit = single_particle_blocks(positions[1:], [0.12], [1.0], (0.9, 0.9, 0.9), 0.0)
+    settings = RenderSettings(slices=16, impostor_resolution=128, light_resolution=256, self_shadowing=False)
+    renderer = CloudRenderer()
+    small = interior(render_discrete(expand_particles(lit), [light], view)[..., 3])
+    gpu = renderer.render(shadowed, [light], view, settings).image[small, 0] / \
+        renderer.render(lit, [light], view, settings).image[small, 0]
+    reference = render_discrete(expand_particles(shadowed), [light], view)[small, 0] / \
+        render_discrete(expand_particles(lit), [light], view)[small, 0]
+    print("shadow attenuation: reference", reference.mean(), "gpu", gpu.mean(),
+          "max relative difference", np.max(np.abs(gpu / reference - 1.0)))
+    assert 0.1 < reference.mean() < 0.5
+    assert np.all(np.abs(gpu / reference - 1.0) < 0.02)
+
+
+@pytest.fixture(scope="module")
+def cloud_frame():
+    """8000 particles in 40 blocks of 200 and both references of it (computed once)."""
+    cloud_settings = CloudSettings(particles_per_block=200, prototype_count=2, rotations_per_prototype=2)
+    centres = np.random.default_rng(3).normal(0.0, 0.6, (40, 3))
+    blocks = blocks_from_centers(cloud_settings, make_prototypes(cloud_settings), centres)
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 64, 64)
+    particles = expand_particles(blocks)
+    return blocks, view, render_discrete(particles, [SUN], view), render_continuous(particles, [SUN], view)
+
+
+def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
+    blocks, view, discrete, continuous = cloud_frame
+    assert len(expand_particles(blocks)["radii"]) == 8000
+    renderer = CloudRenderer()
+    errors = {}
+    for slices in (4, 8, 16):
+        result = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, self_shadowing=False))
+        errors[slices] = (relative_rmse(result.image, discrete), relative_rmse(result.image, continuous))
+        print(f"cloud, {slices} slices: relative RMSE discrete {errors[slices][0]:.3f} "
+              f"continuous {errors[slices][1]:.3f}; ms {result.timings}")
+    # The slices approximate the continuous light integral: that error falls with slices.
+    assert errors[4][1] > errors[8][1] > errors[16][1]
+    # Measured 0.39 (continuous) and 0.42 (discrete) at 16 slices: what remains is the block
+    # approximation itself (one impostor direction, whole blocks sorted, uniform density per
+    # block); the two references differ by 0.20 from each other on this dense cloud.
+    assert errors[16][1] < 0.5 and errors[16][0] < 0.5
+
+
+def test_flat_blocks_match_the_discrete_reference():
+    cloud_settings = CloudSettings(particles_per_block=100, prototype_count=1, rotations_per_prototype=2,
+                                   density=0.5)
+    centres = np.random.default_rng(4).normal(0.0, 0.5, (10, 3))
+    blocks = flat_blocks(blocks_from_centers(cloud_settings, make_prototypes(cloud_settings), centres))
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.5, 1.0, 0.1, 100.0), 64, 64)
+    reference = render_discrete(expand_particles(blocks), [SUN], view)
+    renderer = CloudRenderer()
+    errors = {}
+    for slices in (2, 16, 64):
+        image = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, self_shadowing=False)).image
+        errors[slices] = relative_rmse(image, reference)
+        print(f"flat b = 1, {slices} slices: relative RMSE against discrete {errors[slices]:.4f}")
+    # Measured 0.28, 0.013, 0.007: the rest is the sort by centre instead of per ray.
+    assert errors[2] > errors[16] > errors[64]
+    assert errors[64] < 0.015
+
+
+def test_self_shadowing_darkens_by_the_factor():
+    blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
+    view = view_of("ORTHO")
+    renderer = CloudRenderer()
+    on = renderer.render(blocks, [SUN], view, RenderSettings(impostor_resolution=128)).image
+    off = renderer.render(blocks, [SUN], view, RenderSettings(impostor_resolution=128, self_shadowing=False)).image
+    reference = render_discrete(expand_particles(blocks), [SUN], view, self_shadowing=True)
+    inner = interior(reference[..., 3])
+    assert np.all(np.abs(on - reference)[inner].max(axis=0) < 1e-3)
+    assert np.allclose(on[inner, :3], off[inner, :3] * self_shadow_factor(0.6 * 1.5), rtol=1e-4)
+
+
+def test_scene_depth_cuts_the_particle_like_the_reference():
+    blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
+    view = view_of("ORTHO", eye=(0.0, -5.0, 0.0))
+    depth = np.full((64, 64), np.inf, dtype=np.float32)
+    depth[:, 32:] = 5.1   # a wall 0.1 behind the sphere's centre on the right half
+    renderer = CloudRenderer()
+    settings = RenderSettings(impostor_resolution=128, self_shadowing=False)
+    cut = renderer.render(blocks, [SUN], view, settings, scene_depth=depth)
+    reference = render_discrete(expand_particles(blocks), [SUN], view, scene_depth=depth)
+    inner = interior(reference[..., 3])
+    inner[:, 31:33] = False
+    assert "scene_depth" in cut.timings
+    assert np.all(np.abs(cut.image - reference)[inner].max(axis=0) < 1e-3)
+    assert cut.image[:, 32:, 3].sum() < 0.85 * cut.image[:, :32, 3].sum()
+    ignored = renderer.render(blocks, [SUN], view, RenderSettings(object_occlusion=False), scene_depth=depth)
+    plain = renderer.render(blocks, [SUN], view, RenderSettings())
+    assert np.array_equal(ignored.image, plain.image)
+
+
+def test_billboard_rule_is_all_or_nothing_at_the_centre():
+    blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
+    view = view_of("ORTHO", eye=(0.0, -5.0, 0.0))
+    renderer = CloudRenderer()
+    settings = RenderSettings(occlusion_mode="BILLBOARD")
+    plain = renderer.render(blocks, [SUN], view, settings).image
+    in_front = renderer.render(blocks, [SUN], view, settings, scene_depth=np.full((64, 64), 4.9)).image
+    behind = renderer.render(blocks, [SUN], view, settings, scene_depth=np.full((64, 64), 5.1)).image
+    assert plain[..., 3].max() > 0.5
+    assert not in_front.any()
+    assert np.array_equal(behind, plain)
+
+
+def test_multiple_scattering_softens_only_where_light_varies():
+    light = SunLight(np.array([1.0, 0.0, 0.0]), np.array([2.0, 2.0, 2.0]))
+    view = view_of("ORTHO", size=64, eye=(0.0, -5.0, 0.0), half_height=1.6)
+    blocks = single_particle_blocks([[-1.0, 0.0, 0.3], [0.6, 0.0, 0.0]], [0.5, 0.5], [3.0, 1.0],
+                                    (0.9, 0.9, 0.9), 0.0)
+    renderer = CloudRenderer()
+    off = renderer.render(blocks, [light], view, RenderSettings(light_resolution=32)).image
+    on = renderer.render(blocks, [light], view, RenderSettings(light_resolution=32, multiple_scattering=True)).image
+    assert np.array_equal(on[..., 3], off[..., 3])
+    assert np.abs(on - off).max() > 1e-3
+    # Energy stays put: a blur of the light, not a new source.
+    assert abs(on[..., 0].sum() / off[..., 0].sum() - 1.0) < 0.1
+
+
+def test_zero_radiance_light_runs_no_light_pass():
+    blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
+    dark = SunLight(np.array([0.0, 0.0, -1.0]), np.zeros(3))
+    result = CloudRenderer().render(blocks, [dark], view_of("ORTHO"), RenderSettings())
+    assert result.counters["light_passes"] == 0 and result.counters["skipped_lights"] == 1
+    assert result.image[..., :3].max() == 0.0 and result.image[..., 3].max() > 0.5
+
+
+@pytest.mark.parametrize("change", [
+    {"settings": RenderSettings(slices=0)},
+    {"settings": RenderSettings(slices=65)},
+    {"settings": RenderSettings(impostor_resolution=4)},
+    {"settings": RenderSettings(light_resolution=2048)},
+    {"settings": RenderSettings(occlusion_mode="NONE")},
+    {"view": View(np.eye(4), np.eye(4), 0, 64)},
+    {"centres": [[np.nan, 0.0, 0.0]]},
+    {"scene_depth": np.zeros((3, 3))},
+])
+def test_bad_input_raises_and_renders_nothing(change):
+    renderer = CloudRenderer()
+    view = view_of("ORTHO")
+    good = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
+    texture = renderer.render_texture(good, [SUN], view, RenderSettings()).texture
+    before = read_texture(texture)
+    blocks = good
+    if "centres" in change:
+        blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
+        blocks.centers = np.asarray(change["centres"])
+    with pytest.raises(CloudError):
+        renderer.render_texture(blocks, [SUN], change.get("view", view), change.get("settings", RenderSettings()),
+                                scene_depth=change.get("scene_depth"))
+    assert np.array_equal(read_texture(texture), before)
