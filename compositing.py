@@ -62,16 +62,26 @@ def _temporarily(owner, **values):
             setattr(owner, name, value)
         yield
     finally:
+        # In the given order: an enum's items may depend on one before it (file_format on
+        # media_type, color_depth on file_format).
         for name, value in saved.items():
             setattr(owner, name, value)
 
 
+def _still_image(settings, **values):
+    """Image settings for one still file, whatever the scene's output is (5.0 sorts formats by media type)."""
+    media = {"media_type": "IMAGE"} if hasattr(settings, "media_type") else {}
+    return _temporarily(settings, **media, **values)
+
+
 def _exr_settings(scene):
-    return _temporarily(scene.render.image_settings, file_format="OPEN_EXR", color_mode="RGBA", color_depth="32")
+    # Scene linear whatever the output's colour override; lossless.
+    return _still_image(scene.render.image_settings, file_format="OPEN_EXR", color_mode="RGBA", color_depth="32",
+                        exr_codec="ZIP", color_management="FOLLOW_SCENE")
 
 
 def _png_settings(scene):
-    return _temporarily(scene.render.image_settings, file_format="PNG", color_mode="RGBA", color_depth="8")
+    return _still_image(scene.render.image_settings, file_format="PNG", color_mode="RGBA", color_depth="8")
 
 
 def read_image(path):

@@ -72,6 +72,23 @@ def test_render_scene_hides_the_given_objects():
     assert not monkey.hide_render
 
 
+def test_the_scenes_own_output_settings_neither_matter_nor_change(tmp_path):
+    scene = _lit_monkey_scene()
+    settings = scene.render.image_settings
+    plain = compositing.render_scene(scene)
+    if hasattr(settings, "media_type"):
+        settings.media_type = "VIDEO"   # Blender 5.0 offers the still formats only for IMAGE
+    settings.file_format = "FFMPEG"
+    np.testing.assert_array_equal(compositing.render_scene(scene), plain)
+    compositing.write_png(str(tmp_path / "frame.png"), plain, scene)
+    assert settings.file_format == "FFMPEG"
+    if hasattr(settings, "media_type"):
+        settings.media_type = "IMAGE"
+    settings.file_format, settings.color_depth, settings.exr_codec = "OPEN_EXR", "16", "DWAA"   # lossy halves
+    np.testing.assert_array_equal(compositing.render_scene(scene), plain)
+    assert (settings.file_format, settings.color_depth, settings.exr_codec) == ("OPEN_EXR", "16", "DWAA")
+
+
 def test_exr_layers_round_trip_bottom_row_first(tmp_path):
     rng = np.random.default_rng(3)
     height, width = 12, 20
