@@ -189,7 +189,7 @@ def test_quad_through_block_matches_the_discrete_reference(one_block):
     ours = _gpu(renderer, blocks, view, "DEPTH_IMPOSTOR", depth)
     unoccluded = _gpu(renderer, blocks, view, "DEPTH_IMPOSTOR")
     error = np.abs(ours - reference)
-    # Measured: mean |alpha error| 0.024, mean |rgb error| 0.030 (rgb up to 0.28); without the
+    # Measured: mean |alpha error| 0.024, mean |rgb error| 0.023 (rgb up to 0.28); without the
     # scene depth the alpha error is 0.071. Single silhouette pixels differ more (bilinear impostors).
     assert error[..., 3].mean() < 0.035
     assert error[..., :3].mean() < 0.045
