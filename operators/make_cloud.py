@@ -1,44 +1,41 @@
 """Make Cloud: the active object becomes a cloud source, with settings sized to the object."""
 
 import bpy
+import numpy as np
 
 from .. import api
 from ..core.model import CloudError
 from ..ui.preferences import quality_settings
 
-# A volume cloud starts this many blocks across the object's largest dimension.
+# A new cloud is about this many blocks thick across the object's largest dimension: a volume
+# gets blocks of that size, a particle system the optical depth of that many blocks.
 _BLOCKS_ACROSS = 4
 # Particle and density defaults relative to the block radius, as CloudSettings' defaults
 # (particle_radius 0.12, density 2.0 for block_radius 0.5 and 200 particles per block).
 _PARTICLE_TO_BLOCK = 0.24
-_OPTICAL_DEPTH_SCALE = 1.0 * 200
+_DENSITY_TIMES_RADIUS_AND_COUNT = 2.0 * 0.5 * 200
 
 
-def _initial_block_radius(obj):
+def _initial_block_radius(obj, size):
     """World block radius for a new cloud on ``obj``: a few blocks across a volume, or about the
-    spacing of the particles for a particle system (so neighbouring blocks overlap)."""
-    size = max(obj.dimensions)
-    if len(obj.particle_systems):
-        count = max(1, obj.particle_systems[0].settings.count)
-        extent = [d for d in obj.dimensions if d > 1e-6] or [1.0]
-        volume = 1.0
-        for d in extent:
-            volume *= d
-        radius = (volume / count) ** (1.0 / len(extent))
-    else:
-        radius = size / _BLOCKS_ACROSS
-    return min(max(radius, 1e-3), 1e3)
+    spacing of the particles of a particle system (so neighbouring blocks overlap)."""
+    if not len(obj.particle_systems):
+        return size / _BLOCKS_ACROSS
+    count = max(1, obj.particle_systems[0].settings.count)
+    extent = [d for d in obj.dimensions if d > 1e-6] or [1.0]
+    return (float(np.prod(extent)) / count) ** (1.0 / len(extent))
 
 
 def initial_settings(obj, context):
     """The settings a new cloud on ``obj`` starts with: the preferred quality preset, block and
-    particle sizes from the object's size, a density that keeps the look when the particle count
-    changes (a block's optical depth about the same at every preset)."""
+    particle sizes from the object's size, and a density that gives the whole cloud the optical
+    depth of the default cube cloud, whatever the object's size, source and particle count."""
     settings = quality_settings(context)
-    radius = _initial_block_radius(obj)
+    size = min(max(max(obj.dimensions), 1e-3), 1e4)
+    radius = min(max(_initial_block_radius(obj, size), 1e-3), 1e3)
     settings["block_radius"] = radius
     settings["particle_radius"] = _PARTICLE_TO_BLOCK * radius
-    settings["density"] = _OPTICAL_DEPTH_SCALE / (radius * settings["particles_per_block"])
+    settings["density"] = _DENSITY_TIMES_RADIUS_AND_COUNT / ((size / _BLOCKS_ACROSS) * settings["particles_per_block"])
     return settings
 
 
