@@ -2,7 +2,7 @@
 
 import bpy
 
-from .. import scene_bridge
+from .. import handlers, scene_bridge
 from ..core.model import CloudError
 from .remove_cloud import active_cloud
 
@@ -30,9 +30,7 @@ class IMPOSTOR_CLOUDS_OT_refresh_cloud(bpy.types.Operator):
         except CloudError as error:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
-        for area in context.screen.areas if context.screen else ():
-            if area.type == "VIEW_3D":
-                area.tag_redraw()
+        handlers.tag_viewports()
         self.report({"INFO"}, f"{obj.name!r}: {len(blocks)} blocks")
         return {"FINISHED"}
 
