@@ -79,50 +79,69 @@ float own_optical_depth(Block block, int light, vec3 point, int k_lo, int k_hi, 
   return min(block.optical_depth_scale * texel.r * share, block.exclusion_cap);
 }
 
-/* Transmittance from light `light` to `point`: optical depth interpolated between the two
- * enclosing slices, then exp. With multiple scattering: the transmittance of the slices' texels
- * around the point, each weighted by the phase function toward the point where not negligible. */
-float light_transmittance(Block block, int light, vec3 point)
+/* Where `point` lies in light `light`'s slices: window coordinate, depth, the two enclosing
+ * slices and the weight between them, and the block's own optical depth to leave out there. */
+struct SlicePoint {
+  vec2 uv;
+  float depth;
+  int k_lo;
+  int k_hi;
+  float weight;
+  float excluded;
+};
+
+SlicePoint slice_point(Block block, int light, vec3 point)
 {
   vec4 light_u = P.lights[5 * light + 0];
   vec4 light_v = P.lights[5 * light + 1];
   vec4 light_d = P.lights[5 * light + 2];
   float z0 = light_d.w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
   float slices = P.viewport.z;
-  vec2 uv = (vec2(dot(point, light_u.xyz), dot(point, light_v.xyz)) - vec2(light_u.w, light_v.w)) / size;
-  float depth = dot(point, light_d.xyz);
-  float kf = clamp((depth - z0) / (z1 - z0) * slices, 0.0, slices);
-  int k_lo = min(int(floor(kf)), int(slices) - 1);
-  int k_hi = k_lo + 1;
-  float weight = kf - float(k_lo);
-  float excluded = own_optical_depth(block, light, point, k_lo, k_hi, weight);
-  if (P.options.y < 0.5) {
-    float optical_depth = mix(slice_optical_depth(light, k_lo, uv), slice_optical_depth(light, k_hi, uv), weight);
-    return exp(-max(optical_depth - excluded, 0.0));
-  }
+  SlicePoint s;
+  s.uv = (vec2(dot(point, light_u.xyz), dot(point, light_v.xyz)) - vec2(light_u.w, light_v.w)) / size;
+  s.depth = dot(point, light_d.xyz);
+  float kf = clamp((s.depth - z0) / (z1 - z0) * slices, 0.0, slices);
+  s.k_lo = min(int(floor(kf)), int(slices) - 1);
+  s.k_hi = s.k_lo + 1;
+  s.weight = kf - float(s.k_lo);
+  s.excluded = own_optical_depth(block, light, point, s.k_lo, s.k_hi, s.weight);
+  return s;
+}
+
+/* Transmittance from the light: optical depth interpolated between the enclosing slices, then exp. */
+float direct_transmittance(int light, SlicePoint s)
+{
+  float optical_depth = mix(slice_optical_depth(light, s.k_lo, s.uv), slice_optical_depth(light, s.k_hi, s.uv),
+                            s.weight);
+  return exp(-max(optical_depth - s.excluded, 0.0));
+}
+
+/* The paper's multiple forward scattering: the transmittance of the enclosing slices' texels
+ * around the point, each weighted by the phase function from the texel toward the point, where
+ * that weight is not negligible (a normalised, phase-shaped blur of the light). */
+float scattered_transmittance(Block block, int light, SlicePoint s)
+{
+  float z0 = P.lights[5 * light + 2].w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
+  float slices = P.viewport.z;
   float texel = 1.0 / P.options.w;
-  float spacing = (z1 - z0) / slices;
+  float peak = phase_hg(1.0, block.anisotropy);
   float transmittance = 0.0;
   for (int side = 0; side < 2; side++) {
-    int k = (side == 0) ? k_lo : k_hi;
-    float slice_weight = (side == 0) ? 1.0 - weight : weight;
-    /* Distance along the light from the slice texel to the point, at least half a slice. */
-    float dz = max(abs(depth - slice_depth(float(k), z0, z1, slices)), 0.5 * spacing);
-    float peak = phase_hg(1.0, block.anisotropy);
+    int k = (side == 0) ? s.k_lo : s.k_hi;
+    /* Distance along the light from the slice to the point, at least half a slice. */
+    float dz = max(abs(s.depth - slice_depth(float(k), z0, z1, slices)), 0.5 * (z1 - z0) / slices);
     float sum = 0.0, weights = 0.0;
     for (int j = -MS_RADIUS; j <= MS_RADIUS; j++) {
       for (int i = -MS_RADIUS; i <= MS_RADIUS; i++) {
         float rho = length(vec2(i, j)) * texel * size;
         float w = phase_hg(dz / sqrt(dz * dz + rho * rho), block.anisotropy);
-        if (w < 1e-2 * peak) {
-          continue;
+        if (w >= 1e-2 * peak) {
+          sum += w * exp(-max(slice_optical_depth(light, k, s.uv + vec2(i, j) * texel) - s.excluded, 0.0));
+          weights += w;
         }
-        float od = slice_optical_depth(light, k, uv + vec2(i, j) * texel);
-        sum += w * exp(-max(od - excluded, 0.0));
-        weights += w;
       }
     }
-    transmittance += slice_weight * ((weights > 0.0) ? sum / weights : exp(-max(slice_optical_depth(light, k, uv) - excluded, 0.0)));
+    transmittance += ((side == 0) ? 1.0 - s.weight : s.weight) * sum / weights;
   }
   return transmittance;
 }
@@ -205,13 +224,25 @@ void main()
     vec3 radiance = P.lights[5 * light + 3].xyz;
     float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
     float transmittance = 0.0;
+    vec3 median_point = block.centre;
     for (int i = 0; i < samples; i++) {
       float quantile = (float(i) + 0.5) / float(samples);
       float depth = (sigma * (hi - lo) > 1e-4) ? -log(1.0 - quantile * alpha) / sigma : quantile * (hi - lo);
       vec3 point = block.single_particle ? block.centre : origin + (lo + depth) * ray;
-      transmittance += light_transmittance(block, light, point);
+      transmittance += direct_transmittance(light, slice_point(block, light, point));
+      if (2 * i + 1 == samples || 2 * i + 2 == samples) {
+        median_point = point;
+      }
     }
-    colour += radiance * phase_hg(cos_theta, block.anisotropy) * transmittance / float(samples);
+    transmittance /= float(samples);
+    if (P.options.y > 0.5) {
+      /* Forward scattering changes the light by what the blur adds at the median sample (the
+       * blur is costly; once per fragment and light). */
+      SlicePoint s = slice_point(block, light, median_point);
+      transmittance = clamp(transmittance + scattered_transmittance(block, light, s) - direct_transmittance(light, s),
+                            0.0, 1.0);
+    }
+    colour += radiance * phase_hg(cos_theta, block.anisotropy) * transmittance;
   }
   colour *= block.albedo * block.self_shadow;
   gather_out = vec4(alpha * colour, alpha);

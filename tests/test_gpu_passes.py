@@ -238,6 +238,20 @@ def test_multiple_scattering_softens_only_where_light_varies():
     assert abs(on[..., 0].sum() / off[..., 0].sum() - 1.0) < 0.1
 
 
+def test_two_lights_add_up(cloud_frame):
+    blocks, view = cloud_frame[:2]
+    second = SunLight(np.array([-0.6, 0.0, -0.8]), np.array([0.5, 1.0, 2.0]))
+    # 32 slices: two passes per light, so both lights' slices sit in several atlas tiles.
+    settings = RenderSettings(slices=32, self_shadowing=False)
+    renderer = CloudRenderer()
+    both = renderer.render(blocks, [SUN, second], view, settings).image
+    first_only = renderer.render(blocks, [SUN], view, settings).image
+    second_only = renderer.render(blocks, [second], view, settings).image
+    assert np.array_equal(both[..., 3], first_only[..., 3])
+    assert np.allclose(both[..., :3], first_only[..., :3] + second_only[..., :3], rtol=1e-4, atol=1e-6)
+    assert second_only[..., :3].max() > 0.1 * first_only[..., :3].max()
+
+
 def test_zero_radiance_light_runs_no_light_pass():
     blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
     dark = SunLight(np.array([0.0, 0.0, -1.0]), np.zeros(3))
