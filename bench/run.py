@@ -27,6 +27,9 @@ if __name__ == "__main__" and not __package__:
 
 import argparse
 import csv
+import hashlib
+import json
+import math
 import os
 import platform
 import sys
@@ -206,20 +209,49 @@ class Bench:
         vdb = self.work / f"{name}.vdb"
         cycles_reference.write_vdb(vdb, grid, origin, voxel_size)
         self.log(f"voxelised {name}: {grid.shape} at {voxel_size} in {time.perf_counter() - start:.1f} s")
-        return {"vdb": str(vdb), "camera": shot.camera_spec(), "lights": shot.light_specs(),
+        digest = hashlib.sha1(grid.tobytes() + np.asarray([*origin, voxel_size]).tobytes()).hexdigest()
+        return {"vdb": str(vdb), "grid_sha1": digest, "camera": shot.camera_spec(), "lights": shot.light_specs(),
                 "albedo": list(case.albedo), "anisotropy": case.anisotropy, "name": name,
                 "renders": [{"tag": tag, "samples": samples, "seed": seed,
                              "exr": str(self.work / f"{name}_{tag}.exr")} for tag, samples, seed in renders]}, grid
 
     def run_cycles(self, jobs):
-        """Render the jobs in Blender 4.5; returns {(job name, tag): (image, seconds)}."""
+        """Render the jobs in Blender 4.5; returns {(job name, tag): (image, seconds)}.
+
+        A render whose EXR is already in the work folder from the same VDB, camera, lights,
+        optics, samples and seed (its ``.key`` file) is reused, with the seconds it took then."""
+        def key(job, render):
+            described = {k: v for k, v in job.items() if k != "renders"}
+            return json.dumps([described, render["samples"], render["seed"]], sort_keys=True)
+
+        def cached(job, render):
+            try:
+                with open(render["exr"] + ".key") as f:
+                    stored = json.load(f)
+            except (OSError, ValueError):
+                return None
+            return stored if stored["key"] == key(job, render) and os.path.exists(render["exr"]) else None
+
+        todo = [{**job, "renders": [r for r in job["renders"] if cached(job, r) is None]} for job in jobs]
+        todo = [job for job in todo if job["renders"]]
         start = time.perf_counter()
-        result = cycles_reference.run_cycles_jobs(jobs, self.work / "cycles_jobs.json")
-        self.cycles_blender = result["blender"]
-        seconds = {item["exr"]: item["seconds"] for item in result["renders"]}
-        self.log(f"Cycles ({self.cycles_blender}): {len(seconds)} renders in {time.perf_counter() - start:.0f} s")
-        return {(job["name"], r["tag"]): (cycles_reference.read_exr(r["exr"]), seconds[r["exr"]])
-                for job in jobs for r in job["renders"]}
+        if todo:
+            result = cycles_reference.run_cycles_jobs(todo, self.work / "cycles_jobs.json")
+            seconds = {item["exr"]: item["seconds"] for item in result["renders"]}
+            for job in todo:
+                for render in job["renders"]:
+                    with open(render["exr"] + ".key", "w") as f:
+                        json.dump({"key": key(job, render), "seconds": seconds[render["exr"]],
+                                   "blender": result["blender"]}, f)
+        out = {}
+        for job in jobs:
+            for render in job["renders"]:
+                stored = cached(job, render)
+                self.cycles_blender = stored["blender"]
+                out[(job["name"], render["tag"])] = (cycles_reference.read_exr(render["exr"]), stored["seconds"])
+        self.log(f"Cycles ({self.cycles_blender}): {sum(len(j['renders']) for j in todo)} renders "
+                 f"({len(out)} with reused ones) in {time.perf_counter() - start:.0f} s")
+        return out
 
     def cycles_truth(self, rendered, name, rows_extra):
         """The reference (mean of seeds 0 and 1) and the Cycles rows (reference and low samples)."""
@@ -425,6 +457,7 @@ class Bench:
             write_csv(path, header, VOXEL_COLUMNS if name == "voxels" else COLUMNS, clean)
             written.append(path)
         self.plot()
+        summary_markdown(self.output, self.plan.name)
         return written
 
     def plot(self):
@@ -444,6 +477,94 @@ class Bench:
         if growth:
             plots.time_against_n(growth, self.output / f"{name}_time_vs_n.png",
                                  f"Frame time against N ({growth[0]['width']}x{growth[0]['height']})")
+
+
+def _pct(value):
+    return f"{100.0 * float(value):.1f} %" if value not in ("", None) and math.isfinite(float(value)) else "-"
+
+
+def _ms(value):
+    return f"{float(value):.0f}" if value not in ("", None) else "-"
+
+
+def _table(rows, columns):
+    """A markdown table of ``rows`` with ``columns`` [(title, function of a row)]."""
+    lines = ["| " + " | ".join(title for title, _ in columns) + " |",
+             "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(str(cell(row)) for _, cell in columns) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+_CONFIG = [("method", lambda r: r["method"]), ("case", lambda r: r["case"]),
+           ("size", lambda r: f"{r['width']}x{r['height']}"), ("slices", lambda r: r["slices"] or "-"),
+           ("impostor", lambda r: r["impostor_resolution"] or "-"),
+           ("self-shadow", lambda r: r["self_shadowing"] if r["self_shadowing"] != "" else "-")]
+_TIME = [("frame ms (median)", lambda r: _ms(r["frame_ms_median"])),
+         ("min-max", lambda r: f"{_ms(r['frame_ms_min'])}-{_ms(r['frame_ms_max'])}" if r["frame_ms_min"] else "-")]
+_ERRORS = [("rel. RMSE vs Cycles", lambda r: _pct(r["cyc_rel_rmse_covered"])),
+           ("rel. RMSE vs continuous", lambda r: _pct(r["cont_rel_rmse_covered"])),
+           ("alpha RMSE vs continuous", lambda r: f"{float(r['cont_alpha_rmse']):.4f}" if r["cont_alpha_rmse"] else "-")]
+
+
+def summary_markdown(output, plan_name):
+    """Markdown tables and headline ratios from the CSVs of one plan (pasted into docs/benchmarks.md)."""
+    output = Path(output)
+    parts = [f"<!-- generated by bench/run.py from {plan_name}_*.csv -->"]
+    path = output / f"{plan_name}_validation.csv"
+    if path.exists():
+        rows = read_csv(path)
+        parts += ["### References against Cycles", _table(rows, _CONFIG[:2] + [
+            ("Cycles noise (mean of 2 seeds)", lambda r: _pct(r["cycles_noise_rel"]) if r["cycles_noise_rel"] else "")]
+            + _CONFIG[5:] + _TIME[:1] + _ERRORS)]
+    path = output / f"{plan_name}_voxels.csv"
+    if path.exists():
+        parts += ["### Voxelisation error (optical depth along the camera rays)", _table(read_csv(path), [
+            ("case", lambda r: r["case"]), ("voxel size", lambda r: r["voxel_size"]),
+            ("voxels", lambda r: r["voxels"]), ("alpha rel. RMSE", lambda r: _pct(r["alpha_rel_rmse"])),
+            ("optical depth rel. RMSE", lambda r: _pct(r["od_rel_rmse"]))])]
+    path = output / f"{plan_name}_contenders.csv"
+    if path.exists():
+        rows = [r for r in read_csv(path) if r["method"] != "continuous_ref"]
+        parts += ["### Contenders", _table(rows, _CONFIG[:1] + _CONFIG[2:] + [
+            ("samples", lambda r: r["samples"] or "-")] + _TIME + _ERRORS)]
+    path = output / f"{plan_name}_figure5.csv"
+    if path.exists():
+        rows = read_csv(path)
+        hier = {int(r["blocks"]): r for r in rows if r["method"] == "hierarchical"}
+        flat = {int(r["blocks"]): r for r in rows if r["method"] == "flat"}
+        parts += ["### Figure 5: N particles in M blocks", _table(sorted(hier.values(), key=lambda r: int(r["blocks"])), [
+            ("blocks M", lambda r: r["blocks"]), ("particles per block", lambda r: r["particles_per_block"]),
+            ("hierarchical ms", lambda r: _ms(r["frame_ms_median"])),
+            ("fps", lambda r: f"{1000.0 / float(r['frame_ms_median']):.1f}"),
+            ("impostor / light / gather ms", lambda r: " / ".join(_ms(r[f"pass_{p}_ms"]) for p in PASSES[:3])),
+            ("flat ms", lambda r: _ms(flat[int(r["blocks"])]["frame_ms_median"])),
+            ("error hierarchical", lambda r: _pct(r["cont_rel_rmse_covered"])),
+            ("error flat", lambda r: _pct(flat[int(r["blocks"])]["cont_rel_rmse_covered"]))])]
+        if hier:
+            best = min(hier.values(), key=lambda r: float(r["frame_ms_median"]))
+            one = hier.get(max(hier)) if max(hier) == int(best["particles"]) else None
+            lines = [f"Optimum: M = {best['blocks']} blocks ({best['particles_per_block']} particles each), "
+                     f"{float(best['frame_ms_median']):.0f} ms; flat (b = 1, every particle a block) "
+                     f"{float(flat[int(best['blocks'])]['frame_ms_median']):.0f} ms: "
+                     f"speed-up {float(flat[int(best['blocks'])]['frame_ms_median']) / float(best['frame_ms_median']):.1f}x."]
+            if one is not None:
+                lines.append(f"Hierarchical code path at M = N (b = 1): {float(one['frame_ms_median']):.0f} ms, "
+                             f"{float(one['frame_ms_median']) / float(best['frame_ms_median']):.1f}x the optimum.")
+            parts += ["\n".join(lines)]
+    path = output / f"{plan_name}_sweeps.csv"
+    if path.exists():
+        rows = read_csv(path)
+        parts += ["### Image size and particle count", _table(rows, [
+            ("experiment", lambda r: r["experiment"]), ("method", lambda r: r["method"]),
+            ("N", lambda r: r["particles"]), ("blocks", lambda r: r["blocks"]),
+            ("size", lambda r: f"{r['width']}x{r['height']}")] + _TIME + [
+            ("impostor / light / gather ms", lambda r: " / ".join(_ms(r[f"pass_{p}_ms"]) for p in PASSES[:3])),
+            ("texture MB", lambda r: f"{float(r['texture_mb']):.1f}"),
+            ("peak RSS MB", lambda r: f"{float(r['peak_rss_mb']):.0f}"),
+            ("rel. RMSE vs continuous", lambda r: _pct(r["cont_rel_rmse_covered"]))])]
+    text = "\n\n".join(parts) + "\n"
+    (output / f"{plan_name}_summary.md").write_text(text)
+    return text
 
 
 SECTIONS = ("validation", "contenders", "figure5", "sweeps")

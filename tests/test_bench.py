@@ -1,0 +1,110 @@
+"""The benchmark in a tiny configuration: what must hold on any machine (no speed is asserted)."""
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+from impostor_clouds.bench import configs, cycles_reference, metrics, plots, run
+
+OUR_METHODS = ("hierarchical", "flat")
+
+
+def _finite(value):
+    try:
+        return math.isfinite(float(value))
+    except ValueError:
+        return False
+
+
+def test_image_errors_of_a_known_offset():
+    reference = np.zeros((16, 16, 4), np.float32)
+    reference[4:12, 4:12] = (0.5, 0.5, 0.5, 0.8)           # 64 covered pixels
+    image = reference.copy()
+    image[4:12, 4:12, :3] += 0.05
+    errors = metrics.image_errors(image, reference)
+    assert errors["covered_pixels"] == 64
+    assert errors["rel_rmse_covered"] == pytest.approx(0.1, rel=1e-4)
+    assert errors["rmse"] == pytest.approx(0.05 * math.sqrt(64 / 256), rel=1e-4)
+    assert errors["max_abs"] == pytest.approx(0.05, rel=1e-4)
+    assert errors["alpha_rmse"] == pytest.approx(0.0, abs=1e-7)
+    assert errors["psnr_db"] == pytest.approx(20 * math.log10(0.5 / errors["rmse"]), rel=1e-5)
+
+
+def test_seed_noise_recovers_the_noise_of_one_image():
+    rng = np.random.default_rng(3)
+    clean = np.zeros((64, 64, 4), np.float32)
+    clean[..., :3] = 0.2
+    clean[..., 3] = 1.0
+    first, second = (clean + np.concatenate([rng.normal(0, 0.01, (64, 64, 3)), np.zeros((64, 64, 1))], -1)
+                     for _ in range(2))
+    _, relative = metrics.seed_noise(first.astype(np.float32), second.astype(np.float32))
+    assert relative == pytest.approx(0.01 / 0.2, rel=0.05)
+
+
+def test_voxelised_spheres_keep_their_mass_and_sum_where_they_overlap():
+    positions = np.array([[0.0, 0.0, 0.0], [0.15, 0.0, 0.0]])
+    radii = np.array([0.2, 0.2])
+    densities = np.array([1.5, 2.5])
+    h = 0.02
+    grid, origin = cycles_reference.voxelise(positions, radii, densities, h)
+    mass = grid.sum() * h ** 3
+    assert mass == pytest.approx(np.sum(densities * 4 / 3 * np.pi * radii ** 3), rel=0.01)
+    # The voxel at x = 0.075 lies in both spheres: the densities add (Points to Volume would not).
+    index = np.round((np.array([0.08, 0.0, 0.0]) - origin) / h).astype(int)
+    assert grid[tuple(index)] == pytest.approx(4.0, rel=1e-6)
+
+
+def test_pareto_front():
+    points = [(1.0, 0.5), (2.0, 0.6), (3.0, 0.2), (0.5, 0.9), (4.0, 0.2)]
+    assert plots.pareto_front(points) == [(0.5, 0.9), (1.0, 0.5), (3.0, 0.2)]
+
+
+def test_tiny_benchmark_writes_complete_tables_and_plots(tmp_path):
+    use_cycles = os.path.exists(cycles_reference.cycles_python())
+    argv = ["--plan", "tiny", "--output", str(tmp_path / "results"), "--work", str(tmp_path / "work"), "--no-eevee"]
+    run.main(argv + ([] if use_cycles else ["--no-cycles"]))
+    results = tmp_path / "results"
+    for name in ("validation", "voxels", "contenders", "figure5", "sweeps"):
+        path = results / f"tiny_{name}.csv"
+        header = [line for line in path.read_text().splitlines() if line.startswith("#")]
+        for key in ("platform:", "cpu_count:", "blender:", "gpu_renderer:", "cycles_blender:"):
+            assert any(line.startswith(f"# {key}") for line in header), (name, key)
+        rows = run.read_csv(path)
+        assert rows, name
+        expected = run.VOXEL_COLUMNS if name == "voxels" else run.COLUMNS
+        assert tuple(rows[0].keys()) == tuple(expected)
+        if name == "voxels":
+            assert all(_finite(r["alpha_rel_rmse"]) and float(r["alpha_rel_rmse"]) < 0.5 for r in rows)
+            continue
+        ours = [r for r in rows if r["method"] in OUR_METHODS]
+        assert {r["method"] for r in ours} == set(OUR_METHODS), name
+        for row in ours:
+            for field in ("frame_ms_median", "frame_ms_min", "frame_ms_max", "python_ms_median",
+                          "pass_impostor_ms", "pass_light_ms", "pass_gather_ms", "texture_mb", "peak_rss_mb"):
+                assert _finite(row[field]), (name, field, row)
+            assert float(row["frame_ms_min"]) <= float(row["frame_ms_median"]) <= float(row["frame_ms_max"])
+            if row["experiment"] != "growth":
+                for field in metrics.ERROR_FIELDS:
+                    assert _finite(row["cont_" + field]), (name, field, row)
+                    if use_cycles and row["experiment"] in ("validation", "contenders"):
+                        assert _finite(row["cyc_" + field]), (name, field, row)
+        # Flat and hierarchical of one configuration are measured against the same reference.
+        groups = {}
+        for row in ours:
+            if row["experiment"] != "growth":
+                key = (row["experiment"], row["case"], row["width"], row["self_shadowing"], row["slices"])
+                groups.setdefault(key, set()).add((row["method"], row["cont_covered_pixels"]))
+        assert any(len({m for m, _ in g}) == 2 for g in groups.values()), name
+        for group in groups.values():
+            assert len({covered for _, covered in group}) == 1, group
+    if use_cycles:
+        validation = run.read_csv(results / "tiny_validation.csv")
+        noise = [r for r in validation if r["method"] == "cycles_ref"]
+        assert noise and all(_finite(r["cycles_noise_rel"]) for r in noise)
+        # Cycles and the continuous reference see the same cloud: their coverage agrees.
+        assert float(noise[0]["cont_alpha_rmse"]) < 0.1
+    for plot in ("tiny_pareto_cont.png", "tiny_figure5.png", "tiny_time_vs_n.png"):
+        data = (results / plot).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 2000, plot
