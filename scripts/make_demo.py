@@ -154,6 +154,7 @@ def main():
     scene = build_scene(importlib.import_module(package + ".api"))
     os.makedirs(arguments.output, exist_ok=True)
     blend = os.path.join(os.path.abspath(arguments.output), "scene.blend")
+    bpy.context.preferences.filepaths.save_version = 0   # no scene.blend1 when the demo runs again
     bpy.ops.wm.save_as_mainfile(filepath=blend, check_existing=False)
     print(f"scene built and saved as {blend} in {time.perf_counter() - started:.1f} s", flush=True)
 
