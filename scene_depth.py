@@ -32,7 +32,7 @@ def _local_triangles(obj):
 def opaque_triangles(depsgraph, exclude=()):
     """(T, 3, 3) float32 world triangles of everything the depsgraph shows, except the objects
     in ``exclude`` (original or evaluated cloud source objects) and what they instance."""
-    excluded = {obj.original.name_full if hasattr(obj, "original") else obj.name_full for obj in exclude}
+    excluded = {obj.original.name_full for obj in exclude}
     cache = {}
     parts = []
     for instance in depsgraph.object_instances:
