@@ -234,5 +234,9 @@ class GatherPass:
                 gpu.state.blend_set("NONE")
         return self._target, {"gather_blocks": count, "full_screen_blocks": full_screen}
 
+    def texture_bytes(self):
+        """GPU memory of the image target kept between calls."""
+        return self._target.width * self._target.height * 16 if self._target is not None else 0
+
     def free(self):
         self._shader = self._batch = self._target = self._framebuffer = self._placeholders = None

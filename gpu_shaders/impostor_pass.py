@@ -205,6 +205,10 @@ class ImpostorPass:
         return Impostors(texture=texture, atlas=atlas, directions=directions, frames=frames, extents=extents,
                          resolution=resolution)
 
+    def texture_bytes(self):
+        """GPU memory of the targets kept between calls (colour atlases and their depth)."""
+        return sum(texture.width * texture.height * (16 + 4) for _, texture, _, _ in self._targets.values())
+
     def free(self):
         self._shader = self._batch = None
         self._targets = {}

@@ -188,6 +188,10 @@ class LightPass:
             gpu.state.blend_set("NONE")
         return result
 
+    def texture_bytes(self):
+        """GPU memory of the bank textures kept between calls."""
+        return sum(bank.width * bank.height * 16 for bank in self._banks)
+
     def free(self):
         self._shader = self._batch = self._framebuffer = None
         self._banks = []

@@ -169,6 +169,10 @@ class CloudRenderer:
         counters.update(gather_counters)
         return texture
 
+    def texture_bytes(self):
+        """GPU memory of the targets kept between frames (per-frame instance data not counted)."""
+        return self.impostor_pass.texture_bytes() + self.light_pass.texture_bytes() + self.gather_pass.texture_bytes()
+
     def free(self):
         """Release every GPU resource the renderer holds (it rebuilds them on the next frame)."""
         self.impostor_pass.free()

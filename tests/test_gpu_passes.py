@@ -284,3 +284,14 @@ def test_bad_input_raises_and_renders_nothing(change):
         renderer.render_texture(blocks, [SUN], change.get("view", view), change.get("settings", RenderSettings()),
                                 scene_depth=change.get("scene_depth"))
     assert np.array_equal(read_texture(texture), before)
+
+
+def test_free_releases_everything_and_the_renderer_rebuilds():
+    blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
+    renderer = CloudRenderer()
+    first = renderer.render(blocks, [SUN], view_of("ORTHO"), RenderSettings()).image
+    # Camera and light impostor atlases (colour + depth), 4 banks of 128^2, the 64^2 image.
+    assert renderer.texture_bytes() == 2 * 64 * 64 * 20 + 4 * 128 * 128 * 16 + 64 * 64 * 16
+    renderer.free()
+    assert renderer.texture_bytes() == 0
+    assert np.array_equal(renderer.render(blocks, [SUN], view_of("ORTHO"), RenderSettings()).image, first)
