@@ -154,11 +154,12 @@ def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
         errors[slices] = (relative_rmse(result.image, discrete), relative_rmse(result.image, continuous))
         print(f"cloud, {slices} slices: relative RMSE discrete {errors[slices][0]:.3f} "
               f"continuous {errors[slices][1]:.3f}; ms {result.timings}")
+    print(f"cloud: the references differ by {relative_rmse(discrete, continuous):.3f}")
     # The slices approximate the continuous light integral: that error falls with slices.
     assert errors[4][1] > errors[8][1] > errors[16][1]
-    # Measured 0.39 (continuous) and 0.42 (discrete) at 16 slices: what remains is the block
-    # approximation itself (one impostor direction, whole blocks sorted, uniform density per
-    # block); the two references differ by 0.20 from each other on this dense cloud.
+    # Measured 0.42 (continuous) and 0.45 (discrete) at 16 slices; what remains is the block
+    # approximation itself (one impostor direction per frame, whole blocks sorted, uniform
+    # density per block), about twice the 0.21 by which the references differ from each other.
     assert errors[16][1] < 0.5 and errors[16][0] < 0.5
 
 
