@@ -15,6 +15,7 @@ import numpy as np
 
 from . import compositing, properties, scene_bridge
 from .core import particles
+from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError
 from .gpu_shaders.renderer import CloudRenderer
 
@@ -88,19 +89,26 @@ def expand_particles(obj):
     return particles.expand_particles(scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get()))
 
 
-def render_frame(scene, camera=None, width=None, height=None, with_scene=False):
+def render_frame(scene, camera=None, width=None, height=None, with_scene=False, depth_layer=True, reuse=True):
     """Render every visible cloud of ``scene`` from ``camera`` (default the scene camera).
 
     Size: the scene's resolution times its percentage unless ``width`` and ``height`` are
     given. Returns ``(image, info)``: image ``(H, W, 4)`` float32 premultiplied linear RGBA,
     background 0, row 0 at the bottom; info ``timings`` (ms: ``blocks`` for gathering the scene
-    data, then the renderer's per pass), ``counters`` (the renderer's), ``clouds`` (names),
-    ``blocks``, ``particles``, ``lights``, ``width``, ``height``.
+    data, then the renderer's per pass), ``counters`` (the renderer's, see
+    CloudRenderer.render_texture, and ``scene_depth``: "off", "ran" or "skipped"), ``clouds``
+    (names), ``blocks``, ``particles``, ``lights``, ``width``, ``height``.
 
     ``with_scene``: the clouds over the scene rendered by its own engine (cloud sources left
     out), opaque objects occluding the clouds; only at the scene's render size. The image is
     then the composite; info adds ``cloud`` (the clouds alone) and ``scene_depth`` ((H, W)
     linear view depth, inf where empty), and ``scene_depth``, ``scene_render``, ``composite`` timings.
+    ``depth_layer=False``: the scene depth is only wanted for the clouds (no EXR depth layer), so
+    only objects whose bounding box can touch the clouds' screen rectangle and depth range are
+    drawn, none at all when no object can ("skipped"); ``info["scene_depth"]`` then holds only those.
+
+    ``reuse=False`` recomputes every pass of the renderer (impostors, light slices) instead of
+    reusing what an earlier frame left that is still valid: the full cost of a frame.
     """
     camera = scene.camera if camera is None else camera
     if camera is None:
@@ -123,16 +131,20 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False):
     settings = scene_bridge.render_settings(scene, clouds)
     bridge_ms = (time.perf_counter() - start) * 1000.0
     # with_scene (compositing.py): scene depth for object occlusion, Blender's own render underneath.
-    depth = None
-    if with_scene:
+    depth, depth_ms = None, 0.0
+    if with_scene and (depth_layer or settings.object_occlusion):
         depth_start = time.perf_counter()
-        depth = compositing.scene_depth(scene, view, clouds)
+        region = None if depth_layer else ScreenRegion.of_spheres(*block_spheres(blocks), view)
+        depth = compositing.scene_depth(scene, view, clouds, region)
         depth_ms = (time.perf_counter() - depth_start) * 1000.0
-    result = _shared_renderer().render(blocks, lights, view, settings,
-                                       scene_depth=depth.texture if depth is not None else None)
+    renderer = _shared_renderer()
+    if not reuse:
+        renderer.forget()
+    result = renderer.render(blocks, lights, view, settings, scene_depth=depth)
     info = {
         "timings": {"blocks": bridge_ms, **result.timings},
-        "counters": dict(result.counters),
+        "counters": {**result.counters,
+                     "scene_depth": "off" if not with_scene else "ran" if depth is not None else "skipped"},
         "clouds": [obj.name for obj in clouds],
         "blocks": len(blocks),
         "particles": int(np.array([len(p.radii) for p in blocks.prototypes])[blocks.prototype_ids].sum()),

@@ -126,38 +126,44 @@ class _RenderGeometryEngine(bpy.types.RenderEngine):
     bl_idname = "IMPOSTOR_CLOUDS_RENDER_GEOMETRY"
     bl_label = "Impostor Clouds scene geometry"
     exclude = ()
+    region = None
     triangles = None
 
     def render(self, depsgraph):
-        type(self).triangles = opaque_triangles(depsgraph, exclude=type(self).exclude)
+        type(self).triangles = opaque_triangles(depsgraph, exclude=type(self).exclude, region=type(self).region)
         self.end_result(self.begin_result(0, 0, 1, 1))
 
 
-def render_triangles(scene, exclude=()):
+def render_triangles(scene, exclude=(), region=None):
     """(T, 3, 3) world triangles of what the scene's render shows (its active view layer),
-    without the ``exclude`` objects and what they instance."""
+    without the ``exclude`` objects and what they instance, and (given a ScreenRegion) without
+    the objects whose bounding box cannot touch ``region``."""
     engine = _RenderGeometryEngine
     # Registered only for the call, so it never shows among the user's render engines.
     bpy.utils.register_class(engine)
     try:
-        engine.exclude, engine.triangles = tuple(exclude), None
+        engine.exclude, engine.region, engine.triangles = tuple(exclude), region, None
         with _temporarily(scene.render, engine=engine.bl_idname, use_single_layer=True):
             bpy.ops.render.render(write_still=False, scene=scene.name)
         if engine.triangles is None:
             raise CloudError(f"scene {scene.name!r} rendered no view layer: enable its active view layer for rendering")
         return engine.triangles
     finally:
-        engine.exclude = engine.triangles = None
+        engine.exclude = engine.region = engine.triangles = None
         bpy.utils.unregister_class(engine)
 
 
-def scene_depth(scene, view, clouds):
+def scene_depth(scene, view, clouds, region=None):
     """SceneDepth of everything the scene's render shows except the ``clouds``, or None when no
-    opaque object overlaps the view."""
+    opaque object overlaps the view. Given ``region`` (a ScreenRegion: where the clouds can be
+    seen), only the objects whose bounding box may touch it, and None at once when the clouds
+    are not in view at all."""
     global _depth_pass
+    if region is not None and region.rectangle is None:
+        return None
     if _depth_pass is None:
         _depth_pass = SceneDepthPass()
-    return _depth_pass.render(render_triangles(scene, exclude=clouds), view)
+    return _depth_pass.render(render_triangles(scene, exclude=clouds, region=region), view)
 
 
 def release_gpu():

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
+from .core.culling import subset_blocks
 from .core.model import BlockSet, CloudError, RenderSettings, SunLight, View
 from .core.particles import blocks_from_centers, make_prototypes, merge_block_sets, swirl
 from .core.volume_fill import fill_mesh_volume
@@ -239,12 +240,6 @@ def _same_arrays(a, b):
     return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
 
 
-def _subset(blocks, keep):
-    return BlockSet(prototypes=blocks.prototypes, centers=blocks.centers[keep], scales=blocks.scales[keep],
-                    prototype_ids=blocks.prototype_ids[keep], density_scales=blocks.density_scales[keep],
-                    albedo=blocks.albedo[keep], anisotropy=blocks.anisotropy[keep])
-
-
 def _geometry(settings):
     return tuple((name, getattr(settings, name)) for name in settings.names() if name not in RENDER_ONLY)
 
@@ -291,7 +286,7 @@ def block_set(obj, depsgraph):
         else:
             # Dead particles get a harmless placeholder so prototype ids follow particle indices.
             placed = np.where(alive[:, None], centers, 0.0)
-            blocks = _subset(blocks_from_centers(settings, entry.prototypes, placed,
+            blocks = subset_blocks(blocks_from_centers(settings, entry.prototypes, placed,
                                                  np.where(alive, scales, settings.block_radius),
                                                  object_rotation=rotation), alive)
         if angle != 0.0:

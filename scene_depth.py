@@ -2,7 +2,9 @@
 
 Every object instance the depsgraph evaluates (instancing, particle instances, geometry nodes and
 modifiers included) contributes its loop triangles in world space, except the cloud sources,
-which are drawn by the cloud renderer instead.
+which are drawn by the cloud renderer instead. Given a ``ScreenRegion`` (core/culling.py: where
+the clouds can be seen), an object whose world bounding box cannot touch it is left out before
+any of its triangles are read.
 """
 
 import numpy as np
@@ -29,18 +31,39 @@ def _local_triangles(obj):
             obj.to_mesh_clear()
 
 
-def opaque_triangles(depsgraph, exclude=()):
-    """(T, 3, 3) float32 world triangles of everything the depsgraph shows, except the objects
-    in ``exclude`` (original or evaluated cloud source objects) and what they instance."""
+def _surfaces(depsgraph, exclude, region):
+    """The depsgraph's surface instances (not the ``exclude`` objects or what they instance)
+    whose world bounding box may touch ``region`` (every one when it is None)."""
     excluded = {obj.original.name_full for obj in exclude}
-    cache = {}
-    parts = []
     for instance in depsgraph.object_instances:
         obj = instance.object
         if obj.type not in _SURFACE_TYPES or obj.original.name_full in excluded:
             continue
         if instance.is_instance and instance.parent is not None and instance.parent.original.name_full in excluded:
             continue
+        if region is not None:
+            local = np.array(obj.bound_box, dtype=np.float64)
+            matrix = np.array(instance.matrix_world, dtype=np.float64)
+            # An all-zero box may be one Blender has not computed: keep such an object.
+            if np.any(local) and not region.overlaps_boxes((local @ matrix[:3, :3].T + matrix[:3, 3])[None])[0]:
+                continue
+        yield instance
+
+
+def touches_region(depsgraph, region, exclude=()):
+    """Whether any surface the depsgraph shows (but the ``exclude`` objects) may touch ``region``:
+    bounding boxes only, no triangles read."""
+    return any(True for _ in _surfaces(depsgraph, exclude, region))
+
+
+def opaque_triangles(depsgraph, exclude=(), region=None):
+    """(T, 3, 3) float32 world triangles of everything the depsgraph shows, except the objects
+    in ``exclude`` (original or evaluated cloud source objects) and what they instance, and
+    (given a ScreenRegion) the objects whose bounding box cannot touch ``region``."""
+    cache = {}
+    parts = []
+    for instance in _surfaces(depsgraph, exclude, region):
+        obj = instance.object
         # Instances share evaluated meshes (owned by the depsgraph while it lives): triangulate
         # each mesh once. Other types are converted per instance.
         key = obj.data.as_pointer() if obj.type == "MESH" else None

@@ -5,7 +5,9 @@ occluded by what the viewport already drew, and laid over it as one premultiplie
 bound (a region's in ``draw_callback``, a GPUOffScreen in tests), reading that framebuffer's
 depth as the scene depth. Each view keeps its own renderer and last image; the image is
 re-rendered only when its key (view, projection, size, settings and scene generations, frame)
-changes, otherwise the quad is drawn again from the kept texture.
+changes, otherwise the quad is drawn again from the kept texture; the renderer itself then
+reuses the impostors and light slices that are still valid. The depth is read back only when
+an object's bounding box can touch the clouds' screen rectangle and depth range.
 """
 
 from collections import OrderedDict
@@ -17,19 +19,24 @@ import numpy as np
 from gpu_extras.batch import batch_for_shader
 
 from . import scene_bridge
+from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError, View
 from .gpu_shaders.renderer import CloudRenderer
+from .scene_depth import touches_region
 from .ui.preferences import impostor_cache_size
 
 SHADINGS = {"SOLID", "MATERIAL"}
 
 # What the Statistics panel shows: the last viewport frame rendered.
-# ``errors``: by cloud object name, why it could not be built; ``error``: why the whole frame failed.
+# ``errors``: by cloud object name, why it could not be built; ``error``: why the whole frame failed;
+# ``counters``: the renderer's (which passes ran or were reused, blocks culled) and ``scene_depth``
+# ("off", "ran" or "skipped").
 runtime = {}
 
 
 def _reset_runtime(**values):
-    runtime.update({"clouds": [], "blocks": 0, "particles": 0, "timings": {}, "errors": {}, "error": ""}, **values)
+    runtime.update({"clouds": [], "blocks": 0, "particles": 0, "timings": {}, "counters": {}, "errors": {},
+                    "error": ""}, **values)
 
 
 _reset_runtime()
@@ -138,8 +145,13 @@ def _render(state, scene, depsgraph, view, clouds):
     if not clouds:
         return None
     settings = scene_bridge.render_settings(scene, clouds)
-    scene_depth = framebuffer_scene_depth(view) if settings.object_occlusion else None
     blocks = scene_bridge.merged_block_set(clouds, depsgraph)
+    scene_depth, depth_state = None, "off"
+    if settings.object_occlusion:
+        region = ScreenRegion.of_spheres(*block_spheres(blocks), view)
+        if region.rectangle is not None and touches_region(depsgraph, region, exclude=clouds):
+            scene_depth = framebuffer_scene_depth(view)
+        depth_state = "ran" if scene_depth is not None else "skipped"
     lights = scene_bridge.sun_lights(scene, depsgraph, for_viewport=True)
     viewport = gpu.state.viewport_get()
     try:
@@ -148,7 +160,7 @@ def _render(state, scene, depsgraph, view, clouds):
         gpu.state.viewport_set(*viewport)
     per_prototype = np.array([len(p.radii) for p in blocks.prototypes])
     runtime.update(blocks=len(blocks), particles=int(per_prototype[blocks.prototype_ids].sum()),
-                   timings=dict(result.timings))
+                   timings=dict(result.timings), counters={**result.counters, "scene_depth": depth_state})
     return result.texture
 
 

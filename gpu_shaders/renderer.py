@@ -8,12 +8,15 @@ import time
 import gpu
 import numpy as np
 
+from ..core.culling import block_spheres, occluded_spheres, spheres_in_frustum, subset_blocks
 from ..core.model import OCCLUSION_MODES, CloudError, _require_int
 from ..core.rays import check_view
 from ..core.reference_discrete import checked_lights
+from ..core.reuse import CAMERA_TOLERANCE, LIGHT_TOLERANCE, directions_within, light_blocks_key, prototypes_key
 from .gather_pass import MAX_LIGHTS, GatherPass, camera_direction
 from .impostor_pass import ImpostorPass, check_prototypes
 from .light_pass import LightPass
+from .scene_depth_pass import SceneDepth
 from .textures import float_texture, read_texture, wait_for
 
 # What the gather pass takes for "no surface" (finite: it goes through float arithmetic).
@@ -66,20 +69,46 @@ def check_blocks(blocks):
         raise CloudError("block anisotropy must lie strictly between -1 and 1: check the cloud settings")
 
 
-def _scene_depth_texture(scene_depth, view):
-    if isinstance(scene_depth, gpu.types.GPUTexture):
-        if (scene_depth.width, scene_depth.height) != (view.width, view.height) or scene_depth.format != "R32F":
-            raise CloudError(f"scene depth texture is {scene_depth.width}x{scene_depth.height} "
-                             f"{scene_depth.format}: give an R32F texture of the view's size "
-                             f"({view.width}x{view.height})")
-        return scene_depth
-    depth = np.asarray(scene_depth, dtype=np.float32)
-    if depth.shape != (view.height, view.width):
-        raise CloudError(f"scene depth has shape {depth.shape}: give an (H, W) = ({view.height}, {view.width}) "
-                         "array of linear view depths (inf where empty)")
-    if np.any(np.isnan(depth)):
-        raise CloudError("scene depth contains NaN: give linear view depths, inf where there is no surface")
-    return float_texture(np.minimum(depth, EMPTY_DEPTH)[..., None], format="R32F")
+def _scene_depth_inputs(scene_depth, view):
+    """(R32F GPUTexture for the gather or None, (H, W) float32 CPU depth or None) of a
+    ``scene_depth`` argument; CloudError for a wrong size or format. An array is uploaded here."""
+    if scene_depth is None:
+        return None, None
+    texture, depth = (scene_depth.texture, scene_depth.depth) if isinstance(scene_depth, SceneDepth) else \
+        (scene_depth, None) if isinstance(scene_depth, gpu.types.GPUTexture) else (None, scene_depth)
+    if texture is not None and ((texture.width, texture.height) != (view.width, view.height)
+                                or texture.format != "R32F"):
+        raise CloudError(f"scene depth texture is {texture.width}x{texture.height} "
+                         f"{texture.format}: give an R32F texture of the view's size "
+                         f"({view.width}x{view.height})")
+    if depth is not None:
+        depth = np.asarray(depth, dtype=np.float32)
+        if depth.shape != (view.height, view.width):
+            raise CloudError(f"scene depth has shape {depth.shape}: give an (H, W) = ({view.height}, {view.width}) "
+                             "array of linear view depths (inf where empty)")
+        if np.any(np.isnan(depth)):
+            raise CloudError("scene depth contains NaN: give linear view depths, inf where there is no surface")
+        if texture is None:
+            texture = float_texture(np.minimum(depth, EMPTY_DEPTH)[..., None], format="R32F")
+    return texture, depth
+
+
+class _Kept:
+    """An earlier frame's result of one pass and what it was made from (``key``: everything but
+    the directions; ``directions`` those it was made for; ``version`` bumped per new result,
+    for the passes that depend on it)."""
+
+    def __init__(self):
+        self.key = self.directions = self.value = None
+        self.version = 0
+
+    def matches(self, key, directions=(), tolerance=0.0):
+        return self.value is not None and self.key == key and directions_within(self.directions, directions,
+                                                                                 tolerance)
+
+    def keep(self, key, value, directions=()):
+        self.key, self.directions, self.value = key, np.array(directions, dtype=float), value
+        self.version += 1
 
 
 class CloudRenderer:
@@ -87,13 +116,33 @@ class CloudRenderer:
 
     Shaders, batches and targets are kept between frames (sized per resolution); ``free()``
     releases them. ``sync_timings`` waits for each pass to finish on the GPU before timing it.
+
+    Work that a frame would repeat is reused (core/reuse.py): impostors while the direction has
+    turned less than ``camera_tolerance`` / ``light_tolerance`` radians and the prototypes and
+    resolution are the same, light slices while the lights' impostors, the blocks and the quality
+    settings are. ``reuse=False`` recomputes everything every frame; ``forget()`` drops what is
+    kept once. ``culling`` leaves out of the gather the blocks outside the view frustum and,
+    given a scene depth on the CPU, those wholly behind opaque surfaces (core/culling.py: the
+    image is the same).
     """
 
-    def __init__(self, sync_timings=True):
+    def __init__(self, sync_timings=True, reuse=True, culling=True, camera_tolerance=CAMERA_TOLERANCE,
+                 light_tolerance=LIGHT_TOLERANCE):
         self.impostor_pass = ImpostorPass()
         self.light_pass = LightPass()
         self.gather_pass = GatherPass()
         self.sync_timings = sync_timings
+        self.reuse = reuse
+        self.culling = culling
+        self.camera_tolerance = float(camera_tolerance)
+        self.light_tolerance = float(light_tolerance)
+        self._camera, self._light_impostors, self._slices = _Kept(), _Kept(), _Kept()
+        self._empty_texels = {}   # camera impostors version -> fraction of empty texels
+
+    def forget(self):
+        """Drop every kept result (the next frame recomputes all passes; GPU targets stay)."""
+        self._camera, self._light_impostors, self._slices = _Kept(), _Kept(), _Kept()
+        self._empty_texels = {}
 
     def render(self, blocks, lights, view, settings, scene_depth=None):
         """FrameResult with the image read back to numpy."""
@@ -106,8 +155,16 @@ class CloudRenderer:
 
     def render_texture(self, blocks, lights, view, settings, scene_depth=None):
         """FrameResult whose ``texture`` holds the image on the GPU (for the viewport).
-        ``scene_depth``: None, an (H, W) array of linear view depth (inf where empty) or an R32F
-        GPUTexture of it (1e30 where empty)."""
+        ``scene_depth``: None, an (H, W) array of linear view depth (inf where empty), an R32F
+        GPUTexture of it (1e30 where empty) or a SceneDepth (both; only a depth on the CPU lets
+        occluded blocks be culled).
+
+        ``counters``: ``impostor`` (camera) and ``light_impostor``, ``light``: "ran", "reused"
+        or "none" (no lit sun or no block); ``impostors`` rendered this frame; ``light_passes``
+        draws of the light pass this frame; ``skipped_lights`` suns of zero radiance;
+        ``slices`` used; ``blocks_culled_frustum``, ``blocks_culled_occluded``; ``empty_texels``
+        the fraction of camera impostor texels that are empty (their fragments are discarded
+        before any lighting); the gather's ``gather_blocks`` and ``full_screen_blocks``."""
         check_blocks(blocks)
         checked = checked_lights(lights)
         check_view(view)
@@ -120,14 +177,14 @@ class CloudRenderer:
             raise CloudError(f"{len(lit)} sun lights with radiance: the cloud renderer takes at most "
                              f"{MAX_LIGHTS}; turn some off or merge them")
         timings, counters = {}, {"skipped_lights": len(lights) - len(lit)}
+        start = time.perf_counter()
+        depth_texture, depth_map = _scene_depth_inputs(scene_depth, view)
+        if scene_depth is not None:
+            timings["scene_depth"] = (time.perf_counter() - start) * 1e3
         state = (gpu.state.blend_get(), gpu.state.depth_test_get(), gpu.state.depth_mask_get())
         try:
-            depth_texture = None
-            if scene_depth is not None:
-                start = time.perf_counter()
-                depth_texture = _scene_depth_texture(scene_depth, view)
-                timings["scene_depth"] = (time.perf_counter() - start) * 1e3
-            texture = self._passes(blocks, lit, lit_directions, view, settings, depth_texture, timings, counters)
+            texture = self._passes(blocks, lit, lit_directions, view, settings, depth_texture, depth_map,
+                                   timings, counters)
         finally:
             gpu.state.blend_set(state[0])
             gpu.state.depth_test_set(state[1])
@@ -135,39 +192,88 @@ class CloudRenderer:
             gpu.state.color_mask_set(True, True, True, True)
         return FrameResult(image=None, timings=timings, counters=counters, texture=texture)
 
-    def _passes(self, blocks, lights, directions, view, settings, scene_depth, timings, counters):
+    def _impostors(self, kept, prototypes, directions, resolution, slot, tolerance, key):
+        """(Impostors, "ran" or "reused")."""
+        if self.reuse and kept.matches(key, directions, tolerance):
+            return kept.value, "reused"
+        kept.keep(key, self.impostor_pass.render(prototypes, directions, resolution, slot=slot), directions)
+        return kept.value, "ran"
+
+    def _passes(self, blocks, lights, directions, view, settings, scene_depth, depth_map, timings, counters):
         prototypes = blocks.prototypes
         extents = np.array([p.extent for p in prototypes])
         resolution = int(settings.impostor_resolution)
+        key = (prototypes_key(prototypes), resolution)
 
         start = time.perf_counter()
-        camera = self.impostor_pass.render(prototypes, [camera_direction(blocks, extents, view)], resolution,
-                                           slot="camera")
-        light_impostors = self.impostor_pass.render(prototypes, directions, resolution, slot="lights") \
-            if lights else None
-        if self.sync_timings:
+        camera, counters["impostor"] = self._impostors(self._camera, prototypes,
+                                                       [camera_direction(blocks, extents, view)], resolution,
+                                                       "camera", self.camera_tolerance, key)
+        light_impostors, counters["light_impostor"] = self._impostors(
+            self._light_impostors, prototypes, directions, resolution, "lights", self.light_tolerance,
+            key) if lights else (None, "none")
+        if self.sync_timings and "ran" in (counters["impostor"], counters["light_impostor"]):
             wait_for(camera.texture)
         timings["impostor"] = (time.perf_counter() - start) * 1e3
-        counters["impostors"] = len(prototypes) * (1 + len(lights))
+        counters["impostors"] = len(prototypes) * ((counters["impostor"] == "ran")
+                                                   + len(lights) * (counters["light_impostor"] == "ran"))
+        counters["empty_texels"] = self._empty_fraction(camera)
 
         start = time.perf_counter()
-        slices = None
+        slices, counters["light"] = None, "none"
+        counters["slices"] = settings.slices
         if lights and len(blocks):
-            slices = self.light_pass.render(blocks, lights, light_impostors, settings.slices,
-                                            settings.light_resolution)
-            if self.sync_timings:
-                wait_for(slices.banks[0])
+            slice_key = (self._light_impostors.version, light_blocks_key(blocks), settings.slices,
+                         settings.light_resolution)
+            if self.reuse and self._slices.matches(slice_key):
+                slices, counters["light"] = self._slices.value, "reused"
+            else:
+                slices = self.light_pass.render(blocks, lights, light_impostors, settings.slices,
+                                                settings.light_resolution)
+                self._slices.keep(slice_key, slices)
+                counters["light"] = "ran"
+                if self.sync_timings:
+                    wait_for(slices.banks[0])
+            # The slices hold optical depth only: the radiance is this frame's.
+            for light_map, light in zip(slices.maps, lights):
+                light_map.radiance = np.asarray(light.radiance, dtype=float)
         timings["light"] = (time.perf_counter() - start) * 1e3
-        counters["light_passes"] = len(lights) * (slices.passes if slices else 0)
+        counters["light_passes"] = len(lights) * slices.passes if counters["light"] == "ran" else 0
 
         start = time.perf_counter()
-        texture, gather_counters = self.gather_pass.render(blocks, view, camera, light_impostors, slices,
+        seen = self._seen_blocks(blocks, view, settings, depth_map, counters)
+        texture, gather_counters = self.gather_pass.render(seen, view, camera, light_impostors, slices,
                                                            settings, scene_depth)
         if self.sync_timings:
             wait_for(texture)
         timings["gather"] = (time.perf_counter() - start) * 1e3
         counters.update(gather_counters)
         return texture
+
+    def _seen_blocks(self, blocks, view, settings, depth_map, counters):
+        """The blocks the gather needs: without those outside the frustum and (with a CPU scene
+        depth and object occlusion on) those wholly behind opaque surfaces."""
+        counters["blocks_culled_frustum"] = counters["blocks_culled_occluded"] = 0
+        if not self.culling or len(blocks) == 0:
+            return blocks
+        centres, radii = block_spheres(blocks)
+        keep = spheres_in_frustum(centres, radii, view)
+        counters["blocks_culled_frustum"] = int(np.count_nonzero(~keep))
+        if depth_map is not None and settings.object_occlusion and np.any(keep):
+            hidden = np.zeros(len(keep), dtype=bool)
+            hidden[keep] = occluded_spheres(centres[keep], radii[keep], view, depth_map)
+            counters["blocks_culled_occluded"] = int(np.count_nonzero(hidden))
+            keep &= ~hidden
+        return blocks if np.all(keep) else subset_blocks(blocks, keep)
+
+    def _empty_fraction(self, camera):
+        """Fraction of the camera impostors' texels that are empty, read once per new impostor set."""
+        version = self._camera.version
+        if version not in self._empty_texels:
+            coverage = read_texture(camera.texture)[..., 3]
+            tiles = [camera.atlas.crop(coverage, camera.tile(0, p)) for p in range(camera.prototype_count)]
+            self._empty_texels = {version: float(np.mean([np.mean(tile <= 0.0) for tile in tiles]))}
+        return self._empty_texels[version]
 
     def texture_bytes(self):
         """GPU memory of the targets kept between frames (per-frame instance data not counted)."""
@@ -178,3 +284,4 @@ class CloudRenderer:
         self.impostor_pass.free()
         self.light_pass.free()
         self.gather_pass.free()
+        self.forget()

@@ -118,6 +118,22 @@ class IMPOSTOR_CLOUDS_PT_quality(_CloudSettingsPanel, bpy.types.Panel):
         self.layout.prop(context.scene.impostor_clouds, "light_resolution")
 
 
+# Statistics rows from the last frame's counters: which passes ran or were reused, what was culled.
+PASS_ROWS = (("impostor", "Camera Impostors"), ("light_impostor", "Light Impostors"), ("light", "Light Slices"),
+             ("scene_depth", "Scene Depth"))
+COUNT_ROWS = (("slices", "Slices"), ("gather_blocks", "Blocks Drawn"), ("blocks_culled_frustum", "Outside View"),
+              ("blocks_culled_occluded", "Behind Objects"))
+
+
+def counter_rows(counters):
+    """(label, value) rows of the renderer's frame counters for the Statistics panel."""
+    rows = [(label, str(counters[name]).title()) for name, label in PASS_ROWS if name in counters]
+    rows += [(label, f"{counters[name]:,}") for name, label in COUNT_ROWS if name in counters]
+    if "empty_texels" in counters:
+        rows.append(("Empty Texels", f"{100.0 * counters['empty_texels']:.0f} %"))
+    return rows
+
+
 class IMPOSTOR_CLOUDS_PT_statistics(_CloudsPanel, bpy.types.Panel):
     bl_label = "Statistics"
     bl_options = {"DEFAULT_CLOSED"}
@@ -132,6 +148,7 @@ class IMPOSTOR_CLOUDS_PT_statistics(_CloudsPanel, bpy.types.Panel):
         rows = [("Clouds", f"{len(stats['clouds'])}"), ("Blocks", f"{stats['blocks']:,}"),
                 ("Particles", f"{stats['particles']:,}")]
         rows += [(name.replace("_", " ").title(), f"{ms:.1f} ms") for name, ms in stats["timings"].items()]
+        rows += counter_rows(stats["counters"])
         for name, value in rows:
             grid.label(text=name)
             grid.label(text=value)
