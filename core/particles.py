@@ -5,6 +5,8 @@ Everything here is pure numpy and reproducible from ``CloudSettings.seed``. The 
 ``c_i + s_i * R_p @ x_j`` with radius ``s_i * r_j`` and extinction ``density_scales[i] * densities[j]``.
 """
 
+from dataclasses import replace
+
 import numpy as np
 
 from .model import BlockSet, CloudError, Prototype
@@ -276,3 +278,21 @@ def single_particle_blocks(positions, radii, densities, albedo, anisotropy):
 def flat_blocks(blocks):
     """``blocks`` rendered by the flat method: every particle its own b = 1 block."""
     return single_particle_blocks(**expand_particles(blocks))
+
+
+def recentred(blocks, view):
+    """``(blocks, view, origin)`` with the world translated so ``origin``, the centre of the block
+    centres' bounds, is the new world origin; rendered, the image is the same (view depths and
+    NDC do not change under a translation of world and camera together).
+
+    Done in float64 before anything goes to the GPU, so float32 shader arithmetic works on
+    numbers about the cloud's size: without it a cloud 1e5 units from the origin loses about
+    1e5 x 6e-8 = 6e-3 units of every position and depth (docs/stability.md). Sun directions
+    do not change; a scene depth map (linear view depth) does not either.
+    """
+    centers = np.asarray(blocks.centers, dtype=float).reshape(-1, 3)
+    origin = 0.5 * (centers.min(axis=0) + centers.max(axis=0)) if len(centers) else np.zeros(3)
+    shift = np.eye(4)
+    shift[:3, 3] = origin
+    moved = replace(blocks, centers=centers - origin)
+    return moved, replace(view, view_matrix=np.asarray(view.view_matrix, dtype=float) @ shift), origin
