@@ -134,7 +134,7 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     depth, depth_ms = None, 0.0
     if with_scene and (depth_layer or settings.object_occlusion):
         depth_start = time.perf_counter()
-        region = None if depth_layer else ScreenRegion.of_spheres(*block_spheres(blocks), view)
+        region = None if depth_layer else ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution), view)
         depth = compositing.scene_depth(scene, view, clouds, region)
         depth_ms = (time.perf_counter() - depth_start) * 1000.0
     renderer = _shared_renderer()

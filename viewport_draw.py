@@ -148,7 +148,7 @@ def _render(state, scene, depsgraph, view, clouds):
     blocks = scene_bridge.merged_block_set(clouds, depsgraph)
     scene_depth, depth_state = None, "off"
     if settings.object_occlusion:
-        region = ScreenRegion.of_spheres(*block_spheres(blocks), view)
+        region = ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution), view)
         if region.rectangle is not None and touches_region(depsgraph, region, exclude=clouds):
             scene_depth = framebuffer_scene_depth(view)
         depth_state = "ran" if scene_depth is not None else "skipped"

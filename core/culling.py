@@ -2,10 +2,10 @@
 and whether an opaque object's box can touch the clouds at all (scene depth then is not needed).
 
 Every test is conservative: it leaves out only what provably draws nothing, so an image rendered
-with culling equals the one without. A block draws fragments only where a pixel's ray passes
-within ``BLOCK_REACH * s * E`` of its centre (the camera impostor's square is at most sqrt(2) s E
-from the centre across the ray, its front and back depths at most s E along it), so that sphere
-stands for the block in every test.
+with culling equals the one without. A block draws a fragment only where the camera impostor is
+covered at the pixel's ray: within ``E (1 + 2 sqrt(2) / R)`` of the centre across the ray (a
+bilinear lookup reaches one texel diagonal past the particles, all within E), with front and back
+depths within E along it; so a sphere of ``block_reach(R) * s * E`` stands for the block.
 """
 
 from dataclasses import dataclass
@@ -16,15 +16,19 @@ import numpy as np
 from .model import BlockSet
 from .rays import _unproject
 
-BLOCK_REACH = math.sqrt(3.0)
+
+def block_reach(resolution):
+    """Radius, in units of s E, of the sphere holding every point a block draws at impostor ``resolution``."""
+    return math.hypot(1.0 + 2.0 * math.sqrt(2.0) / float(resolution), 1.0)
 
 
-def block_spheres(blocks):
-    """(centres (M, 3), radii (M,)) of the spheres that hold everything each block can draw."""
+def block_spheres(blocks, resolution=8):
+    """(centres (M, 3), radii (M,)) of the spheres that hold everything each block can draw
+    (``resolution`` the impostor resolution; the default, the smallest, is the widest)."""
     extents = np.array([p.extent for p in blocks.prototypes])
     ids = np.asarray(blocks.prototype_ids, dtype=np.int64)
     centres = np.asarray(blocks.centers, dtype=float).reshape(-1, 3)
-    return centres, BLOCK_REACH * np.asarray(blocks.scales, dtype=float) * extents[ids]
+    return centres, block_reach(resolution) * np.asarray(blocks.scales, dtype=float) * extents[ids]
 
 
 def subset_blocks(blocks, keep):
@@ -65,11 +69,24 @@ def near_depth(view):
     return float(view_depths(_unproject(view, np.zeros(2), -1.0), view))
 
 
+def _pixel_ranges(lo, hi, whole, view):
+    """Inclusive pixel ranges (K, 4) ``x0, y0, x1, y1`` whose pixel centres lie in the NDC boxes
+    ``lo``..``hi`` (K, 2), the whole image where ``whole``; clamped to the image (a range wholly
+    off one side comes out empty: x0 > x1 or y0 > y1)."""
+    # Beyond +-3 only "off this side" matters (and huge values would overflow the integers).
+    lo = np.where(whole[:, None], -1.0, np.clip(lo, -3.0, 3.0))
+    hi = np.where(whole[:, None], 1.0, np.clip(hi, -3.0, 3.0))
+    size = np.array([view.width, view.height], dtype=float)
+    # Pixel x sees NDC 2 (x + 0.5) / W - 1; one pixel of slack each side for rounding.
+    first = np.maximum(np.floor((lo + 1.0) * 0.5 * size - 0.5) - 1, 0)
+    last = np.minimum(np.ceil((hi + 1.0) * 0.5 * size - 0.5) + 1, size - 1)
+    return np.concatenate([first, last], axis=1).astype(np.int64)
+
+
 def pixel_rectangles(corners, view):
-    """Inclusive pixel ranges (K, 4) ``x0, y0, x1, y1`` whose pixel centres may see the convex
-    hulls of ``corners`` (K, C, 3 world points), clamped to the image; the whole image where a
-    corner lies on or behind the camera plane (its projection is then not bounded). A range
-    with x0 > x1 or y0 > y1 is empty (off screen)."""
+    """Pixel ranges (see _pixel_ranges) that may see the convex hulls of ``corners`` (K, C, 3
+    world points); the whole image where a corner lies on or behind the camera plane (its
+    projection is then not bounded)."""
     corners = np.asarray(corners, dtype=float)
     m = _view_projection(view)
     clip = corners @ m.T[:3] + m[:, 3]
@@ -77,18 +94,45 @@ def pixel_rectangles(corners, view):
     whole = np.any(w <= 1e-12 * np.max(np.abs(clip), axis=-1), axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         ndc = clip[..., :2] / np.where(whole[:, None], 1.0, w)[..., None]
-    # Beyond +-3 only "off this side" matters (and huge values would overflow the integers).
-    lo = np.where(whole[:, None], -1.0, np.clip(ndc.min(axis=1), -3.0, 3.0))
-    hi = np.where(whole[:, None], 1.0, np.clip(ndc.max(axis=1), -3.0, 3.0))
-    size = np.array([view.width, view.height], dtype=float)
-    # Pixel x sees NDC 2 (x + 0.5) / W - 1; one pixel of slack each side for rounding. A range
-    # wholly off one side of the image comes out empty after the clamp.
-    first = np.maximum(np.floor((lo + 1.0) * 0.5 * size - 0.5) - 1, 0)
-    last = np.minimum(np.ceil((hi + 1.0) * 0.5 * size - 0.5) + 1, size - 1)
-    return np.concatenate([first, last], axis=1).astype(np.int64)
+    return _pixel_ranges(ndc.min(axis=1), ndc.max(axis=1), whole, view)
 
 
-def sphere_boxes(centres, radii):
+def sphere_rectangles(centres, radii, view):
+    """Pixel ranges (see _pixel_ranges) that may see each sphere: its exact projected bounds.
+
+    Orthographic: NDC x is affine, so it spans its centre value +- r |gradient|. Perspective
+    (w = -z, rows without a constant term, as Blender's cameras and viewports give): the extremes
+    of ``f = (a . p) / -p.z`` are the planes ``a . p + f p.z = 0`` through the eye tangent to the
+    sphere, two roots of a quadratic; a sphere reaching the camera plane is unbounded (whole image).
+    Other projections: the sphere's bounding cube."""
+    centres = np.asarray(centres, dtype=float).reshape(-1, 3)
+    radii = np.asarray(radii, dtype=float)
+    projection = np.asarray(view.projection_matrix, dtype=float)
+    view_matrix = np.asarray(view.view_matrix, dtype=float)
+    local = centres @ view_matrix[:3, :3].T + view_matrix[:3, 3]
+    if np.allclose(projection[3], (0.0, 0.0, 0.0, 1.0)):
+        rows = projection[:2]
+        middle = local @ rows[:, :3].T + rows[:, 3]
+        spread = radii[:, None] * np.linalg.norm(rows[:, :3], axis=1)
+        return _pixel_ranges(middle - spread, middle + spread, np.zeros(len(radii), dtype=bool), view)
+    if not (np.allclose(projection[3], (0.0, 0.0, -1.0, 0.0)) and projection[0, 3] == 0 and projection[1, 3] == 0):
+        return pixel_rectangles(_sphere_boxes(centres, radii), view)
+    z = local[:, 2]
+    whole = -z <= radii * (1.0 + 1e-9)
+    q = np.where(whole, 1.0, z * z - radii * radii)
+    bounds = []
+    for row in projection[:2, :3]:
+        a = local[:, :2] @ row[:2]
+        b = row[0] ** 2 + row[1] ** 2
+        root = radii * np.sqrt(np.maximum(a * a + b * q, 0.0))
+        bounds.append(((-a * z - root) / q - row[2], (-a * z + root) / q - row[2]))
+    (x_lo, x_hi), (y_lo, y_hi) = bounds
+    lo = np.stack([np.minimum(x_lo, x_hi), np.minimum(y_lo, y_hi)], axis=1)
+    hi = np.stack([np.maximum(x_lo, x_hi), np.maximum(y_lo, y_hi)], axis=1)
+    return _pixel_ranges(lo, hi, whole, view)
+
+
+def _sphere_boxes(centres, radii):
     """(M, 8, 3) corners of the world-axis cubes around spheres (their projection holds the sphere's)."""
     signs = np.array([(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
     return np.asarray(centres, dtype=float).reshape(-1, 1, 3) + np.asarray(radii, dtype=float)[:, None, None] * signs
@@ -129,7 +173,7 @@ def occluded_spheres(centres, radii, view, depth):
     see it: its nearest view depth beyond the largest scene depth (H, W; inf where empty) there."""
     centres = np.asarray(centres, dtype=float).reshape(-1, 3)
     radii = np.asarray(radii, dtype=float)
-    rectangles = pixel_rectangles(sphere_boxes(centres, radii), view)
+    rectangles = sphere_rectangles(centres, radii, view)
     nearest = view_depths(centres, view) - radii
     seen = (rectangles[:, 0] <= rectangles[:, 2]) & (rectangles[:, 1] <= rectangles[:, 3])
     result = np.zeros(len(centres), dtype=bool)
@@ -154,7 +198,7 @@ class ScreenRegion:
         inside = spheres_in_frustum(centres, radii, view)
         if not np.any(inside):
             return cls(view, None, (math.inf, -math.inf))
-        rectangles = pixel_rectangles(sphere_boxes(centres[inside], radii[inside]), view)
+        rectangles = sphere_rectangles(centres[inside], radii[inside], view)
         depth = view_depths(centres[inside], view)
         rectangle = (int(rectangles[:, 0].min()), int(rectangles[:, 1].min()),
                      int(rectangles[:, 2].max()), int(rectangles[:, 3].max()))

@@ -256,7 +256,7 @@ class CloudRenderer:
         counters["blocks_culled_frustum"] = counters["blocks_culled_occluded"] = 0
         if not self.culling or len(blocks) == 0:
             return blocks
-        centres, radii = block_spheres(blocks)
+        centres, radii = block_spheres(blocks, settings.impostor_resolution)
         keep = spheres_in_frustum(centres, radii, view)
         counters["blocks_culled_frustum"] = int(np.count_nonzero(~keep))
         if depth_map is not None and settings.object_occlusion and np.any(keep):
