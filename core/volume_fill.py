@@ -13,6 +13,7 @@ from .model import CloudError
 
 _PAIRS_PER_CHUNK = 1 << 18   # point-triangle pairs evaluated at once (about 50 MB of temporaries)
 _MAX_GRID_POINTS = 2_000_000
+_LARGEST_COORDINATE = 1e18
 _REFINEMENTS = 6             # halvings of the spacing tried for a mesh smaller than one cell
 
 
@@ -34,9 +35,12 @@ def _as_vertices(vertices):
     verts = np.asarray(vertices, dtype=float)
     if verts.ndim != 2 or verts.shape[1] != 3 or len(verts) == 0:
         raise CloudError(f"vertices have shape {verts.shape}: give a (V, 3) array of world positions")
-    if not np.all(np.isfinite(verts)):
-        raise CloudError("the mesh has NaN or infinite vertex coordinates: fix the mesh or its "
-                         "object transform (a zero scale axis or a broken modifier)")
+    # Blender clamps an infinite coordinate or scale to FLT_MAX; anything near that (or whose
+    # square overflows float32 on the GPU) is as unusable as infinity.
+    if not (np.all(np.isfinite(verts)) and np.abs(verts).max() <= _LARGEST_COORDINATE):
+        raise CloudError("the mesh has NaN or infinite vertex coordinates (or beyond "
+                         f"{_LARGEST_COORDINATE:g}): fix the mesh or its object transform "
+                         "(a zero or infinite scale axis or a broken modifier)")
     return verts
 
 
@@ -200,11 +204,14 @@ def _volume_centroid(verts, tris):
 
 
 def _jittered_grid(lo, hi, spacing, rng, jitter):
-    counts = np.maximum(np.ceil((hi - lo) / spacing).astype(np.int64), 1)
-    total = int(np.prod(counts))
-    if total > _MAX_GRID_POINTS:
-        raise CloudError(f"filling the mesh at block spacing {spacing:g} would test {total} grid points: "
+    # Counted in float first: a huge mesh (an object scaled to infinity is FLT_MAX wide) would
+    # overflow int64 and pass the limit as a garbage count.
+    counts = np.maximum(np.ceil((hi - lo) / spacing), 1.0)
+    total = float(np.prod(counts))
+    if not total <= _MAX_GRID_POINTS:
+        raise CloudError(f"filling the mesh at block spacing {spacing:g} would test {total:.3g} grid points: "
                          "raise block_radius or make the object smaller")
+    counts = counts.astype(np.int64)
     middle = 0.5 * (lo + hi)
     axes = [middle[k] + (np.arange(counts[k]) - 0.5 * (counts[k] - 1)) * spacing for k in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)

@@ -11,7 +11,7 @@ import time
 import bpy
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from .. import api, compositing
+from .. import api, compositing, scene_bridge
 from ..core.model import CloudError
 
 FORMATS = {"PNG": ("png",), "EXR": ("exr",), "BOTH": ("png", "exr")}
@@ -51,6 +51,19 @@ def render_frames(scene, output_dir, frames, extensions=("png",), skip_existing=
     return rendered
 
 
+def check_renderable(scene):
+    """Raise CloudError for what would stop every frame (no camera, no pixels, no cloud), so
+    the operator reports it before it makes a folder or writes a file."""
+    if scene.camera is None:
+        raise CloudError(f"scene {scene.name!r} has no camera: add one and make it the active camera")
+    width, height = compositing.render_size(scene)
+    if width < 1 or height < 1:
+        raise CloudError(f"the output size is {width} x {height} pixels: raise the scene's resolution "
+                         "or its percentage to give at least 1 x 1")
+    if not scene_bridge.cloud_objects(scene):
+        raise CloudError(f"scene {scene.name!r} has no visible cloud: make an object a cloud (Make Cloud)")
+
+
 class IMPOSTOR_CLOUDS_OT_render_animation(bpy.types.Operator):
     """Render the scene's frame range with its clouds into image files"""
 
@@ -71,7 +84,10 @@ class IMPOSTOR_CLOUDS_OT_render_animation(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return context.scene is not None and context.scene.camera is not None
+        if context.scene is None or context.scene.camera is None:
+            cls.poll_message_set("The scene has no camera: add one and make it the active camera")
+            return False
+        return True
 
     def invoke(self, context, event):
         return context.window_manager.invoke_props_dialog(self)
@@ -79,6 +95,11 @@ class IMPOSTOR_CLOUDS_OT_render_animation(bpy.types.Operator):
     def execute(self, context):
         scene = context.scene
         output_dir = bpy.path.abspath(self.directory)
+        try:
+            check_renderable(scene)
+        except CloudError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
         try:
             os.makedirs(output_dir, exist_ok=True)
         except OSError as error:
