@@ -139,6 +139,7 @@ class Plan:
     fig5_case: CloudCase
     fig5_shot: Shot
     frames: int = 5                   # warm frames timed per configuration
+    fig5_rounds: int = 3              # interleaved rounds of ``frames`` frames in the Figure 5 sweep
     eevee_frames: int = 2
     slices: tuple = (4, 8, 16, 32)
     impostor_resolutions: tuple = (16, 32, 64, 128, 256)
@@ -181,7 +182,7 @@ FULL = replace(
     QUICK,
     name="full",
     validation_shot=Shot(96, 96),
-    cycles_samples=1024,
+    cycles_samples=512,
     contender_shot=Shot(256, 256),
     block_counts=(1, 5, 10, 20, 40, 100, 200, 400, 1000, 8000),
     fig5_shot=Shot(256, 256),
@@ -209,6 +210,7 @@ TINY = replace(
     fig5_case=_TINY_CLOUD,
     fig5_shot=Shot(32, 32),
     frames=2,
+    fig5_rounds=2,
     eevee_frames=1,
     slices=(4,),
     impostor_resolutions=(16,),

@@ -100,26 +100,6 @@ def read_csv(path):
         return list(csv.DictReader(line for line in f if not line.startswith("#")))
 
 
-def texture_bytes(renderer):
-    """GPU bytes of the targets the renderer keeps between frames (its impostor, light-slice and
-    gather targets; the per-frame instance-data textures are not counted). CloudRenderer does not
-    report this itself, so it is computed from what it holds."""
-    total = 0
-    impostor = renderer.impostor_pass
-    for (resolution, layers), _ in getattr(impostor, "_targets", {}).values():
-        total += resolution * resolution * layers * 16
-    for resolution in getattr(impostor, "_depth", {}):
-        total += resolution * resolution * 4
-    key = getattr(renderer.light_pass, "_bank_key", None)
-    if key:
-        resolution, layers, banks = key
-        total += resolution * resolution * layers * 16 * banks
-    target = getattr(renderer.gather_pass, "_target", None)
-    if target is not None:
-        total += target.width * target.height * 16
-    return total
-
-
 class Bench:
     def __init__(self, plan, output, work, use_cycles=True, use_eevee=True):
         self.plan = plan
@@ -129,7 +109,10 @@ class Bench:
         self.work.mkdir(parents=True, exist_ok=True)
         self.use_cycles = use_cycles
         self.use_eevee = use_eevee and plan.eevee
-        self.renderer = CloudRenderer()
+        # Every frame does all its work (an animated cloud, a moving light): no reuse of the
+        # previous frame's impostors and slices. ``static_renderer`` reuses them (a still view).
+        self.renderer = CloudRenderer(reuse=False)
+        self.static_renderer = CloudRenderer(reuse=True)
         self.cycles_blender = "not run"
         self.tables = {}
         self.notes = []
@@ -151,27 +134,41 @@ class Bench:
             self._views[shot] = scene_bridge.view_from_camera(scene, camera, shot.width, shot.height, depsgraph)
         return self._views[shot]
 
-    def time_ours(self, blocks, shot, settings, frames=None):
-        """Render ``frames`` warm frames (after one warm-up); returns (image, timing row)."""
+    def time_ours(self, blocks, shot, settings, frames=None, raw=False, renderer=None):
+        """Render ``frames`` warm frames (after one warm-up); returns (image, timing row), or with
+        ``raw`` (image, the per-frame measurements for ``merge_rounds``)."""
         view = self.view(shot)
         lights = shot.lights()
+        renderer = renderer or self.renderer
         start = time.perf_counter()
-        result = self.renderer.render(blocks, lights, view, settings)
+        result = renderer.render(blocks, lights, view, settings)
         first_ms = (time.perf_counter() - start) * 1e3
         frame_ms, pass_ms, python_ms = [], [], []
         for _ in range(frames or self.plan.frames):
             start = time.perf_counter()
-            result = self.renderer.render(blocks, lights, view, settings)
+            result = renderer.render(blocks, lights, view, settings)
             wall = (time.perf_counter() - start) * 1e3
             frame_ms.append(wall)
             pass_ms.append(result.timings)
             python_ms.append(wall - sum(result.timings.values()))
+        if raw:
+            return result.image, {"frame_ms": frame_ms, "pass_ms": pass_ms, "python_ms": python_ms,
+                                  "first_ms": first_ms, "settings": settings}
+        return result.image, self.timing_row(frame_ms, pass_ms, python_ms, first_ms, settings, renderer)
+
+    def merge_rounds(self, rounds):
+        """One timing row from several rounds of ``time_ours(..., raw=True)``."""
+        return self.timing_row(sum((r["frame_ms"] for r in rounds), []), sum((r["pass_ms"] for r in rounds), []),
+                               sum((r["python_ms"] for r in rounds), []), rounds[0]["first_ms"],
+                               rounds[0]["settings"], self.renderer)
+
+    def timing_row(self, frame_ms, pass_ms, python_ms, first_ms, settings, renderer):
         row = metrics.timing_summary(frame_ms, pass_ms, python_ms)
-        row.update(first_frame_ms=first_ms, texture_mb=texture_bytes(self.renderer) / 2 ** 20,
+        row.update(first_frame_ms=first_ms, texture_mb=renderer.texture_bytes() / 2 ** 20,
                    peak_rss_mb=metrics.peak_memory_mb(), slices=settings.slices,
                    impostor_resolution=settings.impostor_resolution,
                    light_resolution=settings.light_resolution, self_shadowing=int(settings.self_shadowing))
-        return result.image, row
+        return row
 
     @staticmethod
     def describe(case, blocks, shot, **extra):
@@ -362,6 +359,9 @@ class Bench:
                 if resolution == plan.render.impostor_resolution:
                     image, timing = self.time_ours(flat, shot, settings)
                     rows.append({**base, **timing, "method": "flat", "_image": image})
+        # A still view: the renderer reuses the impostors and light slices of the previous frame.
+        image, timing = self.time_ours(blocks, shot, plan.render, renderer=self.static_renderer)
+        rows.append({**base, **timing, "method": "hierarchical_still", "_image": image})
         if self.use_eevee:
             distance = float(np.linalg.norm(np.subtract(shot.location, shot.target)))
             for name, settings in eevee_contender.variants(distance, case.cloud_radius).items():
@@ -384,29 +384,43 @@ class Bench:
             rows.append(self.errors({**big_base, **timing, "method": method}, image, big_truth))
         if self.use_eevee:
             big_job = {**job, "camera": big.camera_spec()}
-            image, first, seconds = eevee_contender.render_eevee(big_job, {}, plan.eevee_frames,
+            distance = float(np.linalg.norm(np.subtract(big.location, big.target)))
+            best = eevee_contender.variants(distance, case.cloud_radius)["eevee_best"]
+            image, first, seconds = eevee_contender.render_eevee(big_job, best, plan.eevee_frames,
                                                                  self.work / "eevee_headline.exr")
             ms = [s * 1e3 for s in seconds]
-            rows.append(self.errors({**big_base, "method": "eevee_default", "frames": len(ms),
+            rows.append(self.errors({**big_base, "method": "eevee_best", "frames": len(ms),
                                      "frame_ms_median": float(np.median(ms)), "frame_ms_min": min(ms),
                                      "frame_ms_max": max(ms), "first_frame_ms": first * 1e3}, image, big_truth))
         self.tables["contenders"] = rows
 
     def figure5(self):
-        """N = 8000 particles in 1 to 8000 blocks: frame time and error of ours and of flat."""
+        """N = 8000 particles in 1 to 8000 blocks: frame time and error of ours and of flat.
+
+        The configurations are timed in interleaved rounds (each round a few frames of every
+        one), so a burst of load from other processes spreads over all of them."""
         plan = self.plan
-        rows = []
+        configurations = []
         for count in plan.block_counts:
             case = plan.fig5_case.with_blocks(count)
             blocks = configs.cloud_blocks(case)
-            particles = expand_particles(blocks)
-            truths = {"cont_": self.continuous(particles, plan.fig5_shot)}
+            truths = {"cont_": self.continuous(expand_particles(blocks), plan.fig5_shot)}
             base = self.describe(case, blocks, plan.fig5_shot, experiment="figure5")
             for method, these in (("hierarchical", blocks), ("flat", flat_blocks(blocks))):
-                image, timing = self.time_ours(these, plan.fig5_shot, plan.render)
-                rows.append(self.errors({**base, **timing, "method": method}, image, truths))
-            self.log(f"figure 5: M = {count}: {rows[-2]['frame_ms_median']:.1f} ms, flat "
-                     f"{rows[-1]['frame_ms_median']:.1f} ms")
+                configurations.append((base, method, these, truths))
+        timings = [[] for _ in configurations]
+        images = [None] * len(configurations)
+        for _ in range(plan.fig5_rounds):
+            for index, (base, method, these, _) in enumerate(configurations):
+                images[index], timing = self.time_ours(these, plan.fig5_shot, plan.render, raw=True)
+                timings[index].append(timing)
+        rows = []
+        for (base, method, _, truths), image, rounds in zip(configurations, images, timings):
+            row = self.merge_rounds(rounds)
+            rows.append(self.errors({**base, **row, "method": method}, image, truths))
+            if method == "flat":
+                self.log(f"figure 5: M = {base['blocks']}: {rows[-2]['frame_ms_median']:.1f} ms, "
+                         f"flat {row['frame_ms_median']:.1f} ms")
         self.tables["figure5"] = rows
 
     def sweeps(self):
