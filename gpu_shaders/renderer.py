@@ -12,6 +12,7 @@ from ..core.culling import block_spheres, occluded_spheres, spheres_in_frustum, 
 from ..core.model import OCCLUSION_MODES, CloudError, _require_int
 from ..core.rays import check_view
 from ..core.reference_discrete import checked_lights
+from ..core.slice_count import AUTO_SLICES, automatic_slices
 from ..core.reuse import CAMERA_TOLERANCE, LIGHT_TOLERANCE, directions_within, light_blocks_key, prototypes_key
 from .gather_pass import MAX_LIGHTS, GatherPass, camera_direction
 from .impostor_pass import ImpostorPass, check_prototypes
@@ -36,8 +37,12 @@ class FrameResult:
 
 
 def check_settings(settings):
-    """Raise CloudError naming the first RenderSettings field out of range."""
-    _require_int(settings.slices, "slices", 1, 64)
+    """Raise CloudError naming the first RenderSettings field out of range (``slices``: 1 to 64,
+    or AUTO_SLICES for the automatic count of core/slice_count.py)."""
+    if settings.slices != AUTO_SLICES:
+        if isinstance(settings.slices, str):
+            raise CloudError(f"slices is {settings.slices!r}: set a whole number from 1 to 64, or {AUTO_SLICES!r}")
+        _require_int(settings.slices, "slices", 1, 64)
     _require_int(settings.impostor_resolution, "impostor_resolution", 8, 1024)
     _require_int(settings.light_resolution, "light_resolution", 8, 1024)
     if settings.occlusion_mode not in OCCLUSION_MODES:
@@ -162,7 +167,8 @@ class CloudRenderer:
         ``counters``: ``impostor`` (camera) and ``light_impostor``, ``light``: "ran", "reused"
         or "none" (no lit sun or no block); ``impostors`` rendered this frame; ``light_passes``
         draws of the light pass this frame; ``skipped_lights`` suns of zero radiance;
-        ``slices`` used; ``blocks_culled_frustum``, ``blocks_culled_occluded``; ``empty_texels``
+        ``slices`` used (0 without a light pass); ``blocks_culled_frustum``,
+        ``blocks_culled_occluded``; ``empty_texels``
         the fraction of camera impostor texels that are empty (their fragments are discarded
         before any lighting); the gather's ``gather_blocks`` and ``full_screen_blocks``."""
         check_blocks(blocks)
@@ -221,15 +227,15 @@ class CloudRenderer:
 
         start = time.perf_counter()
         slices, counters["light"] = None, "none"
-        counters["slices"] = settings.slices
         if lights and len(blocks):
             slice_key = (self._light_impostors.version, light_blocks_key(blocks), settings.slices,
                          settings.light_resolution)
             if self.reuse and self._slices.matches(slice_key):
                 slices, counters["light"] = self._slices.value, "reused"
             else:
-                slices = self.light_pass.render(blocks, lights, light_impostors, settings.slices,
-                                                settings.light_resolution)
+                count = automatic_slices(blocks, light_impostors.directions) if settings.slices == AUTO_SLICES \
+                    else settings.slices
+                slices = self.light_pass.render(blocks, lights, light_impostors, count, settings.light_resolution)
                 self._slices.keep(slice_key, slices)
                 counters["light"] = "ran"
                 if self.sync_timings:
@@ -238,6 +244,7 @@ class CloudRenderer:
             for light_map, light in zip(slices.maps, lights):
                 light_map.radiance = np.asarray(light.radiance, dtype=float)
         timings["light"] = (time.perf_counter() - start) * 1e3
+        counters["slices"] = slices.slices if slices is not None else 0
         counters["light_passes"] = len(lights) * slices.passes if counters["light"] == "ran" else 0
 
         start = time.perf_counter()

@@ -1,0 +1,93 @@
+"""The automatic light slice count (core/slice_count.py) and the renderer's AUTO setting."""
+
+import numpy as np
+import pytest
+
+from impostor_clouds.core.model import CloudError, CloudSettings, RenderSettings, SunLight, View
+from impostor_clouds.core.particles import blocks_from_centers, expand_particles, make_prototypes
+from impostor_clouds.core.reference_continuous import render_continuous
+from impostor_clouds.core.slice_count import (AUTO_SLICES, SLICE_ERROR_TARGET, automatic_slices,
+                                              light_optical_thickness)
+from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+from test_references import look_at, perspective
+
+SUN = SunLight(np.array([0.48, 0.6, -0.64]), np.array([3.0, 2.0, 1.0]))
+DIRECTION = SUN.direction / np.linalg.norm(SUN.direction)
+
+
+def cloud(density=2.0, count=40, spread=0.6, stretch=1.0, particles=200, seed=40):
+    settings = CloudSettings(particles_per_block=particles, prototype_count=2, rotations_per_prototype=2,
+                             density=density)
+    centres = np.random.default_rng(seed).normal(0.0, spread, (count, 3))
+    centres += (stretch - 1.0) * np.outer(centres @ DIRECTION, DIRECTION)
+    return blocks_from_centers(settings, make_prototypes(settings), centres)
+
+
+def relative_rmse(image, reference):
+    covered = reference[..., 3] > 1e-3
+    return float(np.sqrt(np.mean((image[covered] - reference[covered]) ** 2)) / np.mean(np.abs(reference[covered])))
+
+
+def test_thickness_is_the_optical_depth_of_the_thickest_column():
+    thin = cloud(density=0.5)
+    # Linear in density, as an optical depth must be; colour plays no part.
+    assert light_optical_thickness(cloud(density=2.0), DIRECTION) == pytest.approx(
+        4.0 * light_optical_thickness(thin, DIRECTION))
+    # One block: its particles' extinction times volume over its disc's area.
+    one = cloud(count=1)
+    prototype = one.prototypes[one.prototype_ids[0]]
+    mass = np.sum(prototype.densities * 4.0 / 3.0 * np.pi * prototype.radii ** 3) * one.scales[0] ** 3
+    disc = np.pi * (one.scales[0] * prototype.extent) ** 2
+    assert light_optical_thickness(one, DIRECTION) == pytest.approx(mass / disc)
+    # Stretched along the light, the same blocks pile up in fewer columns... across it, spread out.
+    along = light_optical_thickness(cloud(stretch=3.0), DIRECTION)
+    assert along >= light_optical_thickness(cloud(), DIRECTION)
+    assert light_optical_thickness(cloud(count=0), DIRECTION) == 0.0
+
+
+def test_slice_count_grows_with_thickness_within_one_to_sixteen_textures():
+    counts = [automatic_slices(cloud(density=d), [DIRECTION]) for d in (1e-4, 0.5, 2.0, 8.0, 1e4)]
+    assert counts == sorted(counts) and counts[0] == 4 and counts[-1] == 64
+    assert all(c % 4 == 0 for c in counts) and counts[1] < counts[3]
+    # Several lights: the thickest decides.
+    sideways = np.cross(DIRECTION, [0.0, 0.0, 1.0])
+    stretched = cloud(stretch=3.0)
+    both = automatic_slices(stretched, [sideways / np.linalg.norm(sideways), DIRECTION])
+    assert both == automatic_slices(stretched, [DIRECTION])
+
+
+def test_automatic_count_meets_the_error_target_where_four_slices_do_not():
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 64, 64)
+    renderer = CloudRenderer(reuse=False)
+    for blocks in (cloud(density=0.5), cloud(density=6.0, count=80, stretch=2.0, seed=7)):
+        converged = renderer.render(blocks, [SUN], view, RenderSettings(slices=64)).image
+        automatic = renderer.render(blocks, [SUN], view, RenderSettings(slices=AUTO_SLICES))
+        four = renderer.render(blocks, [SUN], view, RenderSettings(slices=4)).image
+        error = relative_rmse(automatic.image, converged)
+        print(f"{automatic.counters['slices']} automatic slices: error {error:.4f}, "
+              f"4 slices {relative_rmse(four, converged):.4f}")
+        assert automatic.counters["slices"] == automatic_slices(blocks, [DIRECTION])
+        assert error < SLICE_ERROR_TARGET < relative_rmse(four, converged)
+
+
+def test_automatic_count_is_as_good_as_sixty_four_against_the_reference():
+    blocks = cloud(density=2.0, count=20, particles=60, seed=3)
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 48, 48)
+    reference = render_continuous(expand_particles(blocks), [SUN], view)
+    renderer = CloudRenderer(reuse=False)
+    errors = {slices: relative_rmse(renderer.render(blocks, [SUN], view, RenderSettings(
+        slices=slices, self_shadowing=False)).image, reference) for slices in (4, AUTO_SLICES, 64)}
+    print("against the continuous reference:", errors)
+    assert errors[AUTO_SLICES] < errors[64] + 0.005 and errors[AUTO_SLICES] < errors[4]
+
+
+def test_the_automatic_count_is_reused_with_the_slices_and_bad_values_are_refused():
+    blocks = cloud()
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 32, 32)
+    renderer = CloudRenderer()
+    first = renderer.render(blocks, [SUN], view, RenderSettings(slices=AUTO_SLICES))
+    second = renderer.render(blocks, [SUN], view, RenderSettings(slices=AUTO_SLICES))
+    assert second.counters["light"] == "reused" and second.counters["slices"] == first.counters["slices"]
+    for bad in ("auto", "SIXTEEN", 0, 65):
+        with pytest.raises(CloudError, match="slices"):
+            renderer.render(blocks, [SUN], view, RenderSettings(slices=bad))
