@@ -1,7 +1,8 @@
 /* Final gathering of one block at one pixel: the camera impostor texel where the pixel's ray
- * passes the block centre gives (od, front, back); the ray interval is clipped by the near and far
- * planes and the scene depth; sample points in the block (see main) are lit through the light
- * slices; equation 1 comes out premultiplied for ALPHA_PREMULT blending. */
+ * passes the block centre gives (od, front, back) and the block's depth profile; the ray interval
+ * is clipped by the near and far planes and the scene depth; sample points in the block (see
+ * main) are lit through the light slices; equation 1 comes out premultiplied for ALPHA_PREMULT
+ * blending. */
 
 #define OCCLUSION_DEPTH_IMPOSTOR 1
 #define OCCLUSION_BILLBOARD 2
@@ -44,43 +45,36 @@ struct Block {
   float optical_depth_scale;
   int prototype;
   float self_shadow;
-  float exclusion_cap;
   vec3 albedo;
   float anisotropy;
   float view_depth;
   bool single_particle;
 };
 
-/* The block's own share of the slices at depth index kf (interpolated as the slices are), at most
- * its exclusion cap: the particle at the sample point does not shadow itself in the discrete
- * model (with b = 1 the block is that particle; otherwise its expected share, 3/4 of its mean
- * optical radius). */
-float own_optical_depth(Block block, int light, vec3 point, int k_lo, int k_hi, float weight)
+/* The block's depth profile along light `light` on the light line through `point` (od 0 off the
+ * block's light impostor). */
+Profile light_profile(Block block, int light, vec3 point)
 {
   int tile = light * P.counts.w + block.prototype;
   vec4 frame_u = instance_texel(light_frames, P.counts.z, 2, tile, 0);
   vec4 frame_v = instance_texel(light_frames, P.counts.z, 2, tile, 1);
   vec3 offset = point - block.centre;
   vec2 local = vec2(dot(offset, frame_u.xyz), dot(offset, frame_v.xyz)) / (block.scale * frame_u.w);
+  Profile profile = impostor_profile(light_impostors, P.light_atlas, tile, P.layers.y,
+                                     clamp(0.5 * local + 0.5, 0.0, 1.0), frame_u.w);
   if (any(greaterThan(abs(local), vec2(1.0)))) {
-    return 0.0;
+    profile.od = 0.0;
   }
-  vec4 texel = textureLod(light_impostors, atlas_coord(P.light_atlas, tile, 0.5 * local + 0.5), 0.0);
-  if (texel.a <= 0.0) {
-    return 0.0;
-  }
-  vec4 light_d = P.lights[5 * light + 2];
-  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w, slices = P.viewport.z;
-  float centre_depth = dot(block.centre, light_d.xyz);
-  float front = centre_depth + block.scale * texel.g / texel.a;
-  float back = centre_depth + block.scale * texel.b / texel.a;
-  float share = mix(fraction_before(slice_depth(float(k_lo), z0, z1, slices), front, back),
-                    fraction_before(slice_depth(float(k_hi), z0, z1, slices), front, back), weight);
-  return min(block.optical_depth_scale * texel.r * share, block.exclusion_cap);
+  return profile;
 }
 
 /* Where `point` lies in light `light`'s slices: window coordinate, depth, the two enclosing
- * slices and the weight between them, and the block's own optical depth to leave out there. */
+ * slices and the weight between them, and what the slices wrongly hold of the block's own shadow
+ * there (`excluded`): they interpolate the block's profile between the enclosing slice depths,
+ * while its profile at the point's own depth is what shades the point. A block of one particle
+ * is the particle the discrete model leaves out of its own shadow: all of its share goes.
+ * `own`: the block's light profile (taken once per fragment, at the median sample: the samples'
+ * lines are a few texels apart and the profile varies slowly across them). */
 struct SlicePoint {
   vec2 uv;
   float depth;
@@ -90,7 +84,7 @@ struct SlicePoint {
   float excluded;
 };
 
-SlicePoint slice_point(Block block, int light, vec3 point)
+SlicePoint slice_point(Block block, int light, vec3 point, Profile own)
 {
   vec4 light_u = P.lights[5 * light + 0];
   vec4 light_v = P.lights[5 * light + 1];
@@ -104,7 +98,12 @@ SlicePoint slice_point(Block block, int light, vec3 point)
   s.k_lo = min(int(floor(kf)), int(slices) - 1);
   s.k_hi = s.k_lo + 1;
   s.weight = kf - float(s.k_lo);
-  s.excluded = own_optical_depth(block, light, point, s.k_lo, s.k_hi, s.weight);
+  float centre_depth = dot(block.centre, light_d.xyz);
+  float in_slices = mix(
+      profile_before(own, (slice_depth(float(s.k_lo), z0, z1, slices) - centre_depth) / block.scale),
+      profile_before(own, (slice_depth(float(s.k_hi), z0, z1, slices) - centre_depth) / block.scale), s.weight);
+  float shading = block.single_particle ? 0.0 : profile_before(own, (s.depth - centre_depth) / block.scale);
+  s.excluded = block.optical_depth_scale * (in_slices - shading);
   return s;
 }
 
@@ -152,7 +151,7 @@ Block fetch_block(int index)
   vec4 r1 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 1);
   vec4 r2 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 2);
   vec4 r3 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 3);
-  return Block(r0.xyz, r0.w, r1.x, int(r1.y), r1.z, r1.w, r2.xyz, r2.w, r3.x, r3.w > 0.5);
+  return Block(r0.xyz, r0.w, r1.x, int(r1.y), r1.z, r2.xyz, r2.w, r3.x, r3.w > 0.5);
 }
 
 void main()
@@ -184,13 +183,13 @@ void main()
   if (any(greaterThan(abs(local), vec2(1.0)))) {
     discard;
   }
-  /* Bilinear; empty texels are all zero, so depth / coverage averages the covered neighbours. */
-  vec4 texel = textureLod(camera_impostors, atlas_coord(P.camera_atlas, block.prototype, 0.5 * local + 0.5), 0.0);
-  if (texel.a <= 0.0) {
+  Profile profile = impostor_profile(camera_impostors, P.camera_atlas, block.prototype, P.layers.x,
+                                     0.5 * local + 0.5, frame_u.w);
+  if (profile.od <= 0.0) {
     discard;
   }
-  float t_front = t_centre + block.scale * texel.g / texel.a;
-  float t_back = t_centre + block.scale * texel.b / texel.a;
+  float t_front = t_centre + block.scale * profile.front;
+  float t_back = t_centre + block.scale * profile.back;
   float lo = max(t_front, 0.0);
   float hi = min(t_back, ray_length);
   int occlusion = int(P.options.z);
@@ -208,37 +207,43 @@ void main()
   }
   /* Uniform density in the block: the optical depth scales with the visible part of [front, back]. */
   float visible = (t_back > t_front) ? clamp((hi - lo) / (t_back - t_front), 0.0, 1.0) : float(hi >= lo);
-  float optical_depth = block.optical_depth_scale * texel.r * visible;
+  float optical_depth = block.optical_depth_scale * profile.od * visible;
   if (optical_depth <= 0.0) {
     discard;
   }
   float alpha = 1.0 - exp(-optical_depth);
   /* A block of one particle is lit at its centre, as the discrete model lights a particle.
-   * A block of many: uniform density along the visible interval [lo, hi], so what reaches the
-   * eye comes from depth t with weight sigma exp(-sigma (t - lo)); samples at equal quantiles of
-   * that weight (the middle of the interval when the block is thin, nearer its front when dense). */
-  float sigma = block.optical_depth_scale * texel.r / max(t_back - t_front, 1e-30);
+   * A block of many: what reaches the eye from the visible interval [lo, hi] comes from depth t
+   * with weight sigma(t) exp(-int_lo^t sigma), sigma by the block's depth profile; samples at
+   * equal quantiles of that weight (where the block's particles really are, not spread
+   * uniformly over [front, back]). Local depths z count from the ray's closest approach. */
+  float z_lo = (lo - t_centre) / block.scale, z_hi = (hi - t_centre) / block.scale;
+  float before_lo = profile_before(profile, z_lo);
+  float seen = block.optical_depth_scale * (profile_before(profile, z_hi) - before_lo);
   int samples = block.single_particle ? 1 : GATHER_SAMPLES;
+  vec3 points[GATHER_SAMPLES];
+  for (int i = 0; i < samples; i++) {
+    float quantile = (float(i) + 0.5) / float(samples);
+    float z = (seen > 1e-4) ? profile_depth(profile, before_lo - log(1.0 - quantile * (1.0 - exp(-seen)))
+                                                                    / block.optical_depth_scale) :
+                              mix(z_lo, z_hi, quantile);
+    points[i] = block.single_particle ? block.centre : origin + (t_centre + block.scale * z) * ray;
+  }
+  vec3 median_point = points[samples / 2];
   vec3 colour = vec3(0.0);
   for (int light = 0; light < int(P.viewport.w); light++) {
     vec3 radiance = P.lights[5 * light + 3].xyz;
     float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
+    Profile own = light_profile(block, light, median_point);
     float transmittance = 0.0;
-    vec3 median_point = block.centre;
     for (int i = 0; i < samples; i++) {
-      float quantile = (float(i) + 0.5) / float(samples);
-      float depth = (sigma * (hi - lo) > 1e-4) ? -log(1.0 - quantile * alpha) / sigma : quantile * (hi - lo);
-      vec3 point = block.single_particle ? block.centre : origin + (lo + depth) * ray;
-      transmittance += direct_transmittance(light, slice_point(block, light, point));
-      if (2 * i + 1 == samples || 2 * i + 2 == samples) {
-        median_point = point;
-      }
+      transmittance += direct_transmittance(light, slice_point(block, light, points[i], own));
     }
     transmittance /= float(samples);
     if (P.options.y > 0.5) {
       /* Forward scattering changes the light by what the blur adds at the median sample (the
        * blur is costly; once per fragment and light). */
-      SlicePoint s = slice_point(block, light, median_point);
+      SlicePoint s = slice_point(block, light, median_point, own);
       transmittance = clamp(transmittance + scattered_transmittance(block, light, s) - direct_transmittance(light, s),
                             0.0, 1.0);
     }

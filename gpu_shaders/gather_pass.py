@@ -10,6 +10,7 @@ from gpu_extras.batch import batch_for_shader
 from ..core.model import OCCLUSION_MODES, CloudError
 from ..core.optics import self_shadow_factor
 from ..core.sorting import back_to_front, view_depths
+from .impostor_pass import DEPTH_SLICES
 from .light_pass import MAX_COLOR_SLOTS
 from .textures import InstanceData, float_texture, shader_source, uniform_block, vec4
 
@@ -66,7 +67,7 @@ def quad_widening(blocks, extents, view, direction):
 def block_gather_data(blocks, extents, view, direction, self_shadowing):
     """(InstanceData in back-to-front order, instance count drawn, blocks drawn full screen).
 
-    Records: [centre, scale], [od scale, prototype, self-shadow factor, exclusion cap],
+    Records: [centre, scale], [od scale, prototype, self-shadow factor, -],
     [albedo, anisotropy], [view depth of the centre, full-screen flag, quad widening, one particle]. Blocks
     wholly behind the near plane are left out.
     """
@@ -94,9 +95,6 @@ def block_gather_data(blocks, extents, view, direction, self_shadowing):
     records[:count, 1, 0] = (scales * density_scales)[order]
     records[:count, 1, 1] = ids[order]
     records[:count, 1, 2] = self_shadow_factor(optical_radius[order]) if self_shadowing else 1.0
-    # The discrete model leaves a particle out of its own shadow: with b = 1 the block is the
-    # particle (exclude all of it), otherwise exclude its expected share, 3/4 of its optical radius.
-    records[:count, 1, 3] = np.where(single[ids], 1e30, 0.75 * optical_radius)[order]
     records[:count, 2, :3] = np.asarray(blocks.albedo, dtype=float).reshape(-1, 3)[order]
     records[:count, 2, 3] = np.asarray(blocks.anisotropy, dtype=float)[order]
     records[:count, 3, 0] = depth[order]
@@ -116,6 +114,7 @@ struct GatherParams {{
   vec4 viewport;           /* width, height, slices S, light count */
   vec4 options;            /* -, multiple scattering, occlusion code, light resolution */
   ivec4 counts;            /* per-row counts: blocks, camera frames, light frames; prototypes */
+  ivec4 layers;            /* depth slice layer strides: camera, light impostors */
   vec4 camera_atlas;       /* the Atlas layouts (textures.py) */
   vec4 light_atlas;
   vec4 bank_atlas;
@@ -134,6 +133,7 @@ def _shader():
     info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
     info.define("MS_RADIUS", str(MS_RADIUS))
     info.define("GATHER_SAMPLES", str(GATHER_SAMPLES))
+    info.define("DEPTH_SLICES", str(DEPTH_SLICES))
     samplers = ["blocks", "camera_frames", "camera_impostors", "light_frames", "light_impostors", "scene_depth"]
     samplers += [f"bank{slot}" for slot in range(MAX_COLOR_SLOTS)]
     for slot, name in enumerate(samplers):
@@ -206,6 +206,8 @@ class GatherPass:
             (0.0, float(settings.multiple_scattering), occlusion, light_slices.resolution if maps else 1),
             np.array([block_data.per_row, camera_frames.per_row,
                       light_frames.per_row if maps else 1, camera_impostors.prototype_count], dtype=np.int32),
+            np.array([camera_impostors.layer_stride, light_impostors.layer_stride if maps else 1, 0, 0],
+                     dtype=np.int32),
             camera_impostors.atlas.glsl(),
             light_impostors.atlas.glsl() if maps else np.ones(4),
             light_slices.atlas.glsl() if maps else np.ones(4),

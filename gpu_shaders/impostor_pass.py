@@ -1,14 +1,22 @@
 """Depth impostors (architecture.md, Impostors): per prototype and world direction, an RGBA32F
 image of the block's optical depth, front and back depth and coverage over [-E, E]^2.
 
-Three draws of the prototype's particles as instanced quads, each fragment the analytic chord
-of its sphere at the texel centre: optical depth by additive float blending (order independent),
-front depth by a LESS depth test, back depth by a GREATER one (no MIN/MAX blend in Blender's gpu).
+Draws of the prototype's particles as instanced quads, each fragment the analytic chord of its
+sphere at the texel centre: optical depth by additive float blending (order independent), front
+depth by a LESS depth test, back depth by a GREATER one (no MIN/MAX blend in Blender's gpu).
 A colour mask keeps each draw to its channels of the one target; every impostor of a call is a
 tile of one atlas texture.
+
+Depth slices (beyond the contract's texel, measured in docs/accuracy.md): DEPTH_SLICES depths
+across [-E, E] along the direction, each holding the optical depth in front of it (additive, four
+to a tile). They give the block's real density profile along each texel's line where the contract
+assumes it uniform over [front, back]; the gather places its light samples by it and the light
+pass and gather take a block's own shadow from it. Layer l (1..DEPTH_SLICES / 4) of tile t is
+atlas tile ``t + l * layer_stride``.
 """
 
 from dataclasses import dataclass
+import itertools
 
 import gpu
 import numpy as np
@@ -17,7 +25,12 @@ from gpu_extras.batch import batch_for_shader
 from ..core.model import CloudError, orthonormal_basis
 from .textures import Atlas, InstanceData, read_texture, shader_source, vec4
 
-_MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK = 0, 1, 2
+_MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK, _MODE_SLICES = 0, 1, 2, 3
+# Depth slices per impostor (a multiple of 4). Measured on the 8000-particle cloud
+# (docs/accuracy.md): 4 slices leave 0.18 relative error, 8 leave 0.145, 16 0.136 (orthographic,
+# against the continuous reference) at twice the impostor and profile fetches of 8.
+DEPTH_SLICES = 8
+DEPTH_LAYERS = DEPTH_SLICES // 4
 
 
 def impostor_frame(prototype, direction):
@@ -32,8 +45,9 @@ def impostor_frame(prototype, direction):
 class Impostors:
     """Impostors of every prototype for a few directions, as tiles of one RGBA32F atlas texture.
 
-    Tile ``d * prototype_count + p`` is prototype p seen along ``directions[d]``; ``frames``
-    (D, P, 3, 3) the world (u, v, d) axes of each; ``extents`` (P,) the local extents E.
+    Tile ``d * prototype_count + p`` is prototype p seen along ``directions[d]``; its depth
+    slice layer l (1..DEPTH_LAYERS) is tile ``tile + l * layer_stride``. ``frames`` (D, P, 3, 3)
+    the world (u, v, d) axes of each; ``extents`` (P,) the local extents E.
     """
 
     texture: object
@@ -46,6 +60,10 @@ class Impostors:
     @property
     def prototype_count(self):
         return len(self.extents)
+
+    @property
+    def layer_stride(self):
+        return len(self.directions) * self.prototype_count
 
     def tile(self, direction_index, prototype_index):
         return int(direction_index) * self.prototype_count + int(prototype_index)
@@ -64,6 +82,14 @@ class Impostors:
         """(R, R, 4) float32 (od, front, back, covered) of one impostor, row 0 at v = -E."""
         return self.atlas.crop(read_texture(self.texture), self.tile(direction_index, prototype_index))
 
+    def read_slices(self, direction_index, prototype_index):
+        """(R, R, DEPTH_SLICES) float32: the optical depth in front of local depth
+        ``E (-1 + 2k / DEPTH_SLICES)`` at index k - 1, row 0 at v = -E."""
+        texels = read_texture(self.texture)
+        tile = self.tile(direction_index, prototype_index)
+        return np.concatenate([self.atlas.crop(texels, tile + layer * self.layer_stride)
+                               for layer in range(1, DEPTH_LAYERS + 1)], axis=-1)
+
 
 def _shader():
     interface = gpu.types.GPUStageInterfaceInfo("impostor_interface")
@@ -77,13 +103,15 @@ def _shader():
     info.push_constant("VEC4", "axis_d")   # w: the extent E
     info.push_constant("INT", "per_row")
     info.push_constant("INT", "mode")
+    info.push_constant("INT", "slice_group")
+    info.define("DEPTH_SLICES", str(DEPTH_SLICES))
     info.sampler(0, "FLOAT_2D", "particles")
     info.vertex_in(0, "VEC2", "corner")
     info.vertex_out(interface)
     info.fragment_out(0, "VEC4", "impostor_out")
     info.depth_write("ANY")
     info.vertex_source(shader_source("instance_fetch.glsl", "impostor_pass.vert.glsl"))
-    info.fragment_source(shader_source("impostor_pass.frag.glsl"))
+    info.fragment_source(shader_source("atlas.glsl", "slices.glsl", "impostor_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
 
 
@@ -156,7 +184,7 @@ class ImpostorPass:
         if not 8 <= resolution <= 1024:
             raise CloudError(f"impostor resolution is {resolution}: set a whole number from 8 to 1024")
         count = len(prototypes)
-        atlas = Atlas(resolution, len(directions) * count)
+        atlas = Atlas(resolution, (1 + DEPTH_LAYERS) * len(directions) * count)
         self._prepare()
         texture, framebuffer = self._target(slot, atlas)
         frames = np.array([[impostor_frame(p, d) for p in prototypes] for d in directions])
@@ -170,7 +198,8 @@ class ImpostorPass:
             framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
             gpu.state.depth_mask_set(True)
             shader.bind()
-            for mode in (_MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK):
+            for mode in (_MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK, _MODE_SLICES):
+                groups = [0]
                 if mode == _MODE_OPTICAL_DEPTH:
                     # Every fragment adds (no depth test), red channel only.
                     gpu.state.depth_test_set("NONE")
@@ -181,17 +210,24 @@ class ImpostorPass:
                     gpu.state.blend_set("NONE")
                     gpu.state.depth_test_set("LESS")
                     gpu.state.color_mask_set(False, True, False, True)
-                else:
+                elif mode == _MODE_BACK:
                     # Back depth: the farthest fragment wins.
                     framebuffer.clear(depth=0.0)
                     gpu.state.depth_test_set("GREATER")
                     gpu.state.color_mask_set(False, False, True, False)
+                else:
+                    # Depth slices: every fragment adds, all four channels of the layer's tiles.
+                    gpu.state.depth_test_set("NONE")
+                    gpu.state.blend_set("ADDITIVE_PREMULT")
+                    gpu.state.color_mask_set(True, True, True, True)
+                    groups = range(DEPTH_LAYERS)
                 shader.uniform_int("mode", mode)
-                for tile, d_index, p_index in tiles:
+                for (tile, d_index, p_index), group in itertools.product(tiles, groups):
                     # The particles are local: the shader takes the frame in local axes.
                     local = np.asarray(prototypes[p_index].rotation, dtype=float).T @ frames[d_index, p_index].T
-                    x, y = atlas.origin(tile)
+                    x, y = atlas.origin(tile + (group + 1) * len(tiles) if mode == _MODE_SLICES else tile)
                     gpu.state.viewport_set(x, y, resolution, resolution)
+                    shader.uniform_int("slice_group", group)
                     shader.uniform_float("axis_u", vec4(local[:, 0]))
                     shader.uniform_float("axis_v", vec4(local[:, 1]))
                     shader.uniform_float("axis_d", vec4(local[:, 2], extents[p_index]))

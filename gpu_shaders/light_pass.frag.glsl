@@ -1,34 +1,29 @@
 /* The block's optical depth at this light-map texel, split over the slices of this pass:
- * output j holds slices 4 (group_base + j) + 1 .. + 4, each the fraction of the block's
- * [front, back] interval before the slice (uniform density in the block). */
-vec4 slice_group(int group, float optical_depth, float front, float back)
+ * output j holds slices 4 (group_base + j) + 1 .. + 4, each the optical depth of the block in
+ * front of the slice, read from the block's depth profile (its impostor's depth slices). */
+vec4 slice_group(int group, Profile profile)
 {
-  vec4 result;
-  for (int c = 0; c < 4; c++) {
+  vec4 result = vec4(0.0);
+  for (int c = 0; c < 4 && float(4 * group + c + 1) <= depth_range.z; c++) {
     float k = float(4 * group + c + 1);
-    result[c] = (k <= depth_range.z) ?
-                    optical_depth * fraction_before(slice_depth(k, light_d.w, depth_range.x, depth_range.z),
-                                                    front, back) :
-                    0.0;
+    result[c] = optical_depth_scale *
+                profile_before(profile, (slice_depth(k, light_d.w, depth_range.x, depth_range.z) - block_depth)
+                                            / block_scale);
   }
   return result;
 }
 
 void main()
 {
-  /* Bilinear: empty texels are all zero, so front and back divided by coverage are
-   * coverage-weighted averages of the covered neighbours. */
-  vec4 texel = texture(impostors, atlas_coord(impostor_atlas, impostor_tile, impostor_uv));
-  if (texel.a <= 0.0) {
+  Profile profile = impostor_profile(impostors, impostor_atlas, impostor_tile, layer_stride, impostor_uv,
+                                     block_extent);
+  if (profile.od <= 0.0) {
     discard;
   }
-  float front = block_depth + block_scale * texel.g / texel.a;
-  float back = block_depth + block_scale * texel.b / texel.a;
-  float optical_depth = optical_depth_scale * texel.r;
-  slices0 = slice_group(group_base + 0, optical_depth, front, back);
-  slices1 = slice_group(group_base + 1, optical_depth, front, back);
-  slices2 = slice_group(group_base + 2, optical_depth, front, back);
-  slices3 = slice_group(group_base + 3, optical_depth, front, back);
-  slices4 = slice_group(group_base + 4, optical_depth, front, back);
-  slices5 = slice_group(group_base + 5, optical_depth, front, back);
+  slices0 = slice_group(group_base + 0, profile);
+  slices1 = slice_group(group_base + 1, profile);
+  slices2 = slice_group(group_base + 2, profile);
+  slices3 = slice_group(group_base + 3, profile);
+  slices4 = slice_group(group_base + 4, profile);
+  slices5 = slice_group(group_base + 5, profile);
 }

@@ -1,6 +1,8 @@
 """Light slices (architecture.md, Light slices): per sun, the optical depth from the light down to
 S depths across the cloud, four slices per RGBA32F texel, by splatting every block's
-light-direction impostor with additive float blending (order independent).
+light-direction impostor with additive float blending (order independent). A block adds to a
+slice its optical depth in front of it by the impostor's depth slices (its real density profile
+along the light, docs/accuracy.md) rather than the contract's uniform fraction of [front, back].
 
 Blender's GPUFrameBuffer takes at most 6 colour slots, so the slice groups (4 slices each) live
 in up to 6 "bank" textures drawn together (MRT): group g of light l is bank ``g % 6``, tile
@@ -14,6 +16,7 @@ import numpy as np
 from gpu_extras.batch import batch_for_shader
 
 from ..core.model import CloudError, orthonormal_basis
+from .impostor_pass import DEPTH_SLICES
 from .textures import Atlas, InstanceData, read_texture, shader_source, vec4
 
 MAX_COLOR_SLOTS = 6
@@ -79,6 +82,7 @@ def _shader():
     interface.flat("INT", "impostor_tile")
     interface.flat("FLOAT", "block_depth")
     interface.flat("FLOAT", "block_scale")
+    interface.flat("FLOAT", "block_extent")
     interface.flat("FLOAT", "optical_depth_scale")
     info = gpu.types.GPUShaderCreateInfo()
     info.push_constant("VEC4", "light_u")       # w: u0
@@ -91,6 +95,8 @@ def _shader():
     info.push_constant("INT", "blocks_per_row")
     info.push_constant("INT", "frames_per_row")
     info.push_constant("INT", "group_base")
+    info.push_constant("INT", "layer_stride")
+    info.define("DEPTH_SLICES", str(DEPTH_SLICES))
     info.sampler(0, "FLOAT_2D", "blocks")
     info.sampler(1, "FLOAT_2D", "frames")
     info.sampler(2, "FLOAT_2D", "impostors")
@@ -167,6 +173,7 @@ class LightPass:
             shader.uniform_int("prototype_count", light_impostors.prototype_count)
             shader.uniform_int("blocks_per_row", block_data.per_row)
             shader.uniform_int("frames_per_row", frame_data.per_row)
+            shader.uniform_int("layer_stride", light_impostors.layer_stride)
             shader.uniform_sampler("blocks", block_data.texture)
             shader.uniform_sampler("frames", frame_data.texture)
             shader.uniform_sampler("impostors", light_impostors.texture)

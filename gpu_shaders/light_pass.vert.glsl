@@ -14,5 +14,6 @@ void main()
   impostor_tile = tile;
   block_depth = dot(block.xyz, light_d.xyz);
   block_scale = block.w;
+  block_extent = frame_u.w;
   optical_depth_scale = block_extra.x;
 }

@@ -9,7 +9,7 @@ from impostor_clouds.core.particles import (blocks_from_centers, expand_particle
 from impostor_clouds.core.optics import self_shadow_factor
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.reference_discrete import render_discrete
-from impostor_clouds.gpu_shaders.impostor_pass import ImpostorPass
+from impostor_clouds.gpu_shaders.impostor_pass import DEPTH_SLICES, ImpostorPass
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from impostor_clouds.gpu_shaders.textures import read_texture
 from test_references import look_at, orthographic, perspective
@@ -40,7 +40,8 @@ def relative_rmse(image, reference):
 
 
 def analytic_impostor(prototype, local_axes, resolution):
-    """Per texel (od, front, back, covered) of the contract, in numpy."""
+    """Per texel (od, front, back, covered) of the contract and the DEPTH_SLICES depth slices
+    (optical depth in front of E (-1 + 2k / DEPTH_SLICES)), in numpy."""
     u, v, d = local_axes
     extent = prototype.extent
     centres = extent * (-1.0 + (2.0 * np.arange(resolution) + 1.0) / resolution)
@@ -53,8 +54,12 @@ def analytic_impostor(prototype, local_axes, resolution):
     covered = inside.any(axis=-1)
     front = np.where(inside, p @ d - half, np.inf).min(axis=-1)
     back = np.where(inside, p @ d + half, -np.inf).max(axis=-1)
-    return np.stack([(2.0 * half * prototype.densities).sum(axis=-1), np.where(covered, front, 0.0),
-                     np.where(covered, back, 0.0), covered.astype(float)], axis=-1)
+    slice_depths = extent * (-1.0 + 2.0 * np.arange(1, DEPTH_SLICES + 1) / DEPTH_SLICES)
+    slices = (np.clip(slice_depths[:, None, None, None] - (p @ d - half), 0.0, 2.0 * half)
+              * prototype.densities).sum(axis=-1)
+    texel = np.stack([(2.0 * half * prototype.densities).sum(axis=-1), np.where(covered, front, 0.0),
+                      np.where(covered, back, 0.0), covered.astype(float)], axis=-1)
+    return texel, np.moveaxis(slices, 0, -1)
 
 
 def test_impostor_matches_the_analytic_chords():
@@ -63,11 +68,15 @@ def test_impostor_matches_the_analytic_chords():
     impostors = ImpostorPass().render(prototypes, [direction], 48)
     for index, prototype in enumerate(prototypes):
         local_axes = (prototype.rotation.T @ impostors.frames[0, index].T).T
-        expected = analytic_impostor(prototype, local_axes, 48)
+        expected, expected_slices = analytic_impostor(prototype, local_axes, 48)
         got = impostors.read(0, index)
         assert np.array_equal(got[..., 3], expected[..., 3])
         assert np.max(np.abs(got[..., 0] - expected[..., 0])) < 1e-5 * max(1.0, expected[..., 0].max())
         assert np.max(np.abs(got[..., 1:3] - expected[..., 1:3])) < 1e-5
+        # Depth slices: measured 1.1e-4 of the largest (float32 chords at texel centres).
+        slices = impostors.read_slices(0, index)
+        assert np.max(np.abs(slices - expected_slices)) < 1e-4 * max(1.0, expected[..., 0].max())
+        assert np.all(np.diff(slices, axis=-1) >= -1e-5 * max(1.0, expected[..., 0].max()))
     # The frame's third axis is the direction itself, in world space.
     assert np.allclose(impostors.frames[0, 1, 2], direction / np.linalg.norm(direction))
 
@@ -157,10 +166,10 @@ def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
     print(f"cloud: the references differ by {relative_rmse(discrete, continuous):.3f}")
     # The slices approximate the continuous light integral: that error falls with slices.
     assert errors[4][1] > errors[8][1] > errors[16][1]
-    # Measured 0.42 (continuous) and 0.45 (discrete) at 16 slices; what remains is the block
-    # approximation itself (one impostor direction per frame, whole blocks sorted, uniform
-    # density per block), about twice the 0.21 by which the references differ from each other.
-    assert errors[16][1] < 0.5 and errors[16][0] < 0.5
+    # Measured 0.270 (continuous) and 0.312 (discrete) at 16 slices (0.42 and 0.45 before the
+    # depth-sliced impostors); what remains is docs/accuracy.md's table: one camera impostor
+    # direction per frame, whole blocks sorted, and the references' own 0.21 apart.
+    assert errors[16][1] < 0.31 and errors[16][0] < 0.36
 
 
 def test_flat_blocks_match_the_discrete_reference():
@@ -291,8 +300,10 @@ def test_free_releases_everything_and_the_renderer_rebuilds():
     blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
     renderer = CloudRenderer()
     first = renderer.render(blocks, [SUN], view_of("ORTHO"), RenderSettings()).image
-    # Camera and light impostor atlases (colour + depth), 4 banks of 128^2, the 64^2 image.
-    assert renderer.texture_bytes() == 2 * 64 * 64 * 20 + 4 * 128 * 128 * 16 + 64 * 64 * 16
+    # Camera and light impostor atlases (colour + depth: the impostor and its DEPTH_SLICES / 4
+    # slice layers, 3 tiles in a 2 x 2 atlas), 4 banks of 128^2, the 64^2 image.
+    assert DEPTH_SLICES == 8
+    assert renderer.texture_bytes() == 2 * 4 * 64 * 64 * 20 + 4 * 128 * 128 * 16 + 64 * 64 * 16
     renderer.free()
     assert renderer.texture_bytes() == 0
     assert np.array_equal(renderer.render(blocks, [SUN], view_of("ORTHO"), RenderSettings()).image, first)
