@@ -45,6 +45,7 @@ struct Block {
   float optical_depth_scale;
   int prototype;
   float self_shadow;
+  int camera_tile;
   vec3 albedo;
   float anisotropy;
   float view_depth;
@@ -151,7 +152,7 @@ Block fetch_block(int index)
   vec4 r1 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 1);
   vec4 r2 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 2);
   vec4 r3 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 3);
-  return Block(r0.xyz, r0.w, r1.x, int(r1.y), r1.z, r2.xyz, r2.w, r3.x, r3.w > 0.5);
+  return Block(r0.xyz, r0.w, r1.x, int(r1.y), r1.z, int(r1.w), r2.xyz, r2.w, r3.x, r3.w > 0.5);
 }
 
 void main()
@@ -165,10 +166,13 @@ void main()
   float ray_length = length(ray);
   ray /= ray_length;
 
-  /* The impostor seen along d stands in for the block seen along the ray: the ray's closest
-   * approach to the centre, turned by the rotation taking the ray onto d, gives the texel, and
-   * depths count along the ray from there (exact for a sphere under any projection). */
-  vec3 d = P.camera_direction.xyz;
+  /* The impostor seen along d (the block's camera impostor direction, u x v of its frame) stands
+   * in for the block seen along the ray: the ray's closest approach to the centre, turned by the
+   * rotation taking the ray onto d, gives the texel, and depths count along the ray from there
+   * (exact for a sphere under any projection). */
+  vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, block.camera_tile, 0);
+  vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, block.camera_tile, 1);
+  vec3 d = cross(frame_u.xyz, frame_v.xyz);
   float along = dot(ray, d);
   if (along < -0.99) {
     discard;
@@ -177,13 +181,11 @@ void main()
   vec3 offset = origin + t_centre * ray - block.centre;
   vec3 axis = cross(ray, d);
   vec3 turned = offset + cross(axis, offset) + cross(axis, cross(axis, offset)) / (1.0 + along);
-  vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, block.prototype, 0);
-  vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, block.prototype, 1);
   vec2 local = vec2(dot(turned, frame_u.xyz), dot(turned, frame_v.xyz)) / (block.scale * frame_u.w);
   if (any(greaterThan(abs(local), vec2(1.0)))) {
     discard;
   }
-  Profile profile = impostor_profile(camera_impostors, P.camera_atlas, block.prototype, P.layers.x,
+  Profile profile = impostor_profile(camera_impostors, P.camera_atlas, block.camera_tile, P.layers.x,
                                      0.5 * local + 0.5, frame_u.w);
   if (profile.od <= 0.0) {
     discard;

@@ -7,7 +7,7 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from ..core.model import OCCLUSION_MODES, CloudError
+from ..core.model import OCCLUSION_MODES, CloudError, orthonormal_basis
 from ..core.optics import self_shadow_factor
 from ..core.sorting import back_to_front, view_depths
 from .impostor_pass import DEPTH_SLICES
@@ -40,6 +40,39 @@ def camera_direction(blocks, extents, view):
     return direction / length if length > 1e-9 * max(1.0, float(np.max(radius))) else view.forward
 
 
+def camera_directions(blocks, extents, view, grid=1):
+    """(grid^2, 3) camera impostor directions: a grid x grid fan about ``camera_direction``
+    spanning the blocks' angular extent (perspective; one direction otherwise). Each block is
+    gathered with the impostor of the direction nearest to its own (block_gather_data): the
+    parallax of one direction for the whole cloud is the largest error left in perspective
+    (docs/accuracy.md)."""
+    middle = camera_direction(blocks, extents, view)
+    if grid == 1 or not view.is_perspective or len(blocks) == 0:
+        return middle[None, :]
+    u, v, _ = orthonormal_basis(middle)
+    to_centre = np.asarray(blocks.centers, dtype=float).reshape(-1, 3) - view.camera_position
+    along = to_centre @ middle
+    ahead = along > 1e-9
+    if not np.any(ahead):
+        return middle[None, :]
+    # The fan's cells split the blocks' spread of tangents (centre offsets over their depth).
+    spread = np.max(np.abs(to_centre[ahead] @ np.stack([u, v], axis=1) / along[ahead, None]))
+    offsets = spread * ((2.0 * np.arange(grid) + 1.0) / grid - 1.0)
+    x, y = np.meshgrid(offsets, offsets)
+    fan = middle + x.reshape(-1, 1) * u + y.reshape(-1, 1) * v
+    return fan / np.linalg.norm(fan, axis=1, keepdims=True)
+
+
+def nearest_directions(blocks, view, directions):
+    """(M,) index into ``directions`` (D, 3) of the one nearest to each block's view direction
+    (from the camera to its centre; the camera forward when orthographic)."""
+    directions = np.asarray(directions, dtype=float).reshape(-1, 3)
+    if len(directions) == 1 or not view.is_perspective:
+        return np.full(len(blocks), int(np.argmax(directions @ view.forward)), dtype=np.int64)
+    to_centre = np.asarray(blocks.centers, dtype=float).reshape(-1, 3) - view.camera_position
+    return np.argmax(to_centre @ directions.T, axis=1)
+
+
 def near_depth(view):
     """View depth of the near plane (NDC z = -1 unprojected at the image centre)."""
     matrix = np.asarray(view.projection_matrix, dtype=float) @ np.asarray(view.view_matrix, dtype=float)
@@ -49,8 +82,9 @@ def near_depth(view):
 
 def quad_widening(blocks, extents, view, direction):
     """(M,) factor on each block's quad half-size so it holds every pixel whose ray meets the
-    block's sphere (a ray at angle theta to ``direction`` meets the centre plane within
-    s E / cos theta of the centre); inf where that angle passes _MAX_QUAD_ANGLE."""
+    block's sphere (a ray at angle theta to ``direction``, (3,) or one per block (M, 3), meets
+    the centre plane within s E / cos theta of the centre); inf where that angle passes
+    _MAX_QUAD_ANGLE."""
     count = len(blocks)
     if not view.is_perspective:
         return np.ones(count)
@@ -59,15 +93,18 @@ def quad_widening(blocks, extents, view, direction):
     distance = np.linalg.norm(to_centre, axis=1)
     inside = distance <= radius
     safe = np.where(inside, 1.0, distance)
-    angle = np.arccos(np.clip(to_centre @ direction / safe, -1.0, 1.0)) + np.arcsin(np.clip(radius / safe, 0.0, 1.0))
+    along = np.einsum("ij,ij->i", to_centre, np.broadcast_to(direction, to_centre.shape))
+    angle = np.arccos(np.clip(along / safe, -1.0, 1.0)) + np.arcsin(np.clip(radius / safe, 0.0, 1.0))
     with np.errstate(divide="ignore"):
         return np.where(inside | (angle >= _MAX_QUAD_ANGLE), np.inf, 1.0 / np.cos(np.minimum(angle, _MAX_QUAD_ANGLE)))
 
 
-def block_gather_data(blocks, extents, view, direction, self_shadowing):
+def block_gather_data(blocks, extents, view, directions, self_shadowing):
     """(InstanceData in back-to-front order, instance count drawn, blocks drawn full screen).
 
-    Records: [centre, scale], [od scale, prototype, self-shadow factor, -],
+    ``directions`` (D, 3): the camera impostors' directions (tile d P + p is prototype p along
+    directions[d]); each block takes the nearest (nearest_directions).
+    Records: [centre, scale], [od scale, prototype, self-shadow factor, camera impostor tile],
     [albedo, anisotropy], [view depth of the centre, full-screen flag, quad widening, one particle]. Blocks
     wholly behind the near plane are left out.
     """
@@ -80,7 +117,9 @@ def block_gather_data(blocks, extents, view, direction, self_shadowing):
     density_scales = np.asarray(blocks.density_scales, dtype=float)
     optical_radius = scales * density_scales * mean_optical_radius[ids]
     radius = scales * extents[ids]
-    widening = quad_widening(blocks, extents, view, direction)
+    directions = np.asarray(directions, dtype=float).reshape(-1, 3)
+    nearest = nearest_directions(blocks, view, directions)
+    widening = quad_widening(blocks, extents, view, directions[nearest])
     depth = view_depths(blocks.centers, view)
     near = near_depth(view)
     order = back_to_front(blocks.centers, view)
@@ -95,6 +134,7 @@ def block_gather_data(blocks, extents, view, direction, self_shadowing):
     records[:count, 1, 0] = (scales * density_scales)[order]
     records[:count, 1, 1] = ids[order]
     records[:count, 1, 2] = self_shadow_factor(optical_radius[order]) if self_shadowing else 1.0
+    records[:count, 1, 3] = (nearest * len(prototypes) + ids)[order]
     records[:count, 2, :3] = np.asarray(blocks.albedo, dtype=float).reshape(-1, 3)[order]
     records[:count, 2, 3] = np.asarray(blocks.anisotropy, dtype=float)[order]
     records[:count, 3, 0] = depth[order]
@@ -110,7 +150,6 @@ struct GatherParams {{
   mat4 view_projection;
   mat4 inverse_view_projection;
   vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
-  vec4 camera_direction;
   vec4 viewport;           /* width, height, slices S, light count */
   vec4 options;            /* -, multiple scattering, occlusion code, light resolution */
   ivec4 counts;            /* per-row counts: blocks, camera frames, light frames; prototypes */
@@ -172,9 +211,9 @@ class GatherPass:
 
     def render(self, blocks, view, camera_impostors, light_impostors, light_slices, settings, scene_depth=None):
         """The RGBA32F texture (view.width x view.height) of ``blocks``; returns
-        ``(texture, counters)``. ``camera_impostors``: Impostors with direction 0 the camera
-        impostor direction; ``light_impostors``/``light_slices``: per light (may be None with no
-        lights); ``scene_depth``: an R32F GPUTexture of linear view depth (1e30 where empty),
+        ``(texture, counters)``. ``camera_impostors``: Impostors for one or more camera
+        impostor directions (camera_directions; each block takes the nearest);
+        ``light_impostors``/``light_slices``: per light (may be None with no lights); ``scene_depth``: an R32F GPUTexture of linear view depth (1e30 where empty),
         used when ``settings.object_occlusion``."""
         if settings.occlusion_mode not in OCCLUSION_MODES:
             raise CloudError(f"occlusion_mode is {settings.occlusion_mode!r}: use one of {', '.join(OCCLUSION_MODES)}")
@@ -185,7 +224,7 @@ class GatherPass:
         width, height = int(view.width), int(view.height)
         self._prepare(width, height)
         block_data, count, full_screen = block_gather_data(
-            blocks, camera_impostors.extents, view, camera_impostors.directions[0], settings.self_shadowing)
+            blocks, camera_impostors.extents, view, camera_impostors.directions, settings.self_shadowing)
         camera_frames = camera_impostors.frame_data()
         light_frames = light_impostors.frame_data() if maps else None
         occlusion = _OCCLUSION_CODES[settings.occlusion_mode] if (
@@ -201,7 +240,6 @@ class GatherPass:
         view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
         params = uniform_block(
             view_projection, np.linalg.inv(view_projection), -view_matrix[2],
-            vec4(camera_impostors.directions[0]),
             (width, height, light_slices.slices if maps else 1, len(maps)),
             (0.0, float(settings.multiple_scattering), occlusion, light_slices.resolution if maps else 1),
             np.array([block_data.per_row, camera_frames.per_row,

@@ -1,4 +1,4 @@
-/* One instanced quad per block (back to front), perpendicular to the camera impostor direction
+/* One instanced quad per block (back to front), perpendicular to its camera impostor direction
  * through the block centre, widened by block_place.z so it holds every pixel whose ray meets
  * the block's sphere. A block near or across the near plane covers the whole screen
  * instead: its fragments find their own ray hits, so only the part behind the near plane is lost. */
@@ -12,9 +12,9 @@ void main()
     gl_Position = vec4(corner, 0.0, 1.0);
     return;
   }
-  int prototype = int(block_extra.y);
-  vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, prototype, 0);
-  vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, prototype, 1);
+  int camera_tile = int(block_extra.w);
+  vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 0);
+  vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 1);
   vec3 world = block.xyz + block_place.z * block.w * frame_u.w * (corner.x * frame_u.xyz + corner.y * frame_v.xyz);
   gl_Position = P.view_projection * vec4(world, 1.0);
 }
