@@ -1,9 +1,9 @@
 """When a frame may reuse an earlier frame's work (the CloudRenderer's rules), pure numpy.
 
 - Impostors of a prototype set are kept per (prototype content, resolution) with the direction
-  they were made for; they serve a later direction within an angular tolerance. The prototypes
-  of a BlockSet share one rotation change at a time, so an unchanged rotation means the local
-  direction turned exactly as much as the world one; a changed rotation changes the content key.
+  they were made for; they serve a later direction within an angular tolerance. The content
+  includes each prototype's rotation: while it is unchanged, the local direction R^T d turns
+  exactly as much as the world one; a turned (or swirling) cloud changes the key and rebuilds.
 - Light slices are kept per (light impostors, the blocks' centres, scales, prototypes and
   density scales, slices, light resolution); a radiance change alone needs no new slices.
 

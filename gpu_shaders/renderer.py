@@ -220,10 +220,10 @@ class CloudRenderer:
             key) if lights else (None, "none")
         if self.sync_timings and "ran" in (counters["impostor"], counters["light_impostor"]):
             wait_for(camera.texture)
+        counters["empty_texels"] = self._empty_fraction(camera)
         timings["impostor"] = (time.perf_counter() - start) * 1e3
         counters["impostors"] = len(prototypes) * ((counters["impostor"] == "ran")
                                                    + len(lights) * (counters["light_impostor"] == "ran"))
-        counters["empty_texels"] = self._empty_fraction(camera)
 
         start = time.perf_counter()
         slices, counters["light"] = None, "none"
