@@ -1,0 +1,147 @@
+"""Accuracy of the hierarchical (block) path against the CPU references (docs/accuracy.md).
+
+The bounds are the measured errors (llvmpipe, 64x64) with a margin; each test fails for the
+approximation it names (the pre-fix uniform-density block was 2.1 to 2.3 times too bright in
+test_a_blocks_own_shadow_follows_its_particles and 0.38 from the continuous reference on the
+orthographic cloud).
+"""
+
+import numpy as np
+import pytest
+
+from impostor_clouds.core.model import BlockSet, CloudSettings, Prototype, RenderSettings, SunLight, View
+from impostor_clouds.core.particles import blocks_from_centers, expand_particles, make_prototypes
+from impostor_clouds.core.reference_continuous import render_continuous
+from impostor_clouds.core.reference_discrete import render_discrete
+from impostor_clouds.gpu_shaders.gather_pass import GatherPass, camera_directions
+from impostor_clouds.gpu_shaders.impostor_pass import ImpostorPass
+from impostor_clouds.gpu_shaders.light_pass import LightPass
+from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+from impostor_clouds.gpu_shaders.textures import read_texture
+from test_gpu_passes import SUN, relative_rmse, view_of
+from test_references import look_at, orthographic, perspective
+
+
+def alpha_error(image, reference):
+    covered = reference[..., 3] > 1e-3
+    return float(np.sqrt(np.mean((image[covered, 3] - reference[covered, 3]) ** 2)) / np.mean(reference[covered, 3]))
+
+
+def cloud_blocks():
+    """The 8000-particle cloud of test_gpu_passes: 40 blocks of 200, CloudSettings defaults."""
+    settings = CloudSettings(particles_per_block=200, prototype_count=2, rotations_per_prototype=2)
+    centres = np.random.default_rng(3).normal(0.0, 0.6, (40, 3))
+    return blocks_from_centers(settings, make_prototypes(settings), centres)
+
+
+@pytest.fixture(scope="module")
+def ortho_cloud():
+    """The cloud through an orthographic camera (no impostor parallax) and its references."""
+    blocks = cloud_blocks()
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), orthographic(1.9, 1.9, 0.1, 100.0), 64, 64)
+    particles = expand_particles(blocks)
+    return (blocks, view, render_discrete(particles, [SUN], view), render_continuous(particles, [SUN], view),
+            render_discrete(particles, [SUN], view, self_shadowing=True))
+
+
+def test_a_blocks_own_shadow_follows_its_particles():
+    """One block of a dense particle on the light's side of a thin one: the thin one is lit through
+    the dense one (its depth slices), not through a uniform ramp over the block's depth."""
+    light = SunLight(np.array([1.0, 0.0, 0.0]), np.array([2.0, 2.0, 2.0]))
+    prototype = Prototype(np.array([[-0.5, 0.0, 0.0], [0.5, 0.0, 0.0]]), np.array([0.35, 0.35]), np.array([4.0, 0.5]))
+    blocks = BlockSet([prototype], np.zeros((1, 3)), np.ones(1), np.zeros(1, dtype=np.int64), np.ones(1),
+                      np.full((1, 3), 0.9), np.zeros(1))
+    view = view_of("ORTHO", eye=(0.0, -5.0, 0.0), half_height=1.0)
+    reference = render_continuous(expand_particles(blocks), [light], view)
+    image = CloudRenderer().render(blocks, [light], view, RenderSettings(slices=16, self_shadowing=False)).image
+    x, z = np.meshgrid((np.arange(64) + 0.5) / 32 - 1.0, (np.arange(64) + 0.5) / 32 - 1.0)
+    for centre, (lo, hi) in ((0.5, (0.8, 1.2)), (-0.5, (0.85, 1.15))):
+        disc = (x - centre) ** 2 + z ** 2 < 0.25 ** 2
+        ratio = image[disc, 0].mean() / reference[disc, 0].mean()
+        # Measured 0.87 (shadowed, thin) and 0.97 (lit, dense); the uniform ramp gave 2.1 and 2.3.
+        print(f"particle at x = {centre}: GPU / continuous {ratio:.3f}")
+        assert lo < ratio < hi
+
+
+def test_orthographic_cloud_error_and_convergence(ortho_cloud):
+    blocks, view, discrete, continuous, _ = ortho_cloud
+    renderer = CloudRenderer()
+    colour, alpha = {}, {}
+    for slices in (4, 8, 16):
+        image = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, self_shadowing=False)).image
+        colour[slices] = (relative_rmse(image, discrete), relative_rmse(image, continuous))
+        print(f"ortho {slices} slices: discrete {colour[slices][0]:.3f} continuous {colour[slices][1]:.3f}")
+    # Measured 0.487 / 0.478, 0.286 / 0.242, 0.242 / 0.161 (0.425 / 0.381 at 16 before the
+    # depth-sliced impostors); the references differ by 0.23.
+    assert colour[4][1] > colour[8][1] > colour[16][1]
+    assert colour[4][0] > colour[8][0] > colour[16][0]
+    assert colour[16][1] < 0.19 and colour[16][0] < 0.28
+    for resolution in (16, 32, 64, 128):
+        image = renderer.render(blocks, [SUN], view, RenderSettings(impostor_resolution=resolution,
+                                                                    self_shadowing=False)).image
+        colour[resolution] = relative_rmse(image, continuous)
+        alpha[resolution] = alpha_error(image, continuous)
+        print(f"ortho impostors {resolution}: continuous {colour[resolution]:.3f} alpha {alpha[resolution]:.4f}")
+    # Measured alpha 0.039, 0.018, 0.0099, 0.0047 (edge texels); colour 0.188, 0.164, 0.161, 0.160.
+    assert alpha[16] > alpha[32] > alpha[64] > alpha[128]
+    assert alpha[64] < 0.013
+    assert colour[16] > colour[64] + 0.015
+
+
+def test_light_map_resolution_converges(ortho_cloud):
+    blocks, view, _, continuous, _ = ortho_cloud
+    renderer = CloudRenderer()
+    errors = {}
+    for resolution in (32, 64, 128):
+        image = renderer.render(blocks, [SUN], view, RenderSettings(light_resolution=resolution,
+                                                                    self_shadowing=False)).image
+        errors[resolution] = relative_rmse(image, continuous)
+        print(f"ortho light map {resolution}: continuous {errors[resolution]:.3f}")
+    # Measured 0.211, 0.169, 0.161 (0.159 at 256): 128 texels over this cloud are a quarter of a
+    # particle radius, where the light map stops mattering.
+    assert errors[32] > errors[64] > errors[128]
+
+
+def test_self_shadowing_is_compared_like_with_like(ortho_cloud):
+    blocks, view, discrete, continuous, discrete_shadowed = ortho_cloud
+    renderer = CloudRenderer()
+    on = renderer.render(blocks, [SUN], view, RenderSettings(self_shadowing=True)).image
+    off = renderer.render(blocks, [SUN], view, RenderSettings(self_shadowing=False)).image
+    errors = {"on/on": relative_rmse(on, discrete_shadowed), "off/off": relative_rmse(off, discrete),
+              "off/on": relative_rmse(off, discrete_shadowed)}
+    print("self-shadowing GPU/discrete:", {k: round(v, 3) for k, v in errors.items()})
+    # Measured 0.241, 0.242 and 0.337: with the switch the same on both sides the error is the same.
+    assert abs(errors["on/on"] - errors["off/off"]) < 0.03
+    assert errors["off/on"] > errors["on/on"] + 0.05
+
+
+def render_with_fan(blocks, view, grid, settings):
+    """The passes by hand, with a grid x grid fan of camera impostor directions."""
+    extents = np.array([p.extent for p in blocks.prototypes])
+    impostor_pass = ImpostorPass()
+    camera = impostor_pass.render(blocks.prototypes, camera_directions(blocks, extents, view, grid),
+                                  settings.impostor_resolution, slot="camera")
+    light_impostors = impostor_pass.render(blocks.prototypes, [SUN.direction], settings.impostor_resolution,
+                                           slot="lights")
+    slices = LightPass().render(blocks, [SUN], light_impostors, settings.slices, settings.light_resolution)
+    texture, _ = GatherPass().render(blocks, view, camera, light_impostors, slices, settings)
+    return read_texture(texture)
+
+
+def test_camera_impostor_fan_removes_parallax():
+    blocks = cloud_blocks()
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 64, 64)
+    particles = expand_particles(blocks)
+    discrete = render_discrete(particles, [SUN], view)
+    continuous = render_continuous(particles, [SUN], view)
+    settings = RenderSettings(slices=16, self_shadowing=False)
+    one = render_with_fan(blocks, view, 1, settings)
+    assert np.array_equal(one, CloudRenderer(reuse=False).render(blocks, [SUN], view, settings).image)
+    fan = render_with_fan(blocks, view, 3, settings)
+    errors = {grid: (relative_rmse(image, discrete), relative_rmse(image, continuous), alpha_error(image, continuous))
+              for grid, image in ((1, one), (3, fan))}
+    print("perspective, camera directions 1 and 3x3 (discrete, continuous, alpha):", errors)
+    # Measured 0.312 / 0.270 / 0.066 with one direction, 0.248 / 0.200 / 0.037 with 3 x 3.
+    assert errors[1][1] < 0.31 and errors[1][0] < 0.36
+    assert errors[3][1] < errors[1][1] - 0.04 and errors[3][0] < errors[1][0] - 0.03
+    assert errors[3][2] < 0.75 * errors[1][2]
