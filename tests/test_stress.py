@@ -17,14 +17,14 @@ import pytest
 from impostor_clouds.core.model import CloudSettings, RenderSettings, SunLight, View
 from impostor_clouds.core.optics import LightDepthGrid, henyey_greenstein, sphere_chords
 from impostor_clouds.core.particles import (blocks_from_centers, expand_particles, flat_blocks, make_prototypes,
-                                            recentred)
+                                            recentred, single_particle_blocks)
 from impostor_clouds.core.rays import camera_rays
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.reference_discrete import render_discrete
 from impostor_clouds.gpu_shaders.impostor_pass import ImpostorPass
 from impostor_clouds.gpu_shaders.light_pass import LightPass
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
-from test_gpu_passes import relative_rmse
+from test_gpu_passes import interior
 from test_references import look_at, orthographic, perspective
 
 OBLIQUE = np.array([0.48, 0.6, -0.64])
@@ -457,3 +457,21 @@ def test_float16_targets_against_float32(name):
     assert measured["sum single: OD rel"] < 1e-6 < 1e-4 < measured["sum half: OD rel"]
     if optical_depth.max() > 17.4:
         assert measured["T half: zeroed texels"] > 0
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "gather_pass.frag.glsl: alpha = 1.0 - exp(-optical_depth) cancels in float32 for a faint block "
+    "(exp(-od) rounds to within 6e-8 of 1): measured alpha (and radiance) off by up to 10 % at od 1e-6 "
+    "and 89 % at od 1e-7 against the reference's -expm1. Fix: for od < 1e-3 use the series "
+    "od * (1 - od / 2 * (1 - od / 3)) (relative error below 5e-11)."))
+@pytest.mark.parametrize("density", [1e-7, 1e-6])
+def test_faint_particle_alpha_keeps_its_precision(density):
+    blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [density], ALBEDO, 0.0)
+    view = View(look_at((0.0, -5.0, 0.0), (0.0, 0.0, 0.0)), orthographic(1.0, 1.0, 0.1, 100.0), 48, 48)
+    light = SunLight(OBLIQUE / np.linalg.norm(OBLIQUE), RADIANCE)
+    image = _renderer.render(blocks, [light], view, RenderSettings(impostor_resolution=128,
+                                                                   self_shadowing=False)).image
+    reference = render_discrete(expand_particles(blocks), [light], view)
+    inner = interior(reference[..., 3], margin=2)
+    assert inner.sum() > 200
+    assert np.max(np.abs(image[inner, 3] / reference[inner, 3] - 1.0)) < 1e-3
