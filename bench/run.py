@@ -76,7 +76,23 @@ def machine_header(plan_name, cycles_blender):
         f"gpu_renderer: {gpu.platform.renderer_get()}",
         f"gpu_version: {gpu.platform.version_get()}",
         f"cycles_blender: {cycles_blender}",
+        f"commit: {_commit()}",
     ]
+
+
+def _commit():
+    """The repository's HEAD and whether the working tree differed from it (the code measured)."""
+    import subprocess
+
+    repo = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=repo, capture_output=True,
+                              text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return f"{head}{' (working tree modified)' if dirty else ''}" if head else "unknown"
 
 
 def write_csv(path, header, columns, rows):
