@@ -42,7 +42,6 @@ import gpu
 import numpy as np
 
 from .. import scene_bridge
-from ..core.model import RenderSettings
 from ..core.particles import expand_particles, flat_blocks
 from ..core.rays import camera_rays, iter_tile_hits
 from ..core.reference_continuous import render_continuous
@@ -226,7 +225,7 @@ class Bench:
         return {"vdb": str(vdb), "grid_sha1": digest, "camera": shot.camera_spec(), "lights": shot.light_specs(),
                 "albedo": list(case.albedo), "anisotropy": case.anisotropy, "name": name,
                 "renders": [{"tag": tag, "samples": samples, "seed": seed,
-                             "exr": str(self.work / f"{name}_{tag}.exr")} for tag, samples, seed in renders]}, grid
+                             "exr": str(self.work / f"{name}_{tag}.exr")} for tag, samples, seed in renders]}
 
     def run_cycles(self, jobs):
         """Render the jobs in Blender 4.5; returns {(job name, tag): (image, seconds)}.
@@ -317,7 +316,7 @@ class Bench:
                 voxel_rows.append({"case": case.name, "voxel_size": voxel_size, "voxels": grid.size,
                                    "voxelise_s": seconds, **cycles_reference.voxelisation_error(exact, depth)})
             if self.use_cycles:
-                job, _ = self.cycles_job(f"validation_{case.name}", case, particles, shot, plan.voxel_size,
+                job = self.cycles_job(f"validation_{case.name}", case, particles, shot, plan.voxel_size,
                                          self.cycles_renders())
                 jobs.append(job)
             inputs.append((case, shot, blocks, particles))
@@ -357,7 +356,7 @@ class Bench:
         base = self.describe(case, blocks, shot, experiment="contenders")
         rows, truth, job = [], None, None
         if self.use_cycles or self.use_eevee:
-            job, _ = self.cycles_job("contenders", case, particles, shot, plan.voxel_size,
+            job = self.cycles_job("contenders", case, particles, shot, plan.voxel_size,
                                      self.cycles_renders() if self.use_cycles else [])
         if self.use_cycles:
             truth, _, rows = self.cycles_truth(self.run_cycles([job]), "contenders", base)

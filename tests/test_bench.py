@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from impostor_clouds.bench import configs, cycles_reference, metrics, plots, run
+from impostor_clouds.bench import cycles_reference, metrics, plots, run
 
 OUR_METHODS = ("hierarchical", "flat")
 
