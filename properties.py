@@ -111,6 +111,10 @@ class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
     slices: IntProperty(
         name="Light Slices", default=_DEFAULTS.slices, min=1, max=64, soft_max=32, update=_rerender,
         description="Depth slices of the light attenuation map (more: finer shadows, slower)")
+    auto_slices: BoolProperty(
+        name="Automatic Slices", default=_DEFAULTS.auto_slices, update=_rerender,
+        description="Choose the light slice count from the cloud's optical thickness along each light "
+                    "(about 2 % error); off: use Light Slices")
     impostor_resolution: IntProperty(
         name="Impostor Resolution", default=_DEFAULTS.impostor_resolution, min=8, max=1024, soft_min=16,
         soft_max=256, subtype="PIXEL", update=_rerender,

@@ -15,6 +15,7 @@ import numpy as np
 
 from .core.culling import subset_blocks
 from .core.model import BlockSet, CloudError, RenderSettings, SunLight, View
+from .core.slice_count import AUTO_SLICES
 from .core.particles import blocks_from_centers, make_prototypes, merge_block_sets, swirl
 from .core.volume_fill import fill_mesh_volume
 
@@ -22,7 +23,7 @@ from .core.volume_fill import fill_mesh_volume
 BLOCKS = "BLOCKS"   # the blocks themselves: rebuild them
 RENDER = "RENDER"   # only the image: re-render with the same blocks
 # The CloudSettings fields that do not enter the BlockSet (their properties tag RENDER).
-RENDER_ONLY = ("slices", "impostor_resolution", "self_shadowing", "multiple_scattering",
+RENDER_ONLY = ("slices", "auto_slices", "impostor_resolution", "self_shadowing", "multiple_scattering",
                "object_occlusion", "occlusion_mode")
 
 
@@ -146,8 +147,9 @@ def cloud_objects(scene, view_layer=None, for_viewport=False):
 
 
 def render_settings(scene, clouds):
-    """One RenderSettings for several clouds: the largest slices and impostor resolution over
-    them (no cloud looks worse than it asked for); the switches (self-shadowing, multiple
+    """One RenderSettings for several clouds: automatic slices when every cloud asks for them,
+    else the largest explicit slice count; the largest impostor resolution (no cloud looks worse
+    than it asked for); the switches (self-shadowing, multiple
     scattering, object occlusion and its mode) are frame-wide passes, taken from the first
     cloud (by name); the light map resolution from the scene."""
     settings = [obj.impostor_cloud.to_settings().validated() for obj in clouds]
@@ -155,7 +157,8 @@ def render_settings(scene, clouds):
         raise CloudError("there is no cloud: make an object a cloud first (Make Cloud)")
     first = settings[0]
     return RenderSettings(
-        slices=max(s.slices for s in settings),
+        slices=AUTO_SLICES if all(s.auto_slices for s in settings)
+        else max(s.slices for s in settings if not s.auto_slices),
         impostor_resolution=max(s.impostor_resolution for s in settings),
         light_resolution=int(scene.impostor_clouds.light_resolution),
         self_shadowing=first.self_shadowing,

@@ -34,7 +34,8 @@ class CloudSettings:
     density_variation: float = 0.3          # relative spread of particle densities, 0..1
     albedo: tuple = (0.9, 0.9, 0.9)
     anisotropy: float = 0.0                 # Henyey-Greenstein g, -1 < g < 1
-    slices: int = 16                        # light slices S, 1..64
+    slices: int = 16                        # light slices S, 1..64, used when auto_slices is off
+    auto_slices: bool = True                # slices from the optical thickness along the light (core/slice_count.py)
     impostor_resolution: int = 64           # impostor texture size in pixels
     self_shadowing: bool = True             # each particle's shadowing of itself
     multiple_scattering: bool = False       # the paper's neighbouring-texel forward scattering

@@ -8,6 +8,7 @@ import pytest
 import impostor_clouds
 from impostor_clouds import properties, scene_bridge
 from impostor_clouds.core.model import CloudError, CloudSettings, RenderSettings
+from impostor_clouds.core.slice_count import AUTO_SLICES
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -104,8 +105,12 @@ def test_render_settings_take_the_maximum_quality_and_the_first_cloud_switches()
     properties.apply_settings(b, slices=24, impostor_resolution=32, self_shadowing=True)
     bpy.context.scene.impostor_clouds.light_resolution = 200
     settings = scene_bridge.render_settings(bpy.context.scene, [a, b])
-    assert settings == RenderSettings(slices=24, impostor_resolution=128, light_resolution=200,
+    assert settings == RenderSettings(slices=AUTO_SLICES, impostor_resolution=128, light_resolution=200,
                                       self_shadowing=False)
+    properties.apply_settings(a, auto_slices=False)    # an explicit count wins over automatic
+    assert scene_bridge.render_settings(bpy.context.scene, [a, b]).slices == 8
+    properties.apply_settings(b, auto_slices=False)
+    assert scene_bridge.render_settings(bpy.context.scene, [a, b]).slices == 24
     with pytest.raises(CloudError):
         scene_bridge.render_settings(bpy.context.scene, [])
 

@@ -91,7 +91,7 @@ def draw(panel, obj):
         if hasattr(panel, "poll") and not panel.poll(context):
             return False, log
         panel.draw(SimpleNamespace(layout=CheckingLayout(log), properties=getattr(panel, "properties", ()),
-                                   depends_on=getattr(panel, "depends_on", {})), context)
+                                   active_when=getattr(panel, "active_when", {})), context)
     return True, log
 
 
@@ -169,6 +169,16 @@ def test_occlusion_mode_is_greyed_out_without_object_occlusion():
     obj.impostor_cloud.object_occlusion = False
     _, log = draw(panels.IMPOSTOR_CLOUDS_PT_shading, obj)
     assert ("prop", "occlusion_mode", False) in log and ("prop", "density", True) in log
+
+
+def test_slices_are_greyed_out_while_automatic():
+    obj = cube()
+    api.create_cloud(obj)
+    _, log = draw(panels.IMPOSTOR_CLOUDS_PT_quality, obj)
+    assert ("prop", "auto_slices", True) in log and ("prop", "slices", False) in log
+    obj.impostor_cloud.auto_slices = False
+    _, log = draw(panels.IMPOSTOR_CLOUDS_PT_quality, obj)
+    assert ("prop", "slices", True) in log
 
 
 def test_statistics_panel_shows_the_last_viewport_frame():

@@ -77,8 +77,8 @@ class _CloudSettingsPanel(_CloudsPanel):
     """A panel of some of the active cloud's settings, shown while the active object is a cloud."""
 
     properties = ()
-    # A setting greyed out while the switch it depends on is off.
-    depends_on = {"occlusion_mode": "object_occlusion"}
+    # A setting greyed out unless the switch it depends on is in the given state.
+    active_when = {"occlusion_mode": ("object_occlusion", True), "slices": ("auto_slices", False)}
 
     @classmethod
     def poll(cls, context):
@@ -91,8 +91,9 @@ class _CloudSettingsPanel(_CloudsPanel):
         cloud = context.active_object.impostor_cloud
         for name in self.properties:
             row = layout.row()
-            if name in self.depends_on:
-                row.active = getattr(cloud, self.depends_on[name])
+            if name in self.active_when:
+                switch, state = self.active_when[name]
+                row.active = getattr(cloud, switch) == state
             row.prop(cloud, name)
 
 
@@ -111,7 +112,7 @@ class IMPOSTOR_CLOUDS_PT_shading(_CloudSettingsPanel, bpy.types.Panel):
 class IMPOSTOR_CLOUDS_PT_quality(_CloudSettingsPanel, bpy.types.Panel):
     bl_label = "Quality"
     bl_options = {"DEFAULT_CLOSED"}
-    properties = ("slices", "impostor_resolution")
+    properties = ("auto_slices", "slices", "impostor_resolution")
 
     def draw(self, context):
         _CloudSettingsPanel.draw(self, context)
