@@ -119,6 +119,11 @@ class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
         name="Impostor Resolution", default=_DEFAULTS.impostor_resolution, min=8, max=1024, soft_min=16,
         soft_max=256, subtype="PIXEL", update=_rerender,
         description="Size in pixels of each block's depth impostor")
+    impostor_views: IntProperty(
+        name="Impostor Views", default=_DEFAULTS.impostor_views, min=1, max=4, update=_rerender,
+        description="Camera impostor directions per axis: 1 renders each prototype once for the whole "
+                    "view (the paper); 2 or 3 a fan of 4 or 9, each block taking the nearest, which removes "
+                    "most of the parallax error of a wide perspective view")
     self_shadowing: BoolProperty(
         name="Self-Shadowing", default=_DEFAULTS.self_shadowing, update=_rerender,
         description="Each particle shadows its own far side")

@@ -23,7 +23,7 @@ from .core.volume_fill import fill_mesh_volume
 BLOCKS = "BLOCKS"   # the blocks themselves: rebuild them
 RENDER = "RENDER"   # only the image: re-render with the same blocks
 # The CloudSettings fields that do not enter the BlockSet (their properties tag RENDER).
-RENDER_ONLY = ("slices", "auto_slices", "impostor_resolution", "self_shadowing", "multiple_scattering",
+RENDER_ONLY = ("slices", "auto_slices", "impostor_resolution", "impostor_views", "self_shadowing", "multiple_scattering",
                "object_occlusion", "occlusion_mode")
 
 
@@ -160,6 +160,7 @@ def render_settings(scene, clouds):
         slices=AUTO_SLICES if all(s.auto_slices for s in settings)
         else max(s.slices for s in settings if not s.auto_slices),
         impostor_resolution=max(s.impostor_resolution for s in settings),
+        impostor_views=max(s.impostor_views for s in settings),
         light_resolution=int(scene.impostor_clouds.light_resolution),
         self_shadowing=first.self_shadowing,
         multiple_scattering=first.multiple_scattering,

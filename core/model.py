@@ -37,6 +37,7 @@ class CloudSettings:
     slices: int = 16                        # light slices S, 1..64, used when auto_slices is off
     auto_slices: bool = True                # slices from the optical thickness along the light (core/slice_count.py)
     impostor_resolution: int = 64           # impostor texture size in pixels
+    impostor_views: int = 1                 # camera impostor directions per axis: a views x views fan
     self_shadowing: bool = True             # each particle's shadowing of itself
     multiple_scattering: bool = False       # the paper's neighbouring-texel forward scattering
     object_occlusion: bool = True           # opaque objects inside the cloud
@@ -50,6 +51,7 @@ class CloudSettings:
         _require_int(self.rotations_per_prototype, "rotations_per_prototype", 1, 64)
         _require_int(self.slices, "slices", 1, 64)
         _require_int(self.impostor_resolution, "impostor_resolution", 8, 1024)
+        _require_int(self.impostor_views, "impostor_views", 1, 4)
         _require_positive(self.block_radius, "block_radius")
         _require_positive(self.particle_radius, "particle_radius")
         _require_range(self.radius_variation, "radius_variation", 0.0, 1.0)
@@ -168,6 +170,7 @@ class RenderSettings:
     slices: int = 16
     impostor_resolution: int = 64
     light_resolution: int = 128             # light slice texture size in pixels
+    impostor_views: int = 1                 # camera impostor fan per axis (gather_pass.camera_directions)
     self_shadowing: bool = True
     multiple_scattering: bool = False
     object_occlusion: bool = True

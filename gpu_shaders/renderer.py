@@ -14,7 +14,7 @@ from ..core.rays import check_view
 from ..core.reference_discrete import checked_lights
 from ..core.slice_count import AUTO_SLICES, automatic_slices
 from ..core.reuse import CAMERA_TOLERANCE, LIGHT_TOLERANCE, directions_within, light_blocks_key, prototypes_key
-from .gather_pass import MAX_LIGHTS, GatherPass, camera_direction
+from .gather_pass import MAX_LIGHTS, GatherPass, camera_directions
 from .impostor_pass import ImpostorPass, check_prototypes
 from .light_pass import LightPass
 from .scene_depth_pass import SceneDepth
@@ -44,6 +44,7 @@ def check_settings(settings):
             raise CloudError(f"slices is {settings.slices!r}: set a whole number from 1 to 64, or {AUTO_SLICES!r}")
         _require_int(settings.slices, "slices", 1, 64)
     _require_int(settings.impostor_resolution, "impostor_resolution", 8, 1024)
+    _require_int(settings.impostor_views, "impostor_views", 1, 4)
     _require_int(settings.light_resolution, "light_resolution", 8, 1024)
     if settings.occlusion_mode not in OCCLUSION_MODES:
         raise CloudError(f"occlusion_mode is {settings.occlusion_mode!r}: use one of {', '.join(OCCLUSION_MODES)}")
@@ -213,7 +214,8 @@ class CloudRenderer:
 
         start = time.perf_counter()
         camera, counters["impostor"] = self._impostors(self._camera, prototypes,
-                                                       [camera_direction(blocks, extents, view)], resolution,
+                                                       camera_directions(blocks, extents, view,
+                                                                         settings.impostor_views), resolution,
                                                        "camera", self.camera_tolerance, key)
         light_impostors, counters["light_impostor"] = self._impostors(
             self._light_impostors, prototypes, directions, resolution, "lights", self.light_tolerance,

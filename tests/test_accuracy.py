@@ -6,6 +6,8 @@ test_a_blocks_own_shadow_follows_its_particles and 0.38 from the continuous refe
 orthographic cloud).
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,11 +15,7 @@ from impostor_clouds.core.model import BlockSet, CloudSettings, Prototype, Rende
 from impostor_clouds.core.particles import blocks_from_centers, expand_particles, make_prototypes
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.reference_discrete import render_discrete
-from impostor_clouds.gpu_shaders.gather_pass import GatherPass, camera_directions
-from impostor_clouds.gpu_shaders.impostor_pass import ImpostorPass
-from impostor_clouds.gpu_shaders.light_pass import LightPass
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
-from impostor_clouds.gpu_shaders.textures import read_texture
 from test_gpu_passes import SUN, relative_rmse, view_of
 from test_references import look_at, orthographic, perspective
 
@@ -115,19 +113,6 @@ def test_self_shadowing_is_compared_like_with_like(ortho_cloud):
     assert errors["off/on"] > errors["on/on"] + 0.05
 
 
-def render_with_fan(blocks, view, grid, settings):
-    """The passes by hand, with a grid x grid fan of camera impostor directions."""
-    extents = np.array([p.extent for p in blocks.prototypes])
-    impostor_pass = ImpostorPass()
-    camera = impostor_pass.render(blocks.prototypes, camera_directions(blocks, extents, view, grid),
-                                  settings.impostor_resolution, slot="camera")
-    light_impostors = impostor_pass.render(blocks.prototypes, [SUN.direction], settings.impostor_resolution,
-                                           slot="lights")
-    slices = LightPass().render(blocks, [SUN], light_impostors, settings.slices, settings.light_resolution)
-    texture, _ = GatherPass().render(blocks, view, camera, light_impostors, slices, settings)
-    return read_texture(texture)
-
-
 def test_camera_impostor_fan_removes_parallax():
     blocks = cloud_blocks()
     view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 64, 64)
@@ -135,9 +120,8 @@ def test_camera_impostor_fan_removes_parallax():
     discrete = render_discrete(particles, [SUN], view)
     continuous = render_continuous(particles, [SUN], view)
     settings = RenderSettings(slices=16, self_shadowing=False)
-    one = render_with_fan(blocks, view, 1, settings)
-    assert np.array_equal(one, CloudRenderer(reuse=False).render(blocks, [SUN], view, settings).image)
-    fan = render_with_fan(blocks, view, 3, settings)
+    one = CloudRenderer(reuse=False).render(blocks, [SUN], view, settings).image
+    fan = CloudRenderer(reuse=False).render(blocks, [SUN], view, replace(settings, impostor_views=3)).image
     errors = {grid: (relative_rmse(image, discrete), relative_rmse(image, continuous), alpha_error(image, continuous))
               for grid, image in ((1, one), (3, fan))}
     print("perspective, camera directions 1 and 3x3 (discrete, continuous, alpha):", errors)

@@ -112,7 +112,7 @@ class IMPOSTOR_CLOUDS_PT_shading(_CloudSettingsPanel, bpy.types.Panel):
 class IMPOSTOR_CLOUDS_PT_quality(_CloudSettingsPanel, bpy.types.Panel):
     bl_label = "Quality"
     bl_options = {"DEFAULT_CLOSED"}
-    properties = ("auto_slices", "slices", "impostor_resolution")
+    properties = ("auto_slices", "slices", "impostor_resolution", "impostor_views")
 
     def draw(self, context):
         _CloudSettingsPanel.draw(self, context)
