@@ -126,7 +126,7 @@ class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
                     "most of the parallax error of a wide perspective view")
     self_shadowing: BoolProperty(
         name="Self-Shadowing", default=_DEFAULTS.self_shadowing, update=_rerender,
-        description="Each particle shadows its own far side")
+        description="Each particle shadows its own far side. Off by default: a block's light slices already shadow it")
     multiple_scattering: BoolProperty(
         name="Multiple Scattering", default=_DEFAULTS.multiple_scattering, update=_rerender,
         description="Approximate forward multiple scattering from neighbouring light-map texels")

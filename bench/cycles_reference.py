@@ -258,9 +258,10 @@ def read_exr(path):
     return np.ascontiguousarray(pixels[::-1].astype(np.float32))
 
 
-def render_cycles(scene, samples, seed, exr_path, threads=0):
+def render_cycles(scene, samples, seed, exr_path, threads=0, volume_bounces=0):
     """Render ``scene`` with Cycles on the CPU; returns ``(image, seconds)`` (seconds: the whole
-    ``render.render`` call, scene sync and volume load included)."""
+    ``render.render`` call, scene sync and volume load included). ``volume_bounces`` 0 is single
+    scattering (the references' model); more is the multiple-scattering truth."""
     scene.render.engine = "CYCLES"
     cycles = scene.cycles
     cycles.device = "CPU"
@@ -269,7 +270,8 @@ def render_cycles(scene, samples, seed, exr_path, threads=0):
     cycles.use_animated_seed = False
     cycles.use_adaptive_sampling = False
     cycles.use_denoising = False
-    cycles.volume_bounces = 0
+    cycles.volume_bounces = int(volume_bounces)
+    cycles.max_bounces = max(int(volume_bounces), cycles.max_bounces)
     cycles.filter_width = 0.01
     cycles.sample_clamp_direct = 0.0
     cycles.sample_clamp_indirect = 0.0
@@ -358,7 +360,7 @@ def run_cycles_jobs(jobs, jobs_path, timeout=3600):
 
 def render_jobs(jobs_path):
     """Each job (dict): vdb, camera, lights, albedo, anisotropy, and ``renders``: a list of
-    {samples, seed, exr}. Writes ``<jobs_path>.out.json``: per render its seconds, and Blender's
+    {samples, seed, exr, optional volume_bounces}. Writes ``<jobs_path>.out.json``: per render its seconds, and Blender's
     version."""
     with open(jobs_path) as f:
         jobs = json.load(f)
@@ -368,7 +370,8 @@ def render_jobs(jobs_path):
         bpy.ops.wm.read_factory_settings(use_empty=True)
         scene = volume_scene(job)
         for render in job["renders"]:
-            _, seconds = render_cycles(scene, render["samples"], render["seed"], render["exr"], threads)
+            _, seconds = render_cycles(scene, render["samples"], render["seed"], render["exr"], threads,
+                                       render.get("volume_bounces", 0))
             results["renders"].append({"exr": render["exr"], "seconds": seconds})
     with open(str(jobs_path) + ".out.json", "w") as f:
         json.dump(results, f)

@@ -51,10 +51,12 @@ from ..gpu_shaders.renderer import CloudRenderer
 from . import configs, cycles_reference, eevee_contender, metrics, plots
 
 PASSES = ("impostor", "light", "gather", "readback")
-ERROR_PREFIXES = ("cyc_", "cont_")
+# Cycles single scattering, the continuous reference, Cycles with volume bounces (validation only).
+ERROR_PREFIXES = ("cyc_", "cont_", "cycms_")
+MULTI_BOUNCES = 16                    # Cycles volume bounces of the multiple-scattering truth
 COLUMNS = (
     ("experiment", "case", "method", "particles", "blocks", "particles_per_block", "width", "height",
-     "slices", "impostor_resolution", "light_resolution", "self_shadowing", "samples",
+     "slices", "impostor_resolution", "light_resolution", "self_shadowing", "multiple_scattering", "samples",
      "frame_ms_median", "frame_ms_min", "frame_ms_max", "frames", "python_ms_median")
     + tuple(f"pass_{name}_ms" for name in PASSES)
     + ("first_frame_ms", "texture_mb", "peak_rss_mb", "cycles_noise_rel")
@@ -182,7 +184,8 @@ class Bench:
         row.update(first_frame_ms=first_ms, texture_mb=renderer.texture_bytes() / 2 ** 20,
                    peak_rss_mb=metrics.peak_memory_mb(), slices=settings.slices,
                    impostor_resolution=settings.impostor_resolution,
-                   light_resolution=settings.light_resolution, self_shadowing=int(settings.self_shadowing))
+                   light_resolution=settings.light_resolution, self_shadowing=int(settings.self_shadowing),
+                   multiple_scattering=int(settings.multiple_scattering))
         return row
 
     @staticmethod
@@ -214,7 +217,8 @@ class Bench:
         return image
 
     def cycles_job(self, name, case, particles, shot, voxel_size, renders):
-        """A Cycles job for ``particles`` (the VDB written now); ``renders``: [(tag, samples, seed)]."""
+        """A Cycles job for ``particles`` (the VDB written now); ``renders``: [(tag, samples, seed)]
+        or [(tag, samples, seed, volume bounces)]."""
         start = time.perf_counter()
         grid, origin = cycles_reference.voxelise(particles["positions"], particles["radii"],
                                                  particles["densities"], voxel_size)
@@ -225,7 +229,8 @@ class Bench:
         return {"vdb": str(vdb), "grid_sha1": digest, "camera": shot.camera_spec(), "lights": shot.light_specs(),
                 "albedo": list(case.albedo), "anisotropy": case.anisotropy, "name": name,
                 "renders": [{"tag": tag, "samples": samples, "seed": seed,
-                             "exr": str(self.work / f"{name}_{tag}.exr")} for tag, samples, seed in renders]}
+                             "volume_bounces": bounces[0] if bounces else 0,
+                             "exr": str(self.work / f"{name}_{tag}.exr")} for tag, samples, seed, *bounces in renders]}
 
     def run_cycles(self, jobs):
         """Render the jobs in Blender 4.5; returns {(job name, tag): (image, seconds)}.
@@ -234,7 +239,8 @@ class Bench:
         optics, samples and seed (its ``.key`` file) is reused, with the seconds it took then."""
         def key(job, render):
             described = {k: v for k, v in job.items() if k != "renders"}
-            return json.dumps([described, render["samples"], render["seed"]], sort_keys=True)
+            return json.dumps([described, render["samples"], render["seed"], render["volume_bounces"]],
+                              sort_keys=True)
 
         def cached(job, render):
             try:
@@ -291,7 +297,8 @@ class Bench:
     # -- experiments --------------------------------------------------------------------------
 
     def validation(self):
-        """References against Cycles on three clouds; self-shadowing on and off; voxel sizes."""
+        """References against Cycles on three clouds; self-shadowing on and off; multiple
+        scattering on and off against Cycles with volume bounces; voxel sizes."""
         plan = self.plan
         rows, voxel_rows, jobs, inputs = [], [], [], []
         for case in plan.validation_cases:
@@ -317,18 +324,22 @@ class Bench:
                                    "voxelise_s": seconds, **cycles_reference.voxelisation_error(exact, depth)})
             if self.use_cycles:
                 job = self.cycles_job(f"validation_{case.name}", case, particles, shot, plan.voxel_size,
-                                         self.cycles_renders())
+                                      self.cycles_renders() + [("multi", plan.cycles_samples, 3, MULTI_BOUNCES)])
                 jobs.append(job)
             inputs.append((case, shot, blocks, particles))
         rendered = self.run_cycles(jobs) if jobs else {}
         for case, shot, blocks, particles in inputs:
             base = self.describe(case, blocks, shot, experiment="validation")
             continuous = self.continuous(particles, shot)
-            truth = None
+            truth = multi = None
             if rendered:
                 truth, _, cycles_rows = self.cycles_truth(rendered, f"validation_{case.name}", base)
                 rows += cycles_rows
-            truths = {"cyc_": truth, "cont_": continuous}
+                multi, seconds = rendered[(f"validation_{case.name}", "multi")]
+                rows.append({**base, "method": "cycles_multi", "samples": plan.cycles_samples, "frames": 1,
+                             "frame_ms_median": seconds * 1e3, "frame_ms_min": seconds * 1e3,
+                             "frame_ms_max": seconds * 1e3, "_image": multi})
+            truths = {"cyc_": truth, "cont_": continuous, "cycms_": multi}
             rows.append({**base, "method": "continuous_ref", "_image": continuous})
             for shadowing in (False, True):
                 start = time.perf_counter()
@@ -340,6 +351,10 @@ class Bench:
                     image, timing = self.time_ours(these, shot, replace(plan.render, self_shadowing=shadowing),
                                                    frames=3)
                     rows.append({**base, **timing, "method": method, "_image": image})
+            # The paper's forward multiple-scattering approximation (self-shadowing at its default).
+            for method, these in (("hierarchical", blocks), ("flat", flat_blocks(blocks))):
+                image, timing = self.time_ours(these, shot, replace(plan.render, multiple_scattering=True), frames=3)
+                rows.append({**base, **timing, "method": method, "_image": image})
             for row in rows:
                 if row["case"] == case.name and "_image" in row:
                     self.errors(row, row["_image"], truths)
@@ -527,12 +542,14 @@ def _table(rows, columns):
 _CONFIG = [("method", lambda r: r["method"]), ("case", lambda r: r["case"]),
            ("size", lambda r: f"{r['width']}x{r['height']}"), ("slices", lambda r: r["slices"] or "-"),
            ("impostor", lambda r: r["impostor_resolution"] or "-"),
-           ("self-shadow", lambda r: r["self_shadowing"] if r["self_shadowing"] != "" else "-")]
+           ("self-shadow", lambda r: r["self_shadowing"] if r["self_shadowing"] != "" else "-"),
+           ("multiple scattering", lambda r: r["multiple_scattering"] if r["multiple_scattering"] != "" else "-")]
 _TIME = [("frame ms (median)", lambda r: _ms(r["frame_ms_median"])),
          ("min-max", lambda r: f"{_ms(r['frame_ms_min'])}-{_ms(r['frame_ms_max'])}" if r["frame_ms_min"] else "-")]
 _ERRORS = [("rel. RMSE vs Cycles", lambda r: _pct(r["cyc_rel_rmse_covered"])),
            ("rel. RMSE vs continuous", lambda r: _pct(r["cont_rel_rmse_covered"])),
            ("alpha RMSE vs continuous", lambda r: f"{float(r['cont_alpha_rmse']):.4f}" if r["cont_alpha_rmse"] else "-")]
+_MULTI = [("rel. RMSE vs Cycles, 16 volume bounces", lambda r: _pct(r["cycms_rel_rmse_covered"]))]
 
 
 def summary_markdown(output, plan_name):
@@ -544,7 +561,7 @@ def summary_markdown(output, plan_name):
         rows = read_csv(path)
         parts += ["### References against Cycles", _table(rows, _CONFIG[:2] + [
             ("Cycles noise (mean of 2 seeds)", lambda r: _pct(r["cycles_noise_rel"]) if r["cycles_noise_rel"] else "")]
-            + _CONFIG[5:] + _TIME[:1] + _ERRORS)]
+            + _CONFIG[5:] + _TIME[:1] + _ERRORS + _MULTI)]
     path = output / f"{plan_name}_voxels.csv"
     if path.exists():
         parts += ["### Voxelisation error (optical depth along the camera rays)", _table(read_csv(path), [

@@ -38,7 +38,7 @@ class CloudSettings:
     auto_slices: bool = True                # slices from the optical thickness along the light (core/slice_count.py)
     impostor_resolution: int = 64           # impostor texture size in pixels
     impostor_views: int = 1                 # camera impostor directions per axis: a views x views fan
-    self_shadowing: bool = True             # each particle's shadowing of itself
+    self_shadowing: bool = False            # each particle's shadowing of itself (off: docs/benchmarks.md)
     multiple_scattering: bool = False       # the paper's neighbouring-texel forward scattering
     object_occlusion: bool = True           # opaque objects inside the cloud
     occlusion_mode: str = "DEPTH_IMPOSTOR"  # one of OCCLUSION_MODES
@@ -171,7 +171,7 @@ class RenderSettings:
     impostor_resolution: int = 64
     light_resolution: int = 128             # light slice texture size in pixels
     impostor_views: int = 1                 # camera impostor fan per axis (gather_pass.camera_directions)
-    self_shadowing: bool = True
+    self_shadowing: bool = False
     multiple_scattering: bool = False
     object_occlusion: bool = True
     occlusion_mode: str = "DEPTH_IMPOSTOR"

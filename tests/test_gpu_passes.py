@@ -194,7 +194,7 @@ def test_self_shadowing_darkens_by_the_factor():
     blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
     view = view_of("ORTHO")
     renderer = CloudRenderer()
-    on = renderer.render(blocks, [SUN], view, RenderSettings(impostor_resolution=128)).image
+    on = renderer.render(blocks, [SUN], view, RenderSettings(impostor_resolution=128, self_shadowing=True)).image
     off = renderer.render(blocks, [SUN], view, RenderSettings(impostor_resolution=128, self_shadowing=False)).image
     reference = render_discrete(expand_particles(blocks), [SUN], view, self_shadowing=True)
     inner = interior(reference[..., 3])
