@@ -4,7 +4,7 @@ VERSIONS := 4.5 5.0
 PY := .venv-5.0/bin/python
 PYTEST_ARGS ?= -q
 
-.PHONY: venvs test demo bench bench-full extension clean
+.PHONY: venvs test demo bench bench-full bench-gpu extension clean
 
 venvs:
 	@for v in $(VERSIONS); do scripts/bootstrap.sh $$v; done
@@ -32,6 +32,11 @@ bench: venvs
 
 bench-full: venvs
 	$(PY) bench/run.py --plan full --output bench/results
+
+# Optional, on a machine with a GPU (headless EGL picks the vendor's driver): the GPU-bound
+# sections only, for absolute frame rates. Nothing else depends on it.
+bench-gpu: venvs
+	$(PY) bench/run.py --plan full --output bench/results/gpu --only figure5 sweeps --no-cycles --no-eevee
 
 clean:
 	rm -rf out build .pytest_pkgroot

@@ -80,13 +80,24 @@ def remove_cloud(obj):
     scene_bridge.invalidate(obj, scene_bridge.BLOCKS)
 
 
+def _cloud(obj):
+    if not obj.impostor_cloud.enabled:
+        raise CloudError(f"{obj.name!r} is not a cloud: make it one first (create_cloud)")
+    return obj
+
+
+def refresh_cloud(obj):
+    """Rebuild cloud ``obj``'s blocks from its current mesh or particles (after editing them);
+    returns the number of blocks."""
+    scene_bridge.invalidate(_cloud(obj), scene_bridge.BLOCKS)
+    return len(scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get()))
+
+
 def expand_particles(obj):
     """The world particles of cloud ``obj`` at the current frame: dict of ``positions (N,3)``,
     ``radii (N,)``, ``densities (N,)``, ``albedo (N,3)``, ``anisotropy (N,)`` (float64),
     N = particles_per_block x blocks."""
-    if not obj.impostor_cloud.enabled:
-        raise CloudError(f"{obj.name!r} is not a cloud: make it one first (create_cloud)")
-    return particles.expand_particles(scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get()))
+    return particles.expand_particles(scene_bridge.block_set(_cloud(obj), bpy.context.evaluated_depsgraph_get()))
 
 
 def render_frame(scene, camera=None, width=None, height=None, with_scene=False, depth_layer=True, reuse=True):

@@ -31,15 +31,6 @@ def draw_handler_installed():
     return _draw_handle is not None
 
 
-def tag_viewports():
-    """Ask every 3D viewport of every window to redraw."""
-    window_manager = bpy.context.window_manager
-    for window in window_manager.windows if window_manager else ():
-        for area in window.screen.areas:
-            if area.type == "VIEW_3D":
-                area.tag_redraw()
-
-
 def _matters(depsgraph):
     """Whether an update can change the clouds' image: a transform, geometry or shading change
     of anything (a light, an occluder, a cloud's mesh or particles). Selection alone does not."""
@@ -51,13 +42,13 @@ def _matters(depsgraph):
 def _on_depsgraph_update(scene, depsgraph):
     if _matters(depsgraph):
         viewport_draw.scene_changed()
-        tag_viewports()
+        viewport_draw.tag_viewports()
 
 
 @persistent
 def _on_frame_change(scene, depsgraph=None):
     # The frame is part of each view's image key: a redraw renders the new frame.
-    tag_viewports()
+    viewport_draw.tag_viewports()
 
 
 def _release_gpu():

@@ -8,7 +8,7 @@
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
-from . import scene_bridge
+from . import scene_bridge, viewport_draw
 from .core.model import DISTRIBUTIONS, OCCLUSION_MODES, CloudError, CloudSettings
 
 _DEFAULTS = CloudSettings()
@@ -32,22 +32,14 @@ assert tuple(item[0] for item in _DISTRIBUTION_ITEMS) == DISTRIBUTIONS
 assert tuple(item[0] for item in _OCCLUSION_ITEMS) == OCCLUSION_MODES
 
 
-def _tag_viewports(context):
-    window_manager = getattr(context, "window_manager", None)
-    for window in (window_manager.windows if window_manager else ()):
-        for area in window.screen.areas:
-            if area.type == "VIEW_3D":
-                area.tag_redraw()
-
-
 def _rebuild_blocks(self, context):
     scene_bridge.invalidate(self.id_data, scene_bridge.BLOCKS)
-    _tag_viewports(context)
+    viewport_draw.tag_viewports(context)
 
 
 def _rerender(self, context):
     scene_bridge.invalidate(self.id_data, scene_bridge.RENDER)
-    _tag_viewports(context)
+    viewport_draw.tag_viewports(context)
 
 
 class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):

@@ -18,6 +18,7 @@ from .core.model import BlockSet, CloudError, RenderSettings, SunLight, View
 from .core.slice_count import AUTO_SLICES
 from .core.particles import blocks_from_centers, make_prototypes, merge_block_sets, swirl
 from .core.volume_fill import fill_mesh_volume
+from .scene_depth import evaluated_mesh_arrays
 
 # What a settings change invalidates (see ``invalidate``).
 BLOCKS = "BLOCKS"   # the blocks themselves: rebuild them
@@ -169,20 +170,6 @@ def render_settings(scene, clouds):
     )
 
 
-def _mesh_arrays(obj_eval):
-    """(vertices (V,3) local, triangles (T,3)) of the evaluated mesh (modifiers applied)."""
-    mesh = obj_eval.to_mesh()
-    try:
-        mesh.calc_loop_triangles()
-        vertices = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
-        mesh.vertices.foreach_get("co", vertices)
-        triangles = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int32)
-        mesh.loop_triangles.foreach_get("vertices", triangles)
-    finally:
-        obj_eval.to_mesh_clear()
-    return vertices.reshape(-1, 3).astype(float), triangles.reshape(-1, 3)
-
-
 def _volume_centers(obj, obj_eval, entry, matrix, rotation):
     """World block centres filling the object's mesh.
 
@@ -194,7 +181,8 @@ def _volume_centers(obj, obj_eval, entry, matrix, rotation):
     if obj.type != "MESH":
         raise CloudError(f"{obj.name!r} is a {obj.type.lower()}, not a mesh: a Mesh Volume cloud needs "
                          "a closed mesh (or give the object a particle system and use Particles)")
-    vertices, triangles = _mesh_arrays(obj_eval)
+    vertices, triangles = evaluated_mesh_arrays(obj_eval)
+    vertices = vertices.astype(float)
     if len(vertices) == 0 or len(triangles) == 0:
         raise CloudError(f"the mesh of {obj.name!r} is empty (no faces): give it a closed mesh, "
                          "or use a particle system as the source")

@@ -13,22 +13,30 @@ import numpy as np
 _SURFACE_TYPES = {"MESH", "CURVE", "SURFACE", "FONT", "META"}
 
 
-def _local_triangles(obj):
-    """(T, 3, 3) float32 triangles of the evaluated ``obj`` in its local space."""
+def evaluated_mesh_arrays(obj):
+    """(vertices (V, 3) float32, loop triangles (T, 3) int32) of the evaluated ``obj`` in its
+    local space (modifiers applied; curves, text and metaballs converted); both empty when it
+    has no faces."""
     owned = obj.type != "MESH"
     mesh = obj.to_mesh() if owned else obj.data
     try:
         if mesh is None or len(mesh.polygons) == 0:
-            return np.zeros((0, 3, 3), dtype=np.float32)
+            return np.zeros((0, 3), dtype=np.float32), np.zeros((0, 3), dtype=np.int32)
         mesh.calc_loop_triangles()
         coordinates = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
         mesh.vertices.foreach_get("co", coordinates)
         corners = np.empty(len(mesh.loop_triangles) * 3, dtype=np.int32)
         mesh.loop_triangles.foreach_get("vertices", corners)
-        return coordinates.reshape(-1, 3)[corners].reshape(-1, 3, 3)
+        return coordinates.reshape(-1, 3), corners.reshape(-1, 3)
     finally:
         if owned:
             obj.to_mesh_clear()
+
+
+def _local_triangles(obj):
+    """(T, 3, 3) float32 triangles of the evaluated ``obj`` in its local space."""
+    vertices, corners = evaluated_mesh_arrays(obj)
+    return vertices[corners]
 
 
 def _surfaces(depsgraph, exclude, region):

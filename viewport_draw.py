@@ -16,11 +16,11 @@ import traceback
 import bpy
 import gpu
 import numpy as np
-from gpu_extras.batch import batch_for_shader
 
 from . import scene_bridge
 from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError, View
+from .gpu_shaders.overlay_pass import OverlayPass
 from .gpu_shaders.renderer import CloudRenderer
 from .scene_depth import touches_region
 from .ui.preferences import impostor_cache_size
@@ -51,7 +51,7 @@ class _ViewState:
 
 _views = OrderedDict()       # view id -> _ViewState
 _scene_generation = 0        # bumped by handlers on every depsgraph update that matters
-_quad = None                 # (shader, batch)
+_overlay = None              # OverlayPass, made at the first draw
 _last_failure = None         # the last unexpected error printed (printed once, not per redraw)
 
 
@@ -83,36 +83,6 @@ def framebuffer_scene_depth(view):
     depth = linear_depth(np.asarray(buffer, dtype=np.float32).reshape(view.height, view.width),
                          view.projection_matrix)
     return depth if np.any(np.isfinite(depth)) else None
-
-
-def _quad_shader():
-    global _quad
-    if _quad is None:
-        interface = gpu.types.GPUStageInterfaceInfo("impostor_clouds_quad_interface")
-        interface.smooth("VEC2", "uv")
-        info = gpu.types.GPUShaderCreateInfo()
-        info.vertex_in(0, "VEC2", "position")
-        info.vertex_out(interface)
-        info.sampler(0, "FLOAT_2D", "image")
-        info.fragment_out(0, "VEC4", "color")
-        # Clip-space positions: the quad covers the bound viewport whatever matrices are loaded.
-        info.vertex_source("void main() { uv = position * 0.5 + 0.5; gl_Position = vec4(position, 0.0, 1.0); }")
-        info.fragment_source("void main() { color = texture(image, uv); }")
-        shader = gpu.shader.create_from_info(info)
-        batch = batch_for_shader(shader, "TRI_STRIP", {"position": ((-1, -1), (1, -1), (-1, 1), (1, 1))})
-        _quad = (shader, batch)
-    return _quad
-
-
-def _draw_quad(texture):
-    shader, batch = _quad_shader()
-    gpu.state.depth_test_set("NONE")
-    gpu.state.depth_mask_set(False)
-    gpu.state.blend_set("ALPHA_PREMULT")
-    shader.bind()
-    shader.uniform_sampler("image", texture)
-    batch.draw(shader)
-    gpu.state.blend_set("NONE")
 
 
 def _view_state(view_id):
@@ -170,6 +140,7 @@ def draw_clouds(scene, depsgraph, view, view_layer=None, view_id="offscreen"):
     ``view_id`` names the view whose renderer and last image are kept. Returns whether
     anything was drawn; a cloud that cannot be built is skipped and its message kept in
     ``runtime["errors"]``."""
+    global _overlay
     clouds = scene_bridge.cloud_objects(scene, view_layer or depsgraph.view_layer, for_viewport=True)
     if not clouds:
         state = _views.pop(view_id, None)
@@ -186,8 +157,19 @@ def draw_clouds(scene, depsgraph, view, view_layer=None, view_id="offscreen"):
         state.texture = _render(state, scene, depsgraph, view, clouds)
     if state.texture is None:
         return False
-    _draw_quad(state.texture)
+    if _overlay is None:
+        _overlay = OverlayPass()
+    _overlay.draw(state.texture)
     return True
+
+
+def tag_viewports(context=None):
+    """Ask every 3D viewport of every window to redraw (none in background mode)."""
+    window_manager = getattr(context or bpy.context, "window_manager", None)
+    for window in window_manager.windows if window_manager else ():
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
 
 
 def draw_callback():
@@ -216,10 +198,10 @@ def draw_callback():
 
 def free():
     """Give back every GPU resource the viewport drawing holds (renderers, kept images, shader)."""
-    global _quad, _last_failure
+    global _overlay, _last_failure
     for state in _views.values():
         state.renderer.free()
     _views.clear()
-    _quad = None
+    _overlay = None
     _last_failure = None
     _reset_runtime()

@@ -628,7 +628,10 @@ def main(argv=None):
     ensure_gpu()
     bench = Bench(configs.PLANS[args.plan], args.output, args.work, not args.no_cycles, not args.no_eevee)
     start = time.perf_counter()
-    bench.log(f"plan {args.plan}: {', '.join(args.only)} on {gpu.platform.renderer_get()}")
+    renderer = gpu.platform.renderer_get()
+    bench.log(f"plan {args.plan}: {', '.join(args.only)} on {renderer}")
+    if "llvmpipe" in renderer.lower():
+        bench.log("the GPU context is Mesa's software rasteriser: every pass time is CPU time")
     bench.points_to_volume()
     for section in args.only:
         getattr(bench, section)()

@@ -5,14 +5,13 @@ attenuation, ALPHA_PREMULT blending into an RGBA32F target.
 
 import gpu
 import numpy as np
-from gpu_extras.batch import batch_for_shader
 
 from ..core.model import OCCLUSION_MODES, CloudError, orthonormal_basis
 from ..core.optics import self_shadow_factor
 from ..core.sorting import back_to_front, view_depths
 from .impostor_pass import DEPTH_SLICES
 from .light_pass import MAX_COLOR_SLOTS
-from .textures import InstanceData, float_texture, shader_source, uniform_block, vec4
+from .textures import InstanceData, float_texture, quad_batch, shader_source, uniform_block, vec4
 
 MAX_LIGHTS = 8
 BLOCK_TEXELS = 4
@@ -199,8 +198,7 @@ class GatherPass:
     def _prepare(self, width, height):
         if self._shader is None:
             self._shader = _shader()
-            corners = np.array([(-1, -1), (1, -1), (-1, 1), (1, 1)], dtype=np.float32)
-            self._batch = batch_for_shader(self._shader, "TRI_STRIP", {"corner": corners})
+            self._batch = quad_batch(self._shader)
             self._placeholders = {
                 "rgba": float_texture(np.zeros((1, 1, 4))),
                 "depth": float_texture(np.full((1, 1, 1), 1e30), format="R32F"),

@@ -20,10 +20,9 @@ import itertools
 
 import gpu
 import numpy as np
-from gpu_extras.batch import batch_for_shader
 
 from ..core.model import CloudError, orthonormal_basis
-from .textures import Atlas, InstanceData, read_texture, shader_source, vec4
+from .textures import Atlas, InstanceData, quad_batch, read_texture, shader_source, vec4
 
 _MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK, _MODE_SLICES = 0, 1, 2, 3
 # Depth slices per impostor (a multiple of 4). Measured on the 8000-particle cloud
@@ -156,8 +155,7 @@ class ImpostorPass:
     def _prepare(self):
         if self._shader is None:
             self._shader = _shader()
-            corners = np.array([(-1, -1), (1, -1), (-1, 1), (1, 1)], dtype=np.float32)
-            self._batch = batch_for_shader(self._shader, "TRI_STRIP", {"corner": corners})
+            self._batch = quad_batch(self._shader)
 
     def _target(self, slot, atlas):
         key = (atlas.tile, atlas.count)

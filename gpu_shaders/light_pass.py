@@ -13,11 +13,10 @@ from dataclasses import dataclass
 
 import gpu
 import numpy as np
-from gpu_extras.batch import batch_for_shader
 
 from ..core.model import CloudError, orthonormal_basis
 from .impostor_pass import DEPTH_SLICES
-from .textures import Atlas, InstanceData, read_texture, shader_source, vec4
+from .textures import Atlas, InstanceData, quad_batch, read_texture, shader_source, vec4
 
 MAX_COLOR_SLOTS = 6
 
@@ -133,8 +132,7 @@ class LightPass:
     def _prepare(self, atlas, banks):
         if self._shader is None:
             self._shader = _shader()
-            corners = np.array([(-1, -1), (1, -1), (-1, 1), (1, 1)], dtype=np.float32)
-            self._batch = batch_for_shader(self._shader, "TRI_STRIP", {"corner": corners})
+            self._batch = quad_batch(self._shader)
         key = (atlas.tile, atlas.count, banks)
         if self._bank_key != key:
             self._banks = [atlas.texture() for _ in range(banks)]

@@ -17,11 +17,8 @@ from ..core.reuse import CAMERA_TOLERANCE, LIGHT_TOLERANCE, directions_within, l
 from .gather_pass import MAX_LIGHTS, GatherPass, camera_directions
 from .impostor_pass import ImpostorPass, check_prototypes
 from .light_pass import LightPass
-from .scene_depth_pass import SceneDepth
+from .scene_depth_pass import EMPTY_DEPTH, SceneDepth
 from .textures import float_texture, read_texture, wait_for
-
-# What the gather pass takes for "no surface" (finite: it goes through float arithmetic).
-EMPTY_DEPTH = 1e30
 
 
 @dataclass

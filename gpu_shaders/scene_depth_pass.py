@@ -11,7 +11,7 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from .textures import shader_source
+from .textures import read_texture, shader_source
 
 # Far enough that no block interval reaches it, small enough to stay finite in float32 arithmetic.
 EMPTY_DEPTH = 1e30
@@ -101,9 +101,7 @@ class SceneDepthPass:
             batch.draw(self._shader)
             gpu.state.depth_test_set("NONE")
             gpu.state.depth_mask_set(False)
-        buffer = self._color.read()
-        buffer.dimensions = width * height
-        depth = np.array(buffer, dtype=np.float32).reshape(height, width)
+        depth = read_texture(self._color, channels=1)[..., 0]
         depth[depth >= EMPTY_DEPTH * 0.5] = np.inf
         return SceneDepth(depth=depth, texture=self._color)
 

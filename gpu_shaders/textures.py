@@ -4,6 +4,7 @@ uniform blocks and shader sources read from the .glsl files beside the passes.""
 from pathlib import Path
 
 import gpu
+from gpu_extras.batch import batch_for_shader
 import numpy as np
 
 from ..core.model import CloudError
@@ -22,6 +23,13 @@ def shader_source(*filenames):
     return "\n".join((_HERE / name).read_text() for name in filenames)
 
 
+def quad_batch(shader):
+    """The quad with ``corner`` attributes (-1, -1) to (1, 1) as a TRI_STRIP batch of ``shader``
+    (instanced once per block or particle by the passes)."""
+    corners = np.array([(-1, -1), (1, -1), (-1, 1), (1, 1)], dtype=np.float32)
+    return batch_for_shader(shader, "TRI_STRIP", {"corner": corners})
+
+
 def float_texture(array, format="RGBA32F"):
     """A 2D GPUTexture holding ``array`` (H, W, C) float32; row 0 is the bottom.
 
@@ -34,11 +42,11 @@ def float_texture(array, format="RGBA32F"):
     return gpu.types.GPUTexture((width, height), format=format, data=buffer)
 
 
-def read_texture(texture):
-    """(H, W, 4) float32 of an RGBA float texture, row 0 at the bottom."""
+def read_texture(texture, channels=4):
+    """(H, W, channels) float32 of a float texture (RGBA: 4, R32F: 1), row 0 at the bottom."""
     buffer = texture.read()
-    buffer.dimensions = texture.width * texture.height * 4
-    return np.array(buffer, dtype=np.float32).reshape(texture.height, texture.width, 4)
+    buffer.dimensions = texture.width * texture.height * channels
+    return np.array(buffer, dtype=np.float32).reshape(texture.height, texture.width, channels)
 
 
 class Atlas:

@@ -10,7 +10,7 @@ from bpy_extras.io_utils import ExportHelper
 
 from .. import api
 from ..core.model import CloudError
-from .remove_cloud import active_cloud
+from .common import ModePoll, active_cloud
 
 # The arrays written, in world space: positions (N,3), radii (N,), densities (N,) extinction
 # per world unit, albedo (N,3), anisotropy (N,).
@@ -31,7 +31,7 @@ def write_particles(path, particles):
         raise
 
 
-class IMPOSTOR_CLOUDS_OT_export_particles(bpy.types.Operator, ExportHelper):
+class IMPOSTOR_CLOUDS_OT_export_particles(ModePoll, bpy.types.Operator, ExportHelper):
     """Write the active cloud's particles of the current frame (world positions, radii, densities, albedo) to a .npz file"""
 
     bl_idname = "impostor_clouds.export_particles"
@@ -40,13 +40,7 @@ class IMPOSTOR_CLOUDS_OT_export_particles(bpy.types.Operator, ExportHelper):
 
     filename_ext = ".npz"
     filter_glob: StringProperty(default="*.npz", options={"HIDDEN"})
-
-    @classmethod
-    def poll(cls, context):
-        if context.mode != "OBJECT":
-            cls.poll_message_set("Switch to Object Mode to export a cloud")
-            return False
-        return True
+    poll_message = "Switch to Object Mode to export a cloud"
 
     def execute(self, context):
         path = bpy.path.abspath(self.filepath)

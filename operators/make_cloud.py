@@ -6,6 +6,7 @@ import numpy as np
 from .. import api
 from ..core.model import CloudError
 from ..ui.preferences import quality_settings
+from .common import ModePoll
 
 # A new cloud is about this many blocks thick across the object's largest dimension: a volume
 # gets blocks of that size, a particle system the optical depth of that many blocks.
@@ -39,19 +40,13 @@ def initial_settings(obj, context):
     return settings
 
 
-class IMPOSTOR_CLOUDS_OT_make_cloud(bpy.types.Operator):
+class IMPOSTOR_CLOUDS_OT_make_cloud(ModePoll, bpy.types.Operator):
     """Make the active object a cloud: a closed mesh is filled with particle blocks, an object with a particle system gets one block per particle"""
 
     bl_idname = "impostor_clouds.make_cloud"
     bl_label = "Make Cloud"
     bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context):
-        if context.mode != "OBJECT":
-            cls.poll_message_set("Switch to Object Mode to make a cloud")
-            return False
-        return True
+    poll_message = "Switch to Object Mode to make a cloud"
 
     def execute(self, context):
         obj = context.active_object
@@ -61,6 +56,7 @@ class IMPOSTOR_CLOUDS_OT_make_cloud(bpy.types.Operator):
             if obj.impostor_cloud.enabled:
                 raise CloudError(f"{obj.name!r} is already a cloud: use Refresh Cloud to rebuild it, "
                                  "or Remove Cloud first to start again")
+            # The api accepts it (a script may raise the count later); an artist is told now.
             if len(obj.particle_systems) and obj.particle_systems[0].settings.count == 0:
                 raise CloudError(f"the particle system of {obj.name!r} emits no particles: "
                                  "raise its Number of particles")

@@ -38,7 +38,8 @@ def render_frames(scene, output_dir, frames, extensions=("png",), skip_existing=
                 continue
             start = time.perf_counter()
             scene.frame_set(frame)
-            image, info = api.render_frame(scene, with_scene=True)
+            # Without an EXR there is no depth layer to write: depth only where it meets the clouds.
+            image, info = api.render_frame(scene, with_scene=True, depth_layer="exr" in paths)
             if "png" in paths:
                 compositing.write_png(paths["png"], image, scene)
             if "exr" in paths:

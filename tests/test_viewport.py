@@ -2,98 +2,33 @@
 drawn, laid over it as a premultiplied quad; kept between redraws; its handlers."""
 
 import bpy
-import gpu
 import numpy as np
 import pytest
-from gpu_extras.batch import batch_for_shader
-from mathutils import Matrix
 
 import impostor_clouds
 from impostor_clouds import api, handlers, scene_bridge, viewport_draw
 from impostor_clouds.core.model import CloudError, View
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
-from impostor_clouds.scene_depth import opaque_triangles
+from scene_builders import add_camera, cube_cloud_scene, mesh_object
+from ui_harness import camera_view, draw_offscreen
+
+pytestmark = pytest.mark.usefixtures("addon")
 
 SIZE = 64
-CUBE_VERTICES = [(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
-CUBE_FACES = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def addon():
-    impostor_clouds.register()
-    yield
-    impostor_clouds.unregister()
-
-
-def mesh_object(name, vertices, faces):
-    mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(vertices, [], faces)
-    obj = bpy.data.objects.new(name, mesh)
-    bpy.context.scene.collection.objects.link(obj)
-    return obj
 
 
 @pytest.fixture
 def scene():
     """A cube cloud lit by a sun, a wall cutting through it, a camera; Workbench for speed."""
-    scene = bpy.context.scene
-    scene.render.engine = "BLENDER_WORKBENCH"
-    scene.render.resolution_x = scene.render.resolution_y = SIZE
-    scene.render.resolution_percentage = 100
-    api.create_cloud(mesh_object("Cloud", CUBE_VERTICES, CUBE_FACES))
+    scene = cube_cloud_scene(SIZE)
     wall = mesh_object("Wall", [(-3, 0.2, -3), (3, 0.2, -3), (3, 0.2, 3), (-3, 0.2, 3)], [(0, 1, 2, 3)])
     wall.rotation_euler = (0.3, 0.0, 0.4)
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    camera.location = (0.0, -7.0, 1.5)
-    camera.rotation_euler = (1.35, 0.0, 0.0)
-    scene.camera = camera
-    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
-    scene.collection.objects.link(sun)
-    sun.rotation_euler = (0.6, 0.2, 0.3)
-    sun.data.energy = 3.0
     bpy.context.view_layer.update()
     return scene
 
 
-def camera_view(scene):
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    return scene_bridge.view_from_camera(scene, scene.camera, SIZE, SIZE, depsgraph), depsgraph
-
-
-def draw_offscreen(scene, view, depsgraph, occluders=True, view_id="test"):
-    """What a viewport does: its objects' depth first, then the POST_VIEW clouds. Returns the
-    (H, W, 4) colour and draw_clouds' answer."""
-    offscreen = gpu.types.GPUOffScreen(SIZE, SIZE, format="RGBA32F")
-    clouds = scene_bridge.cloud_objects(scene, for_viewport=True)
-    triangles = opaque_triangles(depsgraph, exclude=clouds).reshape(-1, 3) if occluders else np.zeros((0, 3))
-    with offscreen.bind():
-        framebuffer = gpu.state.active_framebuffer_get()
-        framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
-        with gpu.matrix.push_pop(), gpu.matrix.push_pop_projection():
-            gpu.matrix.load_matrix(Matrix(view.view_matrix.tolist()))
-            gpu.matrix.load_projection_matrix(Matrix(view.projection_matrix.tolist()))
-            if len(triangles):
-                shader = gpu.shader.from_builtin("UNIFORM_COLOR")
-                batch = batch_for_shader(shader, "TRIS", {"pos": triangles.astype(np.float32)})
-                gpu.state.depth_test_set("LESS")
-                gpu.state.depth_mask_set(True)
-                shader.bind()
-                shader.uniform_float("color", (0.0, 0.0, 0.0, 0.0))
-                batch.draw(shader)
-                gpu.state.depth_test_set("NONE")
-                gpu.state.depth_mask_set(False)
-            drawn = viewport_draw.draw_clouds(scene, depsgraph, view, view_id=view_id)
-            buffer = framebuffer.read_color(0, 0, SIZE, SIZE, 4, 0, "FLOAT")
-    offscreen.free()
-    buffer.dimensions = SIZE * SIZE * 4
-    return np.array(buffer, dtype=np.float32).reshape(SIZE, SIZE, 4), drawn
-
-
 def test_linear_depth_inverts_perspective_and_orthographic_projections():
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    bpy.context.scene.collection.objects.link(camera)
+    camera = add_camera()
     depths = np.array([0.5, 1.0, 7.25, 40.0])
     for kind in ("PERSP", "ORTHO"):
         camera.data.type = kind
@@ -232,7 +167,7 @@ def test_handlers_are_installed_once_and_survive_a_file_load(scene):
     api.render_frame(scene)
     assert viewport_draw._views and api._renderer is not None
     bpy.ops.wm.read_factory_settings(use_empty=True)    # load_pre frees every GPU resource, load_post re-adds
-    assert not viewport_draw._views and viewport_draw._quad is None and api._renderer is None
+    assert not viewport_draw._views and viewport_draw._overlay is None and api._renderer is None
     assert handlers.draw_handler_installed()
 
 

@@ -1,0 +1,4 @@
+void main()
+{
+  color = texture(image, uv);
+}
