@@ -38,6 +38,16 @@ def release_gpu():
     compositing.release_gpu()  # with_scene (compositing.py): the scene depth targets
 
 
+def _alive(obj, what="object"):
+    """``obj``, or CloudError when the Blender data behind this Python reference was deleted."""
+    try:
+        obj.name
+    except ReferenceError:
+        raise CloudError(f"the {what} was deleted: pass one that is still in the file "
+                         "(for example bpy.data.objects[name])") from None
+    return obj
+
+
 def create_cloud(obj, source=None, **settings):
     """Make ``obj`` a cloud source and return it.
 
@@ -47,6 +57,7 @@ def create_cloud(obj, source=None, **settings):
     built once here, so an open or empty mesh is reported now, not at the first render.
     """
     names = [item[0] for item in properties.SOURCES]
+    _alive(obj)
     if source is None:
         source = "PARTICLES" if len(obj.particle_systems) else "VOLUME"
     if source not in names:
@@ -76,12 +87,12 @@ def _plain(value):
 
 def remove_cloud(obj):
     """Make ``obj`` an ordinary object again: its cloud settings go back to the defaults."""
-    obj.property_unset("impostor_cloud")
+    _alive(obj).property_unset("impostor_cloud")
     scene_bridge.invalidate(obj, scene_bridge.BLOCKS)
 
 
 def _cloud(obj):
-    if not obj.impostor_cloud.enabled:
+    if not _alive(obj).impostor_cloud.enabled:
         raise CloudError(f"{obj.name!r} is not a cloud: make it one first (create_cloud)")
     return obj
 
@@ -121,7 +132,7 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     ``reuse=False`` recomputes every pass of the renderer (impostors, light slices) instead of
     reusing what an earlier frame left that is still valid: the full cost of a frame.
     """
-    camera = scene.camera if camera is None else camera
+    camera = scene.camera if camera is None else _alive(camera, "camera")
     if camera is None:
         raise CloudError(f"scene {scene.name!r} has no camera: add one and make it the active camera")
     percent = scene.render.resolution_percentage / 100.0

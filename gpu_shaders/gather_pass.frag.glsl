@@ -155,6 +155,13 @@ Block fetch_block(int index)
   return Block(r0.xyz, r0.w, r1.x, int(r1.y), r1.z, int(r1.w), r2.xyz, r2.w, r3.x, r3.w > 0.5);
 }
 
+/* 1 - exp(-od) without float32 cancellation for a faint block: exp(-od) rounds to within 6e-8 of
+ * 1, so below 1e-3 the series (relative error under 5e-11) takes over. */
+float opacity(float od)
+{
+  return (od < 1e-3) ? od * (1.0 - 0.5 * od * (1.0 - od / 3.0)) : 1.0 - exp(-od);
+}
+
 void main()
 {
   Block block = fetch_block(block_index);
@@ -213,7 +220,7 @@ void main()
   if (optical_depth <= 0.0) {
     discard;
   }
-  float alpha = 1.0 - exp(-optical_depth);
+  float alpha = opacity(optical_depth);
   /* A block of one particle is lit at its centre, as the discrete model lights a particle.
    * A block of many: what reaches the eye from the visible interval [lo, hi] comes from depth t
    * with weight sigma(t) exp(-int_lo^t sigma), sigma by the block's depth profile; samples at

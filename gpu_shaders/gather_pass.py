@@ -28,15 +28,17 @@ _MAX_QUAD_ANGLE = np.radians(60.0)
 
 def camera_direction(blocks, extents, view):
     """The camera impostor direction: camera position toward the centre of the blocks' bounds
-    (perspective), the camera forward (orthographic, or with the camera at that centre)."""
+    (perspective), the camera forward (orthographic, or with the camera inside the bounds'
+    sphere, where the centre may lie behind it and rays would meet the impostor edge-on)."""
     if not view.is_perspective or len(blocks) == 0:
         return view.forward
     radius = np.asarray(blocks.scales, dtype=float) * extents[np.asarray(blocks.prototype_ids, dtype=np.int64)]
     centers = np.asarray(blocks.centers, dtype=float).reshape(-1, 3)
-    middle = 0.5 * (np.min(centers - radius[:, None], axis=0) + np.max(centers + radius[:, None], axis=0))
-    direction = middle - view.camera_position
+    lo = np.min(centers - radius[:, None], axis=0)
+    hi = np.max(centers + radius[:, None], axis=0)
+    direction = 0.5 * (lo + hi) - view.camera_position
     length = np.linalg.norm(direction)
-    return direction / length if length > 1e-9 * max(1.0, float(np.max(radius))) else view.forward
+    return direction / length if length > 0.5 * np.linalg.norm(hi - lo) else view.forward
 
 
 def camera_directions(blocks, extents, view, grid=1):

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..core.culling import block_spheres, occluded_spheres, spheres_in_frustum, subset_blocks
 from ..core.model import OCCLUSION_MODES, CloudError, _require_int
+from ..core.particles import recentred
 from ..core.rays import check_view
 from ..core.reference_discrete import checked_lights
 from ..core.slice_count import AUTO_SLICES, automatic_slices
@@ -173,6 +174,8 @@ class CloudRenderer:
         checked = checked_lights(lights)
         check_view(view)
         check_settings(settings)
+        # float32 shader arithmetic on numbers of the cloud's size, wherever it is in the world.
+        blocks, view, _ = recentred(blocks, view)
         if any(np.any(radiance < 0) for _, radiance in checked):
             raise CloudError("a sun's radiance is negative: give colour times strength of at least 0")
         lit = [light for light, (_, radiance) in zip(lights, checked) if np.any(radiance > 0)]
