@@ -1,4 +1,5 @@
-"""pytest against the bpy wheel: the GPU started once per session, the file reset per test."""
+"""pytest against the bpy wheel: the GPU started once per session, the add-on registered per module
+that asks for it, the file reset per test."""
 
 import os
 import sys
@@ -18,12 +19,22 @@ sys.path.insert(0, str(PKGROOT))
 
 import bpy  # noqa: E402
 
+import impostor_clouds  # noqa: E402
 from impostor_clouds.gpu_shaders.context import ensure_gpu  # noqa: E402
 
 
 @pytest.fixture(scope="session", autouse=True)
 def gpu_context():
     ensure_gpu()
+
+
+@pytest.fixture(scope="module")
+def addon():
+    """The add-on registered from the first test that asks for it to the end of its module
+    (pytest sets up the wider scope first: registered before each test's empty file)."""
+    impostor_clouds.register()
+    yield
+    impostor_clouds.unregister()
 
 
 @pytest.fixture(autouse=True)

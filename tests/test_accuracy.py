@@ -11,25 +11,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from impostor_clouds.core.model import BlockSet, CloudSettings, Prototype, RenderSettings, SunLight, View
-from impostor_clouds.core.particles import blocks_from_centers, expand_particles, make_prototypes
+from impostor_clouds.core.model import BlockSet, Prototype, RenderSettings, SunLight, View
+from impostor_clouds.core.particles import expand_particles
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.reference_discrete import render_discrete
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
-from test_gpu_passes import SUN, relative_rmse, view_of
-from test_references import look_at, orthographic, perspective
+from image_measures import relative_rmse
+from render_inputs import SUN, cloud_blocks, look_at, orthographic, perspective, view_of
 
 
 def alpha_error(image, reference):
     covered = reference[..., 3] > 1e-3
     return float(np.sqrt(np.mean((image[covered, 3] - reference[covered, 3]) ** 2)) / np.mean(reference[covered, 3]))
-
-
-def cloud_blocks():
-    """The 8000-particle cloud of test_gpu_passes: 40 blocks of 200, CloudSettings defaults."""
-    settings = CloudSettings(particles_per_block=200, prototype_count=2, rotations_per_prototype=2)
-    centres = np.random.default_rng(3).normal(0.0, 0.6, (40, 3))
-    return blocks_from_centers(settings, make_prototypes(settings), centres)
 
 
 @pytest.fixture(scope="module")

@@ -8,26 +8,16 @@ import pytest
 from bpy_extras.object_utils import world_to_camera_view
 from mathutils import Vector
 
-import impostor_clouds
 from impostor_clouds import api, scene_bridge
 from impostor_clouds.core.model import CloudError
 from impostor_clouds.core.particles import axis_rotation_matrix
+from scene_builders import add_camera, add_light, primitive_cube, render_size
 
-
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    impostor_clouds.register()
-    yield
-    impostor_clouds.unregister()
+pytestmark = pytest.mark.usefixtures("addon")
 
 
 def _depsgraph():
     return bpy.context.evaluated_depsgraph_get()
-
-
-def _cube(size=2.0, location=(0, 0, 0)):
-    bpy.ops.mesh.primitive_cube_add(size=size, location=location)
-    return bpy.context.object
 
 
 def _emitter(count=40, frame_start=1, frame_end=1, lifetime=100, size_random=0.0):
@@ -48,29 +38,10 @@ def _alive_particles(obj):
     return [(i, np.array(p.location), p.size) for i, p in enumerate(particles) if p.alive_state == "ALIVE"]
 
 
-def _camera(location, rotation, lens=50.0, resolution=(64, 64)):
-    scene = bpy.context.scene
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    camera.location, camera.rotation_euler = location, rotation
-    camera.data.lens = lens
-    scene.camera = camera
-    scene.render.resolution_x, scene.render.resolution_y = resolution
-    scene.render.resolution_percentage = 100
-    return camera
-
-
-def _light(kind="SUN", color=(1, 1, 1), energy=1.0, rotation=(0, 0, 0), name=None):
-    light = bpy.data.objects.new(name or kind, bpy.data.lights.new(name or kind, kind))
-    bpy.context.scene.collection.objects.link(light)
-    light.data.color, light.data.energy, light.rotation_euler = color, energy, rotation
-    return light
-
-
 # -- create_cloud and block sets ----------------------------------------------------------------
 
 def test_cube_becomes_a_volume_cloud_filling_it():
-    cube = _cube(size=2.0, location=(3, 0, 0))
+    cube = primitive_cube(size=2.0, location=(3, 0, 0))
     assert api.create_cloud(cube, block_radius=0.25, density=5.0) is cube
     assert cube.impostor_cloud.enabled and cube.impostor_cloud.source == "VOLUME"
     blocks = scene_bridge.block_set(cube, _depsgraph())
@@ -82,7 +53,7 @@ def test_cube_becomes_a_volume_cloud_filling_it():
 
 
 def test_volume_blocks_move_and_turn_rigidly_with_the_object():
-    cube = _cube()
+    cube = primitive_cube()
     api.create_cloud(cube, block_radius=0.4)
     before = scene_bridge.block_set(cube, _depsgraph())
     cube.location = (1.0, -2.0, 0.5)
@@ -95,7 +66,7 @@ def test_volume_blocks_move_and_turn_rigidly_with_the_object():
 
 
 def test_volume_fill_follows_the_object_scale():
-    cube = _cube()
+    cube = primitive_cube()
     api.create_cloud(cube, block_radius=0.5)
     small = len(scene_bridge.block_set(cube, _depsgraph()))
     cube.scale = (2.0, 2.0, 2.0)
@@ -105,7 +76,7 @@ def test_volume_fill_follows_the_object_scale():
 
 
 def test_unchanged_cloud_gives_the_same_block_set_object():
-    cube = _cube()
+    cube = primitive_cube()
     api.create_cloud(cube)
     first = scene_bridge.block_set(cube, _depsgraph())
     assert scene_bridge.block_set(cube, _depsgraph()) is first
@@ -126,7 +97,7 @@ def test_empty_and_non_finite_meshes_and_non_meshes_are_refused():
     bpy.context.scene.collection.objects.link(empty_mesh)
     with pytest.raises(CloudError, match="empty"):
         api.create_cloud(empty_mesh)
-    broken = _cube()
+    broken = primitive_cube()
     broken.data.vertices[0].co = (math.nan, 0.0, 0.0)
     with pytest.raises(CloudError, match="NaN"):
         api.create_cloud(broken)
@@ -135,7 +106,7 @@ def test_empty_and_non_finite_meshes_and_non_meshes_are_refused():
     with pytest.raises(CloudError, match="not a mesh"):
         api.create_cloud(nothing)
     with pytest.raises(CloudError, match="no particle system"):
-        api.create_cloud(_cube(), source="PARTICLES")
+        api.create_cloud(primitive_cube(), source="PARTICLES")
 
 
 def test_particle_blocks_follow_the_particles():
@@ -177,7 +148,7 @@ def test_no_alive_particles_is_an_error():
 
 
 def test_swirl_turns_the_cloud_about_the_object_z_axis():
-    cube = _cube(location=(1.0, 0.0, 0.0))
+    cube = primitive_cube(location=(1.0, 0.0, 0.0))
     api.create_cloud(cube, block_radius=0.5)
     scene = bpy.context.scene
     scene.render.fps, scene.render.fps_base = 24, 1.0
@@ -190,7 +161,7 @@ def test_swirl_turns_the_cloud_about_the_object_z_axis():
 
 
 def test_expand_particles_gives_b_particles_per_block():
-    cube = _cube()
+    cube = primitive_cube()
     api.create_cloud(cube, particles_per_block=23, block_radius=0.5)
     blocks = scene_bridge.block_set(cube, _depsgraph())
     flat = api.expand_particles(cube)
@@ -200,7 +171,7 @@ def test_expand_particles_gives_b_particles_per_block():
 
 
 def test_remove_cloud_restores_the_defaults():
-    cube = _cube()
+    cube = primitive_cube()
     api.create_cloud(cube, density=9.0)
     api.remove_cloud(cube)
     assert not cube.impostor_cloud.enabled
@@ -213,7 +184,9 @@ def test_remove_cloud_restores_the_defaults():
 @pytest.mark.parametrize("ortho", [False, True])
 def test_view_matches_blenders_own_projection(ortho):
     scene = bpy.context.scene
-    camera = _camera((4.0, -5.0, 3.0), (1.1, 0.0, 0.7), lens=35.0, resolution=(160, 90))
+    camera = add_camera((4.0, -5.0, 3.0), (1.1, 0.0, 0.7))
+    camera.data.lens = 35.0
+    render_size(160, 90)
     camera.data.shift_x, camera.data.shift_y = 0.1, -0.05
     if ortho:
         camera.data.type, camera.data.ortho_scale = "ORTHO", 6.0
@@ -227,15 +200,15 @@ def test_view_matches_blenders_own_projection(ortho):
         assert -(view.view_matrix @ np.array([*point, 1.0]))[2] == pytest.approx(expected[2], abs=1e-5)
     assert view.is_perspective == (not ortho)
     with pytest.raises(CloudError):
-        scene_bridge.view_from_camera(scene, _light(), 64, 64, depsgraph)
+        scene_bridge.view_from_camera(scene, add_light(), 64, 64, depsgraph)
 
 
 def test_sun_lights_take_colour_times_strength_and_the_lamp_direction():
     scene = bpy.context.scene
-    _light("SUN", color=(1.0, 0.5, 0.25), energy=3.0, rotation=(0.0, math.radians(90), 0.0), name="Key")
-    _light("POINT", energy=100.0)
-    _light("SUN", name="Off in renders").hide_render = True
-    hidden_in_viewport = _light("SUN", energy=2.0, name="Eye off")
+    add_light(name="Key", rotation=(0.0, math.radians(90), 0.0), energy=3.0, color=(1.0, 0.5, 0.25))
+    add_light("POINT", name="Point", energy=100.0)
+    add_light(name="Off in renders", energy=1.0).hide_render = True
+    hidden_in_viewport = add_light(name="Eye off", energy=2.0)
     hidden_in_viewport.hide_set(True)
     hidden_collection = bpy.data.collections.new("Excluded")
     scene.collection.children.link(hidden_collection)
@@ -257,11 +230,12 @@ def test_sun_lights_take_colour_times_strength_and_the_lamp_direction():
 # -- render_frame -------------------------------------------------------------------------------
 
 def _cube_scene():
-    cube = _cube(size=1.0)
+    cube = primitive_cube(size=1.0)
     api.create_cloud(cube, block_radius=0.25, particle_radius=0.12, density=8.0,
                      slices=4, impostor_resolution=16, prototype_count=2, rotations_per_prototype=2)
-    camera = _camera((0.0, -6.0, 0.0), (math.pi / 2, 0.0, 0.0), lens=50.0)
-    _light("SUN", energy=3.0, rotation=(0.4, 0.3, 0.0))
+    camera = add_camera((0.0, -6.0, 0.0), (math.pi / 2, 0.0, 0.0))
+    render_size(64, 64)
+    add_light(rotation=(0.4, 0.3, 0.0), energy=3.0)
     return cube, camera
 
 
@@ -295,7 +269,8 @@ def test_render_frame_errors():
     scene = bpy.context.scene
     with pytest.raises(CloudError, match="camera"):
         api.render_frame(scene)
-    _camera((0, -5, 0), (math.pi / 2, 0, 0))
+    add_camera((0, -5, 0), (math.pi / 2, 0, 0))
+    render_size(64, 64)
     with pytest.raises(CloudError, match="no visible cloud"):
         api.render_frame(scene)
     _cube_scene()

@@ -10,21 +10,16 @@ import types
 import bpy
 import pytest
 
-import impostor_clouds
 from impostor_clouds import api
 from impostor_clouds.core.model import CloudError
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from impostor_clouds.operators.export_particles import IMPOSTOR_CLOUDS_OT_export_particles
 from impostor_clouds.operators.make_cloud import IMPOSTOR_CLOUDS_OT_make_cloud
 from impostor_clouds.operators.render_animation import IMPOSTOR_CLOUDS_OT_render_animation
-from test_operators import CUBE_FACES, CUBE_VERTICES, emitter, mesh_object, run
+from scene_builders import CUBE_VERTICES, add_camera, add_light, cube, emitter, mesh_object, render_size
+from ui_harness import run
 
-
-@pytest.fixture(scope="module", autouse=True)
-def addon():
-    impostor_clouds.register()
-    yield
-    impostor_clouds.unregister()
+pytestmark = pytest.mark.usefixtures("addon")
 
 
 @pytest.fixture
@@ -41,16 +36,11 @@ def renders(monkeypatch):
     return calls
 
 
-def camera_and_sun(scene, size=32):
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    camera.location, camera.rotation_euler = (0.0, -7.0, 0.0), (math.pi / 2, 0.0, 0.0)
-    scene.camera = camera
-    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
-    scene.collection.objects.link(sun)
-    scene.render.resolution_x = scene.render.resolution_y = size
-    scene.render.resolution_percentage = 100
-    return camera
+def camera_and_sun():
+    """A camera on -Y looking at the origin, a sun shining straight down, 32 x 32 renders."""
+    add_camera((0.0, -7.0, 0.0), (math.pi / 2, 0.0, 0.0))
+    add_light()
+    render_size(32, 32)
 
 
 def cloud_settings(obj):
@@ -73,19 +63,30 @@ def assert_cancelled_with(operator_class, obj, message, **properties):
     assert message in reports[0][1], reports[0][1]
 
 
+def assert_render_animation_refused(output, message):
+    """The poll refuses with ``message`` (the panel's button greys out), execute would too, and
+    nothing is written to ``output``."""
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.impostor_clouds.render_animation("EXEC_DEFAULT", directory=str(output))
+    result, reports = execute_directly(IMPOSTOR_CLOUDS_OT_render_animation, bpy.context, directory=str(output),
+                                       file_format="PNG", skip_existing=False)
+    assert result == {"CANCELLED"} and message in reports[0][1]
+    assert not output.exists()
+
+
 def broken_cube(kind):
     """A mesh object that cannot be a volume cloud, and the words its message must contain."""
     if kind == "nan vertex":
-        obj = mesh_object("Broken", CUBE_VERTICES, CUBE_FACES)
+        obj = cube("Broken")
         obj.data.vertices[3].co = (math.nan, 0.0, 1.0)
         return obj, "NaN or infinite vertex"
     if kind == "infinite vertex":
-        obj = mesh_object("Broken", CUBE_VERTICES, CUBE_FACES)
+        obj = cube("Broken")
         obj.data.vertices[5].co = (1.0, math.inf, 1.0)
         return obj, "NaN or infinite vertex"
     if kind == "infinite scale":
         # Blender keeps the scale but clamps matrix_world to FLT_MAX: finite, absurdly large.
-        obj = mesh_object("Broken", CUBE_VERTICES, CUBE_FACES)
+        obj = cube("Broken")
         obj.scale = (math.inf, 1.0, 1.0)
         return obj, "NaN or infinite vertex"
     if kind == "empty mesh":
@@ -103,7 +104,7 @@ VOLUME_CASES = ["nan vertex", "infinite vertex", "infinite scale", "empty mesh",
 @pytest.mark.parametrize("kind", VOLUME_CASES)
 def test_a_bad_mesh_is_refused_by_the_api_and_changes_nothing(kind, renders):
     scene = bpy.context.scene
-    camera_and_sun(scene)
+    camera_and_sun()
     obj, message = broken_cube(kind)
     bpy.context.view_layer.update()
     before = cloud_settings(obj)
@@ -129,7 +130,7 @@ def test_a_bad_mesh_is_reported_by_make_cloud_and_changes_nothing(kind, renders)
 
 def test_a_particle_system_without_particles(renders, tmp_path):
     scene = bpy.context.scene
-    camera_and_sun(scene)
+    camera_and_sun()
     obj = emitter(0)
     before = cloud_settings(obj)
     # The operator refuses it outright.
@@ -149,8 +150,8 @@ def test_a_particle_system_without_particles(renders, tmp_path):
 
 def test_a_deleted_source_renders_nothing_and_the_operators_say_what_to_select(renders, tmp_path):
     scene = bpy.context.scene
-    camera_and_sun(scene)
-    obj = mesh_object("Cloud", CUBE_VERTICES, CUBE_FACES)
+    camera_and_sun()
+    obj = cube("Cloud")
     api.create_cloud(obj)
     bpy.data.objects.remove(obj)
     with pytest.raises(CloudError, match="no visible cloud"):
@@ -171,7 +172,7 @@ def test_a_deleted_source_renders_nothing_and_the_operators_say_what_to_select(r
                                        "removed'), not a CloudError naming the deleted object")
 @pytest.mark.parametrize("call", ["create_cloud", "expand_particles", "remove_cloud"])
 def test_api_calls_on_a_deleted_object_raise_a_cloud_error(call):
-    obj = mesh_object("Cloud", CUBE_VERTICES, CUBE_FACES)
+    obj = cube("Cloud")
     api.create_cloud(obj)
     bpy.data.objects.remove(obj)
     with pytest.raises(CloudError, match="deleted"):
@@ -180,27 +181,20 @@ def test_api_calls_on_a_deleted_object_raise_a_cloud_error(call):
 
 def test_a_scene_without_a_camera(renders, tmp_path):
     scene = bpy.context.scene
-    camera_and_sun(scene)
-    api.create_cloud(mesh_object("Cloud", CUBE_VERTICES, CUBE_FACES))
+    camera_and_sun()
+    api.create_cloud(cube("Cloud"))
     scene.camera = None
     with pytest.raises(CloudError, match="has no camera"):
         api.render_frame(scene)
-    output = tmp_path / "frames"
-    # The poll refuses it with the reason, and execute would too (the panel's button greys out).
-    with pytest.raises(RuntimeError, match="no camera"):
-        bpy.ops.impostor_clouds.render_animation("EXEC_DEFAULT", directory=str(output))
-    result, reports = execute_directly(IMPOSTOR_CLOUDS_OT_render_animation, bpy.context, directory=str(output),
-                                       file_format="PNG", skip_existing=False)
-    assert result == {"CANCELLED"} and "no camera" in reports[0][1]
-    assert not output.exists()
+    assert_render_animation_refused(tmp_path / "frames", "no camera")
     assert renders == []
 
 
 @pytest.mark.parametrize("size", [(0, 32), (32, 0)])
 def test_a_zero_size_output_through_the_api(size, renders):
     scene = bpy.context.scene
-    camera_and_sun(scene)
-    api.create_cloud(mesh_object("Cloud", CUBE_VERTICES, CUBE_FACES))
+    camera_and_sun()
+    api.create_cloud(cube("Cloud"))
     with pytest.raises(CloudError, match=f"size is {size[0]} x {size[1]}"):
         api.render_frame(scene, width=size[0], height=size[1])
     assert renders == []
@@ -208,26 +202,19 @@ def test_a_zero_size_output_through_the_api(size, renders):
 
 def test_a_zero_size_scene_output(renders, tmp_path):
     scene = bpy.context.scene
-    camera_and_sun(scene)
-    api.create_cloud(mesh_object("Cloud", CUBE_VERTICES, CUBE_FACES))
+    camera_and_sun()
+    api.create_cloud(cube("Cloud"))
     # Blender's smallest resolution is 4 pixels; at 1 % that rounds to 0.
     scene.render.resolution_x = scene.render.resolution_y = 4
     scene.render.resolution_percentage = 1
     with pytest.raises(CloudError, match="size is 0 x 0"):
         api.render_frame(scene)
-    output = tmp_path / "frames"
-    with pytest.raises(RuntimeError, match="output size is 0 x 0"):
-        bpy.ops.impostor_clouds.render_animation("EXEC_DEFAULT", directory=str(output))
-    result, reports = execute_directly(IMPOSTOR_CLOUDS_OT_render_animation, bpy.context, directory=str(output),
-                                       file_format="PNG", skip_existing=False)
-    assert result == {"CANCELLED"} and "output size is 0 x 0" in reports[0][1]
-    assert not output.exists()
+    assert_render_animation_refused(tmp_path / "frames", "output size is 0 x 0")
     assert renders == []
 
 
 def test_render_animation_without_a_cloud_writes_nothing(renders, tmp_path):
-    scene = bpy.context.scene
-    camera_and_sun(scene)
+    camera_and_sun()
     output = tmp_path / "frames"
     with pytest.raises(RuntimeError, match="no visible cloud"):
         bpy.ops.impostor_clouds.render_animation("EXEC_DEFAULT", directory=str(output))
@@ -242,7 +229,7 @@ def test_render_animation_without_a_cloud_writes_nothing(renders, tmp_path):
     ("anisotropy", 1.0, "anisotropy is 1.0"),
 ])
 def test_non_finite_or_out_of_range_settings_change_nothing(setting, value, message, renders):
-    obj = mesh_object("Cloud", CUBE_VERTICES, CUBE_FACES)
+    obj = cube("Cloud")
     before = cloud_settings(obj)
     with pytest.raises(CloudError, match=message):
         api.create_cloud(obj, **{setting: value})

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from impostor_clouds import compositing
+from scene_builders import add_camera, add_light, primitive_cube, render_size
 
 
 def _raw_png(path):
@@ -21,16 +22,11 @@ def _raw_png(path):
 def _lit_monkey_scene():
     scene = bpy.context.scene
     bpy.ops.mesh.primitive_monkey_add()
-    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
-    scene.collection.objects.link(camera)
-    camera.location = (0.0, -3.5, 0.0)
-    camera.rotation_euler = (math.pi / 2, 0.0, 0.0)
-    scene.camera = camera
+    add_camera((0.0, -3.5, 0.0), (math.pi / 2, 0.0, 0.0), name="camera")
     scene.render.engine = "BLENDER_WORKBENCH"
     scene.display.shading.light = "STUDIO"
     scene.display.shading.color_type = "RANDOM"
-    scene.render.resolution_x, scene.render.resolution_y = 64, 48
-    scene.render.resolution_percentage = 100
+    render_size(64, 48)
     scene.render.film_transparent = True   # anti-aliased edges: partial alpha, premultiplied
     scene.render.dither_intensity = 0.0    # Blender's dither is random: leave it out of the comparison
     return scene
@@ -162,11 +158,8 @@ BEHIND = _quad((-4, 3, -4), (4, 3, -4), (4, 3, 4), (-4, 3, 4))        # view dep
 @pytest.fixture
 def one_block():
     """One block of 150 particles at the origin and a 64x64 view of it from y = -5."""
-    scene = bpy.context.scene
-    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
-    scene.collection.objects.link(camera)
-    camera.location, camera.rotation_euler = (0.0, -5.0, 0.0), (math.pi / 2, 0.0, 0.0)
-    view = view_from_camera(scene, camera, SIZE, SIZE, bpy.context.evaluated_depsgraph_get())
+    camera = add_camera((0.0, -5.0, 0.0), (math.pi / 2, 0.0, 0.0), name="camera")
+    view = view_from_camera(bpy.context.scene, camera, SIZE, SIZE, bpy.context.evaluated_depsgraph_get())
     settings = CloudSettings(particles_per_block=150, block_radius=1.0, particle_radius=0.25, density=3.0,
                              distribution="UNIFORM", prototype_count=1, rotations_per_prototype=1,
                              radius_variation=0.2, self_shadowing=False)
@@ -232,30 +225,15 @@ def test_object_in_front_hides_the_cloud_and_one_behind_leaves_it_whole(one_bloc
                                free, atol=1e-6)
 
 
-@pytest.fixture
-def registered():
-    import impostor_clouds
-    impostor_clouds.register()
-    yield
-    api.release_gpu()
-    impostor_clouds.unregister()
-
-
 def _flat_scene_with_cloud(wall_y):
     """A cube cloud at the origin, a flat-coloured wall at ``wall_y``, a sun and a camera at
     y = -6, Workbench with flat single-colour shading (the wall renders as one linear colour)."""
     scene = bpy.context.scene
-    bpy.ops.mesh.primitive_cube_add(size=1.6)
-    api.create_cloud(bpy.context.object, density=2.0, block_radius=0.5, particles_per_block=40)
+    api.create_cloud(primitive_cube(size=1.6), density=2.0, block_radius=0.5, particles_per_block=40)
     bpy.ops.mesh.primitive_plane_add(size=12.0, location=(0.0, wall_y, 0.0), rotation=(math.pi / 2, 0.0, 0.0))
-    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
-    scene.collection.objects.link(sun)
-    sun.data.energy = 3.0
-    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
-    scene.collection.objects.link(camera)
-    camera.location, camera.rotation_euler = (0.0, -6.0, 0.0), (math.pi / 2, 0.0, 0.0)
-    scene.camera = camera
-    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 48, 32, 100
+    add_light(name="sun", energy=3.0)
+    add_camera((0.0, -6.0, 0.0), (math.pi / 2, 0.0, 0.0), name="camera")
+    render_size(48, 32)
     scene.render.engine = "BLENDER_WORKBENCH"
     scene.display.shading.light = "FLAT"
     scene.display.shading.color_type = "SINGLE"
@@ -268,7 +246,7 @@ def _flat_scene_with_cloud(wall_y):
 WALL = np.array([0.2, 0.5, 0.8, 1.0], dtype=np.float16).astype(np.float32)
 
 
-def test_composite_dims_an_object_behind_by_the_cloud_transmittance(registered):
+def test_composite_dims_an_object_behind_by_the_cloud_transmittance(addon):
     scene = _flat_scene_with_cloud(wall_y=3.0)
     composite, info = api.render_frame(scene, with_scene=True)
     cloud_alone, _ = api.render_frame(scene)
@@ -279,14 +257,14 @@ def test_composite_dims_an_object_behind_by_the_cloud_transmittance(registered):
     assert np.allclose(info["scene_depth"], 9.0, rtol=1e-5)
 
 
-def test_composite_of_an_object_in_front_is_the_scene_alone(registered):
+def test_composite_of_an_object_in_front_is_the_scene_alone(addon):
     scene = _flat_scene_with_cloud(wall_y=-3.0)
     composite, info = api.render_frame(scene, with_scene=True)
     assert info["cloud"].max() == 0.0
     np.testing.assert_allclose(composite, np.broadcast_to(WALL, composite.shape), atol=2e-6)
 
 
-def test_with_scene_needs_the_scene_render_size(registered):
+def test_with_scene_needs_the_scene_render_size(addon):
     scene = _flat_scene_with_cloud(wall_y=3.0)
     with pytest.raises(compositing.CloudError, match="renders at 48 x 32"):
         api.render_frame(scene, width=40, height=32, with_scene=True)

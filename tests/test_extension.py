@@ -13,13 +13,14 @@ import bpy
 import numpy as np
 import pytest
 
+from scene_builders import add_camera, add_light, cube
+from ui_harness import run
+
 REPO = Path(__file__).resolve().parent.parent
 BLENDER_EXT = os.path.join(bpy.utils.system_resource("SCRIPTS"), "addons_core", "bl_pkg", "cli", "blender_ext.py")
 PACKAGE_ID = "impostor_clouds"
 NOT_SHIPPED = ("tests/", "bench/", "docs/", "scripts/", "requirements/", ".venv-", ".git", ".ci/", "build/",
                "out/", ".pytest", "__pycache__", "Makefile")
-CUBE_VERTICES = [(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
-CUBE_FACES = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
 
 
 def blender_ext(*args):
@@ -50,30 +51,6 @@ def test_the_package_validates_and_ships_only_the_add_on(package):
     assert 'blender_version_min = "4.2.0"' in manifest and 'files = "Export particles' in manifest
 
 
-def cube(scene):
-    mesh = bpy.data.meshes.new("Cube")
-    mesh.from_pydata(CUBE_VERTICES, [], CUBE_FACES)
-    obj = bpy.data.objects.new("Cube", mesh)
-    scene.collection.objects.link(obj)
-    return obj
-
-
-def camera_and_sun(scene):
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    camera.location = (0.0, -7.0, 0.0)
-    camera.rotation_euler = (np.pi / 2, 0.0, 0.0)
-    scene.camera = camera
-    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
-    scene.collection.objects.link(sun)
-    sun.data.energy = 3.0
-
-
-def make_cloud(obj):
-    with bpy.context.temp_override(active_object=obj, object=obj, selected_objects=[obj]):
-        return bpy.ops.impostor_clouds.make_cloud()
-
-
 def test_install_from_disk_enable_use_disable_enable_uninstall(package, tmp_path):
     # The test package (imported as ``impostor_clouds``) must not be registered beside the installed one.
     assert not hasattr(bpy.types.Object, "impostor_cloud")
@@ -96,9 +73,10 @@ def test_install_from_disk_enable_use_disable_enable_uninstall(package, tmp_path
         # The installed add-on's preferences feed Make Cloud.
         bpy.context.preferences.addons[module].preferences.quality = "DRAFT"
         scene = bpy.context.scene
-        camera_and_sun(scene)
-        obj = cube(scene)
-        assert make_cloud(obj) == {"FINISHED"}
+        add_camera((0.0, -7.0, 0.0), (np.pi / 2, 0.0, 0.0))
+        add_light(energy=3.0)
+        obj = cube()
+        assert run(bpy.ops.impostor_clouds.make_cloud, obj) == {"FINISHED"}
         assert (obj.impostor_cloud.slices, obj.impostor_cloud.particles_per_block) == (8, 100)
         api = importlib.import_module(module + ".api")
         image, info = api.render_frame(scene, width=32, height=32)
@@ -114,7 +92,7 @@ def test_install_from_disk_enable_use_disable_enable_uninstall(package, tmp_path
         obj = bpy.data.objects["Cube"]
         assert obj.impostor_cloud.enabled   # the settings stayed in the file while it was off
         assert bpy.ops.impostor_clouds.remove_cloud.poll()
-        assert make_cloud(cube(scene)) == {"FINISHED"}
+        assert run(bpy.ops.impostor_clouds.make_cloud, cube()) == {"FINISHED"}
     finally:
         if module in bpy.context.preferences.addons:
             bpy.ops.preferences.addon_disable(module=module)

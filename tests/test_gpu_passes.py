@@ -12,31 +12,8 @@ from impostor_clouds.core.reference_discrete import render_discrete
 from impostor_clouds.gpu_shaders.impostor_pass import DEPTH_SLICES, ImpostorPass
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from impostor_clouds.gpu_shaders.textures import read_texture
-from test_references import look_at, orthographic, perspective
-
-SUN = SunLight(np.array([0.48, 0.6, -0.64]), np.array([3.0, 2.0, 1.0]))
-
-
-def view_of(kind, size=64, eye=(0.0, -5.0, 0.5), half_height=1.0, near=0.1):
-    projection = perspective(0.55, 1.0, near, 100.0) if kind == "PERSP" else \
-        orthographic(half_height, half_height, near, 100.0)
-    return View(look_at(eye, (0.0, 0.0, 0.0)), projection, size, size)
-
-
-def interior(alpha, margin=1):
-    """Covered pixels at least ``margin`` pixels from an uncovered one (off the silhouette)."""
-    covered = alpha > 0
-    inner = covered.copy()
-    for dy in range(-margin, margin + 1):
-        for dx in range(-margin, margin + 1):
-            inner &= np.roll(np.roll(covered, dy, 0), dx, 1)
-    return inner
-
-
-def relative_rmse(image, reference):
-    covered = reference[..., 3] > 1e-3
-    return float(np.sqrt(np.mean((image[covered, :3] - reference[covered, :3]) ** 2))
-                 / np.mean(reference[covered, :3]))
+from image_measures import interior, relative_rmse
+from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
 
 
 def analytic_impostor(prototype, local_axes, resolution):
@@ -145,9 +122,7 @@ def test_particle_in_anothers_shadow():
 @pytest.fixture(scope="module")
 def cloud_frame():
     """8000 particles in 40 blocks of 200 and both references of it (computed once)."""
-    cloud_settings = CloudSettings(particles_per_block=200, prototype_count=2, rotations_per_prototype=2)
-    centres = np.random.default_rng(3).normal(0.0, 0.6, (40, 3))
-    blocks = blocks_from_centers(cloud_settings, make_prototypes(cloud_settings), centres)
+    blocks = cloud_blocks()
     view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 64, 64)
     particles = expand_particles(blocks)
     return blocks, view, render_discrete(particles, [SUN], view), render_continuous(particles, [SUN], view)

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import impostor_clouds
-from impostor_clouds import api, handlers, scene_bridge, viewport_draw
+from impostor_clouds import api, handlers, viewport_draw
 from impostor_clouds.core.model import CloudError
-from test_operators import CUBE_FACES, CUBE_VERTICES, mesh_object, run
-from test_viewport import SIZE, camera_view, draw_offscreen
+from scene_builders import cube_cloud_scene
+from ui_harness import camera_view, draw_offscreen, run
 
 GPU_TYPES = tuple(getattr(gpu.types, name) for name in (
     "GPUTexture", "GPUFrameBuffer", "GPUOffScreen", "GPUBatch", "GPUVertBuf", "GPUIndexBuf",
@@ -48,24 +48,10 @@ def our_app_handlers():
     return found
 
 
-def cloud_scene(density=2.0, swirl_speed=0.0, size=SIZE):
+def cloud_scene(density=2.0, swirl_speed=0.0, size=64):
     """A cube cloud, a sun, a camera looking at it; Workbench (fast) as the scene's engine."""
-    scene = bpy.context.scene
-    scene.render.engine = "BLENDER_WORKBENCH"
-    scene.render.resolution_x = scene.render.resolution_y = size
-    scene.render.resolution_percentage = 100
-    cloud = mesh_object("Cloud", CUBE_VERTICES, CUBE_FACES)
-    api.create_cloud(cloud, density=density, swirl_speed=swirl_speed, particles_per_block=40,
-                     prototype_count=2, rotations_per_prototype=2, impostor_resolution=32, slices=8)
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    camera.location, camera.rotation_euler = (0.0, -7.0, 1.5), (1.35, 0.0, 0.0)
-    scene.camera = camera
-    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
-    scene.collection.objects.link(sun)
-    sun.rotation_euler, sun.data.energy = (0.6, 0.2, 0.3), 3.0
-    bpy.context.view_layer.update()
-    return scene
+    return cube_cloud_scene(size, density=density, swirl_speed=swirl_speed, particles_per_block=40,
+                            prototype_count=2, rotations_per_prototype=2, impostor_resolution=32, slices=8)
 
 
 def draw(scene=None, view=None):
@@ -79,6 +65,7 @@ def draw(scene=None, view=None):
     return draw_offscreen(scene, view, depsgraph, view_id="lifecycle")
 
 
+# First in the module: it runs before the tests below register the add-on (conftest's ``addon``).
 def test_register_and_unregister_twenty_times_leaves_nothing_behind():
     gpu_before = None
     for cycle in range(20):
@@ -104,13 +91,6 @@ def test_register_and_unregister_twenty_times_leaves_nothing_behind():
         gpu_now = live_gpu_objects()
         gpu_before = gpu_before or gpu_now
         assert gpu_now == gpu_before, f"cycle {cycle}: GPU objects {gpu_before} -> {gpu_now}"
-
-
-@pytest.fixture
-def addon():
-    impostor_clouds.register()
-    yield
-    impostor_clouds.unregister()
 
 
 def test_file_new_and_file_open_while_clouds_are_drawn(addon, tmp_path):

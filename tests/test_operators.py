@@ -6,54 +6,14 @@ import bpy
 import numpy as np
 import pytest
 
-import impostor_clouds
 from impostor_clouds import api, scene_bridge
 from impostor_clouds.core.model import CloudSettings
 from impostor_clouds.operators import export_particles, make_cloud, refresh_cloud, remove_cloud
 from impostor_clouds.properties import IMPOSTOR_CLOUDS_PG_cloud
+from scene_builders import CUBE_FACES, CUBE_VERTICES, cube, emitter, mesh_object
+from ui_harness import run
 
-CUBE_VERTICES = [(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]
-CUBE_FACES = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def addon():
-    impostor_clouds.register()
-    yield
-    impostor_clouds.unregister()
-
-
-def mesh_object(name, vertices, faces):
-    mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata(vertices, [], faces)
-    obj = bpy.data.objects.new(name, mesh)
-    bpy.context.scene.collection.objects.link(obj)
-    return obj
-
-
-def cube(name="Cube"):
-    return mesh_object(name, CUBE_VERTICES, CUBE_FACES)
-
-
-def emitter(count, name="Emitter"):
-    obj = cube(name)
-    obj.modifiers.new("particles", "PARTICLE_SYSTEM")
-    settings = obj.particle_systems[0].settings
-    settings.count = count
-    settings.frame_start = settings.frame_end = 1
-    settings.lifetime = 100
-    settings.normal_factor = 0.0
-    settings.effector_weights.gravity = 0.0
-    bpy.context.scene.frame_set(2)
-    return obj
-
-
-def run(operator, obj, undo=False, **properties):
-    """Call an operator as the panel does, with ``obj`` active and selected (None: nothing).
-    ``undo``: push an undo step as a button does (Python calls skip it by default)."""
-    selected = [obj] if obj is not None else []
-    with bpy.context.temp_override(active_object=obj, object=obj, selected_objects=selected):
-        return operator("EXEC_DEFAULT", undo, **properties)
+pytestmark = pytest.mark.usefixtures("addon")
 
 
 def test_make_cloud_fills_a_closed_mesh_with_defaults_sized_to_it():

@@ -5,28 +5,16 @@ import math
 import bpy
 import pytest
 
-import impostor_clouds
 from impostor_clouds import properties, scene_bridge
 from impostor_clouds.core.model import CloudError, CloudSettings, RenderSettings
 from impostor_clouds.core.slice_count import AUTO_SLICES
+from scene_builders import primitive_cube
 
-
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    impostor_clouds.register()
-    yield
-    impostor_clouds.unregister()
-
-
-def _cube(name="Cube"):
-    bpy.ops.mesh.primitive_cube_add(size=2)
-    obj = bpy.context.object
-    obj.name = name
-    return obj
+pytestmark = pytest.mark.usefixtures("addon")
 
 
 def test_every_cloud_setting_is_a_property_with_the_same_default():
-    group = _cube().impostor_cloud
+    group = primitive_cube().impostor_cloud
     rna = properties.IMPOSTOR_CLOUDS_PG_cloud.bl_rna.properties
     defaults = CloudSettings()
     for name in CloudSettings.names():
@@ -50,7 +38,7 @@ def test_every_cloud_setting_is_a_property_with_the_same_default():
 
 
 def test_settings_round_trip_through_apply_settings():
-    obj = _cube()
+    obj = primitive_cube()
     new = properties.apply_settings(obj, particles_per_block=37, density=4.5, albedo=(0.2, 0.4, 0.6),
                                     distribution="CLUMPED", self_shadowing=False, swirl_speed=-0.5)
     read = properties.settings_from_object(obj)
@@ -67,7 +55,7 @@ def test_settings_round_trip_through_apply_settings():
     {"block_radius": 1e-6},
 ])
 def test_bad_values_raise_and_change_nothing(bad):
-    obj = _cube()
+    obj = primitive_cube()
     properties.apply_settings(obj, particles_per_block=50, density=3.0)
     before = properties.settings_from_object(obj)
     with pytest.raises(CloudError):
@@ -76,13 +64,13 @@ def test_bad_values_raise_and_change_nothing(bad):
 
 
 def test_unknown_setting_lists_the_valid_names():
-    obj = _cube()
+    obj = primitive_cube()
     with pytest.raises(CloudError, match="particles_per_block.*swirl_speed"):
         properties.apply_settings(obj, densty=3.0)
 
 
 def test_geometry_changes_drop_the_built_blocks_and_quality_changes_do_not():
-    obj = _cube()
+    obj = primitive_cube()
     obj.impostor_cloud.enabled = True
     depsgraph = bpy.context.evaluated_depsgraph_get()
     first = scene_bridge.block_set(obj, depsgraph)
@@ -100,7 +88,7 @@ def test_geometry_changes_drop_the_built_blocks_and_quality_changes_do_not():
 
 
 def test_render_settings_take_the_maximum_quality_and_the_first_cloud_switches():
-    a, b = _cube("A"), _cube("B")
+    a, b = primitive_cube(name="A"), primitive_cube(name="B")
     properties.apply_settings(a, slices=8, impostor_resolution=128, self_shadowing=False)
     properties.apply_settings(b, slices=24, impostor_resolution=32, self_shadowing=True)
     bpy.context.scene.impostor_clouds.light_resolution = 200
@@ -116,7 +104,7 @@ def test_render_settings_take_the_maximum_quality_and_the_first_cloud_switches()
 
 
 def test_settings_survive_save_and_reload(tmp_path):
-    obj = _cube("Cloudy")
+    obj = primitive_cube(name="Cloudy")
     obj.impostor_cloud.enabled = True
     obj.impostor_cloud.source = "VOLUME"
     properties.apply_settings(obj, particles_per_block=33, block_radius=0.25, albedo=(0.1, 0.2, 0.3),
@@ -136,7 +124,7 @@ def test_settings_survive_save_and_reload(tmp_path):
 
 
 def test_exactly_the_render_only_settings_tag_a_rerender(monkeypatch):
-    obj = _cube()
+    obj = primitive_cube()
     tags = []
     monkeypatch.setattr(scene_bridge, "invalidate", lambda o, what: tags.append(what))
     defaults = CloudSettings()

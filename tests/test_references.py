@@ -10,41 +10,7 @@ from impostor_clouds.core.optics import henyey_greenstein, self_shadow_factor, s
 from impostor_clouds.core.rays import camera_rays, ray_t_from_view_depth
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.reference_discrete import light_transmittance, render_discrete
-
-
-def look_at(eye, target, up=(0.0, 0.0, 1.0)):
-    """World -> camera matrix of a camera at ``eye`` looking at ``target`` (camera -Z forward)."""
-    eye = np.asarray(eye, dtype=float)
-    forward = np.asarray(target, dtype=float) - eye
-    forward /= np.linalg.norm(forward)
-    side = np.cross(forward, up)
-    side /= np.linalg.norm(side)
-    matrix = np.eye(4)
-    matrix[0, :3] = side
-    matrix[1, :3] = np.cross(side, forward)
-    matrix[2, :3] = -forward
-    matrix[:3, 3] = -matrix[:3, :3] @ eye
-    return matrix
-
-
-def perspective(fov_y, aspect, near, far):
-    f = 1.0 / math.tan(fov_y / 2.0)
-    matrix = np.zeros((4, 4))
-    matrix[0, 0] = f / aspect
-    matrix[1, 1] = f
-    matrix[2, 2] = (far + near) / (near - far)
-    matrix[2, 3] = 2.0 * far * near / (near - far)
-    matrix[3, 2] = -1.0
-    return matrix
-
-
-def orthographic(half_width, half_height, near, far):
-    matrix = np.eye(4)
-    matrix[0, 0] = 1.0 / half_width
-    matrix[1, 1] = 1.0 / half_height
-    matrix[2, 2] = -2.0 / (far - near)
-    matrix[2, 3] = -(far + near) / (far - near)
-    return matrix
+from render_inputs import look_at, orthographic, perspective
 
 
 def camera(kind, size=33, distance=5.0):

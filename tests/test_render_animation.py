@@ -9,8 +9,8 @@ import bpy
 import numpy as np
 import pytest
 
-import impostor_clouds
 from impostor_clouds import api, compositing
+from scene_builders import add_camera, add_light, primitive_cube, render_size
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPT = os.path.join(REPO, "scripts", "render_animation.py")
@@ -21,24 +21,18 @@ def _save_scene(path, camera=True, cloud=True):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = 1, 3
-    bpy.ops.mesh.primitive_cube_add(size=1.6)
+    cloud_source = primitive_cube(size=1.6)
     if cloud:
-        api.create_cloud(bpy.context.object, density=2.0, block_radius=0.5, particles_per_block=30,
+        api.create_cloud(cloud_source, density=2.0, block_radius=0.5, particles_per_block=30,
                          swirl_speed=2.0, impostor_resolution=32, slices=4)
-    bpy.ops.mesh.primitive_cube_add(size=0.5)
-    box = bpy.context.object
+    box = primitive_cube(size=0.5)
     for frame, x in ((1, -1.5), (3, 1.5)):
         box.location = (x, 0.0, 0.0)
         box.keyframe_insert("location", frame=frame)
-    sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
-    scene.collection.objects.link(sun)
-    sun.data.energy = 4.0
+    add_light(name="sun", energy=4.0)
     if camera:
-        camera_object = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
-        scene.collection.objects.link(camera_object)
-        camera_object.location, camera_object.rotation_euler = (0.0, -6.0, 0.0), (math.pi / 2, 0.0, 0.0)
-        scene.camera = camera_object
-    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 40, 30, 100
+        add_camera((0.0, -6.0, 0.0), (math.pi / 2, 0.0, 0.0), name="camera")
+    render_size(40, 30)
     scene.render.engine = "BLENDER_WORKBENCH"
     scene.render.dither_intensity = 0.0
     bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
@@ -46,19 +40,14 @@ def _save_scene(path, camera=True, cloud=True):
 
 
 @pytest.fixture(scope="module")
-def blends(tmp_path_factory):
+def blends(addon, tmp_path_factory):
     """The test .blends; the add-on stays registered for the whole module."""
     folder = tmp_path_factory.mktemp("blends")
-    impostor_clouds.register()
-    try:
-        yield {
-            "good": _save_scene(folder / "scene.blend"),
-            "no camera": _save_scene(folder / "no_camera.blend", camera=False),
-            "no cloud": _save_scene(folder / "no_cloud.blend", cloud=False),
-        }
-    finally:
-        api.release_gpu()
-        impostor_clouds.unregister()
+    return {
+        "good": _save_scene(folder / "scene.blend"),
+        "no camera": _save_scene(folder / "no_camera.blend", camera=False),
+        "no cloud": _save_scene(folder / "no_cloud.blend", cloud=False),
+    }
 
 
 def _start(*arguments):

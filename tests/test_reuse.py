@@ -6,7 +6,6 @@ import bpy
 import numpy as np
 import pytest
 
-import impostor_clouds
 from impostor_clouds import api, scene_bridge, viewport_draw
 from impostor_clouds import scene_depth as scene_depth_module
 from impostor_clouds.core.culling import (MaxDepthPyramid, ScreenRegion, block_spheres, pixel_rectangles,
@@ -19,11 +18,13 @@ from impostor_clouds.core.reuse import (CAMERA_TOLERANCE, LIGHT_TOLERANCE, angle
                                         light_blocks_key, prototypes_key)
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from impostor_clouds.ui import panels
-from test_references import look_at, orthographic, perspective
-from test_ui import draw, labels
-from test_viewport import CUBE_FACES, CUBE_VERTICES, draw_offscreen, mesh_object
+from image_measures import relative_rmse_rgba
+from render_inputs import SUN, cloud_blocks, look_at, orthographic, perspective
+from scene_builders import cube_cloud_scene, mesh_object
+from ui_harness import draw_offscreen, draw_panel, labels
 
-SUN = SunLight(np.array([0.48, 0.6, -0.64]), np.array([3.0, 2.0, 1.0]))
+pytestmark = pytest.mark.usefixtures("addon")
+
 SETTINGS = RenderSettings(slices=8)
 
 
@@ -43,11 +44,6 @@ def view_at(angle=0.0, size=64, eye=(0.5, -6.0, 1.0)):
 def turned_sun(angle, radiance=SUN.radiance):
     axis = np.cross(SUN.direction, [0.0, 0.0, 1.0])
     return SunLight(axis_rotation_matrix(axis, angle) @ SUN.direction, np.asarray(radiance, dtype=float))
-
-
-def relative_rmse(image, reference):
-    covered = reference[..., 3] > 1e-3
-    return float(np.sqrt(np.mean((image[covered] - reference[covered]) ** 2)) / np.mean(np.abs(reference[covered])))
 
 
 def fresh(blocks, lights, view, settings=SETTINGS, scene_depth=None):
@@ -224,19 +220,18 @@ def test_a_changed_prototype_or_setting_rebuilds_what_depends_on_it():
 def test_reuse_within_the_tolerances_stays_under_half_a_percent():
     """The measurement behind core/reuse.py's tolerances, on its first cloud at 128 x 128."""
     settings = RenderSettings(slices=16)
-    blocks = blocks_from_centers(CloudSettings(particles_per_block=200, prototype_count=2, rotations_per_prototype=2),
-                                 make_prototypes(CloudSettings(particles_per_block=200, prototype_count=2,
-                                                               rotations_per_prototype=2)),
-                                 np.random.default_rng(3).normal(0.0, 0.6, (40, 3)))
+    blocks = cloud_blocks()
     renderer = CloudRenderer()
     renderer.render(blocks, [SUN], view_at(0.0, 128), settings)
     camera = renderer.render(blocks, [SUN], view_at(0.999 * CAMERA_TOLERANCE, 128), settings)
     assert camera.counters["impostor"] == "reused"
-    camera_error = relative_rmse(camera.image, fresh(blocks, [SUN], view_at(0.999 * CAMERA_TOLERANCE, 128), settings))
+    camera_error = relative_rmse_rgba(camera.image,
+                                      fresh(blocks, [SUN], view_at(0.999 * CAMERA_TOLERANCE, 128), settings))
     sun = turned_sun(0.999 * LIGHT_TOLERANCE)
     light = renderer.render(blocks, [sun], view_at(0.999 * CAMERA_TOLERANCE, 128), settings)
     assert (light.counters["impostor"], light.counters["light_impostor"], light.counters["light"]) == ("reused",) * 3
-    light_error = relative_rmse(light.image, fresh(blocks, [sun], view_at(0.999 * CAMERA_TOLERANCE, 128), settings))
+    light_error = relative_rmse_rgba(light.image,
+                                     fresh(blocks, [sun], view_at(0.999 * CAMERA_TOLERANCE, 128), settings))
     print(f"reuse error at the tolerances: camera {camera_error:.4f}, camera and light {light_error:.4f}")
     assert 0.0 < camera_error < 0.005 and 0.0 < light_error < 0.0075   # each within its 0.5 %
     past = renderer.render(blocks, [sun], view_at(2.0 * CAMERA_TOLERANCE, 128), settings)
@@ -291,30 +286,12 @@ def test_empty_impostor_texels_are_counted():
 
 # -- render_frame, the viewport, the panel -------------------------------------------------------
 
-@pytest.fixture(scope="module", autouse=True)
-def addon():
-    impostor_clouds.register()
-    yield
-    impostor_clouds.unregister()
-
-
 def _scene(wall=None):
     """A cube cloud, a sun, a camera; a wall (four corners) if given. Workbench for speed."""
-    scene = bpy.context.scene
-    scene.render.engine = "BLENDER_WORKBENCH"
-    scene.render.resolution_x = scene.render.resolution_y = 64
-    scene.render.resolution_percentage = 100
-    api.create_cloud(mesh_object("Cloud", CUBE_VERTICES, CUBE_FACES))
+    scene = cube_cloud_scene(64)
     if wall is not None:
         mesh_object("Wall", wall, [(0, 1, 2, 3)])
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    camera.location, camera.rotation_euler = (0.0, -7.0, 1.5), (1.35, 0.0, 0.0)
-    scene.camera = camera
-    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
-    scene.collection.objects.link(sun)
-    sun.rotation_euler, sun.data.energy = (0.6, 0.2, 0.3), 3.0
-    bpy.context.view_layer.update()
+        bpy.context.view_layer.update()
     api.release_gpu()   # a fresh shared renderer: nothing kept from another test
     return scene
 
@@ -404,7 +381,7 @@ def test_statistics_panel_shows_which_passes_ran_and_what_was_culled():
                                            "scene_depth": "skipped", "slices": 16, "gather_blocks": 50,
                                            "blocks_culled_frustum": 10, "blocks_culled_occluded": 4,
                                            "empty_texels": 0.625})
-    _, log = draw(panels.IMPOSTOR_CLOUDS_PT_statistics, None)
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_statistics, None)
     text = labels(log)
     for expected in ("Camera Impostors Reused", "Light Slices Ran", "Scene Depth Skipped", "Outside View 10",
                      "Behind Objects 4", "Blocks Drawn 50", "Empty Texels 62 %", "Gather 7.0 ms"):

@@ -10,15 +10,7 @@ from impostor_clouds.compositing import render_scene, render_triangles
 from impostor_clouds.gpu_shaders.scene_depth_pass import SceneDepthPass
 from impostor_clouds.scene_bridge import view_from_camera
 from impostor_clouds.scene_depth import opaque_triangles
-
-
-def _camera(scene, location, rotation):
-    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
-    scene.collection.objects.link(camera)
-    camera.location = location
-    camera.rotation_euler = rotation
-    scene.camera = camera
-    return camera
+from scene_builders import add_camera
 
 
 def _workbench_silhouette_scene():
@@ -49,7 +41,7 @@ def _workbench_silhouette_scene():
     bpy.context.object.hide_render = True
     bpy.ops.mesh.primitive_torus_add(major_radius=0.5, minor_radius=0.15, location=(-1.4, -0.5, 0.9))
     bpy.context.object.hide_viewport = True
-    camera = _camera(scene, (0.4, -6.0, 0.5), (math.radians(88), 0.0, math.radians(3)))
+    camera = add_camera((0.4, -6.0, 0.5), (math.radians(88), 0.0, math.radians(3)), name="camera")
     scene.render.engine = "BLENDER_WORKBENCH"
     scene.display.render_aa = "OFF"
     scene.render.film_transparent = True
@@ -91,7 +83,7 @@ def test_depth_is_linear_view_depth_of_a_plane():
     # A plane facing the camera at distance 3, tilted plane behind it at 4..6.
     bpy.ops.mesh.primitive_plane_add(size=1.0, location=(0.0, 0.0, -3.0))
     bpy.ops.mesh.primitive_plane_add(size=20.0, location=(0.0, 0.0, -5.0), rotation=(0.0, math.atan(0.5), 0.0))
-    camera = _camera(scene, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    camera = add_camera(name="camera")
     depsgraph = bpy.context.evaluated_depsgraph_get()
     for camera_type in ("PERSP", "ORTHO"):
         camera.data.type = camera_type
@@ -124,7 +116,7 @@ def test_depth_is_linear_view_depth_of_a_plane():
 
 def test_no_pass_when_nothing_opaque_is_in_view():
     scene = bpy.context.scene
-    camera = _camera(scene, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    camera = add_camera(name="camera")
     depsgraph = bpy.context.evaluated_depsgraph_get()
     view = view_from_camera(scene, camera, 32, 32, depsgraph)
     depth_pass = SceneDepthPass()

@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 
-from impostor_clouds.core.model import CloudError, CloudSettings, RenderSettings, SunLight, View
+from impostor_clouds.core.model import CloudError, CloudSettings, RenderSettings, View
 from impostor_clouds.core.particles import blocks_from_centers, expand_particles, make_prototypes
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.slice_count import (AUTO_SLICES, SLICE_ERROR_TARGET, automatic_slices,
                                               light_optical_thickness)
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
-from test_references import look_at, perspective
+from image_measures import relative_rmse_rgba
+from render_inputs import SUN, look_at, perspective
 
-SUN = SunLight(np.array([0.48, 0.6, -0.64]), np.array([3.0, 2.0, 1.0]))
 DIRECTION = SUN.direction / np.linalg.norm(SUN.direction)
 
 
@@ -21,11 +21,6 @@ def cloud(density=2.0, count=40, spread=0.6, stretch=1.0, particles=200, seed=40
     centres = np.random.default_rng(seed).normal(0.0, spread, (count, 3))
     centres += (stretch - 1.0) * np.outer(centres @ DIRECTION, DIRECTION)
     return blocks_from_centers(settings, make_prototypes(settings), centres)
-
-
-def relative_rmse(image, reference):
-    covered = reference[..., 3] > 1e-3
-    return float(np.sqrt(np.mean((image[covered] - reference[covered]) ** 2)) / np.mean(np.abs(reference[covered])))
 
 
 def test_thickness_is_the_optical_depth_of_the_thickest_column():
@@ -63,11 +58,11 @@ def test_automatic_count_meets_the_error_target_where_four_slices_do_not():
         converged = renderer.render(blocks, [SUN], view, RenderSettings(slices=64)).image
         automatic = renderer.render(blocks, [SUN], view, RenderSettings(slices=AUTO_SLICES))
         four = renderer.render(blocks, [SUN], view, RenderSettings(slices=4)).image
-        error = relative_rmse(automatic.image, converged)
+        error = relative_rmse_rgba(automatic.image, converged)
         print(f"{automatic.counters['slices']} automatic slices: error {error:.4f}, "
-              f"4 slices {relative_rmse(four, converged):.4f}")
+              f"4 slices {relative_rmse_rgba(four, converged):.4f}")
         assert automatic.counters["slices"] == automatic_slices(blocks, [DIRECTION])
-        assert error < SLICE_ERROR_TARGET < relative_rmse(four, converged)
+        assert error < SLICE_ERROR_TARGET < relative_rmse_rgba(four, converged)
 
 
 def test_automatic_count_is_as_good_as_sixty_four_against_the_reference():
@@ -75,7 +70,7 @@ def test_automatic_count_is_as_good_as_sixty_four_against_the_reference():
     view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 48, 48)
     reference = render_continuous(expand_particles(blocks), [SUN], view)
     renderer = CloudRenderer(reuse=False)
-    errors = {slices: relative_rmse(renderer.render(blocks, [SUN], view, RenderSettings(
+    errors = {slices: relative_rmse_rgba(renderer.render(blocks, [SUN], view, RenderSettings(
         slices=slices, self_shadowing=False)).image, reference) for slices in (4, AUTO_SLICES, 64)}
     print("against the continuous reference:", errors)
     assert errors[AUTO_SLICES] < errors[64] + 0.005 and errors[AUTO_SLICES] < errors[4]

@@ -24,8 +24,8 @@ from impostor_clouds.core.reference_discrete import render_discrete
 from impostor_clouds.gpu_shaders.impostor_pass import ImpostorPass
 from impostor_clouds.gpu_shaders.light_pass import LightPass
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
-from test_gpu_passes import interior
-from test_references import look_at, orthographic, perspective
+from image_measures import interior
+from render_inputs import look_at, orthographic, perspective
 
 OBLIQUE = np.array([0.48, 0.6, -0.64])
 RADIANCE = np.array([3.0, 2.0, 1.0])
