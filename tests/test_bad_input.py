@@ -167,9 +167,7 @@ def test_a_deleted_source_renders_nothing_and_the_operators_say_what_to_select(r
     assert renders == []
 
 
-@pytest.mark.xfail(strict=True, reason="api.py: create_cloud/expand_particles/remove_cloud on a deleted object "
-                                       "raise Blender's ReferenceError ('StructRNA of type Object has been "
-                                       "removed'), not a CloudError naming the deleted object")
+# A stale Python reference raised Blender's ReferenceError ("StructRNA ... has been removed").
 @pytest.mark.parametrize("call", ["create_cloud", "expand_particles", "remove_cloud"])
 def test_api_calls_on_a_deleted_object_raise_a_cloud_error(call):
     obj = cube("Cloud")

@@ -293,6 +293,7 @@ FAR = (1e5, -1e5, 1e5)
 
 
 def test_camera_inside_the_cloud_sees_every_block_it_is_in():
+    # The impostor direction camera -> bounds centre pointed behind the camera here: 48 holes.
     case = replace(DEFAULT, name="inside", camera="INSIDE", density=0.5)
     blocks, lights, view, settings = scene_of(case)
     result = _renderer.render(blocks, lights, view, settings)
@@ -302,27 +303,14 @@ def test_camera_inside_the_cloud_sees_every_block_it_is_in():
     assert not holes.any(), f"{holes.sum()} pixels opaque in the reference are (nearly) empty"
 
 
-test_camera_inside_the_cloud_sees_every_block_it_is_in = pytest.mark.xfail(strict=True, reason=(
-    "gather_pass.camera_direction: with the camera inside the cloud's bounds the camera impostor "
-    "direction (camera -> bounds centre) can point behind the camera; the fragment shader discards "
-    "rays with dot(ray, d) < -0.99, leaving 48 empty pixels where the reference is opaque. With "
-    "view.forward there (measured by patching): 0 holes, alpha RMSE 0.249 -> 0.073. Use the "
-    "forward when the camera lies inside the blocks' bounding sphere."))(
-    test_camera_inside_the_cloud_sees_every_block_it_is_in)
-
-
 def max_difference(image, reference):
     """(largest alpha difference, largest radiance difference over the largest radiance)."""
     return (float(np.abs(image[..., 3] - reference[..., 3]).max()),
             float(np.abs(image[..., :3] - reference[..., :3]).max() / reference[..., :3].max()))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "renderer.py: world positions go to the GPU as they are, so a cloud 1e5 units from the origin "
-    "keeps about 1e5 x 6e-8 = 6e-3 units of precision in float32 (ray origins, slice windows): "
-    "measured alpha off by up to 1.0 and radiance by 94 % at silhouettes. Fix: render "
-    "core.particles.recentred(blocks, view) in render_texture (see the next test)."))
 def test_far_from_origin_matches_the_cloud_at_the_origin():
+    # Unrecentred, float32 kept 6e-3 units at 1e5: alpha off by up to 1.0, radiance by 94 %.
     near = _renderer.render(*scene_of(DEFAULT)).image
     far = _renderer.render(*scene_of(replace(DEFAULT, offset=FAR))).image
     alpha, radiance = max_difference(far, near)
@@ -459,13 +447,9 @@ def test_float16_targets_against_float32(name):
         assert measured["T half: zeroed texels"] > 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "gather_pass.frag.glsl: alpha = 1.0 - exp(-optical_depth) cancels in float32 for a faint block "
-    "(exp(-od) rounds to within 6e-8 of 1): measured alpha (and radiance) off by up to 10 % at od 1e-6 "
-    "and 89 % at od 1e-7 against the reference's -expm1. Fix: for od < 1e-3 use the series "
-    "od * (1 - od / 2 * (1 - od / 3)) (relative error below 5e-11)."))
 @pytest.mark.parametrize("density", [1e-7, 1e-6])
 def test_faint_particle_alpha_keeps_its_precision(density):
+    # 1 - exp(-od) in float32 was off by 10 % at od 1e-6 and 89 % at 1e-7 (gather_pass.opacity).
     blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [density], ALBEDO, 0.0)
     view = View(look_at((0.0, -5.0, 0.0), (0.0, 0.0, 0.0)), orthographic(1.0, 1.0, 0.1, 100.0), 48, 48)
     light = SunLight(OBLIQUE / np.linalg.norm(OBLIQUE), RADIANCE)
