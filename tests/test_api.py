@@ -179,6 +179,20 @@ def test_remove_cloud_restores_the_defaults():
     assert scene_bridge.cloud_objects(bpy.context.scene) == []
 
 
+def test_refresh_cloud_rebuilds_from_the_edited_mesh_and_refuses_a_non_cloud():
+    cube = primitive_cube()
+    api.create_cloud(cube)
+    before = api.refresh_cloud(cube)
+    assert before == len(scene_bridge.block_set(cube, _depsgraph()))
+    for vertex in cube.data.vertices:
+        vertex.co *= 2.0
+    cube.data.update()
+    assert api.refresh_cloud(cube) > 4 * before
+    api.remove_cloud(cube)
+    with pytest.raises(CloudError, match="is not a cloud"):
+        api.refresh_cloud(cube)
+
+
 # -- camera and lights --------------------------------------------------------------------------
 
 @pytest.mark.parametrize("ortho", [False, True])
