@@ -149,6 +149,7 @@ class Plan:
     flat_growth_limit: int = 40000    # largest N the flat method is timed at in the growth sweep
     render: RenderSettings = field(default_factory=RenderSettings)
     eevee: bool = True
+    multi_bounces: int = 0            # Cycles volume bounces of the multiple-scattering truth (0: not run)
 
 
 SPARSE = CloudCase("sparse", particles=2000, blocks=20, density=0.5)
@@ -194,6 +195,7 @@ FULL = replace(
     growth=((40, 200), (200, 200), (1000, 200), (2000, 500), (5000, 200)),
     eevee_frames=3,
     flat_growth_limit=200000,
+    multi_bounces=16,
 )
 
 # For the tests: every section, in seconds (tiny images, few particles, Cycles at 4 samples, no EEVEE).
@@ -221,6 +223,7 @@ TINY = replace(
     growth=((4, 50), (8, 50)),
     headline_size=40,
     eevee=False,
+    multi_bounces=2,
 )
 
 PLANS = {"quick": QUICK, "full": FULL, "tiny": TINY}

@@ -53,7 +53,6 @@ from . import configs, cycles_reference, eevee_contender, metrics, plots
 PASSES = ("impostor", "light", "gather", "readback")
 # Cycles single scattering, the continuous reference, Cycles with volume bounces (validation only).
 ERROR_PREFIXES = ("cyc_", "cont_", "cycms_")
-MULTI_BOUNCES = 16                    # Cycles volume bounces of the multiple-scattering truth
 COLUMNS = (
     ("experiment", "case", "method", "particles", "blocks", "particles_per_block", "width", "height",
      "slices", "impostor_resolution", "light_resolution", "self_shadowing", "multiple_scattering", "samples",
@@ -323,8 +322,9 @@ class Bench:
                 voxel_rows.append({"case": case.name, "voxel_size": voxel_size, "voxels": grid.size,
                                    "voxelise_s": seconds, **cycles_reference.voxelisation_error(exact, depth)})
             if self.use_cycles:
+                multi_render = [("multi", plan.cycles_samples, 3, plan.multi_bounces)] if plan.multi_bounces else []
                 job = self.cycles_job(f"validation_{case.name}", case, particles, shot, plan.voxel_size,
-                                      self.cycles_renders() + [("multi", plan.cycles_samples, 3, MULTI_BOUNCES)])
+                                      self.cycles_renders() + multi_render)
                 jobs.append(job)
             inputs.append((case, shot, blocks, particles))
         rendered = self.run_cycles(jobs) if jobs else {}
@@ -335,10 +335,11 @@ class Bench:
             if rendered:
                 truth, _, cycles_rows = self.cycles_truth(rendered, f"validation_{case.name}", base)
                 rows += cycles_rows
-                multi, seconds = rendered[(f"validation_{case.name}", "multi")]
-                rows.append({**base, "method": "cycles_multi", "samples": plan.cycles_samples, "frames": 1,
-                             "frame_ms_median": seconds * 1e3, "frame_ms_min": seconds * 1e3,
-                             "frame_ms_max": seconds * 1e3, "_image": multi})
+                if plan.multi_bounces:
+                    multi, seconds = rendered[(f"validation_{case.name}", "multi")]
+                    rows.append({**base, "method": "cycles_multi", "samples": plan.cycles_samples, "frames": 1,
+                                 "frame_ms_median": seconds * 1e3, "frame_ms_min": seconds * 1e3,
+                                 "frame_ms_max": seconds * 1e3, "_image": multi})
             truths = {"cyc_": truth, "cont_": continuous, "cycms_": multi}
             rows.append({**base, "method": "continuous_ref", "_image": continuous})
             for shadowing in (False, True):
@@ -549,7 +550,7 @@ _TIME = [("frame ms (median)", lambda r: _ms(r["frame_ms_median"])),
 _ERRORS = [("rel. RMSE vs Cycles", lambda r: _pct(r["cyc_rel_rmse_covered"])),
            ("rel. RMSE vs continuous", lambda r: _pct(r["cont_rel_rmse_covered"])),
            ("alpha RMSE vs continuous", lambda r: f"{float(r['cont_alpha_rmse']):.4f}" if r["cont_alpha_rmse"] else "-")]
-_MULTI = [("rel. RMSE vs Cycles, 16 volume bounces", lambda r: _pct(r["cycms_rel_rmse_covered"]))]
+_MULTI = [("rel. RMSE vs Cycles with volume bounces", lambda r: _pct(r["cycms_rel_rmse_covered"]))]
 
 
 def summary_markdown(output, plan_name):

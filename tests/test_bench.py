@@ -105,6 +105,15 @@ def test_tiny_benchmark_writes_complete_tables_and_plots(tmp_path):
         assert noise and all(_finite(r["cycles_noise_rel"]) for r in noise)
         # Cycles and the continuous reference see the same cloud: their coverage agrees.
         assert float(noise[0]["cont_alpha_rmse"]) < 0.1
+        # Multiple scattering on and off, each measured against Cycles with volume bounces (which
+        # differs from single-scattering Cycles: the bounces add light).
+        multiple = {r["multiple_scattering"] for r in validation if r["method"] == "hierarchical"}
+        assert multiple == {"0", "1"}
+        for row in validation:
+            if row["method"] in OUR_METHODS:
+                assert all(_finite(row["cycms_" + field]) for field in metrics.ERROR_FIELDS), row
+        multi = next(r for r in validation if r["method"] == "cycles_multi")
+        assert _finite(multi["cyc_rmse"]) and float(multi["cyc_rmse"]) > 0.0
     for plot in ("tiny_pareto_cont.png", "tiny_figure5.png", "tiny_time_vs_n.png"):
         data = (results / plot).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 2000, plot
