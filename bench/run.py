@@ -172,6 +172,38 @@ class Bench:
                                   "first_ms": first_ms, "settings": settings}
         return result.image, self.timing_row(frame_ms, pass_ms, python_ms, first_ms, settings, renderer)
 
+    def time_moving(self, blocks, shot, settings, moving):
+        """Timing row of a reusing renderer while the camera orbits (``moving`` "camera") or the
+        sun turns ("light") by 1 degree a frame, past the reuse tolerances: what a still view
+        keeps, the moving part rebuilds every frame."""
+        def frame_shot(index):
+            turn = np.radians(float(index))
+            rotation = np.array([[np.cos(turn), -np.sin(turn), 0.0], [np.sin(turn), np.cos(turn), 0.0],
+                                 [0.0, 0.0, 1.0]])
+            if moving == "camera":
+                offset = np.subtract(shot.location, shot.target)
+                return replace(shot, location=tuple(np.add(shot.target, rotation @ offset)))
+            return replace(shot, sun_direction=tuple(rotation @ np.asarray(shot.sun_direction, dtype=float)))
+
+        renderer = CloudRenderer(reuse=True)
+        first = frame_shot(0)
+        start = time.perf_counter()
+        renderer.render(blocks, first.lights(), self.view(first), settings)
+        first_ms = (time.perf_counter() - start) * 1e3
+        frame_ms, pass_ms, python_ms = [], [], []
+        for index in range(1, self.plan.frames + 1):
+            this = frame_shot(index)
+            view, lights = self.view(this), this.lights()
+            start = time.perf_counter()
+            result = renderer.render(blocks, lights, view, settings)
+            wall = (time.perf_counter() - start) * 1e3
+            frame_ms.append(wall)
+            pass_ms.append(result.timings)
+            python_ms.append(wall - sum(result.timings.values()))
+        row = self.timing_row(frame_ms, pass_ms, python_ms, first_ms, settings, renderer)
+        renderer.free()
+        return row
+
     def merge_rounds(self, rounds):
         """One timing row from several rounds of ``time_ours(..., raw=True)``."""
         return self.timing_row(sum((r["frame_ms"] for r in rounds), []), sum((r["pass_ms"] for r in rounds), []),
@@ -393,6 +425,9 @@ class Bench:
         # A still view: the renderer reuses the impostors and light slices of the previous frame.
         image, timing = self.time_ours(blocks, shot, plan.render, renderer=self.static_renderer)
         rows.append({**base, **timing, "method": "hierarchical_still", "_image": image})
+        for moving in ("camera", "light"):
+            rows.append({**base, **self.time_moving(blocks, shot, plan.render, moving),
+                         "method": f"hierarchical_{moving}_moves"})
         if self.use_eevee:
             distance = float(np.linalg.norm(np.subtract(shot.location, shot.target)))
             for name, settings in eevee_contender.variants(distance, case.cloud_radius).items():
@@ -404,7 +439,8 @@ class Bench:
                              "frame_ms_min": min(ms), "frame_ms_max": max(ms), "first_frame_ms": first * 1e3,
                              "_image": image})
         for row in rows:
-            self.errors(row, row["_image"], truths)
+            if "_image" in row:   # the moving camera and light rows are timed only
+                self.errors(row, row["_image"], truths)
         # The headline size: our two methods (and EEVEE's defaults) timed at 512 x 512, errors
         # against the continuous reference there.
         big = shot.sized(plan.headline_size)

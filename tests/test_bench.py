@@ -114,6 +114,8 @@ def test_tiny_benchmark_writes_complete_tables_and_plots(tmp_path):
                 assert all(_finite(row["cycms_" + field]) for field in metrics.ERROR_FIELDS), row
         multi = next(r for r in validation if r["method"] == "cycles_multi")
         assert _finite(multi["cyc_rmse"]) and float(multi["cyc_rmse"]) > 0.0
+    methods = {r["method"] for r in run.read_csv(results / "tiny_contenders.csv")}
+    assert {"hierarchical_still", "hierarchical_camera_moves", "hierarchical_light_moves"} <= methods
     for plot in ("tiny_pareto_cont.png", "tiny_figure5.png", "tiny_time_vs_n.png"):
         data = (results / plot).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 2000, plot
