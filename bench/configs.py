@@ -66,6 +66,17 @@ class Shot:
         return [{"direction": list(d / np.linalg.norm(d)), "strength": self.sun_strength, "color": [1.0, 1.0, 1.0]}]
 
 
+def turned(shot, moving, degrees):
+    """``shot`` with the camera orbited (``moving`` "camera") or the sun turned ("light") by
+    ``degrees`` about the world z axis through the target."""
+    turn = np.radians(float(degrees))
+    rotation = np.array([[np.cos(turn), -np.sin(turn), 0.0], [np.sin(turn), np.cos(turn), 0.0], [0.0, 0.0, 1.0]])
+    if moving == "camera":
+        offset = np.subtract(shot.location, shot.target)
+        return replace(shot, location=tuple(np.add(shot.target, rotation @ offset)))
+    return replace(shot, sun_direction=tuple(rotation @ np.asarray(shot.sun_direction, dtype=float)))
+
+
 def backlit(shot, degrees=35.0):
     """``shot`` with the camera moved to look nearly into the sun (``degrees`` off it), where a
     forward-scattering phase function matters most."""

@@ -150,49 +150,15 @@ class Bench:
             self._views[shot] = scene_bridge.view_from_camera(scene, camera, shot.width, shot.height, depsgraph)
         return self._views[shot]
 
-    def time_ours(self, blocks, shot, settings, frames=None, raw=False, renderer=None):
+    def time_ours(self, blocks, shot, settings, frames=None, raw=False, renderer=None, moving=None):
         """Render ``frames`` warm frames (after one warm-up); returns (image, timing row), or with
-        ``raw`` (image, the per-frame measurements for ``merge_rounds``)."""
-        view = self.view(shot)
-        lights = shot.lights()
+        ``raw`` (image, the per-frame measurements for ``merge_rounds``). ``moving``: "camera" or
+        "light" turns that by 1 degree a frame (configs.turned) instead of a still shot."""
         renderer = renderer or self.renderer
-        start = time.perf_counter()
-        result = renderer.render(blocks, lights, view, settings)
-        first_ms = (time.perf_counter() - start) * 1e3
+        count = frames or self.plan.frames
+        shots = [shot if moving is None else configs.turned(shot, moving, index) for index in range(count + 1)]
         frame_ms, pass_ms, python_ms = [], [], []
-        for _ in range(frames or self.plan.frames):
-            start = time.perf_counter()
-            result = renderer.render(blocks, lights, view, settings)
-            wall = (time.perf_counter() - start) * 1e3
-            frame_ms.append(wall)
-            pass_ms.append(result.timings)
-            python_ms.append(wall - sum(result.timings.values()))
-        if raw:
-            return result.image, {"frame_ms": frame_ms, "pass_ms": pass_ms, "python_ms": python_ms,
-                                  "first_ms": first_ms, "settings": settings}
-        return result.image, self.timing_row(frame_ms, pass_ms, python_ms, first_ms, settings, renderer)
-
-    def time_moving(self, blocks, shot, settings, moving):
-        """Timing row of a reusing renderer while the camera orbits (``moving`` "camera") or the
-        sun turns ("light") by 1 degree a frame, past the reuse tolerances: what a still view
-        keeps, the moving part rebuilds every frame."""
-        def frame_shot(index):
-            turn = np.radians(float(index))
-            rotation = np.array([[np.cos(turn), -np.sin(turn), 0.0], [np.sin(turn), np.cos(turn), 0.0],
-                                 [0.0, 0.0, 1.0]])
-            if moving == "camera":
-                offset = np.subtract(shot.location, shot.target)
-                return replace(shot, location=tuple(np.add(shot.target, rotation @ offset)))
-            return replace(shot, sun_direction=tuple(rotation @ np.asarray(shot.sun_direction, dtype=float)))
-
-        renderer = CloudRenderer(reuse=True)
-        first = frame_shot(0)
-        start = time.perf_counter()
-        renderer.render(blocks, first.lights(), self.view(first), settings)
-        first_ms = (time.perf_counter() - start) * 1e3
-        frame_ms, pass_ms, python_ms = [], [], []
-        for index in range(1, self.plan.frames + 1):
-            this = frame_shot(index)
+        for this in shots:
             view, lights = self.view(this), this.lights()
             start = time.perf_counter()
             result = renderer.render(blocks, lights, view, settings)
@@ -200,9 +166,12 @@ class Bench:
             frame_ms.append(wall)
             pass_ms.append(result.timings)
             python_ms.append(wall - sum(result.timings.values()))
-        row = self.timing_row(frame_ms, pass_ms, python_ms, first_ms, settings, renderer)
-        renderer.free()
-        return row
+        # The first frame is the warm-up (shader compilation, targets, the first impostors).
+        first_ms, frame_ms, pass_ms, python_ms = frame_ms[0], frame_ms[1:], pass_ms[1:], python_ms[1:]
+        if raw:
+            return result.image, {"frame_ms": frame_ms, "pass_ms": pass_ms, "python_ms": python_ms,
+                                  "first_ms": first_ms, "settings": settings}
+        return result.image, self.timing_row(frame_ms, pass_ms, python_ms, first_ms, settings, renderer)
 
     def merge_rounds(self, rounds):
         """One timing row from several rounds of ``time_ours(..., raw=True)``."""
@@ -425,9 +394,13 @@ class Bench:
         # A still view: the renderer reuses the impostors and light slices of the previous frame.
         image, timing = self.time_ours(blocks, shot, plan.render, renderer=self.static_renderer)
         rows.append({**base, **timing, "method": "hierarchical_still", "_image": image})
+        # Reuse while the camera orbits or the sun turns past the reuse tolerances: each frame
+        # rebuilds what depends on the moving direction and keeps the rest (timed only).
         for moving in ("camera", "light"):
-            rows.append({**base, **self.time_moving(blocks, shot, plan.render, moving),
-                         "method": f"hierarchical_{moving}_moves"})
+            renderer = CloudRenderer(reuse=True)
+            _, timing = self.time_ours(blocks, shot, plan.render, renderer=renderer, moving=moving)
+            renderer.free()
+            rows.append({**base, **timing, "method": f"hierarchical_{moving}_moves"})
         if self.use_eevee:
             distance = float(np.linalg.norm(np.subtract(shot.location, shot.target)))
             for name, settings in eevee_contender.variants(distance, case.cloud_radius).items():
