@@ -135,7 +135,9 @@ def progress_printer(total, started):
 
 
 def main():
-    inside_blender = bool(bpy.app.binary_path)
+    # Blender runs a -P script after loading the .blend named before it; the bpy wheel starts
+    # with no file, and its script is given the .blend to open.
+    inside_blender = bool(bpy.app.binary_path) or bool(bpy.data.filepath)
     arguments = parse_arguments(inside_blender)
     check_output_folder(arguments.output)
     package = load_package()

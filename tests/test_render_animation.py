@@ -92,6 +92,21 @@ def test_cli_writes_png_and_exr_equal_to_render_frame(blends, tmp_path):
     assert layers[1]["cloud"][..., 3].max() > 0.5 and np.isfinite(layers[1]["depth"]).any()
 
 
+def test_the_blender_dash_p_form_renders_the_open_blend(blends, tmp_path):
+    """``blender -b scene.blend -P render_animation.py -- ...`` as Blender runs it: the .blend
+    already open, the script run as __main__ with Blender's whole command line in sys.argv (no
+    blender binary here: the wheel's python plays its part)."""
+    output = tmp_path / "frames"
+    argv = ["blender", "-b", blends["good"], "-P", SCRIPT, "--", "--output", str(output), "--frames", "2-3"]
+    code = ("import runpy, sys, bpy; "
+            f"bpy.ops.wm.open_mainfile(filepath={blends['good']!r}); "
+            f"sys.argv = {argv!r}; runpy.run_path({SCRIPT!r}, run_name='__main__')")
+    process = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert process.returncode == 0, process.stderr
+    assert sorted(os.listdir(output)) == ["frame_0002.png", "frame_0003.png"]
+    assert len(_progress_lines(process.stdout)) == 2
+
+
 def test_resume_renders_only_the_missing_frames(blends, tmp_path):
     output = tmp_path / "frames"
     _run(blends["good"], "--output", output, "--frames", "1-2")
