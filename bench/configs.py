@@ -161,6 +161,7 @@ class Plan:
     render: RenderSettings = field(default_factory=RenderSettings)
     eevee: bool = True
     multi_bounces: int = 0            # Cycles volume bounces of the multiple-scattering truth (0: not run)
+    contender_self_shadowing: tuple = (True, False)   # the contender sweep's self-shadowing settings
 
 
 SPARSE = CloudCase("sparse", particles=2000, blocks=20, density=0.5)
@@ -185,10 +186,13 @@ QUICK = Plan(
     eevee_frames=2,
     slices=(4, 8, 16, 32),
     impostor_resolutions=(16, 64, 128),
-    image_sizes=(128, 512),
+    image_sizes=(128, 256),
     growth=((40, 200), (200, 200)),
     headline_size=256,
-    fig5_rounds=2,
+    # Toward 10 minutes: one Figure 5 round, the contenders at the default self-shadowing only
+    # (the validation clouds compare it on and off).
+    fig5_rounds=1,
+    contender_self_shadowing=(False,),
 )
 
 FULL = replace(
@@ -207,6 +211,7 @@ FULL = replace(
     eevee_frames=3,
     flat_growth_limit=200000,
     multi_bounces=16,
+    contender_self_shadowing=(True, False),
 )
 
 # For the tests: every section, in seconds (tiny images, few particles, Cycles at 4 samples, no EEVEE).

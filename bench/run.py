@@ -383,7 +383,7 @@ class Bench:
         sweep = {(s, plan.render.impostor_resolution) for s in plan.slices}
         sweep |= {(plan.render.slices, r) for r in plan.impostor_resolutions}
         for slices, resolution in sorted(sweep):
-            for shadowing in (True, False):
+            for shadowing in plan.contender_self_shadowing:
                 settings = replace(plan.render, slices=slices, impostor_resolution=resolution,
                                    self_shadowing=shadowing)
                 image, timing = self.time_ours(blocks, shot, settings)
