@@ -1,7 +1,8 @@
-# Two supported Blenders, one venv each (bpy wheels on Python 3.11).
-VERSIONS := 4.5 5.0
-# The demo, the benchmark and the extension build use the newest.
-PY := .venv-5.0/bin/python
+# Two supported Blenders, one venv each: 4.5 LTS (bpy 4.5.17, Python 3.11) and the current
+# release (bpy 5.3.1, Python 3.13); requirements/bpy-<version>.txt pins each.
+VERSIONS := 4.5 5.3
+# The demo, the benchmark and the extension build use the current release.
+PY := .venv-5.3/bin/python
 PYTEST_ARGS ?= -q
 
 .PHONY: venvs test demo bench bench-full bench-gpu extension clean
@@ -19,7 +20,7 @@ demo: venvs
 	$(PY) scripts/make_demo.py --output out/demo
 
 # The installable zip, built and validated by Blender's own extension tool (shipped in the wheel).
-BLENDER_EXT := .venv-5.0/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
+BLENDER_EXT := .venv-5.3/lib/python3.13/site-packages/bpy/5.3/scripts/addons_core/bl_pkg/cli/blender_ext.py
 EXT_VERSION := $(shell sed -n 's/^version = "\(.*\)"/\1/p' blender_manifest.toml)
 extension: venvs
 	@mkdir -p build

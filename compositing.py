@@ -10,13 +10,13 @@ temporary name in its folder first and then renamed, so a killed render leaves n
 
 from contextlib import contextmanager
 import os
-import sys
 import tempfile
 import time
 
 import bpy
 import numpy as np
 
+from .bundled import bundled_module
 from .core.model import CloudError
 from .gpu_shaders.scene_depth_pass import SceneDepthPass
 from .scene_depth import opaque_triangles
@@ -30,12 +30,7 @@ _depth_pass = None  # one SceneDepthPass for every frame, so its targets are reu
 
 def oiio():
     """OpenImageIO as bundled with Blender (on sys.path inside Blender, not in the bpy wheel)."""
-    try:
-        import OpenImageIO
-    except ImportError:
-        sys.path.append(os.path.join(bpy.utils.system_resource("PYTHON"), "lib", "python3.11", "site-packages"))
-        import OpenImageIO
-    return OpenImageIO
+    return bundled_module("OpenImageIO")
 
 
 @contextmanager

@@ -38,7 +38,8 @@ CYCLES_BLENDER = "4.5"   # the Blender whose Cycles renders .vdb files (see the 
 
 def bundled_modules():
     """Make Blender's bundled openvdb and OpenImageIO importable (module-mode bpy hides them)."""
-    path = os.path.join(bpy.utils.system_resource("PYTHON"), "lib", "python3.11", "site-packages")
+    version = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    path = os.path.join(bpy.utils.system_resource("PYTHON"), "lib", version, "site-packages")
     if path not in sys.path:
         sys.path.append(path)
 

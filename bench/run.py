@@ -1,8 +1,8 @@
 """The benchmark driver: frame time against error for our hierarchical renderer, the flat (b = 1)
 method, EEVEE and Cycles; the paper's block-count curve; quality sweeps; cost growth with N.
 
-    .venv-5.0/bin/python bench/run.py --plan quick --output bench/results     (make bench)
-    .venv-5.0/bin/python bench/run.py --plan full  --output bench/results     (make bench-full)
+    .venv-5.3/bin/python bench/run.py --plan quick --output bench/results     (make bench)
+    .venv-5.3/bin/python bench/run.py --plan full  --output bench/results     (make bench-full)
 
 Ground truths: the continuous single-scattering reference (core.reference_continuous) for
 every configuration, and Cycles (Blender 4.5, see cycles_reference) where the plan says so,

@@ -1,6 +1,6 @@
 """The paper's Figure 7 from code: an aeroplane flying through a swirling particle cloud.
 
-    .venv-5.0/bin/python scripts/make_demo.py --output out/demo      (make demo)
+    .venv-5.3/bin/python scripts/make_demo.py --output out/demo      (make demo)
 
 Builds the scene (a particle-system cloud lit by a turning sun, an aeroplane of a few boxes
 keyframed through it, a ground plane, a camera; Workbench renders the scene under the cloud),

@@ -1,7 +1,7 @@
 """Render a .blend's cloud animation from the command line, inside Blender or with the bpy wheel.
 
     blender -b scene.blend -P scripts/render_animation.py -- --output DIR [options]
-    .venv-5.0/bin/python scripts/render_animation.py scene.blend --output DIR [options]
+    .venv-5.3/bin/python scripts/render_animation.py scene.blend --output DIR [options]
 
 Options: --frames A-B (default: the scene's range), --format png|exr|both (png),
 --resolution-percent N (the scene's), --skip-existing (resume: keep frames already written).
