@@ -25,6 +25,10 @@ find_python() {
     v="$(pyenv versions --bare 2>/dev/null | grep -E "^${pyver//./\\.}(\.[0-9]+)?$" | sort -V | tail -n 1 || true)"
     if [ -n "$v" ] && [ -x "$(pyenv prefix "$v")/bin/python$pyver" ]; then p="$(pyenv prefix "$v")/bin/python$pyver"; fi
   fi
+  # pyenv's versions folder even when pyenv itself is not on PATH (a CI shell, cron).
+  if [ -z "$p" ]; then
+    p="$(ls -d "${PYENV_ROOT:-$HOME/.pyenv}"/versions/"$pyver"*/bin/python"$pyver" 2>/dev/null | sort -V | tail -n 1 || true)"
+  fi
   echo "$p"
 }
 
