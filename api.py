@@ -5,7 +5,8 @@
     image, info = clouds.render_frame(bpy.context.scene, width=256, height=256)
 
 Every function raises ``CloudError`` (a ValueError) with a message naming the problem and the
-fix, and then has changed nothing.
+fix, and then has changed nothing. Nothing has to be called first: a function that draws starts
+Blender's GPU backend itself when Blender runs in background mode (``gpu_start.py``).
 """
 
 import time
@@ -13,7 +14,7 @@ import time
 import bpy
 import numpy as np
 
-from . import compositing, properties, scene_bridge
+from . import compositing, gpu_start, properties, scene_bridge
 from .core import particles
 from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError
@@ -142,6 +143,7 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
         raise CloudError(f"the image size is {width} x {height}: set a resolution of at least 1 x 1")
     if with_scene:
         compositing.check_scene_size(scene, width, height)
+    gpu_start.ensure_gpu()   # background mode (blender -b, the bpy wheel) has no GPU until started
     start = time.perf_counter()
     depsgraph = scene_bridge.evaluated_depsgraph(scene)
     clouds = scene_bridge.cloud_objects(scene, depsgraph.view_layer)

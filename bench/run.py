@@ -46,7 +46,7 @@ from ..core.particles import expand_particles, flat_blocks
 from ..core.rays import camera_rays, iter_tile_hits
 from ..core.reference_continuous import render_continuous
 from ..core.reference_discrete import render_discrete
-from ..gpu_shaders.context import ensure_gpu
+from ..gpu_start import ensure_gpu
 from ..gpu_shaders.renderer import CloudRenderer
 from . import configs, cycles_reference, eevee_contender, metrics, plots
 

@@ -150,7 +150,7 @@ def main():
     render_animation.check_output_folder(arguments.output)
     started = time.perf_counter()
     package = render_animation.load_package().__name__
-    importlib.import_module(package + ".gpu_shaders.context").ensure_gpu()
+    importlib.import_module(package + ".gpu_start").ensure_gpu()
     scene = build_scene(importlib.import_module(package + ".api"))
     os.makedirs(arguments.output, exist_ok=True)
     blend = os.path.join(os.path.abspath(arguments.output), "scene.blend")

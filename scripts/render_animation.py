@@ -146,7 +146,7 @@ def main():
             raise UsageError("no .blend is open: run blender -b scene.blend -P render_animation.py -- --output DIR")
     else:
         open_blend(arguments.blend)
-    importlib.import_module(package.__name__ + ".gpu_shaders.context").ensure_gpu()
+    importlib.import_module(package.__name__ + ".gpu_start").ensure_gpu()
     scene_bridge = importlib.import_module(package.__name__ + ".scene_bridge")
     animation = importlib.import_module(package.__name__ + ".operators.render_animation")
     scene = bpy.context.scene

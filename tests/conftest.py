@@ -20,7 +20,7 @@ sys.path.insert(0, str(PKGROOT))
 import bpy  # noqa: E402
 
 import impostor_clouds  # noqa: E402
-from impostor_clouds.gpu_shaders.context import ensure_gpu  # noqa: E402
+from impostor_clouds.gpu_start import ensure_gpu  # noqa: E402
 
 
 @pytest.fixture(scope="session", autouse=True)
