@@ -2,14 +2,14 @@
 
 ``IMPOSTOR_CLOUDS_PG_cloud`` mirrors ``CloudSettings`` field by field (same names), plus
 ``enabled`` and ``source``. Changing a property tells ``scene_bridge`` what it invalidates
-(the built blocks, or only the rendered frame) and redraws the 3D viewports.
+(its class in ``core.model.INVALIDATES``) and redraws the 3D viewports.
 """
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
 from . import scene_bridge, viewport_draw
-from .core.model import DISTRIBUTIONS, OCCLUSION_MODES, CloudError, CloudSettings
+from .core.model import DISTRIBUTIONS, INVALIDATES, OCCLUSION_MODES, CloudError, CloudSettings
 
 _DEFAULTS = CloudSettings()
 
@@ -37,6 +37,16 @@ def _rebuild_blocks(self, context):
     viewport_draw.tag_viewports(context)
 
 
+def _invalidates(name):
+    """The update callback of setting ``name``: invalidate only its class in INVALIDATES."""
+    what = INVALIDATES[name]
+
+    def update(self, context):
+        scene_bridge.invalidate(self.id_data, what)
+        viewport_draw.tag_viewports(context)
+    return update
+
+
 def _rerender(self, context):
     scene_bridge.invalidate(self.id_data, scene_bridge.RENDER)
     viewport_draw.tag_viewports(context)
@@ -52,81 +62,82 @@ class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
         name="Source", items=SOURCES, default="VOLUME", update=_rebuild_blocks,
         description="Where the blocks come from (Make Cloud picks Particles when the object has a particle system)")
 
-    # Block geometry: a change rebuilds the blocks.
+    # Each update callback invalidates what core.model.INVALIDATES says of its setting.
     particles_per_block: IntProperty(
         name="Particles per Block", default=_DEFAULTS.particles_per_block, min=1, max=10000,
-        soft_min=1, soft_max=1000, update=_rebuild_blocks,
+        soft_min=1, soft_max=1000, update=_invalidates("particles_per_block"),
         description="Particles in each prototype block (the paper's b)")
     block_radius: FloatProperty(
         name="Block Radius", default=_DEFAULTS.block_radius, min=1e-4, max=1e4, soft_min=0.01, soft_max=10.0,
-        subtype="DISTANCE", unit="LENGTH", precision=3, update=_rebuild_blocks,
+        subtype="DISTANCE", unit="LENGTH", precision=3, update=_invalidates("block_radius"),
         description="World radius of one block; also the spacing of the blocks filling a mesh volume")
     prototype_count: IntProperty(
         name="Prototypes", default=_DEFAULTS.prototype_count, min=1, max=64, soft_max=16,
-        update=_rebuild_blocks, description="Distinct prototype blocks (each drawn from its own seed)")
+        update=_invalidates("prototype_count"), description="Distinct prototype blocks (each drawn from its own seed)")
     rotations_per_prototype: IntProperty(
         name="Rotations", default=_DEFAULTS.rotations_per_prototype, min=1, max=64, soft_max=16,
-        update=_rebuild_blocks,
+        update=_invalidates("rotations_per_prototype"),
         description="Randomly rotated copies of each prototype (more variety, one impostor per copy)")
     seed: IntProperty(
-        name="Seed", default=_DEFAULTS.seed, min=0, max=2**31 - 1, update=_rebuild_blocks,
+        name="Seed", default=_DEFAULTS.seed, min=0, max=2**31 - 1, update=_invalidates("seed"),
         description="Random seed of the prototypes, their rotations and the block placement")
     distribution: EnumProperty(
-        name="Distribution", items=_DISTRIBUTION_ITEMS, default=_DEFAULTS.distribution, update=_rebuild_blocks,
+        name="Distribution", items=_DISTRIBUTION_ITEMS, default=_DEFAULTS.distribution,
+        update=_invalidates("distribution"),
         description="How particles are spread inside a block")
     particle_radius: FloatProperty(
         name="Particle Radius", default=_DEFAULTS.particle_radius, min=1e-5, max=1e4, soft_min=0.001,
-        soft_max=5.0, subtype="DISTANCE", unit="LENGTH", precision=3, update=_rebuild_blocks,
+        soft_max=5.0, subtype="DISTANCE", unit="LENGTH", precision=3, update=_invalidates("particle_radius"),
         description="World radius of one particle")
     radius_variation: FloatProperty(
         name="Radius Variation", default=_DEFAULTS.radius_variation, min=0.0, max=1.0, subtype="FACTOR",
-        update=_rebuild_blocks, description="Relative spread of the particle radii")
+        update=_invalidates("radius_variation"), description="Relative spread of the particle radii")
     density: FloatProperty(
         name="Density", default=_DEFAULTS.density, min=0.0, max=1e6, soft_max=50.0, precision=3,
-        update=_rebuild_blocks, description="Extinction coefficient of a particle, per world unit of length")
+        update=_invalidates("density"), description="Extinction coefficient of a particle, per world unit of length")
     density_variation: FloatProperty(
         name="Density Variation", default=_DEFAULTS.density_variation, min=0.0, max=1.0, subtype="FACTOR",
-        update=_rebuild_blocks, description="Relative spread of the particle densities")
+        update=_invalidates("density_variation"), description="Relative spread of the particle densities")
     albedo: FloatVectorProperty(
         name="Albedo", default=_DEFAULTS.albedo, size=3, min=0.0, max=1.0, subtype="COLOR",
-        update=_rebuild_blocks, description="Fraction of the extinguished light that is scattered, per channel")
+        update=_invalidates("albedo"), description="Fraction of the extinguished light that is scattered, per channel")
     anisotropy: FloatProperty(
         name="Anisotropy", default=_DEFAULTS.anisotropy, min=-0.999, max=0.999, soft_min=-0.9, soft_max=0.9,
-        update=_rebuild_blocks,
+        update=_invalidates("anisotropy"),
         description="Henyey-Greenstein g: above 0 scatters forward (bright looking towards the sun)")
     swirl_speed: FloatProperty(
         name="Swirl Speed", default=_DEFAULTS.swirl_speed, soft_min=-6.283, soft_max=6.283, subtype="ANGLE",
-        update=_rebuild_blocks,
+        update=_invalidates("swirl_speed"),
         description="Turn of the cloud about its object's local Z axis, per second of scene time")
 
-    # Shading and quality: a change only re-renders.
     slices: IntProperty(
-        name="Light Slices", default=_DEFAULTS.slices, min=1, max=64, soft_max=32, update=_rerender,
+        name="Light Slices", default=_DEFAULTS.slices, min=1, max=64, soft_max=32, update=_invalidates("slices"),
         description="Depth slices of the light attenuation map (more: finer shadows, slower)")
     auto_slices: BoolProperty(
-        name="Automatic Slices", default=_DEFAULTS.auto_slices, update=_rerender,
+        name="Automatic Slices", default=_DEFAULTS.auto_slices, update=_invalidates("auto_slices"),
         description="Choose the light slice count from the cloud's optical thickness along each light "
                     "(about 2 % error); off: use Light Slices")
     impostor_resolution: IntProperty(
         name="Impostor Resolution", default=_DEFAULTS.impostor_resolution, min=8, max=1024, soft_min=16,
-        soft_max=256, subtype="PIXEL", update=_rerender,
+        soft_max=256, subtype="PIXEL", update=_invalidates("impostor_resolution"),
         description="Size in pixels of each block's depth impostor")
     impostor_views: IntProperty(
-        name="Impostor Views", default=_DEFAULTS.impostor_views, min=1, max=4, update=_rerender,
+        name="Impostor Views", default=_DEFAULTS.impostor_views, min=1, max=4, update=_invalidates("impostor_views"),
         description="Camera impostor directions per axis: 1 renders each prototype once for the whole "
                     "view (the paper); 2 or 3 a fan of 4 or 9, each block taking the nearest, which removes "
                     "most of the parallax error of a wide perspective view")
     self_shadowing: BoolProperty(
-        name="Self-Shadowing", default=_DEFAULTS.self_shadowing, update=_rerender,
+        name="Self-Shadowing", default=_DEFAULTS.self_shadowing, update=_invalidates("self_shadowing"),
         description="Each particle shadows its own far side. Off by default: a block's light slices already shadow it")
     multiple_scattering: BoolProperty(
-        name="Multiple Scattering", default=_DEFAULTS.multiple_scattering, update=_rerender,
+        name="Multiple Scattering", default=_DEFAULTS.multiple_scattering, update=_invalidates("multiple_scattering"),
         description="Approximate forward multiple scattering from neighbouring light-map texels")
     object_occlusion: BoolProperty(
-        name="Object Occlusion", default=_DEFAULTS.object_occlusion, update=_rerender,
+        name="Object Occlusion", default=_DEFAULTS.object_occlusion, update=_invalidates("object_occlusion"),
         description="Opaque scene objects hide the parts of the cloud behind them")
     occlusion_mode: EnumProperty(
-        name="Occlusion", items=_OCCLUSION_ITEMS, default=_DEFAULTS.occlusion_mode, update=_rerender,
+        name="Occlusion", items=_OCCLUSION_ITEMS, default=_DEFAULTS.occlusion_mode,
+        update=_invalidates("occlusion_mode"),
         description="How opaque objects inside the cloud cut it")
 
     def to_settings(self):

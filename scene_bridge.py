@@ -1,42 +1,54 @@
 """Blender scene -> core data: the camera's View, the suns, and each cloud object's BlockSet.
 
-Built blocks are cached per object. The cache entry holds the validated settings, the
-prototypes and (for a mesh volume) the fill; it is rebuilt when the settings or the source
-change (the property update callbacks also drop it through ``invalidate``), and the fill
-again when the mesh or the object's scale changes. Moving or turning the object, the frame
-(particles, swirl) only re-place the cached prototypes, which is cheap. When nothing at all
-changed, ``block_set`` returns the very same BlockSet object, so the renderer may reuse its work.
+Built blocks are cached per object, in the layers of ``core.model.INVALIDATES``: a change of a
+BLOCK_GEOMETRY setting (or of the source) drops the whole entry; of a prototype setting, only the
+prototypes (the mesh fill stays); of a PER_INSTANCE setting (density, albedo, anisotropy, swirl)
+only the per-block values are placed again on the same prototypes, so the renderer keeps their
+impostors. Prototypes are made at unit density and the cloud's density is carried in
+``BlockSet.density_scales``. The fill is redone when the mesh or the object's scale changes;
+moving or turning the object and the frame (particles, swirl) only re-place the cached
+prototypes. When nothing at all changed, ``block_set`` returns the very same BlockSet object, so
+the renderer may reuse its work.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import bpy
 import numpy as np
 
 from .core.culling import subset_blocks
-from .core.model import BlockSet, CloudError, RenderSettings, SunLight, View
+from .core.model import (BLOCK_GEOMETRY, INVALIDATES, INVALIDATION_CLASSES, PER_INSTANCE, PROTOTYPE_IMPOSTORS,
+                         BlockSet, CloudError, RenderSettings, SunLight, View)
 from .core.slice_count import AUTO_SLICES
 from .core.particles import blocks_from_centers, make_prototypes, merge_block_sets, swirl
 from .core.volume_fill import fill_mesh_volume
 from .scene_depth import evaluated_mesh_arrays
 
-# What a settings change invalidates (see ``invalidate``).
-BLOCKS = "BLOCKS"   # the blocks themselves: rebuild them
+# What a settings change invalidates (see ``invalidate``): a class of core.model.INVALIDATES, or
+BLOCKS = "BLOCKS"   # the blocks themselves, whatever the settings say (mesh edited, cloud removed)
 RENDER = "RENDER"   # only the image: re-render with the same blocks
-# The CloudSettings fields that do not enter the BlockSet (their properties tag RENDER).
-RENDER_ONLY = ("slices", "auto_slices", "impostor_resolution", "impostor_views", "self_shadowing", "multiple_scattering",
-               "object_occlusion", "occlusion_mode")
+# The CloudSettings fields that do not enter the BlockSet (the renderer's RenderSettings).
+RENDER_ONLY = tuple(name for name in INVALIDATES
+                    if name == "auto_slices" or name in {f.name for f in fields(RenderSettings)})
+# The fields each cached layer is made from (the table minus what only the renderer reads).
+_GEOMETRY_FIELDS = tuple(name for name, what in INVALIDATES.items() if what == BLOCK_GEOMETRY)
+_PROTOTYPE_FIELDS = tuple(name for name, what in INVALIDATES.items()
+                          if what == PROTOTYPE_IMPOSTORS and name not in RENDER_ONLY)
+_INSTANCE_FIELDS = tuple(name for name, what in INVALIDATES.items() if what == PER_INSTANCE)
 
 
 @dataclass
 class _Built:
-    geometry: tuple         # the settings the blocks depend on (see ``_geometry``)
-    settings: object        # the validated CloudSettings the prototypes were made from
-    source: str
-    prototypes: list
+    geometry: tuple         # the source and the BLOCK_GEOMETRY settings (see ``_values``)
+    settings: object        # the validated CloudSettings the entry was made from
+    prototype_inputs: tuple = None  # the prototype settings ``prototypes`` were made from
+    prototypes: list = None
     fill_inputs: tuple = ((), (), None)  # (local vertices, triangles, frame matrix) of the fill
     fill_centers: np.ndarray = None
     placed_inputs: tuple = ()
+    placed: BlockSet = None  # the blocks placed on the prototypes, before per-instance values
+    instance_inputs: tuple = ()   # (object matrix, swirl angle, the PER_INSTANCE settings)
+    blocks_placed: BlockSet = None   # the ``placed`` that ``blocks`` were made from
     blocks: BlockSet = None
 
 
@@ -58,14 +70,29 @@ def _cache_key(obj):
 
 
 def invalidate(obj, what):
-    """A setting of ``obj`` changed: ``BLOCKS`` drops its built blocks, ``RENDER`` only asks
-    for a new image (``obj`` may then be any ID, e.g. the scene). Both bump ``generation()``."""
+    """A setting of ``obj`` changed: ``what`` is its class in ``core.model.INVALIDATES`` (the
+    property update callbacks pass it) or ``BLOCKS`` / ``RENDER``. ``BLOCKS`` and BLOCK_GEOMETRY
+    drop the object's built blocks; the other classes keep them (``block_set`` rebuilds only the
+    layer whose settings differ), and ``obj`` may then be any ID, e.g. the scene. All bump
+    ``generation()``."""
     global _generation
-    if what not in (BLOCKS, RENDER):
-        raise ValueError(f"invalidate what={what!r}: use scene_bridge.BLOCKS or scene_bridge.RENDER")
-    if what == BLOCKS:
+    if what not in (BLOCKS, RENDER, *INVALIDATION_CLASSES):
+        raise ValueError(f"invalidate what={what!r}: use scene_bridge.BLOCKS, scene_bridge.RENDER or a "
+                         "class of core.model.INVALIDATES")
+    if what in (BLOCKS, BLOCK_GEOMETRY):
         _cache.pop(_cache_key(obj), None)
     _generation += 1
+
+
+def built_layers(obj):
+    """What the cache holds for ``obj`` (None when nothing): the objects of each layer, ``entry``,
+    ``fill`` (mesh fill centres), ``prototypes``, ``placed`` and ``blocks``; the same object
+    again means that layer was kept."""
+    entry = _cache.get(_cache_key(obj))
+    if entry is None:
+        return None
+    return {"entry": entry, "fill": entry.fill_centers, "prototypes": entry.prototypes, "placed": entry.placed,
+            "blocks": entry.blocks}
 
 
 def invalidate_all():
@@ -232,8 +259,52 @@ def _same_arrays(a, b):
     return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
 
 
-def _geometry(settings):
-    return tuple((name, getattr(settings, name)) for name in settings.names() if name not in RENDER_ONLY)
+def _values(settings, names):
+    return tuple((name, getattr(settings, name)) for name in names)
+
+
+def _entry(obj, settings, source):
+    """The object's cache entry, made anew when its geometry changed, its prototypes when they did."""
+    key = _cache_key(obj)
+    entry = _cache.get(key)
+    geometry = (source, *_values(settings, _GEOMETRY_FIELDS))
+    if entry is None or entry.geometry != geometry:
+        entry = _cache[key] = _Built(geometry=geometry, settings=settings)
+    entry.settings = settings
+    prototype_inputs = _values(settings, _PROTOTYPE_FIELDS)
+    if entry.prototype_inputs != prototype_inputs:
+        # Unit density: the cloud's density is a per-instance scale, so a density change keeps them.
+        entry.prototypes = make_prototypes(settings.with_changes(density=1.0))
+        entry.prototype_inputs, entry.placed_inputs, entry.placed = prototype_inputs, (), None
+    return entry
+
+
+def _with_instance_values(placed, settings):
+    """``placed`` with this cloud's per-instance values: density scale, albedo, anisotropy."""
+    m = len(placed)
+    return replace(placed, density_scales=np.asarray(placed.density_scales, dtype=float) * float(settings.density),
+                   albedo=np.tile(np.asarray(settings.albedo, dtype=float), (m, 1)),
+                   anisotropy=np.full(m, float(settings.anisotropy)))
+
+
+def _placed(obj, obj_eval, entry, settings, matrix, rotation, scene):
+    """The blocks placed on the entry's prototypes (cached while their inputs are the same)."""
+    if obj.impostor_cloud.source == "VOLUME":
+        centers, scales, alive = _volume_centers(obj, obj_eval, entry, matrix, rotation), None, None
+    else:
+        centers, scales, alive = _particle_arrays(obj, obj_eval, settings, scene)
+    placed_inputs = (centers, scales, alive, rotation)
+    if entry.placed is not None and _same_arrays(entry.placed_inputs, placed_inputs):
+        return entry.placed
+    if alive is None:
+        placed = blocks_from_centers(settings, entry.prototypes, centers, object_rotation=rotation)
+    else:
+        # Dead particles get a harmless placeholder so prototype ids follow particle indices.
+        placed = subset_blocks(blocks_from_centers(settings, entry.prototypes, np.where(alive[:, None], centers, 0.0),
+                                                   np.where(alive, scales, settings.block_radius),
+                                                   object_rotation=rotation), alive)
+    entry.placed_inputs, entry.placed = placed_inputs, placed
+    return placed
 
 
 def block_set(obj, depsgraph):
@@ -248,45 +319,29 @@ def block_set(obj, depsgraph):
     Swirl: the whole cloud turned by ``swirl_speed * time`` (time = frame / fps) about the
     object's local Z axis through its origin.
     """
-    group = obj.impostor_cloud
     try:
-        settings = group.to_settings().validated()
+        settings = obj.impostor_cloud.to_settings().validated()
     except CloudError as error:
         raise CloudError(f"cloud {obj.name!r}: {error}") from None
-    key = _cache_key(obj)
-    entry = _cache.get(key)
-    geometry = _geometry(settings)
-    if entry is None or entry.geometry != geometry or entry.source != group.source:
-        entry = _cache[key] = _Built(geometry=geometry, settings=settings, source=group.source,
-                                     prototypes=make_prototypes(settings))
+    entry = _entry(obj, settings, obj.impostor_cloud.source)
     obj_eval = obj.evaluated_get(depsgraph)
     matrix = np.array(obj_eval.matrix_world, dtype=float)
     rotation = np.array(obj_eval.matrix_world.to_quaternion().to_matrix(), dtype=float)
     scene = depsgraph.scene
-    time = scene.frame_float * scene.render.fps_base / scene.render.fps
-    angle = float(settings.swirl_speed) * time
+    angle = float(settings.swirl_speed) * scene.frame_float * scene.render.fps_base / scene.render.fps
     try:
-        if group.source == "VOLUME":
-            centers, scales, alive = _volume_centers(obj, obj_eval, entry, matrix, rotation), None, None
-        else:
-            centers, scales, alive = _particle_arrays(obj, obj_eval, settings, scene)
-        placed_inputs = (centers, scales, alive, rotation, matrix, angle)
-        if entry.blocks is not None and _same_arrays(entry.placed_inputs, placed_inputs):
+        placed = _placed(obj, obj_eval, entry, settings, matrix, rotation, scene)
+        instance_inputs = (matrix, angle, *_values(settings, _INSTANCE_FIELDS))
+        if entry.blocks is not None and entry.blocks_placed is placed \
+                and _same_arrays(entry.instance_inputs, instance_inputs):
             return entry.blocks
-        if alive is None:
-            blocks = blocks_from_centers(settings, entry.prototypes, centers, object_rotation=rotation)
-        else:
-            # Dead particles get a harmless placeholder so prototype ids follow particle indices.
-            placed = np.where(alive[:, None], centers, 0.0)
-            blocks = subset_blocks(blocks_from_centers(settings, entry.prototypes, placed,
-                                                 np.where(alive, scales, settings.block_radius),
-                                                 object_rotation=rotation), alive)
+        blocks = _with_instance_values(placed, settings)
         if angle != 0.0:
             blocks = swirl(blocks, matrix[:3, 3], matrix[:3, 2], angle)
     except CloudError as error:
         message = str(error)
         raise CloudError(message if obj.name in message else f"cloud {obj.name!r}: {message}") from None
-    entry.placed_inputs, entry.blocks = placed_inputs, blocks
+    entry.instance_inputs, entry.blocks_placed, entry.blocks = instance_inputs, placed, blocks
     return blocks
 
 

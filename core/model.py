@@ -82,6 +82,44 @@ class CloudSettings:
         return replace(self, **changes)
 
 
+# What a change of a setting invalidates: the cheapest class that still gives the right image.
+# Each class also redoes what depends on it downstream, and nothing upstream of it.
+BLOCK_GEOMETRY = "BLOCK_GEOMETRY"      # where the blocks are (fill, placement) and everything below
+PROTOTYPE_IMPOSTORS = "PROTOTYPE_IMPOSTORS"   # the prototype particles or their impostors; blocks stay
+LIGHT_SLICES = "LIGHT_SLICES"          # the light slices only; blocks and impostors stay
+PER_INSTANCE = "PER_INSTANCE"          # per-block values (BlockSet.density_scales, albedo, anisotropy,
+                                       # the swirl transform) re-placed; prototypes and fill stay
+UNIFORMS = "UNIFORMS"                  # a uniform of the gather only: just draw again
+INVALIDATION_CLASSES = (BLOCK_GEOMETRY, PROTOTYPE_IMPOSTORS, LIGHT_SLICES, PER_INSTANCE, UNIFORMS)
+
+# Every CloudSettings field by what a change of it invalidates (tests/test_settings_cost.py checks
+# each class against the renderer's counters and the scene_bridge cache).
+INVALIDATES = {
+    "block_radius": BLOCK_GEOMETRY,         # the fill spacing and every block's scale
+    "seed": BLOCK_GEOMETRY,                 # the fill's jitter, the prototypes and their ids
+    "particles_per_block": PROTOTYPE_IMPOSTORS,
+    "prototype_count": PROTOTYPE_IMPOSTORS,          # also redraws the blocks' prototype ids
+    "rotations_per_prototype": PROTOTYPE_IMPOSTORS,
+    "distribution": PROTOTYPE_IMPOSTORS,
+    "particle_radius": PROTOTYPE_IMPOSTORS,
+    "radius_variation": PROTOTYPE_IMPOSTORS,
+    "density_variation": PROTOTYPE_IMPOSTORS,
+    "impostor_resolution": PROTOTYPE_IMPOSTORS,      # the impostors only (the renderer's key)
+    "impostor_views": PROTOTYPE_IMPOSTORS,           # the camera impostor fan only
+    "slices": LIGHT_SLICES,
+    "auto_slices": LIGHT_SLICES,
+    "density": PER_INSTANCE,                # prototypes are unit density, this is density_scales (and
+                                            # so the light slices, which hold optical depth)
+    "albedo": PER_INSTANCE,
+    "anisotropy": PER_INSTANCE,
+    "swirl_speed": PER_INSTANCE,            # a turn of the placed cloud, like turning its object
+    "self_shadowing": UNIFORMS,             # the gather's per-block factor, computed every frame
+    "multiple_scattering": UNIFORMS,
+    "object_occlusion": UNIFORMS,
+    "occlusion_mode": UNIFORMS,
+}
+
+
 def _require_int(value, name, lo, hi):
     if isinstance(value, bool) or int(value) != value or not (lo <= value <= hi):
         raise CloudError(f"{name} is {value}: set a whole number from {lo} to {hi}")
@@ -189,3 +227,6 @@ def orthonormal_basis(direction):
     u /= np.linalg.norm(u)
     v = np.cross(d, u)
     return u, v, d
+
+
+assert set(INVALIDATES) == set(CloudSettings.names()), "every CloudSettings field needs its class in INVALIDATES"

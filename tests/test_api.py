@@ -49,7 +49,10 @@ def test_cube_becomes_a_volume_cloud_filling_it():
     assert 300 < len(blocks) <= 9 ** 3
     assert np.all(np.abs(blocks.centers - [3, 0, 0]) < 1.0)
     assert np.allclose(blocks.scales, 0.25)
-    assert blocks.prototypes[0].densities.mean() == pytest.approx(5.0, rel=0.1)
+    # Unit-density prototypes, the cloud's density carried per instance (a density change keeps them).
+    assert blocks.prototypes[0].densities.mean() == pytest.approx(1.0, rel=0.1)
+    assert np.allclose(blocks.density_scales, 5.0)
+    assert api.expand_particles(cube)["densities"].mean() == pytest.approx(5.0, rel=0.1)
 
 
 def test_volume_blocks_move_and_turn_rigidly_with_the_object():

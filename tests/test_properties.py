@@ -6,7 +6,7 @@ import bpy
 import pytest
 
 from impostor_clouds import properties, scene_bridge
-from impostor_clouds.core.model import CloudError, CloudSettings, RenderSettings
+from impostor_clouds.core.model import INVALIDATES, CloudError, CloudSettings, RenderSettings
 from impostor_clouds.core.slice_count import AUTO_SLICES
 from scene_builders import primitive_cube
 
@@ -123,7 +123,7 @@ def test_settings_survive_save_and_reload(tmp_path):
     assert bpy.context.scene.impostor_clouds.light_resolution == 96
 
 
-def test_exactly_the_render_only_settings_tag_a_rerender(monkeypatch):
+def test_each_setting_tags_its_class_of_the_invalidation_table(monkeypatch):
     obj = primitive_cube()
     tags = []
     monkeypatch.setattr(scene_bridge, "invalidate", lambda o, what: tags.append(what))
@@ -135,8 +135,7 @@ def test_exactly_the_render_only_settings_tag_a_rerender(monkeypatch):
                    tuple: lambda v: tuple(x * 0.5 for x in v)}.get(type(value))
         changed = changed(value) if changed else {"distribution": "UNIFORM", "occlusion_mode": "BILLBOARD"}[name]
         setattr(obj.impostor_cloud, name, changed)
-        expected = scene_bridge.RENDER if name in scene_bridge.RENDER_ONLY else scene_bridge.BLOCKS
-        assert tags == [expected], name
+        assert tags == [INVALIDATES[name]], name
     tags.clear()
     obj.impostor_cloud.source = "PARTICLES"
     assert tags == [scene_bridge.BLOCKS]
