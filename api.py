@@ -2,6 +2,7 @@
 
     import impostor_clouds.api as clouds      # installed: bl_ext.<repo>.impostor_clouds.api
     clouds.create_cloud(bpy.data.objects["Cube"], density=4.0)
+    clouds.set_render_settings(bpy.context.scene, self_shadowing=True)   # every cloud of the frame
     image, info = clouds.render_frame(bpy.context.scene, width=256, height=256)
 
 Every function raises ``CloudError`` (a ValueError) with a message naming the problem and the
@@ -54,7 +55,8 @@ def create_cloud(obj, source=None, **settings):
 
     ``source``: "VOLUME" (fill the closed mesh) or "PARTICLES" (one block per particle of its
     first particle system); by default PARTICLES when the object has a particle system, else
-    VOLUME. ``settings``: any ``CloudSettings`` fields, e.g. ``density=4.0``. A VOLUME cloud is
+    VOLUME. ``settings``: any ``CloudSettings`` fields, e.g. ``density=4.0`` (the frame-wide
+    ones, such as ``self_shadowing``, are the scene's: ``set_render_settings``). A VOLUME cloud is
     built once here, so an open or empty mesh is reported now, not at the first render.
     """
     names = [item[0] for item in properties.SOURCES]
@@ -68,6 +70,7 @@ def create_cloud(obj, source=None, **settings):
     if source == "VOLUME" and obj.type != "MESH":
         raise CloudError(f"{obj.name!r} is a {obj.type.lower()}, not a mesh: a VOLUME cloud needs a closed mesh")
     group = obj.impostor_cloud
+    group.to_settings().with_changes(**settings)   # a scene or unknown setting: CloudError, nothing changed
     before = {name: _plain(getattr(group, name)) for name in ("enabled", "source", *settings)}
     properties.apply_settings(obj, **settings)   # validates everything before changing anything
     group.source = source
@@ -80,6 +83,14 @@ def create_cloud(obj, source=None, **settings):
                 setattr(group, name, value)
             raise
     return obj
+
+
+def set_render_settings(scene, **settings):
+    """Set the frame-wide settings of ``scene`` that every cloud in it shares (``SceneSettings``:
+    ``auto_slices``, ``slices``, ``light_resolution``, ``self_shadowing``,
+    ``multiple_scattering``, ``object_occlusion``, ``occlusion_mode``) and return them all as a
+    ``SceneSettings``. All are validated before any is set."""
+    return properties.apply_scene_settings(_alive(scene, "scene"), **settings)
 
 
 def _plain(value):
@@ -120,7 +131,8 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     background 0, row 0 at the bottom; info ``timings`` (ms: ``blocks`` for gathering the scene
     data, then the renderer's per pass), ``counters`` (the renderer's, see
     CloudRenderer.render_texture, and ``scene_depth``: "off", "ran" or "skipped"), ``clouds``
-    (names), ``blocks``, ``particles``, ``lights``, ``width``, ``height``.
+    (names), ``blocks``, ``particles``, ``lights``, ``render_settings`` (the frame's RenderSettings:
+    the scene's settings and the highest impostor quality of its clouds), ``width``, ``height``.
 
     ``with_scene``: the clouds over the scene rendered by its own engine (cloud sources left
     out), opaque objects occluding the clouds; only at the scene's render size. The image is
@@ -173,6 +185,7 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
         "blocks": len(blocks),
         "particles": int(np.array([len(p.radii) for p in blocks.prototypes])[blocks.prototype_ids].sum()),
         "lights": len(lights),
+        "render_settings": settings,
         "width": width,
         "height": height,
     }

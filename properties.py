@@ -1,7 +1,8 @@
 """The cloud settings stored in the .blend: one PropertyGroup per object, one per scene.
 
 ``IMPOSTOR_CLOUDS_PG_cloud`` mirrors ``CloudSettings`` field by field (same names), plus
-``enabled`` and ``source``. Changing a property tells ``scene_bridge`` what it invalidates
+``enabled`` and ``source``; ``IMPOSTOR_CLOUDS_PG_scene`` mirrors ``SceneSettings`` (what every
+cloud of a frame shares). Changing a property tells ``scene_bridge`` what it invalidates
 (its class in ``core.model.INVALIDATES``) and redraws the 3D viewports.
 """
 
@@ -9,9 +10,10 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
 from . import scene_bridge, viewport_draw
-from .core.model import DISTRIBUTIONS, INVALIDATES, OCCLUSION_MODES, CloudError, CloudSettings
+from .core.model import DISTRIBUTIONS, INVALIDATES, OCCLUSION_MODES, CloudError, CloudSettings, SceneSettings
 
 _DEFAULTS = CloudSettings()
+_SCENE_DEFAULTS = SceneSettings()
 
 SOURCES = (
     ("VOLUME", "Mesh Volume", "Fill the inside of the object's closed mesh with blocks"),
@@ -45,11 +47,6 @@ def _invalidates(name):
         scene_bridge.invalidate(self.id_data, what)
         viewport_draw.tag_viewports(context)
     return update
-
-
-def _rerender(self, context):
-    scene_bridge.invalidate(self.id_data, scene_bridge.RENDER)
-    viewport_draw.tag_viewports(context)
 
 
 class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
@@ -110,13 +107,6 @@ class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
         update=_invalidates("swirl_speed"),
         description="Turn of the cloud about its object's local Z axis, per second of scene time")
 
-    slices: IntProperty(
-        name="Light Slices", default=_DEFAULTS.slices, min=1, max=64, soft_max=32, update=_invalidates("slices"),
-        description="Depth slices of the light attenuation map (more: finer shadows, slower)")
-    auto_slices: BoolProperty(
-        name="Automatic Slices", default=_DEFAULTS.auto_slices, update=_invalidates("auto_slices"),
-        description="Choose the light slice count from the cloud's optical thickness along each light "
-                    "(about 2 % error); off: use Light Slices")
     impostor_resolution: IntProperty(
         name="Impostor Resolution", default=_DEFAULTS.impostor_resolution, min=8, max=1024, soft_min=16,
         soft_max=256, subtype="PIXEL", update=_invalidates("impostor_resolution"),
@@ -126,19 +116,6 @@ class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
         description="Camera impostor directions per axis: 1 renders each prototype once for the whole "
                     "view (the paper); 2 or 3 a fan of 4 or 9, each block taking the nearest, which removes "
                     "most of the parallax error of a wide perspective view")
-    self_shadowing: BoolProperty(
-        name="Self-Shadowing", default=_DEFAULTS.self_shadowing, update=_invalidates("self_shadowing"),
-        description="Each particle shadows its own far side. Off by default: a block's light slices already shadow it")
-    multiple_scattering: BoolProperty(
-        name="Multiple Scattering", default=_DEFAULTS.multiple_scattering, update=_invalidates("multiple_scattering"),
-        description="Approximate forward multiple scattering from neighbouring light-map texels")
-    object_occlusion: BoolProperty(
-        name="Object Occlusion", default=_DEFAULTS.object_occlusion, update=_invalidates("object_occlusion"),
-        description="Opaque scene objects hide the parts of the cloud behind them")
-    occlusion_mode: EnumProperty(
-        name="Occlusion", items=_OCCLUSION_ITEMS, default=_DEFAULTS.occlusion_mode,
-        update=_invalidates("occlusion_mode"),
-        description="How opaque objects inside the cloud cut it")
 
     def to_settings(self):
         """These settings as a ``CloudSettings`` (not validated)."""
@@ -148,12 +125,40 @@ class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
 
 
 class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
-    """Frame-wide settings shared by every cloud of the scene."""
+    """Frame-wide settings shared by every cloud of the scene; the names are exactly
+    ``SceneSettings``'s (``render_settings`` in scene_bridge also passes on any other name that is
+    a ``RenderSettings`` field)."""
 
     light_resolution: IntProperty(
-        name="Light Map Resolution", default=128, min=8, max=1024, soft_min=32, soft_max=1024,
-        subtype="PIXEL", update=_rerender,
+        name="Light Map Resolution", default=_SCENE_DEFAULTS.light_resolution, min=8, max=1024, soft_min=32,
+        soft_max=1024, subtype="PIXEL", update=_invalidates("light_resolution"),
         description="Size in pixels of the light slice maps (one set per sun)")
+    auto_slices: BoolProperty(
+        name="Automatic Slices", default=_SCENE_DEFAULTS.auto_slices, update=_invalidates("auto_slices"),
+        description="Choose the light slice count from the clouds' optical thickness along each light "
+                    "(about 2 % error); off: use Light Slices")
+    slices: IntProperty(
+        name="Light Slices", default=_SCENE_DEFAULTS.slices, min=1, max=64, soft_max=32,
+        update=_invalidates("slices"),
+        description="Depth slices of the light attenuation map (more: finer shadows, slower)")
+    self_shadowing: BoolProperty(
+        name="Self-Shadowing", default=_SCENE_DEFAULTS.self_shadowing, update=_invalidates("self_shadowing"),
+        description="Each particle shadows its own far side. Off by default: a block's light slices already shadow it")
+    multiple_scattering: BoolProperty(
+        name="Multiple Scattering", default=_SCENE_DEFAULTS.multiple_scattering,
+        update=_invalidates("multiple_scattering"),
+        description="Approximate forward multiple scattering from neighbouring light-map texels")
+    object_occlusion: BoolProperty(
+        name="Object Occlusion", default=_SCENE_DEFAULTS.object_occlusion, update=_invalidates("object_occlusion"),
+        description="Opaque scene objects hide the parts of the cloud behind them")
+    occlusion_mode: EnumProperty(
+        name="Occlusion", items=_OCCLUSION_ITEMS, default=_SCENE_DEFAULTS.occlusion_mode,
+        update=_invalidates("occlusion_mode"),
+        description="How opaque objects inside the cloud cut it")
+
+    def to_settings(self):
+        """These settings as a ``SceneSettings`` (not validated)."""
+        return SceneSettings(**{name: getattr(self, name) for name in SceneSettings.names()})
 
 
 CLASSES = (IMPOSTOR_CLOUDS_PG_cloud, IMPOSTOR_CLOUDS_PG_scene)
@@ -178,11 +183,23 @@ def settings_from_object(obj):
 def apply_settings(obj, **settings):
     """Set some of the object's cloud settings by their ``CloudSettings`` names.
 
-    The new whole set is validated first; an unknown name, a bad value or one outside the
-    property's range raises CloudError and changes nothing. Returns the new CloudSettings.
+    The new whole set is validated first; an unknown name (a scene setting named as such), a
+    bad value or one outside the property's range raises CloudError and changes nothing.
+    Returns the new CloudSettings.
     """
-    new = settings_from_object(obj).with_changes(**settings).validated()
-    rna = IMPOSTOR_CLOUDS_PG_cloud.bl_rna.properties
+    return _apply(obj.impostor_cloud, settings_from_object(obj), settings)
+
+
+def apply_scene_settings(scene, **settings):
+    """Set some of the scene's frame-wide settings by their ``SceneSettings`` names, like
+    ``apply_settings``. Returns the new SceneSettings."""
+    return _apply(scene.impostor_clouds, scene.impostor_clouds.to_settings(), settings)
+
+
+def _apply(group, current, settings):
+    """Validate ``current`` with ``settings`` and the property ranges of ``group``, then set them."""
+    new = current.with_changes(**settings).validated()
+    rna = type(group).bl_rna.properties
     for name in settings:
         value = getattr(new, name)
         prop = rna[name]
@@ -190,7 +207,6 @@ def apply_settings(obj, **settings):
             values = value if prop.type == "FLOAT" and prop.array_length else (value,)
             if any(not (prop.hard_min <= v <= prop.hard_max) for v in values):
                 raise CloudError(f"{name} is {value}: this add-on accepts {prop.hard_min:g} to {prop.hard_max:g}")
-    group = obj.impostor_cloud
     for name in settings:
         setattr(group, name, getattr(new, name))
     return new

@@ -18,7 +18,7 @@ import numpy as np
 
 from .core.culling import subset_blocks
 from .core.model import (BLOCK_GEOMETRY, INVALIDATES, INVALIDATION_CLASSES, PER_INSTANCE, PROTOTYPE_IMPOSTORS,
-                         BlockSet, CloudError, RenderSettings, SunLight, View)
+                         BlockSet, CloudError, CloudSettings, RenderSettings, SceneSettings, SunLight, View)
 from .core.slice_count import AUTO_SLICES
 from .core.particles import blocks_from_centers, make_prototypes, merge_block_sets, swirl
 from .core.volume_fill import fill_mesh_volume
@@ -27,14 +27,14 @@ from .scene_depth import evaluated_mesh_arrays
 # What a settings change invalidates (see ``invalidate``): a class of core.model.INVALIDATES, or
 BLOCKS = "BLOCKS"   # the blocks themselves, whatever the settings say (mesh edited, cloud removed)
 RENDER = "RENDER"   # only the image: re-render with the same blocks
-# The CloudSettings fields that do not enter the BlockSet (the renderer's RenderSettings).
-RENDER_ONLY = tuple(name for name in INVALIDATES
-                    if name == "auto_slices" or name in {f.name for f in fields(RenderSettings)})
+_RENDER_FIELDS = tuple(f.name for f in fields(RenderSettings))
+# The CloudSettings fields that do not enter the BlockSet (only the renderer reads them).
+RENDER_ONLY = tuple(name for name in CloudSettings.names() if name in _RENDER_FIELDS)
 # The fields each cached layer is made from (the table minus what only the renderer reads).
-_GEOMETRY_FIELDS = tuple(name for name, what in INVALIDATES.items() if what == BLOCK_GEOMETRY)
-_PROTOTYPE_FIELDS = tuple(name for name, what in INVALIDATES.items()
-                          if what == PROTOTYPE_IMPOSTORS and name not in RENDER_ONLY)
-_INSTANCE_FIELDS = tuple(name for name, what in INVALIDATES.items() if what == PER_INSTANCE)
+_GEOMETRY_FIELDS = tuple(name for name in CloudSettings.names() if INVALIDATES[name] == BLOCK_GEOMETRY)
+_PROTOTYPE_FIELDS = tuple(name for name in CloudSettings.names()
+                          if INVALIDATES[name] == PROTOTYPE_IMPOSTORS and name not in RENDER_ONLY)
+_INSTANCE_FIELDS = tuple(name for name in CloudSettings.names() if INVALIDATES[name] == PER_INSTANCE)
 
 
 @dataclass
@@ -175,25 +175,30 @@ def cloud_objects(scene, view_layer=None, for_viewport=False):
 
 
 def render_settings(scene, clouds):
-    """One RenderSettings for several clouds: automatic slices when every cloud asks for them,
-    else the largest explicit slice count; the largest impostor resolution (no cloud looks worse
-    than it asked for); the switches (self-shadowing, multiple
-    scattering, object occlusion and its mode) are frame-wide passes, taken from the first
-    cloud (by name); the light map resolution from the scene."""
+    """One RenderSettings for the frame: the scene's settings (``scene.impostor_clouds``: light
+    slices, light map, the frame-wide switches) and the clouds' quality, the largest impostor
+    resolution and views any cloud asks for (each cloud renders at least at its own). A scene
+    property named like another RenderSettings field (a scene setting added later) is passed on."""
     settings = [obj.impostor_cloud.to_settings().validated() for obj in clouds]
     if not settings:
         raise CloudError("there is no cloud: make an object a cloud first (Make Cloud)")
-    first = settings[0]
+    group = scene.impostor_clouds
+    try:
+        frame = group.to_settings().validated()
+    except CloudError as error:
+        raise CloudError(f"scene {scene.name!r}: {error}") from None
+    extra = {name: getattr(group, name) for name in _RENDER_FIELDS
+             if name not in SceneSettings.names() and name not in RENDER_ONLY and hasattr(group, name)}
     return RenderSettings(
-        slices=AUTO_SLICES if all(s.auto_slices for s in settings)
-        else max(s.slices for s in settings if not s.auto_slices),
+        slices=AUTO_SLICES if frame.auto_slices else frame.slices,
         impostor_resolution=max(s.impostor_resolution for s in settings),
         impostor_views=max(s.impostor_views for s in settings),
-        light_resolution=int(scene.impostor_clouds.light_resolution),
-        self_shadowing=first.self_shadowing,
-        multiple_scattering=first.multiple_scattering,
-        object_occlusion=first.object_occlusion,
-        occlusion_mode=first.occlusion_mode,
+        light_resolution=frame.light_resolution,
+        self_shadowing=frame.self_shadowing,
+        multiple_scattering=frame.multiple_scattering,
+        object_occlusion=frame.object_occlusion,
+        occlusion_mode=frame.occlusion_mode,
+        **extra,
     )
 
 

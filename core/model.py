@@ -34,14 +34,9 @@ class CloudSettings:
     density_variation: float = 0.3          # relative spread of particle densities, 0..1
     albedo: tuple = (0.9, 0.9, 0.9)
     anisotropy: float = 0.0                 # Henyey-Greenstein g, -1 < g < 1
-    slices: int = 16                        # light slices S, 1..64, used when auto_slices is off
-    auto_slices: bool = True                # slices from the optical thickness along the light (core/slice_count.py)
+    # Quality that each cloud keeps as a minimum: a frame of several clouds takes the highest.
     impostor_resolution: int = 64           # impostor texture size in pixels
     impostor_views: int = 1                 # camera impostor directions per axis: a views x views fan
-    self_shadowing: bool = False            # each particle's shadowing of itself (off: docs/benchmarks.md)
-    multiple_scattering: bool = False       # the paper's neighbouring-texel forward scattering
-    object_occlusion: bool = True           # opaque objects inside the cloud
-    occlusion_mode: str = "DEPTH_IMPOSTOR"  # one of OCCLUSION_MODES
     swirl_speed: float = 0.0                # radians per second about the cloud's axis
 
     def validated(self):
@@ -49,7 +44,6 @@ class CloudSettings:
         _require_int(self.particles_per_block, "particles_per_block", 1, 10000)
         _require_int(self.prototype_count, "prototype_count", 1, 64)
         _require_int(self.rotations_per_prototype, "rotations_per_prototype", 1, 64)
-        _require_int(self.slices, "slices", 1, 64)
         _require_int(self.impostor_resolution, "impostor_resolution", 8, 1024)
         _require_int(self.impostor_views, "impostor_views", 1, 4)
         _require_positive(self.block_radius, "block_radius")
@@ -64,8 +58,6 @@ class CloudSettings:
             raise CloudError(f"albedo is {tuple(self.albedo)}: give three values between 0 and 1")
         if self.distribution not in DISTRIBUTIONS:
             raise CloudError(f"distribution is {self.distribution!r}: use one of {', '.join(DISTRIBUTIONS)}")
-        if self.occlusion_mode not in OCCLUSION_MODES:
-            raise CloudError(f"occlusion_mode is {self.occlusion_mode!r}: use one of {', '.join(OCCLUSION_MODES)}")
         if not math.isfinite(float(self.swirl_speed)):
             raise CloudError("swirl_speed is not finite: give a number of radians per second")
         return self
@@ -75,9 +67,53 @@ class CloudSettings:
         return tuple(f.name for f in fields(cls))
 
     def with_changes(self, **changes):
+        scene = sorted(set(changes) & set(SceneSettings.names()))
+        if scene:
+            raise CloudError(f"{', '.join(scene)} {'is a scene setting' if len(scene) == 1 else 'are scene settings'}"
+                             f" (one for every cloud of a frame): set {'it' if len(scene) == 1 else 'them'} with "
+                             f"api.set_render_settings(scene, {scene[0]}=...) or in the Clouds tab's Render panel")
         unknown = set(changes) - set(self.names())
         if unknown:
             raise CloudError(f"unknown cloud setting(s) {', '.join(sorted(unknown))}: "
+                             f"use one of {', '.join(self.names())}")
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class SceneSettings:
+    """The settings one frame has for all its clouds (the scene's PropertyGroup mirrors these
+    names): the light slices are one set per sun for every cloud, and the switches are passes
+    of the whole frame, so none of them can hold per cloud."""
+
+    light_resolution: int = 128             # light slice texture size in pixels
+    auto_slices: bool = True                # slices from the optical thickness along the light (core/slice_count.py)
+    slices: int = 16                        # light slices S, 1..64, used when auto_slices is off
+    self_shadowing: bool = False            # each particle's shadowing of itself (off: docs/benchmarks.md)
+    multiple_scattering: bool = False       # the paper's neighbouring-texel forward scattering
+    object_occlusion: bool = True           # opaque objects inside the cloud
+    occlusion_mode: str = "DEPTH_IMPOSTOR"  # one of OCCLUSION_MODES
+
+    def validated(self):
+        """Return self, or raise CloudError naming the first bad setting and its fix."""
+        _require_int(self.light_resolution, "light_resolution", 8, 1024)
+        _require_int(self.slices, "slices", 1, 64)
+        for name in ("auto_slices", "self_shadowing", "multiple_scattering", "object_occlusion"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise CloudError(f"{name} is {getattr(self, name)!r}: set True or False")
+        if self.occlusion_mode not in OCCLUSION_MODES:
+            raise CloudError(f"occlusion_mode is {self.occlusion_mode!r}: use one of {', '.join(OCCLUSION_MODES)}")
+        return self
+
+    @classmethod
+    def names(cls):
+        return tuple(f.name for f in fields(cls))
+
+    def with_changes(self, **changes):
+        unknown = set(changes) - set(self.names())
+        if unknown:
+            cloud = sorted(unknown & set(CloudSettings.names()))
+            hint = f" ({', '.join(cloud)}: a cloud setting, give it to create_cloud)" if cloud else ""
+            raise CloudError(f"unknown scene setting(s) {', '.join(sorted(unknown))}{hint}: "
                              f"use one of {', '.join(self.names())}")
         return replace(self, **changes)
 
@@ -92,8 +128,8 @@ PER_INSTANCE = "PER_INSTANCE"          # per-block values (BlockSet.density_scal
 UNIFORMS = "UNIFORMS"                  # a uniform of the gather only: just draw again
 INVALIDATION_CLASSES = (BLOCK_GEOMETRY, PROTOTYPE_IMPOSTORS, LIGHT_SLICES, PER_INSTANCE, UNIFORMS)
 
-# Every CloudSettings field by what a change of it invalidates (tests/test_settings_cost.py checks
-# each class against the renderer's counters and the scene_bridge cache).
+# Every CloudSettings and SceneSettings field by what a change of it invalidates
+# (tests/test_settings_cost.py checks each class against the renderer's counters and the cache).
 INVALIDATES = {
     "block_radius": BLOCK_GEOMETRY,         # the fill spacing and every block's scale
     "seed": BLOCK_GEOMETRY,                 # the fill's jitter, the prototypes and their ids
@@ -106,13 +142,15 @@ INVALIDATES = {
     "density_variation": PROTOTYPE_IMPOSTORS,
     "impostor_resolution": PROTOTYPE_IMPOSTORS,      # the impostors only (the renderer's key)
     "impostor_views": PROTOTYPE_IMPOSTORS,           # the camera impostor fan only
-    "slices": LIGHT_SLICES,
-    "auto_slices": LIGHT_SLICES,
     "density": PER_INSTANCE,                # prototypes are unit density, this is density_scales (and
                                             # so the light slices, which hold optical depth)
     "albedo": PER_INSTANCE,
     "anisotropy": PER_INSTANCE,
     "swirl_speed": PER_INSTANCE,            # a turn of the placed cloud, like turning its object
+    # SceneSettings:
+    "light_resolution": LIGHT_SLICES,
+    "slices": LIGHT_SLICES,
+    "auto_slices": LIGHT_SLICES,
     "self_shadowing": UNIFORMS,             # the gather's per-block factor, computed every frame
     "multiple_scattering": UNIFORMS,
     "object_occlusion": UNIFORMS,
@@ -229,4 +267,6 @@ def orthonormal_basis(direction):
     return u, v, d
 
 
-assert set(INVALIDATES) == set(CloudSettings.names()), "every CloudSettings field needs its class in INVALIDATES"
+assert set(INVALIDATES) == set(CloudSettings.names()) | set(SceneSettings.names()), \
+    "every CloudSettings and SceneSettings field needs its class in INVALIDATES"
+assert not set(CloudSettings.names()) & set(SceneSettings.names())

@@ -125,7 +125,7 @@ def build_scene(api):
 
     api.create_cloud(_cloud_emitter(scene), source="PARTICLES", particles_per_block=160, block_radius=0.9,
                      particle_radius=0.22, density=2.5, prototype_count=4, rotations_per_prototype=4,
-                     swirl_speed=0.9, anisotropy=0.3, slices=12, impostor_resolution=64,
+                     swirl_speed=0.9, anisotropy=0.3, impostor_resolution=64,
                      albedo=(0.95, 0.95, 0.95))
     return scene
 

@@ -249,7 +249,7 @@ def test_sun_lights_take_colour_times_strength_and_the_lamp_direction():
 def _cube_scene():
     cube = primitive_cube(size=1.0)
     api.create_cloud(cube, block_radius=0.25, particle_radius=0.12, density=8.0,
-                     slices=4, impostor_resolution=16, prototype_count=2, rotations_per_prototype=2)
+                     impostor_resolution=16, prototype_count=2, rotations_per_prototype=2)
     camera = add_camera((0.0, -6.0, 0.0), (math.pi / 2, 0.0, 0.0))
     render_size(64, 64)
     add_light(rotation=(0.4, 0.3, 0.0), energy=3.0)
@@ -293,3 +293,29 @@ def test_render_frame_errors():
     _cube_scene()
     with pytest.raises(CloudError, match="size"):
         api.render_frame(scene, width=0, height=10)
+
+
+def test_two_clouds_keep_their_own_settings_and_share_the_scenes():
+    """Each cloud's settings hold for its own blocks; the frame-wide ones are the scene's, for both
+    (before, the switches came from the first cloud by name and the second's were ignored)."""
+    left = primitive_cube(size=1.0, location=(-1.2, 0.0, 0.0))
+    right = primitive_cube(size=1.0, location=(1.2, 0.0, 0.0))
+    api.create_cloud(left, block_radius=0.25, density=8.0, albedo=(0.9, 0.2, 0.2), impostor_resolution=16)
+    api.create_cloud(right, block_radius=0.25, density=0.02, albedo=(0.2, 0.2, 0.9), impostor_resolution=32)
+    add_camera((0.0, -8.0, 0.0), (math.pi / 2, 0.0, 0.0))
+    render_size(96, 48)
+    add_light(rotation=(0.4, 0.3, 0.0), energy=3.0)
+    scene = bpy.context.scene
+    plain, info = api.render_frame(scene)
+    halves = plain[:, :48], plain[:, 48:]
+    red, blue = (half[..., :3].sum(axis=(0, 1)) for half in halves)
+    assert red[0] > 3.0 * red[2] and blue[2] > 3.0 * blue[0]              # each its own albedo
+    assert halves[0][..., 3].sum() > 1.5 * halves[1][..., 3].sum()         # and its own density
+    assert info["counters"]["impostor"] == "ran"
+    api.set_render_settings(scene, self_shadowing=True)
+    shadowed, _ = api.render_frame(scene)
+    # The switch darkens both: the dense one clearly, the thin one (optical radius 0.002) a little.
+    assert shadowed[:, :48, :3].sum() < 0.9 * plain[:, :48, :3].sum()
+    assert shadowed[:, 48:, :3].sum() < plain[:, 48:, :3].sum()
+    with pytest.raises(CloudError, match="self_shadowing is a scene setting"):
+        api.create_cloud(right, self_shadowing=False)

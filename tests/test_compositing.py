@@ -162,7 +162,7 @@ def one_block():
     view = view_from_camera(bpy.context.scene, camera, SIZE, SIZE, bpy.context.evaluated_depsgraph_get())
     settings = CloudSettings(particles_per_block=150, block_radius=1.0, particle_radius=0.25, density=3.0,
                              distribution="UNIFORM", prototype_count=1, rotations_per_prototype=1,
-                             radius_variation=0.2, self_shadowing=False)
+                             radius_variation=0.2)
     blocks = blocks_from_centers(settings, make_prototypes(settings), [[0.0, 0.0, 0.0]])
     renderer = CloudRenderer()
     yield blocks, view, renderer

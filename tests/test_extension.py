@@ -77,7 +77,7 @@ def test_install_from_disk_enable_use_disable_enable_uninstall(package, tmp_path
         add_light(energy=3.0)
         obj = cube()
         assert run(bpy.ops.impostor_clouds.make_cloud, obj) == {"FINISHED"}
-        assert (obj.impostor_cloud.slices, obj.impostor_cloud.particles_per_block) == (8, 100)
+        assert (obj.impostor_cloud.impostor_resolution, obj.impostor_cloud.particles_per_block) == (32, 100)
         api = importlib.import_module(module + ".api")
         image, info = api.render_frame(scene, width=32, height=32)
         assert image.shape == (32, 32, 4) and image[..., 3].max() > 0.3 and info["blocks"] > 0

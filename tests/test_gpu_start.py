@@ -32,7 +32,7 @@ def test_a_user_script_renders_with_only_the_public_api_in_a_fresh_process(wheel
     assert result["alpha_max"] > 0.5                  # the cloud was drawn, not an empty target
     assert result["composite_covers_cloud"]           # the cloud over Workbench's render of the scene
     assert result["cloud_matches"]                    # with_scene's cloud layer is the plain frame
-    assert "density" in result["refused"]
+    assert "density" in result["refused"] and result["self_shadowing"]
 
 
 def test_no_gpu_is_a_cloud_error_naming_the_fix(monkeypatch):

@@ -51,7 +51,7 @@ def our_app_handlers():
 def cloud_scene(density=2.0, swirl_speed=0.0, size=64):
     """A cube cloud, a sun, a camera looking at it; Workbench (fast) as the scene's engine."""
     return cube_cloud_scene(size, density=density, swirl_speed=swirl_speed, particles_per_block=40,
-                            prototype_count=2, rotations_per_prototype=2, impostor_resolution=32, slices=8)
+                            prototype_count=2, rotations_per_prototype=2, impostor_resolution=32)
 
 
 def draw(scene=None, view=None):

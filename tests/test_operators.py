@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from impostor_clouds import api, scene_bridge
-from impostor_clouds.core.model import CloudSettings
+from impostor_clouds.core.model import CloudSettings, SceneSettings
 from impostor_clouds.operators import export_particles, make_cloud, refresh_cloud, remove_cloud
 from impostor_clouds.properties import IMPOSTOR_CLOUDS_PG_cloud
 from scene_builders import CUBE_FACES, CUBE_VERTICES, cube, emitter, mesh_object
@@ -190,5 +190,6 @@ def test_property_ranges_admit_only_valid_settings():
         # Blender clamps what is typed beyond the range, so a bad value never reaches the renderer.
         setattr(group, name, prop.hard_max)
         assert getattr(group, name) == pytest.approx(prop.hard_max)
-    group.slices = 1000
-    assert group.slices == CloudSettings().with_changes(slices=64).validated().slices
+    scene_group = bpy.context.scene.impostor_clouds
+    scene_group.slices = 1000
+    assert scene_group.slices == SceneSettings().with_changes(slices=64).validated().slices

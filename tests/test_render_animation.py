@@ -24,7 +24,7 @@ def _save_scene(path, camera=True, cloud=True):
     cloud_source = primitive_cube(size=1.6)
     if cloud:
         api.create_cloud(cloud_source, density=2.0, block_radius=0.5, particles_per_block=30,
-                         swirl_speed=2.0, impostor_resolution=32, slices=4)
+                         swirl_speed=2.0, impostor_resolution=32)
     box = primitive_cube(size=0.5)
     for frame, x in ((1, -1.5), (3, 1.5)):
         box.location = (x, 0.0, 0.0)

@@ -11,7 +11,7 @@ import pytest
 
 from impostor_clouds import api, scene_bridge
 from impostor_clouds.core.model import (BLOCK_GEOMETRY, INVALIDATES, LIGHT_SLICES, PER_INSTANCE,
-                                        PROTOTYPE_IMPOSTORS, UNIFORMS, CloudSettings, Prototype)
+                                        PROTOTYPE_IMPOSTORS, UNIFORMS, CloudSettings, Prototype, SceneSettings)
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from scene_builders import add_camera, add_light, primitive_cube, render_size
 
@@ -25,7 +25,8 @@ NO_VISIBLE_EFFECT = {"object_occlusion", "occlusion_mode"}
 def _cloud():
     cube = primitive_cube(size=1.6)
     api.create_cloud(cube, block_radius=0.4, particles_per_block=30, particle_radius=0.15, density=6.0,
-                     impostor_resolution=16, auto_slices=False, slices=8)
+                     impostor_resolution=16)
+    api.set_render_settings(bpy.context.scene, auto_slices=False, slices=8)
     add_camera((0.0, -6.0, 0.5), (math.radians(85), 0.0, 0.0))
     add_light(rotation=(0.5, 0.3, 0.0), energy=3.0)
     render_size(SIZE, SIZE)
@@ -42,7 +43,7 @@ def _changed(name, value):
     if isinstance(value, bool):
         return not value
     if isinstance(value, int):
-        return value + 1
+        return value + 1 if name != "light_resolution" else value // 2
     if isinstance(value, tuple):
         return tuple(0.5 * v for v in value)
     return value + 0.1 if name != "radius_variation" else value + 0.2
@@ -73,7 +74,8 @@ def test_a_change_rebuilds_only_what_its_class_says(name):
     _, still = _frame(scene)
     assert (still["impostor"], still["light"]) == ("reused", "reused")   # a still frame reuses all
     kept = dict(scene_bridge.built_layers(cube))
-    setattr(cube.impostor_cloud, name, _changed(name, getattr(cube.impostor_cloud.to_settings(), name)))
+    group = scene.impostor_clouds if name in SceneSettings.names() else cube.impostor_cloud
+    setattr(group, name, _changed(name, getattr(group.to_settings(), name)))
     after, counters = _frame(scene)
     what = INVALIDATES[name]
     layers = scene_bridge.built_layers(cube)
@@ -92,7 +94,7 @@ def test_a_change_rebuilds_only_what_its_class_says(name):
 
 
 def test_every_setting_has_one_class():
-    assert set(INVALIDATES) == set(CloudSettings.names())
+    assert set(INVALIDATES) == set(CloudSettings.names()) | set(SceneSettings.names())
     assert set(INVALIDATES.values()) <= {BLOCK_GEOMETRY, PROTOTYPE_IMPOSTORS, LIGHT_SLICES, PER_INSTANCE, UNIFORMS}
 
 

@@ -1,8 +1,8 @@
 import gpu
-from impostor_clouds.core.model import CloudSettings
+from impostor_clouds.core.model import CloudSettings, SceneSettings
 
 
 def test_gpu_is_up():
     tex = gpu.types.GPUTexture((4, 4), format="RGBA32F")
     assert tex.width == 4
-    assert CloudSettings().validated().slices == 16
+    assert CloudSettings().validated().impostor_resolution == 64 and SceneSettings().validated().slices == 16

@@ -8,7 +8,7 @@ import bpy
 import pytest
 
 from impostor_clouds import api, viewport_draw
-from impostor_clouds.core.model import CloudSettings
+from impostor_clouds.core.model import CloudSettings, SceneSettings
 from impostor_clouds.ui import panels, preferences
 from scene_builders import add_light, cube
 from ui_harness import CheckingLayout, draw_panel, labels
@@ -24,11 +24,12 @@ def fresh_runtime():
 
 
 def test_every_panel_lives_in_the_clouds_tab_of_the_sidebar():
-    assert len(panels.CLASSES) == 5
+    assert len(panels.CLASSES) == 6
     for panel in panels.CLASSES:
         assert (panel.bl_space_type, panel.bl_region_type, panel.bl_category) == ("VIEW_3D", "UI", "Clouds")
         assert getattr(bpy.types, panel.__name__).is_registered
-    assert [p.bl_label for p in panels.CLASSES] == ["Source", "Blocks", "Shading", "Quality", "Statistics"]
+    assert [p.bl_label for p in panels.CLASSES] == ["Source", "Blocks", "Shading", "Quality", "Render (All Clouds)",
+                                                    "Statistics"]
 
 
 def test_source_panel_offers_make_cloud_until_the_object_is_one():
@@ -71,24 +72,26 @@ def test_settings_panels_show_every_cloud_setting_once_and_only_for_a_cloud():
         polled, log = draw_panel(panel, obj)
         assert polled
         shown += [name for kind, name, _ in log if kind == "prop"]
-    assert sorted(shown) == sorted(CloudSettings.names() + ("light_resolution",))
+    assert sorted(shown) == sorted(CloudSettings.names())
+    polled, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_render, obj)   # the scene's: every one once
+    assert polled and sorted(name for kind, name, _ in log if kind == "prop") == sorted(SceneSettings.names())
 
 
 def test_occlusion_mode_is_greyed_out_without_object_occlusion():
     obj = cube()
     api.create_cloud(obj)
-    obj.impostor_cloud.object_occlusion = False
-    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_shading, obj)
-    assert ("prop", "occlusion_mode", False) in log and ("prop", "density", True) in log
+    bpy.context.scene.impostor_clouds.object_occlusion = False
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_render, obj)
+    assert ("prop", "occlusion_mode", False) in log and ("prop", "self_shadowing", True) in log
 
 
 def test_slices_are_greyed_out_while_automatic():
     obj = cube()
     api.create_cloud(obj)
-    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_quality, obj)
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_render, obj)
     assert ("prop", "auto_slices", True) in log and ("prop", "slices", False) in log
-    obj.impostor_cloud.auto_slices = False
-    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_quality, obj)
+    bpy.context.scene.impostor_clouds.auto_slices = False
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_render, obj)
     assert ("prop", "slices", True) in log
 
 

@@ -1,10 +1,11 @@
-"""The "Clouds" tab of the 3D viewport's sidebar (N panel): source, blocks, shading, quality,
-statistics of the last viewport frame."""
+"""The "Clouds" tab of the 3D viewport's sidebar (N panel): source, blocks, shading, quality of
+the active cloud; the scene's render settings shared by every cloud; statistics of the last
+viewport frame."""
 
 import bpy
 
 from .. import scene_bridge, viewport_draw
-from ..core.model import CloudError
+from ..core.model import CloudError, SceneSettings
 
 # Above this many particles the viewport slows down enough to say so.
 LARGE_PARTICLE_COUNT = 2_000_000
@@ -74,7 +75,8 @@ class IMPOSTOR_CLOUDS_PT_source(_CloudsPanel, bpy.types.Panel):
 
 
 class _CloudSettingsPanel(_CloudsPanel):
-    """A panel of some of the active cloud's settings, shown while the active object is a cloud."""
+    """A panel of some settings (the active cloud's; the scene's for a SceneSettings name), shown
+    while the active object is a cloud."""
 
     properties = ()
     # A setting greyed out unless the switch it depends on is in the given state.
@@ -88,13 +90,17 @@ class _CloudSettingsPanel(_CloudsPanel):
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
-        cloud = context.active_object.impostor_cloud
         for name in self.properties:
             row = layout.row()
             if name in self.active_when:
                 switch, state = self.active_when[name]
-                row.active = getattr(cloud, switch) == state
-            row.prop(cloud, name)
+                row.active = getattr(_group(context, switch), switch) == state
+            row.prop(_group(context, name), name)
+
+
+def _group(context, name):
+    """The property group holding setting ``name``: the scene's, or the active cloud's."""
+    return context.scene.impostor_clouds if name in SceneSettings.names() else context.active_object.impostor_cloud
 
 
 class IMPOSTOR_CLOUDS_PT_blocks(_CloudSettingsPanel, bpy.types.Panel):
@@ -105,18 +111,26 @@ class IMPOSTOR_CLOUDS_PT_blocks(_CloudSettingsPanel, bpy.types.Panel):
 
 class IMPOSTOR_CLOUDS_PT_shading(_CloudSettingsPanel, bpy.types.Panel):
     bl_label = "Shading"
-    properties = ("density", "density_variation", "albedo", "anisotropy", "self_shadowing",
-                  "multiple_scattering", "object_occlusion", "occlusion_mode")
+    properties = ("density", "density_variation", "albedo", "anisotropy")
 
 
 class IMPOSTOR_CLOUDS_PT_quality(_CloudSettingsPanel, bpy.types.Panel):
     bl_label = "Quality"
     bl_options = {"DEFAULT_CLOSED"}
-    properties = ("auto_slices", "slices", "impostor_resolution", "impostor_views")
+    properties = ("impostor_resolution", "impostor_views")
 
-    def draw(self, context):
-        _CloudSettingsPanel.draw(self, context)
-        self.layout.prop(context.scene.impostor_clouds, "light_resolution")
+
+class IMPOSTOR_CLOUDS_PT_render(_CloudSettingsPanel, bpy.types.Panel):
+    """The scene's settings, the same for every cloud of a frame (shown whatever is selected)."""
+
+    bl_label = "Render (All Clouds)"
+    bl_options = {"DEFAULT_CLOSED"}
+    properties = ("auto_slices", "slices", "light_resolution", "self_shadowing", "multiple_scattering",
+                  "object_occlusion", "occlusion_mode")
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None
 
 
 # Statistics rows from the last frame's counters: which passes ran or were reused, what was culled.
@@ -160,5 +174,6 @@ CLASSES = (
     IMPOSTOR_CLOUDS_PT_blocks,
     IMPOSTOR_CLOUDS_PT_shading,
     IMPOSTOR_CLOUDS_PT_quality,
+    IMPOSTOR_CLOUDS_PT_render,
     IMPOSTOR_CLOUDS_PT_statistics,
 )

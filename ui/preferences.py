@@ -8,16 +8,19 @@ from bpy.props import EnumProperty, IntProperty
 # installed): Blender finds AddonPreferences by it.
 ADDON_PACKAGE = __package__.rpartition(".")[0]
 
-# Quality presets as CloudSettings fields: what a new cloud starts with.
+# Quality presets as CloudSettings fields: what a new cloud starts with. Only per-cloud fields:
+# the light slices are the scene's (one set for every cloud, automatic by default), so a preset
+# never changes the other clouds of the scene. Each description says exactly what it sets.
 QUALITY_PRESETS = {
-    "DRAFT": {"particles_per_block": 100, "slices": 8, "impostor_resolution": 32},
-    "BALANCED": {"particles_per_block": 200, "slices": 16, "impostor_resolution": 64},
-    "HIGH": {"particles_per_block": 400, "slices": 32, "impostor_resolution": 128},
+    "DRAFT": {"particles_per_block": 100, "impostor_resolution": 32},
+    "BALANCED": {"particles_per_block": 200, "impostor_resolution": 64},
+    "HIGH": {"particles_per_block": 400, "impostor_resolution": 128},
 }
+_SLICES_NOTE = "; light slices: the scene's (automatic unless set in the Render panel)"
 _QUALITY_ITEMS = (
-    ("DRAFT", "Draft", "Fewer particles, 8 light slices, 32 px impostors: fast on any GPU"),
-    ("BALANCED", "Balanced", "200 particles per block, 16 light slices, 64 px impostors"),
-    ("HIGH", "High", "More particles, 32 light slices, 128 px impostors: for final frames"),
+    ("DRAFT", "Draft", "100 particles per block, 32 px impostors: fast on any GPU" + _SLICES_NOTE),
+    ("BALANCED", "Balanced", "200 particles per block, 64 px impostors" + _SLICES_NOTE),
+    ("HIGH", "High", "400 particles per block, 128 px impostors: for final frames" + _SLICES_NOTE),
 )
 assert tuple(item[0] for item in _QUALITY_ITEMS) == tuple(QUALITY_PRESETS)
 

@@ -33,6 +33,7 @@ scene.render.resolution_x = scene.render.resolution_y = 64
 scene.render.resolution_percentage = 100
 
 api.create_cloud(cube, block_radius=0.25, density=8.0, impostor_resolution=16)
+api.set_render_settings(scene, self_shadowing=True)
 image, info = api.render_frame(scene)
 composite, scene_info = api.render_frame(scene, with_scene=True)
 try:
@@ -48,5 +49,6 @@ print("RESULT " + json.dumps({
     "composite_covers_cloud": bool(np.all(composite[..., 3] >= image[..., 3] - 1e-5)),
     "cloud_matches": bool(np.allclose(scene_info["cloud"], image, atol=1e-5)),
     "refused": refused,
+    "self_shadowing": bool(info["render_settings"].self_shadowing),
 }), flush=True)
 impostor_clouds.unregister()   # what Blender does at quit (bpy 4.5 crashes at exit with it registered)
