@@ -187,19 +187,12 @@ def render_settings(scene, clouds):
         frame = group.to_settings().validated()
     except CloudError as error:
         raise CloudError(f"scene {scene.name!r}: {error}") from None
-    extra = {name: getattr(group, name) for name in _RENDER_FIELDS
-             if name not in SceneSettings.names() and name not in RENDER_ONLY and hasattr(group, name)}
-    return RenderSettings(
-        slices=AUTO_SLICES if frame.auto_slices else frame.slices,
-        impostor_resolution=max(s.impostor_resolution for s in settings),
-        impostor_views=max(s.impostor_views for s in settings),
-        light_resolution=frame.light_resolution,
-        self_shadowing=frame.self_shadowing,
-        multiple_scattering=frame.multiple_scattering,
-        object_occlusion=frame.object_occlusion,
-        occlusion_mode=frame.occlusion_mode,
-        **extra,
-    )
+    values = {name: getattr(frame, name) for name in SceneSettings.names() if name in _RENDER_FIELDS}
+    values.update({name: getattr(group, name) for name in _RENDER_FIELDS
+                   if name not in values and name not in RENDER_ONLY and hasattr(group, name)})
+    values["slices"] = AUTO_SLICES if frame.auto_slices else frame.slices
+    return RenderSettings(impostor_resolution=max(s.impostor_resolution for s in settings),
+                          impostor_views=max(s.impostor_views for s in settings), **values)
 
 
 def _volume_centers(obj, obj_eval, entry, matrix, rotation):

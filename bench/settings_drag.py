@@ -5,6 +5,17 @@ and of the ``blocks`` time (scene data), and which passes ran on the last step. 
 2 cores; the machine is shared, so compare drags run side by side.
 
     .venv-5.3/bin/python bench/settings_drag.py [albedo|density|anisotropy|swirl_speed|still]
+
+Measured on bpy 5.3.1, llvmpipe, 2 shared cores, three rounds run side by side with the code
+before the settings table (commit 703ada4), whole drag in ms (median ``blocks`` ms per step):
+
+    drag       before                                  after
+    still      2385 2901 2155   (1.0 1.0 0.8)          2294 2372 2141   (0.9 0.9 1.1)
+    albedo     2273 2420 2960   (9.5 9.9 13.9)         2603 2468 2130   (1.5 1.0 1.1)
+    density    5116 5812 5909   (8.9 9.5 10.7)         3169 2853 2774   (1.3 1.1 1.1)
+
+An albedo step now costs a still frame (the gather, which dominates on llvmpipe, runs either
+way); a density step no longer renders impostors, only the light slices.
 """
 
 if __name__ == "__main__" and not __package__:
