@@ -2,14 +2,17 @@
 wheel, nothing started before the first api call; and the error when no GPU can be started."""
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
 
+import bpy
 import pytest
 
 from impostor_clouds import api, gpu_start
 from impostor_clouds.core.model import CloudError
+from scene_builders import add_camera, primitive_cube, render_size
 
 REPO = Path(__file__).resolve().parent.parent
 SCRIPT = REPO / "tests" / "scripts" / "user_api_script.py"
@@ -33,6 +36,7 @@ def test_a_user_script_renders_with_only_the_public_api_in_a_fresh_process(wheel
     assert result["composite_covers_cloud"]           # the cloud over Workbench's render of the scene
     assert result["cloud_matches"]                    # with_scene's cloud layer is the plain frame
     assert "density" in result["refused"] and result["self_shadowing"]
+    assert len(set(result["particles"])) == 1 and result["again_matches"] and result["removed"]
 
 
 def test_no_gpu_is_a_cloud_error_naming_the_fix(monkeypatch):
@@ -43,10 +47,15 @@ def test_no_gpu_is_a_cloud_error_naming_the_fix(monkeypatch):
         gpu_start.ensure_gpu()
 
 
-def test_a_failing_boot_render_is_a_cloud_error(monkeypatch):
+def test_render_frame_without_a_gpu_is_a_cloud_error_and_draws_nothing(monkeypatch, addon):
     def fail():
         raise RuntimeError("Error: no GPU backend")
+    cube = primitive_cube()
+    api.create_cloud(cube)
+    add_camera((0.0, -6.0, 0.0), (math.pi / 2, 0.0, 0.0))
+    render_size(32, 32)
     monkeypatch.setattr(gpu_start, "gpu_available", lambda: False)
     monkeypatch.setattr(gpu_start, "_start", fail)
+    monkeypatch.setattr(api, "_shared_renderer", lambda: pytest.fail("drew without a GPU"))
     with pytest.raises(CloudError, match="no GPU backend.*OpenGL or Vulkan"):
-        gpu_start.ensure_gpu()
+        api.render_frame(bpy.context.scene)
