@@ -1,17 +1,19 @@
 """The cloud settings stored in the .blend: one PropertyGroup per object, one per scene.
 
 ``IMPOSTOR_CLOUDS_PG_cloud`` mirrors ``CloudSettings`` field by field (same names), plus
-``enabled`` and ``source``. Changing a property tells ``scene_bridge`` what it invalidates
-(the built blocks, or only the rendered frame) and redraws the 3D viewports.
+``enabled`` and ``source``; ``IMPOSTOR_CLOUDS_PG_scene`` mirrors ``SceneSettings`` (what every
+cloud of a frame shares). Changing a property tells ``scene_bridge`` what it invalidates
+(its class in ``core.model.INVALIDATES``) and redraws the 3D viewports.
 """
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
 from . import scene_bridge, viewport_draw
-from .core.model import DISTRIBUTIONS, OCCLUSION_MODES, CloudError, CloudSettings
+from .core.model import DISTRIBUTIONS, INVALIDATES, OCCLUSION_MODES, CloudError, CloudSettings, SceneSettings
 
 _DEFAULTS = CloudSettings()
+_SCENE_DEFAULTS = SceneSettings()
 
 SOURCES = (
     ("VOLUME", "Mesh Volume", "Fill the inside of the object's closed mesh with blocks"),
@@ -37,9 +39,14 @@ def _rebuild_blocks(self, context):
     viewport_draw.tag_viewports(context)
 
 
-def _rerender(self, context):
-    scene_bridge.invalidate(self.id_data, scene_bridge.RENDER)
-    viewport_draw.tag_viewports(context)
+def _invalidates(name):
+    """The update callback of setting ``name``: invalidate only its class in INVALIDATES."""
+    what = INVALIDATES[name]
+
+    def update(self, context):
+        scene_bridge.invalidate(self.id_data, what)
+        viewport_draw.tag_viewports(context)
+    return update
 
 
 class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
@@ -52,82 +59,63 @@ class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
         name="Source", items=SOURCES, default="VOLUME", update=_rebuild_blocks,
         description="Where the blocks come from (Make Cloud picks Particles when the object has a particle system)")
 
-    # Block geometry: a change rebuilds the blocks.
+    # Each update callback invalidates what core.model.INVALIDATES says of its setting.
     particles_per_block: IntProperty(
         name="Particles per Block", default=_DEFAULTS.particles_per_block, min=1, max=10000,
-        soft_min=1, soft_max=1000, update=_rebuild_blocks,
+        soft_min=1, soft_max=1000, update=_invalidates("particles_per_block"),
         description="Particles in each prototype block (the paper's b)")
     block_radius: FloatProperty(
         name="Block Radius", default=_DEFAULTS.block_radius, min=1e-4, max=1e4, soft_min=0.01, soft_max=10.0,
-        subtype="DISTANCE", unit="LENGTH", precision=3, update=_rebuild_blocks,
+        subtype="DISTANCE", unit="LENGTH", precision=3, update=_invalidates("block_radius"),
         description="World radius of one block; also the spacing of the blocks filling a mesh volume")
     prototype_count: IntProperty(
         name="Prototypes", default=_DEFAULTS.prototype_count, min=1, max=64, soft_max=16,
-        update=_rebuild_blocks, description="Distinct prototype blocks (each drawn from its own seed)")
+        update=_invalidates("prototype_count"), description="Distinct prototype blocks (each drawn from its own seed)")
     rotations_per_prototype: IntProperty(
         name="Rotations", default=_DEFAULTS.rotations_per_prototype, min=1, max=64, soft_max=16,
-        update=_rebuild_blocks,
+        update=_invalidates("rotations_per_prototype"),
         description="Randomly rotated copies of each prototype (more variety, one impostor per copy)")
     seed: IntProperty(
-        name="Seed", default=_DEFAULTS.seed, min=0, max=2**31 - 1, update=_rebuild_blocks,
+        name="Seed", default=_DEFAULTS.seed, min=0, max=2**31 - 1, update=_invalidates("seed"),
         description="Random seed of the prototypes, their rotations and the block placement")
     distribution: EnumProperty(
-        name="Distribution", items=_DISTRIBUTION_ITEMS, default=_DEFAULTS.distribution, update=_rebuild_blocks,
+        name="Distribution", items=_DISTRIBUTION_ITEMS, default=_DEFAULTS.distribution,
+        update=_invalidates("distribution"),
         description="How particles are spread inside a block")
     particle_radius: FloatProperty(
         name="Particle Radius", default=_DEFAULTS.particle_radius, min=1e-5, max=1e4, soft_min=0.001,
-        soft_max=5.0, subtype="DISTANCE", unit="LENGTH", precision=3, update=_rebuild_blocks,
+        soft_max=5.0, subtype="DISTANCE", unit="LENGTH", precision=3, update=_invalidates("particle_radius"),
         description="World radius of one particle")
     radius_variation: FloatProperty(
         name="Radius Variation", default=_DEFAULTS.radius_variation, min=0.0, max=1.0, subtype="FACTOR",
-        update=_rebuild_blocks, description="Relative spread of the particle radii")
+        update=_invalidates("radius_variation"), description="Relative spread of the particle radii")
     density: FloatProperty(
         name="Density", default=_DEFAULTS.density, min=0.0, max=1e6, soft_max=50.0, precision=3,
-        update=_rebuild_blocks, description="Extinction coefficient of a particle, per world unit of length")
+        update=_invalidates("density"), description="Extinction coefficient of a particle, per world unit of length")
     density_variation: FloatProperty(
         name="Density Variation", default=_DEFAULTS.density_variation, min=0.0, max=1.0, subtype="FACTOR",
-        update=_rebuild_blocks, description="Relative spread of the particle densities")
+        update=_invalidates("density_variation"), description="Relative spread of the particle densities")
     albedo: FloatVectorProperty(
         name="Albedo", default=_DEFAULTS.albedo, size=3, min=0.0, max=1.0, subtype="COLOR",
-        update=_rebuild_blocks, description="Fraction of the extinguished light that is scattered, per channel")
+        update=_invalidates("albedo"), description="Fraction of the extinguished light that is scattered, per channel")
     anisotropy: FloatProperty(
         name="Anisotropy", default=_DEFAULTS.anisotropy, min=-0.999, max=0.999, soft_min=-0.9, soft_max=0.9,
-        update=_rebuild_blocks,
+        update=_invalidates("anisotropy"),
         description="Henyey-Greenstein g: above 0 scatters forward (bright looking towards the sun)")
     swirl_speed: FloatProperty(
         name="Swirl Speed", default=_DEFAULTS.swirl_speed, soft_min=-6.283, soft_max=6.283, subtype="ANGLE",
-        update=_rebuild_blocks,
+        update=_invalidates("swirl_speed"),
         description="Turn of the cloud about its object's local Z axis, per second of scene time")
 
-    # Shading and quality: a change only re-renders.
-    slices: IntProperty(
-        name="Light Slices", default=_DEFAULTS.slices, min=1, max=64, soft_max=32, update=_rerender,
-        description="Depth slices of the light attenuation map (more: finer shadows, slower)")
-    auto_slices: BoolProperty(
-        name="Automatic Slices", default=_DEFAULTS.auto_slices, update=_rerender,
-        description="Choose the light slice count from the cloud's optical thickness along each light "
-                    "(about 2 % error); off: use Light Slices")
     impostor_resolution: IntProperty(
         name="Impostor Resolution", default=_DEFAULTS.impostor_resolution, min=8, max=1024, soft_min=16,
-        soft_max=256, subtype="PIXEL", update=_rerender,
+        soft_max=256, subtype="PIXEL", update=_invalidates("impostor_resolution"),
         description="Size in pixels of each block's depth impostor")
     impostor_views: IntProperty(
-        name="Impostor Views", default=_DEFAULTS.impostor_views, min=1, max=4, update=_rerender,
+        name="Impostor Views", default=_DEFAULTS.impostor_views, min=1, max=4, update=_invalidates("impostor_views"),
         description="Camera impostor directions per axis: 1 renders each prototype once for the whole "
                     "view (the paper); 2 or 3 a fan of 4 or 9, each block taking the nearest, which removes "
                     "most of the parallax error of a wide perspective view")
-    self_shadowing: BoolProperty(
-        name="Self-Shadowing", default=_DEFAULTS.self_shadowing, update=_rerender,
-        description="Each particle shadows its own far side. Off by default: a block's light slices already shadow it")
-    multiple_scattering: BoolProperty(
-        name="Multiple Scattering", default=_DEFAULTS.multiple_scattering, update=_rerender,
-        description="Approximate forward multiple scattering from neighbouring light-map texels")
-    object_occlusion: BoolProperty(
-        name="Object Occlusion", default=_DEFAULTS.object_occlusion, update=_rerender,
-        description="Opaque scene objects hide the parts of the cloud behind them")
-    occlusion_mode: EnumProperty(
-        name="Occlusion", items=_OCCLUSION_ITEMS, default=_DEFAULTS.occlusion_mode, update=_rerender,
-        description="How opaque objects inside the cloud cut it")
 
     def to_settings(self):
         """These settings as a ``CloudSettings`` (not validated)."""
@@ -137,12 +125,40 @@ class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
 
 
 class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
-    """Frame-wide settings shared by every cloud of the scene."""
+    """Frame-wide settings shared by every cloud of the scene; the names are exactly
+    ``SceneSettings``'s (``render_settings`` in scene_bridge also passes on any other name that is
+    a ``RenderSettings`` field)."""
 
     light_resolution: IntProperty(
-        name="Light Map Resolution", default=128, min=8, max=1024, soft_min=32, soft_max=1024,
-        subtype="PIXEL", update=_rerender,
+        name="Light Map Resolution", default=_SCENE_DEFAULTS.light_resolution, min=8, max=1024, soft_min=32,
+        soft_max=1024, subtype="PIXEL", update=_invalidates("light_resolution"),
         description="Size in pixels of the light slice maps (one set per sun)")
+    auto_slices: BoolProperty(
+        name="Automatic Slices", default=_SCENE_DEFAULTS.auto_slices, update=_invalidates("auto_slices"),
+        description="Choose the light slice count from the clouds' optical thickness along each light "
+                    "(about 2 % error); off: use Light Slices")
+    slices: IntProperty(
+        name="Light Slices", default=_SCENE_DEFAULTS.slices, min=1, max=64, soft_max=32,
+        update=_invalidates("slices"),
+        description="Depth slices of the light attenuation map (more: finer shadows, slower)")
+    self_shadowing: BoolProperty(
+        name="Self-Shadowing", default=_SCENE_DEFAULTS.self_shadowing, update=_invalidates("self_shadowing"),
+        description="Each particle shadows its own far side. Off by default: a block's light slices already shadow it")
+    multiple_scattering: BoolProperty(
+        name="Multiple Scattering", default=_SCENE_DEFAULTS.multiple_scattering,
+        update=_invalidates("multiple_scattering"),
+        description="Approximate forward multiple scattering from neighbouring light-map texels")
+    object_occlusion: BoolProperty(
+        name="Object Occlusion", default=_SCENE_DEFAULTS.object_occlusion, update=_invalidates("object_occlusion"),
+        description="Opaque scene objects hide the parts of the cloud behind them")
+    occlusion_mode: EnumProperty(
+        name="Occlusion", items=_OCCLUSION_ITEMS, default=_SCENE_DEFAULTS.occlusion_mode,
+        update=_invalidates("occlusion_mode"),
+        description="How opaque objects inside the cloud cut it")
+
+    def to_settings(self):
+        """These settings as a ``SceneSettings`` (not validated)."""
+        return SceneSettings(**{name: getattr(self, name) for name in SceneSettings.names()})
 
 
 CLASSES = (IMPOSTOR_CLOUDS_PG_cloud, IMPOSTOR_CLOUDS_PG_scene)
@@ -167,11 +183,23 @@ def settings_from_object(obj):
 def apply_settings(obj, **settings):
     """Set some of the object's cloud settings by their ``CloudSettings`` names.
 
-    The new whole set is validated first; an unknown name, a bad value or one outside the
-    property's range raises CloudError and changes nothing. Returns the new CloudSettings.
+    The new whole set is validated first; an unknown name (a scene setting named as such), a
+    bad value or one outside the property's range raises CloudError and changes nothing.
+    Returns the new CloudSettings.
     """
-    new = settings_from_object(obj).with_changes(**settings).validated()
-    rna = IMPOSTOR_CLOUDS_PG_cloud.bl_rna.properties
+    return _apply(obj.impostor_cloud, settings_from_object(obj), settings)
+
+
+def apply_scene_settings(scene, **settings):
+    """Set some of the scene's frame-wide settings by their ``SceneSettings`` names, like
+    ``apply_settings``. Returns the new SceneSettings."""
+    return _apply(scene.impostor_clouds, scene.impostor_clouds.to_settings(), settings)
+
+
+def _apply(group, current, settings):
+    """Validate ``current`` with ``settings`` and the property ranges of ``group``, then set them."""
+    new = current.with_changes(**settings).validated()
+    rna = type(group).bl_rna.properties
     for name in settings:
         value = getattr(new, name)
         prop = rna[name]
@@ -179,7 +207,6 @@ def apply_settings(obj, **settings):
             values = value if prop.type == "FLOAT" and prop.array_length else (value,)
             if any(not (prop.hard_min <= v <= prop.hard_max) for v in values):
                 raise CloudError(f"{name} is {value}: this add-on accepts {prop.hard_min:g} to {prop.hard_max:g}")
-    group = obj.impostor_cloud
     for name in settings:
         setattr(group, name, getattr(new, name))
     return new
