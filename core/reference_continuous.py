@@ -14,6 +14,7 @@ from .model import CloudError
 from .optics import LightDepthGrid, henyey_greenstein
 from .rays import iter_tile_hits, ray_ends
 from .reference_discrete import checked_lights, particle_arrays
+from .supersample import pixel_averaged
 
 # Longest piece one set of nodes covers, in particle radii and in optical depth: the light
 # transmittance bends on the scale of a radius, the view transmittance on one optical depth.
@@ -22,9 +23,16 @@ _PIECE_OPTICAL_DEPTH = 1.0
 _SAMPLES_PER_FLUSH = 1 << 19
 
 
-def render_continuous(particles, lights, view, scene_depth=None, samples_per_segment=4):
+def render_continuous(particles, lights, view, scene_depth=None, samples_per_segment=4, subpixels=1):
     """(H, W, 4) float32 premultiplied linear RGBA of the single-scattering integral, row 0 at
-    the bottom; alpha is ``1 - exp(-optical depth along the ray)``."""
+    the bottom; alpha is ``1 - exp(-optical depth along the ray)``. ``subpixels`` n: the mean of
+    n x n rays per pixel on a stratified grid (core/supersample.py), what Cycles' pixel sees;
+    1 is one ray through the pixel centre. ``scene_depth`` (H, W), or (nH, nW) per sub-pixel."""
+    return pixel_averaged(lambda v, d: _render_continuous(particles, lights, v, d, samples_per_segment),
+                          view, scene_depth, subpixels)
+
+
+def _render_continuous(particles, lights, view, scene_depth, samples_per_segment):
     if isinstance(samples_per_segment, bool) or int(samples_per_segment) != samples_per_segment \
             or not 1 <= samples_per_segment <= 64:
         raise CloudError(f"samples_per_segment is {samples_per_segment}: give a whole number from 1 to 64")

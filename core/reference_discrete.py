@@ -11,6 +11,7 @@ import numpy as np
 from .model import CloudError
 from .optics import LightDepthGrid, henyey_greenstein, self_shadow_factor
 from .rays import iter_tile_hits, ray_ends
+from .supersample import pixel_averaged
 
 
 def particle_arrays(particles):
@@ -63,8 +64,14 @@ def _transmittance(p, direction):
     return np.exp(-grid.optical_depth(p["positions"], exclude=np.arange(len(p["radii"]))))
 
 
-def render_discrete(particles, lights, view, scene_depth=None, self_shadowing=False):
-    """(H, W, 4) float32 premultiplied linear RGBA of the discrete model, row 0 at the bottom."""
+def render_discrete(particles, lights, view, scene_depth=None, self_shadowing=False, subpixels=1):
+    """(H, W, 4) float32 premultiplied linear RGBA of the discrete model, row 0 at the bottom.
+    ``subpixels`` n: the mean of n x n rays per pixel (core/supersample.py); 1: the pixel centre."""
+    return pixel_averaged(lambda v, d: _render_discrete(particles, lights, v, d, self_shadowing),
+                          view, scene_depth, subpixels)
+
+
+def _render_discrete(particles, lights, view, scene_depth, self_shadowing):
     p = particle_arrays(particles)
     lights = checked_lights(lights)
     ray_end = ray_ends(view, scene_depth)
