@@ -8,6 +8,7 @@ Every function raises ``CloudError`` (a ValueError) with a message naming the pr
 fix, and then has changed nothing.
 """
 
+from dataclasses import replace
 import time
 
 import bpy
@@ -17,7 +18,13 @@ from . import compositing, properties, scene_bridge
 from .core import particles
 from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError
+from .core.supersample import check_subpixels, nearest_depth, supersampled_view
 from .gpu_shaders.renderer import CloudRenderer
+from .gpu_shaders.scene_depth_pass import SceneDepth
+
+# Final renders sample each pixel axis this many times (docs/accuracy.md "Aliasing": measured on
+# llvmpipe against the pixel-averaged continuous reference); the viewport keeps RenderSettings' 1.
+FINAL_ANTIALIAS = 2
 
 _renderer = None  # one CloudRenderer for every frame, so its GPU resources and caches are reused
 
@@ -111,7 +118,8 @@ def expand_particles(obj):
     return particles.expand_particles(scene_bridge.block_set(_cloud(obj), bpy.context.evaluated_depsgraph_get()))
 
 
-def render_frame(scene, camera=None, width=None, height=None, with_scene=False, depth_layer=True, reuse=True):
+def render_frame(scene, camera=None, width=None, height=None, with_scene=False, depth_layer=True, reuse=True,
+                 antialias=FINAL_ANTIALIAS):
     """Render every visible cloud of ``scene`` from ``camera`` (default the scene camera).
 
     Size: the scene's resolution times its percentage unless ``width`` and ``height`` are
@@ -131,7 +139,12 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
 
     ``reuse=False`` recomputes every pass of the renderer (impostors, light slices) instead of
     reusing what an earlier frame left that is still valid: the full cost of a frame.
+
+    ``antialias`` n (1 to 8): n x n samples per pixel, box-filtered, as Cycles averages over the
+    pixel; the scene depth is drawn at n times the size, so object edges inside the cloud
+    composite without a ring (info ``scene_depth``: the nearest of each pixel's samples).
     """
+    antialias = check_subpixels(antialias, "antialias")
     camera = scene.camera if camera is None else _alive(camera, "camera")
     if camera is None:
         raise CloudError(f"scene {scene.name!r} has no camera: add one and make it the active camera")
@@ -150,14 +163,16 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     view = scene_bridge.view_from_camera(scene, camera, width, height, depsgraph)
     blocks = scene_bridge.merged_block_set(clouds, depsgraph)
     lights = scene_bridge.sun_lights(scene, depsgraph)
-    settings = scene_bridge.render_settings(scene, clouds)
+    settings = replace(scene_bridge.render_settings(scene, clouds), antialias=antialias)
     bridge_ms = (time.perf_counter() - start) * 1000.0
     # with_scene (compositing.py): scene depth for object occlusion, Blender's own render underneath.
     depth, depth_ms = None, 0.0
     if with_scene and (depth_layer or settings.object_occlusion):
         depth_start = time.perf_counter()
-        region = None if depth_layer else ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution), view)
-        depth = compositing.scene_depth(scene, view, clouds, region)
+        fine_view = supersampled_view(view, antialias)
+        region = None if depth_layer else \
+            ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution), fine_view)
+        depth = compositing.scene_depth(scene, fine_view, clouds, region)
         depth_ms = (time.perf_counter() - depth_start) * 1000.0
     renderer = _shared_renderer()
     if not reuse:
@@ -175,7 +190,9 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
         "height": height,
     }
     if with_scene:
-        image, layers = compositing.over_scene(scene, camera, result.image, depth, clouds)
+        pixel_depth = None if depth is None else SceneDepth(nearest_depth(depth.depth, antialias), None)
+        image, layers = compositing.over_scene(scene, camera, result.image, pixel_depth, clouds,
+                                               transmittance=result.transmittance)
         info["timings"].update(layers.pop("timings"), scene_depth=depth_ms)
         info.update(layers)
         return image, info

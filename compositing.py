@@ -183,13 +183,14 @@ def check_scene_size(scene, width, height):
                          "leave width and height out (or set the scene's resolution)")
 
 
-def over_scene(scene, camera, cloud, depth, clouds):
+def over_scene(scene, camera, cloud, depth, clouds, transmittance=None):
     """The cloud image over the scene's own render: (composite, layers) with layers ``cloud``,
-    ``scene_depth`` ((H, W), inf where empty) and ``timings`` (ms: ``scene_render``, ``composite``)."""
+    ``scene_depth`` ((H, W), inf where empty) and ``timings`` (ms: ``scene_render``, ``composite``);
+    ``transmittance``: see composite."""
     start = time.perf_counter()
     background = render_scene(scene, hidden=clouds, camera=camera)
     rendered = time.perf_counter()
-    image = composite(cloud, background)
+    image = composite(cloud, background, transmittance)
     done = time.perf_counter()
     height, width = cloud.shape[:2]
     return image, {
@@ -199,14 +200,22 @@ def over_scene(scene, camera, cloud, depth, clouds):
     }
 
 
-def composite(cloud, scene_image):
-    """Premultiplied ``cloud`` (H, W, 4) over ``scene_image`` (H, W, 4): cloud + (1 - alpha) * scene."""
+def composite(cloud, scene_image, transmittance=None):
+    """Premultiplied ``cloud`` (H, W, 4) over ``scene_image`` (H, W, 4): cloud + (1 - alpha) * scene.
+
+    ``transmittance`` (H, W), from an anti-aliased frame (FrameResult.transmittance): the cloud's
+    transmittance over the part of each pixel where the opaque scene is. Where the scene's render
+    leaves the pixel partly empty (film transparent at an object's edge) it weighs the scene
+    instead of 1 - alpha: the object is seen through the cloud in front of it, not beside it."""
     cloud = np.asarray(cloud, dtype=np.float32)
     scene_image = np.asarray(scene_image, dtype=np.float32)
     if cloud.shape != scene_image.shape:
         raise CloudError(f"the cloud image is {cloud.shape[1]}x{cloud.shape[0]} but the scene render is "
                          f"{scene_image.shape[1]}x{scene_image.shape[0]}: render both at the scene's resolution")
-    return cloud + (1.0 - cloud[..., 3:4]) * scene_image
+    weight = 1.0 - cloud[..., 3]
+    if transmittance is not None:
+        weight = np.where(scene_image[..., 3] < 1.0, np.asarray(transmittance, dtype=np.float32), weight)
+    return cloud + weight[..., None] * scene_image
 
 
 def write_png(path, image, scene):

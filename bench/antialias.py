@@ -2,7 +2,7 @@
 converge in the sub-pixel count, and the anti-aliased renderer's error and frame time against them.
 
     .venv-5.3/bin/python bench/antialias.py convergence [--size 64]
-    .venv-5.3/bin/python bench/antialias.py renderer [--size 64]
+    .venv-5.3/bin/python bench/antialias.py renderer [--size 64] [--no-errors]
 
 Clouds: the tests' 8000-particle cloud (tests/render_inputs.py, orthographic) and the benchmark's
 dense validation cloud (bench/configs.py DENSE, its camera as a pinhole of the same lens).
@@ -99,15 +99,78 @@ def convergence(size):
               f"n=4 by {100 * relative_rmse(quarter4, images[4]):.2f} %", flush=True)
 
 
+def _timed(render, frames):
+    """(image, median ms of ``frames`` calls of ``render()`` after a warm-up)."""
+    render()
+    times = []
+    for _ in range(frames):
+        start = time.perf_counter()
+        image = render()
+        times.append((time.perf_counter() - start) * 1e3)
+    return image, float(np.median(times))
+
+
+def _candidates(renderer, blocks, lights, settings):
+    """name -> render(view): centre samples, supersampled n = 2, 3, and two jittered gathers
+    (the diagonal pair of the 2 x 2 grid, averaged: half the supersampled pixels)."""
+    def frame(view, n=1):
+        renderer.forget()   # the full frame: every pass runs
+        return renderer.render(blocks, lights, view, replace(settings, antialias=n)).image
+
+    def jittered(view):
+        renderer.forget()
+        first = renderer.render(blocks, lights, jittered_view(view, -0.25, -0.25), settings).image
+        return 0.5 * (first + renderer.render(blocks, lights, jittered_view(view, 0.25, 0.25), settings).image)
+
+    return {"centre": frame, "supersample 2": lambda v: frame(v, 2), "supersample 3": lambda v: frame(v, 3),
+            "jitter 2 samples": jittered}
+
+
+def renderer_candidates(size, frames=7, truth_subpixels=4, errors=True):
+    """Error against the pixel-averaged continuous reference and full frame time of each candidate
+    (one script, side by side), and the half-pixel flicker (the change a half-pixel camera shift
+    makes that the truth does not)."""
+    import bpy  # noqa: F401  (the GPU lives in Blender)
+    from ..core.model import RenderSettings
+    from ..gpu_shaders.context import ensure_gpu
+    from ..gpu_shaders.renderer import CloudRenderer
+    ensure_gpu()
+    for name, blocks, lights, view in clouds(size):
+        moved_view = jittered_view(view, 0.5, 0.5)
+        if errors:
+            particles = expand_particles(blocks)
+            truth = render_continuous(particles, lights, view, subpixels=truth_subpixels)
+            centre = render_continuous(particles, lights, view)
+            moved_truth = render_continuous(particles, lights, moved_view, subpixels=truth_subpixels)
+            covered = truth[..., 3] > 1e-3
+            print(f"{name} {size}px: continuous at pixel centres vs averaged "
+                  f"{100 * relative_rmse(centre, truth):.2f} %", flush=True)
+        renderer = CloudRenderer()
+        base_ms = None
+        for label, render in _candidates(renderer, blocks, lights, RenderSettings()).items():
+            image, ms = _timed(lambda: render(view), frames)
+            base_ms = base_ms or ms
+            line = f"{name} {size}px {label}: frame {ms:.0f} ms ({ms / base_ms:.2f}x)"
+            if errors:
+                flicker = (render(moved_view) - image) - (moved_truth - truth)
+                flicker = float(np.sqrt(np.mean(flicker[covered, :3] ** 2)) / np.mean(truth[covered, :3]))
+                line += (f", error {100 * relative_rmse(image, truth):.2f} % "
+                         f"(vs the centre-sampled reference {100 * relative_rmse(image, centre):.2f} %), "
+                         f"half-pixel flicker {100 * flicker:.2f} %")
+            print(line, flush=True)
+        renderer.free()
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("what", choices=("convergence", "renderer"))
     parser.add_argument("--size", type=int, default=64)
+    parser.add_argument("--no-errors", action="store_true", help="frame times only (no CPU references)")
     args = parser.parse_args(argv)
     if args.what == "convergence":
         convergence(args.size)
     else:
-        renderer_candidates(args.size)
+        renderer_candidates(args.size, errors=not args.no_errors)
 
 
 if __name__ == "__main__":

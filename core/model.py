@@ -175,6 +175,8 @@ class RenderSettings:
     multiple_scattering: bool = False
     object_occlusion: bool = True
     occlusion_mode: str = "DEPTH_IMPOSTOR"
+    antialias: int = 1                      # gather samples per pixel axis, box-filtered (1: pixel centres;
+                                            # final renders use api.FINAL_ANTIALIAS, docs/accuracy.md "Aliasing")
 
 
 def orthonormal_basis(direction):

@@ -54,6 +54,13 @@ def supersampled_depth(depth, view, subpixels):
     return np.repeat(np.repeat(depth, subpixels, axis=0), subpixels, axis=1)
 
 
+def nearest_depth(depth, subpixels):
+    """(H, W) nearest of each pixel's ``subpixels`` x ``subpixels`` depths (inf where none)."""
+    depth = np.asarray(depth)
+    n = int(subpixels)
+    return depth.reshape(depth.shape[0] // n, n, depth.shape[1] // n, n).min(axis=(1, 3))
+
+
 def pixel_averaged(render, view, scene_depth, subpixels):
     """``render(view, scene_depth)`` box-averaged over ``subpixels`` x ``subpixels`` per pixel."""
     n = check_subpixels(subpixels)

@@ -14,7 +14,9 @@ from ..core.particles import recentred
 from ..core.rays import check_view
 from ..core.reference_discrete import checked_lights
 from ..core.slice_count import AUTO_SLICES, automatic_slices
+from ..core.supersample import MAX_SUBPIXELS, supersampled_depth, supersampled_view
 from ..core.reuse import CAMERA_TOLERANCE, LIGHT_TOLERANCE, directions_within, light_blocks_key, prototypes_key
+from .downsample_pass import DownsamplePass
 from .gather_pass import MAX_LIGHTS, GatherPass, camera_directions
 from .impostor_pass import ImpostorPass, check_prototypes
 from .light_pass import LightPass
@@ -26,12 +28,16 @@ from .textures import float_texture, read_texture, wait_for
 class FrameResult:
     """``image`` (H, W, 4) float32 premultiplied RGBA, row 0 at the bottom (None from
     render_texture, which sets ``texture``: the renderer's RGBA32F target, valid until its next
-    frame or free()); ``timings`` ms per pass; ``counters`` what ran."""
+    frame or free()); ``timings`` ms per pass; ``counters`` what ran. ``transmittance``, with
+    anti-aliasing and a scene depth: (H, W) float32 (from render_texture an R32F texture), the
+    cloud's mean transmittance over the sub-pixels where the opaque scene is, what
+    compositing.composite weighs the scene's render by; None otherwise (then 1 - alpha)."""
 
     image: np.ndarray
     timings: dict
     counters: dict
     texture: object = field(default=None)
+    transmittance: object = field(default=None)
 
 
 def check_settings(settings):
@@ -44,6 +50,7 @@ def check_settings(settings):
     _require_int(settings.impostor_resolution, "impostor_resolution", 8, 1024)
     _require_int(settings.impostor_views, "impostor_views", 1, 4)
     _require_int(settings.light_resolution, "light_resolution", 8, 1024)
+    _require_int(settings.antialias, "antialias", 1, MAX_SUBPIXELS)
     if settings.occlusion_mode not in OCCLUSION_MODES:
         raise CloudError(f"occlusion_mode is {settings.occlusion_mode!r}: use one of {', '.join(OCCLUSION_MODES)}")
 
@@ -97,6 +104,26 @@ def _scene_depth_inputs(scene_depth, view):
     return texture, depth
 
 
+def _supersampled_scene_depth(scene_depth, view, subpixels):
+    """The scene depth of ``supersampled_view(view, subpixels)``: a SceneDepth, or a GPUTexture or
+    SceneDepth already of that size as given; one of the view's own size is repeated per sub-pixel."""
+    if scene_depth is None:
+        return None
+    size = (view.width * subpixels, view.height * subpixels)
+    texture = scene_depth.texture if isinstance(scene_depth, SceneDepth) else scene_depth
+    if isinstance(texture, gpu.types.GPUTexture) and (texture.width, texture.height) == size:
+        return scene_depth
+    if isinstance(scene_depth, (SceneDepth, gpu.types.GPUTexture)):
+        texture, depth = _scene_depth_inputs(scene_depth, view)   # checked at the view's size
+        if depth is None:
+            depth = read_texture(texture, channels=1)[..., 0]
+            depth[depth >= 0.5 * EMPTY_DEPTH] = np.inf
+        scene_depth = depth
+    texture, depth = _scene_depth_inputs(supersampled_depth(scene_depth, view, subpixels),
+                                         supersampled_view(view, subpixels))
+    return SceneDepth(depth=depth, texture=texture)
+
+
 class _Kept:
     """An earlier frame's result of one pass and what it was made from (``key``: everything but
     the directions; ``directions`` those it was made for; ``version`` bumped per new result,
@@ -135,6 +162,7 @@ class CloudRenderer:
         self.impostor_pass = ImpostorPass()
         self.light_pass = LightPass()
         self.gather_pass = GatherPass()
+        self.downsample_pass = DownsamplePass()
         self.sync_timings = sync_timings
         self.reuse = reuse
         self.culling = culling
@@ -153,12 +181,38 @@ class CloudRenderer:
         result = self.render_texture(blocks, lights, view, settings, scene_depth)
         start = time.perf_counter()
         result.image = read_texture(result.texture)
+        if result.transmittance is not None:
+            result.transmittance = read_texture(result.transmittance, channels=1)[..., 0]
         result.timings["readback"] = (time.perf_counter() - start) * 1e3
         result.texture = None
         return result
 
     def render_texture(self, blocks, lights, view, settings, scene_depth=None):
-        """FrameResult whose ``texture`` holds the image on the GPU (for the viewport).
+        """FrameResult whose ``texture`` holds the image on the GPU (for the viewport); see _frame.
+        ``settings.antialias`` n > 1: the frame rendered at n times the width and height (the scene
+        depth too: give it at that size for sub-pixel object edges, else each pixel's is repeated)
+        and box-filtered by the downsample pass; counters ``antialias`` n, timings ``downsample``."""
+        check_settings(settings)
+        subpixels = int(settings.antialias)
+        if subpixels == 1:
+            result = self._frame(blocks, lights, view, settings, scene_depth)
+            result.counters["antialias"] = 1
+            return result
+        check_view(view)
+        depth = _supersampled_scene_depth(scene_depth, view, subpixels)
+        result = self._frame(blocks, lights, supersampled_view(view, subpixels), settings, depth)
+        start = time.perf_counter()
+        depth_texture = depth.texture if isinstance(depth, SceneDepth) else depth
+        result.texture, transmittance = self.downsample_pass.render(result.texture, subpixels, depth_texture)
+        result.transmittance = transmittance if depth is not None else None
+        if self.sync_timings:
+            wait_for(result.texture)
+        result.timings["downsample"] = (time.perf_counter() - start) * 1e3
+        result.counters["antialias"] = subpixels
+        return result
+
+    def _frame(self, blocks, lights, view, settings, scene_depth=None):
+        """FrameResult of one frame at the view's own size, ``texture`` on the GPU.
         ``scene_depth``: None, an (H, W) array of linear view depth (inf where empty), an R32F
         GPUTexture of it (1e30 where empty) or a SceneDepth (both; only a depth on the CPU lets
         occluded blocks be culled).
@@ -286,11 +340,13 @@ class CloudRenderer:
 
     def texture_bytes(self):
         """GPU memory of the targets kept between frames (per-frame instance data not counted)."""
-        return self.impostor_pass.texture_bytes() + self.light_pass.texture_bytes() + self.gather_pass.texture_bytes()
+        return self.impostor_pass.texture_bytes() + self.light_pass.texture_bytes() + \
+            self.gather_pass.texture_bytes() + self.downsample_pass.texture_bytes()
 
     def free(self):
         """Release every GPU resource the renderer holds (it rebuilds them on the next frame)."""
         self.impostor_pass.free()
         self.light_pass.free()
         self.gather_pass.free()
+        self.downsample_pass.free()
         self.forget()

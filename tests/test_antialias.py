@@ -4,6 +4,9 @@ Cycles averages each pixel over its area; constant-density particles have sharp 
 sampled at pixel centres aliases against it. Bounds are measured values with the margin stated.
 """
 
+from dataclasses import replace
+import math
+
 import numpy as np
 import pytest
 
@@ -109,3 +112,97 @@ def test_subpixels_bad_input_and_supersampled_scene_depth():
     assert per_pixel[4, 4, 3] == pytest.approx(np.mean(-np.expm1(-2.0 * half_chords)), rel=1e-5)
     with pytest.raises(CloudError, match="scene depth"):
         render_discrete(particles, [SUN], view, scene_depth=np.full((12, 12), 5.0), subpixels=2)
+
+
+# -- the anti-aliased renderer ------------------------------------------------------------------
+
+def test_downsample_pass_is_the_box_filter_and_sees_surfaces_through_their_own_cloud():
+    from impostor_clouds.gpu_shaders.downsample_pass import DownsamplePass
+    from impostor_clouds.gpu_shaders.textures import float_texture, read_texture
+    rng = np.random.default_rng(4)
+    image = rng.random((12, 18, 4)).astype(np.float32)
+    depth = np.where(rng.random((12, 18, 1)) < 0.4, 3.0, 1e30).astype(np.float32)
+    colour, transmittance = DownsamplePass().render(float_texture(image), 3, float_texture(depth, format="R32F"))
+    np.testing.assert_allclose(read_texture(colour), box_downsample(image, 3), rtol=1e-5)
+    surface = (depth[..., 0] < 1e29).reshape(4, 3, 6, 3)
+    clear = (1.0 - image[..., 3]).reshape(4, 3, 6, 3)
+    count = surface.sum(axis=(1, 3))
+    expected = np.where(count > 0, (clear * surface).sum(axis=(1, 3)) / np.maximum(count, 1),
+                        clear.mean(axis=(1, 3)))
+    np.testing.assert_allclose(read_texture(transmittance, channels=1)[..., 0], expected, rtol=1e-5)
+
+
+def test_antialias_renders_the_supersampled_frame_box_filtered():
+    from impostor_clouds.core.model import RenderSettings
+    from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+    from render_inputs import SUN as OBLIQUE, cloud_blocks
+    blocks, view = cloud_blocks(), View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)),
+                                        orthographic(1.9, 1.9, 0.1, 100.0), 24, 24)
+    renderer = CloudRenderer()
+    result = renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=2))
+    big = renderer.render(blocks, [OBLIQUE], supersampled_view(view, 2), RenderSettings()).image
+    assert result.image.shape == (24, 24, 4) and result.counters["antialias"] == 2
+    assert "downsample" in result.timings and result.transmittance is None
+    np.testing.assert_allclose(result.image, box_downsample(big, 2), atol=1e-6)
+    for bad in (0, 9, 2.5):
+        with pytest.raises(CloudError, match="antialias"):
+            renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=bad))
+
+
+def _turned_cube(half=0.45):
+    """(12, 3, 3) triangles of a cube about the origin, turned so no edge follows the pixel grid."""
+    corners = np.array([(x, y, z) for x in (-half, half) for y in (-half, half) for z in (-half, half)])
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    a, b = 0.5, 0.35
+    turn = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]]) @ \
+        np.array([[1.0, 0.0, 0.0], [0.0, math.cos(b), -math.sin(b)], [0.0, math.sin(b), math.cos(b)]])
+    corners = corners @ turn.T
+    return np.array([[corners[f[0]], corners[f[i]], corners[f[i + 1]]] for f in faces for i in (1, 2)])
+
+
+def test_an_object_inside_the_cloud_composites_without_a_ring():
+    """The object's edge crosses pixels: its anti-aliased frame (film transparent: the object's
+    coverage times its flat colour, here 4 x 4 samples per pixel) composited under the anti-aliased
+    cloud must equal the mean of the 4 x 4 per-sample composites. Standard over (the cloud's mean
+    alpha over the whole pixel) dims the object's edge through the cloud beside it: a dark ring."""
+    from impostor_clouds.compositing import composite
+    from impostor_clouds.core.model import RenderSettings
+    from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+    from impostor_clouds.gpu_shaders.scene_depth_pass import SceneDepthPass
+    from render_inputs import SUN as OBLIQUE, cloud_blocks
+    blocks = cloud_blocks()
+    blocks = replace(blocks, density_scales=0.1 * np.asarray(blocks.density_scales))   # the cube half hidden
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), orthographic(1.2, 1.2, 0.1, 100.0), 40, 40)
+    fine, colour = 4, np.array([0.2, 0.5, 0.8, 1.0], dtype=np.float32)
+    fine_view = supersampled_view(view, fine)
+    depth = SceneDepthPass().render(_turned_cube(), fine_view)
+    scene_fine = np.where(np.isfinite(depth.depth)[..., None], colour, 0.0).astype(np.float32)
+    scene = box_downsample(scene_fine, fine)
+    renderer = CloudRenderer()
+    cloud_fine = renderer.render(blocks, [OBLIQUE], fine_view, RenderSettings(), scene_depth=depth.depth).image
+    truth = box_downsample(composite(cloud_fine, scene_fine), fine)
+    ring = (scene[..., 3] > 0.05) & (scene[..., 3] < 0.95)
+    inside = scene[..., 3] == 1.0
+    assert ring.sum() > 40 and inside.sum() > 40
+
+    def bias(image, where):
+        return float(np.mean(image[where, :3] - truth[where, :3]) / np.mean(truth[where, :3]))
+
+    measured = {}
+    for n in (fine, 2):
+        depth_n = SceneDepthPass().render(_turned_cube(), supersampled_view(view, n)).depth
+        result = renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=n), scene_depth=depth_n)
+        ours = composite(result.image, scene, result.transmittance)
+        over = composite(result.image, scene)
+        measured[n] = (bias(ours, ring), bias(over, ring), bias(ours, inside))
+        print(f"antialias {n}: ring bias {100 * measured[n][0]:+.2f} % (standard over {100 * measured[n][1]:+.2f} %), "
+              f"inside {100 * measured[n][2]:+.2f} %")
+    centre = renderer.render(blocks, [OBLIQUE], view, RenderSettings(),
+                             scene_depth=SceneDepthPass().render(_turned_cube(), view).depth).image
+    centre_bias = bias(composite(centre, scene), ring)
+    print(f"centre-sampled: ring bias {100 * centre_bias:+.2f} %")
+    # Measured: 4 x 4 exact (0.00 %), standard over -13.1 %; 2 x 2 -1.6 % (its samples are not the
+    # frame's), standard over -12.6 %; centre-sampled -10.3 %. Bounds: 2.5 times the measured.
+    assert abs(measured[fine][0]) < 1e-4 and abs(measured[fine][2]) < 1e-4
+    assert measured[fine][1] < -0.05 and centre_bias < -0.05       # the ring the test is about
+    assert abs(measured[2][0]) < 0.04 and abs(measured[2][0]) < 0.3 * abs(measured[2][1])
