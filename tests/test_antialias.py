@@ -206,3 +206,76 @@ def test_an_object_inside_the_cloud_composites_without_a_ring():
     assert abs(measured[fine][0]) < 1e-4 and abs(measured[fine][2]) < 1e-4
     assert measured[fine][1] < -0.05 and centre_bias < -0.05       # the ring the test is about
     assert abs(measured[2][0]) < 0.04 and abs(measured[2][0]) < 0.3 * abs(measured[2][1])
+
+
+def _sharp_blocks():
+    """A cloud made for the test: 12 blocks of 30 dense particles of 2 to 4 pixels (at 32 px)."""
+    from impostor_clouds.core.model import CloudSettings
+    from impostor_clouds.core.particles import blocks_from_centers, make_prototypes
+    settings = CloudSettings(particles_per_block=30, block_radius=0.5, particle_radius=0.09, density=6.0,
+                             prototype_count=2, rotations_per_prototype=2, distribution="UNIFORM")
+    centres = np.random.default_rng(5).uniform(-0.9, 0.9, (12, 3))
+    return blocks_from_centers(settings, make_prototypes(settings), centres)
+
+
+@pytest.fixture(scope="module")
+def product_cases():
+    """{name: (blocks, view, pixel-averaged truth (4 x 4), centre-sampled continuous)} for the
+    tests' 8000-particle cloud and the sharp cloud, 32 px, orthographic."""
+    from impostor_clouds.core.particles import expand_particles
+    from render_inputs import SUN as OBLIQUE, cloud_blocks
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), orthographic(1.9, 1.9, 0.1, 100.0), 32, 32)
+    cases = {}
+    for name, blocks in (("test cloud", cloud_blocks()), ("sharp cloud", _sharp_blocks())):
+        particles = expand_particles(blocks)
+        cases[name] = (blocks, view, render_continuous(particles, [OBLIQUE], view, subpixels=4),
+                       render_continuous(particles, [OBLIQUE], view))
+    return cases
+
+
+def test_antialiasing_removes_the_aliasing_share_of_the_error(product_cases):
+    """Target (issue 14): against the pixel-averaged truth, the error of the final render's default
+    anti-aliasing falls by the aliasing share (the centre-sampled continuous reference's error).
+    Errors add in quadrature (the renderer's own approximation is independent of the aliasing), so
+    the share is compared in squares: (before^2 - after^2) / share^2."""
+    from impostor_clouds.api import FINAL_ANTIALIAS
+    from impostor_clouds.core.model import RenderSettings
+    from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+    from render_inputs import SUN as OBLIQUE
+    renderer = CloudRenderer()
+    for name, (blocks, view, truth, centre) in product_cases.items():
+        share = relative_rmse(centre, truth)
+        plain = relative_rmse(renderer.render(blocks, [OBLIQUE], view, RenderSettings()).image, truth)
+        smooth = relative_rmse(renderer.render(blocks, [OBLIQUE], view,
+                                               RenderSettings(antialias=FINAL_ANTIALIAS)).image, truth)
+        removed = (plain ** 2 - smooth ** 2) / share ** 2
+        print(f"{name}: aliasing share {100 * share:.2f} %; error {100 * plain:.2f} % -> {100 * smooth:.2f} % "
+              f"(fall {100 * (plain - smooth):.2f} points; squared: {100 * removed:.0f} % of the share's)")
+        # Measured at 32 px: test cloud 20.0 -> 14.3 % (share 14.6 %, 92 % removed in squares), sharp
+        # cloud 33.3 -> 14.4 % (share 34.3 %, 77 %). Bounds: half the removed share, and a fall of
+        # at least a third of the share in points.
+        assert removed > 0.5
+        assert plain - smooth > share / 3
+
+
+def test_a_half_pixel_shift_hardly_changes_the_antialiased_cloud(product_cases):
+    """The change a half-pixel camera shift makes that the pixel-averaged truth does not (flicker)."""
+    from impostor_clouds.api import FINAL_ANTIALIAS
+    from impostor_clouds.core.model import RenderSettings
+    from impostor_clouds.core.particles import expand_particles
+    from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+    from render_inputs import SUN as OBLIQUE
+    blocks, view, truth, _ = product_cases["sharp cloud"]
+    moved = jittered_view(view, 0.5, 0.5)
+    truth_change = render_continuous(expand_particles(blocks), [OBLIQUE], moved, subpixels=4) - truth
+    covered = truth[..., 3] > 1e-3
+    renderer = CloudRenderer()
+    flicker = {}
+    for n in (1, FINAL_ANTIALIAS):
+        settings = RenderSettings(antialias=n)
+        change = renderer.render(blocks, [OBLIQUE], moved, settings).image - \
+            renderer.render(blocks, [OBLIQUE], view, settings).image
+        flicker[n] = float(np.sqrt(np.mean((change - truth_change)[covered, :3] ** 2)) / np.mean(truth[covered, :3]))
+    print(f"half-pixel flicker: centre-sampled {100 * flicker[1]:.1f} %, antialias {FINAL_ANTIALIAS} "
+          f"{100 * flicker[FINAL_ANTIALIAS]:.1f} %")
+    assert flicker[FINAL_ANTIALIAS] < 0.6 * flicker[1]

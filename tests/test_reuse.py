@@ -371,7 +371,7 @@ def test_the_viewport_reads_its_depth_only_when_an_object_can_touch_the_cloud(mo
     image, drawn = draw_offscreen(scene, view, depsgraph, view_id=f"reuse-{expected}")
     assert drawn and viewport_draw.runtime["counters"]["scene_depth"] == expected
     assert len(reads) == (expected == "ran")
-    _, info = api.render_frame(scene, with_scene=True)
+    _, info = api.render_frame(scene, with_scene=True, antialias=1)   # the viewport samples pixel centres
     np.testing.assert_allclose(image, info["cloud"], atol=1e-3)
 
 

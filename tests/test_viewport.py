@@ -44,7 +44,7 @@ def test_linear_depth_inverts_perspective_and_orthographic_projections():
 
 
 def test_viewport_path_matches_render_frame_for_the_camera_view(scene):
-    reference, info = api.render_frame(scene, with_scene=True)
+    reference, info = api.render_frame(scene, with_scene=True, antialias=1)   # the viewport samples pixel centres
     cloud_alone = info["cloud"]
     view, depsgraph = camera_view(scene)
     image, drawn = draw_offscreen(scene, view, depsgraph)
