@@ -279,3 +279,18 @@ def test_a_half_pixel_shift_hardly_changes_the_antialiased_cloud(product_cases):
     print(f"half-pixel flicker: centre-sampled {100 * flicker[1]:.1f} %, antialias {FINAL_ANTIALIAS} "
           f"{100 * flicker[FINAL_ANTIALIAS]:.1f} %")
     assert flicker[FINAL_ANTIALIAS] < 0.6 * flicker[1]
+
+
+def test_render_frame_antialiases_by_default_and_the_viewport_settings_do_not(addon):
+    import bpy
+    from impostor_clouds import api, scene_bridge
+    from scene_builders import cube_cloud_scene
+    scene = cube_cloud_scene(size=32, particles_per_block=40, impostor_resolution=32)
+    image, info = api.render_frame(scene, with_scene=True)
+    assert image.shape == (32, 32, 4) and info["counters"]["antialias"] == api.FINAL_ANTIALIAS > 1
+    assert info["scene_depth"].shape == (32, 32) and np.all(np.isfinite(image))
+    assert api.render_frame(scene, antialias=1)[1]["counters"]["antialias"] == 1
+    with pytest.raises(CloudError, match="antialias"):
+        api.render_frame(scene, antialias=0)
+    clouds = scene_bridge.cloud_objects(scene, bpy.context.view_layer)
+    assert scene_bridge.render_settings(scene, clouds).antialias == 1   # what the viewport draws with
