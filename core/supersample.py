@@ -14,6 +14,9 @@ import numpy as np
 from .model import CloudError, _require_int
 
 MAX_SUBPIXELS = 8
+# The references' sub-pixels for comparisons with Cycles: the change from n = 4 to 6 is 0.6 to 1 %
+# (docs/accuracy.md "Aliasing", measured at 48 px).
+REFERENCE_SUBPIXELS = 4
 
 
 def check_subpixels(subpixels, name="subpixels"):
