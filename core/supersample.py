@@ -79,3 +79,19 @@ def jittered_view(view, dx, dy):
     jitter = np.eye(4)
     jitter[0, 3], jitter[1, 3] = 2.0 * float(dx) / view.width, 2.0 * float(dy) / view.height
     return replace(view, projection_matrix=jitter @ np.asarray(view.projection_matrix, dtype=float))
+
+
+def _radical_inverse(index, base):
+    value, scale = 0.0, 1.0 / base
+    while index:
+        index, digit = divmod(index, base)
+        value += digit * scale
+        scale /= base
+    return value
+
+
+def jitter_offsets(count):
+    """(count, 2) sub-pixel offsets in [-0.5, 0.5) pixels: the Halton (2, 3) sequence from index 1,
+    evenly spread over the pixel for every prefix, so any number of accumulated jittered frames
+    (jittered_view) is a pixel average."""
+    return np.array([(_radical_inverse(i, 2) - 0.5, _radical_inverse(i, 3) - 0.5) for i in range(1, int(count) + 1)])

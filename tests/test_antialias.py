@@ -294,3 +294,36 @@ def test_render_frame_antialiases_by_default_and_the_viewport_settings_do_not(ad
         api.render_frame(scene, antialias=0)
     clouds = scene_bridge.cloud_objects(scene, bpy.context.view_layer)
     assert scene_bridge.render_settings(scene, clouds).antialias == 1   # what the viewport draws with
+
+
+def test_jittered_frames_accumulate_to_the_supersampled_image():
+    """The viewport's path (for later): jittered frames' running mean converges to the
+    pixel-averaged image; a new key starts again."""
+    from impostor_clouds.core.model import RenderSettings
+    from impostor_clouds.core.supersample import jitter_offsets
+    from impostor_clouds.gpu_shaders.accumulate_pass import FrameAccumulator
+    from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+    from impostor_clouds.gpu_shaders.textures import read_texture
+    from render_inputs import SUN as OBLIQUE
+    offsets = jitter_offsets(64)
+    assert np.all(np.abs(offsets) < 0.5) and np.allclose(offsets.mean(axis=0), 0.0, atol=0.02)
+    blocks = _sharp_blocks()
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), orthographic(1.9, 1.9, 0.1, 100.0), 32, 32)
+    renderer = CloudRenderer()
+    target = renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=4)).image
+    accumulator = FrameAccumulator(samples=16)
+    errors = {}
+    for k in range(1, 17):
+        offset = accumulator.offset("still")
+        frame = renderer.render_texture(blocks, [OBLIQUE], jittered_view(view, *offset), RenderSettings()).texture
+        mean = read_texture(accumulator.add(frame, "still"))
+        errors[k] = relative_rmse(mean, target)
+    assert accumulator.count == 16
+    print("accumulated vs 4 x 4 supersampled: " + ", ".join(f"{k}: {100 * errors[k]:.1f} %" for k in (1, 2, 4, 8, 16)))
+    # Measured 30.6, 29.6, 20.6, 10.2, 6.4 % at 1, 2, 4, 8, 16 frames; bound: 16 frames at 0.3 of
+    # the first (measured 0.21).
+    centre = renderer.render(blocks, [OBLIQUE], view, RenderSettings()).image
+    assert errors[1] == pytest.approx(relative_rmse(centre, target), rel=1e-5)   # frame 1: unjittered
+    assert errors[16] < 0.3 * errors[1] and errors[16] < errors[4] < errors[1]
+    accumulator.add(frame, "moved")
+    assert accumulator.count == 1 and accumulator.offset("moved") == tuple(offsets[0])
