@@ -147,6 +147,14 @@ def test_antialias_renders_the_supersampled_frame_box_filtered():
     for bad in (0, 9, 2.5):
         with pytest.raises(CloudError, match="antialias"):
             renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=bad))
+    for depth in (np.full((5, 5), 3.0), np.full((24, 24), np.nan)):
+        with pytest.raises(CloudError, match="scene depth"):
+            renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=2), scene_depth=depth)
+    # A depth of the view's size is repeated over the sub-pixels: the same as given supersampled.
+    wall = np.full((24, 24), 6.0)
+    np.testing.assert_allclose(
+        renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=2), scene_depth=wall).image,
+        renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=2), scene_depth=np.full((48, 48), 6.0)).image)
 
 
 def _turned_cube(half=0.45):
