@@ -46,6 +46,7 @@ from ..core.particles import expand_particles, flat_blocks
 from ..core.rays import camera_rays, iter_tile_hits
 from ..core.reference_continuous import render_continuous
 from ..core.reference_discrete import render_discrete
+from ..core.supersample import REFERENCE_SUBPIXELS
 from ..gpu_shaders.context import ensure_gpu
 from ..gpu_shaders.renderer import CloudRenderer
 from . import configs, cycles_reference, eevee_contender, metrics, plots
@@ -343,6 +344,10 @@ class Bench:
                                  "frame_ms_max": seconds * 1e3, "_image": multi})
             truths = {"cyc_": truth, "cont_": continuous, "cycms_": multi}
             rows.append({**base, "method": "continuous_ref", "_image": continuous})
+            # Pixel-averaged, as Cycles' pixels are (docs/accuracy.md "Aliasing"): against Cycles, its
+            # difference from continuous_ref is the aliasing share.
+            averaged = render_continuous(particles, shot.lights(), self.view(shot), subpixels=REFERENCE_SUBPIXELS)
+            rows.append({**base, "method": "continuous_ref_averaged", "_image": averaged})
             for shadowing in (False, True):
                 start = time.perf_counter()
                 image = render_discrete(particles, shot.lights(), self.view(shot), self_shadowing=shadowing)
