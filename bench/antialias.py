@@ -23,7 +23,6 @@ if __name__ == "__main__" and not __package__:
     raise SystemExit(0)
 
 import argparse
-import math
 import time
 from dataclasses import replace
 

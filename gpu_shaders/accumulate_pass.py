@@ -8,7 +8,6 @@ render the cloud with ``jittered_view(view, *offset)``, ``acc.add(texture, key)`
 """
 
 import gpu
-import numpy as np
 
 from ..core.supersample import jitter_offsets
 from .textures import quad_batch, shader_source
