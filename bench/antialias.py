@@ -1,0 +1,176 @@
+"""Aliasing measurements (docs/accuracy.md, "Aliasing"): how fast the pixel-averaged references
+converge in the sub-pixel count, and the anti-aliased renderer's error and frame time against them.
+
+    .venv-5.3/bin/python bench/antialias.py convergence [--size 64]
+    .venv-5.3/bin/python bench/antialias.py renderer [--size 64] [--no-errors]
+
+Clouds: the tests' 8000-particle cloud (tests/render_inputs.py, orthographic) and the benchmark's
+dense validation cloud (bench/configs.py DENSE, its camera as a pinhole of the same lens).
+"""
+
+if __name__ == "__main__" and not __package__:
+    import pathlib
+    import runpy
+    import sys
+
+    _repo = pathlib.Path(__file__).resolve().parent.parent
+    _root = _repo / ".pytest_pkgroot"
+    _root.mkdir(exist_ok=True)
+    if not (_root / "impostor_clouds").exists():
+        (_root / "impostor_clouds").symlink_to(_repo, target_is_directory=True)
+    sys.path.insert(0, str(_root))
+    runpy.run_module("impostor_clouds.bench.antialias", run_name="__main__", alter_sys=True)
+    raise SystemExit(0)
+
+import argparse
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from ..core.model import View
+from ..core.particles import expand_particles
+from ..core.reference_continuous import render_continuous
+from ..core.supersample import jittered_view
+from . import configs
+
+
+def _look_at(eye, target, up=(0.0, 0.0, 1.0)):
+    eye = np.asarray(eye, dtype=float)
+    forward = np.asarray(target, dtype=float) - eye
+    forward /= np.linalg.norm(forward)
+    side = np.cross(forward, up)
+    side /= np.linalg.norm(side)
+    matrix = np.eye(4)
+    matrix[0, :3], matrix[1, :3], matrix[2, :3] = side, np.cross(side, forward), -forward
+    matrix[:3, 3] = -matrix[:3, :3] @ eye
+    return matrix
+
+
+def _projection(size, near=0.1, far=100.0, half_height=None, lens=50.0, sensor=36.0):
+    """A square pinhole of ``lens`` mm on a ``sensor`` mm film, or orthographic of ``half_height``."""
+    matrix = np.zeros((4, 4))
+    if half_height is not None:
+        matrix[0, 0] = matrix[1, 1] = 1.0 / half_height
+        matrix[2, 2], matrix[2, 3], matrix[3, 3] = -2.0 / (far - near), -(far + near) / (far - near), 1.0
+        return matrix
+    matrix[0, 0] = matrix[1, 1] = 2.0 * lens / sensor
+    matrix[2, 2], matrix[2, 3], matrix[3, 2] = (far + near) / (near - far), 2.0 * far * near / (near - far), -1.0
+    return matrix
+
+
+def clouds(size):
+    """[(name, blocks, lights, view)]: the tests' cloud and the benchmark's dense cloud."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from render_inputs import SUN, cloud_blocks
+    test_view = View(_look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), _projection(size, half_height=1.9), size, size)
+    shot = configs.Shot(size, size)
+    bench_view = View(_look_at(shot.location, shot.target), _projection(size, lens=shot.lens), size, size)
+    return [("test_8000", cloud_blocks(), [SUN], test_view),
+            ("bench_dense", configs.cloud_blocks(configs.DENSE), shot.lights(), bench_view)]
+
+
+def relative_rmse(image, reference):
+    """RGB RMSE over the covered pixels (reference alpha > 1e-3) over the mean reference colour."""
+    covered = reference[..., 3] > 1e-3
+    return float(np.sqrt(np.mean((image[covered, :3] - reference[covered, :3]) ** 2))
+                 / np.mean(reference[covered, :3]))
+
+
+def convergence(size):
+    for name, blocks, lights, view in clouds(size):
+        particles = expand_particles(blocks)
+        images = {}
+        for n in (1, 2, 3, 4, 6):
+            start = time.perf_counter()
+            images[n] = render_continuous(particles, lights, view, subpixels=n)
+            print(f"{name} {size}px n={n}: {time.perf_counter() - start:.1f} s", flush=True)
+        truth = images[6]
+        for n in (1, 2, 3, 4):
+            step = relative_rmse(images[n], images[n + 1 if n < 4 else 6])
+            print(f"{name}: n={n} vs n=6 {100 * relative_rmse(images[n], truth):.2f} %, "
+                  f"vs next n {100 * step:.2f} %")
+        quarter = render_continuous(particles, lights, jittered_view(view, 0.25, 0.25), subpixels=1)
+        quarter4 = render_continuous(particles, lights, jittered_view(view, 0.25, 0.25), subpixels=4)
+        print(f"{name}: quarter-pixel shift changes n=1 by {100 * relative_rmse(quarter, images[1]):.2f} %, "
+              f"n=4 by {100 * relative_rmse(quarter4, images[4]):.2f} %", flush=True)
+
+
+def _timed(render, frames):
+    """(image, median ms of ``frames`` calls of ``render()`` after a warm-up)."""
+    render()
+    times = []
+    for _ in range(frames):
+        start = time.perf_counter()
+        image = render()
+        times.append((time.perf_counter() - start) * 1e3)
+    return image, float(np.median(times))
+
+
+def _candidates(renderer, blocks, lights, settings):
+    """name -> render(view): centre samples, supersampled n = 2, 3, and two jittered gathers
+    (the diagonal pair of the 2 x 2 grid, averaged: half the supersampled pixels)."""
+    def frame(view, n=1):
+        renderer.forget()   # the full frame: every pass runs
+        return renderer.render(blocks, lights, view, replace(settings, antialias=n)).image
+
+    def jittered(view):
+        renderer.forget()
+        first = renderer.render(blocks, lights, jittered_view(view, -0.25, -0.25), settings).image
+        return 0.5 * (first + renderer.render(blocks, lights, jittered_view(view, 0.25, 0.25), settings).image)
+
+    return {"centre": frame, "supersample 2": lambda v: frame(v, 2), "supersample 3": lambda v: frame(v, 3),
+            "jitter 2 samples": jittered}
+
+
+def renderer_candidates(size, frames=7, truth_subpixels=4, errors=True):
+    """Error against the pixel-averaged continuous reference and full frame time of each candidate
+    (one script, side by side), and the half-pixel flicker (the change a half-pixel camera shift
+    makes that the truth does not)."""
+    import bpy  # noqa: F401  (the GPU lives in Blender)
+    from ..core.model import RenderSettings
+    from ..gpu_shaders.context import ensure_gpu
+    from ..gpu_shaders.renderer import CloudRenderer
+    ensure_gpu()
+    for name, blocks, lights, view in clouds(size):
+        moved_view = jittered_view(view, 0.5, 0.5)
+        if errors:
+            particles = expand_particles(blocks)
+            truth = render_continuous(particles, lights, view, subpixels=truth_subpixels)
+            centre = render_continuous(particles, lights, view)
+            moved_truth = render_continuous(particles, lights, moved_view, subpixels=truth_subpixels)
+            covered = truth[..., 3] > 1e-3
+            print(f"{name} {size}px: continuous at pixel centres vs averaged "
+                  f"{100 * relative_rmse(centre, truth):.2f} %", flush=True)
+        renderer = CloudRenderer()
+        base_ms = None
+        for label, render in _candidates(renderer, blocks, lights, RenderSettings()).items():
+            image, ms = _timed(lambda: render(view), frames)
+            base_ms = base_ms or ms
+            line = f"{name} {size}px {label}: frame {ms:.0f} ms ({ms / base_ms:.2f}x)"
+            if errors:
+                flicker = (render(moved_view) - image) - (moved_truth - truth)
+                flicker = float(np.sqrt(np.mean(flicker[covered, :3] ** 2)) / np.mean(truth[covered, :3]))
+                line += (f", error {100 * relative_rmse(image, truth):.2f} % "
+                         f"(vs the centre-sampled reference {100 * relative_rmse(image, centre):.2f} %), "
+                         f"half-pixel flicker {100 * flicker:.2f} %")
+            print(line, flush=True)
+        renderer.free()
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", choices=("convergence", "renderer"))
+    parser.add_argument("--size", type=int, default=64)
+    parser.add_argument("--no-errors", action="store_true", help="frame times only (no CPU references)")
+    args = parser.parse_args(argv)
+    if args.what == "convergence":
+        convergence(args.size)
+    else:
+        renderer_candidates(args.size, errors=not args.no_errors)
+
+
+if __name__ == "__main__":
+    main()
