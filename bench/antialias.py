@@ -131,7 +131,7 @@ def renderer_candidates(size, frames=7, truth_subpixels=4, errors=True):
     makes that the truth does not)."""
     import bpy  # noqa: F401  (the GPU lives in Blender)
     from ..core.model import RenderSettings
-    from ..gpu_shaders.context import ensure_gpu
+    from ..gpu_start import ensure_gpu
     from ..gpu_shaders.renderer import CloudRenderer
     ensure_gpu()
     for name, blocks, lights, view in clouds(size):
