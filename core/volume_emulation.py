@@ -1,0 +1,122 @@
+"""CPU emulation of the VOLUME gather (docs/accuracy.md, "Order-independent volume gather").
+
+The medium's optical depth along each pixel's ray is binned into K camera-depth slices
+(froxels); one front-to-back integration per pixel then lights each slice at its middle with the
+exact sun transmittance (``LightDepthGrid``) and the HG phase. The chords are exact (perfect
+impostor profiles), so what it measures is the froxel design alone: K and the slice spacing.
+Pure numpy, used by the design study and by tests as a second opinion on the GPU pass.
+"""
+
+import numpy as np
+
+from .model import CloudError
+from .optics import LightDepthGrid, henyey_greenstein
+from .rays import iter_tile_hits, ray_ends
+from .reference_discrete import checked_lights, particle_arrays
+
+SPACINGS = ("LINEAR", "EXPONENTIAL")
+
+
+def slice_bounds(near, far, count, spacing="LINEAR"):
+    """(count + 1,) view depths of the slice boundaries over [near, far] (near > 0)."""
+    if spacing not in SPACINGS:
+        raise CloudError(f"spacing is {spacing!r}: use one of {', '.join(SPACINGS)}")
+    k = np.arange(count + 1) / count
+    if spacing == "LINEAR":
+        return near + k * (far - near)
+    return near * (far / near) ** k
+
+
+def median_fraction(od):
+    """Fraction of a uniform slice of optical depth ``od`` in front of the median of its
+    emission weight exp(-od x): -ln(1 - (1 - e^-od) / 2) / od (1/2 as od -> 0)."""
+    od = np.asarray(od, dtype=float)
+    small = od < 1e-4
+    safe = np.where(small, 1.0, od)
+    return np.where(small, 0.5 - od / 8.0, -np.log1p(0.5 * np.expm1(-safe)) / safe)
+
+
+def _light_depth(grid, hits, t):
+    """(R, K) optical depth toward the sun at ray distances ``t`` (R, K)."""
+    points = hits["origins"][:, None, :] + t[..., None] * hits["directions"][:, None, :]
+    return grid.optical_depth(points.reshape(-1, 3)).reshape(t.shape)
+
+
+def _exponential_light_integral(od, light_front, light_back):
+    """int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of optical depth ``od`` whose
+    light optical depth runs linearly from ``light_front`` (a) to ``light_back`` (b)."""
+    rate = od + (light_back - light_front)
+    small = np.abs(rate) < 1e-6
+    safe = np.where(small, 1.0, rate)
+    fraction = np.where(small, 1.0 - 0.5 * rate, -np.expm1(-safe) / safe)
+    return od * np.exp(-light_front) * fraction
+
+
+def render_volume_emulated(particles, lights, view, bounds, scene_depth=None, placement="QUANTILE"):
+    """(H, W, 4) float32 premultiplied RGBA of the froxel integration with slice boundaries
+    ``bounds`` (view depths, increasing); the medium outside [bounds[0], bounds[-1]] is lost.
+    ``placement``: where a slice is lit, "MIDDLE" of its covered part, "QUANTILE" (the median
+    of the emission weight sigma exp(-sigma t) of a uniform slice, nearer its front when dense)
+    "CENTROID" (the optical-depth-weighted mean depth of the slice's medium) or "ENDS" (the
+    light at both ends of the slice, its optical depth linear between them, integrated exactly
+    with the slice's view transmittance)."""
+    p = particle_arrays(particles)
+    lights = checked_lights(lights)
+    bounds = np.asarray(bounds, dtype=float)
+    image = np.zeros((view.height * view.width, 4))
+    if len(p["radii"]) == 0:
+        return image.reshape(view.height, view.width, 4).astype(np.float32)
+    grids = [LightDepthGrid(p["positions"], p["radii"], p["densities"], d) for d, _ in lights]
+    view_row = -np.asarray(view.view_matrix, dtype=float)[2]
+    for hits in iter_tile_hits(view, p["positions"], p["radii"], ray_ends(view, scene_depth)):
+        _integrate_tile(hits, p, lights, grids, view_row, bounds, image, placement)
+    return image.reshape(view.height, view.width, 4).astype(np.float32)
+
+
+def _integrate_tile(hits, p, lights, grids, view_row, bounds, image, placement):
+    rays = len(hits["pixels"])
+    origin_depth = hits["origins"] @ view_row[:3] + view_row[3]
+    depth_per_t = hits["directions"] @ view_row[:3]
+    t_bounds = (bounds[None, :] - origin_depth[:, None]) / depth_per_t[:, None]   # (R, K + 1)
+    t_bounds = np.maximum(t_bounds, 0.0)
+    ray, sphere = hits["ray"], hits["sphere"]
+    tau = p["densities"][sphere]
+    # Each chord's overlap with each slice, summed per ray: the optical depth per froxel.
+    lo = np.maximum(hits["t0"][:, None], t_bounds[ray, :-1])
+    hi = np.minimum(hits["t1"][:, None], t_bounds[ray, 1:])
+    overlap = tau[:, None] * np.maximum(hi - lo, 0.0)
+    count = bounds.size - 1
+    od = np.zeros((rays, count))
+    np.add.at(od, ray, overlap)
+    # The optical-depth-weighted albedo and anisotropy of each froxel.
+    albedo = np.zeros((rays, count, 3))
+    np.add.at(albedo, ray, overlap[..., None] * p["albedo"][sphere][:, None, :])
+    aniso = np.zeros((rays, count))
+    np.add.at(aniso, ray, overlap * p["anisotropy"][sphere][:, None])
+    safe = np.maximum(od, 1e-30)
+    albedo /= safe[..., None]
+    aniso /= safe
+    # Light at the middle of the part of each slice the ray covers (t_end clips it at the surface).
+    t_end = np.zeros(rays)
+    np.maximum.at(t_end, ray, hits["t1"])
+    t_lo = t_bounds[:, :-1]
+    length = np.maximum(np.minimum(t_bounds[:, 1:], t_end[:, None]) - t_lo, 0.0)
+    t_mid = t_lo + length * median_fraction(od) if placement == "QUANTILE" else t_lo + 0.5 * length
+    if placement == "CENTROID":
+        # The optical-depth-weighted mean depth of the slice's medium (one more value per froxel).
+        moment = np.zeros((rays, count))
+        np.add.at(moment, ray, overlap * 0.5 * (lo + hi))
+        t_mid = np.where(od > 0, moment / safe, t_mid)
+    view_before = np.exp(-(np.cumsum(od, axis=1) - od))
+    colour = np.zeros((rays, 3))
+    for grid, (direction, radiance) in zip(grids, lights):
+        cos = -(hits["directions"] @ direction)
+        phase = henyey_greenstein(np.repeat(cos, count), aniso.ravel()).reshape(rays, count)
+        if placement == "ENDS":
+            weight = view_before * _exponential_light_integral(od, _light_depth(grid, hits, t_lo),
+                                                               _light_depth(grid, hits, t_lo + length))
+        else:
+            weight = view_before * -np.expm1(-od) * np.exp(-_light_depth(grid, hits, t_mid))
+        colour += np.einsum("rk,rkc->rc", weight * phase, albedo) * radiance
+    image[hits["pixels"], :3] = colour
+    image[hits["pixels"], 3] = -np.expm1(-od.sum(axis=1))
