@@ -16,6 +16,9 @@ class CloudError(ValueError):
 
 DISTRIBUTIONS = ("UNIFORM", "GAUSSIAN", "CLUMPED")
 OCCLUSION_MODES = ("DEPTH_IMPOSTOR", "BILLBOARD")
+# VOLUME: the continuous medium in camera-depth slices, order independent (gpu_shaders/volume_pass.py);
+# PAPER: the paper's back-to-front block gather (gpu_shaders/gather_pass.py).
+GATHER_MODES = ("VOLUME", "PAPER")
 
 
 @dataclass(frozen=True)
@@ -175,6 +178,7 @@ class RenderSettings:
     multiple_scattering: bool = False
     object_occlusion: bool = True
     occlusion_mode: str = "DEPTH_IMPOSTOR"
+    gather_mode: str = "PAPER"              # one of GATHER_MODES (VOLUME ignores self_shadowing, multiple_scattering)
 
 
 def orthonormal_basis(direction):

@@ -15,6 +15,7 @@ from .rays import iter_tile_hits, ray_ends
 from .reference_discrete import checked_lights, particle_arrays
 
 SPACINGS = ("LINEAR", "EXPONENTIAL")
+PLACEMENTS = ("MIDDLE", "QUANTILE", "CENTROID", "ENDS")
 
 
 def slice_bounds(near, far, count, spacing="LINEAR"):
@@ -52,28 +53,33 @@ def _exponential_light_integral(od, light_front, light_back):
     return od * np.exp(-light_front) * fraction
 
 
-def render_volume_emulated(particles, lights, view, bounds, scene_depth=None, placement="QUANTILE"):
+def render_volume_emulated(particles, lights, view, bounds, scene_depth=None, placement="ENDS"):
     """(H, W, 4) float32 premultiplied RGBA of the froxel integration with slice boundaries
     ``bounds`` (view depths, increasing); the medium outside [bounds[0], bounds[-1]] is lost.
     ``placement``: where a slice is lit, "MIDDLE" of its covered part, "QUANTILE" (the median
     of the emission weight sigma exp(-sigma t) of a uniform slice, nearer its front when dense)
     "CENTROID" (the optical-depth-weighted mean depth of the slice's medium) or "ENDS" (the
     light at both ends of the slice, its optical depth linear between them, integrated exactly
-    with the slice's view transmittance)."""
+    with the slice's view transmittance: what the GPU does)."""
+    if placement not in PLACEMENTS:
+        raise CloudError(f"placement is {placement!r}: use one of {', '.join(PLACEMENTS)}")
     p = particle_arrays(particles)
     lights = checked_lights(lights)
     bounds = np.asarray(bounds, dtype=float)
+    if bounds.ndim != 1 or len(bounds) < 2 or not np.all(np.diff(bounds) > 0) or bounds[0] <= 0:
+        raise CloudError("slice bounds must be at least two increasing positive view depths: use slice_bounds")
     image = np.zeros((view.height * view.width, 4))
     if len(p["radii"]) == 0:
         return image.reshape(view.height, view.width, 4).astype(np.float32)
     grids = [LightDepthGrid(p["positions"], p["radii"], p["densities"], d) for d, _ in lights]
     view_row = -np.asarray(view.view_matrix, dtype=float)[2]
-    for hits in iter_tile_hits(view, p["positions"], p["radii"], ray_ends(view, scene_depth)):
-        _integrate_tile(hits, p, lights, grids, view_row, bounds, image, placement)
+    ends = ray_ends(view, scene_depth)
+    for hits in iter_tile_hits(view, p["positions"], p["radii"], ends):
+        _integrate_tile(hits, p, lights, grids, view_row, bounds, image, placement, ends.reshape(-1)[hits["pixels"]])
     return image.reshape(view.height, view.width, 4).astype(np.float32)
 
 
-def _integrate_tile(hits, p, lights, grids, view_row, bounds, image, placement):
+def _integrate_tile(hits, p, lights, grids, view_row, bounds, image, placement, t_end):
     rays = len(hits["pixels"])
     origin_depth = hits["origins"] @ view_row[:3] + view_row[3]
     depth_per_t = hits["directions"] @ view_row[:3]
@@ -96,9 +102,7 @@ def _integrate_tile(hits, p, lights, grids, view_row, bounds, image, placement):
     safe = np.maximum(od, 1e-30)
     albedo /= safe[..., None]
     aniso /= safe
-    # Light at the middle of the part of each slice the ray covers (t_end clips it at the surface).
-    t_end = np.zeros(rays)
-    np.maximum.at(t_end, ray, hits["t1"])
+    # Light over the part of each slice in front of the surface (t_end: the ray's end, as on the GPU).
     t_lo = t_bounds[:, :-1]
     length = np.maximum(np.minimum(t_bounds[:, 1:], t_end[:, None]) - t_lo, 0.0)
     t_mid = t_lo + length * median_fraction(od) if placement == "QUANTILE" else t_lo + 0.5 * length
@@ -115,6 +119,7 @@ def _integrate_tile(hits, p, lights, grids, view_row, bounds, image, placement):
         if placement == "ENDS":
             weight = view_before * _exponential_light_integral(od, _light_depth(grid, hits, t_lo),
                                                                _light_depth(grid, hits, t_lo + length))
+
         else:
             weight = view_before * -np.expm1(-od) * np.exp(-_light_depth(grid, hits, t_mid))
         colour += np.einsum("rk,rkc->rc", weight * phase, albedo) * radiance

@@ -6,38 +6,6 @@
 
 #define OCCLUSION_DEPTH_IMPOSTOR 1
 #define OCCLUSION_BILLBOARD 2
-#define PI 3.14159265358979
-
-float phase_hg(float cos_theta, float g)
-{
-  /* Same normalisation as core.optics.henyey_greenstein. */
-  float denominator = max(1.0 + g * g - 2.0 * g * cos_theta, 1e-30);
-  return (1.0 - g * g) / (4.0 * PI * pow(denominator, 1.5));
-}
-
-vec4 bank_texel(int bank, vec2 coord)
-{
-  /* Explicit LOD: the bank is chosen per fragment, outside uniform control flow. */
-  switch (bank) {
-    case 0: return textureLod(bank0, coord, 0.0);
-    case 1: return textureLod(bank1, coord, 0.0);
-    case 2: return textureLod(bank2, coord, 0.0);
-    case 3: return textureLod(bank3, coord, 0.0);
-    case 4: return textureLod(bank4, coord, 0.0);
-    default: return textureLod(bank5, coord, 0.0);
-  }
-}
-
-/* Optical depth from light `light` down to its slice k (0 is the light-side bound, OD 0). */
-float slice_optical_depth(int light, int k, vec2 uv)
-{
-  if (k <= 0) {
-    return 0.0;
-  }
-  int group = (k - 1) / 4;
-  int tile = int(P.lights[5 * light + 4].y) + group / MAX_COLOR_SLOTS;
-  return bank_texel(group % MAX_COLOR_SLOTS, atlas_coord(P.bank_atlas, tile, uv))[(k - 1) % 4];
-}
 
 struct Block {
   vec3 centre;
@@ -165,30 +133,12 @@ float opacity(float od)
 void main()
 {
   Block block = fetch_block(block_index);
-  vec2 ndc = 2.0 * gl_FragCoord.xy / P.viewport.xy - 1.0;
-  vec4 near4 = P.inverse_view_projection * vec4(ndc, -1.0, 1.0);
-  vec4 far4 = P.inverse_view_projection * vec4(ndc, 1.0, 1.0);
-  vec3 origin = near4.xyz / near4.w;
-  vec3 ray = far4.xyz / far4.w - origin;
-  float ray_length = length(ray);
-  ray /= ray_length;
-
-  /* The impostor seen along d (the block's camera impostor direction, u x v of its frame) stands
-   * in for the block seen along the ray: the ray's closest approach to the centre, turned by the
-   * rotation taking the ray onto d, gives the texel, and depths count along the ray from there
-   * (exact for a sphere under any projection). */
+  vec3 origin, ray;
+  float ray_length, t_centre;
+  camera_ray(P.inverse_view_projection, P.viewport.xy, gl_FragCoord.xy, origin, ray, ray_length);
   vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, block.camera_tile, 0);
   vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, block.camera_tile, 1);
-  vec3 d = cross(frame_u.xyz, frame_v.xyz);
-  float along = dot(ray, d);
-  if (along < -0.99) {
-    discard;
-  }
-  float t_centre = dot(block.centre - origin, ray);
-  vec3 offset = origin + t_centre * ray - block.centre;
-  vec3 axis = cross(ray, d);
-  vec3 turned = offset + cross(axis, offset) + cross(axis, cross(axis, offset)) / (1.0 + along);
-  vec2 local = vec2(dot(turned, frame_u.xyz), dot(turned, frame_v.xyz)) / (block.scale * frame_u.w);
+  vec2 local = ray_impostor_local(origin, ray, block.centre, block.scale, frame_u, frame_v, t_centre);
   if (any(greaterThan(abs(local), vec2(1.0)))) {
     discard;
   }

@@ -182,7 +182,8 @@ def _shader():
     info.vertex_out(interface)
     info.fragment_out(0, "VEC4", "gather_out")
     info.vertex_source(shader_source("instance_fetch.glsl", "gather_pass.vert.glsl"))
-    info.fragment_source(shader_source("instance_fetch.glsl", "atlas.glsl", "slices.glsl", "gather_pass.frag.glsl"))
+    info.fragment_source(shader_source("instance_fetch.glsl", "atlas.glsl", "slices.glsl", "block_ray.glsl",
+                                              "light_slices.glsl", "gather_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
 
 

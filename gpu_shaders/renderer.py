@@ -9,7 +9,7 @@ import gpu
 import numpy as np
 
 from ..core.culling import block_spheres, occluded_spheres, spheres_in_frustum, subset_blocks
-from ..core.model import OCCLUSION_MODES, CloudError, _require_int
+from ..core.model import GATHER_MODES, OCCLUSION_MODES, CloudError, _require_int
 from ..core.particles import recentred
 from ..core.rays import check_view
 from ..core.reference_discrete import checked_lights
@@ -20,6 +20,8 @@ from .impostor_pass import ImpostorPass, check_prototypes
 from .light_pass import LightPass
 from .scene_depth_pass import EMPTY_DEPTH, SceneDepth
 from .textures import float_texture, read_texture, wait_for
+from .volume_integrate_pass import VolumeIntegratePass
+from .volume_pass import VolumePass
 
 
 @dataclass
@@ -46,6 +48,8 @@ def check_settings(settings):
     _require_int(settings.light_resolution, "light_resolution", 8, 1024)
     if settings.occlusion_mode not in OCCLUSION_MODES:
         raise CloudError(f"occlusion_mode is {settings.occlusion_mode!r}: use one of {', '.join(OCCLUSION_MODES)}")
+    if settings.gather_mode not in GATHER_MODES:
+        raise CloudError(f"gather_mode is {settings.gather_mode!r}: use one of {', '.join(GATHER_MODES)}")
 
 
 def check_blocks(blocks):
@@ -135,18 +139,18 @@ class CloudRenderer:
         self.impostor_pass = ImpostorPass()
         self.light_pass = LightPass()
         self.gather_pass = GatherPass()
+        self.volume_pass = VolumePass()
+        self.volume_integrate_pass = VolumeIntegratePass()
         self.sync_timings = sync_timings
         self.reuse = reuse
         self.culling = culling
         self.camera_tolerance = float(camera_tolerance)
         self.light_tolerance = float(light_tolerance)
         self._camera, self._light_impostors, self._slices = _Kept(), _Kept(), _Kept()
-        self._empty_texels = {}   # camera impostors version -> fraction of empty texels
 
     def forget(self):
         """Drop every kept result (the next frame recomputes all passes; GPU targets stay)."""
         self._camera, self._light_impostors, self._slices = _Kept(), _Kept(), _Kept()
-        self._empty_texels = {}
 
     def render(self, blocks, lights, view, settings, scene_depth=None):
         """FrameResult with the image read back to numpy."""
@@ -167,9 +171,9 @@ class CloudRenderer:
         or "none" (no lit sun or no block); ``impostors`` rendered this frame; ``light_passes``
         draws of the light pass this frame; ``skipped_lights`` suns of zero radiance;
         ``slices`` used (0 without a light pass); ``blocks_culled_frustum``,
-        ``blocks_culled_occluded``; ``empty_texels``
-        the fraction of camera impostor texels that are empty (their fragments are discarded
-        before any lighting); the gather's ``gather_blocks`` and ``full_screen_blocks``."""
+        ``blocks_culled_occluded``; the gather's ``gather_blocks`` and ``full_screen_blocks``;
+        ``gather_mode``, and in VOLUME mode ``volume_slices`` K and ``volume_draws``. Timings:
+        the gather's ms are the VOLUME injection and integration together."""
         check_blocks(blocks)
         checked = checked_lights(lights)
         check_view(view)
@@ -222,7 +226,6 @@ class CloudRenderer:
             key) if lights else (None, "none")
         if self.sync_timings and "ran" in (counters["impostor"], counters["light_impostor"]):
             wait_for(camera.texture)
-        counters["empty_texels"] = self._empty_fraction(camera)
         timings["impostor"] = (time.perf_counter() - start) * 1e3
         counters["impostors"] = len(prototypes) * ((counters["impostor"] == "ran")
                                                    + len(lights) * (counters["light_impostor"] == "ran"))
@@ -251,8 +254,12 @@ class CloudRenderer:
 
         start = time.perf_counter()
         seen = self._seen_blocks(blocks, view, settings, depth_map, counters)
-        texture, gather_counters = self.gather_pass.render(seen, view, camera, light_impostors, slices,
-                                                           settings, scene_depth)
+        if settings.gather_mode == "VOLUME":
+            texture, gather_counters = self._volume(seen, view, camera, slices, settings, scene_depth)
+        else:
+            texture, gather_counters = self.gather_pass.render(seen, view, camera, light_impostors, slices,
+                                                               settings, scene_depth)
+        counters["gather_mode"] = settings.gather_mode
         if self.sync_timings:
             wait_for(texture)
         timings["gather"] = (time.perf_counter() - start) * 1e3
@@ -275,22 +282,24 @@ class CloudRenderer:
             keep &= ~hidden
         return blocks if np.all(keep) else subset_blocks(blocks, keep)
 
-    def _empty_fraction(self, camera):
-        """Fraction of the camera impostors' texels that are empty, read once per new impostor set."""
-        version = self._camera.version
-        if version not in self._empty_texels:
-            coverage = read_texture(camera.texture)[..., 3]
-            tiles = [camera.atlas.crop(coverage, camera.tile(0, p)) for p in range(camera.prototype_count)]
-            self._empty_texels = {version: float(np.mean([np.mean(tile <= 0.0) for tile in tiles]))}
-        return self._empty_texels[version]
+    def _volume(self, blocks, view, camera, slices, settings, scene_depth):
+        """(texture, counters) of the VOLUME gather: froxel injection, then integration. The
+        scene depth cuts the medium (either occlusion mode) when object occlusion is on."""
+        cut = scene_depth if settings.object_occlusion else None
+        froxels, counters = self.volume_pass.render(blocks, view, camera, settings.impostor_resolution, cut)
+        counters["volume_slices"] = froxels.slices
+        return self.volume_integrate_pass.render(froxels, view, slices, cut), counters
 
     def texture_bytes(self):
         """GPU memory of the targets kept between frames (per-frame instance data not counted)."""
-        return self.impostor_pass.texture_bytes() + self.light_pass.texture_bytes() + self.gather_pass.texture_bytes()
+        return (self.impostor_pass.texture_bytes() + self.light_pass.texture_bytes() + self.gather_pass.texture_bytes()
+                + self.volume_pass.texture_bytes() + self.volume_integrate_pass.texture_bytes())
 
     def free(self):
         """Release every GPU resource the renderer holds (it rebuilds them on the next frame)."""
         self.impostor_pass.free()
         self.light_pass.free()
         self.gather_pass.free()
+        self.volume_pass.free()
+        self.volume_integrate_pass.free()
         self.forget()

@@ -1,0 +1,112 @@
+/* Front-to-back integration of one pixel's froxels (volume_integrate_pass.py).
+ *
+ * Texture fetches per fragment: material 1, scene depth 1 (occlusion on), one slice texel per 4
+ * froxels (K/4: 8 at K = 32); per non-empty froxel and light one light-slice lookup at the
+ * froxel's far end (its near end is the previous froxel's far end, kept), 1 bank fetch when the
+ * two enclosing light slices share an RGBA texel (3 of 4 cases), else 2; the first non-empty
+ * froxel of a run adds one lookup at its near end. At K = 32, one sun: at most 10 + 2 x 32. */
+
+#define OCCLUSION_ON 0.5
+
+vec4 froxel_texel(int group, ivec2 pixel)
+{
+  switch (group) {
+    case 0: return texelFetch(froxels0, pixel, 0);
+    case 1: return texelFetch(froxels1, pixel, 0);
+    case 2: return texelFetch(froxels2, pixel, 0);
+    case 3: return texelFetch(froxels3, pixel, 0);
+    case 4: return texelFetch(froxels4, pixel, 0);
+    case 5: return texelFetch(froxels5, pixel, 0);
+    case 6: return texelFetch(froxels6, pixel, 0);
+    default: return texelFetch(froxels7, pixel, 0);
+  }
+}
+
+/* View depth of slice boundary k (0..K): exponential over [near, far], as volume_pass.frag.glsl. */
+float froxel_depth(float k)
+{
+  return P.froxels.x * pow(P.froxels.y / P.froxels.x, k / P.viewport.z);
+}
+
+/* Optical depth from light `light` down to `point`: linear between the two enclosing slices,
+ * both read from one texel where they share it. */
+float light_optical_depth(int light, vec3 point)
+{
+  vec4 light_u = P.lights[5 * light + 0];
+  vec4 light_v = P.lights[5 * light + 1];
+  vec4 light_d = P.lights[5 * light + 2];
+  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
+  float slices = P.froxels.z;
+  vec2 uv = (vec2(dot(point, light_u.xyz), dot(point, light_v.xyz)) - vec2(light_u.w, light_v.w)) / size;
+  float kf = clamp((dot(point, light_d.xyz) - z0) / (z1 - z0) * slices, 0.0, slices);
+  int k_lo = min(int(floor(kf)), int(slices) - 1);
+  int k_hi = k_lo + 1;
+  int group = (k_hi - 1) / 4;
+  int tile = int(P.lights[5 * light + 4].y) + group / MAX_COLOR_SLOTS;
+  vec4 texel = bank_texel(group % MAX_COLOR_SLOTS, atlas_coord(P.bank_atlas, tile, uv));
+  float od_hi = texel[(k_hi - 1) % 4];
+  float od_lo = (k_lo == 0) ? 0.0 : ((k_lo % 4 != 0) ? texel[(k_lo - 1) % 4] : slice_optical_depth(light, k_lo, uv));
+  return mix(od_lo, od_hi, kf - float(k_lo));
+}
+
+/* int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
+ * light optical depth runs linearly from a to b (core/volume_emulation.py). */
+float slice_light(float od, float a, float b)
+{
+  float rate = od + b - a;
+  float fraction = (abs(rate) < 1e-4) ? 1.0 - 0.5 * rate : (1.0 - exp(-rate)) / rate;
+  return od * exp(-a) * fraction;
+}
+
+void main()
+{
+  ivec2 pixel = ivec2(gl_FragCoord.xy);
+  vec3 origin, ray;
+  float ray_length;
+  camera_ray(P.inverse_view_projection, P.viewport.xy, gl_FragCoord.xy, origin, ray, ray_length);
+  float origin_depth = dot(P.depth_row, vec4(origin, 1.0));
+  float depth_per_t = dot(P.depth_row.xyz, ray);
+  float t_end = ray_length;
+  if (P.froxels.w > OCCLUSION_ON) {
+    t_end = min(t_end, (texelFetch(scene_depth, pixel, 0).r - origin_depth) / depth_per_t);
+  }
+  int slices = int(P.viewport.z);
+  int lights = int(P.viewport.w);
+  float lit[MAX_LIGHTS], at_end[MAX_LIGHTS];
+  for (int light = 0; light < MAX_LIGHTS; light++) {
+    lit[light] = 0.0;
+    at_end[light] = 0.0;
+  }
+  float transmittance = 1.0, total = 0.0, t_kept = -1.0;
+  vec4 texel = vec4(0.0);
+  float t_a = max((froxel_depth(0.0) - origin_depth) / depth_per_t, 0.0);
+  for (int k = 0; k < slices; k++) {
+    if (k % 4 == 0) {
+      texel = froxel_texel(k / 4, pixel);
+    }
+    float od = texel[k % 4];
+    float t_b = max((froxel_depth(float(k + 1)) - origin_depth) / depth_per_t, 0.0);
+    float t_lit = min(t_b, t_end);
+    if (od > 0.0 && t_lit > t_a) {
+      for (int light = 0; light < lights; light++) {
+        float a = (t_kept == t_a) ? at_end[light] : light_optical_depth(light, origin + t_a * ray);
+        at_end[light] = light_optical_depth(light, origin + t_lit * ray);
+        lit[light] += transmittance * slice_light(od, a, at_end[light]);
+      }
+      t_kept = t_lit;
+      transmittance *= exp(-od);
+      total += od;
+    }
+    t_a = t_b;
+  }
+  vec4 material = texelFetch(material, pixel, 0);
+  float weight = (total > 0.0) ? 1.0 / total : 0.0;
+  vec3 colour = vec3(0.0);
+  for (int light = 0; light < lights; light++) {
+    float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
+    colour += P.lights[5 * light + 3].xyz * phase_hg(cos_theta, clamp(material.a * weight, -0.999, 0.999)) * lit[light];
+  }
+  /* 1 - exp(-total) without float32 cancellation for a faint pixel (gather_pass.frag.glsl). */
+  float alpha = (total < 1e-3) ? total * (1.0 - 0.5 * total * (1.0 - total / 3.0)) : 1.0 - exp(-total);
+  volume_out = vec4(colour * material.rgb * weight, alpha);
+}

@@ -1,0 +1,126 @@
+"""VOLUME gather, part 2: the front-to-back integration of the froxels (architecture.md,
+"Volume gather"), one full-screen pass.
+
+Per pixel, slice by slice from the camera: the slice's optical depth od (volume_pass.py), the
+light's optical depth at both ends of the slice's part of the ray (the light slices at those
+world positions), taken linear between them and integrated exactly with the slice's view
+transmittance, times the transmittance in front of the slice. The scene depth ends the last
+slice at the surface. Albedo and anisotropy are the pixel's optical-depth-weighted means; HG
+phase per light. Output: premultiplied RGBA (alpha 1 - exp(-sum od)).
+"""
+
+import gpu
+import numpy as np
+
+from ..core.model import CloudError
+from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS
+from .light_pass import MAX_COLOR_SLOTS
+from .textures import float_texture, quad_batch, shader_source, uniform_block, vec4
+from .volume_pass import MAX_VOLUME_SLICES
+
+
+def _typedefs():
+    return f"""
+struct IntegrateParams {{
+  mat4 inverse_view_projection;
+  vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
+  vec4 viewport;           /* width, height, slices K, light count */
+  vec4 froxels;            /* near, far, light slices S, occlusion on */
+  vec4 bank_atlas;         /* the light banks' Atlas (textures.py) */
+  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile */
+}};
+"""
+
+
+def _shader():
+    interface = gpu.types.GPUStageInterfaceInfo("volume_integrate_interface")
+    interface.smooth("VEC2", "unused_uv")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.typedef_source(_typedefs())
+    info.uniform_buf(0, "IntegrateParams", "P")
+    info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
+    info.define("MAX_LIGHTS", str(MAX_LIGHTS))
+    samplers = [f"froxels{k}" for k in range(MAX_VOLUME_SLICES // 4)] + ["material", "scene_depth"]
+    samplers += [f"bank{slot}" for slot in range(MAX_COLOR_SLOTS)]
+    for slot, name in enumerate(samplers):
+        info.sampler(slot, "FLOAT_2D", name)
+    info.vertex_in(0, "VEC2", "corner")
+    info.vertex_out(interface)
+    info.fragment_out(0, "VEC4", "volume_out")
+    info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
+    info.fragment_source(shader_source("atlas.glsl", "block_ray.glsl", "light_slices.glsl",
+                                       "volume_integrate_pass.frag.glsl"))
+    return gpu.shader.create_from_info(info)
+
+
+def light_records(maps, light_slices):
+    """(_LIGHT_RECORDS * MAX_LIGHTS, 4) per-light uniform records, the gather's layout."""
+    lights = np.zeros((_LIGHT_RECORDS * MAX_LIGHTS, 4))
+    for index, light_map in enumerate(maps):
+        u0, v0, size = light_map.window
+        z0, z1 = light_map.depth_range
+        lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
+            vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
+            vec4(light_map.radiance, z1), (size, index * light_slices.passes, 0.0, 0.0)]
+    return lights
+
+
+class VolumeIntegratePass:
+    """Integrates Froxels into an RGBA32F image; keeps its shader, batch and target."""
+
+    def __init__(self):
+        self._shader = self._batch = self._placeholders = None
+        self._target = self._framebuffer = None
+
+    def _prepare(self, width, height):
+        if self._shader is None:
+            self._shader = _shader()
+            self._batch = quad_batch(self._shader)
+            self._placeholders = {"rgba": float_texture(np.zeros((1, 1, 4))),
+                                  "depth": float_texture(np.full((1, 1, 1), 1e30), format="R32F")}
+        if self._target is None or (self._target.width, self._target.height) != (width, height):
+            self._target = gpu.types.GPUTexture((width, height), format="RGBA32F")
+            self._framebuffer = gpu.types.GPUFrameBuffer(color_slots=(self._target,))
+
+    def render(self, froxels, view, light_slices, scene_depth=None):
+        """The RGBA32F texture of the integrated froxels; ``light_slices`` may be None (no lit
+        sun: the image has alpha only); ``scene_depth`` the R32F texture the injection used."""
+        maps = light_slices.maps if light_slices is not None else []
+        if len(maps) > MAX_LIGHTS:
+            raise CloudError(f"{len(maps)} sun lights with radiance: the cloud renderer takes at most "
+                             f"{MAX_LIGHTS}; turn some off or merge them")
+        width, height = int(view.width), int(view.height)
+        self._prepare(width, height)
+        with self._framebuffer.bind():
+            gpu.state.viewport_set(0, 0, width, height)
+            self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
+            if froxels.empty:
+                return self._target
+            view_matrix = np.asarray(view.view_matrix, dtype=float)
+            view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
+            params = uniform_block(
+                np.linalg.inv(view_projection), -view_matrix[2], (width, height, froxels.slices, len(maps)),
+                (froxels.near, froxels.far, light_slices.slices if maps else 1, float(scene_depth is not None)),
+                light_slices.atlas.glsl() if maps else np.ones(4), light_records(maps, light_slices))
+            gpu.state.depth_test_set("NONE")
+            gpu.state.blend_set("NONE")
+            shader = self._shader
+            shader.bind()
+            shader.uniform_block("P", params)
+            for k in range(MAX_VOLUME_SLICES // 4):
+                texture = froxels.textures[k] if k < froxels.groups else self._placeholders["rgba"]
+                shader.uniform_sampler(f"froxels{k}", texture)
+            shader.uniform_sampler("material", froxels.textures[froxels.groups])
+            shader.uniform_sampler("scene_depth", scene_depth if scene_depth is not None else self._placeholders["depth"])
+            banks = light_slices.banks if maps else []
+            for slot in range(MAX_COLOR_SLOTS):
+                shader.uniform_sampler(f"bank{slot}", banks[slot] if slot < len(banks) else self._placeholders["rgba"])
+            self._batch.draw(shader)
+        return self._target
+
+    def texture_bytes(self):
+        return self._target.width * self._target.height * 16 if self._target is not None else 0
+
+    def free(self):
+        self._shader = self._batch = self._placeholders = None
+        self._target = self._framebuffer = None

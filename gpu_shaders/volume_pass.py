@@ -1,0 +1,183 @@
+"""VOLUME gather, part 1: froxel injection (architecture.md, "Volume gather").
+
+Each block adds the optical depth its camera impostor's depth profile puts along each pixel's
+ray into K camera-depth slices (froxels) spaced exponentially over the blocks' view-depth range,
+four slices per full-resolution RGBA32F target, by additive blending: the sum over blocks is the
+continuous medium's optical depth per froxel, whatever the blocks' order. One more target holds
+the pixel's optical-depth-weighted albedo and anisotropy (sum od x albedo, sum od x g): per
+pixel, not per froxel, so overlapping clouds of different albedo or g mix theirs along the ray
+(docs/accuracy.md). The scene depth cuts each block's interval exactly at the surface.
+
+The vertex stage is the PAPER gather's (gather_pass.vert.glsl): the same block quads.
+"""
+
+from dataclasses import dataclass
+
+import gpu
+import numpy as np
+
+from ..core.culling import block_spheres
+from ..core.model import CloudError
+from ..core.sorting import view_depths
+from .gather_pass import BLOCK_TEXELS, block_gather_data, near_depth
+from .impostor_pass import DEPTH_SLICES
+from .light_pass import MAX_COLOR_SLOTS
+from .textures import float_texture, quad_batch, shader_source, uniform_block
+
+# Camera-depth slices K. CPU emulation (bench/volume_design.py, docs/accuracy.md): on the
+# 8000-particle cloud at 64x64, exponential spacing over the cloud's depth range with the light
+# at both slice ends leaves 0.12 / 0.051 / 0.018 of the continuous reference at K = 16 / 32 / 64.
+# 32 is the most the integration samples: 8 slice textures + material + depth + 6 light banks
+# are 16 samplers.
+VOLUME_SLICES = 32
+MAX_VOLUME_SLICES = 32
+
+
+@dataclass
+class Froxels:
+    """The injected slice grid: ``textures`` (K/4 slice targets, then the material target),
+    ``slices`` K, ``near``/``far`` the view depths of the first and last slice boundaries
+    (boundary k at near (far / near)^(k / K)); ``empty`` when no block lies in front of the camera."""
+
+    textures: list
+    slices: int
+    near: float
+    far: float
+    empty: bool
+
+    @property
+    def groups(self):
+        return self.slices // 4
+
+    def bounds(self):
+        """(K + 1,) view depths of the slice boundaries (core.volume_emulation.slice_bounds)."""
+        return self.near * (self.far / self.near) ** (np.arange(self.slices + 1) / self.slices)
+
+
+def froxel_range(blocks, view, resolution):
+    """(near, far) view depths holding every block's sphere in front of the near plane (near >=
+    the near plane's depth); far <= near when none is."""
+    if len(blocks) == 0:
+        return 1.0, 1.0
+    centres, radii = block_spheres(blocks, resolution)
+    depth = view_depths(centres, view)
+    near = max(float(np.min(depth - radii)), near_depth(view), 1e-6)
+    return near, float(np.max(depth + radii))
+
+
+def check_volume_slices(slices):
+    if isinstance(slices, bool) or int(slices) != slices or not 4 <= slices <= MAX_VOLUME_SLICES or slices % 4:
+        raise CloudError(f"volume slices is {slices}: give a multiple of 4 from 4 to {MAX_VOLUME_SLICES}")
+    return int(slices)
+
+
+def _typedefs():
+    return """
+struct VolumeParams {
+  mat4 view_projection;
+  mat4 inverse_view_projection;
+  vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
+  vec4 viewport;           /* width, height, slices K, first target of this draw */
+  vec4 froxels;            /* near, far, -, occlusion on */
+  ivec4 counts;            /* per-row counts: blocks, camera frames; targets (K/4 + 1) */
+  ivec4 layers;            /* depth slice layer stride of the camera impostors */
+  vec4 camera_atlas;
+};
+"""
+
+
+def _shader():
+    interface = gpu.types.GPUStageInterfaceInfo("volume_interface")
+    interface.flat("INT", "block_index")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.typedef_source(_typedefs())
+    info.uniform_buf(0, "VolumeParams", "P")
+    info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
+    info.define("DEPTH_SLICES", str(DEPTH_SLICES))
+    for slot, name in enumerate(("blocks", "camera_frames", "camera_impostors", "scene_depth")):
+        info.sampler(slot, "FLOAT_2D", name)
+    info.vertex_in(0, "VEC2", "corner")
+    info.vertex_out(interface)
+    for slot in range(MAX_COLOR_SLOTS):
+        info.fragment_out(slot, "VEC4", f"froxels{slot}")
+    info.vertex_source(shader_source("instance_fetch.glsl", "gather_pass.vert.glsl"))
+    info.fragment_source(shader_source("instance_fetch.glsl", "atlas.glsl", "slices.glsl", "block_ray.glsl",
+                                       "volume_pass.frag.glsl"))
+    return gpu.shader.create_from_info(info)
+
+
+class VolumePass:
+    """Injects blocks into a Froxels grid; keeps its shader, batch and targets between calls.
+    ``slices``: K (a multiple of 4, at most MAX_VOLUME_SLICES)."""
+
+    def __init__(self, slices=VOLUME_SLICES):
+        self.slices = check_volume_slices(slices)
+        self._shader = self._batch = self._placeholder = None
+        self._targets, self._framebuffers, self._key = [], [], None
+
+    def _prepare(self, width, height):
+        if self._shader is None:
+            self._shader = _shader()
+            self._batch = quad_batch(self._shader)
+            self._placeholder = float_texture(np.full((1, 1, 1), 1e30), format="R32F")
+        key = (width, height, self.slices)
+        if self._key != key:
+            self._targets = [gpu.types.GPUTexture((width, height), format="RGBA32F")
+                             for _ in range(self.slices // 4 + 1)]
+            self._framebuffers = [gpu.types.GPUFrameBuffer(color_slots=tuple(self._targets[i:i + MAX_COLOR_SLOTS]))
+                                  for i in range(0, len(self._targets), MAX_COLOR_SLOTS)]
+            self._key = key
+
+    def render(self, blocks, view, camera_impostors, resolution, scene_depth=None):
+        """Froxels of ``blocks`` (valid until the next call); ``scene_depth`` an R32F GPUTexture
+        of linear view depth (1e30 where empty) cutting the medium, or None. Also returns the
+        counters ``gather_blocks``, ``full_screen_blocks`` and ``volume_draws``."""
+        width, height = int(view.width), int(view.height)
+        self._prepare(width, height)
+        near, far = froxel_range(blocks, view, resolution)
+        froxels = Froxels(textures=self._targets, slices=self.slices, near=near, far=max(far, near * (1 + 1e-6)),
+                          empty=not far > near)
+        block_data, count, full_screen = block_gather_data(blocks, camera_impostors.extents, view,
+                                                           camera_impostors.directions, False)
+        for framebuffer in self._framebuffers:
+            with framebuffer.bind():
+                framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
+        counters = {"gather_blocks": count, "full_screen_blocks": full_screen, "volume_draws": 0}
+        if froxels.empty or count == 0:
+            froxels.empty = True
+            return froxels, counters
+        camera_frames = camera_impostors.frame_data()
+        view_matrix = np.asarray(view.view_matrix, dtype=float)
+        view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
+        shader = self._shader
+        for index, framebuffer in enumerate(self._framebuffers):
+            params = uniform_block(
+                view_projection, np.linalg.inv(view_projection), -view_matrix[2],
+                (width, height, self.slices, index * MAX_COLOR_SLOTS),
+                (froxels.near, froxels.far, 0.0, float(scene_depth is not None)),
+                np.array([block_data.per_row, camera_frames.per_row, len(self._targets), 0], dtype=np.int32),
+                np.array([camera_impostors.layer_stride, 0, 0, 0], dtype=np.int32),
+                camera_impostors.atlas.glsl())
+            with framebuffer.bind():
+                gpu.state.viewport_set(0, 0, width, height)
+                gpu.state.depth_test_set("NONE")
+                gpu.state.depth_mask_set(False)
+                gpu.state.blend_set("ADDITIVE_PREMULT")
+                shader.bind()
+                shader.uniform_block("P", params)
+                shader.uniform_sampler("blocks", block_data.texture)
+                shader.uniform_sampler("camera_frames", camera_frames.texture)
+                shader.uniform_sampler("camera_impostors", camera_impostors.texture)
+                shader.uniform_sampler("scene_depth", scene_depth if scene_depth is not None else self._placeholder)
+                self._batch.draw_instanced(shader, instance_start=0, instance_count=count)
+                gpu.state.blend_set("NONE")
+            counters["volume_draws"] += 1
+        return froxels, counters
+
+    def texture_bytes(self):
+        """GPU memory of the slice and material targets kept between calls."""
+        return sum(t.width * t.height * 16 for t in self._targets)
+
+    def free(self):
+        self._shader = self._batch = self._placeholder = None
+        self._targets, self._framebuffers, self._key = [], [], None
