@@ -9,7 +9,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
 from . import scene_bridge, viewport_draw
-from .core.model import DISTRIBUTIONS, OCCLUSION_MODES, CloudError, CloudSettings
+from .core.model import DISTRIBUTIONS, OCCLUSION_MODES, CloudError, CloudSettings, RenderSettings
 
 _DEFAULTS = CloudSettings()
 
@@ -143,6 +143,12 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
         name="Light Map Resolution", default=128, min=8, max=1024, soft_min=32, soft_max=1024,
         subtype="PIXEL", update=_rerender,
         description="Size in pixels of the light slice maps (one set per sun)")
+    gather_mode: EnumProperty(
+        name="Gather", default=RenderSettings().gather_mode, update=_rerender,
+        items=(("VOLUME", "Volume", "Integrate the summed particle density in camera-depth slices, independent of "
+                                    "block order (the medium Cycles renders)"),
+               ("PAPER", "Paper", "Composite whole blocks back to front, as the paper does (for comparison)")),
+        description="How the blocks are gathered into the image")
 
 
 CLASSES = (IMPOSTOR_CLOUDS_PG_cloud, IMPOSTOR_CLOUDS_PG_scene)

@@ -167,6 +167,7 @@ def render_settings(scene, clouds):
         multiple_scattering=first.multiple_scattering,
         object_occlusion=first.object_occlusion,
         occlusion_mode=first.occlusion_mode,
+        gather_mode=scene.impostor_clouds.gather_mode,
     )
 
 

@@ -1,0 +1,71 @@
+"""VOLUME against PAPER (and the flat method, b = 1 PAPER) against the continuous reference on the
+benchmark's validation clouds and its contender cloud, at the default RenderSettings: the
+measurement behind the gather_mode default (docs/accuracy.md). A few minutes on 2 cores.
+
+    .venv-5.3/bin/python bench/volume_default.py [--size 96]
+"""
+
+if __name__ == "__main__" and not __package__:
+    import pathlib
+    import runpy
+    import sys
+    _repo = pathlib.Path(__file__).resolve().parent.parent
+    _root = _repo / ".pytest_pkgroot"
+    _root.mkdir(exist_ok=True)
+    if not (_root / "impostor_clouds").exists():
+        (_root / "impostor_clouds").symlink_to(_repo, target_is_directory=True)
+    sys.path.insert(0, str(_root))
+    runpy.run_module("impostor_clouds.bench.volume_default", run_name="__main__", alter_sys=True)
+    raise SystemExit(0)
+
+import argparse
+from dataclasses import replace
+
+import bpy
+
+from .. import scene_bridge
+from ..core.model import RenderSettings
+from ..core.particles import expand_particles, flat_blocks
+from ..core.reference_continuous import render_continuous
+from ..gpu_shaders.context import ensure_gpu
+from ..gpu_shaders.renderer import CloudRenderer
+from . import configs, cycles_reference, metrics
+
+
+def view_of(shot):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    camera = cycles_reference.add_camera(scene, shot.camera_spec())
+    return scene_bridge.view_from_camera(scene, camera, shot.width, shot.height,
+                                         bpy.context.evaluated_depsgraph_get())
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--size", type=int, default=96)
+    size = parser.parse_args().size
+    ensure_gpu()
+    renderer = CloudRenderer(reuse=False)
+    cases = [(case, configs.Shot(size, size)) for case in configs.QUICK.validation_cases]
+    cases.append((configs.QUICK.contender_case, configs.Shot(size, size)))
+    print(f"| cloud ({size}x{size}) | VOLUME | PAPER | flat (b = 1, PAPER) |")
+    print("|---|---|---|---|")
+    for case, shot in cases:
+        shot = configs.backlit(shot) if case.anisotropy > 0.5 else shot
+        blocks = configs.cloud_blocks(case)
+        view = view_of(shot)
+        truth = render_continuous(expand_particles(blocks), shot.lights(), view)
+        errors = []
+        for these, mode in ((blocks, "VOLUME"), (blocks, "PAPER"), (flat_blocks(blocks), "PAPER")):
+            image = renderer.render(these, shot.lights(), view, replace(RenderSettings(), gather_mode=mode)).image
+            errors.append(metrics.image_errors(image, truth)["rel_rmse_covered"])
+        print(f"| {case.name} (N {case.particles}, M {case.blocks}) | " + " | ".join(f"{e:.3f}" for e in errors) + " |",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
+    import os
+    import sys
+    sys.stdout.flush()
+    os._exit(0)

@@ -1,0 +1,142 @@
+"""The VOLUME gather (froxel injection and integration) against the continuous reference
+(llvmpipe, 64x64), and its CPU emulation."""
+
+import numpy as np
+import pytest
+
+from impostor_clouds.core.model import CloudError, RenderSettings, SunLight, View
+from impostor_clouds.core.particles import expand_particles, single_particle_blocks
+from impostor_clouds.core.reference_continuous import render_continuous
+from impostor_clouds.core.volume_emulation import render_volume_emulated, slice_bounds
+from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+from impostor_clouds.gpu_shaders.volume_pass import VOLUME_SLICES, VolumePass, froxel_range
+from image_measures import interior, relative_rmse
+from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
+
+SIDE_LIGHT = SunLight(np.array([1.0, 0.2, -0.3]) / np.linalg.norm([1.0, 0.2, -0.3]), np.array([3.0, 3.0, 3.0]))
+FINE = dict(slices=64, light_resolution=256, impostor_resolution=128)
+
+
+def interior_rmse(image, reference):
+    """Relative RMSE of the colour over the reference's covered pixels off its silhouette."""
+    inner = interior(reference[..., 3])
+    return float(np.sqrt(np.mean((image[inner, :3] - reference[inner, :3]) ** 2)) / np.mean(reference[inner, :3]))
+
+
+@pytest.fixture(scope="module")
+def cloud_frame():
+    """The 8000-particle cloud of test_gpu_passes and its continuous reference."""
+    blocks = cloud_blocks()
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 64, 64)
+    return blocks, view, render_continuous(expand_particles(blocks), [SUN], view)
+
+
+def test_cloud_against_the_continuous_reference(cloud_frame):
+    blocks, view, continuous = cloud_frame
+    renderer = CloudRenderer()
+    errors = {}
+    for mode in ("VOLUME", "PAPER"):
+        result = renderer.render(blocks, [SUN], view, RenderSettings(slices=32, gather_mode=mode))
+        errors[mode] = relative_rmse(result.image, continuous)
+        print(f"cloud, {mode}: relative RMSE against continuous {errors[mode]:.4f}; ms {result.timings}")
+    assert result.counters["gather_mode"] == "PAPER"
+    # Measured 0.239 (VOLUME) and 0.263 (PAPER). What is left is the camera impostors' parallax in
+    # perspective (0.10 at an orthographic camera, docs/accuracy.md), not the froxels (0.051 emulated).
+    assert errors["VOLUME"] < 0.25
+    assert errors["VOLUME"] < errors["PAPER"] - 0.015
+
+
+def test_interleaved_blocks_are_integrated_together():
+    """Two overlapping spheres whose depth order flips across the image: the back-to-front
+    gather composites one over the other whole (and lights a one-particle block at its centre),
+    the volume gather sums them."""
+    blocks = single_particle_blocks([[-0.3, 0.0, 0.0], [0.3, 0.15, 0.05]], [0.55, 0.55], [1.5, 1.5],
+                                    (0.9, 0.9, 0.9), 0.0)
+    view = view_of("ORTHO", size=64, eye=(0.0, -5.0, 0.0), half_height=1.0)
+    reference = render_continuous(expand_particles(blocks), [SIDE_LIGHT], view, samples_per_segment=8)
+    renderer = CloudRenderer()
+    volume = renderer.render(blocks, [SIDE_LIGHT], view, RenderSettings(gather_mode="VOLUME", **FINE))
+    paper = renderer.render(blocks, [SIDE_LIGHT], view, RenderSettings(gather_mode="PAPER", **FINE))
+    errors = interior_rmse(volume.image, reference), interior_rmse(paper.image, reference)
+    print(f"interleaved spheres: VOLUME {errors[0]:.4f} PAPER {errors[1]:.4f}")
+    # Measured VOLUME 0.0077, PAPER 0.794.
+    assert errors[0] < 0.02
+    assert errors[1] > 0.2
+
+
+def test_scene_depth_cuts_the_integral_at_the_surface(cloud_frame):
+    blocks, view, continuous = cloud_frame
+    depth = np.full((64, 64), np.inf, dtype=np.float32)
+    depth[:, :40] = 6.1   # a wall through the cloud's middle over part of the image
+    cut_reference = render_continuous(expand_particles(blocks), [SUN], view, scene_depth=depth)
+    renderer = CloudRenderer()
+    settings = RenderSettings(slices=32, gather_mode="VOLUME")
+    full = renderer.render(blocks, [SUN], view, settings).image
+    cut = renderer.render(blocks, [SUN], view, settings, scene_depth=depth).image
+    ratio = cut[..., :3].sum() / full[..., :3].sum()
+    reference_ratio = cut_reference[..., :3].sum() / continuous[..., :3].sum()
+    errors = relative_rmse(full, continuous), relative_rmse(cut, cut_reference)
+    print(f"cut: light kept {ratio:.4f} (reference {reference_ratio:.4f}); error uncut {errors[0]:.4f} "
+          f"cut {errors[1]:.4f}")
+    # Measured: the kept light within 0.26 % of the reference's (0.8679 against 0.8702); the cut adds 0.015.
+    assert abs(ratio / reference_ratio - 1.0) < 0.01
+    assert errors[1] < errors[0] + 0.02
+    assert np.all(cut[..., 3] <= full[..., 3] + 1e-6)
+
+
+def test_one_sphere_cut_through_its_middle():
+    blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.8], [1.5], (0.9, 0.8, 0.7), 0.3)
+    view = view_of("ORTHO", size=64, eye=(0.0, -5.0, 0.0), half_height=1.0)
+    depth = np.full((64, 64), 5.0, dtype=np.float32)
+    reference = render_continuous(expand_particles(blocks), [SIDE_LIGHT], view, scene_depth=depth,
+                                  samples_per_segment=8)
+    cut = CloudRenderer().render(blocks, [SIDE_LIGHT], view, RenderSettings(gather_mode="VOLUME", **FINE),
+                                 scene_depth=depth).image
+    inner = interior(reference[..., 3])
+    alpha_error = np.max(np.abs(cut[inner, 3] - reference[inner, 3]))
+    print(f"sphere cut at its centre: colour {interior_rmse(cut, reference):.4f}, alpha max {alpha_error:.2e}")
+    # Measured colour 0.0084, alpha 8.1e-4 (the uncut sphere: the same; the cut adds nothing measurable).
+    assert interior_rmse(cut, reference) < 0.01
+    assert alpha_error < 1e-3
+
+
+@pytest.mark.parametrize("case", ["plain", "camera inside", "no light", "nothing in front"])
+def test_volume_image_is_finite_with_alpha_in_range(case):
+    blocks = cloud_blocks()
+    eye = {"camera inside": (0.1, -0.2, 0.1), "nothing in front": (0.0, 5.0, 0.0)}.get(case, (0.5, -6.0, 1.0))
+    target = (0.0, 10.0, 0.0) if case == "nothing in front" else (0.0, 1.0, 0.0)
+    view = View(look_at(eye, target), perspective(0.9, 1.0, 0.1, 100.0), 48, 48)
+    lights = [] if case == "no light" else [SUN, SIDE_LIGHT]
+    result = CloudRenderer().render(blocks, lights, view, RenderSettings(gather_mode="VOLUME"))
+    image = result.image
+    print(case, "alpha max", image[..., 3].max(), "colour max", image[..., :3].max())
+    assert np.all(np.isfinite(image))
+    assert np.all(image[..., 3] >= 0.0) and np.all(image[..., 3] <= 1.0)
+    assert np.all(image[..., :3] >= 0.0)
+    if case == "nothing in front":
+        assert np.all(image == 0.0)
+    else:
+        assert image[..., 3].max() > 0.5
+    if case == "no light":
+        assert np.all(image[..., :3] == 0.0)
+    assert result.counters["volume_slices"] == VOLUME_SLICES
+
+
+def test_emulation_error_falls_with_slices(cloud_frame):
+    blocks, view, continuous = cloud_frame
+    particles = expand_particles(blocks)
+    near, far = froxel_range(blocks, view, 64)
+    errors = [relative_rmse(render_volume_emulated(particles, [SUN], view, slice_bounds(near, far, k, "EXPONENTIAL")),
+                            continuous) for k in (8, 16, 32)]
+    print("emulated VOLUME error at 8, 16, 32 slices", errors)
+    # Measured 0.291, 0.160, 0.069 (docs/accuracy.md: the ray ends at the scene depth, as on the GPU).
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[2] < 0.07
+
+
+def test_bad_gather_mode_and_volume_slices_raise():
+    with pytest.raises(CloudError, match="gather_mode"):
+        CloudRenderer().render(cloud_blocks(), [SUN], view_of("PERSP"), RenderSettings(gather_mode="FROXEL"))
+    for slices in (0, 6, 36, 2.5):
+        with pytest.raises(CloudError, match="volume slices"):
+            VolumePass(slices)
