@@ -178,7 +178,7 @@ class RenderSettings:
     multiple_scattering: bool = False
     object_occlusion: bool = True
     occlusion_mode: str = "DEPTH_IMPOSTOR"
-    gather_mode: str = "PAPER"              # one of GATHER_MODES (VOLUME ignores self_shadowing, multiple_scattering)
+    gather_mode: str = "VOLUME"             # one of GATHER_MODES (VOLUME ignores self_shadowing, multiple_scattering)
 
 
 def orthonormal_basis(direction):

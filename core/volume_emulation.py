@@ -45,12 +45,13 @@ def _light_depth(grid, hits, t):
 
 def _exponential_light_integral(od, light_front, light_back):
     """int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of optical depth ``od`` whose
-    light optical depth runs linearly from ``light_front`` (a) to ``light_back`` (b)."""
+    light optical depth runs linearly from ``light_front`` (a) to ``light_back`` (b), as
+    od (e^-a - e^-(od + b)) / (od + b - a) (no overflow)."""
     rate = od + (light_back - light_front)
     small = np.abs(rate) < 1e-6
     safe = np.where(small, 1.0, rate)
-    fraction = np.where(small, 1.0 - 0.5 * rate, -np.expm1(-safe) / safe)
-    return od * np.exp(-light_front) * fraction
+    return np.where(small, od * np.exp(-light_front) * (1.0 - 0.5 * rate),
+                    od * (np.exp(-light_front) - np.exp(-(od + light_back))) / safe)
 
 
 def render_volume_emulated(particles, lights, view, bounds, scene_depth=None, placement="ENDS"):

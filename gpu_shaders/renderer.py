@@ -21,7 +21,7 @@ from .light_pass import LightPass
 from .scene_depth_pass import EMPTY_DEPTH, SceneDepth
 from .textures import float_texture, read_texture, wait_for
 from .volume_integrate_pass import VolumeIntegratePass
-from .volume_pass import VolumePass
+from .volume_pass import VolumePass, froxel_range
 
 
 @dataclass
@@ -255,7 +255,8 @@ class CloudRenderer:
         start = time.perf_counter()
         seen = self._seen_blocks(blocks, view, settings, depth_map, counters)
         if settings.gather_mode == "VOLUME":
-            texture, gather_counters = self._volume(seen, view, camera, slices, settings, scene_depth)
+            depth_range = froxel_range(blocks, view, settings.impostor_resolution)
+            texture, gather_counters = self._volume(seen, view, camera, slices, settings, scene_depth, depth_range)
         else:
             texture, gather_counters = self.gather_pass.render(seen, view, camera, light_impostors, slices,
                                                                settings, scene_depth)
@@ -282,11 +283,12 @@ class CloudRenderer:
             keep &= ~hidden
         return blocks if np.all(keep) else subset_blocks(blocks, keep)
 
-    def _volume(self, blocks, view, camera, slices, settings, scene_depth):
-        """(texture, counters) of the VOLUME gather: froxel injection, then integration. The
-        scene depth cuts the medium (either occlusion mode) when object occlusion is on."""
+    def _volume(self, blocks, view, camera, slices, settings, scene_depth, depth_range):
+        """(texture, counters) of the VOLUME gather: froxel injection over ``depth_range``, then
+        integration. The scene depth cuts the medium (either occlusion mode) when object
+        occlusion is on."""
         cut = scene_depth if settings.object_occlusion else None
-        froxels, counters = self.volume_pass.render(blocks, view, camera, settings.impostor_resolution, cut)
+        froxels, counters = self.volume_pass.render(blocks, view, camera, depth_range, cut)
         counters["volume_slices"] = froxels.slices
         return self.volume_integrate_pass.render(froxels, view, slices, cut), counters
 

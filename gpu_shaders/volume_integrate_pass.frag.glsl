@@ -50,12 +50,12 @@ float light_optical_depth(int light, vec3 point)
 }
 
 /* int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
- * light optical depth runs linearly from a to b (core/volume_emulation.py). */
+ * light optical depth runs linearly from a to b (core/volume_emulation.py), written as
+ * od (e^-a - e^-(od + b)) / (od + b - a) so that neither exponential overflows. */
 float slice_light(float od, float a, float b)
 {
   float rate = od + b - a;
-  float fraction = (abs(rate) < 1e-4) ? 1.0 - 0.5 * rate : (1.0 - exp(-rate)) / rate;
-  return od * exp(-a) * fraction;
+  return (abs(rate) < 1e-4) ? od * exp(-a) * (1.0 - 0.5 * rate) : od * (exp(-a) - exp(-(od + b))) / rate;
 }
 
 void main()

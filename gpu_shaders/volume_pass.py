@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import gpu
 import numpy as np
 
-from ..core.culling import block_spheres
+from ..core.culling import block_spheres, spheres_in_frustum
 from ..core.model import CloudError
 from ..core.sorting import view_depths
 from .gather_pass import BLOCK_TEXELS, block_gather_data, near_depth
@@ -55,12 +55,17 @@ class Froxels:
 
 
 def froxel_range(blocks, view, resolution):
-    """(near, far) view depths holding every block's sphere in front of the near plane (near >=
-    the near plane's depth); far <= near when none is."""
+    """(near, far) view depths holding the sphere of every block in the view frustum (near >=
+    the near plane's depth); far <= near when there is none. Culling does not change it (the
+    renderer passes every block), so it does not change the image either."""
     if len(blocks) == 0:
         return 1.0, 1.0
     centres, radii = block_spheres(blocks, resolution)
-    depth = view_depths(centres, view)
+    framed = spheres_in_frustum(centres, radii, view)
+    if not np.any(framed):
+        return 1.0, 1.0
+    depth = view_depths(centres[framed], view)
+    radii = radii[framed]
     near = max(float(np.min(depth - radii)), near_depth(view), 1e-6)
     return near, float(np.max(depth + radii))
 
@@ -128,13 +133,14 @@ class VolumePass:
                                   for i in range(0, len(self._targets), MAX_COLOR_SLOTS)]
             self._key = key
 
-    def render(self, blocks, view, camera_impostors, resolution, scene_depth=None):
-        """Froxels of ``blocks`` (valid until the next call); ``scene_depth`` an R32F GPUTexture
-        of linear view depth (1e30 where empty) cutting the medium, or None. Also returns the
-        counters ``gather_blocks``, ``full_screen_blocks`` and ``volume_draws``."""
+    def render(self, blocks, view, camera_impostors, depth_range, scene_depth=None):
+        """Froxels of ``blocks`` (valid until the next call) over ``depth_range`` (near, far:
+        froxel_range); ``scene_depth`` an R32F GPUTexture of linear view depth (1e30 where
+        empty) cutting the medium, or None. Also returns the counters ``gather_blocks``,
+        ``full_screen_blocks`` and ``volume_draws``."""
         width, height = int(view.width), int(view.height)
         self._prepare(width, height)
-        near, far = froxel_range(blocks, view, resolution)
+        near, far = depth_range
         froxels = Froxels(textures=self._targets, slices=self.slices, near=near, far=max(far, near * (1 + 1e-6)),
                           empty=not far > near)
         block_data, count, full_screen = block_gather_data(blocks, camera_impostors.extents, view,

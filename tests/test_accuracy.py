@@ -96,8 +96,9 @@ def test_light_map_resolution_converges(ortho_cloud):
 def test_self_shadowing_is_compared_like_with_like(ortho_cloud):
     blocks, view, discrete, continuous, discrete_shadowed = ortho_cloud
     renderer = CloudRenderer()
-    on = renderer.render(blocks, [SUN], view, RenderSettings(self_shadowing=True)).image
-    off = renderer.render(blocks, [SUN], view, RenderSettings(self_shadowing=False)).image
+    # The switch belongs to the paper's gather (the VOLUME gather integrates the medium itself).
+    on = renderer.render(blocks, [SUN], view, RenderSettings(self_shadowing=True, gather_mode="PAPER")).image
+    off = renderer.render(blocks, [SUN], view, RenderSettings(self_shadowing=False, gather_mode="PAPER")).image
     errors = {"on/on": relative_rmse(on, discrete_shadowed), "off/off": relative_rmse(off, discrete),
               "off/on": relative_rmse(off, discrete_shadowed)}
     print("self-shadowing GPU/discrete:", {k: round(v, 3) for k, v in errors.items()})

@@ -1,5 +1,7 @@
 """The GPU passes against their contracts and the CPU references (llvmpipe, small images)."""
 
+from functools import partial
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,10 @@ from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from impostor_clouds.gpu_shaders.textures import read_texture
 from image_measures import interior, relative_rmse
 from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
+
+# The tests of the paper's path against the discrete model pin its back-to-front gather (the
+# default VOLUME gather integrates the continuous medium: tests/test_volume_pass.py).
+PaperSettings = partial(RenderSettings, gather_mode="PAPER")
 
 
 def analytic_impostor(prototype, local_axes, resolution):
@@ -75,7 +81,7 @@ def test_impostor_is_order_independent():
 def test_one_particle_matches_the_discrete_reference(kind):
     blocks = single_particle_blocks([[0.1, 0.0, 0.05]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.3)
     view = view_of(kind)
-    settings = RenderSettings(slices=16, impostor_resolution=128, self_shadowing=False)
+    settings = PaperSettings(slices=16, impostor_resolution=128, self_shadowing=False)
     result = CloudRenderer().render(blocks, [SUN], view, settings)
     reference = render_discrete(expand_particles(blocks), [SUN], view)
     inner = interior(reference[..., 3])
@@ -90,7 +96,7 @@ def test_particle_crossing_the_near_plane_loses_only_the_clipped_part():
     view = view_of("PERSP", eye=(0.0, -5.0, 0.0), near=4.9)
     # Centre 0.1 beyond the near plane, radius 0.3: the front 0.2 of it is clipped.
     blocks = single_particle_blocks([[0.0, -0.0, 0.0]], [0.3], [2.0], (0.9, 0.9, 0.9), 0.0)
-    settings = RenderSettings(slices=8, impostor_resolution=128, self_shadowing=False)
+    settings = PaperSettings(slices=8, impostor_resolution=128, self_shadowing=False)
     result = CloudRenderer().render(blocks, [SUN], view, settings)
     reference = render_discrete(expand_particles(blocks), [SUN], view)
     assert result.counters["full_screen_blocks"] == 1
@@ -106,7 +112,7 @@ def test_particle_in_anothers_shadow():
     positions = [[-1.2, 0.0, 0.0], [0.9, 0.0, 0.0]]
     shadowed = single_particle_blocks(positions, [0.9, 0.12], [0.8, 1.0], (0.9, 0.9, 0.9), 0.0)
     lit = single_particle_blocks(positions[1:], [0.12], [1.0], (0.9, 0.9, 0.9), 0.0)
-    settings = RenderSettings(slices=16, impostor_resolution=128, light_resolution=256, self_shadowing=False)
+    settings = PaperSettings(slices=16, impostor_resolution=128, light_resolution=256, self_shadowing=False)
     renderer = CloudRenderer()
     small = interior(render_discrete(expand_particles(lit), [light], view)[..., 3])
     gpu = renderer.render(shadowed, [light], view, settings).image[small, 0] / \
@@ -141,10 +147,10 @@ def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
     print(f"cloud: the references differ by {relative_rmse(discrete, continuous):.3f}")
     # The slices approximate the continuous light integral: that error falls with slices.
     assert errors[4][1] > errors[8][1] > errors[16][1]
-    # Measured 0.270 (continuous) and 0.312 (discrete) at 16 slices (0.42 and 0.45 before the
-    # depth-sliced impostors); what remains is docs/accuracy.md's table: one camera impostor
-    # direction per frame, whole blocks sorted, and the references' own 0.21 apart.
-    assert errors[16][1] < 0.31 and errors[16][0] < 0.36
+    # The default VOLUME gather measured 0.268 (continuous) and 0.313 (discrete) at 16 slices (the
+    # PAPER gather 0.270 and 0.312); what remains is docs/accuracy.md's table: one camera impostor
+    # direction per frame (perspective parallax), the light slices, and the references' own 0.21.
+    assert errors[16][1] < 0.28 and errors[16][0] < 0.33
 
 
 def test_flat_blocks_match_the_discrete_reference():
@@ -157,7 +163,7 @@ def test_flat_blocks_match_the_discrete_reference():
     renderer = CloudRenderer()
     errors = {}
     for slices in (2, 16, 64):
-        image = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, self_shadowing=False)).image
+        image = renderer.render(blocks, [SUN], view, PaperSettings(slices=slices, self_shadowing=False)).image
         errors[slices] = relative_rmse(image, reference)
         print(f"flat b = 1, {slices} slices: relative RMSE against discrete {errors[slices]:.4f}")
     # Measured 0.28, 0.013, 0.007: the rest is the sort by centre instead of per ray.
@@ -169,8 +175,8 @@ def test_self_shadowing_darkens_by_the_factor():
     blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
     view = view_of("ORTHO")
     renderer = CloudRenderer()
-    on = renderer.render(blocks, [SUN], view, RenderSettings(impostor_resolution=128, self_shadowing=True)).image
-    off = renderer.render(blocks, [SUN], view, RenderSettings(impostor_resolution=128, self_shadowing=False)).image
+    on = renderer.render(blocks, [SUN], view, PaperSettings(impostor_resolution=128, self_shadowing=True)).image
+    off = renderer.render(blocks, [SUN], view, PaperSettings(impostor_resolution=128, self_shadowing=False)).image
     reference = render_discrete(expand_particles(blocks), [SUN], view, self_shadowing=True)
     inner = interior(reference[..., 3])
     assert np.all(np.abs(on - reference)[inner].max(axis=0) < 1e-3)
@@ -183,7 +189,7 @@ def test_scene_depth_cuts_the_particle_like_the_reference():
     depth = np.full((64, 64), np.inf, dtype=np.float32)
     depth[:, 32:] = 5.1   # a wall 0.1 behind the sphere's centre on the right half
     renderer = CloudRenderer()
-    settings = RenderSettings(impostor_resolution=128, self_shadowing=False)
+    settings = PaperSettings(impostor_resolution=128, self_shadowing=False)
     cut = renderer.render(blocks, [SUN], view, settings, scene_depth=depth)
     reference = render_discrete(expand_particles(blocks), [SUN], view, scene_depth=depth)
     inner = interior(reference[..., 3])
@@ -191,8 +197,8 @@ def test_scene_depth_cuts_the_particle_like_the_reference():
     assert "scene_depth" in cut.timings
     assert np.all(np.abs(cut.image - reference)[inner].max(axis=0) < 1e-3)
     assert cut.image[:, 32:, 3].sum() < 0.85 * cut.image[:, :32, 3].sum()
-    ignored = renderer.render(blocks, [SUN], view, RenderSettings(object_occlusion=False), scene_depth=depth)
-    plain = renderer.render(blocks, [SUN], view, RenderSettings())
+    ignored = renderer.render(blocks, [SUN], view, PaperSettings(object_occlusion=False), scene_depth=depth)
+    plain = renderer.render(blocks, [SUN], view, PaperSettings())
     assert np.array_equal(ignored.image, plain.image)
 
 
@@ -200,7 +206,7 @@ def test_billboard_rule_is_all_or_nothing_at_the_centre():
     blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
     view = view_of("ORTHO", eye=(0.0, -5.0, 0.0))
     renderer = CloudRenderer()
-    settings = RenderSettings(occlusion_mode="BILLBOARD")
+    settings = PaperSettings(occlusion_mode="BILLBOARD")
     plain = renderer.render(blocks, [SUN], view, settings).image
     in_front = renderer.render(blocks, [SUN], view, settings, scene_depth=np.full((64, 64), 4.9)).image
     behind = renderer.render(blocks, [SUN], view, settings, scene_depth=np.full((64, 64), 5.1)).image
@@ -215,8 +221,8 @@ def test_multiple_scattering_softens_only_where_light_varies():
     blocks = single_particle_blocks([[-1.0, 0.0, 0.3], [0.6, 0.0, 0.0]], [0.5, 0.5], [3.0, 1.0],
                                     (0.9, 0.9, 0.9), 0.0)
     renderer = CloudRenderer()
-    off = renderer.render(blocks, [light], view, RenderSettings(light_resolution=32)).image
-    on = renderer.render(blocks, [light], view, RenderSettings(light_resolution=32, multiple_scattering=True)).image
+    off = renderer.render(blocks, [light], view, PaperSettings(light_resolution=32)).image
+    on = renderer.render(blocks, [light], view, PaperSettings(light_resolution=32, multiple_scattering=True)).image
     assert np.array_equal(on[..., 3], off[..., 3])
     assert np.abs(on - off).max() > 1e-3
     # Energy stays put: a blur of the light, not a new source.
@@ -274,11 +280,11 @@ def test_bad_input_raises_and_renders_nothing(change):
 def test_free_releases_everything_and_the_renderer_rebuilds():
     blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
     renderer = CloudRenderer()
-    first = renderer.render(blocks, [SUN], view_of("ORTHO"), RenderSettings()).image
+    first = renderer.render(blocks, [SUN], view_of("ORTHO"), PaperSettings()).image
     # Camera and light impostor atlases (colour + depth: the impostor and its DEPTH_SLICES / 4
     # slice layers, 3 tiles in a 2 x 2 atlas), 4 banks of 128^2, the 64^2 image.
     assert DEPTH_SLICES == 8
     assert renderer.texture_bytes() == 2 * 4 * 64 * 64 * 20 + 4 * 128 * 128 * 16 + 64 * 64 * 16
     renderer.free()
     assert renderer.texture_bytes() == 0
-    assert np.array_equal(renderer.render(blocks, [SUN], view_of("ORTHO"), RenderSettings()).image, first)
+    assert np.array_equal(renderer.render(blocks, [SUN], view_of("ORTHO"), PaperSettings()).image, first)

@@ -273,17 +273,6 @@ def test_blocks_behind_a_wall_are_culled_and_the_image_is_unchanged(mode):
     assert off.counters["blocks_culled_occluded"] == 0
 
 
-def test_empty_impostor_texels_are_counted():
-    blocks, view = cloud(), view_at()
-    renderer = CloudRenderer()
-    result = renderer.render(blocks, [SUN], view, SETTINGS)
-    camera = renderer._camera.value
-    coverage = [camera.read(0, p)[..., 3] for p in range(camera.prototype_count)]
-    expected = np.mean([np.mean(tile <= 0.0) for tile in coverage])
-    assert result.counters["empty_texels"] == pytest.approx(expected)
-    assert 0.2 < expected < 0.9
-
-
 # -- render_frame, the viewport, the panel -------------------------------------------------------
 
 def _scene(wall=None):

@@ -100,9 +100,12 @@ def test_one_sphere_cut_through_its_middle():
     assert alpha_error < 1e-3
 
 
-@pytest.mark.parametrize("case", ["plain", "camera inside", "no light", "nothing in front"])
+@pytest.mark.parametrize("case", ["plain", "dense", "camera inside", "no light", "nothing in front"])
 def test_volume_image_is_finite_with_alpha_in_range(case):
     blocks = cloud_blocks()
+    if case == "dense":
+        # Light optical depths of hundreds: the slice integral must not overflow (it did, to NaN).
+        blocks.density_scales = np.full(len(blocks), 40.0)
     eye = {"camera inside": (0.1, -0.2, 0.1), "nothing in front": (0.0, 5.0, 0.0)}.get(case, (0.5, -6.0, 1.0))
     target = (0.0, 10.0, 0.0) if case == "nothing in front" else (0.0, 1.0, 0.0)
     view = View(look_at(eye, target), perspective(0.9, 1.0, 0.1, 100.0), 48, 48)
