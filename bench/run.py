@@ -155,6 +155,10 @@ class Bench:
         ``raw`` (image, the per-frame measurements for ``merge_rounds``). ``moving``: "camera" or
         "light" turns that by 1 degree a frame (configs.turned) instead of a still shot."""
         renderer = renderer or self.renderer
+        if all(len(p.radii) == 1 for p in blocks.prototypes):
+            # b = 1 is the paper's flat particle method (every particle its own billboard, back to
+            # front), unchanged by the VOLUME default, so the comparison stays honest (issue 9).
+            settings = replace(settings, gather_mode="PAPER")
         count = frames or self.plan.frames
         shots = [shot if moving is None else configs.turned(shot, moving, index) for index in range(count + 1)]
         frame_ms, pass_ms, python_ms = [], [], []

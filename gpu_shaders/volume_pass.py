@@ -12,11 +12,12 @@ The vertex stage is the PAPER gather's (gather_pass.vert.glsl): the same block q
 """
 
 from dataclasses import dataclass
+import math
 
 import gpu
 import numpy as np
 
-from ..core.culling import block_spheres, spheres_in_frustum
+from ..core.culling import block_reach, block_spheres, spheres_in_frustum
 from ..core.model import CloudError
 from ..core.sorting import view_depths
 from .gather_pass import BLOCK_TEXELS, block_gather_data, near_depth
@@ -26,7 +27,7 @@ from .textures import float_texture, quad_batch, shader_source, uniform_block
 
 # Camera-depth slices K. CPU emulation (bench/volume_design.py, docs/accuracy.md): on the
 # 8000-particle cloud at 64x64, exponential spacing over the cloud's depth range with the light
-# at both slice ends leaves 0.12 / 0.051 / 0.018 of the continuous reference at K = 16 / 32 / 64.
+# at both slice ends leaves 0.123 / 0.052 / 0.019 of the continuous reference at K = 16 / 32 / 64.
 # 32 is the most the integration samples: 8 slice textures + material + depth + 6 light banks
 # are 16 samplers.
 VOLUME_SLICES = 32
@@ -60,12 +61,15 @@ def froxel_range(blocks, view, resolution):
     renderer passes every block), so it does not change the image either."""
     if len(blocks) == 0:
         return 1.0, 1.0
-    centres, radii = block_spheres(blocks, resolution)
-    framed = spheres_in_frustum(centres, radii, view)
+    centres, reach = block_spheres(blocks, resolution)
+    framed = spheres_in_frustum(centres, reach, view)
     if not np.any(framed):
         return 1.0, 1.0
     depth = view_depths(centres[framed], view)
-    radii = radii[framed]
+    # The medium of a block lies within s E of its centre, plus the bilinear impostor's half texel
+    # diagonal (culling's reach adds the quad's corners too, which hold no medium); the tighter
+    # range measured 0.052 against 0.069 for the reach at K = 32 (bench/volume_design.py).
+    radii = reach[framed] / block_reach(resolution) * (1.0 + 2.0 * math.sqrt(2.0) / float(resolution))
     near = max(float(np.min(depth - radii)), near_depth(view), 1e-6)
     return near, float(np.max(depth + radii))
 

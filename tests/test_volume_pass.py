@@ -40,7 +40,7 @@ def test_cloud_against_the_continuous_reference(cloud_frame):
         errors[mode] = relative_rmse(result.image, continuous)
         print(f"cloud, {mode}: relative RMSE against continuous {errors[mode]:.4f}; ms {result.timings}")
     assert result.counters["gather_mode"] == "PAPER"
-    # Measured 0.239 (VOLUME) and 0.263 (PAPER). What is left is the camera impostors' parallax in
+    # Measured 0.241 (VOLUME) and 0.263 (PAPER). What is left is the camera impostors' parallax in
     # perspective (0.10 at an orthographic camera, docs/accuracy.md), not the froxels (0.051 emulated).
     assert errors["VOLUME"] < 0.25
     assert errors["VOLUME"] < errors["PAPER"] - 0.015
@@ -59,7 +59,7 @@ def test_interleaved_blocks_are_integrated_together():
     paper = renderer.render(blocks, [SIDE_LIGHT], view, RenderSettings(gather_mode="PAPER", **FINE))
     errors = interior_rmse(volume.image, reference), interior_rmse(paper.image, reference)
     print(f"interleaved spheres: VOLUME {errors[0]:.4f} PAPER {errors[1]:.4f}")
-    # Measured VOLUME 0.0077, PAPER 0.794.
+    # Measured VOLUME 0.0051, PAPER 0.794.
     assert errors[0] < 0.02
     assert errors[1] > 0.2
 
@@ -78,7 +78,7 @@ def test_scene_depth_cuts_the_integral_at_the_surface(cloud_frame):
     errors = relative_rmse(full, continuous), relative_rmse(cut, cut_reference)
     print(f"cut: light kept {ratio:.4f} (reference {reference_ratio:.4f}); error uncut {errors[0]:.4f} "
           f"cut {errors[1]:.4f}")
-    # Measured: the kept light within 0.26 % of the reference's (0.8679 against 0.8702); the cut adds 0.015.
+    # Measured: the kept light within 0.25 % of the reference's (0.8680 against 0.8702); the cut adds 0.015.
     assert abs(ratio / reference_ratio - 1.0) < 0.01
     assert errors[1] < errors[0] + 0.02
     assert np.all(cut[..., 3] <= full[..., 3] + 1e-6)
@@ -95,7 +95,7 @@ def test_one_sphere_cut_through_its_middle():
     inner = interior(reference[..., 3])
     alpha_error = np.max(np.abs(cut[inner, 3] - reference[inner, 3]))
     print(f"sphere cut at its centre: colour {interior_rmse(cut, reference):.4f}, alpha max {alpha_error:.2e}")
-    # Measured colour 0.0084, alpha 8.1e-4 (the uncut sphere: the same; the cut adds nothing measurable).
+    # Measured colour 0.0049, alpha 8.1e-4 (alpha: the impostor's bilinear chords).
     assert interior_rmse(cut, reference) < 0.01
     assert alpha_error < 1e-3
 
@@ -132,7 +132,7 @@ def test_emulation_error_falls_with_slices(cloud_frame):
     errors = [relative_rmse(render_volume_emulated(particles, [SUN], view, slice_bounds(near, far, k, "EXPONENTIAL")),
                             continuous) for k in (8, 16, 32)]
     print("emulated VOLUME error at 8, 16, 32 slices", errors)
-    # Measured 0.291, 0.160, 0.069 (docs/accuracy.md: the ray ends at the scene depth, as on the GPU).
+    # Measured 0.279, 0.134, 0.056 (docs/accuracy.md; the GPU's depth range, wider than the particles').
     assert errors[0] > errors[1] > errors[2]
     assert errors[2] < 0.07
 

@@ -1,0 +1,81 @@
+"""Frame time of the VOLUME gather against the PAPER gather and the flat method (b = 1, PAPER),
+side by side in one run, every pass recomputed (reuse off), on the benchmark's N = 8000 cloud;
+and the slice grid's texture bytes. Ratios only: llvmpipe on shared cores is no absolute clock.
+
+    .venv-5.3/bin/python bench/volume_speed.py [--sizes 256 512] [--frames 3]
+"""
+
+if __name__ == "__main__" and not __package__:
+    import pathlib
+    import runpy
+    import sys
+    _repo = pathlib.Path(__file__).resolve().parent.parent
+    _root = _repo / ".pytest_pkgroot"
+    _root.mkdir(exist_ok=True)
+    if not (_root / "impostor_clouds").exists():
+        (_root / "impostor_clouds").symlink_to(_repo, target_is_directory=True)
+    sys.path.insert(0, str(_root))
+    runpy.run_module("impostor_clouds.bench.volume_speed", run_name="__main__", alter_sys=True)
+    raise SystemExit(0)
+
+import argparse
+import time
+from dataclasses import replace
+
+from ..core.model import RenderSettings
+from ..core.particles import flat_blocks
+from ..gpu_shaders.context import ensure_gpu
+from ..gpu_shaders.renderer import CloudRenderer
+from ..gpu_shaders.volume_pass import VOLUME_SLICES
+from . import configs
+from .volume_default import view_of
+
+
+def frame_ms(renderer, blocks, shot, settings, frames):
+    """Minimum wall time of ``frames`` frames after one warm-up, and the last frame's pass times."""
+    view, lights = view_of(shot), shot.lights()
+    renderer.render(blocks, lights, view, settings)
+    times = []
+    for _ in range(frames):
+        start = time.perf_counter()
+        result = renderer.render(blocks, lights, view, settings)
+        times.append((time.perf_counter() - start) * 1e3)
+    return min(times), result.timings
+
+
+def grid_bytes(width, height, slices=VOLUME_SLICES):
+    """Slice and material targets plus the integrated image: (K/4 + 1 + 1) RGBA32F of the view's size."""
+    return (slices // 4 + 2) * width * height * 16
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
+    parser.add_argument("--frames", type=int, default=3)
+    args = parser.parse_args()
+    ensure_gpu()
+    case = configs.QUICK.contender_case
+    blocks = configs.cloud_blocks(case)
+    methods = (("VOLUME", blocks, "VOLUME"), ("PAPER", blocks, "PAPER"), ("flat", flat_blocks(blocks), "PAPER"))
+    for size in args.sizes:
+        shot = configs.Shot(size, size)
+        row = {}
+        for name, these, mode in methods:
+            renderer = CloudRenderer(reuse=False)
+            row[name], timings = frame_ms(renderer, these, shot, replace(RenderSettings(), gather_mode=mode),
+                                          args.frames)
+            renderer.free()
+            print(f"{size}^2 {name}: {row[name]:.0f} ms, passes {({k: round(v) for k, v in timings.items()})}",
+                  flush=True)
+        print(f"{size}^2: flat / VOLUME {row['flat'] / row['VOLUME']:.2f}x, PAPER / VOLUME "
+              f"{row['PAPER'] / row['VOLUME']:.2f}x", flush=True)
+    for width, height in ((512, 512), (1920, 1080)):
+        print(f"slice grid at {width}x{height}, K = {VOLUME_SLICES}: {grid_bytes(width, height) / 2 ** 20:.1f} MiB")
+
+
+if __name__ == "__main__":
+    main()
+    import os
+    import sys
+    sys.stdout.flush()
+    os._exit(0)
