@@ -1,10 +1,11 @@
 /* Front-to-back integration of one pixel's froxels (volume_integrate_pass.py).
  *
  * Texture fetches per fragment: material 1, scene depth 1 (occlusion on), one slice texel per 4
- * froxels (K/4: 8 at K = 32); per non-empty froxel and light one light-slice lookup at the
- * froxel's far end (its near end is the previous froxel's far end, kept), 1 bank fetch when the
- * two enclosing light slices share an RGBA texel (3 of 4 cases), else 2; the first non-empty
- * froxel of a run adds one lookup at its near end. At K = 32, one sun: at most 10 + 2 x 32. */
+ * froxels (K/4: 8 at K = 32). Per non-empty froxel and light: one light-slice lookup at the
+ * froxel's far end (its near end is the previous froxel's far end, kept) plus one at its near
+ * end when the froxel in front was empty; a lookup is 1 bank fetch where the two enclosing light
+ * slices share an RGBA texel (3 cases in 4), else 2. At K = 32 and one sun: 10 + about 1.25 per
+ * non-empty froxel in a contiguous medium (50 when all 32 hold medium), at most 10 + 4 x 32. */
 
 #define OCCLUSION_ON 0.5
 

@@ -170,8 +170,9 @@ def one_block():
 
 
 def _gpu(renderer, blocks, view, mode, depth=None):
+    # The occlusion modes and the discrete reference are the paper's gather (VOLUME cuts exactly).
     settings = RenderSettings(slices=16, impostor_resolution=64, light_resolution=128, self_shadowing=False,
-                              occlusion_mode=mode)
+                              occlusion_mode=mode, gather_mode="PAPER")
     return renderer.render(blocks, [SUN], view, settings, scene_depth=depth).image
 
 
