@@ -8,6 +8,7 @@
  * non-empty froxel in a contiguous medium (50 when all 32 hold medium), at most 10 + 4 x 32. */
 
 #define OCCLUSION_ON 0.5
+#define MIN_TRANSMITTANCE 1e-4
 
 vec4 froxel_texel(int group, ivec2 pixel)
 {
@@ -79,26 +80,42 @@ void main()
     at_end[light] = 0.0;
   }
   float transmittance = 1.0, total = 0.0, t_kept = -1.0;
-  vec4 texel = vec4(0.0);
-  float t_a = max((froxel_depth(0.0) - origin_depth) / depth_per_t, 0.0);
-  for (int k = 0; k < slices; k++) {
-    if (k % 4 == 0) {
-      texel = froxel_texel(k / 4, pixel);
+  /* Boundary depths by a running product (one pow per pixel, not one per slice). */
+  float depth_b = froxel_depth(0.0), step_ratio = pow(P.froxels.y / P.froxels.x, 1.0 / P.viewport.z);
+  float t_a = max((depth_b - origin_depth) / depth_per_t, 0.0);
+  /* Constant loop bounds (unrolled: the slice texture and component are known at compile time). */
+  for (int group = 0; group < MAX_VOLUME_SLICES / 4; group++) {
+    if (group >= slices / 4) {
+      break;
     }
-    float od = texel[k % 4];
-    float t_b = max((froxel_depth(float(k + 1)) - origin_depth) / depth_per_t, 0.0);
-    float t_lit = min(t_b, t_end);
-    if (od > 0.0 && t_lit > t_a) {
-      for (int light = 0; light < lights; light++) {
-        float a = (t_kept == t_a) ? at_end[light] : light_optical_depth(light, origin + t_a * ray);
-        at_end[light] = light_optical_depth(light, origin + t_lit * ray);
-        lit[light] += transmittance * slice_light(od, a, at_end[light]);
+    vec4 texel = froxel_texel(group, pixel);
+    if (all(equal(texel, vec4(0.0)))) {
+      depth_b *= step_ratio * step_ratio * step_ratio * step_ratio;
+      t_a = max((depth_b - origin_depth) / depth_per_t, 0.0);
+      continue;
+    }
+    for (int c = 0; c < 4; c++) {
+      float od = texel[c];
+      depth_b *= step_ratio;
+      float t_b = max((depth_b - origin_depth) / depth_per_t, 0.0);
+      float t_lit = min(t_b, t_end);
+      /* Behind an optical depth of 9 (transmittance 1e-4) the light is not worth looking up; the
+       * optical depth is still summed, for alpha and the material's weights. */
+      if (od > 0.0 && t_lit > t_a && transmittance > MIN_TRANSMITTANCE) {
+        for (int light = 0; light < MAX_LIGHTS; light++) {
+          if (light >= lights) {
+            break;
+          }
+          float a = (t_kept == t_a) ? at_end[light] : light_optical_depth(light, origin + t_a * ray);
+          at_end[light] = light_optical_depth(light, origin + t_lit * ray);
+          lit[light] += transmittance * slice_light(od, a, at_end[light]);
+        }
+        t_kept = t_lit;
       }
-      t_kept = t_lit;
       transmittance *= exp(-od);
       total += od;
+      t_a = t_b;
     }
-    t_a = t_b;
   }
   vec4 material = texelFetch(material, pixel, 0);
   float weight = (total > 0.0) ? 1.0 / total : 0.0;

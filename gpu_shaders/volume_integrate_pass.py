@@ -40,6 +40,7 @@ def _shader():
     info.uniform_buf(0, "IntegrateParams", "P")
     info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
     info.define("MAX_LIGHTS", str(MAX_LIGHTS))
+    info.define("MAX_VOLUME_SLICES", str(MAX_VOLUME_SLICES))
     samplers = [f"froxels{k}" for k in range(MAX_VOLUME_SLICES // 4)] + ["material", "scene_depth"]
     samplers += [f"bank{slot}" for slot in range(MAX_COLOR_SLOTS)]
     for slot, name in enumerate(samplers):
