@@ -23,13 +23,15 @@ struct Ray {
   float hi;
 };
 
-/* Optical depth of the block's profile on the ray between distances a < b (0 if b <= a). */
-float profile_between(Profile profile, Ray r, float scale, float a, float b)
+/* The profile's optical depth in front of ray distance t, for t clamped to [lo, hi]. */
+float before_on_ray(Profile profile, Ray r, float scale, float t)
 {
-  return (b > a) ? profile_before(profile, (b - r.t_centre) / scale) - profile_before(profile, (a - r.t_centre) / scale)
-                 : 0.0;
+  return profile_before(profile, (clamp(t, r.lo, r.hi) - r.t_centre) / scale);
 }
 
+/* Output target `target`: slices 4 target + 0..3 (target < K/4), each the profile's optical depth
+ * between its boundaries (one profile evaluation per boundary, none for a group outside
+ * [lo, hi]); or (od albedo, od g) of the visible interval (target K/4). */
 vec4 target_value(int target, Profile profile, Ray r, float scale, float od_scale, vec4 material)
 {
   int groups = int(P.viewport.z) / 4;
@@ -37,14 +39,20 @@ vec4 target_value(int target, Profile profile, Ray r, float scale, float od_scal
     return vec4(0.0);
   }
   if (target == groups) {
-    return od_scale * profile_between(profile, r, scale, r.lo, r.hi) * material;
+    return od_scale * (before_on_ray(profile, r, scale, r.hi) - before_on_ray(profile, r, scale, r.lo)) * material;
+  }
+  float t_first = (froxel_depth(float(4 * target)) - r.origin_depth) / r.depth_per_t;
+  float t_last = (froxel_depth(float(4 * target + 4)) - r.origin_depth) / r.depth_per_t;
+  if (t_last <= r.lo || t_first >= r.hi) {
+    return vec4(0.0);
   }
   vec4 result;
-  float t_a = (froxel_depth(float(4 * target)) - r.origin_depth) / r.depth_per_t;
+  float before_a = before_on_ray(profile, r, scale, t_first);
   for (int c = 0; c < 4; c++) {
-    float t_b = (froxel_depth(float(4 * target + c + 1)) - r.origin_depth) / r.depth_per_t;
-    result[c] = od_scale * profile_between(profile, r, scale, max(t_a, r.lo), min(t_b, r.hi));
-    t_a = t_b;
+    float t_b = (c == 3) ? t_last : (froxel_depth(float(4 * target + c + 1)) - r.origin_depth) / r.depth_per_t;
+    float before_b = before_on_ray(profile, r, scale, t_b);
+    result[c] = od_scale * (before_b - before_a);
+    before_a = before_b;
   }
   return result;
 }
