@@ -29,6 +29,7 @@ from ..core.particles import expand_particles, flat_blocks
 from ..core.reference_continuous import render_continuous
 from ..gpu_shaders.context import ensure_gpu
 from ..gpu_shaders.renderer import CloudRenderer
+from ..gpu_shaders.volume_pass import VolumePass
 from . import configs, cycles_reference, metrics
 
 
@@ -43,9 +44,13 @@ def view_of(shot):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--size", type=int, default=96)
-    size = parser.parse_args().size
+    parser.add_argument("--grid-scale", type=int, default=None, help="the VOLUME slice grid's (default: the module's)")
+    args = parser.parse_args()
+    size = args.size
     ensure_gpu()
     renderer = CloudRenderer(reuse=False)
+    if args.grid_scale is not None:
+        renderer.volume_pass = VolumePass(grid_scale=args.grid_scale)
     cases = [(case, configs.Shot(size, size)) for case in configs.QUICK.validation_cases]
     cases.append((configs.QUICK.contender_case, configs.Shot(size, size)))
     print(f"| cloud ({size}x{size}) | VOLUME | PAPER | flat (b = 1, PAPER) |")

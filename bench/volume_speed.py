@@ -26,7 +26,7 @@ from ..core.model import RenderSettings
 from ..core.particles import flat_blocks
 from ..gpu_shaders.context import ensure_gpu
 from ..gpu_shaders.renderer import CloudRenderer
-from ..gpu_shaders.volume_pass import VOLUME_SLICES
+from ..gpu_shaders.volume_pass import VOLUME_SLICES, VolumePass, grid_size
 from . import configs
 from .volume_default import view_of
 
@@ -43,34 +43,44 @@ def frame_ms(renderer, blocks, shot, settings, frames):
     return min(times), result.timings
 
 
-def grid_bytes(width, height, slices=VOLUME_SLICES):
-    """Slice and material targets plus the integrated image: (K/4 + 1 + 1) RGBA32F of the view's size."""
-    return (slices // 4 + 2) * width * height * 16
+def grid_bytes(width, height, scale, slices=VOLUME_SLICES):
+    """Slice and material targets and the grid's image ((K/4 + 2) RGBA32F of the grid's size),
+    and at a reduced grid the full-resolution optical depth (R32F) and image (RGBA32F)."""
+    grid = grid_size(width, height, scale)
+    full = width * height * (4 + 16) if scale > 1 else 0
+    return (slices // 4 + 2) * grid[0] * grid[1] * 16 + full
 
 
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
     parser.add_argument("--frames", type=int, default=3)
+    parser.add_argument("--grid-scales", type=int, nargs="+", default=[1, 2])
     args = parser.parse_args()
     ensure_gpu()
     case = configs.QUICK.contender_case
     blocks = configs.cloud_blocks(case)
-    methods = (("VOLUME", blocks, "VOLUME"), ("PAPER", blocks, "PAPER"), ("flat", flat_blocks(blocks), "PAPER"))
+    methods = [(f"VOLUME grid {scale}", blocks, "VOLUME", scale) for scale in args.grid_scales]
+    methods += [("PAPER", blocks, "PAPER", 1), ("flat", flat_blocks(blocks), "PAPER", 1)]
     for size in args.sizes:
         shot = configs.Shot(size, size)
         row = {}
-        for name, these, mode in methods:
+        for name, these, mode, scale in methods:
             renderer = CloudRenderer(reuse=False)
+            renderer.volume_pass = VolumePass(grid_scale=scale)
             row[name], timings = frame_ms(renderer, these, shot, replace(RenderSettings(), gather_mode=mode),
                                           args.frames)
             renderer.free()
             print(f"{size}^2 {name}: {row[name]:.0f} ms, passes {({k: round(v) for k, v in timings.items()})}",
                   flush=True)
-        print(f"{size}^2: flat / VOLUME {row['flat'] / row['VOLUME']:.2f}x, PAPER / VOLUME "
-              f"{row['PAPER'] / row['VOLUME']:.2f}x", flush=True)
+        for scale in args.grid_scales:
+            volume = row[f"VOLUME grid {scale}"]
+            print(f"{size}^2, grid {scale}: flat / VOLUME {row['flat'] / volume:.2f}x, PAPER / VOLUME "
+                  f"{row['PAPER'] / volume:.2f}x", flush=True)
     for width, height in ((512, 512), (1920, 1080)):
-        print(f"slice grid at {width}x{height}, K = {VOLUME_SLICES}: {grid_bytes(width, height) / 2 ** 20:.1f} MiB")
+        for scale in args.grid_scales:
+            print(f"slice grid at {width}x{height}, K = {VOLUME_SLICES}, grid {scale}: "
+                  f"{grid_bytes(width, height, scale) / 2 ** 20:.1f} MiB")
 
 
 if __name__ == "__main__":

@@ -70,7 +70,9 @@ void main()
   float depth_per_t = dot(P.depth_row.xyz, ray);
   float t_end = ray_length;
   if (P.froxels.w > OCCLUSION_ON) {
-    t_end = min(t_end, (texelFetch(scene_depth, pixel, 0).r - origin_depth) / depth_per_t);
+    /* The image pixel under this grid texel's centre. */
+    t_end = min(t_end, (texelFetch(scene_depth, ivec2(gl_FragCoord.xy * P.grid.x), 0).r - origin_depth)
+                           / depth_per_t);
   }
   int slices = int(P.viewport.z);
   int lights = int(P.viewport.w);
@@ -124,7 +126,5 @@ void main()
     float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
     colour += P.lights[5 * light + 3].xyz * phase_hg(cos_theta, clamp(material.a * weight, -0.999, 0.999)) * lit[light];
   }
-  /* 1 - exp(-total) without float32 cancellation for a faint pixel (gather_pass.frag.glsl). */
-  float alpha = (total < 1e-3) ? total * (1.0 - 0.5 * total * (1.0 - total / 3.0)) : 1.0 - exp(-total);
-  volume_out = vec4(colour * material.rgb * weight, alpha);
+  volume_out = vec4(colour * material.rgb * weight, opacity(total));
 }

@@ -27,6 +27,7 @@ struct IntegrateParams {{
   vec4 viewport;           /* width, height, slices K, light count */
   vec4 froxels;            /* near, far, light slices S, occlusion on */
   vec4 bank_atlas;         /* the light banks' Atlas (textures.py) */
+  vec4 grid;               /* image pixels per slice-grid texel, -, -, - */
   vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile */
 }};
 """
@@ -49,8 +50,23 @@ def _shader():
     info.vertex_out(interface)
     info.fragment_out(0, "VEC4", "volume_out")
     info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
-    info.fragment_source(shader_source("atlas.glsl", "block_ray.glsl", "light_slices.glsl",
+    info.fragment_source(shader_source("atlas.glsl", "block_ray.glsl", "light_slices.glsl", "opacity.glsl",
                                        "volume_integrate_pass.frag.glsl"))
+    return gpu.shader.create_from_info(info)
+
+
+def _upsample_shader():
+    interface = gpu.types.GPUStageInterfaceInfo("volume_upsample_interface")
+    interface.smooth("VEC2", "unused_uv")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.push_constant("VEC4", "upsample")
+    info.sampler(0, "FLOAT_2D", "grid_image")
+    info.sampler(1, "FLOAT_2D", "optical_depth")
+    info.vertex_in(0, "VEC2", "corner")
+    info.vertex_out(interface)
+    info.fragment_out(0, "VEC4", "upsampled")
+    info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
+    info.fragment_source(shader_source("opacity.glsl", "volume_upsample.frag.glsl"))
     return gpu.shader.create_from_info(info)
 
 
@@ -70,18 +86,24 @@ class VolumeIntegratePass:
     """Integrates Froxels into an RGBA32F image; keeps its shader, batch and target."""
 
     def __init__(self):
-        self._shader = self._batch = self._placeholders = None
-        self._target = self._framebuffer = None
+        self._shader = self._upsample = self._batch = self._placeholders = None
+        self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None
 
-    def _prepare(self, width, height):
+    def _prepare(self, width, height, grid):
         if self._shader is None:
             self._shader = _shader()
+            self._upsample = _upsample_shader()
             self._batch = quad_batch(self._shader)
             self._placeholders = {"rgba": float_texture(np.zeros((1, 1, 4))),
                                   "depth": float_texture(np.full((1, 1, 1), 1e30), format="R32F")}
         if self._target is None or (self._target.width, self._target.height) != (width, height):
             self._target = gpu.types.GPUTexture((width, height), format="RGBA32F")
             self._framebuffer = gpu.types.GPUFrameBuffer(color_slots=(self._target,))
+        if grid == (width, height):
+            self._grid_target, self._grid_framebuffer = self._target, self._framebuffer
+        elif self._grid_target in (None, self._target) or (self._grid_target.width, self._grid_target.height) != grid:
+            self._grid_target = gpu.types.GPUTexture(grid, format="RGBA32F")
+            self._grid_framebuffer = gpu.types.GPUFrameBuffer(color_slots=(self._grid_target,))
 
     def render(self, froxels, view, light_slices, scene_depth=None):
         """The RGBA32F texture of the integrated froxels; ``light_slices`` may be None (no lit
@@ -91,37 +113,54 @@ class VolumeIntegratePass:
             raise CloudError(f"{len(maps)} sun lights with radiance: the cloud renderer takes at most "
                              f"{MAX_LIGHTS}; turn some off or merge them")
         width, height = int(view.width), int(view.height)
-        self._prepare(width, height)
-        with self._framebuffer.bind():
-            gpu.state.viewport_set(0, 0, width, height)
-            self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
-            if froxels.empty:
-                return self._target
-            view_matrix = np.asarray(view.view_matrix, dtype=float)
-            view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
-            params = uniform_block(
-                np.linalg.inv(view_projection), -view_matrix[2], (width, height, froxels.slices, len(maps)),
-                (froxels.near, froxels.far, light_slices.slices if maps else 1, float(scene_depth is not None)),
-                light_slices.atlas.glsl() if maps else np.ones(4), light_records(maps, light_slices))
-            gpu.state.depth_test_set("NONE")
-            gpu.state.blend_set("NONE")
-            shader = self._shader
-            shader.bind()
-            shader.uniform_block("P", params)
-            for k in range(MAX_VOLUME_SLICES // 4):
-                texture = froxels.textures[k] if k < froxels.groups else self._placeholders["rgba"]
-                shader.uniform_sampler(f"froxels{k}", texture)
-            shader.uniform_sampler("material", froxels.textures[froxels.groups])
-            shader.uniform_sampler("scene_depth", scene_depth if scene_depth is not None else self._placeholders["depth"])
-            banks = light_slices.banks if maps else []
-            for slot in range(MAX_COLOR_SLOTS):
-                shader.uniform_sampler(f"bank{slot}", banks[slot] if slot < len(banks) else self._placeholders["rgba"])
-            self._batch.draw(shader)
+        self._prepare(width, height, tuple(froxels.grid))
+        for framebuffer in {id(f): f for f in (self._framebuffer, self._grid_framebuffer)}.values():
+            with framebuffer.bind():
+                framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
+        if froxels.empty:
+            return self._target
+        with self._grid_framebuffer.bind():
+            gpu.state.viewport_set(0, 0, froxels.grid[0], froxels.grid[1])
+            self._integrate(froxels, view, maps, light_slices, scene_depth)
+        if froxels.grid_scale > 1:
+            with self._framebuffer.bind():
+                gpu.state.viewport_set(0, 0, width, height)
+                self._upsample.bind()
+                self._upsample.uniform_float("upsample", (float(froxels.grid_scale), *froxels.grid, 0.0))
+                self._upsample.uniform_sampler("grid_image", self._grid_target)
+                self._upsample.uniform_sampler("optical_depth", froxels.optical_depth)
+                self._batch.draw(self._upsample)
         return self._target
 
+    def _integrate(self, froxels, view, maps, light_slices, scene_depth):
+        """Draw the integration into the bound (grid-sized) framebuffer."""
+        view_matrix = np.asarray(view.view_matrix, dtype=float)
+        view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
+        params = uniform_block(
+            np.linalg.inv(view_projection), -view_matrix[2], (*froxels.grid, froxels.slices, len(maps)),
+            (froxels.near, froxels.far, light_slices.slices if maps else 1, float(scene_depth is not None)),
+            light_slices.atlas.glsl() if maps else np.ones(4), (float(froxels.grid_scale), 0.0, 0.0, 0.0),
+            light_records(maps, light_slices))
+        gpu.state.depth_test_set("NONE")
+        gpu.state.blend_set("NONE")
+        shader = self._shader
+        shader.bind()
+        shader.uniform_block("P", params)
+        for k in range(MAX_VOLUME_SLICES // 4):
+            texture = froxels.textures[k] if k < froxels.groups else self._placeholders["rgba"]
+            shader.uniform_sampler(f"froxels{k}", texture)
+        shader.uniform_sampler("material", froxels.textures[froxels.groups])
+        shader.uniform_sampler("scene_depth", scene_depth if scene_depth is not None else self._placeholders["depth"])
+        banks = light_slices.banks if maps else []
+        for slot in range(MAX_COLOR_SLOTS):
+            shader.uniform_sampler(f"bank{slot}", banks[slot] if slot < len(banks) else self._placeholders["rgba"])
+        self._batch.draw(shader)
+
     def texture_bytes(self):
-        return self._target.width * self._target.height * 16 if self._target is not None else 0
+        """GPU memory of the image (and the reduced grid's image) kept between calls."""
+        targets = {id(t): t for t in (self._target, self._grid_target) if t is not None}.values()
+        return sum(t.width * t.height * 16 for t in targets)
 
     def free(self):
-        self._shader = self._batch = self._placeholders = None
-        self._target = self._framebuffer = None
+        self._shader = self._upsample = self._batch = self._placeholders = None
+        self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None

@@ -1,7 +1,8 @@
 /* Froxel injection of one block at one pixel (volume_pass.py): the camera impostor texel where the
  * pixel's ray passes the block gives its depth profile; the ray interval [lo, hi] is clipped by the
  * near and far planes and the scene depth; output j holds the block's optical depth in slices
- * 4 (first + j) + 0..3 (target index first + j < K/4) or, for target K/4, (od albedo, od g).
+ * 4 (first + j) + 0..3 (target index first + j < K/4) or, for target K/4, (od albedo, od g), or
+ * for target K/4 + 1 (the full-resolution draw of a reduced grid) the total optical depth.
  *
  * Texture fetches per fragment: block record 3 (texelFetch), camera frame 2, impostor texel and
  * its depth slice layers 1 + DEPTH_SLICES / 4 = 3, scene depth 1 when occlusion is on: 9, for
@@ -35,8 +36,11 @@ float before_on_ray(Profile profile, Ray r, float scale, float t)
 vec4 target_value(int target, Profile profile, Ray r, float scale, float od_scale, vec4 material)
 {
   int groups = int(P.viewport.z) / 4;
-  if (target > groups) {
+  if (target > groups + 1) {
     return vec4(0.0);
+  }
+  if (target == groups + 1) {
+    return vec4(od_scale * (before_on_ray(profile, r, scale, r.hi) - before_on_ray(profile, r, scale, r.lo)));
   }
   if (target == groups) {
     return od_scale * (before_on_ray(profile, r, scale, r.hi) - before_on_ray(profile, r, scale, r.lo)) * material;
@@ -82,7 +86,8 @@ void main()
   r.lo = max(r.t_centre + r0.w * profile.front, 0.0);
   r.hi = min(r.t_centre + r0.w * profile.back, ray_length);
   if (P.froxels.w > 0.5) {
-    float scene = texelFetch(scene_depth, ivec2(gl_FragCoord.xy), 0).r;
+    /* The image pixel under this grid texel's centre (P.froxels.z image pixels per texel). */
+    float scene = texelFetch(scene_depth, ivec2(gl_FragCoord.xy * P.froxels.z), 0).r;
     r.hi = min(r.hi, (scene - r.origin_depth) / r.depth_per_t);
   }
   if (r.hi <= r.lo) {

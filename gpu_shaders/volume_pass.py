@@ -32,19 +32,27 @@ from .textures import float_texture, quad_batch, shader_source, uniform_block
 # are 16 samplers.
 VOLUME_SLICES = 32
 MAX_VOLUME_SLICES = 32
+# Image pixels per slice-grid texel along each axis (1: the grid at full resolution).
+VOLUME_GRID_SCALE = 2
+MAX_GRID_SCALE = 4
 
 
 @dataclass
 class Froxels:
-    """The injected slice grid: ``textures`` (K/4 slice targets, then the material target),
-    ``slices`` K, ``near``/``far`` the view depths of the first and last slice boundaries
-    (boundary k at near (far / near)^(k / K)); ``empty`` when no block lies in front of the camera."""
+    """The injected slice grid: ``textures`` (K/4 slice targets, then the material target, all
+    of ``grid`` size), ``slices`` K, ``near``/``far`` the view depths of the first and last slice
+    boundaries (boundary k at near (far / near)^(k / K)); ``empty`` when no block lies in front of
+    the camera; ``grid_scale`` image pixels per grid texel along each axis; ``optical_depth``
+    (grid_scale > 1) the R32F full-resolution total optical depth, for alpha at full resolution."""
 
     textures: list
     slices: int
     near: float
     far: float
     empty: bool
+    grid_scale: int = 1
+    grid: tuple = (1, 1)
+    optical_depth: object = None
 
     @property
     def groups(self):
@@ -74,6 +82,17 @@ def froxel_range(blocks, view, resolution):
     return near, float(np.max(depth + radii))
 
 
+def grid_size(width, height, scale):
+    """(width, height) of the slice grid: the image's divided by ``scale``, rounded up."""
+    return -(-int(width) // scale), -(-int(height) // scale)
+
+
+def check_grid_scale(scale):
+    if isinstance(scale, bool) or int(scale) != scale or not 1 <= scale <= MAX_GRID_SCALE:
+        raise CloudError(f"volume grid scale is {scale}: give a whole number from 1 to {MAX_GRID_SCALE}")
+    return int(scale)
+
+
 def check_volume_slices(slices):
     if isinstance(slices, bool) or int(slices) != slices or not 4 <= slices <= MAX_VOLUME_SLICES or slices % 4:
         raise CloudError(f"volume slices is {slices}: give a multiple of 4 from 4 to {MAX_VOLUME_SLICES}")
@@ -87,7 +106,7 @@ struct VolumeParams {
   mat4 inverse_view_projection;
   vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
   vec4 viewport;           /* width, height, slices K, first target of this draw */
-  vec4 froxels;            /* near, far, -, occlusion on */
+  vec4 froxels;            /* near, far, image pixels per grid texel, occlusion on */
   ivec4 counts;            /* per-row counts: blocks, camera frames; targets (K/4 + 1) */
   ivec4 layers;            /* depth slice layer stride of the camera impostors */
   vec4 camera_atlas;
@@ -117,24 +136,31 @@ def _shader():
 
 class VolumePass:
     """Injects blocks into a Froxels grid; keeps its shader, batch and targets between calls.
-    ``slices``: K (a multiple of 4, at most MAX_VOLUME_SLICES)."""
+    ``slices``: K (a multiple of 4, at most MAX_VOLUME_SLICES); ``grid_scale``: image pixels per
+    slice-grid texel along each axis (> 1: the blocks are drawn once more at full resolution for
+    the total optical depth, so alpha keeps every pixel)."""
 
-    def __init__(self, slices=VOLUME_SLICES):
+    def __init__(self, slices=VOLUME_SLICES, grid_scale=VOLUME_GRID_SCALE):
         self.slices = check_volume_slices(slices)
+        self.grid_scale = check_grid_scale(grid_scale)
         self._shader = self._batch = self._placeholder = None
-        self._targets, self._framebuffers, self._key = [], [], None
+        self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None
 
     def _prepare(self, width, height):
         if self._shader is None:
             self._shader = _shader()
             self._batch = quad_batch(self._shader)
             self._placeholder = float_texture(np.full((1, 1, 1), 1e30), format="R32F")
-        key = (width, height, self.slices)
+        key = (width, height, self.slices, self.grid_scale)
         if self._key != key:
-            self._targets = [gpu.types.GPUTexture((width, height), format="RGBA32F")
-                             for _ in range(self.slices // 4 + 1)]
+            grid = grid_size(width, height, self.grid_scale)
+            self._targets = [gpu.types.GPUTexture(grid, format="RGBA32F") for _ in range(self.slices // 4 + 1)]
             self._framebuffers = [gpu.types.GPUFrameBuffer(color_slots=tuple(self._targets[i:i + MAX_COLOR_SLOTS]))
                                   for i in range(0, len(self._targets), MAX_COLOR_SLOTS)]
+            self._optical_depth = gpu.types.GPUTexture((width, height), format="R32F") \
+                if self.grid_scale > 1 else None
+            if self._optical_depth is not None:
+                self._framebuffers.append(gpu.types.GPUFrameBuffer(color_slots=(self._optical_depth,)))
             self._key = key
 
     def render(self, blocks, view, camera_impostors, depth_range, scene_depth=None):
@@ -145,8 +171,10 @@ class VolumePass:
         width, height = int(view.width), int(view.height)
         self._prepare(width, height)
         near, far = depth_range
+        grid = grid_size(width, height, self.grid_scale)
         froxels = Froxels(textures=self._targets, slices=self.slices, near=near, far=max(far, near * (1 + 1e-6)),
-                          empty=not far > near)
+                          empty=not far > near, grid_scale=self.grid_scale, grid=grid,
+                          optical_depth=self._optical_depth)
         block_data, count, full_screen = block_gather_data(blocks, camera_impostors.extents, view,
                                                            camera_impostors.directions, False)
         for framebuffer in self._framebuffers:
@@ -161,15 +189,18 @@ class VolumePass:
         view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
         shader = self._shader
         for index, framebuffer in enumerate(self._framebuffers):
+            # The last framebuffer at grid scale > 1 is the full-resolution optical depth (target K/4 + 1).
+            full = self._optical_depth is not None and index == len(self._framebuffers) - 1
+            size, scale = ((width, height), 1) if full else (grid, self.grid_scale)
             params = uniform_block(
                 view_projection, np.linalg.inv(view_projection), -view_matrix[2],
-                (width, height, self.slices, index * MAX_COLOR_SLOTS),
-                (froxels.near, froxels.far, 0.0, float(scene_depth is not None)),
+                (size[0], size[1], self.slices, self.slices // 4 + 1 if full else index * MAX_COLOR_SLOTS),
+                (froxels.near, froxels.far, scale, float(scene_depth is not None)),
                 np.array([block_data.per_row, camera_frames.per_row, len(self._targets), 0], dtype=np.int32),
                 np.array([camera_impostors.layer_stride, 0, 0, 0], dtype=np.int32),
                 camera_impostors.atlas.glsl())
             with framebuffer.bind():
-                gpu.state.viewport_set(0, 0, width, height)
+                gpu.state.viewport_set(0, 0, size[0], size[1])
                 gpu.state.depth_test_set("NONE")
                 gpu.state.depth_mask_set(False)
                 gpu.state.blend_set("ADDITIVE_PREMULT")
@@ -185,9 +216,10 @@ class VolumePass:
         return froxels, counters
 
     def texture_bytes(self):
-        """GPU memory of the slice and material targets kept between calls."""
-        return sum(t.width * t.height * 16 for t in self._targets)
+        """GPU memory of the slice, material and optical depth targets kept between calls."""
+        full = self._optical_depth.width * self._optical_depth.height * 4 if self._optical_depth is not None else 0
+        return sum(t.width * t.height * 16 for t in self._targets) + full
 
     def free(self):
         self._shader = self._batch = self._placeholder = None
-        self._targets, self._framebuffers, self._key = [], [], None
+        self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None

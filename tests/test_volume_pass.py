@@ -40,7 +40,7 @@ def test_cloud_against_the_continuous_reference(cloud_frame):
         errors[mode] = relative_rmse(result.image, continuous)
         print(f"cloud, {mode}: relative RMSE against continuous {errors[mode]:.4f}; ms {result.timings}")
     assert result.counters["gather_mode"] == "PAPER"
-    # Measured 0.241 (VOLUME) and 0.263 (PAPER). What is left is the camera impostors' parallax in
+    # Measured 0.236 (VOLUME, half-resolution grid; 0.241 at full) and 0.263 (PAPER). What is left is the camera impostors' parallax in
     # perspective (0.10 at an orthographic camera, docs/accuracy.md), not the froxels (0.051 emulated).
     assert errors["VOLUME"] < 0.25
     assert errors["VOLUME"] < errors["PAPER"] - 0.015
@@ -59,7 +59,7 @@ def test_interleaved_blocks_are_integrated_together():
     paper = renderer.render(blocks, [SIDE_LIGHT], view, RenderSettings(gather_mode="PAPER", **FINE))
     errors = interior_rmse(volume.image, reference), interior_rmse(paper.image, reference)
     print(f"interleaved spheres: VOLUME {errors[0]:.4f} PAPER {errors[1]:.4f}")
-    # Measured VOLUME 0.0051, PAPER 0.794.
+    # Measured VOLUME 0.0115 (0.0051 with the full-resolution grid), PAPER 0.794.
     assert errors[0] < 0.02
     assert errors[1] > 0.2
 
@@ -78,7 +78,7 @@ def test_scene_depth_cuts_the_integral_at_the_surface(cloud_frame):
     errors = relative_rmse(full, continuous), relative_rmse(cut, cut_reference)
     print(f"cut: light kept {ratio:.4f} (reference {reference_ratio:.4f}); error uncut {errors[0]:.4f} "
           f"cut {errors[1]:.4f}")
-    # Measured: the kept light within 0.25 % of the reference's (0.8680 against 0.8702); the cut adds 0.015.
+    # Measured: the kept light within 0.37 % of the reference's (0.8670 against 0.8702); the cut adds 0.014.
     assert abs(ratio / reference_ratio - 1.0) < 0.01
     assert errors[1] < errors[0] + 0.02
     assert np.all(cut[..., 3] <= full[..., 3] + 1e-6)
@@ -95,7 +95,7 @@ def test_one_sphere_cut_through_its_middle():
     inner = interior(reference[..., 3])
     alpha_error = np.max(np.abs(cut[inner, 3] - reference[inner, 3]))
     print(f"sphere cut at its centre: colour {interior_rmse(cut, reference):.4f}, alpha max {alpha_error:.2e}")
-    # Measured colour 0.0049, alpha 8.1e-4 (alpha: the impostor's bilinear chords).
+    # Measured colour 0.0055, alpha 8.1e-4 (alpha: the impostor's bilinear chords).
     assert interior_rmse(cut, reference) < 0.01
     assert alpha_error < 1e-3
 
@@ -143,3 +143,28 @@ def test_bad_gather_mode_and_volume_slices_raise():
     for slices in (0, 6, 36, 2.5):
         with pytest.raises(CloudError, match="volume slices"):
             VolumePass(slices)
+    for scale in (0, 5, 1.5):
+        with pytest.raises(CloudError, match="grid scale"):
+            VolumePass(grid_scale=scale)
+
+
+def test_reduced_grid_keeps_alpha_and_follows_the_full_grid(cloud_frame):
+    blocks, view, continuous = cloud_frame
+    images, sizes = {}, {}
+    for scale in (1, 2):
+        renderer = CloudRenderer()
+        renderer.volume_pass = VolumePass(grid_scale=scale)
+        images[scale] = renderer.render(blocks, [SUN], view, RenderSettings(slices=32)).image
+        sizes[scale] = renderer.volume_pass.texture_bytes()
+    difference = relative_rmse(images[2], images[1])
+    alpha = np.max(np.abs(images[2][..., 3] - images[1][..., 3]))
+    print(f"grid 2 against grid 1: colour {difference:.4f}, alpha max {alpha:.2e}; errors against continuous "
+          f"{relative_rmse(images[1], continuous):.4f} / {relative_rmse(images[2], continuous):.4f}")
+    # Alpha comes from the full-resolution optical depth either way (measured 1e-6 or less).
+    assert alpha < 1e-4
+    # Measured: the two grids 0.121 apart (the half grid's 32x32 loses detail), 0.241 and 0.236
+    # from the continuous reference.
+    assert difference < 0.15
+    assert relative_rmse(images[2], continuous) < relative_rmse(images[1], continuous) + 0.01
+    # 64x64: 9 RGBA32F targets of the grid, and at grid 2 one R32F of the image.
+    assert sizes[1] == 9 * 64 * 64 * 16 and sizes[2] == 9 * 32 * 32 * 16 + 64 * 64 * 4
