@@ -40,8 +40,9 @@ def test_cloud_against_the_continuous_reference(cloud_frame):
         errors[mode] = relative_rmse(result.image, continuous)
         print(f"cloud, {mode}: relative RMSE against continuous {errors[mode]:.4f}; ms {result.timings}")
     assert result.counters["gather_mode"] == "PAPER"
-    # Measured 0.236 (VOLUME, half-resolution grid; 0.241 at full) and 0.263 (PAPER). What is left is the camera impostors' parallax in
-    # perspective (0.10 at an orthographic camera, docs/accuracy.md), not the froxels (0.051 emulated).
+    # Measured 0.236 (VOLUME, half-resolution grid; 0.241 at full) and 0.263 (PAPER). What is left
+    # is the camera impostors' parallax in perspective (0.096 at an orthographic camera,
+    # docs/accuracy.md), not the froxels (0.056 emulated).
     assert errors["VOLUME"] < 0.25
     assert errors["VOLUME"] < errors["PAPER"] - 0.015
 
