@@ -6,7 +6,9 @@ four slices per full-resolution RGBA32F target, by additive blending: the sum ov
 continuous medium's optical depth per froxel, whatever the blocks' order. One more target holds
 the pixel's optical-depth-weighted albedo and anisotropy (sum od x albedo, sum od x g): per
 pixel, not per froxel, so overlapping clouds of different albedo or g mix theirs along the ray
-(docs/accuracy.md). The scene depth cuts each block's interval exactly at the surface.
+(docs/accuracy.md). The scene depth cuts each block's interval exactly at the surface. The grid
+is at 1 / grid_scale of the image's resolution; below full resolution one more draw writes each
+pixel's total optical depth at full resolution (the integration pass upsamples to it).
 
 The vertex stage is the PAPER gather's (gather_pass.vert.glsl): the same block quads.
 """
@@ -35,6 +37,14 @@ MAX_VOLUME_SLICES = 32
 # Image pixels per slice-grid texel along each axis (1: the grid at full resolution).
 VOLUME_GRID_SCALE = 2
 MAX_GRID_SCALE = 4
+# Beyond this |g| the full-resolution grid is used: the HG lobe's relative slope 3 |g| / (1 - |g|)
+# per radian near its peak is 27 at 0.9, about 7 % over a half-resolution texel at 512² and a 40
+# degree view; the g = -0.99 stress case (tests/test_stress.py) was 13 % above its per-pixel bound.
+PEAKED_ANISOTROPY = 0.9
+# The reduced grid keeps at least this many texels across the image's shorter side: at 64x64 the
+# half grid (32x32) lost the particles' detail (orthographic test cloud 0.19 to 0.24 from the
+# continuous reference, tests/test_accuracy.py); from 96x96 up it measured as good as the full grid.
+MIN_GRID_TEXELS = 48
 
 
 @dataclass
@@ -93,6 +103,16 @@ def check_grid_scale(scale):
     return int(scale)
 
 
+def grid_scale_for(blocks, view, scale):
+    """The slice grid's scale for ``blocks`` seen by ``view``: ``scale``, or 1 where the reduced
+    grid would keep fewer than MIN_GRID_TEXELS across the image's shorter side, or where a cloud's
+    phase function is so peaked (|g| above PEAKED_ANISOTROPY) that it changes across one grid
+    texel (the upsample takes the grid texels' phase, not each pixel's own)."""
+    peaked = len(blocks) and float(np.max(np.abs(np.asarray(blocks.anisotropy, dtype=float)))) > PEAKED_ANISOTROPY
+    small = min(int(view.width), int(view.height)) < MIN_GRID_TEXELS * scale
+    return 1 if peaked or small else scale
+
+
 def check_volume_slices(slices):
     if isinstance(slices, bool) or int(slices) != slices or not 4 <= slices <= MAX_VOLUME_SLICES or slices % 4:
         raise CloudError(f"volume slices is {slices}: give a multiple of 4 from 4 to {MAX_VOLUME_SLICES}")
@@ -146,19 +166,19 @@ class VolumePass:
         self._shader = self._batch = self._placeholder = None
         self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None
 
-    def _prepare(self, width, height):
+    def _prepare(self, width, height, scale):
         if self._shader is None:
             self._shader = _shader()
             self._batch = quad_batch(self._shader)
             self._placeholder = float_texture(np.full((1, 1, 1), 1e30), format="R32F")
-        key = (width, height, self.slices, self.grid_scale)
+        key = (width, height, self.slices, scale)
         if self._key != key:
-            grid = grid_size(width, height, self.grid_scale)
+            grid = grid_size(width, height, scale)
             self._targets = [gpu.types.GPUTexture(grid, format="RGBA32F") for _ in range(self.slices // 4 + 1)]
             self._framebuffers = [gpu.types.GPUFrameBuffer(color_slots=tuple(self._targets[i:i + MAX_COLOR_SLOTS]))
                                   for i in range(0, len(self._targets), MAX_COLOR_SLOTS)]
             self._optical_depth = gpu.types.GPUTexture((width, height), format="R32F") \
-                if self.grid_scale > 1 else None
+                if scale > 1 else None
             if self._optical_depth is not None:
                 self._framebuffers.append(gpu.types.GPUFrameBuffer(color_slots=(self._optical_depth,)))
             self._key = key
@@ -167,53 +187,59 @@ class VolumePass:
         """Froxels of ``blocks`` (valid until the next call) over ``depth_range`` (near, far:
         froxel_range); ``scene_depth`` an R32F GPUTexture of linear view depth (1e30 where
         empty) cutting the medium, or None. Also returns the counters ``gather_blocks``,
-        ``full_screen_blocks`` and ``volume_draws``."""
+        ``full_screen_blocks``, ``volume_draws`` and ``volume_grid_scale`` (grid_scale_for)."""
         width, height = int(view.width), int(view.height)
-        self._prepare(width, height)
+        scale = grid_scale_for(blocks, view, self.grid_scale)
+        self._prepare(width, height, scale)
         near, far = depth_range
-        grid = grid_size(width, height, self.grid_scale)
+        grid = grid_size(width, height, scale)
         froxels = Froxels(textures=self._targets, slices=self.slices, near=near, far=max(far, near * (1 + 1e-6)),
-                          empty=not far > near, grid_scale=self.grid_scale, grid=grid,
+                          empty=not far > near, grid_scale=scale, grid=grid,
                           optical_depth=self._optical_depth)
         block_data, count, full_screen = block_gather_data(blocks, camera_impostors.extents, view,
                                                            camera_impostors.directions, False)
         for framebuffer in self._framebuffers:
             with framebuffer.bind():
                 framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
-        counters = {"gather_blocks": count, "full_screen_blocks": full_screen, "volume_draws": 0}
+        counters = {"gather_blocks": count, "full_screen_blocks": full_screen, "volume_draws": 0,
+                    "volume_grid_scale": scale}
         if froxels.empty or count == 0:
             froxels.empty = True
             return froxels, counters
         camera_frames = camera_impostors.frame_data()
         view_matrix = np.asarray(view.view_matrix, dtype=float)
         view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
-        shader = self._shader
         for index, framebuffer in enumerate(self._framebuffers):
             # The last framebuffer at grid scale > 1 is the full-resolution optical depth (target K/4 + 1).
             full = self._optical_depth is not None and index == len(self._framebuffers) - 1
-            size, scale = ((width, height), 1) if full else (grid, self.grid_scale)
+            size, texel = ((width, height), 1) if full else (grid, scale)
             params = uniform_block(
                 view_projection, np.linalg.inv(view_projection), -view_matrix[2],
                 (size[0], size[1], self.slices, self.slices // 4 + 1 if full else index * MAX_COLOR_SLOTS),
-                (froxels.near, froxels.far, scale, float(scene_depth is not None)),
+                (froxels.near, froxels.far, texel, float(scene_depth is not None)),
                 np.array([block_data.per_row, camera_frames.per_row, len(self._targets), 0], dtype=np.int32),
                 np.array([camera_impostors.layer_stride, 0, 0, 0], dtype=np.int32),
                 camera_impostors.atlas.glsl())
-            with framebuffer.bind():
-                gpu.state.viewport_set(0, 0, size[0], size[1])
-                gpu.state.depth_test_set("NONE")
-                gpu.state.depth_mask_set(False)
-                gpu.state.blend_set("ADDITIVE_PREMULT")
-                shader.bind()
-                shader.uniform_block("P", params)
-                shader.uniform_sampler("blocks", block_data.texture)
-                shader.uniform_sampler("camera_frames", camera_frames.texture)
-                shader.uniform_sampler("camera_impostors", camera_impostors.texture)
-                shader.uniform_sampler("scene_depth", scene_depth if scene_depth is not None else self._placeholder)
-                self._batch.draw_instanced(shader, instance_start=0, instance_count=count)
-                gpu.state.blend_set("NONE")
+            textures = (block_data.texture, camera_frames.texture, camera_impostors.texture,
+                        scene_depth if scene_depth is not None else self._placeholder)
+            self._draw(framebuffer, size, params, textures, count)
             counters["volume_draws"] += 1
         return froxels, counters
+
+    def _draw(self, framebuffer, size, params, textures, count):
+        """One additive instanced draw of ``count`` block quads into ``framebuffer``."""
+        with framebuffer.bind():
+            gpu.state.viewport_set(0, 0, size[0], size[1])
+            gpu.state.depth_test_set("NONE")
+            gpu.state.depth_mask_set(False)
+            gpu.state.blend_set("ADDITIVE_PREMULT")
+            shader = self._shader
+            shader.bind()
+            shader.uniform_block("P", params)
+            for name, texture in zip(("blocks", "camera_frames", "camera_impostors", "scene_depth"), textures):
+                shader.uniform_sampler(name, texture)
+            self._batch.draw_instanced(shader, instance_start=0, instance_count=count)
+            gpu.state.blend_set("NONE")
 
     def texture_bytes(self):
         """GPU memory of the slice, material and optical depth targets kept between calls."""

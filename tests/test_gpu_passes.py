@@ -147,7 +147,7 @@ def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
     print(f"cloud: the references differ by {relative_rmse(discrete, continuous):.3f}")
     # The slices approximate the continuous light integral: that error falls with slices.
     assert errors[4][1] > errors[8][1] > errors[16][1]
-    # The default VOLUME gather measured 0.267 (continuous) and 0.308 (discrete) at 16 slices (the
+    # The default VOLUME gather measured 0.268 (continuous) and 0.313 (discrete) at 16 slices (the
     # PAPER gather 0.270 and 0.312); what remains is docs/accuracy.md's table: one camera impostor
     # direction per frame (perspective parallax), the light slices, and the references' own 0.21.
     assert errors[16][1] < 0.28 and errors[16][0] < 0.33

@@ -9,7 +9,7 @@ from impostor_clouds.core.particles import expand_particles, single_particle_blo
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.volume_emulation import render_volume_emulated, slice_bounds
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
-from impostor_clouds.gpu_shaders.volume_pass import VOLUME_SLICES, VolumePass, froxel_range
+from impostor_clouds.gpu_shaders.volume_pass import VOLUME_SLICES, VolumePass, froxel_range, grid_scale_for
 from image_measures import interior, relative_rmse
 from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
 
@@ -40,7 +40,7 @@ def test_cloud_against_the_continuous_reference(cloud_frame):
         errors[mode] = relative_rmse(result.image, continuous)
         print(f"cloud, {mode}: relative RMSE against continuous {errors[mode]:.4f}; ms {result.timings}")
     assert result.counters["gather_mode"] == "PAPER"
-    # Measured 0.236 (VOLUME, half-resolution grid; 0.241 at full) and 0.263 (PAPER). What is left
+    # Measured 0.241 (VOLUME; 64x64 renders the full-resolution grid) and 0.263 (PAPER). What is left
     # is the camera impostors' parallax in perspective (0.096 at an orthographic camera,
     # docs/accuracy.md), not the froxels (0.056 emulated).
     assert errors["VOLUME"] < 0.25
@@ -60,7 +60,7 @@ def test_interleaved_blocks_are_integrated_together():
     paper = renderer.render(blocks, [SIDE_LIGHT], view, RenderSettings(gather_mode="PAPER", **FINE))
     errors = interior_rmse(volume.image, reference), interior_rmse(paper.image, reference)
     print(f"interleaved spheres: VOLUME {errors[0]:.4f} PAPER {errors[1]:.4f}")
-    # Measured VOLUME 0.0115 (0.0051 with the full-resolution grid), PAPER 0.794.
+    # Measured VOLUME 0.0051 (0.0115 with a half-resolution grid), PAPER 0.794.
     assert errors[0] < 0.02
     assert errors[1] > 0.2
 
@@ -79,7 +79,7 @@ def test_scene_depth_cuts_the_integral_at_the_surface(cloud_frame):
     errors = relative_rmse(full, continuous), relative_rmse(cut, cut_reference)
     print(f"cut: light kept {ratio:.4f} (reference {reference_ratio:.4f}); error uncut {errors[0]:.4f} "
           f"cut {errors[1]:.4f}")
-    # Measured: the kept light within 0.37 % of the reference's (0.8670 against 0.8702); the cut adds 0.014.
+    # Measured: the kept light within 0.25 % of the reference's (0.8680 against 0.8702); the cut adds 0.015.
     assert abs(ratio / reference_ratio - 1.0) < 0.01
     assert errors[1] < errors[0] + 0.02
     assert np.all(cut[..., 3] <= full[..., 3] + 1e-6)
@@ -96,7 +96,7 @@ def test_one_sphere_cut_through_its_middle():
     inner = interior(reference[..., 3])
     alpha_error = np.max(np.abs(cut[inner, 3] - reference[inner, 3]))
     print(f"sphere cut at its centre: colour {interior_rmse(cut, reference):.4f}, alpha max {alpha_error:.2e}")
-    # Measured colour 0.0055, alpha 8.1e-4 (alpha: the impostor's bilinear chords).
+    # Measured colour 0.0049, alpha 8.1e-4 (alpha: the impostor's bilinear chords).
     assert interior_rmse(cut, reference) < 0.01
     assert alpha_error < 1e-3
 
@@ -149,23 +149,35 @@ def test_bad_gather_mode_and_volume_slices_raise():
             VolumePass(grid_scale=scale)
 
 
-def test_reduced_grid_keeps_alpha_and_follows_the_full_grid(cloud_frame):
-    blocks, view, continuous = cloud_frame
-    images, sizes = {}, {}
+def test_reduced_grid_keeps_alpha_and_follows_the_full_grid():
+    blocks = cloud_blocks()
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 96, 96)
+    continuous = render_continuous(expand_particles(blocks), [SUN], view)
+    images, sizes, scales = {}, {}, {}
     for scale in (1, 2):
         renderer = CloudRenderer()
         renderer.volume_pass = VolumePass(grid_scale=scale)
-        images[scale] = renderer.render(blocks, [SUN], view, RenderSettings(slices=32)).image
+        result = renderer.render(blocks, [SUN], view, RenderSettings(slices=32))
+        images[scale], scales[scale] = result.image, result.counters["volume_grid_scale"]
         sizes[scale] = renderer.volume_pass.texture_bytes()
     difference = relative_rmse(images[2], images[1])
     alpha = np.max(np.abs(images[2][..., 3] - images[1][..., 3]))
-    print(f"grid 2 against grid 1: colour {difference:.4f}, alpha max {alpha:.2e}; errors against continuous "
-          f"{relative_rmse(images[1], continuous):.4f} / {relative_rmse(images[2], continuous):.4f}")
+    errors = relative_rmse(images[1], continuous), relative_rmse(images[2], continuous)
+    print(f"96x96, grid 2 against grid 1: colour {difference:.4f}, alpha max {alpha:.2e}; against continuous "
+          f"{errors[0]:.4f} / {errors[1]:.4f}")
+    assert scales == {1: 1, 2: 2}
     # Alpha comes from the full-resolution optical depth either way (measured 1e-6 or less).
     assert alpha < 1e-4
-    # Measured: the two grids 0.121 apart (the half grid's 32x32 loses detail), 0.241 and 0.236
-    # from the continuous reference.
+    # Measured: the grids 0.075 apart, 0.243 (grid 1) and 0.232 (grid 2) from the continuous reference.
     assert difference < 0.15
-    assert relative_rmse(images[2], continuous) < relative_rmse(images[1], continuous) + 0.01
-    # 64x64: 9 RGBA32F targets of the grid, and at grid 2 one R32F of the image.
-    assert sizes[1] == 9 * 64 * 64 * 16 and sizes[2] == 9 * 32 * 32 * 16 + 64 * 64 * 4
+    assert errors[1] < errors[0] + 0.01
+    # 9 RGBA32F targets of the grid, and at grid 2 one R32F of the image.
+    assert sizes[1] == 9 * 96 * 96 * 16 and sizes[2] == 9 * 48 * 48 * 16 + 96 * 96 * 4
+
+
+def test_small_images_and_peaked_phase_keep_the_full_grid():
+    blocks = cloud_blocks()
+    assert grid_scale_for(blocks, view_of("PERSP", size=64), 2) == 1
+    assert grid_scale_for(blocks, view_of("PERSP", size=96), 2) == 2
+    blocks.anisotropy = np.full(len(blocks), -0.95)
+    assert grid_scale_for(blocks, view_of("PERSP", size=512), 2) == 1
