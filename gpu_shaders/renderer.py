@@ -172,8 +172,9 @@ class CloudRenderer:
         draws of the light pass this frame; ``skipped_lights`` suns of zero radiance;
         ``slices`` used (0 without a light pass); ``blocks_culled_frustum``,
         ``blocks_culled_occluded``; the gather's ``gather_blocks`` and ``full_screen_blocks``;
-        ``gather_mode``, and in VOLUME mode ``volume_slices`` K and ``volume_draws``. Timings:
-        the gather's ms are the VOLUME injection and integration together."""
+        ``gather_mode``, and in VOLUME mode ``volume_slices`` K, ``volume_draws`` and
+        ``volume_grid_scale``. Timings: the gather's ms are the VOLUME injection and integration
+        together."""
         check_blocks(blocks)
         checked = checked_lights(lights)
         check_view(view)
