@@ -229,17 +229,20 @@ def test_multiple_scattering_softens_only_where_light_varies():
     assert abs(on[..., 0].sum() / off[..., 0].sum() - 1.0) < 0.1
 
 
-def test_two_lights_add_up(cloud_frame):
+@pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
+def test_two_lights_add_up(cloud_frame, mode):
     blocks, view = cloud_frame[:2]
     second = SunLight(np.array([-0.6, 0.0, -0.8]), np.array([0.5, 1.0, 2.0]))
     # 32 slices: two passes per light, so both lights' slices sit in several atlas tiles.
-    settings = RenderSettings(slices=32, self_shadowing=False)
+    settings = RenderSettings(slices=32, self_shadowing=False, gather_mode=mode)
     renderer = CloudRenderer()
     both = renderer.render(blocks, [SUN, second], view, settings).image
     first_only = renderer.render(blocks, [SUN], view, settings).image
     second_only = renderer.render(blocks, [second], view, settings).image
     assert np.array_equal(both[..., 3], first_only[..., 3])
-    assert np.allclose(both[..., :3], first_only[..., :3] + second_only[..., :3], rtol=1e-4, atol=1e-6)
+    # Measured at most 7.4e-6 apart (VOLUME; PAPER 1.3e-6): one light's atlas is a different
+    # size from two lights' atlas, which rounds the bilinear light-slice coordinates differently.
+    assert np.allclose(both[..., :3], first_only[..., :3] + second_only[..., :3], rtol=1e-4, atol=2e-5)
     assert second_only[..., :3].max() > 0.1 * first_only[..., :3].max()
 
 
