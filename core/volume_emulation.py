@@ -1,10 +1,12 @@
 """CPU emulation of the VOLUME gather (docs/accuracy.md, "Order-independent volume gather").
 
 The medium's optical depth along each pixel's ray is binned into K camera-depth slices
-(froxels); one front-to-back integration per pixel then lights each slice at its middle with the
-exact sun transmittance (``LightDepthGrid``) and the HG phase. The chords are exact (perfect
-impostor profiles), so what it measures is the froxel design alone: K and the slice spacing.
-Pure numpy, used by the design study and by tests as a second opinion on the GPU pass.
+(froxels); one front-to-back integration per pixel then lights each slice (at its two ends by
+default, as the GPU does; other placements for the design study) with the exact sun
+transmittance (``LightDepthGrid``) and the HG phase. The chords are exact (perfect impostor
+profiles) and albedo and g are per froxel (the GPU keeps them per pixel), so what it measures is
+the froxel design alone: K, the slice spacing and the light placement. Pure numpy, used by the
+design study (bench/volume_design.py) and by tests.
 """
 
 import numpy as np
@@ -58,7 +60,7 @@ def render_volume_emulated(particles, lights, view, bounds, scene_depth=None, pl
     """(H, W, 4) float32 premultiplied RGBA of the froxel integration with slice boundaries
     ``bounds`` (view depths, increasing); the medium outside [bounds[0], bounds[-1]] is lost.
     ``placement``: where a slice is lit, "MIDDLE" of its covered part, "QUANTILE" (the median
-    of the emission weight sigma exp(-sigma t) of a uniform slice, nearer its front when dense)
+    of the emission weight sigma exp(-sigma t) of a uniform slice, nearer its front when dense),
     "CENTROID" (the optical-depth-weighted mean depth of the slice's medium) or "ENDS" (the
     light at both ends of the slice, its optical depth linear between them, integrated exactly
     with the slice's view transmittance: what the GPU does)."""
@@ -81,6 +83,7 @@ def render_volume_emulated(particles, lights, view, bounds, scene_depth=None, pl
 
 
 def _integrate_tile(hits, p, lights, grids, view_row, bounds, image, placement, t_end):
+    """Bin the tile's chords into the slices and integrate each of its rays into ``image``."""
     rays = len(hits["pixels"])
     origin_depth = hits["origins"] @ view_row[:3] + view_row[3]
     depth_per_t = hits["directions"] @ view_row[:3]
@@ -112,17 +115,25 @@ def _integrate_tile(hits, p, lights, grids, view_row, bounds, image, placement, 
         moment = np.zeros((rays, count))
         np.add.at(moment, ray, overlap * 0.5 * (lo + hi))
         t_mid = np.where(od > 0, moment / safe, t_mid)
+    slices = {"od": od, "albedo": albedo, "anisotropy": aniso, "t_lo": t_lo, "length": length, "t_mid": t_mid}
+    image[hits["pixels"], :3] = _lit_colour(hits, slices, lights, grids, placement)
+    image[hits["pixels"], 3] = -np.expm1(-od.sum(axis=1))
+
+
+def _lit_colour(hits, slices, lights, grids, placement):
+    """(R, 3) in-scattered radiance of each ray's slices, front to back, summed over the suns."""
+    od = slices["od"]
+    rays, count = od.shape
     view_before = np.exp(-(np.cumsum(od, axis=1) - od))
     colour = np.zeros((rays, 3))
     for grid, (direction, radiance) in zip(grids, lights):
         cos = -(hits["directions"] @ direction)
-        phase = henyey_greenstein(np.repeat(cos, count), aniso.ravel()).reshape(rays, count)
+        phase = henyey_greenstein(np.repeat(cos, count), slices["anisotropy"].ravel()).reshape(rays, count)
         if placement == "ENDS":
-            weight = view_before * _exponential_light_integral(od, _light_depth(grid, hits, t_lo),
-                                                               _light_depth(grid, hits, t_lo + length))
-
+            front = _light_depth(grid, hits, slices["t_lo"])
+            back = _light_depth(grid, hits, slices["t_lo"] + slices["length"])
+            weight = view_before * _exponential_light_integral(od, front, back)
         else:
-            weight = view_before * -np.expm1(-od) * np.exp(-_light_depth(grid, hits, t_mid))
-        colour += np.einsum("rk,rkc->rc", weight * phase, albedo) * radiance
-    image[hits["pixels"], :3] = colour
-    image[hits["pixels"], 3] = -np.expm1(-od.sum(axis=1))
+            weight = view_before * -np.expm1(-od) * np.exp(-_light_depth(grid, hits, slices["t_mid"]))
+        colour += np.einsum("rk,rkc->rc", weight * phase, slices["albedo"]) * radiance
+    return colour
