@@ -19,14 +19,15 @@ import numpy as np
 from . import compositing, gpu_start, properties, scene_bridge
 from .core import particles
 from .core.culling import ScreenRegion, block_spheres
-from .core.model import CloudError
+from .core.model import CloudError, SceneSettings
 from .core.supersample import check_subpixels, nearest_depth, supersampled_view
 from .gpu_shaders.renderer import CloudRenderer
 from .gpu_shaders.scene_depth_pass import SceneDepth
 
-# Final renders sample each pixel axis this many times (docs/accuracy.md "Aliasing": measured on
-# llvmpipe against the pixel-averaged continuous reference); the viewport keeps RenderSettings' 1.
-FINAL_ANTIALIAS = 2
+# Final renders sample each pixel axis this many times unless the scene says otherwise
+# (docs/accuracy.md "Aliasing": measured on llvmpipe against the pixel-averaged continuous
+# reference); the viewport keeps RenderSettings' 1.
+FINAL_ANTIALIAS = SceneSettings().final_antialias
 
 _renderer = None  # one CloudRenderer for every frame, so its GPU resources and caches are reused
 
@@ -131,7 +132,7 @@ def expand_particles(obj):
 
 
 def render_frame(scene, camera=None, width=None, height=None, with_scene=False, depth_layer=True, reuse=True,
-                 antialias=FINAL_ANTIALIAS):
+                 antialias=None):
     """Render every visible cloud of ``scene`` from ``camera`` (default the scene camera).
 
     Size: the scene's resolution times its percentage unless ``width`` and ``height`` are
@@ -153,11 +154,12 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     ``reuse=False`` recomputes every pass of the renderer (impostors, light slices) instead of
     reusing what an earlier frame left that is still valid: the full cost of a frame.
 
-    ``antialias`` n (1 to 8): n x n samples per pixel, box-filtered, as Cycles averages over the
-    pixel; the scene depth is drawn at n times the size, so object edges inside the cloud
+    ``antialias`` n (1 to 8; default the scene's Final Anti-Aliasing, ``final_antialias``, 2 unless
+    changed): n x n samples per pixel, box-filtered, as Cycles averages over the pixel; the scene depth is drawn at n times the size, so object edges inside the cloud
     composite without a ring (info ``scene_depth``: the nearest of each pixel's samples).
     """
-    antialias = check_subpixels(antialias, "antialias")
+    antialias = check_subpixels(scene.impostor_clouds.final_antialias if antialias is None else antialias,
+                                "antialias")
     camera = scene.camera if camera is None else _alive(camera, "camera")
     if camera is None:
         raise CloudError(f"scene {scene.name!r} has no camera: add one and make it the active camera")

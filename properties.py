@@ -10,7 +10,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
 from . import scene_bridge, viewport_draw
-from .core.model import DISTRIBUTIONS, INVALIDATES, OCCLUSION_MODES, CloudError, CloudSettings, SceneSettings
+from .core.model import DISTRIBUTIONS, GATHER_MODES, INVALIDATES, OCCLUSION_MODES, CloudError, CloudSettings, SceneSettings
 
 _DEFAULTS = CloudSettings()
 _SCENE_DEFAULTS = SceneSettings()
@@ -31,7 +31,13 @@ _OCCLUSION_ITEMS = (
     ("BILLBOARD", "Billboard", "Hide a whole block behind the nearest surface (classic billboards, shows seams)"),
 )
 assert tuple(item[0] for item in _DISTRIBUTION_ITEMS) == DISTRIBUTIONS
+_GATHER_ITEMS = (
+    ("VOLUME", "Volume", "Integrate the summed particle density in camera-depth slices, independent of "
+                         "block order (the medium Cycles renders)"),
+    ("PAPER", "Paper", "Composite whole blocks back to front, as the paper does (for comparison)"),
+)
 assert tuple(item[0] for item in _OCCLUSION_ITEMS) == OCCLUSION_MODES
+assert tuple(item[0] for item in _GATHER_ITEMS) == GATHER_MODES
 
 
 def _rebuild_blocks(self, context):
@@ -155,6 +161,14 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
         name="Occlusion", items=_OCCLUSION_ITEMS, default=_SCENE_DEFAULTS.occlusion_mode,
         update=_invalidates("occlusion_mode"),
         description="How opaque objects inside the cloud cut it")
+    gather_mode: EnumProperty(
+        name="Gather", items=_GATHER_ITEMS, default=_SCENE_DEFAULTS.gather_mode, update=_invalidates("gather_mode"),
+        description="How the blocks are gathered into the image")
+    final_antialias: IntProperty(
+        name="Final Anti-Aliasing", default=_SCENE_DEFAULTS.final_antialias, min=1, max=8, soft_max=4,
+        update=_invalidates("final_antialias"),
+        description="Samples per pixel axis of final renders (Render Cloud Image, animations, native renders), "
+                    "averaged over the pixel as Cycles does; the viewport draws one per pixel")
 
     def to_settings(self):
         """These settings as a ``SceneSettings`` (not validated)."""

@@ -16,6 +16,9 @@ class CloudError(ValueError):
 
 DISTRIBUTIONS = ("UNIFORM", "GAUSSIAN", "CLUMPED")
 OCCLUSION_MODES = ("DEPTH_IMPOSTOR", "BILLBOARD")
+# VOLUME: the continuous medium in camera-depth slices, order independent (gpu_shaders/volume_pass.py);
+# PAPER: the paper's back-to-front block gather (gpu_shaders/gather_pass.py).
+GATHER_MODES = ("VOLUME", "PAPER")
 
 
 @dataclass(frozen=True)
@@ -92,10 +95,15 @@ class SceneSettings:
     multiple_scattering: bool = False       # the paper's neighbouring-texel forward scattering
     object_occlusion: bool = True           # opaque objects inside the cloud
     occlusion_mode: str = "DEPTH_IMPOSTOR"  # one of OCCLUSION_MODES
+    gather_mode: str = "VOLUME"             # one of GATHER_MODES: the summed medium, or the paper's back to front
+    final_antialias: int = 2                # samples per pixel axis of final renders (docs/accuracy.md "Aliasing")
 
     def validated(self):
         """Return self, or raise CloudError naming the first bad setting and its fix."""
         _require_int(self.light_resolution, "light_resolution", 8, 1024)
+        _require_int(self.final_antialias, "final_antialias", 1, 8)
+        if self.gather_mode not in GATHER_MODES:
+            raise CloudError(f"gather_mode is {self.gather_mode!r}: use one of {', '.join(GATHER_MODES)}")
         _require_int(self.slices, "slices", 1, 64)
         for name in ("auto_slices", "self_shadowing", "multiple_scattering", "object_occlusion"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
@@ -155,6 +163,8 @@ INVALIDATES = {
     "multiple_scattering": UNIFORMS,
     "object_occlusion": UNIFORMS,
     "occlusion_mode": UNIFORMS,
+    "gather_mode": UNIFORMS,                # which gather runs; impostors and light slices serve both
+    "final_antialias": UNIFORMS,            # final renders only: the viewport draws at pixel centres
 }
 
 
@@ -252,7 +262,8 @@ class RenderSettings:
     object_occlusion: bool = True
     occlusion_mode: str = "DEPTH_IMPOSTOR"
     antialias: int = 1                      # gather samples per pixel axis, box-filtered (1: pixel centres;
-                                            # final renders use api.FINAL_ANTIALIAS, docs/accuracy.md "Aliasing")
+                                            # final renders: SceneSettings.final_antialias, docs/accuracy.md "Aliasing")
+    gather_mode: str = "VOLUME"             # one of GATHER_MODES (VOLUME ignores self_shadowing, multiple_scattering)
 
 
 def orthonormal_basis(direction):

@@ -1,0 +1,251 @@
+"""VOLUME gather, part 1: froxel injection (architecture.md, "Volume gather").
+
+Each block adds the optical depth its camera impostor's depth profile puts along each pixel's
+ray into K camera-depth slices (froxels) spaced exponentially over the blocks' view-depth range,
+four slices per full-resolution RGBA32F target, by additive blending: the sum over blocks is the
+continuous medium's optical depth per froxel, whatever the blocks' order. One more target holds
+the pixel's optical-depth-weighted albedo and anisotropy (sum od x albedo, sum od x g): per
+pixel, not per froxel, so overlapping clouds of different albedo or g mix theirs along the ray
+(docs/accuracy.md). The scene depth cuts each block's interval exactly at the surface. The grid
+is at 1 / grid_scale of the image's resolution; below full resolution one more draw writes each
+pixel's total optical depth at full resolution (the integration pass upsamples to it).
+
+The vertex stage is the PAPER gather's (gather_pass.vert.glsl): the same block quads.
+"""
+
+from dataclasses import dataclass
+import math
+
+import gpu
+import numpy as np
+
+from ..core.culling import block_reach, block_spheres, spheres_in_frustum
+from ..core.model import CloudError
+from ..core.sorting import view_depths
+from .gather_pass import BLOCK_TEXELS, block_gather_data, near_depth
+from .impostor_pass import DEPTH_SLICES
+from .light_pass import MAX_COLOR_SLOTS
+from .textures import float_texture, quad_batch, shader_source, uniform_block
+
+# Camera-depth slices K. CPU emulation (bench/volume_design.py, docs/accuracy.md): on the
+# 8000-particle cloud at 64x64, exponential spacing over the cloud's depth range with the light
+# at both slice ends leaves 0.123 / 0.052 / 0.019 of the continuous reference at K = 16 / 32 / 64.
+# 32 is the most the integration samples: 8 slice textures + material + depth + 6 light banks
+# are 16 samplers.
+VOLUME_SLICES = 32
+MAX_VOLUME_SLICES = 32
+# Image pixels per slice-grid texel along each axis (1: the grid at full resolution).
+VOLUME_GRID_SCALE = 2
+MAX_GRID_SCALE = 4
+# Beyond this |g| the full-resolution grid is used: the HG lobe's relative slope 3 |g| / (1 - |g|)
+# per radian near its peak is 27 at 0.9, about 7 % over a half-resolution texel at 512² and a 40
+# degree view; the g = -0.99 stress case (tests/test_stress.py) was 13 % above its per-pixel bound.
+PEAKED_ANISOTROPY = 0.9
+# The reduced grid keeps at least this many texels across the image's shorter side: at 64x64 the
+# half grid (32x32) lost the particles' detail (orthographic test cloud 0.19 to 0.24 from the
+# continuous reference, tests/test_accuracy.py); from 96x96 up it measured as good as the full grid.
+MIN_GRID_TEXELS = 48
+
+
+@dataclass
+class Froxels:
+    """The injected slice grid: ``textures`` (K/4 slice targets, then the material target, all
+    of ``grid`` size), ``slices`` K, ``near``/``far`` the view depths of the first and last slice
+    boundaries (boundary k at near (far / near)^(k / K)); ``empty`` when no block lies in front of
+    the camera; ``grid_scale`` image pixels per grid texel along each axis; ``optical_depth``
+    (grid_scale > 1) the R32F full-resolution total optical depth, for alpha at full resolution."""
+
+    textures: list
+    slices: int
+    near: float
+    far: float
+    empty: bool
+    grid_scale: int = 1
+    grid: tuple = (1, 1)
+    optical_depth: object = None
+
+    @property
+    def groups(self):
+        return self.slices // 4
+
+    def bounds(self):
+        """(K + 1,) view depths of the slice boundaries (core.volume_emulation.slice_bounds)."""
+        return self.near * (self.far / self.near) ** (np.arange(self.slices + 1) / self.slices)
+
+
+def froxel_range(blocks, view, resolution):
+    """(near, far) view depths holding the sphere of every block in the view frustum (near >=
+    the near plane's depth); far <= near when there is none. Culling does not change it (the
+    renderer passes every block), so it does not change the image either."""
+    if len(blocks) == 0:
+        return 1.0, 1.0
+    centres, reach = block_spheres(blocks, resolution)
+    framed = spheres_in_frustum(centres, reach, view)
+    if not np.any(framed):
+        return 1.0, 1.0
+    depth = view_depths(centres[framed], view)
+    # The medium of a block lies within s E of its centre, plus the bilinear impostor's half texel
+    # diagonal (culling's reach adds the quad's corners too, which hold no medium); the tighter
+    # range measured 0.052 against 0.069 for the reach at K = 32 (bench/volume_design.py).
+    radii = reach[framed] / block_reach(resolution) * (1.0 + 2.0 * math.sqrt(2.0) / float(resolution))
+    near = max(float(np.min(depth - radii)), near_depth(view), 1e-6)
+    return near, float(np.max(depth + radii))
+
+
+def grid_size(width, height, scale):
+    """(width, height) of the slice grid: the image's divided by ``scale``, rounded up."""
+    return -(-int(width) // scale), -(-int(height) // scale)
+
+
+def check_grid_scale(scale):
+    if isinstance(scale, bool) or int(scale) != scale or not 1 <= scale <= MAX_GRID_SCALE:
+        raise CloudError(f"volume grid scale is {scale}: give a whole number from 1 to {MAX_GRID_SCALE}")
+    return int(scale)
+
+
+def grid_scale_for(blocks, view, scale):
+    """The slice grid's scale for ``blocks`` seen by ``view``: ``scale``, or 1 where the reduced
+    grid would keep fewer than MIN_GRID_TEXELS across the image's shorter side, or where a cloud's
+    phase function is so peaked (|g| above PEAKED_ANISOTROPY) that it changes across one grid
+    texel (the upsample takes the grid texels' phase, not each pixel's own)."""
+    peaked = len(blocks) and float(np.max(np.abs(np.asarray(blocks.anisotropy, dtype=float)))) > PEAKED_ANISOTROPY
+    small = min(int(view.width), int(view.height)) < MIN_GRID_TEXELS * scale
+    return 1 if peaked or small else scale
+
+
+def check_volume_slices(slices):
+    if isinstance(slices, bool) or int(slices) != slices or not 4 <= slices <= MAX_VOLUME_SLICES or slices % 4:
+        raise CloudError(f"volume slices is {slices}: give a multiple of 4 from 4 to {MAX_VOLUME_SLICES}")
+    return int(slices)
+
+
+def _typedefs():
+    return """
+struct VolumeParams {
+  mat4 view_projection;
+  mat4 inverse_view_projection;
+  vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
+  vec4 viewport;           /* width, height, slices K, first target of this draw */
+  vec4 froxels;            /* near, far, image pixels per grid texel, occlusion on */
+  ivec4 counts;            /* per-row counts: blocks, camera frames; targets (K/4 + 1) */
+  ivec4 layers;            /* depth slice layer stride of the camera impostors */
+  vec4 camera_atlas;
+};
+"""
+
+
+def _shader():
+    interface = gpu.types.GPUStageInterfaceInfo("volume_interface")
+    interface.flat("INT", "block_index")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.typedef_source(_typedefs())
+    info.uniform_buf(0, "VolumeParams", "P")
+    info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
+    info.define("DEPTH_SLICES", str(DEPTH_SLICES))
+    for slot, name in enumerate(("blocks", "camera_frames", "camera_impostors", "scene_depth")):
+        info.sampler(slot, "FLOAT_2D", name)
+    info.vertex_in(0, "VEC2", "corner")
+    info.vertex_out(interface)
+    for slot in range(MAX_COLOR_SLOTS):
+        info.fragment_out(slot, "VEC4", f"froxels{slot}")
+    info.vertex_source(shader_source("instance_fetch.glsl", "gather_pass.vert.glsl"))
+    info.fragment_source(shader_source("instance_fetch.glsl", "atlas.glsl", "slices.glsl", "block_ray.glsl",
+                                       "volume_pass.frag.glsl"))
+    return gpu.shader.create_from_info(info)
+
+
+class VolumePass:
+    """Injects blocks into a Froxels grid; keeps its shader, batch and targets between calls.
+    ``slices``: K (a multiple of 4, at most MAX_VOLUME_SLICES); ``grid_scale``: image pixels per
+    slice-grid texel along each axis (> 1: the blocks are drawn once more at full resolution for
+    the total optical depth, so alpha keeps every pixel)."""
+
+    def __init__(self, slices=VOLUME_SLICES, grid_scale=VOLUME_GRID_SCALE):
+        self.slices = check_volume_slices(slices)
+        self.grid_scale = check_grid_scale(grid_scale)
+        self._shader = self._batch = self._placeholder = None
+        self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None
+
+    def _prepare(self, width, height, scale):
+        if self._shader is None:
+            self._shader = _shader()
+            self._batch = quad_batch(self._shader)
+            self._placeholder = float_texture(np.full((1, 1, 1), 1e30), format="R32F")
+        key = (width, height, self.slices, scale)
+        if self._key != key:
+            grid = grid_size(width, height, scale)
+            self._targets = [gpu.types.GPUTexture(grid, format="RGBA32F") for _ in range(self.slices // 4 + 1)]
+            self._framebuffers = [gpu.types.GPUFrameBuffer(color_slots=tuple(self._targets[i:i + MAX_COLOR_SLOTS]))
+                                  for i in range(0, len(self._targets), MAX_COLOR_SLOTS)]
+            self._optical_depth = gpu.types.GPUTexture((width, height), format="R32F") \
+                if scale > 1 else None
+            if self._optical_depth is not None:
+                self._framebuffers.append(gpu.types.GPUFrameBuffer(color_slots=(self._optical_depth,)))
+            self._key = key
+
+    def render(self, blocks, view, camera_impostors, depth_range, scene_depth=None):
+        """Froxels of ``blocks`` (valid until the next call) over ``depth_range`` (near, far:
+        froxel_range); ``scene_depth`` an R32F GPUTexture of linear view depth (1e30 where
+        empty) cutting the medium, or None. Also returns the counters ``gather_blocks``,
+        ``full_screen_blocks``, ``volume_draws`` and ``volume_grid_scale`` (grid_scale_for)."""
+        width, height = int(view.width), int(view.height)
+        scale = grid_scale_for(blocks, view, self.grid_scale)
+        self._prepare(width, height, scale)
+        near, far = depth_range
+        grid = grid_size(width, height, scale)
+        froxels = Froxels(textures=self._targets, slices=self.slices, near=near, far=max(far, near * (1 + 1e-6)),
+                          empty=not far > near, grid_scale=scale, grid=grid,
+                          optical_depth=self._optical_depth)
+        block_data, count, full_screen = block_gather_data(blocks, camera_impostors.extents, view,
+                                                           camera_impostors.directions, False)
+        for framebuffer in self._framebuffers:
+            with framebuffer.bind():
+                framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
+        counters = {"gather_blocks": count, "full_screen_blocks": full_screen, "volume_draws": 0,
+                    "volume_grid_scale": scale}
+        if froxels.empty or count == 0:
+            froxels.empty = True
+            return froxels, counters
+        camera_frames = camera_impostors.frame_data()
+        view_matrix = np.asarray(view.view_matrix, dtype=float)
+        view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
+        for index, framebuffer in enumerate(self._framebuffers):
+            # The last framebuffer at grid scale > 1 is the full-resolution optical depth (target K/4 + 1).
+            full = self._optical_depth is not None and index == len(self._framebuffers) - 1
+            size, texel = ((width, height), 1) if full else (grid, scale)
+            params = uniform_block(
+                view_projection, np.linalg.inv(view_projection), -view_matrix[2],
+                (size[0], size[1], self.slices, self.slices // 4 + 1 if full else index * MAX_COLOR_SLOTS),
+                (froxels.near, froxels.far, texel, float(scene_depth is not None)),
+                np.array([block_data.per_row, camera_frames.per_row, len(self._targets), 0], dtype=np.int32),
+                np.array([camera_impostors.layer_stride, 0, 0, 0], dtype=np.int32),
+                camera_impostors.atlas.glsl())
+            textures = (block_data.texture, camera_frames.texture, camera_impostors.texture,
+                        scene_depth if scene_depth is not None else self._placeholder)
+            self._draw(framebuffer, size, params, textures, count)
+            counters["volume_draws"] += 1
+        return froxels, counters
+
+    def _draw(self, framebuffer, size, params, textures, count):
+        """One additive instanced draw of ``count`` block quads into ``framebuffer``."""
+        with framebuffer.bind():
+            gpu.state.viewport_set(0, 0, size[0], size[1])
+            gpu.state.depth_test_set("NONE")
+            gpu.state.depth_mask_set(False)
+            gpu.state.blend_set("ADDITIVE_PREMULT")
+            shader = self._shader
+            shader.bind()
+            shader.uniform_block("P", params)
+            for name, texture in zip(("blocks", "camera_frames", "camera_impostors", "scene_depth"), textures):
+                shader.uniform_sampler(name, texture)
+            self._batch.draw_instanced(shader, instance_start=0, instance_count=count)
+            gpu.state.blend_set("NONE")
+
+    def texture_bytes(self):
+        """GPU memory of the slice, material and optical depth targets kept between calls."""
+        full = self._optical_depth.width * self._optical_depth.height * 4 if self._optical_depth is not None else 0
+        return sum(t.width * t.height * 16 for t in self._targets) + full
+
+    def free(self):
+        self._shader = self._batch = self._placeholder = None
+        self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None
