@@ -241,7 +241,13 @@ def product_cases():
     return cases
 
 
-def test_antialiasing_removes_the_aliasing_share_of_the_error(product_cases):
+# Per gather mode: (least share of the aliasing removed in squares, least fall in points as a
+# fraction of the share). See the measurements in the test.
+_AA_BOUNDS = {"PAPER": (0.5, 1 / 3), "VOLUME": (0.4, 0.15)}
+
+
+@pytest.mark.parametrize("gather_mode", sorted(_AA_BOUNDS))
+def test_antialiasing_removes_the_aliasing_share_of_the_error(product_cases, gather_mode):
     """Target (issue 14): against the pixel-averaged truth, the error of the final render's default
     anti-aliasing falls by the aliasing share (the centre-sampled continuous reference's error).
     Errors add in quadrature (the renderer's own approximation is independent of the aliasing), so
@@ -253,17 +259,20 @@ def test_antialiasing_removes_the_aliasing_share_of_the_error(product_cases):
     renderer = CloudRenderer()
     for name, (blocks, view, truth, centre) in product_cases.items():
         share = relative_rmse(centre, truth)
-        plain = relative_rmse(renderer.render(blocks, [OBLIQUE], view, RenderSettings()).image, truth)
+        plain = relative_rmse(renderer.render(blocks, [OBLIQUE], view,
+                                              RenderSettings(gather_mode=gather_mode)).image, truth)
         smooth = relative_rmse(renderer.render(blocks, [OBLIQUE], view,
-                                               RenderSettings(antialias=FINAL_ANTIALIAS)).image, truth)
+                                               RenderSettings(antialias=FINAL_ANTIALIAS,
+                                                              gather_mode=gather_mode)).image, truth)
         removed = (plain ** 2 - smooth ** 2) / share ** 2
-        print(f"{name}: aliasing share {100 * share:.2f} %; error {100 * plain:.2f} % -> {100 * smooth:.2f} % "
+        print(f"{gather_mode} {name}: aliasing share {100 * share:.2f} %; error {100 * plain:.2f} % -> {100 * smooth:.2f} % "
               f"(fall {100 * (plain - smooth):.2f} points; squared: {100 * removed:.0f} % of the share's)")
-        # Measured at 32 px: test cloud 20.0 -> 14.3 % (share 14.6 %, 92 % removed in squares), sharp
-        # cloud 33.3 -> 14.4 % (share 34.3 %, 77 %). Bounds: half the removed share, and a fall of
-        # at least a third of the share in points.
-        assert removed > 0.5
-        assert plain - smooth > share / 3
+        # Measured at 32 px, PAPER: test cloud 20.0 -> 14.3 % (share 14.6 %, 92 % removed in squares),
+        # sharp cloud 33.3 -> 14.4 % (share 34.3 %, 77 %). VOLUME: test cloud 19.6 -> 16.5 % (53 %),
+        # sharp cloud 29.4 -> 12.5 % (60 %). Bounds: about three quarters of the least measured.
+        least_removed, least_fall = _AA_BOUNDS[gather_mode]
+        assert removed > least_removed
+        assert plain - smooth > least_fall * share
 
 
 def test_a_half_pixel_shift_hardly_changes_the_antialiased_cloud(product_cases):
