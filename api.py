@@ -13,7 +13,7 @@ import time
 import bpy
 import numpy as np
 
-from . import compositing, properties, scene_bridge
+from . import compositing, properties, scene_bridge, source_display
 from .core import particles
 from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError
@@ -78,6 +78,7 @@ def create_cloud(obj, source=None, **settings):
             for name, value in before.items():
                 setattr(group, name, value)
             raise
+    source_display.hide_source(obj)   # wire, invisible to renders (restored by remove_cloud)
     return obj
 
 
@@ -86,8 +87,10 @@ def _plain(value):
 
 
 def remove_cloud(obj):
-    """Make ``obj`` an ordinary object again: its cloud settings go back to the defaults."""
+    """Make ``obj`` an ordinary object again: its cloud settings go back to the defaults, its
+    display and ray visibility to what they were before create_cloud."""
     _alive(obj).property_unset("impostor_cloud")
+    source_display.restore_source(obj)
     scene_bridge.invalidate(obj, scene_bridge.BLOCKS)
 
 

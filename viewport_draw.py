@@ -1,12 +1,13 @@
 """The clouds in the 3D viewport: rendered with the region's own view and projection, softly
-occluded by what the viewport already drew, and laid over it as one premultiplied quad.
+occluded by the other objects of the view, and laid over it as one premultiplied quad.
 
 ``draw_clouds`` is the whole path and needs no viewport: it draws into whatever framebuffer is
-bound (a region's in ``draw_callback``, a GPUOffScreen in tests), reading that framebuffer's
-depth as the scene depth. Each view keeps its own renderer and last image; the image is
+bound (a region's in ``draw_callback``, a GPUOffScreen in tests). The scene depth is drawn from
+the evaluated objects without the cloud sources (``occluder_depth``), not read from the
+framebuffer, where a cloud's own source would hide it. Each view keeps its own renderer and last image; the image is
 re-rendered only when its key (view, projection, size, settings and scene generations, frame)
 changes, otherwise the quad is drawn again from the kept texture; the renderer itself then
-reuses the impostors and light slices that are still valid. The depth is read back only when
+reuses the impostors and light slices that are still valid. The depth is drawn only when
 an object's bounding box can touch the clouds' screen rectangle and depth range.
 """
 
@@ -22,7 +23,8 @@ from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError, View
 from .gpu_shaders.overlay_pass import OverlayPass
 from .gpu_shaders.renderer import CloudRenderer
-from .scene_depth import touches_region
+from .gpu_shaders.scene_depth_pass import SceneDepthPass
+from .scene_depth import opaque_triangles, touches_region
 from .ui.preferences import impostor_cache_size
 
 SHADINGS = {"SOLID", "MATERIAL"}
@@ -85,6 +87,20 @@ def framebuffer_scene_depth(view):
     return depth if np.any(np.isfinite(depth)) else None
 
 
+_occluder_pass = None        # SceneDepthPass for occluder_depth, made at its first use
+
+
+def occluder_depth(depsgraph, view, clouds, region):
+    """The source-occlusion rule: the scene depth of what the viewport shows except the clouds'
+    own sources (and what they instance), drawn here from the evaluated triangles that may touch
+    ``region``. The framebuffer's depth cannot be used: a source drawn as wire, bounds or (set
+    back by the user) solid is in it, and would hide its own cloud."""
+    global _occluder_pass
+    if _occluder_pass is None:
+        _occluder_pass = SceneDepthPass()
+    return _occluder_pass.render(opaque_triangles(depsgraph, exclude=clouds, region=region), view)
+
+
 def _view_state(view_id):
     """The view's kept state, most recent last; the least recently drawn views beyond the
     preferred cache size give their impostors, targets and image back."""
@@ -117,14 +133,14 @@ def _render(state, scene, depsgraph, view, clouds):
     settings = scene_bridge.render_settings(scene, clouds)
     blocks = scene_bridge.merged_block_set(clouds, depsgraph)
     scene_depth, depth_state = None, "off"
-    if settings.object_occlusion:
-        region = ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution), view)
-        if region.rectangle is not None and touches_region(depsgraph, region, exclude=clouds):
-            scene_depth = framebuffer_scene_depth(view)
-        depth_state = "ran" if scene_depth is not None else "skipped"
-    lights = scene_bridge.sun_lights(scene, depsgraph, for_viewport=True)
     viewport = gpu.state.viewport_get()
     try:
+        if settings.object_occlusion:
+            region = ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution), view)
+            if region.rectangle is not None and touches_region(depsgraph, region, exclude=clouds):
+                scene_depth = occluder_depth(depsgraph, view, clouds, region)
+            depth_state = "ran" if scene_depth is not None else "skipped"
+        lights = scene_bridge.sun_lights(scene, depsgraph, for_viewport=True)
         result = state.renderer.render_texture(blocks, lights, view, settings, scene_depth=scene_depth)
     finally:
         gpu.state.viewport_set(*viewport)
@@ -136,7 +152,7 @@ def _render(state, scene, depsgraph, view, clouds):
 
 def draw_clouds(scene, depsgraph, view, view_layer=None, view_id="offscreen"):
     """Draw ``scene``'s clouds visible in the viewport as seen by ``view`` over the bound
-    framebuffer (its size must be the view's), occluded by the depth already in it.
+    framebuffer (its size must be the view's), occluded by the other objects of the view.
     ``view_id`` names the view whose renderer and last image are kept. Returns whether
     anything was drawn; a cloud that cannot be built is skipped and its message kept in
     ``runtime["errors"]``."""
@@ -198,7 +214,10 @@ def draw_callback():
 
 def free():
     """Give back every GPU resource the viewport drawing holds (renderers, kept images, shader)."""
-    global _overlay, _last_failure
+    global _overlay, _last_failure, _occluder_pass
+    if _occluder_pass is not None:
+        _occluder_pass.free()
+        _occluder_pass = None
     for state in _views.values():
         state.renderer.free()
     _views.clear()

@@ -49,8 +49,8 @@ def test_viewport_path_matches_render_frame_for_the_camera_view(scene):
     view, depsgraph = camera_view(scene)
     image, drawn = draw_offscreen(scene, view, depsgraph)
     assert drawn
-    # The wall really hides part of the cloud: without the viewport's depth it would differ.
-    unoccluded, _ = draw_offscreen(scene, view, depsgraph, occluders=False, view_id="unoccluded")
+    # The wall really hides part of the cloud: without the scene depth it would differ.
+    unoccluded, _ = api.render_frame(scene)
     assert np.abs(unoccluded - cloud_alone).max() > 0.2
     # Same renderer, same blocks; the depth read back from the viewport's 24/32-bit buffer
     # and linearised matches the render path's drawn linear depth to about 1e-5 relative.

@@ -103,12 +103,13 @@ def camera_view(scene):
     return scene_bridge.view_from_camera(scene, scene.camera, width, height, depsgraph), depsgraph
 
 
-def draw_offscreen(scene, view, depsgraph, occluders=True, view_id="test"):
+def draw_offscreen(scene, view, depsgraph, occluders=True, view_id="test", sources=False):
     """What a viewport does: its objects' depth first, then the POST_VIEW clouds. Returns the
-    (H, W, 4) colour and draw_clouds' answer."""
+    (H, W, 4) colour and draw_clouds' answer. ``sources``: the cloud sources' own surfaces are
+    in the depth too (as a real viewport draws them)."""
     width, height = view.width, view.height
     offscreen = gpu.types.GPUOffScreen(width, height, format="RGBA32F")
-    clouds = scene_bridge.cloud_objects(scene, for_viewport=True)
+    clouds = [] if sources else scene_bridge.cloud_objects(scene, for_viewport=True)
     triangles = opaque_triangles(depsgraph, exclude=clouds).reshape(-1, 3) if occluders else np.zeros((0, 3))
     with offscreen.bind():
         framebuffer = gpu.state.active_framebuffer_get()
