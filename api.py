@@ -13,7 +13,7 @@ import time
 import bpy
 import numpy as np
 
-from . import compositing, properties, scene_bridge, source_display
+from . import bake_volume as _bake_volume, compositing, properties, scene_bridge, source_display
 from .core import particles
 from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError
@@ -112,6 +112,15 @@ def expand_particles(obj):
     ``radii (N,)``, ``densities (N,)``, ``albedo (N,3)``, ``anisotropy (N,)`` (float64),
     N = particles_per_block x blocks."""
     return particles.expand_particles(scene_bridge.block_set(_cloud(obj), bpy.context.evaluated_depsgraph_get()))
+
+
+def bake_volume(obj, folder, voxel_size, frames=None):
+    """Bake cloud ``obj``'s summed particle density into OpenVDB files in ``folder``, one per
+    frame (``frames``, default the current one), and add a Volume object with a matching
+    Principled Volume. Returns ``(volume object, {frame: grid integral})``; see bake_volume.py."""
+    scene = bpy.context.scene
+    frames = [scene.frame_current] if frames is None else frames
+    return _bake_volume.bake(scene, _cloud(obj), bpy.path.abspath(str(folder)), voxel_size, frames)
 
 
 def render_frame(scene, camera=None, width=None, height=None, with_scene=False, depth_layer=True, reuse=True):

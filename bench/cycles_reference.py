@@ -2,10 +2,10 @@
 
 The density field of a cloud is the SUM of its constant-density spheres. Geometry Nodes'
 "Points to Volume" cannot build it: it makes the union (two overlapping spheres of density 1
-give 1, not 2; see ``points_to_volume_overlap``), so the grid is voxelised here. A voxel holds
-the exact mean density over its cell (each sphere's overlap fraction by supersampling), and
-Cycles interpolates those values trilinearly; ``voxelisation_error`` measures what that costs in
-optical depth along the camera rays.
+give 1, not 2; see ``points_to_volume_overlap``), so the grid is voxelised by the add-on's own
+``core.voxelize`` (the one Bake to Volume uses) and written by ``bake_volume.write_vdb``. A voxel
+holds the mean density over its cell, and Cycles interpolates those values trilinearly;
+``voxelisation_error`` measures what that costs in optical depth along the camera rays.
 
 Cycles settings for single scattering of the same model: Principled Volume with the grid as
 density (extinction per unit length), Color = albedo, Absorption Color black (so absorption =
@@ -16,8 +16,10 @@ centre, as the references trace); no denoising, no adaptive sampling.
 Blender 5.0.1's Cycles renders a Volume object loaded from a .vdb file as almost empty (a few
 stray pixels), whether the file was written here or saved by Blender itself, while the same
 file renders in 4.5 and 5.0 renders Geometry Nodes volumes. So the benchmark renders Cycles
-with Blender 4.5: this file also runs as a script under the 4.5 venv (``render_jobs``), and it
-imports nothing from the add-on (only numpy, bpy and Blender's bundled modules).
+with Blender 4.5: this file also runs as a script under the 4.5 venv (``render_jobs``), where it
+imports nothing from the add-on (only numpy, bpy and Blender's bundled modules). Blender 5.3.1
+renders .vdb files again, with the voxels where OpenVDB puts them (half a voxel from where 4.5
+puts them: ``bake_volume.HALF_VOXEL_SHIFT_BEFORE``); the grid written here is placed for 4.5.
 """
 
 import json
@@ -30,10 +32,20 @@ import numpy as np
 import bpy
 from mathutils import Vector
 
-SUPERSAMPLE = 2          # sub-samples per voxel axis for the sphere/voxel overlap fractions
-# (4 per axis changed the measured optical-depth error by under 2 % of itself: the voxel size dominates)
+if __package__:
+    # The add-on's one voxeliser and VDB writer (Bake to Volume uses the same). In script mode
+    # (``render_jobs`` under the Cycles venv) this file only renders the .vdb files made here.
+    from .. import bake_volume
+    from ..core.voxelize import grid_optical_depth, trilinear, voxelisation_error, voxelise  # noqa: F401
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CYCLES_BLENDER = "4.5"   # the Blender whose Cycles renders .vdb files (see the module docstring)
+
+
+def write_vdb(path, grid, origin, voxel_size):
+    """The grid as a .vdb placed for CYCLES_BLENDER's reader (bake_volume.write_vdb)."""
+    bake_volume.write_vdb(path, grid, origin, voxel_size,
+                          for_blender=tuple(int(part) for part in CYCLES_BLENDER.split(".")))
 
 
 def bundled_modules():
@@ -42,122 +54,6 @@ def bundled_modules():
     path = os.path.join(bpy.utils.system_resource("PYTHON"), "lib", version, "site-packages")
     if path not in sys.path:
         sys.path.append(path)
-
-
-# ---------------------------------------------------------------------------------------------
-# Voxelisation
-
-def voxelise(positions, radii, densities, voxel_size, supersample=SUPERSAMPLE):
-    """The summed sphere densities as cell means on a grid of ``voxel_size``.
-
-    Returns ``(grid (nx, ny, nz) float32, origin (3,))``: voxel (i, j, k) covers the cube
-    centred on ``origin + voxel_size * (i, j, k)``. One empty voxel pads every side, so
-    trilinear interpolation falls to zero outside the cloud.
-    """
-    positions = np.asarray(positions, dtype=float).reshape(-1, 3)
-    radii = np.asarray(radii, dtype=float).reshape(-1)
-    densities = np.asarray(densities, dtype=float).reshape(-1)
-    h = float(voxel_size)
-    lo = (positions - radii[:, None]).min(axis=0) - h
-    hi = (positions + radii[:, None]).max(axis=0) + h
-    shape = tuple(int(n) for n in np.ceil((hi - lo) / h).astype(int) + 2)
-    origin = lo  # centre of voxel 0
-    grid = np.zeros(shape, dtype=np.float64)
-    s = int(supersample)
-    sub = (np.arange(s) + 0.5) / s - 0.5  # sub-sample offsets inside a voxel, in voxels
-    for p, r, tau in zip(positions, radii, densities):
-        first = np.maximum(np.floor((p - r - origin) / h + 0.5).astype(int), 0)
-        last = np.minimum(np.floor((p + r - origin) / h + 0.5).astype(int) + 1, shape)
-        axes = [((np.arange(first[a], last[a])[:, None] + sub[None, :]).ravel() * h + origin[a] - p[a]) ** 2
-                for a in range(3)]
-        inside = (axes[0][:, None, None] + axes[1][None, :, None] + axes[2][None, None, :]) <= r * r
-        n = last - first
-        fraction = inside.reshape(n[0], s, n[1], s, n[2], s).mean(axis=(1, 3, 5))
-        grid[first[0]:last[0], first[1]:last[1], first[2]:last[2]] += tau * fraction
-    return grid.astype(np.float32), origin
-
-
-def trilinear(grid, origin, voxel_size, points):
-    """Trilinear interpolation of voxel-centre values at world ``points`` (P, 3); 0 outside."""
-    index = (np.asarray(points, dtype=float) - origin) / voxel_size
-    base = np.floor(index).astype(np.int64)
-    frac = index - base
-    shape = np.array(grid.shape)
-    value = np.zeros(len(index))
-    for corner in range(8):
-        offset = np.array([(corner >> a) & 1 for a in range(3)])
-        at = base + offset
-        valid = np.all((at >= 0) & (at < shape), axis=1)
-        weight = np.prod(np.where(offset == 1, frac, 1.0 - frac), axis=1)
-        value[valid] += weight[valid] * grid[at[valid, 0], at[valid, 1], at[valid, 2]]
-    return value
-
-
-def grid_optical_depth(grid, origin, voxel_size, origins, directions, steps_per_voxel=4):
-    """(R,) optical depth along rays through the trilinearly interpolated grid (midpoint rule)."""
-    origins = np.asarray(origins, dtype=float).reshape(-1, 3)
-    directions = np.asarray(directions, dtype=float).reshape(-1, 3)
-    lo = origin - 0.5 * voxel_size
-    hi = origin + (np.array(grid.shape) - 0.5) * voxel_size
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_a = (lo - origins) / directions
-        t_b = (hi - origins) / directions
-    t_near = np.maximum(np.nanmax(np.minimum(t_a, t_b), axis=1), 0.0)
-    t_far = np.nanmin(np.maximum(t_a, t_b), axis=1)
-    dt = voxel_size / steps_per_voxel
-    result = np.zeros(len(origins))
-    hit = np.flatnonzero(t_far > t_near)
-    for start in range(0, len(hit), 256):
-        rays = hit[start:start + 256]
-        count = int(np.ceil((t_far[rays] - t_near[rays]).max() / dt))
-        t = t_near[rays, None] + (np.arange(count)[None, :] + 0.5) * dt
-        inside = t < t_far[rays, None]
-        points = origins[rays, None, :] + t[..., None] * directions[rays, None, :]
-        values = trilinear(grid, origin, voxel_size, points.reshape(-1, 3)).reshape(t.shape)
-        result[rays] = (values * inside).sum(axis=1) * dt
-    return result
-
-
-def voxelisation_error(exact_optical_depth, grid_depth):
-    """Relative errors of the grid against the exact optical depth per ray.
-
-    ``alpha_rel_rmse``: RMSE of ``1 - exp(-od)`` over rays with exact alpha > 0.01, divided by
-    their mean exact alpha; ``od_rel_rmse`` the same for the optical depth itself.
-    """
-    exact = np.asarray(exact_optical_depth, dtype=float).ravel()
-    approx = np.asarray(grid_depth, dtype=float).ravel()
-    alpha_exact = -np.expm1(-exact)
-    alpha_grid = -np.expm1(-approx)
-    covered = alpha_exact > 0.01
-    if not np.any(covered):
-        return {"alpha_rel_rmse": 0.0, "od_rel_rmse": 0.0, "covered_rays": 0}
-    alpha_rmse = np.sqrt(np.mean((alpha_grid[covered] - alpha_exact[covered]) ** 2))
-    od_rmse = np.sqrt(np.mean((approx[covered] - exact[covered]) ** 2))
-    return {"alpha_rel_rmse": float(alpha_rmse / alpha_exact[covered].mean()),
-            "od_rel_rmse": float(od_rmse / exact[covered].mean()),
-            "covered_rays": int(covered.sum())}
-
-
-def write_vdb(path, grid, origin, voxel_size):
-    """Write ``grid`` as the float grid "density" of a fog volume, voxel (i, j, k) centred on
-    ``origin + voxel_size * (i, j, k)`` as Blender renders it.
-
-    Blender takes a voxel's value at the centre of the index cell [i, i + 1), half a voxel
-    beyond where the OpenVDB convention (index i = voxel centre) puts it: written with the
-    plain transform, the Cycles image matched the continuous reference best with the particles
-    moved by +h/2 on every axis (relative RMSE 3.9 % -> 1.4 %), hence the -h/2 here.
-    """
-    bundled_modules()
-    import openvdb
-
-    vdb_grid = openvdb.FloatGrid()
-    vdb_grid.copyFromArray(np.ascontiguousarray(grid, dtype=np.float32), ijk=(0, 0, 0), tolerance=0.0)
-    vdb_grid.name = "density"
-    vdb_grid.gridClass = openvdb.GridClass.FOG_VOLUME
-    transform = openvdb.createLinearTransform(voxelSize=float(voxel_size))
-    transform.postTranslate(tuple(float(x) - 0.5 * float(voxel_size) for x in origin))
-    vdb_grid.transform = transform
-    openvdb.write(str(path), grids=[vdb_grid])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """The add-on's operators (``impostor_clouds.*``), one file per operator."""
 
-from . import export_particles, make_cloud, refresh_cloud, remove_cloud, render_animation
+from . import bake_volume, export_particles, make_cloud, refresh_cloud, remove_cloud, render_animation
 
 CLASSES = (
     *make_cloud.CLASSES,
@@ -8,4 +8,5 @@ CLASSES = (
     *refresh_cloud.CLASSES,
     *export_particles.CLASSES,
     *render_animation.CLASSES,
+    *bake_volume.CLASSES,
 )

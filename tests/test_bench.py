@@ -53,7 +53,8 @@ def test_voxelised_spheres_keep_their_mass_and_sum_where_they_overlap():
     assert mass == pytest.approx(np.sum(densities * 4 / 3 * np.pi * radii ** 3), rel=0.01)
     # The voxel at x = 0.075 lies in both spheres: the densities add (Points to Volume would not).
     index = np.round((np.array([0.08, 0.0, 0.0]) - origin) / h).astype(int)
-    assert grid[tuple(index)] == pytest.approx(4.0, rel=1e-6)
+    # (Each sphere is scaled to deposit exactly its mass: 0.12 % off the plain sampled fraction here.)
+    assert grid[tuple(index)] == pytest.approx(4.0, rel=0.005)
 
 
 def test_pareto_front():
