@@ -33,6 +33,29 @@ def oiio():
     return bundled_module("OpenImageIO")
 
 
+def remove_stale_partials(path):
+    """Remove the temporary files ``atomic_output`` left for ``path`` in processes that were
+    killed (their process id is gone); a live writer's file stays."""
+    folder, name = os.path.split(os.path.abspath(path))
+    prefix = f".{os.path.splitext(name)[0]}.partial-"
+    for entry in os.listdir(folder) if os.path.isdir(folder) else ():
+        if not entry.startswith(prefix):
+            continue
+        pid = entry[len(prefix):].split(".")[0]
+        if pid.isdigit() and not _process_alive(int(pid)):
+            os.remove(os.path.join(folder, entry))
+
+
+def _process_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 @contextmanager
 def atomic_output(path):
     """Yield a temporary path in ``path``'s folder; on success it replaces ``path`` in one step."""

@@ -1,5 +1,6 @@
 """Every handler the add-on installs, in one place: the 3D viewport's POST_VIEW draw handler and
-the app handlers that ask for redraws and release GPU resources. (The add-on uses no timers.)
+the app handlers that ask for redraws and release GPU resources, and the Render menu entries.
+(The add-on uses no timers; the modal frame jobs add and remove their own event timer.)
 
 ``register`` adds them, ``unregister`` removes them and frees every GPU resource. Loading a
 file removes the draw handler and frees the GPU resources before the file changes (load_pre),
@@ -10,6 +11,7 @@ import bpy
 from bpy.app.handlers import persistent
 
 from . import api, scene_bridge, viewport_draw
+from .operators.render_image import render_menu_entry
 
 _draw_handle = None
 
@@ -83,12 +85,14 @@ def installed_app_handlers():
 
 def register():
     _add_draw_handler()
+    bpy.types.TOPBAR_MT_render.append(render_menu_entry)
     for handlers, function in _APP_HANDLERS:
         if function not in handlers:
             handlers.append(function)
 
 
 def unregister():
+    bpy.types.TOPBAR_MT_render.remove(render_menu_entry)
     for handlers, function in _APP_HANDLERS:
         while function in handlers:
             handlers.remove(function)

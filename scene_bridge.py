@@ -110,12 +110,25 @@ def view_from_camera(scene, camera_obj, width, height, depsgraph):
                 projection_matrix=np.array(projection, dtype=float), width=int(width), height=int(height))
 
 
+def _rendered_collections(collection, found):
+    """The collections under ``collection`` (itself included) that no "Disable in Renders" hides."""
+    if not getattr(collection, "hide_render", False):
+        found.add(collection.name_full)
+        for child in collection.children:
+            _rendered_collections(child, found)
+    return found
+
+
 def _visible(obj, view_layer, for_viewport):
     """In the view layer (its collection not excluded) and shown: the eye and monitor toggles
-    for the viewport, the camera toggle (``hide_render``) for a render."""
+    for the viewport; for a render the camera toggle (``hide_render``) of the object and of the
+    collections holding it (shown when one collection holding it renders)."""
     if obj.name not in view_layer.objects:
         return False
-    return obj.visible_get(view_layer=view_layer) if for_viewport else not obj.hide_render
+    if for_viewport:
+        return obj.visible_get(view_layer=view_layer)
+    rendered = _rendered_collections(view_layer.id_data.collection, set())
+    return not obj.hide_render and any(c.name_full in rendered for c in obj.users_collection)
 
 
 def sun_lights(scene, depsgraph, for_viewport=False):

@@ -17,6 +17,11 @@ status = {}
 TICK_SECONDS = 0.01  # the timer only hands control back between frames
 
 
+def interactive(context):
+    """Whether the job can run modally: a window to take events, outside background mode."""
+    return context.window is not None and not bpy.app.background
+
+
 class FrameJob:
     """Mixin for an Operator. A subclass gives ``job_label``, ``job_start(context) -> frames``,
     ``job_frame(context, frame)`` (one frame's work; CloudError stops the job) and
@@ -35,7 +40,7 @@ class FrameJob:
         self._done, self._cancel, self._failure, self._started = [], False, None, time.perf_counter()
         self._set_status("running")
         context.window_manager.progress_begin(0, max(1, len(self._frames)))
-        if context.window is None or bpy.app.background:
+        if not interactive(context):
             while self._next(context):
                 pass
             return self._end(context)

@@ -13,6 +13,7 @@ from bpy.props import BoolProperty, EnumProperty, StringProperty
 
 from .. import api, compositing, scene_bridge
 from ..core.model import CloudError
+from .frame_job import FrameJob
 
 FORMATS = {"PNG": ("png",), "EXR": ("exr",), "BOTH": ("png", "exr")}
 
@@ -22,34 +23,46 @@ def frame_paths(output_dir, frame, extensions):
     return {extension: os.path.join(output_dir, f"frame_{frame:04d}.{extension}") for extension in extensions}
 
 
+def render_one_frame(scene, output_dir, frame, extensions=("png",), skip_existing=False):
+    """Render ``frame`` of ``scene`` into ``output_dir`` (the scene is left at that frame);
+    False when ``skip_existing`` kept files already there."""
+    paths = frame_paths(output_dir, frame, extensions)
+    for path in paths.values():
+        compositing.remove_stale_partials(path)   # what a killed run left of this frame
+    if skip_existing and all(os.path.exists(path) for path in paths.values()):
+        return False
+    scene.frame_set(frame)
+    # Without an EXR there is no depth layer to write: depth only where it meets the clouds.
+    image, info = api.render_frame(scene, with_scene=True, depth_layer="exr" in paths)
+    if "png" in paths:
+        compositing.write_png(paths["png"], image, scene)
+    if "exr" in paths:
+        compositing.write_exr(paths["exr"], image, info["cloud"], info["scene_depth"])
+    return True
+
+
 def render_frames(scene, output_dir, frames, extensions=("png",), skip_existing=False, on_frame=None):
     """Render ``frames`` of ``scene`` into ``output_dir`` (which must exist). Returns the frames
     rendered. ``on_frame(index, frame, seconds, skipped)`` is called after each frame; seconds
     is that frame's render time (0 when skipped)."""
-    frames = list(frames)
     rendered = []
     previous_frame = scene.frame_current
     try:
         for index, frame in enumerate(frames):
-            paths = frame_paths(output_dir, frame, extensions)
-            if skip_existing and all(os.path.exists(path) for path in paths.values()):
-                if on_frame:
-                    on_frame(index, frame, 0.0, True)
-                continue
             start = time.perf_counter()
-            scene.frame_set(frame)
-            # Without an EXR there is no depth layer to write: depth only where it meets the clouds.
-            image, info = api.render_frame(scene, with_scene=True, depth_layer="exr" in paths)
-            if "png" in paths:
-                compositing.write_png(paths["png"], image, scene)
-            if "exr" in paths:
-                compositing.write_exr(paths["exr"], image, info["cloud"], info["scene_depth"])
-            rendered.append(frame)
+            done = render_one_frame(scene, output_dir, frame, extensions, skip_existing)
+            if done:
+                rendered.append(frame)
             if on_frame:
-                on_frame(index, frame, time.perf_counter() - start, False)
+                on_frame(index, frame, time.perf_counter() - start if done else 0.0, not done)
     finally:
         scene.frame_set(previous_frame)
     return rendered
+
+
+def scene_frames(scene):
+    """The scene's frame range with its frame step."""
+    return range(scene.frame_start, scene.frame_end + 1, max(1, scene.frame_step))
 
 
 def check_renderable(scene):
@@ -65,12 +78,13 @@ def check_renderable(scene):
         raise CloudError(f"scene {scene.name!r} has no visible cloud: make an object a cloud (Make Cloud)")
 
 
-class IMPOSTOR_CLOUDS_OT_render_animation(bpy.types.Operator):
-    """Render the scene's frame range with its clouds into image files"""
+class IMPOSTOR_CLOUDS_OT_render_animation(FrameJob, bpy.types.Operator):
+    """Render the scene's frame range with its clouds into image files (Esc stops after the current frame)"""
 
     bl_idname = "impostor_clouds.render_animation"
     bl_label = "Render Cloud Animation"
     bl_options = {"REGISTER"}
+    job_label = "Render Cloud Animation"
 
     directory: StringProperty(
         name="Output Folder", subtype="DIR_PATH", default="//clouds/",
@@ -94,32 +108,30 @@ class IMPOSTOR_CLOUDS_OT_render_animation(bpy.types.Operator):
         return context.window_manager.invoke_props_dialog(self)
 
     def execute(self, context):
+        return self.run_job(context)
+
+    def job_start(self, context):
         scene = context.scene
-        output_dir = bpy.path.abspath(self.directory)
+        self._output = bpy.path.abspath(self.directory)
+        check_renderable(scene)
         try:
-            check_renderable(scene)
-        except CloudError as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
-        try:
-            os.makedirs(output_dir, exist_ok=True)
+            os.makedirs(self._output, exist_ok=True)
         except OSError as error:
-            self.report({"ERROR"}, f"cannot create the output folder {output_dir}: {error.strerror}; choose another")
-            return {"CANCELLED"}
-        frames = range(scene.frame_start, scene.frame_end + 1, max(1, scene.frame_step))
-        window_manager = context.window_manager
-        window_manager.progress_begin(0, len(frames))
-        try:
-            rendered = render_frames(
-                scene, output_dir, frames, FORMATS[self.file_format], self.skip_existing,
-                on_frame=lambda index, frame, seconds, skipped: window_manager.progress_update(index + 1))
-        except CloudError as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
-        finally:
-            window_manager.progress_end()
-        self.report({"INFO"}, f"rendered {len(rendered)} frame(s) into {output_dir}")
-        return {"FINISHED"}
+            raise CloudError(f"cannot create the output folder {self._output}: {error.strerror}; "
+                             "choose another") from None
+        self._previous_frame = scene.frame_current
+        self._written = 0
+        return scene_frames(scene)
+
+    def job_frame(self, context, frame):
+        self._written += render_one_frame(context.scene, self._output, frame, FORMATS[self.file_format],
+                                          self.skip_existing)
+
+    def job_end(self, context, done, cancelled):
+        context.scene.frame_set(self._previous_frame)
+        kept = len(done) - self._written
+        return (f"rendered {self._written} frame(s) into {self._output}" + (f", kept {kept} existing" if kept else "")
+                + (f", stopped after frame {done[-1]}" if cancelled and done else ""))
 
 
 CLASSES = (IMPOSTOR_CLOUDS_OT_render_animation,)

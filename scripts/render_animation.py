@@ -3,7 +3,7 @@
     blender -b scene.blend -P scripts/render_animation.py -- --output DIR [options]
     .venv-5.3/bin/python scripts/render_animation.py scene.blend --output DIR [options]
 
-Options: --frames A-B (default: the scene's range), --format png|exr|both (png),
+Options: --frames A-B (default: the scene's range), --frame-step N (the scene's), --format png|exr|both (png),
 --resolution-percent N (the scene's), --skip-existing (resume: keep frames already written).
 Each frame is the scene rendered by its own engine with the clouds composited over it, written
 as DIR/frame_NNNN.png / .exr. A bad invocation prints why on stderr, exits non-zero and writes
@@ -51,6 +51,16 @@ def percent(text):
     return value
 
 
+def step(text):
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a frame step: give a whole number of at least 1")
+    return value
+
+
 def parse_arguments(inside_blender):
     parser = argparse.ArgumentParser(
         prog="blender -b scene.blend -P render_animation.py --" if inside_blender else "render_animation.py",
@@ -59,6 +69,7 @@ def parse_arguments(inside_blender):
         parser.add_argument("blend", help="the .blend file to render")
     parser.add_argument("--output", required=True, help="folder for frame_NNNN.png / .exr (created if missing)")
     parser.add_argument("--frames", type=frame_range, help="frames A-B (default: the scene's frame range)")
+    parser.add_argument("--frame-step", type=step, help="render every Nth frame (default: the scene's frame step)")
     parser.add_argument("--format", choices=("png", "exr", "both"), default="png")
     parser.add_argument("--resolution-percent", type=percent, help="render size in percent (default: the scene's)")
     parser.add_argument("--skip-existing", action="store_true", help="keep frames already written (resume)")
@@ -156,7 +167,9 @@ def main():
         raise UsageError(f"scene {scene.name!r} has no cloud: make an object a cloud (Make Cloud) and save the .blend")
     if arguments.resolution_percent:
         scene.render.resolution_percentage = arguments.resolution_percent
+    # Like Blender's own -a: the range from its first frame in steps of the scene's frame step.
     frames = arguments.frames or range(scene.frame_start, scene.frame_end + 1)
+    frames = range(frames.start, frames.stop, arguments.frame_step or max(1, scene.frame_step))
     extensions = ("png", "exr") if arguments.format == "both" else (arguments.format,)
     os.makedirs(arguments.output, exist_ok=True)
     started = time.perf_counter()

@@ -156,3 +156,129 @@ def test_operator_renders_the_frame_range(blends, tmp_path):
     a_file.write_text("")
     with pytest.raises(RuntimeError, match="cannot create the output folder"):
         bpy.ops.impostor_clouds.render_animation(directory=str(a_file / "frames"))
+
+
+def _pixels(folder):
+    return {name: compositing.read_image(str(folder / name)) for name in sorted(os.listdir(folder))}
+
+
+def test_frame_step_and_disjoint_ranges_give_the_frames_of_one_whole_run(blends, tmp_path):
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    # Two "farm workers" over disjoint ranges into one folder, at once.
+    workers = [_start(blends["good"], "--output", split, "--frames", frames) for frames in ("1-1", "2-3")]
+    _run(blends["good"], "--output", whole, "--frames", "1-3")
+    for process in workers:
+        assert process.wait(timeout=300) == 0
+    ours, theirs = _pixels(whole), _pixels(split)
+    assert sorted(ours) == sorted(theirs) == ["frame_0001.png", "frame_0002.png", "frame_0003.png"]
+    for name in ours:
+        np.testing.assert_array_equal(ours[name], theirs[name])
+    stepped = tmp_path / "stepped"
+    _run(blends["good"], "--output", stepped, "--frame-step", "2")
+    assert sorted(os.listdir(stepped)) == ["frame_0001.png", "frame_0003.png"]
+    np.testing.assert_array_equal(_pixels(stepped)["frame_0003.png"], ours["frame_0003.png"])
+
+
+def test_a_killed_run_leaves_no_partial_frame_and_skip_existing_finishes_it(blends, tmp_path):
+    output = tmp_path / "frames"
+    process = _start(blends["good"], "--output", output, "--frames", "1-3", "--format", "both")
+    for line in process.stdout:
+        if line.startswith("frame    1"):
+            process.kill()   # frame 2 is being rendered or written
+            break
+    process.wait(timeout=60)
+    assert process.returncode != 0
+    names = os.listdir(output)
+    assert {"frame_0001.png", "frame_0001.exr"} <= set(names) and "frame_0003.png" not in names
+    for name in (n for n in names if not n.startswith(".")):
+        compositing.read_image(str(output / name))   # every frame file there is whole
+    lines = _progress_lines(_run(blends["good"], "--output", output, "--frames", "1-3", "--format", "both",
+                                 "--skip-existing"))
+    assert "kept" in lines[0] and "kept" not in lines[2]
+    assert sorted(os.listdir(output)) == [f"frame_000{f}.{e}" for f in (1, 2, 3) for e in ("exr", "png")]
+    whole = tmp_path / "whole"
+    _run(blends["good"], "--output", whole, "--frames", "1-3")
+    for frame in (1, 2, 3):
+        name = f"frame_000{frame}.png"
+        np.testing.assert_array_equal(compositing.read_image(str(output / name)),
+                                      compositing.read_image(str(whole / name)))
+
+
+def test_a_collection_disabled_in_renders_hides_its_cloud(addon):
+    from scene_builders import cube_cloud_scene
+    scene = cube_cloud_scene(16)
+    cloud = bpy.data.objects["Cloud"]
+    group = bpy.data.collections.new("Clouds")
+    scene.collection.children.link(group)
+    inner = bpy.data.collections.new("Inner")
+    group.children.link(inner)
+    inner.objects.link(cloud)
+    scene.collection.objects.unlink(cloud)
+    assert api.render_frame(scene)[1]["clouds"] == ["Cloud"]
+    group.hide_render = True   # the parent's "Disable in Renders" hides what is inside
+    with pytest.raises(api.CloudError, match="no visible cloud"):
+        api.render_frame(scene)
+    scene.collection.objects.link(cloud)   # also in a rendered collection: shown
+    assert api.render_frame(scene)[1]["clouds"] == ["Cloud"]
+
+
+class _Event:
+    def __init__(self, kind, value="NOTHING"):
+        self.type, self.value = kind, value
+
+
+class _WindowManager:
+    def __init__(self):
+        self.progress = []
+
+    def progress_begin(self, low, high):
+        self.progress.append(("begin", high))
+
+    def progress_update(self, value):
+        self.progress.append(("update", value))
+
+    def progress_end(self):
+        self.progress.append(("end",))
+
+    def modal_handler_add(self, operator):
+        self.handler = operator
+
+    def event_timer_add(self, seconds, window=None):
+        return "timer"
+
+    def event_timer_remove(self, timer):
+        self.removed = timer
+
+
+def test_the_modal_job_cancels_after_the_current_frame_and_the_panel_says_so(blends, tmp_path, monkeypatch):
+    """The modal path as a window drives it (no window in the wheel: events are made here)."""
+    from impostor_clouds.operators import frame_job, render_animation
+    from impostor_clouds.ui.render_panel import IMPOSTOR_CLOUDS_PT_render
+    from types import SimpleNamespace
+    from ui_harness import draw_panel, labels
+    bpy.ops.wm.open_mainfile(filepath=blends["good"])
+    monkeypatch.setattr(frame_job, "interactive", lambda context: True)
+
+    class Job(frame_job.FrameJob):
+        job_label = "Render Cloud Animation"
+        job_start = render_animation.IMPOSTOR_CLOUDS_OT_render_animation.job_start
+        job_frame = render_animation.IMPOSTOR_CLOUDS_OT_render_animation.job_frame
+        job_end = render_animation.IMPOSTOR_CLOUDS_OT_render_animation.job_end
+        directory, file_format, skip_existing = str(tmp_path / "modal"), "PNG", False
+
+        def report(self, kinds, message):
+            self.reported = (kinds, message)
+
+    window_manager = _WindowManager()
+    context = SimpleNamespace(scene=bpy.context.scene, window=object(), window_manager=window_manager)
+    job = Job()
+    assert job.run_job(context) == {"RUNNING_MODAL"} and window_manager.handler is job
+    assert job.modal(context, _Event("MOUSEMOVE")) == {"PASS_THROUGH"}
+    assert job.modal(context, _Event("TIMER")) == {"RUNNING_MODAL"}     # frame 1 rendered
+    assert job.modal(context, _Event("ESC", "PRESS")) == {"CANCELLED"}  # stops before frame 2
+    assert os.listdir(tmp_path / "modal") == ["frame_0001.png"]
+    assert window_manager.removed == "timer" and window_manager.progress[-1] == ("end",)
+    assert ("update", 1) in window_manager.progress and job.reported[0] == {"WARNING"}
+    assert "stopped after frame 1" in job.reported[1] and bpy.context.scene.frame_current == 1
+    shown, log = draw_panel(IMPOSTOR_CLOUDS_PT_render, None)
+    assert "1/3 frames, cancelled" in labels(log)
