@@ -16,6 +16,7 @@ import time
 import bpy
 import numpy as np
 
+from . import scene_bridge
 from .bundled import bundled_module
 from .core.model import CloudError
 from .gpu_shaders.scene_depth_pass import SceneDepthPass
@@ -110,22 +111,36 @@ def read_image(path):
     return np.ascontiguousarray(np.asarray(buffer.get_pixels(oiio().FLOAT))[::-1], dtype=np.float32)
 
 
-def render_scene(scene, hidden=(), camera=None):
-    """The scene rendered by its own engine at its render size from ``camera`` (default the
-    scene camera): (H, W, 4) float32 premultiplied linear RGBA, row 0 at the bottom. ``hidden``
-    objects (the cloud sources) stay out of it."""
-    camera = camera or scene.camera
-    if camera is None:
-        raise CloudError(f"scene {scene.name!r} has no camera: add one and set it as the scene camera")
-    hidden = [obj for obj in hidden if not obj.hide_render]
+# Set while Blender's own render is running (native_render.py): the scene image is Blender's
+# render itself and no second render may start, so ``render_scene`` gives a transparent image
+# and ``render_triangles`` reads the evaluated depsgraph instead of rendering.
+_inside_render = False
+# Set while this module renders the scene itself: the native-render handlers leave it alone.
+internal_render = False
+
+
+@contextmanager
+def inside_blenders_render():
+    """The cloud layer computed during one of Blender's renders (see ``_inside_render``)."""
+    global _inside_render
+    _inside_render = True
     try:
-        for obj in hidden:
-            obj.hide_render = True
-        with _temporarily(scene, camera=camera):
-            bpy.ops.render.render(write_still=False, scene=scene.name)
+        yield
     finally:
-        for obj in hidden:
-            obj.hide_render = False
+        _inside_render = False
+
+
+def _own_render(scene):
+    global internal_render
+    internal_render = True
+    try:
+        bpy.ops.render.render(write_still=False, scene=scene.name)
+    finally:
+        internal_render = False
+
+
+def read_render_result(scene):
+    """Blender's Render Result as (H, W, 4) float32 premultiplied linear RGBA, row 0 at the bottom."""
     result = bpy.data.images["Render Result"]
     descriptor, path = tempfile.mkstemp(suffix=".exr")
     os.close(descriptor)
@@ -135,6 +150,28 @@ def render_scene(scene, hidden=(), camera=None):
         return read_image(path)
     finally:
         os.remove(path)
+
+
+def render_scene(scene, hidden=(), camera=None):
+    """The scene rendered by its own engine at its render size from ``camera`` (default the
+    scene camera): (H, W, 4) float32 premultiplied linear RGBA, row 0 at the bottom. ``hidden``
+    objects (the cloud sources) stay out of it."""
+    if _inside_render:
+        width, height = render_size(scene)
+        return np.zeros((height, width, 4), dtype=np.float32)
+    camera = camera or scene.camera
+    if camera is None:
+        raise CloudError(f"scene {scene.name!r} has no camera: add one and set it as the scene camera")
+    hidden = [obj for obj in hidden if not obj.hide_render]
+    try:
+        for obj in hidden:
+            obj.hide_render = True
+        with _temporarily(scene, camera=camera):
+            _own_render(scene)
+    finally:
+        for obj in hidden:
+            obj.hide_render = False
+    return read_render_result(scene)
 
 
 class _RenderGeometryEngine(bpy.types.RenderEngine):
@@ -156,13 +193,16 @@ def render_triangles(scene, exclude=(), region=None):
     """(T, 3, 3) world triangles of what the scene's render shows (its active view layer),
     without the ``exclude`` objects and what they instance, and (given a ScreenRegion) without
     the objects whose bounding box cannot touch ``region``."""
+    if _inside_render:
+        depsgraph = scene_bridge.evaluated_depsgraph(scene)
+        return opaque_triangles(depsgraph, exclude=exclude, region=region)
     engine = _RenderGeometryEngine
     # Registered only for the call, so it never shows among the user's render engines.
     bpy.utils.register_class(engine)
     try:
         engine.exclude, engine.region, engine.triangles = tuple(exclude), region, None
         with _temporarily(scene.render, engine=engine.bl_idname, use_single_layer=True):
-            bpy.ops.render.render(write_still=False, scene=scene.name)
+            _own_render(scene)
         if engine.triangles is None:
             raise CloudError(f"scene {scene.name!r} rendered no view layer: enable its active view layer for rendering")
         return engine.triangles

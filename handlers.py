@@ -1,6 +1,7 @@
 """Every handler the add-on installs, in one place: the 3D viewport's POST_VIEW draw handler and
 the app handlers that ask for redraws and release GPU resources, and the Render menu entries.
-(The add-on uses no timers; the modal frame jobs add and remove their own event timer.)
+Blender's render handlers (native_render.py) and the one-shot timer that shows F12's composite
+in the interface. (The modal frame jobs add and remove their own event timer.)
 
 ``register`` adds them, ``unregister`` removes them and frees every GPU resource. Loading a
 file removes the draw handler and frees the GPU resources before the file changes (load_pre),
@@ -10,7 +11,8 @@ and adds the draw handler again once it is loaded (load_post).
 import bpy
 from bpy.app.handlers import persistent
 
-from . import api, scene_bridge, viewport_draw
+from . import api, native_render, scene_bridge, viewport_draw
+from .gpu_shaders.context import ensure_gpu
 from .operators.render_image import render_menu_entry
 
 _draw_handle = None
@@ -61,6 +63,7 @@ def _release_gpu():
 
 @persistent
 def _on_load_pre(*args):
+    _remove_timers()
     _remove_draw_handler()
     _release_gpu()
 
@@ -68,6 +71,57 @@ def _on_load_pre(*args):
 @persistent
 def _on_load_post(*args):
     _add_draw_handler()
+    # blender -b file.blend -a: the GPU must be up before Blender's render starts (no render may
+    # run inside one), and only a render starts it in background mode.
+    scene = bpy.context.scene
+    if bpy.app.background and scene is not None and scene.impostor_clouds.native_renders \
+            and any(obj.impostor_cloud.enabled for obj in scene.objects):
+        ensure_gpu()
+
+
+# Blender's own renders (native_render.py); each handler is given the scene.
+@persistent
+def _on_render_init(scene, *args):
+    native_render.job_started(scene)
+
+
+@persistent
+def _on_render_pre(scene, *args):
+    native_render.before_frame(scene)
+
+
+@persistent
+def _on_render_cancel(scene, *args):
+    native_render.show_sources()
+
+
+@persistent
+def _on_render_write(scene, *args):
+    native_render.frame_written(scene)
+
+
+_pending_timers = []   # the one-shot timers showing F12's composite in the interface
+
+
+def _show_composite():
+    _pending_timers.clear()
+    return native_render.show_after_render(bpy.context.scene)
+
+
+@persistent
+def _on_render_complete(scene, *args):
+    native_render.job_complete(scene)
+    # In the interface the render ran in a thread: composite on the main thread, from a timer.
+    if not bpy.app.background and not _pending_timers:
+        _pending_timers.append(_show_composite)
+        bpy.app.timers.register(_show_composite, first_interval=0.0)
+
+
+def _remove_timers():
+    for function in _pending_timers:
+        if bpy.app.timers.is_registered(function):
+            bpy.app.timers.unregister(function)
+    _pending_timers.clear()
 
 
 _APP_HANDLERS = (
@@ -75,6 +129,11 @@ _APP_HANDLERS = (
     (bpy.app.handlers.frame_change_post, _on_frame_change),
     (bpy.app.handlers.load_pre, _on_load_pre),
     (bpy.app.handlers.load_post, _on_load_post),
+    (bpy.app.handlers.render_init, _on_render_init),
+    (bpy.app.handlers.render_pre, _on_render_pre),
+    (bpy.app.handlers.render_cancel, _on_render_cancel),
+    (bpy.app.handlers.render_write, _on_render_write),
+    (bpy.app.handlers.render_complete, _on_render_complete),
 )
 
 
@@ -93,6 +152,7 @@ def register():
 
 def unregister():
     bpy.types.TOPBAR_MT_render.remove(render_menu_entry)
+    _remove_timers()
     for handlers, function in _APP_HANDLERS:
         while function in handlers:
             handlers.remove(function)

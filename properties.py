@@ -143,6 +143,11 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
         name="Light Map Resolution", default=128, min=8, max=1024, soft_min=32, soft_max=1024,
         subtype="PIXEL", update=_rerender,
         description="Size in pixels of the light slice maps (one set per sun)")
+    native_renders: BoolProperty(
+        name="Clouds in Blender's Renders", default=True,
+        description="Composite the clouds into Blender's own renders run in background mode "
+                    "(blender -b file -a / -f N, render farms) and into F12's image; off: Blender's "
+                    "render alone")
 
 
 CLASSES = (IMPOSTOR_CLOUDS_PG_cloud, IMPOSTOR_CLOUDS_PG_scene)

@@ -71,7 +71,7 @@ def test_register_and_unregister_twenty_times_leaves_nothing_behind():
     for cycle in range(20):
         impostor_clouds.register()
         assert handlers.draw_handler_installed()
-        assert len(handlers.installed_app_handlers()) == len(our_app_handlers()) == 4
+        assert len(handlers.installed_app_handlers()) == len(our_app_handlers()) == 9   # 4 + the render handlers (native_render.py)
         if cycle % 5 == 0:   # now and then with a cloud drawn and rendered, so there is something to free
             bpy.ops.wm.read_factory_settings(use_empty=True)
             scene = cloud_scene()

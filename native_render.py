@@ -1,0 +1,200 @@
+"""The clouds in Blender's own renders run in background mode: ``blender -b file.blend -a`` and
+``-f N``, a render farm, a script's ``bpy.ops.render.render(animation=True)`` or
+``write_still=True``; and F12's image.
+
+What works where (measured, bpy 4.5.17 and 5.3.1 wheels, Workbench, EEVEE, Cycles):
+- In background mode the render handlers run on the main thread. Drawing with ``gpu`` works in
+  ``render_pre`` of a job's FIRST frame with every engine, and in every handler with Cycles;
+  after Workbench or EEVEE rendered a frame, the next ``gpu`` call of the same job crashes
+  the process (segmentation fault). So the cloud layer is drawn in ``render_pre``: for every
+  frame under Cycles, for the first frame of the job under a GPU engine; later frames of a GPU
+  engine's animation job keep Blender's image alone and say so on the command line (render
+  them with ``-f`` one job per frame, or scripts/render_animation.py).
+- ``hide_render`` set in ``render_pre`` is honoured by that frame's render (Workbench ignores
+  ray visibility, so the sources are hidden this way for the frame and shown again after).
+- ``render_write`` runs right after each frame's file is written: the Render Result (linear)
+  gets the cloud layer composited over it and the file is written again with the scene's own
+  output settings and colour management, atomically (``compositing.atomic_output``). A movie or
+  a multilayer EXR is left as Blender wrote it (with a message): write an image sequence.
+- ``render_post`` runs before ``render_write``: the composite is made there, and also put in
+  the "Impostor Clouds Render" image (F12 from a script, without ``write_still``).
+- In the interface renders run in a thread: no drawing and no data changes there. After F12
+  finishes, a one-shot timer (``handlers.py``) composites the frame on the main thread into the
+  "Impostor Clouds Render" image and shows it in the Image Editor; files written by F12 or
+  Ctrl-F12 in the interface are Blender's alone (use Render Cloud Animation).
+"""
+
+import os
+import time
+
+import bpy
+import numpy as np
+
+from . import api, compositing, scene_bridge
+from .core.model import CloudError
+from .operators.render_image import show_image, store_image
+
+_GPU_SAFE_ENGINES = {"CYCLES"}          # engines that leave the GPU usable between frames
+_UNWRITABLE_FORMATS = {"FFMPEG", "AVI_JPEG", "AVI_RAW", "OPEN_EXR_MULTILAYER"}
+
+_job = {}          # this render job: started (time), gpu_spent (a GPU engine rendered a frame)
+_frame = {}        # the frame being rendered: number, cloud (H, W, 4), hidden (source objects)
+
+
+def _wanted(scene):
+    """Whether this render gets clouds: the option on, not one of the add-on's own renders."""
+    settings = getattr(scene, "impostor_clouds", None)
+    return (settings is not None and settings.native_renders and not compositing.internal_render
+            and not scene.render.engine.startswith("IMPOSTOR_CLOUDS"))
+
+
+def job_started(scene):
+    """render_init: a new job (one still, or one animation)."""
+    _job.clear()
+    _job.update(started=time.time(), gpu_spent=False, frames=0)
+    _frame.clear()
+
+
+def cloud_layer(scene):
+    """The clouds of the current frame (premultiplied linear, (H, W, 4)) occluded by the scene,
+    drawn now; the same as render_frame's ``cloud`` layer."""
+    depsgraph = scene_bridge.evaluated_depsgraph(scene)
+    if depsgraph.scene_eval.frame_current != scene.frame_current:
+        # An animation job moves the render's own depsgraph to the frame, not the one read here.
+        scene.frame_set(scene.frame_current)
+    with compositing.inside_blenders_render():
+        _, info = api.render_frame(scene, with_scene=True, depth_layer=False)
+    # A copy: the renderer's image may alias a GPU read-back buffer that the next frame reuses.
+    return np.array(info["cloud"], dtype=np.float32, copy=True)
+
+
+def _skip(scene, why):
+    print(f"Impostor Clouds: frame {scene.frame_current} has no clouds: {why}", flush=True)
+
+
+def before_frame(scene):
+    """render_pre: draw the cloud layer while the GPU is usable, hide the sources for the frame."""
+    _frame.clear()
+    _job["frames"] = _job.get("frames", 0) + 1
+    if not _wanted(scene) or not bpy.app.background:
+        return
+    if _job.get("gpu_spent"):
+        _skip(scene, f"{scene.render.engine} cannot share the GPU after the first frame of a job; "
+                     "render with Cycles, one frame per job (-f N), or scripts/render_animation.py")
+        return
+    clouds = scene_bridge.cloud_objects(scene)
+    if not clouds:
+        return
+    try:
+        cloud = cloud_layer(scene)
+    except CloudError as error:
+        _skip(scene, str(error))
+        return
+    if scene.render.engine not in _GPU_SAFE_ENGINES:
+        # Only this first frame gets clouds. Workbench ignores ray visibility: the sources are
+        # hidden for the whole job (hide_render) and shown again in render_complete; a change
+        # between the frames of an animation crashed its next frame (bpy 5.3.1). Cycles keeps
+        # them out by the ray visibility Make Cloud set (and hide_render would hide the clouds).
+        _job["gpu_spent"] = True
+        hidden = [obj for obj in clouds if not obj.hide_render]
+        for obj in hidden:
+            obj.hide_render = True
+        _job["hidden"] = hidden
+    _frame.update(number=scene.frame_current, cloud=cloud)
+
+
+def show_sources():
+    """Show the sources hidden for the job again (render_complete, render_cancel)."""
+    for obj in _job.pop("hidden", ()):
+        try:
+            obj.hide_render = False
+        except ReferenceError:
+            pass
+
+
+def _written_path(scene):
+    """The file Blender just wrote for this frame (an animation frame, or the still's path)."""
+    candidates = [bpy.path.abspath(scene.render.frame_path(frame=scene.frame_current))]
+    still = bpy.path.abspath(scene.render.filepath)
+    candidates += [still, still + scene.render.file_extension]
+    existing = [path for path in candidates if os.path.isfile(path)
+                and os.path.getmtime(path) >= _job.get("started", 0) - 1.0]
+    return max(existing, key=os.path.getmtime) if existing else None
+
+
+def frame_written(scene):
+    """render_write: a linear EXR gets the clouds now (OpenImageIO only); other formats wait
+    for render_complete, which composites them when the job was one frame."""
+    if "cloud" not in _frame:
+        return
+    settings = scene.render.image_settings
+    path = _written_path(scene)
+    if path is None:
+        _skip(scene, "its file was not found after Blender wrote it")
+    elif settings.file_format == "OPEN_EXR":
+        _composite_exr(path, _frame["cloud"])
+    elif settings.file_format in _UNWRITABLE_FORMATS:
+        _skip(scene, f"{settings.file_format} output cannot be rewritten: write PNG or EXR frames")
+    else:
+        _frame["path"] = path
+
+
+def _composite_exr(path, cloud):
+    """The clouds over the RGBA of Blender's linear EXR at ``path``, its other channels kept."""
+    io = compositing.oiio()
+    buffer = io.ImageBuf(path)
+    spec = buffer.spec()
+    names = list(spec.channelnames)
+    pixels = compositing.read_image(path)
+    rgba = [names.index(name) for name in ("R", "G", "B", "A")]
+    pixels[..., rgba] = compositing.composite(cloud, pixels[..., rgba])
+    out_spec = io.ImageSpec(spec)
+    out_spec.set_format(io.FLOAT)
+    with compositing.atomic_output(path) as temporary:
+        output = io.ImageOutput.create(temporary)
+        if output is None or not output.open(temporary, out_spec) or \
+                not output.write_image(np.ascontiguousarray(pixels[::-1], dtype=np.float32)):
+            raise CloudError(f"cannot write {path}: {io.geterror()}")
+        output.close()
+
+
+def job_complete(scene):
+    """render_complete: a one-frame job (F12, write_still, -f N) gets its composite: the
+    written file again and the "Impostor Clouds Render" image. Blender data may change only now:
+    doing it between the frames of an animation crashed the next frame (bpy 5.3.1)."""
+    show_sources()
+    if "cloud" not in _frame:
+        return
+    if _job.get("frames", 0) != 1:
+        if "path" in _frame:
+            _skip(scene, "animation frames get clouds only as OpenEXR (or render them with "
+                         "scripts/render_animation.py)")
+        return
+    image = compositing.composite(_frame["cloud"], compositing.read_render_result(scene))
+    if "path" in _frame:
+        write_like_blender(_frame["path"], image, scene)
+    store_image(image)
+
+
+def write_like_blender(path, image, scene):
+    """``image`` saved to ``path`` with the scene's output settings and colour management, atomically."""
+    height, width = image.shape[:2]
+    buffer = bpy.data.images.new("impostor_clouds_native", width, height, alpha=True, float_buffer=True)
+    try:
+        buffer.pixels.foreach_set(np.ascontiguousarray(image, dtype=np.float32).ravel())
+        with compositing.atomic_output(path) as temporary:
+            buffer.save_render(temporary, scene=scene)
+    finally:
+        bpy.data.images.remove(buffer)
+
+
+def show_after_render(scene):
+    """The interface's F12, after the render: the composite into the image and an Image Editor
+    (main thread, from a one-shot timer). Returns None (the timer does not repeat)."""
+    try:
+        if _wanted(scene) and scene_bridge.cloud_objects(scene):
+            image = compositing.composite(cloud_layer(scene), compositing.read_render_result(scene))
+            show_image(bpy.context, store_image(image))
+    except (CloudError, KeyError, ReferenceError) as error:
+        print(f"Impostor Clouds: the render has no clouds: {error}", flush=True)
+    return None

@@ -1,0 +1,158 @@
+"""Blender's own renders with the clouds: ``bpy.ops.render.render(animation=True)`` and
+``write_still=True`` in a fresh process (as ``blender -b scene.blend -a`` / ``-f N`` run them,
+the add-on enabled), equal to scripts/render_animation.py's frames; F12's image; the option off."""
+
+import math
+import os
+import subprocess
+import sys
+
+import bpy
+import numpy as np
+import pytest
+
+from impostor_clouds import api, compositing
+from scene_builders import add_camera, add_light, primitive_cube, render_size
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SCRIPT = os.path.join(REPO, "scripts", "render_animation.py")
+PKGROOT = os.path.join(REPO, ".pytest_pkgroot")
+
+
+def _save_scene(path, engine, native=True):
+    """A swirling cube cloud, a box moving through it, a sun, 40x30 PNG RGBA 8-bit; frames 1-3."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.frame_start, scene.frame_end = 1, 3
+    api.create_cloud(primitive_cube(size=1.6), density=2.0, block_radius=0.5, particles_per_block=30,
+                     swirl_speed=2.0, impostor_resolution=32, slices=4)
+    box = primitive_cube(size=0.5)
+    for frame, x in ((1, -1.5), (3, 1.5)):
+        box.location = (x, 0.0, 0.0)
+        box.keyframe_insert("location", frame=frame)
+    add_light(name="sun", energy=4.0)
+    add_camera((0.0, -6.0, 0.0), (math.pi / 2, 0.0, 0.0), name="camera")
+    render_size(40, 30)
+    scene.render.engine = engine
+    scene.cycles.samples = 2
+    scene.cycles.use_denoising = False
+    scene.render.dither_intensity = 0.0
+    settings = scene.render.image_settings
+    settings.file_format, settings.color_mode, settings.color_depth = "PNG", "RGBA", "8"
+    scene.impostor_clouds.native_renders = native
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
+    return str(path)
+
+
+def _blender(blend, code):
+    """A fresh process with the add-on enabled, the .blend opened, then ``code`` (a render call)."""
+    program = (f"import sys, os; sys.path.insert(0, {PKGROOT!r}); import bpy, impostor_clouds; "
+               f"impostor_clouds.register(); bpy.ops.wm.open_mainfile(filepath={blend!r}); {code}; "
+               "sys.stdout.flush(); os._exit(0)")
+    process = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert process.returncode == 0, process.stderr[-3000:]
+    return process.stdout
+
+
+def _script_frames(blend, output, frames):
+    process = subprocess.run([sys.executable, SCRIPT, blend, "--output", str(output), "--frames", frames],
+                             capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert process.returncode == 0, process.stderr[-3000:]
+
+
+def _same_png(ours, theirs):
+    a, b = compositing.read_image(str(ours)), compositing.read_image(str(theirs))
+    assert a.shape == b.shape
+    assert np.abs(a - b).max() <= 1.5 / 255, np.abs(a - b).max()
+
+
+@pytest.fixture(scope="module")
+def blends(addon, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("native")
+    return {"cycles": _save_scene(folder / "cycles.blend", "CYCLES"),
+            "workbench": _save_scene(folder / "workbench.blend", "BLENDER_WORKBENCH"),
+            "off": _save_scene(folder / "off.blend", "BLENDER_WORKBENCH", native=False)}
+
+
+def _script_exr(blend, output, frames):
+    process = subprocess.run([sys.executable, SCRIPT, blend, "--output", str(output), "--frames", frames,
+                              "--format", "exr"], capture_output=True, text=True, cwd=REPO, timeout=600)
+    assert process.returncode == 0, process.stderr[-3000:]
+
+
+_EXR_OUTPUT = ("settings = bpy.context.scene.render.image_settings; settings.file_format = 'OPEN_EXR'; "
+               "settings.color_depth = '32'; ")
+
+
+def test_an_exr_animation_render_composites_every_frame_like_the_script(blends, tmp_path):
+    """Cycles (``blender -b cycles.blend -a``, EXR output): every frame gets its clouds."""
+    native = tmp_path / "native"
+    _blender(blends["cycles"], _EXR_OUTPUT + f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
+                                             "bpy.ops.render.render(animation=True)")
+    script = tmp_path / "script"
+    _script_exr(blends["cycles"], script, "1-3")
+    assert sorted(os.listdir(native)) == sorted(os.listdir(script)) == [f"frame_000{f}.exr" for f in (1, 2, 3)]
+    for frame in (1, 2, 3):
+        ours = compositing.read_image(str(native / f"frame_000{frame}.exr"))[..., :4]
+        theirs = compositing.read_exr_layers(str(script / f"frame_000{frame}.exr"))
+        assert theirs["cloud"][..., 3].max() > 0.5
+        np.testing.assert_allclose(ours, theirs["composite"], atol=1e-5)
+
+
+def test_a_png_animation_keeps_blenders_frames_and_says_why(blends, tmp_path):
+    native = tmp_path / "native"
+    out = _blender(blends["cycles"], f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
+                                     "bpy.ops.render.render(animation=True)")
+    assert "animation frames get clouds only as OpenEXR" in out
+    alone = tmp_path / "alone"
+    _blender(blends["cycles"], "bpy.context.scene.impostor_clouds.native_renders = False; "
+                               f"bpy.context.scene.render.filepath = {str(alone) + '/frame_'!r}; "
+                               "bpy.ops.render.render(animation=True)")
+    for frame in (1, 3):
+        name = f"frame_000{frame}.png"
+        np.testing.assert_array_equal(compositing.read_image(str(native / name)),
+                                      compositing.read_image(str(alone / name)))
+
+
+@pytest.mark.parametrize("engine", ["workbench", "cycles"])
+def test_a_still_render_matches_the_scripts_frame(blends, tmp_path, engine):
+    """``blender -b scene.blend -f 2`` (one job, one frame): composited, like the script's PNG."""
+    still = tmp_path / "still.png"
+    _blender(blends[engine], f"bpy.context.scene.frame_set(2); bpy.context.scene.render.filepath = {str(still)!r}; "
+                             "bpy.ops.render.render(write_still=True)")
+    script = tmp_path / "script"
+    _script_frames(blends[engine], script, "2-2")
+    _same_png(still, script / "frame_0002.png")
+
+
+def test_a_gpu_engine_animation_composites_its_first_frame_and_says_what_it_skipped(blends, tmp_path):
+    native = tmp_path / "native"
+    out = _blender(blends["workbench"], _EXR_OUTPUT + f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
+                                                      "bpy.ops.render.render(animation=True)")
+    assert "frame 2 has no clouds" in out and "frame 3 has no clouds" in out and "frame 1 has" not in out
+    assert sorted(os.listdir(native)) == [f"frame_000{f}.exr" for f in (1, 2, 3)]   # all whole, none lost
+    script = tmp_path / "script"
+    _script_exr(blends["workbench"], script, "1-1")
+    np.testing.assert_allclose(compositing.read_image(str(native / "frame_0001.exr"))[..., :4],
+                               compositing.read_exr_layers(str(script / "frame_0001.exr"))["composite"], atol=1e-5)
+
+
+def test_f12_puts_the_composite_in_an_image_and_the_option_turns_it_off(blends, tmp_path):
+    bpy.ops.wm.open_mainfile(filepath=blends["workbench"])
+    scene = bpy.context.scene
+    bpy.ops.render.render()
+    image = bpy.data.images["Impostor Clouds Render"]
+    pixels = np.empty(40 * 30 * 4, dtype=np.float32)
+    image.pixels.foreach_get(pixels)
+    expected, _ = api.render_frame(scene, with_scene=True, depth_layer=False)
+    np.testing.assert_allclose(pixels.reshape(30, 40, 4), expected, atol=2e-3)
+    assert not bpy.data.objects["Cube"].hide_render   # the source is shown again after the frame
+    off = tmp_path / "off.png"
+    _blender(blends["off"], f"bpy.context.scene.render.filepath = {str(off)!r}; bpy.ops.render.render(write_still=True)")
+    alone = compositing.read_image(str(off))
+    script = tmp_path / "script"
+    _script_frames(blends["off"], script, "1-1")
+    # Off: Blender's frame alone. Workbench ignores ray visibility, so the source cube is in it,
+    # opaque where the clouds would be; the script's frame has the clouds there.
+    assert alone[12:18, 17:23, 3].min() > 0.99
+    assert np.abs(alone - compositing.read_image(str(script / "frame_0001.png"))).max() > 0.2
