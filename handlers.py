@@ -1,7 +1,7 @@
-"""Every handler the add-on installs, in one place: the 3D viewport's POST_VIEW draw handler and
-the app handlers that ask for redraws and release GPU resources, and the Render menu entries.
-Blender's render handlers (native_render.py) and the one-shot timer that shows F12's composite
-in the interface. (The modal frame jobs add and remove their own event timer.)
+"""Every handler the add-on installs, in one place: the 3D viewport's POST_VIEW draw handler; the
+app handlers that ask for redraws and release GPU resources; Blender's render handlers
+(native_render.py) and the one-shot timer that shows F12's composite in the interface; the
+Render menu entries. (The modal frame jobs add and remove their own event timer.)
 
 ``register`` adds them, ``unregister`` removes them and frees every GPU resource. Loading a
 file removes the draw handler and frees the GPU resources before the file changes (load_pre),

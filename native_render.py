@@ -1,27 +1,25 @@
-"""The clouds in Blender's own renders run in background mode: ``blender -b file.blend -a`` and
-``-f N``, a render farm, a script's ``bpy.ops.render.render(animation=True)`` or
-``write_still=True``; and F12's image.
+"""The clouds in Blender's own renders run in background mode: ``blender -b file.blend -f N``
+and ``-a``, a render farm, a script's ``bpy.ops.render.render(write_still=True)`` or
+``(animation=True)``; and F12's image.
 
 What works where (measured, bpy 4.5.17 and 5.3.1 wheels, Workbench, EEVEE, Cycles):
 - In background mode the render handlers run on the main thread. Drawing with ``gpu`` works in
   ``render_pre`` of a job's FIRST frame with every engine, and in every handler with Cycles;
-  after Workbench or EEVEE rendered a frame, the next ``gpu`` call of the same job crashes
-  the process (segmentation fault). So the cloud layer is drawn in ``render_pre``: for every
-  frame under Cycles, for the first frame of the job under a GPU engine; later frames of a GPU
-  engine's animation job keep Blender's image alone and say so on the command line (render
-  them with ``-f`` one job per frame, or scripts/render_animation.py).
-- ``hide_render`` set in ``render_pre`` is honoured by that frame's render (Workbench ignores
-  ray visibility, so the sources are hidden this way for the frame and shown again after).
-- ``render_write`` runs right after each frame's file is written: the Render Result (linear)
-  gets the cloud layer composited over it and the file is written again with the scene's own
-  output settings and colour management, atomically (``compositing.atomic_output``). A movie or
-  a multilayer EXR is left as Blender wrote it (with a message): write an image sequence.
-- ``render_post`` runs before ``render_write``: the composite is made there, and also put in
-  the "Impostor Clouds Render" image (F12 from a script, without ``write_still``).
-- In the interface renders run in a thread: no drawing and no data changes there. After F12
-  finishes, a one-shot timer (``handlers.py``) composites the frame on the main thread into the
-  "Impostor Clouds Render" image and shows it in the Image Editor; files written by F12 or
-  Ctrl-F12 in the interface are Blender's alone (use Render Cloud Animation).
+  after Workbench or EEVEE rendered a frame, the next ``gpu`` call of the same job crashes the
+  process (segmentation fault). So the cloud layer is drawn in ``render_pre``: every frame under
+  Cycles, the first frame of the job under a GPU engine (the others print why).
+- Changing Blender data between the frames of an animation (``hide_render``, an image
+  datablock, the output settings for a linear read-back) crashed the NEXT frame. So within a
+  job the only data change is hiding the sources once (Workbench ignores ray visibility) until
+  ``render_complete``; an animation's OpenEXR frames get the clouds in ``render_write`` through
+  OpenImageIO alone (no Blender data), other formats of an animation stay Blender's (a message).
+- A one-frame job (F12 from a script, ``write_still``, ``-f N``) is composited in
+  ``render_complete``: the Render Result read back linear, the clouds over it, the written file
+  written again with the scene's output settings and colour management (atomically), and the
+  composite put in the "Impostor Clouds Render" image.
+- In the interface renders run in a thread: nothing is drawn or changed there. After F12 a
+  one-shot timer (handlers.py) composites on the main thread into "Impostor Clouds Render" and
+  shows it in an Image Editor (not testable in the wheel, which has no interface).
 """
 
 import os
@@ -37,8 +35,8 @@ from .operators.render_image import show_image, store_image
 _GPU_SAFE_ENGINES = {"CYCLES"}          # engines that leave the GPU usable between frames
 _UNWRITABLE_FORMATS = {"FFMPEG", "AVI_JPEG", "AVI_RAW", "OPEN_EXR_MULTILAYER"}
 
-_job = {}          # this render job: started (time), gpu_spent (a GPU engine rendered a frame)
-_frame = {}        # the frame being rendered: number, cloud (H, W, 4), hidden (source objects)
+_job = {}          # this render job: started, frames, gpu_spent (a GPU engine rendered), hidden sources
+_frame = {}        # the frame being rendered: number, cloud (H, W, 4), path (its file, when written)
 
 
 def _wanted(scene):

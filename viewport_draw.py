@@ -27,7 +27,9 @@ from .gpu_shaders.scene_depth_pass import SceneDepthPass
 from .scene_depth import opaque_triangles, touches_region
 from .ui.preferences import impostor_cache_size
 
-SHADINGS = {"SOLID", "MATERIAL"}
+# Rendered too, with every engine (Workbench, EEVEE, Cycles): the occluders' depth is drawn by
+# ``occluder_depth``, not read from what the engine left in the framebuffer.
+SHADINGS = {"SOLID", "MATERIAL", "RENDERED"}
 
 # What the Statistics panel shows: the last viewport frame rendered.
 # ``errors``: by cloud object name, why it could not be built; ``error``: why the whole frame failed;
@@ -189,7 +191,7 @@ def tag_viewports(context=None):
 
 
 def draw_callback():
-    """The SpaceView3D POST_VIEW handler: the region's clouds in Solid and Material shading."""
+    """The SpaceView3D POST_VIEW handler: the region's clouds in Solid, Material and Rendered shading."""
     global _last_failure
     context = bpy.context
     space, region, region_3d = context.space_data, context.region, context.region_data

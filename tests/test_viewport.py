@@ -59,6 +59,17 @@ def test_viewport_path_matches_render_frame_for_the_camera_view(scene):
     assert np.abs(image - cloud_alone).mean() < 1e-5
 
 
+def test_rendered_shading_is_occluded_without_the_engines_depth(scene):
+    """Rendered shading: Cycles leaves no depth in the viewport's framebuffer (EEVEE and Workbench
+    their own); the clouds are still occluded as in render_frame, by the depth drawn here."""
+    _, info = api.render_frame(scene, with_scene=True)
+    view, depsgraph = camera_view(scene)
+    image, drawn = draw_offscreen(scene, view, depsgraph, occluders=False, view_id="rendered")
+    assert drawn and info["cloud"][..., 3].max() > 0.5
+    np.testing.assert_allclose(image, info["cloud"], atol=1e-3)
+    assert np.abs(image - info["cloud"]).mean() < 1e-5
+
+
 def test_statistics_report_the_last_viewport_frame(scene):
     view, depsgraph = camera_view(scene)
     draw_offscreen(scene, view, depsgraph)
@@ -134,15 +145,19 @@ def _view3d_window():
     return area, next(r for r in area.regions if r.type == "WINDOW")
 
 
-@pytest.mark.parametrize("shading, drawn", [("SOLID", True), ("MATERIAL", True), ("WIREFRAME", False),
-                                            ("RENDERED", False)])
-def test_draw_callback_uses_the_regions_matrices_in_solid_and_material(scene, monkeypatch, shading, drawn):
+@pytest.mark.parametrize("shading, drawn, engine", [
+    ("SOLID", True, None), ("MATERIAL", True, "EEVEE"), ("WIREFRAME", False, None),
+    ("RENDERED", True, "BLENDER_WORKBENCH"), ("RENDERED", True, "EEVEE"), ("RENDERED", True, "CYCLES")])
+def test_draw_callback_uses_the_regions_matrices_in_solid_material_and_rendered(scene, monkeypatch, shading,
+                                                                                drawn, engine):
     seen = []
     monkeypatch.setattr(viewport_draw, "draw_clouds", lambda *args, **kwargs: seen.append((args, kwargs)))
     area, region = _view3d_window()
-    if shading == "MATERIAL":   # offered only with an engine that has material previews
-        engines = bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items.keys()
-        scene.render.engine = "BLENDER_EEVEE_NEXT" if "BLENDER_EEVEE_NEXT" in engines else "BLENDER_EEVEE"
+    engines = bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items.keys()
+    if engine == "EEVEE":   # Material Preview is offered only with an engine that has material previews
+        engine = "BLENDER_EEVEE_NEXT" if "BLENDER_EEVEE_NEXT" in engines else "BLENDER_EEVEE"
+    if engine is not None:
+        scene.render.engine = engine
     area.spaces.active.shading.type = shading
     with bpy.context.temp_override(area=area, region=region, space_data=area.spaces.active):
         viewport_draw.draw_callback()
@@ -159,7 +174,7 @@ def test_draw_callback_uses_the_regions_matrices_in_solid_and_material(scene, mo
 
 def test_handlers_are_installed_once_and_survive_a_file_load(scene):
     assert handlers.draw_handler_installed()
-    assert len(handlers.installed_app_handlers()) == 4
+    assert len(handlers.installed_app_handlers()) == 9   # 4 + the render handlers (native_render.py)
     handlers.register()   # twice: still one of each
     assert all(handlers_list.count(function) == 1 for handlers_list, function in handlers.installed_app_handlers())
     view, depsgraph = camera_view(scene)
@@ -179,7 +194,7 @@ def test_unregister_removes_every_handler_and_register_restores_them():
         assert not hasattr(bpy.types.Object, "impostor_cloud")
     finally:
         impostor_clouds.register()
-    assert handlers.draw_handler_installed() and len(handlers.installed_app_handlers()) == 4
+    assert handlers.draw_handler_installed() and len(handlers.installed_app_handlers()) == 9
 
 
 def test_draw_callback_reports_scene_errors_in_the_panel_and_prints_a_bug_once(monkeypatch, capsys):
