@@ -7,7 +7,7 @@ Smoke does for its domain) and turns every ray-visibility flag off, so Cycles an
 render it nor let it cast shadows. ``hide_render`` stays as it was: the cloud logic reads it as
 "this cloud is off in renders". Workbench ignores ray visibility, so ``compositing.render_scene``
 also hides the sources for its own render (measured: bpy 4.5.17 and 5.3.1, Workbench drew a
-cube with ``visible_camera`` off, Cycles did not). Remove Cloud puts back exactly what was stored.
+cube with ``visible_camera`` off, Cycles and EEVEE did not). Remove Cloud puts back exactly what was stored.
 """
 
 import json

@@ -90,17 +90,24 @@ def framebuffer_scene_depth(view):
 
 
 _occluder_pass = None        # SceneDepthPass for occluder_depth, made at its first use
+_occluders = (None, None)    # (key, triangles): the occluders until the scene or the frame changes
 
 
 def occluder_depth(depsgraph, view, clouds, region):
     """The source-occlusion rule: the scene depth of what the viewport shows except the clouds'
-    own sources (and what they instance), drawn here from the evaluated triangles that may touch
-    ``region``. The framebuffer's depth cannot be used: a source drawn as wire, bounds or (set
-    back by the user) solid is in it, and would hide its own cloud."""
-    global _occluder_pass
+    own sources (and what they instance), drawn here from the evaluated triangles. The
+    framebuffer's depth cannot be used: a source drawn as wire, bounds or (set back by the user)
+    solid is in it, and would hide its own cloud. The triangles are kept while only the view
+    changes (orbiting re-draws them, it does not read the meshes again); ``region`` is not
+    used for them, so that they stay valid for any view."""
+    global _occluder_pass, _occluders
     if _occluder_pass is None:
         _occluder_pass = SceneDepthPass()
-    return _occluder_pass.render(opaque_triangles(depsgraph, exclude=clouds, region=region), view)
+    key = (_scene_generation, scene_bridge.generation(), depsgraph.scene_eval.frame_float,
+           tuple(obj.name for obj in clouds))
+    if _occluders[0] != key:
+        _occluders = (key, opaque_triangles(depsgraph, exclude=clouds))
+    return _occluder_pass.render(_occluders[1], view)
 
 
 def _view_state(view_id):
@@ -216,10 +223,11 @@ def draw_callback():
 
 def free():
     """Give back every GPU resource the viewport drawing holds (renderers, kept images, shader)."""
-    global _overlay, _last_failure, _occluder_pass
+    global _overlay, _last_failure, _occluder_pass, _occluders
     if _occluder_pass is not None:
         _occluder_pass.free()
         _occluder_pass = None
+    _occluders = (None, None)
     for state in _views.values():
         state.renderer.free()
     _views.clear()
