@@ -154,3 +154,22 @@ def test_cycles_renders_the_bake_like_the_continuous_reference(tmp_path):
     assert _relative_rmse(image, reference, 3, covered) < 0.055
     assert _relative_rmse(image, reference, slice(0, 3), covered) < 0.14
     np.testing.assert_allclose(image[..., :3].mean(axis=(0, 1)), reference[..., :3].mean(axis=(0, 1)), rtol=0.06)
+
+
+def test_the_dialog_shows_the_voxel_count_and_file_size_before_baking():
+    from types import SimpleNamespace
+    from impostor_clouds.operators.bake_volume import IMPOSTOR_CLOUDS_OT_bake_volume as Bake
+    from ui_harness import CheckingLayout, labels
+    obj = _cloud()
+    log = []
+    dialog = SimpleNamespace(layout=CheckingLayout(log), directory="//volumes/", voxel_size=0.0, frame_range=True,
+                             _particles=bake_volume.cloud_particles(obj),
+                             bl_rna=bpy.ops.impostor_clouds.bake_volume.get_rna_type())
+    dialog._voxel_size = lambda cloud: Bake._voxel_size(dialog, cloud)
+    with bpy.context.temp_override(active_object=obj, object=obj):
+        Bake.draw(dialog, bpy.context)
+    cost = bake_volume.bake_estimate(dialog._particles, obj.impostor_cloud.particle_radius / 4)
+    text = labels(log)
+    frames = bpy.context.scene.frame_end - bpy.context.scene.frame_start + 1
+    assert f"{cost['voxels']:,} voxels per frame" in text and f"({frames} frame(s))" in text
+    assert [name for kind, name, _ in log if kind == "prop"] == ["directory", "voxel_size", "frame_range"]
