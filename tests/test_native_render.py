@@ -127,8 +127,8 @@ def test_a_still_render_matches_the_scripts_frame(blends, tmp_path, engine):
 
 def test_a_gpu_engine_animation_composites_its_first_frame_and_says_what_it_skipped(blends, tmp_path):
     native = tmp_path / "native"
-    out = _blender(blends["workbench"], _EXR_OUTPUT + f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
-                                                      "bpy.ops.render.render(animation=True)")
+    output = f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
+    out = _blender(blends["workbench"], _EXR_OUTPUT + output + "bpy.ops.render.render(animation=True)")
     assert "frame 2 has no clouds" in out and "frame 3 has no clouds" in out and "frame 1 has" not in out
     assert sorted(os.listdir(native)) == [f"frame_000{f}.exr" for f in (1, 2, 3)]   # all whole, none lost
     script = tmp_path / "script"
@@ -148,7 +148,8 @@ def test_f12_puts_the_composite_in_an_image_and_the_option_turns_it_off(blends, 
     np.testing.assert_allclose(pixels.reshape(30, 40, 4), expected, atol=2e-3)
     assert not bpy.data.objects["Cube"].hide_render   # the source is shown again after the frame
     off = tmp_path / "off.png"
-    _blender(blends["off"], f"bpy.context.scene.render.filepath = {str(off)!r}; bpy.ops.render.render(write_still=True)")
+    _blender(blends["off"], f"bpy.context.scene.render.filepath = {str(off)!r}; "
+                            "bpy.ops.render.render(write_still=True)")
     alone = compositing.read_image(str(off))
     script = tmp_path / "script"
     _script_frames(blends["off"], script, "1-1")
