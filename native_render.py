@@ -85,7 +85,8 @@ def before_frame(scene):
         return
     try:
         cloud = cloud_layer(scene)
-    except CloudError as error:
+    except (CloudError, SystemError, RuntimeError) as error:
+        # SystemError: no GPU in this process (a render started before any file was loaded).
         _skip(scene, str(error))
         return
     if scene.render.engine not in _GPU_SAFE_ENGINES:

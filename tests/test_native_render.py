@@ -157,3 +157,21 @@ def test_f12_puts_the_composite_in_an_image_and_the_option_turns_it_off(blends, 
     # opaque where the clouds would be; the script's frame has the clouds there.
     assert alone[12:18, 17:23, 3].min() > 0.99
     assert np.abs(alone - compositing.read_image(str(script / "frame_0001.png"))).max() > 0.2
+
+
+def test_the_interfaces_f12_composite_is_made_from_blenders_render_result(blends):
+    """What the one-shot timer runs after F12 in the interface (here called directly: the
+    wheel has no interface, so no Image Editor is opened)."""
+    from impostor_clouds import native_render
+    bpy.ops.wm.open_mainfile(filepath=blends["cycles"])
+    scene = bpy.context.scene
+    scene.impostor_clouds.native_renders = False   # Blender's render alone, as in the interface
+    bpy.ops.render.render()
+    scene.impostor_clouds.native_renders = True
+    assert native_render.show_after_render(scene) is None   # a one-shot timer
+    image = bpy.data.images["Impostor Clouds Render"]
+    pixels = np.empty(40 * 30 * 4, dtype=np.float32)
+    image.pixels.foreach_get(pixels)
+    expected, info = api.render_frame(scene, with_scene=True, depth_layer=False)
+    assert info["cloud"][..., 3].max() > 0.5
+    np.testing.assert_allclose(pixels.reshape(30, 40, 4), expected, atol=2e-3)
