@@ -170,6 +170,12 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
         description="Samples per pixel axis of final renders (Render Cloud Image, animations, native renders), "
                     "averaged over the pixel as Cycles does; the viewport draws one per pixel")
 
+    native_renders: BoolProperty(
+        name="Clouds in Blender's Renders", default=True,
+        description="Composite the clouds into Blender's own renders run in background mode "
+                    "(blender -b file -a / -f N, render farms) and into F12's image; off: Blender's "
+                    "render alone")
+
     def to_settings(self):
         """These settings as a ``SceneSettings`` (not validated)."""
         return SceneSettings(**{name: getattr(self, name) for name in SceneSettings.names()})
