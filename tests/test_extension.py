@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parent.parent
 BLENDER_EXT = os.path.join(bpy.utils.system_resource("SCRIPTS"), "addons_core", "bl_pkg", "cli", "blender_ext.py")
 PACKAGE_ID = "impostor_clouds"
 NOT_SHIPPED = ("tests/", "bench/", "docs/", "scripts/", "requirements/", ".venv-", ".git", ".ci/", "build/",
-               "out/", ".pytest", "__pycache__", "Makefile")
+               "out/", ".pytest", "pytest.ini", "__pycache__", "Makefile")
 
 
 def blender_ext(*args):
