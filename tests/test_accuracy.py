@@ -66,7 +66,8 @@ def test_orthographic_cloud_error_and_convergence(ortho_cloud):
     # depth-sliced impostors); the references differ by 0.23.
     assert colour[4][1] > colour[8][1] > colour[16][1]
     assert colour[4][0] > colour[8][0] > colour[16][0]
-    assert colour[16][1] < 0.19 and colour[16][0] < 0.28
+    # Bound: measured (bpy 4.5.17 and 5.3.1, llvmpipe) + 0.01.
+    assert colour[16][1] < 0.161 + 0.01 and colour[16][0] < 0.242 + 0.01
     for resolution in (16, 32, 64, 128):
         image = renderer.render(blocks, [SUN], view, RenderSettings(impostor_resolution=resolution,
                                                                     self_shadowing=False)).image
@@ -75,7 +76,7 @@ def test_orthographic_cloud_error_and_convergence(ortho_cloud):
         print(f"ortho impostors {resolution}: continuous {colour[resolution]:.3f} alpha {alpha[resolution]:.4f}")
     # Measured alpha 0.039, 0.018, 0.0099, 0.0047 (edge texels); colour 0.188, 0.164, 0.161, 0.160.
     assert alpha[16] > alpha[32] > alpha[64] > alpha[128]
-    assert alpha[64] < 0.013
+    assert alpha[64] < 0.0099 + 0.001   # measured + 10 %
     assert colour[16] > colour[64] + 0.015
 
 
@@ -102,7 +103,7 @@ def test_self_shadowing_is_compared_like_with_like(ortho_cloud):
               "off/on": relative_rmse(off, discrete_shadowed)}
     print("self-shadowing GPU/discrete:", {k: round(v, 3) for k, v in errors.items()})
     # Measured 0.241, 0.242 and 0.337: with the switch the same on both sides the error is the same.
-    assert abs(errors["on/on"] - errors["off/off"]) < 0.03
+    assert abs(errors["on/on"] - errors["off/off"]) < 0.001 + 0.01   # measured + 0.01
     assert errors["off/on"] > errors["on/on"] + 0.05
 
 
@@ -118,7 +119,8 @@ def test_camera_impostor_fan_removes_parallax():
     errors = {grid: (relative_rmse(image, discrete), relative_rmse(image, continuous), alpha_error(image, continuous))
               for grid, image in ((1, one), (3, fan))}
     print("perspective, camera directions 1 and 3x3 (discrete, continuous, alpha):", errors)
-    # Measured 0.312 / 0.270 / 0.066 with one direction, 0.248 / 0.200 / 0.037 with 3 x 3.
-    assert errors[1][1] < 0.31 and errors[1][0] < 0.36
+    # Measured 0.312 / 0.270 / 0.066 with one direction, 0.248 / 0.200 / 0.037 with 3 x 3 (bpy
+    # 4.5.17 and 5.3.1, llvmpipe). Bound: measured + 0.01.
+    assert errors[1][1] < 0.270 + 0.01 and errors[1][0] < 0.312 + 0.01
     assert errors[3][1] < errors[1][1] - 0.04 and errors[3][0] < errors[1][0] - 0.03
     assert errors[3][2] < 0.75 * errors[1][2]

@@ -134,17 +134,20 @@ def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
     renderer = CloudRenderer()
     errors = {}
     for slices in (4, 8, 16):
-        result = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, self_shadowing=False))
+        # Every setting the bounds below were measured with, pinned (not the defaults).
+        result = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, impostor_resolution=64,
+                                                                     light_resolution=128, self_shadowing=False))
         errors[slices] = (relative_rmse(result.image, discrete), relative_rmse(result.image, continuous))
         print(f"cloud, {slices} slices: relative RMSE discrete {errors[slices][0]:.3f} "
               f"continuous {errors[slices][1]:.3f}; ms {result.timings}")
     print(f"cloud: the references differ by {relative_rmse(discrete, continuous):.3f}")
     # The slices approximate the continuous light integral: that error falls with slices.
     assert errors[4][1] > errors[8][1] > errors[16][1]
-    # Measured 0.270 (continuous) and 0.312 (discrete) at 16 slices (0.42 and 0.45 before the
-    # depth-sliced impostors); what remains is docs/accuracy.md's table: one camera impostor
-    # direction per frame, whole blocks sorted, and the references' own 0.21 apart.
-    assert errors[16][1] < 0.31 and errors[16][0] < 0.36
+    # Measured 0.270 (continuous) and 0.312 (discrete) at 16 slices, bpy 4.5.17 and 5.3.1 on
+    # llvmpipe (0.42 and 0.45 before the depth-sliced impostors); what remains is docs/accuracy.md's
+    # table: one camera impostor direction per frame, whole blocks sorted, and the references' own
+    # 0.21 apart. Bound: measured + 0.01 (a real regression, e.g. 4 slices' 0.50, is far above).
+    assert errors[16][1] < 0.270 + 0.01 and errors[16][0] < 0.312 + 0.01
 
 
 def test_flat_blocks_match_the_discrete_reference():
@@ -157,12 +160,14 @@ def test_flat_blocks_match_the_discrete_reference():
     renderer = CloudRenderer()
     errors = {}
     for slices in (2, 16, 64):
-        image = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, self_shadowing=False)).image
+        image = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, impostor_resolution=64,
+                                                                    light_resolution=128, self_shadowing=False)).image
         errors[slices] = relative_rmse(image, reference)
         print(f"flat b = 1, {slices} slices: relative RMSE against discrete {errors[slices]:.4f}")
-    # Measured 0.28, 0.013, 0.007: the rest is the sort by centre instead of per ray.
+    # Measured 0.2837, 0.0134, 0.0072 (bpy 4.5.17 and 5.3.1, llvmpipe): the rest is the sort by
+    # centre instead of per ray. Bound: measured + 0.0025 (a third of it).
     assert errors[2] > errors[16] > errors[64]
-    assert errors[64] < 0.015
+    assert errors[64] < 0.0072 + 0.0025
 
 
 def test_self_shadowing_darkens_by_the_factor():

@@ -4,8 +4,8 @@ default cloud plus a few combined corners (llvmpipe-sized: 32x32 to 64x64 images
 
 Every case: every pixel finite, alpha in [0, 1], premultiplied radiance within the energy bound,
 the light's optical depth finite, >= 0 and non-decreasing along the light; and the error against
-the CPU references where they are affordable (printed as the table rows of docs/stability.md:
-``pytest tests/test_stress.py -s | grep '^|'``).
+the CPU references where they are affordable, each within its own measurement plus a margin
+(MEASURED; printed as the table rows of docs/stability.md: ``pytest tests/test_stress.py -s | grep '^|'``).
 """
 
 from dataclasses import dataclass, replace
@@ -160,8 +160,9 @@ def image_error(image, reference):
     alpha_relative = float(np.abs(image[..., 3] - reference[..., 3]).sum() / max(reference[..., 3].sum(), 1e-30))
     if not np.any(covered):
         return 0.0, alpha_rmse, alpha_relative
-    radiance = float(np.sqrt(np.mean((image[covered, :3] - reference[covered, :3]) ** 2))
-                     / max(float(np.mean(reference[covered, :3])), 1e-300))
+    # float64 both: a float32 numerator over 1e-300 (a black reference) made 0 / 0 = NaN.
+    radiance = (float(np.sqrt(np.mean((image[covered, :3] - reference[covered, :3]) ** 2)))
+                / max(float(np.mean(reference[covered, :3])), 1e-300))
     return radiance, alpha_rmse, alpha_relative
 
 
@@ -281,10 +282,63 @@ CASES = [
 ]
 
 
+# The errors each case measured (bpy 5.3.1 and 4.5.17, llvmpipe, 48x48, the RenderSettings of
+# scene_of with the renderer's default gather; docs/stability.md prints the same table). None:
+# not measured (no reference affordable). A case fails when an error exceeds its own measurement
+# x 1.25 + 0.01: 25 % for a change of driver or numpy rounding, 0.01 for the errors near 0.
+MEASURED_COLUMNS = ("discrete", "continuous", "alpha_rmse", "alpha_rel", "light_od_total", "light_od_middle")
+MEASURED = {
+    "default": (0.675, 0.437, 0.0809, 0.042, 0.0148, 0.0224),
+    "density 1e-6": (0.0945, 0.0945, 1.44e-07, 0.0641, 0.0148, 0.0224),
+    "density 1e-2": (0.0945, 0.0944, 0.0014, 0.0636, 0.0148, 0.0224),
+    "density 1e2": (1.68, None, 0.158, 0.0527, 0.0148, 0.0224),
+    "density 1e4": (1.81, None, 0.171, 0.0576, 0.0148, 0.0224),
+    "radius 1e-4 (scene x6.7e-4)": (0.675, 0.437, 0.0809, 0.042, 0.0148, 0.0224),
+    "radius 1e3 (scene x6.7e3)": (0.675, 0.437, 0.0809, 0.042, 0.0148, 0.0224),
+    "particle 1e-3 in block 0.5": (1.11, 1.11, 0.014, 1.37, 1.02, 1.02),
+    "particle 2 in block 0.5": (3.26, None, 0.00235, 0.00115, 0.00344, 0.00649),
+    "b = 1 (flat, 768 blocks)": (0.171, 0.533, 0.00523, 0.00107, 0.00489, 0.0052),
+    "b = 10000, 2 blocks": (0.0744, None, 0.008, 0.0302, 0.0156, 0.042),
+    "N = 1e6 (100 x 10000)": (None, None, None, None, None, None),
+    "camera inside": (0.528, 0.401, 0.0735, 0.0913, 0.0148, 0.0224),
+    "light parallel": (0.608, 0.393, 0.0809, 0.042, 0.0161, 0.0431),
+    "light antiparallel": (1.75, 1.02, 0.0809, 0.042, 0.0161, 0.0179),
+    "g = -0.99": (0.719, 0.435, 0.0809, 0.042, 0.0148, 0.0224),
+    "g = 0.99": (0.678, 0.441, 0.0809, 0.042, 0.0148, 0.0224),
+    "slices 1": (0.883, 0.712, 0.0809, 0.042, 0.0148, 0.0148),
+    "slices 64": (0.671, 0.431, 0.0809, 0.042, 0.0148, 0.0224),
+    "impostor 8": (0.724, 0.478, 0.129, 0.0925, 0.146, 0.151),
+    "impostor 1024": (0.68, 0.445, 0.0821, 0.0412, 0.000877, 0.0145),
+    "light map 8": (0.706, 0.589, 0.0809, 0.042, 0.0155, 0.0243),
+    "light map 1024": (0.685, 0.444, 0.0809, 0.042, 0.0162, 0.0227),
+    "g 0.99 antiparallel, ortho": (1.28, 0.309, 0.012, 0.00608, 0.0161, 0.0179),
+    "g -0.99 parallel": (3.43, 2.23, 0.0809, 0.042, 0.0161, 0.0431),
+    "dense, inside, slices 1": (0.0, None, 0.0, 0.0, 0.0148, 0.0148),
+    "thin, impostor 8, slices 64": (0.149, 0.148, 0.00228, 0.11, 0.146, 0.151),
+    "dense, self-shadow, multiple scattering": (1.49, None, 0.158, 0.0527, 0.0148, 0.0224),
+    "radius 1e3, inside, g 0.99": (0.578, 0.447, 0.0735, 0.0913, 0.0148, 0.0224),
+}
+
+
+def error_bound(measured):
+    return measured * 1.25 + 0.01
+
+
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_stress_case(case):
     measured = check_case(case)
     report(case, measured)
+    expected = dict(zip(MEASURED_COLUMNS, MEASURED[case.name]))
+    for column, value in expected.items():
+        if value is None:
+            assert column not in measured, f"{column} measured now: add its value to MEASURED"
+            continue
+        assert measured[column] <= error_bound(value), \
+            f"{column} {measured[column]:.3g} above {error_bound(value):.3g} (measured {value})"
+
+
+def test_every_stress_case_has_its_measured_errors():
+    assert [c.name for c in CASES] == list(MEASURED)
 
 
 # -- precision -------------------------------------------------------------------------------------
@@ -362,7 +416,7 @@ def test_light_optical_depth_is_accumulated_in_float32_not_transmittance_multipl
     error = relative_rms(np.where(deep, optical_depth[-1], 0.0), np.where(deep, exact, 0.0))
     print(f"dense cloud: {deep.sum()} light texels with OD > 100 (max {exact.max():.0f}), "
           f"relative RMS error {error:.3g}")
-    assert error < 0.03
+    assert error < 0.025   # measured 0.012 (bpy 4.5.17 and 5.3.1, llvmpipe) x 1.25 + 0.01
     # Added up, not composited: the blocks' order does not matter (to float32 rounding).
     order = np.arange(len(blocks))[::-1]
     reversed_blocks = replace(blocks, centers=blocks.centers[order], scales=blocks.scales[order],

@@ -2,16 +2,20 @@
 layout that checks each call against Blender's own UILayout signatures (property names,
 operator ids, icons, keywords), since the wheel cannot build a real UILayout."""
 
+import math
 from types import SimpleNamespace
 
 import bpy
+from mathutils import Matrix
 import pytest
 
 from impostor_clouds import api, viewport_draw
-from impostor_clouds.core.model import CloudSettings
+from impostor_clouds.core.model import CloudSettings, View
+from impostor_clouds.gpu_shaders import gather_pass
 from impostor_clouds.ui import panels, preferences
-from scene_builders import add_light, cube
-from ui_harness import CheckingLayout, draw_panel, labels
+from render_inputs import look_at, perspective
+from scene_builders import add_camera, add_light, cube, render_size
+from ui_harness import CheckingLayout, camera_view, draw_offscreen, draw_panel, labels
 
 pytestmark = pytest.mark.usefixtures("addon")
 
@@ -51,13 +55,26 @@ def test_source_panel_offers_make_cloud_until_the_object_is_one():
 def test_source_panel_warns_about_a_missing_sun_a_build_error_and_a_huge_cloud():
     obj = cube()
     api.create_cloud(obj)
-    viewport_draw.runtime["errors"][obj.name] = "the mesh of 'Cube' is not closed: close it"
-    viewport_draw.runtime["particles"] = panels.LARGE_PARTICLE_COUNT + 1
+    add_camera((0.0, -7.0, 0.0), (math.pi / 2, 0.0, 0.0))
+    render_size(32, 32)
+    # The mesh opened after the cloud was made: the viewport's build fails and says why.
+    mesh = obj.data
+    faces = [list(face.vertices) for face in mesh.polygons][1:]
+    obj.data = bpy.data.meshes.new("Open")
+    obj.data.from_pydata([tuple(v.co) for v in mesh.vertices], [], faces)
+    obj.data.update()
+    bpy.context.view_layer.update()
+    view, depsgraph = camera_view(bpy.context.scene)
+    assert not draw_offscreen(bpy.context.scene, view, depsgraph)[1]
     _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_source, obj)
     text = labels(log)
     assert "No sun light" in text
-    assert "is not closed" in text
-    assert "slow" in text
+    assert "not closed" in text and "edges belong to only one face" in text
+    assert "slow" not in text
+    # The particle count is the last frame's; the warning starts just above the limit.
+    for count, slow in ((panels.LARGE_PARTICLE_COUNT, False), (panels.LARGE_PARTICLE_COUNT + 1, True)):
+        viewport_draw.runtime["particles"] = count
+        assert ("slow" in labels(draw_panel(panels.IMPOSTOR_CLOUDS_PT_source, obj)[1])) == slow
 
 
 def test_settings_panels_show_every_cloud_setting_once_and_only_for_a_cloud():
@@ -119,11 +136,26 @@ def test_preferences_draw_and_their_presets_are_valid_settings():
     assert preferences.impostor_cache_size() == preferences.DEFAULT_IMPOSTOR_CACHE
 
 
-def test_source_panel_shows_why_the_last_frame_failed():
+def test_source_panel_shows_why_the_last_frame_failed(monkeypatch):
     obj = cube()
     api.create_cloud(obj)
-    add_light()
+    for index in range(gather_pass.MAX_LIGHTS + 1):
+        add_light(name=f"Sun {index}", rotation=(0.3 + 0.1 * index, 0.2, 0.0))
     bpy.context.view_layer.update()
-    viewport_draw.runtime["error"] = "3 sun lights with radiance: the cloud renderer takes at most 2"
+    view = View(look_at((0.0, -7.0, 0.0), (0.0, 0.0, 0.0)), perspective(0.8, 1.0, 0.1, 100.0), 32, 32)
+    # What a 3D viewport's POST_VIEW call sees (the wheel has no window): Solid shading, this view.
+    region_data = SimpleNamespace(view_matrix=Matrix(view.view_matrix.tolist()),
+                                  window_matrix=Matrix(view.projection_matrix.tolist()))
+    context = SimpleNamespace(space_data=SimpleNamespace(shading=SimpleNamespace(type="SOLID")),
+                              region=SimpleNamespace(width=32, height=32, as_pointer=lambda: 1),
+                              region_data=region_data, scene=bpy.context.scene,
+                              view_layer=bpy.context.view_layer,
+                              evaluated_depsgraph_get=bpy.context.evaluated_depsgraph_get)
+    monkeypatch.setattr(viewport_draw, "bpy", SimpleNamespace(context=context))
+    viewport_draw.draw_callback()
+    monkeypatch.undo()
+    expected = f"{gather_pass.MAX_LIGHTS + 1} sun lights with radiance: the cloud renderer takes at most " \
+               f"{gather_pass.MAX_LIGHTS}"
+    assert expected in viewport_draw.runtime["error"]
     _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_source, obj)
-    assert "takes at most 2" in labels(log)
+    assert expected in labels(log)
