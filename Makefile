@@ -5,7 +5,7 @@ VERSIONS := 4.5 5.3
 PY := .venv-5.3/bin/python
 PYTEST_ARGS ?= -q
 
-.PHONY: venvs test demo bench bench-full bench-gpu extension clean
+.PHONY: venvs test fuzz demo bench bench-full bench-gpu extension clean
 
 venvs:
 	@for v in $(VERSIONS); do scripts/bootstrap.sh $$v; done
@@ -15,6 +15,12 @@ test: venvs
 	  echo "== Blender $$v"; \
 	  .venv-$$v/bin/python -m pytest tests $(PYTEST_ARGS); \
 	done
+
+# The long random-use run (tests/test_fuzz.py) on the current release: FUZZ_EXAMPLES scenarios of
+# 6 frames each (make test runs 100: 85 s measured on 2 cores; 2000, extrapolated: about 30 minutes).
+FUZZ_EXAMPLES ?= 2000
+fuzz: venvs
+	IMPOSTOR_CLOUDS_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest tests/test_fuzz.py -q -s -o timeout=0
 
 demo: venvs
 	$(PY) scripts/make_demo.py --output out/demo

@@ -61,10 +61,13 @@ def test_pareto_front():
     assert plots.pareto_front(points) == [(0.5, 0.9), (1.0, 0.5), (3.0, 0.2)]
 
 
+# Cycles included: make test builds the venv whose Blender renders the .vdb ground truth (about
+# 10 s of this test's run on 2 cores, measured with bpy 5.3.1 driving Cycles of 4.5.17).
 def test_tiny_benchmark_writes_complete_tables_and_plots(tmp_path):
-    use_cycles = os.path.exists(cycles_reference.cycles_python())
+    assert os.path.exists(cycles_reference.cycles_python()), \
+        f"no {cycles_reference.cycles_python()}: run make venvs (Cycles renders the ground truth there)"
     argv = ["--plan", "tiny", "--output", str(tmp_path / "results"), "--work", str(tmp_path / "work"), "--no-eevee"]
-    run.main(argv + ([] if use_cycles else ["--no-cycles"]))
+    run.main(argv)
     results = tmp_path / "results"
     for name in ("validation", "voxels", "contenders", "figure5", "sweeps"):
         path = results / f"tiny_{name}.csv"
@@ -76,7 +79,9 @@ def test_tiny_benchmark_writes_complete_tables_and_plots(tmp_path):
         expected = run.VOXEL_COLUMNS if name == "voxels" else run.COLUMNS
         assert tuple(rows[0].keys()) == tuple(expected)
         if name == "voxels":
-            assert all(_finite(r["alpha_rel_rmse"]) and float(r["alpha_rel_rmse"]) < 0.5 for r in rows)
+            # Measured 0.0303 at the tiny plan's 0.08 voxels; bound: measured x 1.25 + 0.01.
+            assert all(_finite(r["alpha_rel_rmse"]) and float(r["alpha_rel_rmse"]) < 0.0303 * 1.25 + 0.01
+                       for r in rows)
             continue
         ours = [r for r in rows if r["method"] in OUR_METHODS]
         assert {r["method"] for r in ours} == set(OUR_METHODS), name
@@ -88,7 +93,7 @@ def test_tiny_benchmark_writes_complete_tables_and_plots(tmp_path):
             if row["experiment"] != "growth":
                 for field in metrics.ERROR_FIELDS:
                     assert _finite(row["cont_" + field]), (name, field, row)
-                    if use_cycles and row["experiment"] in ("validation", "contenders"):
+                    if row["experiment"] in ("validation", "contenders"):
                         assert _finite(row["cyc_" + field]), (name, field, row)
         # Flat and hierarchical of one configuration are measured against the same reference.
         groups = {}
@@ -99,21 +104,21 @@ def test_tiny_benchmark_writes_complete_tables_and_plots(tmp_path):
         assert any(len({m for m, _ in g}) == 2 for g in groups.values()), name
         for group in groups.values():
             assert len({covered for _, covered in group}) == 1, group
-    if use_cycles:
-        validation = run.read_csv(results / "tiny_validation.csv")
-        noise = [r for r in validation if r["method"] == "cycles_ref"]
-        assert noise and all(_finite(r["cycles_noise_rel"]) for r in noise)
-        # Cycles and the continuous reference see the same cloud: their coverage agrees.
-        assert float(noise[0]["cont_alpha_rmse"]) < 0.1
-        # Multiple scattering on and off, each measured against Cycles with volume bounces (which
-        # differs from single-scattering Cycles: the bounces add light).
-        multiple = {r["multiple_scattering"] for r in validation if r["method"] == "hierarchical"}
-        assert multiple == {"0", "1"}
-        for row in validation:
-            if row["method"] in OUR_METHODS:
-                assert all(_finite(row["cycms_" + field]) for field in metrics.ERROR_FIELDS), row
-        multi = next(r for r in validation if r["method"] == "cycles_multi")
-        assert _finite(multi["cyc_rmse"]) and float(multi["cyc_rmse"]) > 0.0
+    validation = run.read_csv(results / "tiny_validation.csv")
+    noise = [r for r in validation if r["method"] == "cycles_ref"]
+    assert noise and all(_finite(r["cycles_noise_rel"]) for r in noise)
+    # Cycles and the continuous reference see the same cloud: their coverage agrees (measured
+    # alpha RMSE 0.0356 at 4 samples, 32 x 32; bound: measured x 1.25 + 0.01).
+    assert float(noise[0]["cont_alpha_rmse"]) < 0.0356 * 1.25 + 0.01
+    # Multiple scattering on and off, each measured against Cycles with volume bounces (which
+    # differs from single-scattering Cycles: the bounces add light).
+    multiple = {r["multiple_scattering"] for r in validation if r["method"] == "hierarchical"}
+    assert multiple == {"0", "1"}
+    for row in validation:
+        if row["method"] in OUR_METHODS:
+            assert all(_finite(row["cycms_" + field]) for field in metrics.ERROR_FIELDS), row
+    multi = next(r for r in validation if r["method"] == "cycles_multi")
+    assert _finite(multi["cyc_rmse"]) and float(multi["cyc_rmse"]) > 0.0
     methods = {r["method"] for r in run.read_csv(results / "tiny_contenders.csv")}
     assert {"hierarchical_still", "hierarchical_camera_moves", "hierarchical_light_moves"} <= methods
     for plot in ("tiny_pareto_cont.png", "tiny_figure5.png", "tiny_time_vs_n.png"):
