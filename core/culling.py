@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from .model import BlockSet
-from .rays import _unproject
+from .rays import near_depth, view_depths, view_projection
 
 
 def block_reach(resolution):
@@ -39,14 +39,10 @@ def subset_blocks(blocks, keep):
                     anisotropy=np.asarray(blocks.anisotropy)[keep])
 
 
-def _view_projection(view):
-    return np.asarray(view.projection_matrix, dtype=float) @ np.asarray(view.view_matrix, dtype=float)
-
-
 def frustum_planes(view):
     """(6, 4) unit-normal planes (n, d) of the view frustum, ``n . p + d >= 0`` inside (left,
     right, bottom, top, near, far), from the rows of P V (any projection)."""
-    m = _view_projection(view)
+    m = view_projection(view)
     planes = np.array([m[3] + m[0], m[3] - m[0], m[3] + m[1], m[3] - m[1], m[3] + m[2], m[3] - m[2]])
     return planes / np.linalg.norm(planes[:, :3], axis=1, keepdims=True)
 
@@ -56,17 +52,6 @@ def spheres_in_frustum(centres, radii, view):
     planes = frustum_planes(view)
     distances = np.asarray(centres, dtype=float).reshape(-1, 3) @ planes[:, :3].T + planes[:, 3]
     return np.all(distances >= -np.asarray(radii, dtype=float)[:, None], axis=1)
-
-
-def view_depths(points, view):
-    """View depth ``-(V p).z`` of world points (..., 3)."""
-    row = np.asarray(view.view_matrix, dtype=float)[2]
-    return -(np.asarray(points, dtype=float) @ row[:3] + row[3])
-
-
-def near_depth(view):
-    """View depth of the near plane (NDC z = -1 at the image centre)."""
-    return float(view_depths(_unproject(view, np.zeros(2), -1.0), view))
 
 
 def _pixel_ranges(lo, hi, whole, view):
@@ -88,7 +73,7 @@ def pixel_rectangles(corners, view):
     world points); the whole image where a corner lies on or behind the camera plane (its
     projection is then not bounded)."""
     corners = np.asarray(corners, dtype=float)
-    m = _view_projection(view)
+    m = view_projection(view)
     clip = corners @ m.T[:3] + m[:, 3]
     w = clip[..., 3]
     whole = np.any(w <= 1e-12 * np.max(np.abs(clip), axis=-1), axis=1)

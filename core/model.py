@@ -46,12 +46,12 @@ class CloudSettings:
 
     def validated(self):
         """Return self, or raise CloudError naming the first bad setting and its fix."""
-        _require_int(self.particles_per_block, "particles_per_block", 1, 10000)
-        _require_int(self.prototype_count, "prototype_count", 1, 64)
-        _require_int(self.rotations_per_prototype, "rotations_per_prototype", 1, 64)
-        _require_int(self.slices, "slices", 1, 64)
-        _require_int(self.impostor_resolution, "impostor_resolution", 8, 1024)
-        _require_int(self.impostor_views, "impostor_views", 1, 4)
+        require_int(self.particles_per_block, "particles_per_block", 1, 10000)
+        require_int(self.prototype_count, "prototype_count", 1, 64)
+        require_int(self.rotations_per_prototype, "rotations_per_prototype", 1, 64)
+        require_int(self.slices, "slices", 1, 64)
+        require_int(self.impostor_resolution, "impostor_resolution", 8, 1024)
+        require_int(self.impostor_views, "impostor_views", 1, 4)
         _require_positive(self.block_radius, "block_radius")
         _require_positive(self.particle_radius, "particle_radius")
         _require_range(self.radius_variation, "radius_variation", 0.0, 1.0)
@@ -82,7 +82,7 @@ class CloudSettings:
         return replace(self, **changes)
 
 
-def _require_int(value, name, lo, hi):
+def require_int(value, name, lo, hi):
     if isinstance(value, bool) or int(value) != value or not (lo <= value <= hi):
         raise CloudError(f"{name} is {value}: set a whole number from {lo} to {hi}")
 

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from .model import orthonormal_basis
+from .model import CloudError, orthonormal_basis
 
 
 def sphere_chords(origins, directions, centers, radii):
@@ -165,3 +165,17 @@ class LightDepthGrid:
                     chord[exclude[at, None] == members[None, :]] = 0.0
                 result[at] = chord @ self.densities[members]
         return result
+
+
+def checked_lights(lights):
+    """[(unit direction (3,), radiance (3,))] of a list of SunLight."""
+    checked = []
+    for light in lights:
+        direction = np.asarray(light.direction, dtype=float).reshape(-1)
+        radiance = np.asarray(light.radiance, dtype=float).reshape(-1)
+        length = np.linalg.norm(direction) if direction.shape == (3,) else 0.0
+        if not (np.isfinite(length) and length > 0) or radiance.shape != (3,) or not np.all(np.isfinite(radiance)):
+            raise CloudError(f"light {light!r} is not a sun: give a finite non-zero direction (3,) "
+                             "and a finite RGB radiance (3,)")
+        checked.append((direction / length, radiance))
+    return checked

@@ -11,9 +11,25 @@ from .model import CloudError
 from .optics import sphere_chords
 
 
-def _unproject(view, ndc_xy, z):
+def view_projection(view):
+    """(4, 4) ``P @ V``: world to clip space (the one place it is formed)."""
+    return np.asarray(view.projection_matrix, dtype=float) @ np.asarray(view.view_matrix, dtype=float)
+
+
+def view_depths(points, view):
+    """View depth ``-(V p).z`` of world points (..., 3): positive in front of the camera."""
+    row = np.asarray(view.view_matrix, dtype=float)[2]
+    return -(np.asarray(points, dtype=float) @ row[:3] + row[3])
+
+
+def near_depth(view):
+    """View depth of the near plane (NDC z = -1 unprojected at the image centre)."""
+    return float(view_depths(unproject(view, np.zeros(2), -1.0), view))
+
+
+def unproject(view, ndc_xy, z):
     """World points of NDC ``(x, y)`` (..., 2) at NDC depth ``z``."""
-    inverse = np.linalg.inv(np.asarray(view.projection_matrix, dtype=float) @ np.asarray(view.view_matrix, dtype=float))
+    inverse = np.linalg.inv(view_projection(view))
     clip = np.concatenate([ndc_xy, np.full(ndc_xy.shape[:-1] + (1,), float(z)), np.ones(ndc_xy.shape[:-1] + (1,))], axis=-1)
     world = clip @ inverse.T
     return world[..., :3] / world[..., 3:4]
@@ -28,7 +44,7 @@ def _ndc_at_edges(view, x, y):
 def check_view(view):
     if int(view.width) < 1 or int(view.height) < 1:
         raise CloudError(f"view is {view.width}x{view.height} pixels: give a width and height of at least 1")
-    matrix = np.asarray(view.projection_matrix, dtype=float) @ np.asarray(view.view_matrix, dtype=float)
+    matrix = view_projection(view)
     if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)) or abs(np.linalg.det(matrix)) < 1e-300:
         raise CloudError("view matrices are not finite invertible 4x4 matrices: pass the camera's "
                          "matrix_world.inverted() and calc_matrix_camera(...)")
@@ -39,8 +55,8 @@ def camera_rays(view):
     check_view(view)
     ys, xs = np.mgrid[0:view.height, 0:view.width]
     ndc = _ndc_at_edges(view, xs + 0.5, ys + 0.5)
-    near = _unproject(view, ndc, -1.0)
-    far = _unproject(view, ndc, 1.0)
+    near = unproject(view, ndc, -1.0)
+    far = unproject(view, ndc, 1.0)
     direction = far - near
     return near, direction / np.linalg.norm(direction, axis=-1, keepdims=True)
 
@@ -73,8 +89,8 @@ def _tile_culled(view, x0, x1, y0, y1, centers, radii):
     """Indices of the spheres that may touch the tile's pixels [x0, x1) x [y0, y1): those not
     wholly outside one of its four side planes (exact plane tests, any projection)."""
     corners = _ndc_at_edges(view, np.array([x0, x1, x1, x0]), np.array([y0, y0, y1, y1]))
-    near = _unproject(view, corners, -1.0)
-    far = _unproject(view, corners, 1.0)
+    near = unproject(view, corners, -1.0)
+    far = unproject(view, corners, 1.0)
     inside_point = 0.5 * (near.mean(axis=0) + far.mean(axis=0))
     keep = np.ones(len(radii), dtype=bool)
     for a in range(4):

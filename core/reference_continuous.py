@@ -11,9 +11,9 @@ T_light the exact transmittance toward the sun through every sphere (``LightDept
 import numpy as np
 
 from .model import CloudError
-from .optics import LightDepthGrid, henyey_greenstein
+from .optics import LightDepthGrid, checked_lights, henyey_greenstein
 from .rays import iter_tile_hits, ray_ends
-from .reference_discrete import checked_lights, particle_arrays
+from .reference_discrete import particle_arrays
 
 # Longest piece one set of nodes covers, in particle radii and in optical depth: the light
 # transmittance bends on the scale of a radius, the view transmittance on one optical depth.

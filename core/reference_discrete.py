@@ -9,7 +9,7 @@ centre through every other particle, composited back to front in chord-midpoint 
 import numpy as np
 
 from .model import CloudError
-from .optics import LightDepthGrid, henyey_greenstein, self_shadow_factor
+from .optics import LightDepthGrid, checked_lights, henyey_greenstein, self_shadow_factor
 from .rays import iter_tile_hits, ray_ends
 
 
@@ -35,20 +35,6 @@ def particle_arrays(particles):
     if np.any(np.abs(arrays["anisotropy"]) >= 1):
         raise CloudError("particle anisotropy must lie strictly between -1 and 1: check the cloud settings")
     return arrays
-
-
-def checked_lights(lights):
-    """[(unit direction (3,), radiance (3,))] of a list of SunLight."""
-    checked = []
-    for light in lights:
-        direction = np.asarray(light.direction, dtype=float).reshape(-1)
-        radiance = np.asarray(light.radiance, dtype=float).reshape(-1)
-        length = np.linalg.norm(direction) if direction.shape == (3,) else 0.0
-        if not (np.isfinite(length) and length > 0) or radiance.shape != (3,) or not np.all(np.isfinite(radiance)):
-            raise CloudError(f"light {light!r} is not a sun: give a finite non-zero direction (3,) "
-                             "and a finite RGB radiance (3,)")
-        checked.append((direction / length, radiance))
-    return checked
 
 
 def light_transmittance(particles, light):

@@ -2,14 +2,9 @@
 
 import numpy as np
 
-
-def view_depths(centers, view):
-    """(M,) view depth ``z = -(V @ p).z`` of each world centre: positive in front of the camera."""
-    centers = np.asarray(centers, dtype=float).reshape(-1, 3)
-    row = np.asarray(view.view_matrix, dtype=float)[2]
-    return -(centers @ row[:3] + row[3])
+from .rays import view_depths
 
 
 def back_to_front(centers, view):
-    """Indices of ``centers`` from the farthest to the nearest; equal depths keep their order."""
-    return np.argsort(-view_depths(centers, view), kind="stable")
+    """Indices of ``centers`` (M, 3) from the farthest to the nearest; equal depths keep their order."""
+    return np.argsort(-view_depths(np.asarray(centers, dtype=float).reshape(-1, 3), view), kind="stable")

@@ -8,7 +8,8 @@ import numpy as np
 
 from ..core.model import OCCLUSION_MODES, CloudError, orthonormal_basis
 from ..core.optics import self_shadow_factor
-from ..core.sorting import back_to_front, view_depths
+from ..core.rays import near_depth, view_depths, view_projection as view_projection_of
+from ..core.sorting import back_to_front
 from .impostor_pass import DEPTH_SLICES
 from .light_pass import MAX_COLOR_SLOTS
 from .textures import InstanceData, float_texture, quad_batch, shader_source, uniform_block, vec4
@@ -72,13 +73,6 @@ def nearest_directions(blocks, view, directions):
         return np.full(len(blocks), int(np.argmax(directions @ view.forward)), dtype=np.int64)
     to_centre = np.asarray(blocks.centers, dtype=float).reshape(-1, 3) - view.camera_position
     return np.argmax(to_centre @ directions.T, axis=1)
-
-
-def near_depth(view):
-    """View depth of the near plane (NDC z = -1 unprojected at the image centre)."""
-    matrix = np.asarray(view.projection_matrix, dtype=float) @ np.asarray(view.view_matrix, dtype=float)
-    point = np.linalg.inv(matrix) @ np.array([0.0, 0.0, -1.0, 1.0])
-    return float(view_depths(point[:3] / point[3], view)[0])
 
 
 def quad_widening(blocks, extents, view, direction):
@@ -237,7 +231,7 @@ class GatherPass:
                 vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
                 vec4(light_map.radiance, z1), (size, index * light_slices.passes, 0.0, 0.0)]
         view_matrix = np.asarray(view.view_matrix, dtype=float)
-        view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
+        view_projection = view_projection_of(view)
         params = uniform_block(
             view_projection, np.linalg.inv(view_projection), -view_matrix[2],
             (width, height, light_slices.slices if maps else 1, len(maps)),

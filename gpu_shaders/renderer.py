@@ -9,10 +9,10 @@ import gpu
 import numpy as np
 
 from ..core.culling import block_spheres, occluded_spheres, spheres_in_frustum, subset_blocks
-from ..core.model import OCCLUSION_MODES, CloudError, _require_int
+from ..core.model import OCCLUSION_MODES, CloudError, require_int
+from ..core.optics import checked_lights
 from ..core.particles import recentred
 from ..core.rays import check_view
-from ..core.reference_discrete import checked_lights
 from ..core.slice_count import AUTO_SLICES, automatic_slices
 from ..core.reuse import CAMERA_TOLERANCE, LIGHT_TOLERANCE, directions_within, light_blocks_key, prototypes_key
 from .gather_pass import MAX_LIGHTS, GatherPass, camera_directions
@@ -40,10 +40,10 @@ def check_settings(settings):
     if settings.slices != AUTO_SLICES:
         if isinstance(settings.slices, str):
             raise CloudError(f"slices is {settings.slices!r}: set a whole number from 1 to 64, or {AUTO_SLICES!r}")
-        _require_int(settings.slices, "slices", 1, 64)
-    _require_int(settings.impostor_resolution, "impostor_resolution", 8, 1024)
-    _require_int(settings.impostor_views, "impostor_views", 1, 4)
-    _require_int(settings.light_resolution, "light_resolution", 8, 1024)
+        require_int(settings.slices, "slices", 1, 64)
+    require_int(settings.impostor_resolution, "impostor_resolution", 8, 1024)
+    require_int(settings.impostor_views, "impostor_views", 1, 4)
+    require_int(settings.light_resolution, "light_resolution", 8, 1024)
     if settings.occlusion_mode not in OCCLUSION_MODES:
         raise CloudError(f"occlusion_mode is {settings.occlusion_mode!r}: use one of {', '.join(OCCLUSION_MODES)}")
 

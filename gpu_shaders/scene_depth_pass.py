@@ -11,6 +11,7 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
+from ..core.rays import view_projection as view_projection_of
 from .textures import read_texture, shader_source
 
 # Far enough that no block interval reaches it, small enough to stay finite in float32 arithmetic.
@@ -45,7 +46,7 @@ def triangles_in_view(triangles, view):
     triangles = np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 3)
     if len(triangles) == 0:
         return triangles
-    view_projection = np.asarray(view.projection_matrix, dtype=float) @ np.asarray(view.view_matrix, dtype=float)
+    view_projection = view_projection_of(view)
     clip = triangles @ view_projection[:3, :3].T + view_projection[:3, 3]
     clip_w = triangles @ view_projection[3, :3] + view_projection[3, 3]
     outside = np.zeros(len(triangles), dtype=bool)
@@ -84,7 +85,7 @@ class SceneDepthPass:
         width, height = int(view.width), int(view.height)
         framebuffer = self._targets(width, height)
         view_matrix = np.asarray(view.view_matrix, dtype=float)
-        view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
+        view_projection = view_projection_of(view)
         positions = np.ascontiguousarray(visible.reshape(-1, 3), dtype=np.float32)
         batch = batch_for_shader(self._shader, "TRIS", {"position": positions})
         with framebuffer.bind():
