@@ -132,12 +132,10 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     ``reuse=False`` recomputes every pass of the renderer (impostors, light slices) instead of
     reusing what an earlier frame left that is still valid: the full cost of a frame.
     """
-    camera = scene.camera if camera is None else _alive(camera, "camera")
-    if camera is None:
-        raise CloudError(f"scene {scene.name!r} has no camera: add one and make it the active camera")
-    percent = scene.render.resolution_percentage / 100.0
-    width = round(scene.render.resolution_x * percent) if width is None else int(width)
-    height = round(scene.render.resolution_y * percent) if height is None else int(height)
+    camera = scene_bridge.scene_camera(scene, None if camera is None else _alive(camera, "camera"))
+    scene_width, scene_height = compositing.render_size(scene)
+    width = scene_width if width is None else int(width)
+    height = scene_height if height is None else int(height)
     if width < 1 or height < 1:
         raise CloudError(f"the image size is {width} x {height}: set a resolution of at least 1 x 1")
     if with_scene:

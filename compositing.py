@@ -18,7 +18,9 @@ import numpy as np
 
 from .bundled import bundled_module
 from .core.model import CloudError
+from .core.particles import translated_view
 from .gpu_shaders.scene_depth_pass import SceneDepthPass
+from .scene_bridge import scene_camera
 from .scene_depth import opaque_triangles
 
 # EXR layers beside the default (unnamed) composite RGBA.
@@ -91,9 +93,7 @@ def render_scene(scene, hidden=(), camera=None):
     """The scene rendered by its own engine at its render size from ``camera`` (default the
     scene camera): (H, W, 4) float32 premultiplied linear RGBA, row 0 at the bottom. ``hidden``
     objects (the cloud sources) stay out of it."""
-    camera = camera or scene.camera
-    if camera is None:
-        raise CloudError(f"scene {scene.name!r} has no camera: add one and set it as the scene camera")
+    camera = scene_camera(scene, camera)
     hidden = [obj for obj in hidden if not obj.hide_render]
     try:
         for obj in hidden:
@@ -124,27 +124,30 @@ class _RenderGeometryEngine(bpy.types.RenderEngine):
     region = None
     triangles = None
 
+    origin = None
+
     def render(self, depsgraph):
-        type(self).triangles = opaque_triangles(depsgraph, exclude=type(self).exclude, region=type(self).region)
+        cls = type(self)
+        cls.triangles = opaque_triangles(depsgraph, exclude=cls.exclude, region=cls.region, origin=cls.origin)
         self.end_result(self.begin_result(0, 0, 1, 1))
 
 
-def render_triangles(scene, exclude=(), region=None):
+def render_triangles(scene, exclude=(), region=None, origin=None):
     """(T, 3, 3) world triangles of what the scene's render shows (its active view layer),
     without the ``exclude`` objects and what they instance, and (given a ScreenRegion) without
-    the objects whose bounding box cannot touch ``region``."""
+    the objects whose bounding box cannot touch ``region``; relative to ``origin`` where given."""
     engine = _RenderGeometryEngine
     # Registered only for the call, so it never shows among the user's render engines.
     bpy.utils.register_class(engine)
     try:
-        engine.exclude, engine.region, engine.triangles = tuple(exclude), region, None
+        engine.exclude, engine.region, engine.origin, engine.triangles = tuple(exclude), region, origin, None
         with _temporarily(scene.render, engine=engine.bl_idname, use_single_layer=True):
             bpy.ops.render.render(write_still=False, scene=scene.name)
         if engine.triangles is None:
             raise CloudError(f"scene {scene.name!r} rendered no view layer: enable its active view layer for rendering")
         return engine.triangles
     finally:
-        engine.exclude = engine.region = engine.triangles = None
+        engine.exclude = engine.region = engine.origin = engine.triangles = None
         bpy.utils.unregister_class(engine)
 
 
@@ -152,13 +155,18 @@ def scene_depth(scene, view, clouds, region=None):
     """SceneDepth of everything the scene's render shows except the ``clouds``, or None when no
     opaque object overlaps the view. Given ``region`` (a ScreenRegion: where the clouds can be
     seen), only the objects whose bounding box may touch it, and None at once when the clouds
-    are not in view at all."""
+    are not in view at all.
+
+    Drawn about the camera (float32 arithmetic on numbers of the visible scene's size wherever it
+    is in the world); view depths do not change under that translation."""
     global _depth_pass
     if region is not None and region.rectangle is None:
         return None
     if _depth_pass is None:
         _depth_pass = SceneDepthPass()
-    return _depth_pass.render(render_triangles(scene, exclude=clouds, region=region), view)
+    origin = view.camera_position
+    triangles = render_triangles(scene, exclude=clouds, region=region, origin=origin)
+    return _depth_pass.render(triangles, translated_view(view, origin))
 
 
 def release_gpu():

@@ -95,6 +95,14 @@ def evaluated_depsgraph(scene, view_layer=None):
 
 # -- camera and lights -------------------------------------------------------------------------
 
+def scene_camera(scene, camera=None):
+    """``camera``, else the scene's active camera; CloudError when there is none (the one check)."""
+    camera = camera or scene.camera
+    if camera is None:
+        raise CloudError(f"scene {scene.name!r} has no camera: add one and make it the active camera")
+    return camera
+
+
 def view_from_camera(scene, camera_obj, width, height, depsgraph):
     """The View of ``camera_obj`` for a ``width`` x ``height`` image (the scene's pixel aspect)."""
     if camera_obj is None or camera_obj.type != "CAMERA":
@@ -106,7 +114,8 @@ def view_from_camera(scene, camera_obj, width, height, depsgraph):
     projection = camera.calc_matrix_camera(depsgraph, x=int(width), y=int(height),
                                            scale_x=scene.render.pixel_aspect_x,
                                            scale_y=scene.render.pixel_aspect_y)
-    return View(view_matrix=np.array(camera.matrix_world.inverted(), dtype=float),
+    # Inverted in float64: mathutils inverts in float32, 1e-2 units off 1e5 from the origin.
+    return View(view_matrix=np.linalg.inv(np.array(camera.matrix_world, dtype=float)),
                 projection_matrix=np.array(projection, dtype=float), width=int(width), height=int(height))
 
 

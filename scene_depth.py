@@ -64,10 +64,13 @@ def touches_region(depsgraph, region, exclude=()):
     return any(True for _ in _surfaces(depsgraph, exclude, region))
 
 
-def opaque_triangles(depsgraph, exclude=(), region=None):
+def opaque_triangles(depsgraph, exclude=(), region=None, origin=None):
     """(T, 3, 3) float32 world triangles of everything the depsgraph shows, except the objects
     in ``exclude`` (original or evaluated cloud source objects) and what they instance, and
-    (given a ScreenRegion) the objects whose bounding box cannot touch ``region``."""
+    (given a ScreenRegion) the objects whose bounding box cannot touch ``region``. Given
+    ``origin`` (3,), relative to it: taken off in float64 before the float32 cast, so triangles
+    far from the world origin keep their precision (as core.particles.recentred does for blocks)."""
+    shift = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
     cache = {}
     parts = []
     for instance in _surfaces(depsgraph, exclude, region):
@@ -83,7 +86,8 @@ def opaque_triangles(depsgraph, exclude=(), region=None):
         if len(local) == 0:
             continue
         matrix = np.array(instance.matrix_world, dtype=np.float64)
-        parts.append((local.reshape(-1, 3) @ matrix[:3, :3].T + matrix[:3, 3]).astype(np.float32).reshape(-1, 3, 3))
+        world = local.reshape(-1, 3) @ matrix[:3, :3].T + (matrix[:3, 3] - shift)
+        parts.append(world.astype(np.float32).reshape(-1, 3, 3))
     if not parts:
         return np.zeros((0, 3, 3), dtype=np.float32)
     return np.concatenate(parts)

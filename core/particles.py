@@ -292,7 +292,11 @@ def recentred(blocks, view):
     """
     centers = np.asarray(blocks.centers, dtype=float).reshape(-1, 3)
     origin = 0.5 * (centers.min(axis=0) + centers.max(axis=0)) if len(centers) else np.zeros(3)
+    return replace(blocks, centers=centers - origin), translated_view(view, origin), origin
+
+
+def translated_view(view, origin):
+    """``view`` of the world translated so ``origin`` (3,) is its new origin (same image, same depths)."""
     shift = np.eye(4)
-    shift[:3, 3] = origin
-    moved = replace(blocks, centers=centers - origin)
-    return moved, replace(view, view_matrix=np.asarray(view.view_matrix, dtype=float) @ shift), origin
+    shift[:3, 3] = np.asarray(origin, dtype=float)
+    return replace(view, view_matrix=np.asarray(view.view_matrix, dtype=float) @ shift)

@@ -55,8 +55,7 @@ def render_frames(scene, output_dir, frames, extensions=("png",), skip_existing=
 def check_renderable(scene):
     """Raise CloudError for what would stop every frame (no camera, no pixels, no cloud), so
     the operator reports it before it makes a folder or writes a file."""
-    if scene.camera is None:
-        raise CloudError(f"scene {scene.name!r} has no camera: add one and make it the active camera")
+    scene_bridge.scene_camera(scene)
     width, height = compositing.render_size(scene)
     if width < 1 or height < 1:
         raise CloudError(f"the output size is {width} x {height} pixels: raise the scene's resolution "

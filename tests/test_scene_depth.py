@@ -145,3 +145,39 @@ def test_cloud_sources_and_their_instances_are_left_out():
     # sphere 80, cube 12, the plane itself 2 and on each of the 8 corners 2.
     assert len(everything) == 80 + 12 + 2 + 8 * 2
     assert len(without_cloud) == 80 + 2
+
+
+def _far_occluder_scene(offset):
+    """A tilted monkey in front of a plane, the camera 6 units away, everything moved by
+    ``offset`` (values float32 holds exactly, so only our arithmetic can lose precision)."""
+    scene = bpy.context.scene
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.resolution_x = scene.render.resolution_y = 48
+    scene.render.resolution_percentage = 100
+    offset = np.asarray(offset, dtype=float)
+    bpy.ops.mesh.primitive_monkey_add(location=tuple(offset), rotation=(0.25, 0.5, 0.125))
+    bpy.ops.mesh.primitive_plane_add(size=8.0, location=tuple(offset + (0.0, 2.0, 0.0)), rotation=(1.5, 0.0, 0.0))
+    camera = add_camera(tuple(offset + (0.375, -6.0, 0.5)), (math.radians(85), 0.0, math.radians(3)), name="camera")
+    view = view_from_camera(scene, camera, 48, 48, bpy.context.evaluated_depsgraph_get())
+    return scene, view
+
+
+def test_occluder_depth_far_from_the_origin_matches_the_scene_at_the_origin():
+    from impostor_clouds.compositing import scene_depth
+    near_scene, near_view = _far_occluder_scene((0.0, 0.0, 0.0))
+    near = scene_depth(near_scene, near_view, clouds=[]).depth
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    far_scene, far_view = _far_occluder_scene((1e5, -1e5, 1e5))
+    far = scene_depth(far_scene, far_view, clouds=[]).depth
+    covered = np.isfinite(near)
+    assert covered.sum() > 0.5 * near.size
+    assert np.array_equal(np.isfinite(far), covered)
+    error = float(np.abs(far - near)[covered].max())
+    # Drawn in world units, float32 keeps 1e5 to 8e-3 units: silhouette pixels flip between the
+    # monkey and the plane (measured 2.6 units of depth). Recentred about the camera, with the view
+    # matrix inverted in float64 (mathutils' float32 inverse alone gave 2.4): measured 0.
+    unrecentred = SceneDepthPass().render(render_triangles(far_scene), far_view).depth
+    unrecentred_error = float(np.abs(unrecentred - near)[covered].max())
+    print(f"scene depth 1e5 from the origin: recentred {error:.2g}, in world units {unrecentred_error:.2g}")
+    assert unrecentred_error > 1e-3
+    assert error < 1e-5 * 8.0   # 1e-5 of the farthest depth here (about 8 units): float32 rounding
