@@ -111,6 +111,27 @@ def expand_particles(obj):
     return particles.expand_particles(scene_bridge.block_set(_cloud(obj), bpy.context.evaluated_depsgraph_get()))
 
 
+def _frame_inputs(scene, camera, width, height, depsgraph, depth_layer):
+    """What one frame renders, read from ``depsgraph``: dict of ``clouds``, ``view``, ``blocks``,
+    ``lights``, ``settings`` and ``occluders`` (compositing.occluder_triangles, or None: not
+    wanted, ``depth_layer`` None, or not in view) with ``occluders_ms``."""
+    clouds = scene_bridge.cloud_objects(scene, depsgraph.view_layer)
+    if not clouds:
+        raise CloudError(f"scene {scene.name!r} has no visible cloud: make an object a cloud (create_cloud)")
+    view = scene_bridge.view_from_camera(scene, camera, width, height, depsgraph)
+    blocks = scene_bridge.merged_block_set(clouds, depsgraph)
+    settings = scene_bridge.render_settings(scene, clouds)
+    frame = {"clouds": clouds, "view": view, "blocks": blocks, "lights": scene_bridge.sun_lights(scene, depsgraph),
+             "settings": settings, "occluders": None, "occluders_ms": 0.0}
+    if depth_layer is not None and (depth_layer or settings.object_occlusion):
+        start = time.perf_counter()
+        region = None if depth_layer else ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution),
+                                                                 view)
+        frame["occluders"] = compositing.occluder_triangles(depsgraph, view, clouds, region)
+        frame["occluders_ms"] = (time.perf_counter() - start) * 1000.0
+    return frame
+
+
 def render_frame(scene, camera=None, width=None, height=None, with_scene=False, depth_layer=True, reuse=True):
     """Render every visible cloud of ``scene`` from ``camera`` (default the scene camera).
 
@@ -141,22 +162,18 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     if with_scene:
         compositing.check_scene_size(scene, width, height)
     start = time.perf_counter()
-    depsgraph = scene_bridge.evaluated_depsgraph(scene)
-    clouds = scene_bridge.cloud_objects(scene, depsgraph.view_layer)
-    if not clouds:
-        raise CloudError(f"scene {scene.name!r} has no visible cloud: make an object a cloud (create_cloud)")
-    view = scene_bridge.view_from_camera(scene, camera, width, height, depsgraph)
-    blocks = scene_bridge.merged_block_set(clouds, depsgraph)
-    lights = scene_bridge.sun_lights(scene, depsgraph)
-    settings = scene_bridge.render_settings(scene, clouds)
-    bridge_ms = (time.perf_counter() - start) * 1000.0
-    # with_scene (compositing.py): scene depth for object occlusion, Blender's own render underneath.
-    depth, depth_ms = None, 0.0
-    if with_scene and (depth_layer or settings.object_occlusion):
-        depth_start = time.perf_counter()
-        region = None if depth_layer else ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution), view)
-        depth = compositing.scene_depth(scene, view, clouds, region)
-        depth_ms = (time.perf_counter() - depth_start) * 1000.0
+    if with_scene:
+        # Clouds and occluders from the one depsgraph the render evaluates (render particle
+        # amounts and visibility), the one Blender's own render underneath them sees too.
+        frame = compositing.in_render_depsgraph(
+            scene, lambda depsgraph: _frame_inputs(scene, camera, width, height, depsgraph, depth_layer))
+    else:
+        frame = _frame_inputs(scene, camera, width, height, scene_bridge.evaluated_depsgraph(scene), None)
+    clouds, view, blocks, lights, settings = (frame[key] for key in ("clouds", "view", "blocks", "lights", "settings"))
+    bridge_ms = (time.perf_counter() - start) * 1000.0 - frame["occluders_ms"]
+    depth_start = time.perf_counter()
+    depth = compositing.depth_of_occluders(frame["occluders"], view)
+    depth_ms = (time.perf_counter() - depth_start) * 1000.0 + frame["occluders_ms"]
     renderer = _shared_renderer()
     if not reuse:
         renderer.forget()

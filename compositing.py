@@ -114,59 +114,84 @@ def render_scene(scene, hidden=(), camera=None):
         os.remove(path)
 
 
-class _RenderGeometryEngine(bpy.types.RenderEngine):
+class _RenderEvaluation(bpy.types.RenderEngine):
     """Renders nothing: it receives the scene as Blender's render evaluates it (render
-    subdivision levels and particle amounts, render visibility) and keeps its triangles."""
+    subdivision levels and particle amounts, render visibility) and runs one job on it."""
 
+    # Measured: a 33-character id here was not taken as the render engine (another engine rendered, 130 s).
     bl_idname = "IMPOSTOR_CLOUDS_RENDER_GEOMETRY"
-    bl_label = "Impostor Clouds scene geometry"
-    exclude = ()
-    region = None
-    triangles = None
-
-    origin = None
+    bl_label = "Impostor Clouds scene evaluation"
+    job = None
+    outcome = None  # ("done", result) or ("error", exception), set by render()
 
     def render(self, depsgraph):
         cls = type(self)
-        cls.triangles = opaque_triangles(depsgraph, exclude=cls.exclude, region=cls.region, origin=cls.origin)
+        try:
+            cls.outcome = ("done", cls.job(depsgraph))
+        except Exception as error:  # noqa: BLE001 - raised again by in_render_depsgraph, outside Blender's loop
+            cls.outcome = ("error", error)
         self.end_result(self.begin_result(0, 0, 1, 1))
+
+
+def in_render_depsgraph(scene, job):
+    """``job(depsgraph)`` run on ``scene`` as its render evaluates it (the active view layer),
+    its result returned and its exception raised here; the depsgraph lives only during the job."""
+    engine = _RenderEvaluation
+    # Registered only for the call, so it never shows among the user's render engines.
+    bpy.utils.register_class(engine)
+    try:
+        engine.job, engine.outcome = job, None
+        with _temporarily(scene.render, engine=engine.bl_idname, use_single_layer=True):
+            bpy.ops.render.render(write_still=False, scene=scene.name)
+        if engine.outcome is None:
+            raise CloudError(f"scene {scene.name!r} rendered no view layer: enable its active view layer for rendering")
+        kind, value = engine.outcome
+        if kind == "error":
+            raise value
+        return value
+    finally:
+        engine.job = engine.outcome = None
+        bpy.utils.unregister_class(engine)
 
 
 def render_triangles(scene, exclude=(), region=None, origin=None):
     """(T, 3, 3) world triangles of what the scene's render shows (its active view layer),
     without the ``exclude`` objects and what they instance, and (given a ScreenRegion) without
     the objects whose bounding box cannot touch ``region``; relative to ``origin`` where given."""
-    engine = _RenderGeometryEngine
-    # Registered only for the call, so it never shows among the user's render engines.
-    bpy.utils.register_class(engine)
-    try:
-        engine.exclude, engine.region, engine.origin, engine.triangles = tuple(exclude), region, origin, None
-        with _temporarily(scene.render, engine=engine.bl_idname, use_single_layer=True):
-            bpy.ops.render.render(write_still=False, scene=scene.name)
-        if engine.triangles is None:
-            raise CloudError(f"scene {scene.name!r} rendered no view layer: enable its active view layer for rendering")
-        return engine.triangles
-    finally:
-        engine.exclude = engine.region = engine.origin = engine.triangles = None
-        bpy.utils.unregister_class(engine)
+    return in_render_depsgraph(scene, lambda depsgraph: opaque_triangles(depsgraph, exclude=exclude, region=region,
+                                                                         origin=origin))
+
+
+def occluder_triangles(depsgraph, view, clouds, region=None):
+    """The triangles ``depth_of_occluders`` draws: what ``depsgraph`` shows but the ``clouds``
+    (given ``region``, only what may touch it; None when the clouds are not in view at all),
+    about the camera, where float32 keeps the precision of the visible scene wherever it is."""
+    if region is not None and region.rectangle is None:
+        return None
+    return opaque_triangles(depsgraph, exclude=clouds, region=region, origin=view.camera_position)
+
+
+def depth_of_occluders(triangles, view):
+    """SceneDepth of ``occluder_triangles``, or None when there are none in view (view depths do
+    not change under the translation to the camera)."""
+    global _depth_pass
+    if triangles is None:
+        return None
+    if _depth_pass is None:
+        _depth_pass = SceneDepthPass()
+    return _depth_pass.render(triangles, translated_view(view, view.camera_position))
 
 
 def scene_depth(scene, view, clouds, region=None):
     """SceneDepth of everything the scene's render shows except the ``clouds``, or None when no
     opaque object overlaps the view. Given ``region`` (a ScreenRegion: where the clouds can be
     seen), only the objects whose bounding box may touch it, and None at once when the clouds
-    are not in view at all.
-
-    Drawn about the camera (float32 arithmetic on numbers of the visible scene's size wherever it
-    is in the world); view depths do not change under that translation."""
-    global _depth_pass
+    are not in view at all. (api.render_frame takes the clouds and these triangles from one
+    render depsgraph instead: in_render_depsgraph with occluder_triangles.)"""
     if region is not None and region.rectangle is None:
         return None
-    if _depth_pass is None:
-        _depth_pass = SceneDepthPass()
-    origin = view.camera_position
-    triangles = render_triangles(scene, exclude=clouds, region=region, origin=origin)
-    return _depth_pass.render(triangles, translated_view(view, origin))
+    triangles = in_render_depsgraph(scene, lambda depsgraph: occluder_triangles(depsgraph, view, clouds, region))
+    return depth_of_occluders(triangles, view)
 
 
 def release_gpu():

@@ -222,7 +222,8 @@ def _particle_arrays(obj, obj_eval, settings, scene):
     particles.foreach_get("location", locations)
     particles.foreach_get("size", sizes)
     particles.foreach_get("alive_state", states)
-    alive = states == _ALIVE
+    # The viewport's Display Amount below 100 % leaves the particles it hides ALIVE with size 0.
+    alive = (states == _ALIVE) & (sizes > 0)
     if not np.any(alive):
         raise CloudError(f"the particle system of {obj.name!r} has no alive particles at frame "
                          f"{scene.frame_current}: move to a frame inside its emission and lifetime, "

@@ -181,3 +181,29 @@ def test_occluder_depth_far_from_the_origin_matches_the_scene_at_the_origin():
     print(f"scene depth 1e5 from the origin: recentred {error:.2g}, in world units {unrecentred_error:.2g}")
     assert unrecentred_error > 1e-3
     assert error < 1e-5 * 8.0   # 1e-5 of the farthest depth here (about 8 units): float32 rounding
+
+
+def test_a_render_takes_the_cloud_and_its_occluders_from_one_render_evaluation(addon):
+    from impostor_clouds import api
+    from scene_builders import add_light, emitter, render_size
+    scene = bpy.context.scene
+    scene.render.engine = "BLENDER_WORKBENCH"
+    render_size(32, 32)
+    source = emitter(40, name="Cloud")
+    # The viewport shows about half the particles (the others: size 0, once a bug: "block scales
+    # must be positive"); a render evaluates all of them.
+    source.particle_systems[0].settings.display_percentage = 50
+    api.create_cloud(source, block_radius=0.3, particles_per_block=8, prototype_count=1,
+                     rotations_per_prototype=1, impostor_resolution=16)
+    add_camera((0.0, -7.0, 0.0), (math.pi / 2, 0.0, 0.0))
+    add_light(energy=3.0)
+    # An occluder over the left half, hidden in the viewport only: a render's depth has it.
+    bpy.ops.mesh.primitive_plane_add(size=6.0, location=(-3.0, -2.0, 0.0), rotation=(math.pi / 2, 0.0, 0.0))
+    bpy.context.object.hide_viewport = True
+    bpy.context.view_layer.update()
+    _, viewport_info = api.render_frame(scene)
+    _, render_info = api.render_frame(scene, with_scene=True)
+    assert 5 < viewport_info["blocks"] < 35 and render_info["blocks"] == 40
+    assert render_info["counters"]["scene_depth"] == "ran"
+    depth = render_info["scene_depth"]
+    assert np.isfinite(depth[:, :14]).all() and np.isinf(depth[:, 18:]).all()
