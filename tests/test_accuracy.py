@@ -107,6 +107,7 @@ def test_self_shadowing_is_compared_like_with_like(ortho_cloud):
     assert errors["off/on"] > errors["on/on"] + 0.05
 
 
+@pytest.mark.slow   # 9 s measured: both references of 8000 particles
 def test_camera_impostor_fan_removes_parallax():
     blocks = cloud_blocks()
     view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 64, 64)

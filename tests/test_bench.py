@@ -63,6 +63,7 @@ def test_pareto_front():
 
 # Cycles included: make test builds the venv whose Blender renders the .vdb ground truth (about
 # 10 s of this test's run on 2 cores, measured with bpy 5.3.1 driving Cycles of 4.5.17).
+@pytest.mark.slow   # 14 s measured
 def test_tiny_benchmark_writes_complete_tables_and_plots(tmp_path):
     assert os.path.exists(cycles_reference.cycles_python()), \
         f"no {cycles_reference.cycles_python()}: run make venvs (Cycles renders the ground truth there)"

@@ -26,13 +26,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from impostor_clouds import api
-from impostor_clouds.core.model import DISTRIBUTIONS, CloudError
+from impostor_clouds.core.model import DISTRIBUTIONS, CloudError, CloudSettings
 from scene_builders import add_camera, add_light, cube, emitter
 from test_lifecycle import live_gpu_objects
 from test_stress import phase_maximum
 from ui_harness import run
 
-pytestmark = pytest.mark.usefixtures("addon")
+# 85 to 92 s measured on 2 shared cores (bpy 5.3.1, 4.5.17).
+pytestmark = [pytest.mark.usefixtures("addon"), pytest.mark.slow]
 
 EXAMPLES = int(os.environ.get("IMPOSTOR_CLOUDS_FUZZ_EXAMPLES", "100"))
 STEPS = 5
@@ -144,12 +145,23 @@ def place_sun(obj, spec):
     obj.data.energy, obj.data.color = spec["energy"], spec["color"]
 
 
+def apply_settings(scene, obj, chosen):
+    """The drawn settings through the api: per-cloud ones to ``obj`` (create_cloud), the others
+    (slices, where a version keeps them per scene) to the scene (set_render_settings)."""
+    per_cloud = {name: value for name, value in chosen.items() if name in CloudSettings.names()}
+    frame_wide = {name: value for name, value in chosen.items() if name not in per_cloud}
+    if frame_wide:
+        call(api.set_render_settings, scene, **frame_wide)
+    if obj is not None:
+        call(api.create_cloud, obj, **per_cloud)
+
+
 def new_cloud(kind, scale, settings, name):
     """A cube (VOLUME) or an emitter of a few particles (PARTICLES) made a cloud by the api."""
     obj = cube(name) if kind == "VOLUME" else emitter(20, name)
     obj.scale = (scale, scale, scale)
     bpy.context.view_layer.update()
-    call(api.create_cloud, obj, **settings)
+    apply_settings(bpy.context.scene, obj, settings)
     return obj
 
 
@@ -174,7 +186,7 @@ def edit(scene, change, path):
     clouds = [obj for obj in scene.objects if obj.impostor_cloud.enabled]
     suns = objects_of("LIGHT")
     if kind == "settings" and clouds:
-        call(api.create_cloud, clouds[0], **change["settings"])
+        apply_settings(scene, clouds[0], change["settings"])
     elif kind == "move_camera" and scene.camera is not None:
         place_camera(scene.camera, change["camera"])
     elif kind == "move_sun" and suns:

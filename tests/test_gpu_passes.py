@@ -128,6 +128,7 @@ def cloud_frame():
     return blocks, view, render_discrete(particles, [SUN], view), render_continuous(particles, [SUN], view)
 
 
+@pytest.mark.slow   # 12 s measured: both references of 8000 particles (the fixture)
 def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
     blocks, view, discrete, continuous = cloud_frame
     assert len(expand_particles(blocks)["radii"]) == 8000

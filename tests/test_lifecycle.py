@@ -166,6 +166,7 @@ def test_undo_of_a_setting_redraws_the_old_cloud(addon):
     np.testing.assert_allclose(redone, after, atol=1e-6)
 
 
+@pytest.mark.slow   # 9 s measured
 def test_two_hundred_frames_hold_no_more_gpu_resources(addon):
     scene = cloud_scene(density=2.0, swirl_speed=1.0, size=32)
     # The sun turns too, so every frame needs new impostors and light slices.

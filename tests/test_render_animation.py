@@ -119,6 +119,7 @@ def test_resume_renders_only_the_missing_frames(blends, tmp_path):
     assert sorted(os.listdir(output)) == ["frame_0001.png", "frame_0002.png", "frame_0003.png"]
 
 
+@pytest.mark.slow   # 17 s measured: a fresh Blender per invocation
 def test_bad_invocations_exit_nonzero_with_a_message_and_write_nothing(blends, tmp_path):
     not_a_blend = tmp_path / "notes.blend"
     not_a_blend.write_text("not a blend file")

@@ -3,6 +3,7 @@ layout that checks each call against Blender's own UILayout signatures (property
 operator ids, icons, keywords), since the wheel cannot build a real UILayout."""
 
 import math
+import re
 from types import SimpleNamespace
 
 import bpy
@@ -14,7 +15,7 @@ from impostor_clouds.core.model import CloudSettings, View
 from impostor_clouds.gpu_shaders import gather_pass
 from impostor_clouds.ui import panels, preferences
 from render_inputs import look_at, perspective
-from scene_builders import add_camera, add_light, cube, render_size
+from scene_builders import add_camera, add_light, cube, cube_cloud_scene, render_size
 from ui_harness import CheckingLayout, camera_view, draw_offscreen, draw_panel, labels
 
 pytestmark = pytest.mark.usefixtures("addon")
@@ -112,12 +113,17 @@ def test_slices_are_greyed_out_while_automatic():
 def test_statistics_panel_shows_the_last_viewport_frame():
     _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_statistics, None)
     assert "No cloud drawn" in labels(log)
-    viewport_draw.runtime.update(clouds=["Cube"], blocks=64, particles=12800,
-                                 timings={"impostor": 12.25, "light": 3.5, "gather": 7.0})
-    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_statistics, None)
+    scene = cube_cloud_scene(32, particles_per_block=40, prototype_count=2, rotations_per_prototype=2,
+                             impostor_resolution=16)
+    view, depsgraph = camera_view(scene)
+    assert draw_offscreen(scene, view, depsgraph)[1]          # a real viewport frame fills the panel
+    _, info = api.render_frame(scene)                         # the same cloud counted by the api
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_statistics, bpy.data.objects["Cloud"])
     text = labels(log)
-    for expected in ("Blocks 64", "Particles 12,800", "Impostor 12.2 ms", "Light 3.5 ms", "Gather 7.0 ms"):
-        assert expected in text
+    assert info["particles"] == 40 * info["blocks"] > 1000   # thousands: the separator shows
+    assert f"Blocks {info['blocks']:,}" in text and f"Particles {info['particles']:,}" in text
+    for name in ("Impostor", "Light", "Gather"):
+        assert re.search(rf"{name} \d+\.\d ms", text), (name, text)
 
 
 def test_preferences_draw_and_their_presets_are_valid_settings():
