@@ -1,6 +1,7 @@
 """Reliability under random use: random cloud settings, cameras, suns, image sizes and edits
 between frames (settings changed, objects deleted, the file saved and reloaded, the cloud
-operators run), through the public ``api`` and the operators as a user drives them.
+operators run, the viewport drawn), through the public ``api`` and the operators as a user
+drives them.
 
 Every call either succeeds (a frame: finite, alpha in [0, 1], radiance within the energy bound
 of tests/test_stress.py) or raises ``CloudError`` (an operator: reports it and cancels); nothing
@@ -26,11 +27,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from impostor_clouds import api
-from impostor_clouds.core.model import DISTRIBUTIONS, CloudError, CloudSettings
+from impostor_clouds.core.model import DISTRIBUTIONS, CloudError, CloudSettings, SunLight
+from impostor_clouds.scene_bridge import view_from_camera
 from scene_builders import add_camera, add_light, cube, emitter
 from test_lifecycle import live_gpu_objects
-from test_stress import phase_maximum
-from ui_harness import run
+from test_stress import energy_bound
+from ui_harness import draw_offscreen, run
 
 # 85 to 92 s measured on 2 shared cores (bpy 5.3.1, 4.5.17).
 pytestmark = [pytest.mark.usefixtures("addon"), pytest.mark.slow]
@@ -102,7 +104,7 @@ sun = st.fixed_dictionaries({
 # The edits that leave nothing to render (deleting the cloud or camera) rarer than the others.
 EDITS = ("none", "settings", "settings", "settings", "move_camera", "move_camera", "move_sun", "add_sun",
          "zero_scale_sun", "delete_cloud", "delete_camera", "delete_sun", "save_and_reload", "save_and_reload",
-         "make_cloud", "refresh_cloud", "remove_cloud", "second_cloud", "frame", "frame")
+         "make_cloud", "refresh_cloud", "remove_cloud", "second_cloud", "frame", "frame", "viewport")
 step = st.fixed_dictionaries({
     "edit": st.sampled_from(EDITS),
     "settings": cloud_settings(),
@@ -153,7 +155,16 @@ def apply_settings(scene, obj, chosen):
     if frame_wide:
         call(api.set_render_settings, scene, **frame_wide)
     if obj is not None:
-        call(api.create_cloud, obj, **per_cloud)
+        before = cloud_state(obj)
+        if call(api.create_cloud, obj, **per_cloud) is None:
+            assert cloud_state(obj) == before, "a refused create_cloud changed the cloud"
+
+
+def cloud_state(obj):
+    """Every cloud property of ``obj`` (plain values), to see that a refused call changed nothing."""
+    group = obj.impostor_cloud
+    return {name: tuple(value) if hasattr(value, "__len__") and not isinstance(value, str) else value
+            for name in ("enabled", "source", *CloudSettings.names()) for value in (getattr(group, name),)}
 
 
 def new_cloud(kind, scale, settings, name):
@@ -211,6 +222,8 @@ def edit(scene, change, path):
         new_cloud("VOLUME", 0.7, change["settings"], "Cloud 2").location = (1.5, 0.0, 0.0)
     elif kind == "frame":
         scene.frame_set(change["frame"])
+    elif kind == "viewport" and scene.camera is not None:
+        check_viewport(scene, change["size"])
     bpy.context.view_layer.update()
     return bpy.context.scene   # a reloaded file has a new scene
 
@@ -245,15 +258,30 @@ def operator(op, obj):
         calls["refused"] += 1
 
 
-def energy_limit(scene):
-    """Scalar bound on radiance per unit alpha: the largest albedo of any cloud times the summed
-    largest sun radiance times the Henyey-Greenstein maximum of the largest |g| (test_stress)."""
+def energy_limit(scene, width, height):
+    """(H, W, 3) bound on radiance per unit alpha (tests/test_stress.py energy_bound): each
+    pixel's phase at its own ray, the largest over the clouds' anisotropies, times the largest
+    albedo, summed over the suns (read here from the lamps, not through the add-on)."""
     clouds = [obj.impostor_cloud for obj in scene.objects if obj.impostor_cloud.enabled]
-    albedo = max(max(cloud.albedo) for cloud in clouds)
-    g = max(abs(cloud.anisotropy) for cloud in clouds)
-    radiance = sum(max(obj.data.color) * obj.data.energy for obj in objects_of("LIGHT")
-                   if obj.data.type == "SUN" and not obj.hide_render)
-    return albedo * radiance * phase_maximum(g)
+    albedo = np.max([tuple(cloud.albedo) for cloud in clouds], axis=0)
+    view = view_from_camera(scene, scene.camera, width, height, bpy.context.evaluated_depsgraph_get())
+    lights = []
+    for obj in objects_of("LIGHT"):
+        if obj.data.type == "SUN" and not obj.hide_render:
+            z = np.array(obj.matrix_world, dtype=float)[:3, 2]
+            lights.append(SunLight(-z / np.linalg.norm(z), np.array(obj.data.color, dtype=float) * obj.data.energy))
+    return np.max([energy_bound(view, lights, albedo, g) for g in {cloud.anisotropy for cloud in clouds}], axis=0)
+
+
+def check_viewport(scene, size):
+    """The viewport's draw of the scene camera's view (what Solid shading shows): drawn or not,
+    or CloudError (which the draw handler shows in the panel); a drawn image finite, alpha in [0, 1]."""
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    view = view_from_camera(scene, scene.camera, size[0], size[1], depsgraph)
+    outcome = call(draw_offscreen, scene, view, depsgraph, view_id="fuzz")
+    if outcome is not None and outcome[1]:
+        image = outcome[0]
+        assert np.all(np.isfinite(image)) and image[..., 3].min() >= 0.0 and image[..., 3].max() <= 1.0
 
 
 def check_frame(scene, size):
@@ -269,8 +297,9 @@ def check_frame(scene, size):
     alpha, rgb = image[..., 3], image[..., :3]
     assert alpha.min() >= 0.0 and alpha.max() <= 1.0, f"alpha in [{alpha.min()}, {alpha.max()}]"
     assert rgb.min() >= 0.0, f"negative radiance {rgb.min()}"
-    limit = alpha[..., None] * energy_limit(scene)
-    assert np.all(rgb <= limit * (1.0 + 1e-5) + 1e-30), f"radiance / bound up to {np.max(rgb / (limit + 1e-30))}"
+    # float32 phase and ray rounding stay within 1 % (as in test_stress).
+    limit = alpha[..., None] * energy_limit(scene, width, height)
+    assert np.all(rgb <= limit * 1.01 + 1e-30), f"radiance / bound up to {np.max(rgb / (limit + 1e-30))}"
     assert info["width"] == width and info["height"] == height
 
 
