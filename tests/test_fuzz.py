@@ -13,7 +13,8 @@ below, 522 -> 745 MB with fewer reloads) while the add-on's objects and GPU memo
 the steps are allocator pages and Blender's own data of the reloaded files, not yet pinned down.
 
 Fixed seed (derandomize): ``IMPOSTOR_CLOUDS_FUZZ_EXAMPLES`` scenarios of STEPS frames each
-(default 100 x 5 = 500 combinations, about 2 minutes here); ``make fuzz`` runs many more.
+(default 100 x 6 = 600 frames, 55 to 90 s measured here on 2 shared cores); ``make fuzz`` runs
+many more (300 scenarios: 282 s).
 """
 
 import gc
@@ -112,6 +113,8 @@ step = st.fixed_dictionaries({
     "sun": sun,
     "size": st.tuples(st.integers(8, 48), st.integers(8, 48)),
     "frame": st.integers(1, 50),
+    # Now and then over the scene's own (Workbench) render, at the scene's size: the render path.
+    "with_scene": st.integers(0, 4).map(lambda k: k == 0),
 })
 scenario = st.fixed_dictionaries({
     "source": st.sampled_from(["VOLUME", "PARTICLES"]),
@@ -284,23 +287,38 @@ def check_viewport(scene, size):
         assert np.all(np.isfinite(image)) and image[..., 3].min() >= 0.0 and image[..., 3].max() <= 1.0
 
 
-def check_frame(scene, size):
+def check_pixels(image):
+    assert np.all(np.isfinite(image)), "non-finite pixels"
+    alpha, rgb = image[..., 3], image[..., :3]
+    assert alpha.min() >= 0.0 and alpha.max() <= 1.0, f"alpha in [{alpha.min()}, {alpha.max()}]"
+    assert rgb.min() >= 0.0, f"negative radiance {rgb.min()}"
+
+
+def check_frame(scene, size, with_scene=False):
     width, height = size
-    outcome = call(api.render_frame, scene, width=width, height=height)
+    if with_scene:
+        scene.render.resolution_x, scene.render.resolution_y = width, height
+        scene.render.resolution_percentage = 100
+        outcome = call(api.render_frame, scene, with_scene=True)
+    else:
+        outcome = call(api.render_frame, scene, width=width, height=height)
     calls["combinations"] += 1
     if outcome is None:
         return
     image, info = outcome
     calls["frames"] += 1
     assert image.shape == (height, width, 4) and image.dtype == np.float32
-    assert np.all(np.isfinite(image)), "non-finite pixels"
-    alpha, rgb = image[..., 3], image[..., :3]
-    assert alpha.min() >= 0.0 and alpha.max() <= 1.0, f"alpha in [{alpha.min()}, {alpha.max()}]"
-    assert rgb.min() >= 0.0, f"negative radiance {rgb.min()}"
-    # float32 phase and ray rounding stay within 1 % (as in test_stress).
-    limit = alpha[..., None] * energy_limit(scene, width, height)
-    assert np.all(rgb <= limit * 1.01 + 1e-30), f"radiance / bound up to {np.max(rgb / (limit + 1e-30))}"
     assert info["width"] == width and info["height"] == height
+    check_pixels(image)
+    cloud = info["cloud"] if with_scene else image
+    if with_scene:
+        check_pixels(cloud)
+        # The composite is the cloud over the scene: never less covered than the cloud alone.
+        assert np.all(image[..., 3] >= cloud[..., 3] - 1e-6)
+    # float32 phase and ray rounding stay within 1 % (as in test_stress).
+    limit = cloud[..., 3:] * energy_limit(scene, width, height)
+    assert np.all(cloud[..., :3] <= limit * 1.01 + 1e-30), \
+        f"radiance / bound up to {np.max(cloud[..., :3] / (limit + 1e-30))}"
 
 
 # -- the run -----------------------------------------------------------------------------------------
@@ -350,7 +368,7 @@ def test_random_use_keeps_every_promise(tmp_path):
         check_frame(scene, (24, 24))
         for change in spec["steps"]:
             scene = edit(scene, change, path)
-            check_frame(scene, change["size"])
+            check_frame(scene, change["size"], change["with_scene"])
 
     use()
     after = fixed_frame()
