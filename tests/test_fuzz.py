@@ -5,12 +5,12 @@ drives them.
 
 Every call either succeeds (a frame: finite, alpha in [0, 1], radiance within the energy bound
 of tests/test_stress.py) or raises ``CloudError`` (an operator: reports it and cancels); nothing
-else escapes. GPU objects, the renderer's GPU memory and the process's memory are the same
-before and after the whole run (measured on one fixed frame, as tests/test_lifecycle.py does), and
-so are the add-on's own Python objects. The process's resident memory is printed, not asserted:
-it rises in steps of up to 180 MB (measured over 100 scenarios: 517 -> 1114 MB with the edits
-below, 522 -> 745 MB with fewer reloads) while the add-on's objects and GPU memory stay flat, so
-the steps are allocator pages and Blender's own data of the reloaded files, not yet pinned down.
+else escapes; a refused create_cloud changes nothing. GPU objects, the renderer's GPU memory and
+the add-on's own Python objects are the same before and after the whole run (measured on one
+fixed frame, as tests/test_lifecycle.py does). The process's resident memory is printed, not
+asserted: over 100 scenarios it rose by 230 to 600 MB in steps of up to 180 MB (measured) while
+all of the above stayed flat, so the steps are allocator pages and Blender's own data of the
+reloaded files, not pinned down further.
 
 Fixed seed (derandomize): ``IMPOSTOR_CLOUDS_FUZZ_EXAMPLES`` scenarios of STEPS frames each
 (default 100 x 6 = 600 frames, 55 to 90 s measured here on 2 shared cores); ``make fuzz`` runs
