@@ -17,7 +17,7 @@ test: venvs
 	done
 
 # The long random-use run (tests/test_fuzz.py) on the current release: FUZZ_EXAMPLES scenarios of
-# 6 frames each (make test runs 100: 55 to 90 s measured on 2 cores; 300 took 282 s, so 2000 about 30 minutes).
+# 6 frames each (make test runs 100: 55 to 110 s measured on 2 cores; 300 took 282 s, so 2000 about 30 minutes).
 FUZZ_EXAMPLES ?= 2000
 fuzz: venvs
 	IMPOSTOR_CLOUDS_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest tests/test_fuzz.py -q -s -o timeout=0

@@ -48,7 +48,7 @@ def test_the_package_validates_and_ships_only_the_add_on(package):
                    "gpu_shaders/gather_pass.frag.glsl"):
         assert needed in names
     manifest = zipfile.ZipFile(package).read("blender_manifest.toml").decode()
-    assert 'blender_version_min = "4.2.0"' in manifest and 'files = "Export particles' in manifest
+    assert 'blender_version_min = "4.5.0"' in manifest and 'files = "Export particles' in manifest
 
 
 def test_install_from_disk_enable_use_disable_enable_uninstall(package, tmp_path):

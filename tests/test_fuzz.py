@@ -13,7 +13,7 @@ all of the above stayed flat, so the steps are allocator pages and Blender's own
 reloaded files, not pinned down further.
 
 Fixed seed (derandomize): ``IMPOSTOR_CLOUDS_FUZZ_EXAMPLES`` scenarios of STEPS frames each
-(default 100 x 6 = 600 frames, 55 to 90 s measured here on 2 shared cores); ``make fuzz`` runs
+(default 100 x 6 = 600 frames, 55 to 110 s measured here on 2 shared cores); ``make fuzz`` runs
 many more (300 scenarios: 282 s).
 """
 
@@ -35,7 +35,7 @@ from test_lifecycle import live_gpu_objects
 from test_stress import energy_bound
 from ui_harness import draw_offscreen, run
 
-# 85 to 92 s measured on 2 shared cores (bpy 5.3.1, 4.5.17).
+# 55 to 110 s measured on 2 shared cores (bpy 5.3.1, 4.5.17).
 pytestmark = [pytest.mark.usefixtures("addon"), pytest.mark.slow]
 
 EXAMPLES = int(os.environ.get("IMPOSTOR_CLOUDS_FUZZ_EXAMPLES", "100"))

@@ -66,6 +66,7 @@ def draw(scene=None, view=None):
 
 
 # First in the module: it runs before the tests below register the add-on (conftest's ``addon``).
+@pytest.mark.slow   # 15.3 s measured in a full run on 2 shared cores
 def test_register_and_unregister_twenty_times_leaves_nothing_behind():
     gpu_before = None
     for cycle in range(20):

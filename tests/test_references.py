@@ -196,6 +196,7 @@ def test_bad_input_raises_cloud_error():
     assert empty.shape == (33, 33, 4) and np.all(empty == 0)
 
 
+@pytest.mark.slow   # 15.6 s measured (PERSP, in a full run on 2 shared cores)
 @pytest.mark.parametrize("kind", ["PERSP", "ORTHO"])
 def test_continuous_one_particle_against_a_fine_integral(kind):
     tau, r, g = 2.0, 0.5, 0.3
