@@ -46,7 +46,8 @@ def test_a_blocks_own_shadow_follows_its_particles():
     reference = render_continuous(expand_particles(blocks), [light], view)
     image = CloudRenderer().render(blocks, [light], view, RenderSettings(slices=16, self_shadowing=False)).image
     x, z = np.meshgrid((np.arange(64) + 0.5) / 32 - 1.0, (np.arange(64) + 0.5) / 32 - 1.0)
-    for centre, (lo, hi) in ((0.5, (0.8, 1.2)), (-0.5, (0.85, 1.15))):
+    # Measured 0.873 and 0.974 (bpy 4.5.17 and 5.3.1, llvmpipe); bounds: measured +- 0.03.
+    for centre, (lo, hi) in ((0.5, (0.873 - 0.03, 0.873 + 0.03)), (-0.5, (0.974 - 0.03, 0.974 + 0.03))):
         disc = (x - centre) ** 2 + z ** 2 < 0.25 ** 2
         ratio = image[disc, 0].mean() / reference[disc, 0].mean()
         # Measured 0.87 (shadowed, thin) and 0.97 (lit, dense); the uniform ramp gave 2.1 and 2.3.

@@ -182,10 +182,11 @@ def test_quad_through_block_matches_the_discrete_reference(one_block):
     ours = _gpu(renderer, blocks, view, "DEPTH_IMPOSTOR", depth)
     unoccluded = _gpu(renderer, blocks, view, "DEPTH_IMPOSTOR")
     error = np.abs(ours - reference)
-    # Measured: mean |alpha error| 0.024, mean |rgb error| 0.023 (rgb up to 0.28); without the
-    # scene depth the alpha error is 0.071. Single silhouette pixels differ more (bilinear impostors).
-    assert error[..., 3].mean() < 0.035
-    assert error[..., :3].mean() < 0.045
+    # Measured (bpy 4.5.17 and 5.3.1, llvmpipe): mean |alpha error| 0.0241, mean |rgb error| 0.0174;
+    # without the scene depth the alpha error is 0.0713. Single silhouette pixels differ more
+    # (bilinear impostors). Bounds: measured + 0.005.
+    assert error[..., 3].mean() < 0.0241 + 0.005
+    assert error[..., :3].mean() < 0.0174 + 0.005
     assert error[..., 3].mean() < 0.5 * np.abs(unoccluded - reference)[..., 3].mean()
 
 

@@ -116,7 +116,8 @@ def test_particle_in_anothers_shadow():
     print("shadow attenuation: reference", reference.mean(), "gpu", gpu.mean(),
           "max relative difference", np.max(np.abs(gpu / reference - 1.0)))
     assert 0.1 < reference.mean() < 0.5
-    assert np.all(np.abs(gpu / reference - 1.0) < 0.02)
+    # Measured at most 0.00023 (bpy 4.5.17 and 5.3.1, llvmpipe); bound: measured + 0.002.
+    assert np.all(np.abs(gpu / reference - 1.0) < 0.00023 + 0.002)
 
 
 @pytest.fixture(scope="module")
