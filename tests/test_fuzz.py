@@ -249,10 +249,9 @@ def call(function, *args, **kwargs):
 def operator(op, obj):
     """An operator as a button calls it: it finishes or cancels, reporting why (Blender turns an
     ERROR report into RuntimeError("Error: ...") for a script); a Python traceback escapes."""
-    if obj is None or not op.poll():
-        with bpy.context.temp_override(active_object=obj, object=obj, selected_objects=[obj] if obj else []):
-            if not op.poll():
-                return None
+    with bpy.context.temp_override(active_object=obj, object=obj, selected_objects=[obj] if obj else []):
+        if not op.poll():   # a greyed-out button: nothing to press
+            return
     try:
         assert run(op, obj) <= {"FINISHED", "CANCELLED"}
     except RuntimeError as error:
