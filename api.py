@@ -143,6 +143,28 @@ def bake_volume(obj, folder, voxel_size, frames=None):
     return _bake_volume.bake(scene, _cloud(obj), bpy.path.abspath(str(folder)), voxel_size, frames)
 
 
+def _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialias):
+    """What one frame renders, read from ``depsgraph``: dict of ``clouds``, ``view``, ``blocks``,
+    ``lights``, ``settings`` and ``occluders`` (compositing.occluder_triangles, or None: not
+    wanted, ``depth_layer`` None, or not in view) with ``occluders_ms``; the settings carry
+    ``antialias``."""
+    clouds = scene_bridge.cloud_objects(scene, depsgraph.view_layer)
+    if not clouds:
+        raise CloudError(f"scene {scene.name!r} has no visible cloud: make an object a cloud (create_cloud)")
+    view = scene_bridge.view_from_camera(scene, camera, width, height, depsgraph)
+    blocks = scene_bridge.merged_block_set(clouds, depsgraph)
+    settings = replace(scene_bridge.render_settings(scene, clouds), antialias=antialias)
+    frame = {"clouds": clouds, "view": view, "blocks": blocks, "lights": scene_bridge.sun_lights(scene, depsgraph),
+             "settings": settings, "occluders": None, "occluders_ms": 0.0}
+    if depth_layer is not None and (depth_layer or settings.object_occlusion):
+        start = time.perf_counter()
+        region = None if depth_layer else ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution),
+                                                                 view)
+        frame["occluders"] = compositing.occluder_triangles(depsgraph, view, clouds, region)
+        frame["occluders_ms"] = (time.perf_counter() - start) * 1000.0
+    return frame
+
+
 def render_frame(scene, camera=None, width=None, height=None, with_scene=False, depth_layer=True, reuse=True,
                  antialias=None):
     """Render every visible cloud of ``scene`` from ``camera`` (default the scene camera).
@@ -167,41 +189,34 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     reusing what an earlier frame left that is still valid: the full cost of a frame.
 
     ``antialias`` n (1 to 8; default the scene's Final Anti-Aliasing, ``final_antialias``, 2 unless
-    changed): n x n samples per pixel, box-filtered, as Cycles averages over the pixel; the scene depth is drawn at n times the size, so object edges inside the cloud
-    composite without a ring (info ``scene_depth``: the nearest of each pixel's samples).
+    changed): n x n samples per pixel, box-filtered, as Cycles averages over the pixel; the scene
+    depth is drawn at n times the size, so object edges inside the cloud composite without a ring (info ``scene_depth``: the nearest of each pixel's samples).
     """
     antialias = check_subpixels(scene.impostor_clouds.final_antialias if antialias is None else antialias,
                                 "antialias")
-    camera = scene.camera if camera is None else _alive(camera, "camera")
-    if camera is None:
-        raise CloudError(f"scene {scene.name!r} has no camera: add one and make it the active camera")
-    percent = scene.render.resolution_percentage / 100.0
-    width = round(scene.render.resolution_x * percent) if width is None else int(width)
-    height = round(scene.render.resolution_y * percent) if height is None else int(height)
+    camera = scene_bridge.scene_camera(scene, None if camera is None else _alive(camera, "camera"))
+    scene_width, scene_height = compositing.render_size(scene)
+    width = scene_width if width is None else int(width)
+    height = scene_height if height is None else int(height)
     if width < 1 or height < 1:
         raise CloudError(f"the image size is {width} x {height}: set a resolution of at least 1 x 1")
     if with_scene:
         compositing.check_scene_size(scene, width, height)
     gpu_start.ensure_gpu()   # background mode (blender -b, the bpy wheel) has no GPU until started
     start = time.perf_counter()
-    depsgraph = scene_bridge.evaluated_depsgraph(scene)
-    clouds = scene_bridge.cloud_objects(scene, depsgraph.view_layer)
-    if not clouds:
-        raise CloudError(f"scene {scene.name!r} has no visible cloud: make an object a cloud (create_cloud)")
-    view = scene_bridge.view_from_camera(scene, camera, width, height, depsgraph)
-    blocks = scene_bridge.merged_block_set(clouds, depsgraph)
-    lights = scene_bridge.sun_lights(scene, depsgraph)
-    settings = replace(scene_bridge.render_settings(scene, clouds), antialias=antialias)
-    bridge_ms = (time.perf_counter() - start) * 1000.0
-    # with_scene (compositing.py): scene depth for object occlusion, Blender's own render underneath.
-    depth, depth_ms = None, 0.0
-    if with_scene and (depth_layer or settings.object_occlusion):
-        depth_start = time.perf_counter()
-        fine_view = supersampled_view(view, antialias)
-        region = None if depth_layer else \
-            ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution), fine_view)
-        depth = compositing.scene_depth(scene, fine_view, clouds, region)
-        depth_ms = (time.perf_counter() - depth_start) * 1000.0
+    if with_scene:
+        # Clouds and occluders from the one depsgraph the render evaluates (render particle
+        # amounts and visibility), the one Blender's own render underneath them sees too.
+        frame = compositing.in_render_depsgraph(
+            scene, lambda depsgraph: _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialias))
+    else:
+        frame = _frame_inputs(scene, camera, width, height, scene_bridge.evaluated_depsgraph(scene), None, antialias)
+    clouds, view, blocks, lights, settings = (frame[key] for key in ("clouds", "view", "blocks", "lights", "settings"))
+    bridge_ms = (time.perf_counter() - start) * 1000.0 - frame["occluders_ms"]
+    depth_start = time.perf_counter()
+    # Drawn at the anti-aliased size: object edges inside the cloud cut each sub-pixel.
+    depth = compositing.depth_of_occluders(frame["occluders"], supersampled_view(view, antialias))
+    depth_ms = (time.perf_counter() - depth_start) * 1000.0 + frame["occluders_ms"]
     renderer = _shared_renderer()
     if not reuse:
         renderer.forget()

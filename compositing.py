@@ -16,10 +16,11 @@ import time
 import bpy
 import numpy as np
 
-from . import scene_bridge
 from .bundled import bundled_module
 from .core.model import CloudError
+from .core.particles import translated_view
 from .gpu_shaders.scene_depth_pass import SceneDepthPass
+from .scene_bridge import evaluated_depsgraph, scene_camera
 from .scene_depth import opaque_triangles
 
 # EXR layers beside the default (unnamed) composite RGBA.
@@ -159,9 +160,7 @@ def render_scene(scene, hidden=(), camera=None):
     if _inside_render:
         width, height = render_size(scene)
         return np.zeros((height, width, 4), dtype=np.float32)
-    camera = camera or scene.camera
-    if camera is None:
-        raise CloudError(f"scene {scene.name!r} has no camera: add one and set it as the scene camera")
+    camera = scene_camera(scene, camera)
     hidden = [obj for obj in hidden if not obj.hide_render]
     try:
         for obj in hidden:
@@ -174,54 +173,88 @@ def render_scene(scene, hidden=(), camera=None):
     return read_render_result(scene)
 
 
-class _RenderGeometryEngine(bpy.types.RenderEngine):
+class _RenderEvaluation(bpy.types.RenderEngine):
     """Renders nothing: it receives the scene as Blender's render evaluates it (render
-    subdivision levels and particle amounts, render visibility) and keeps its triangles."""
+    subdivision levels and particle amounts, render visibility) and runs one job on it."""
 
+    # Measured: a 33-character id here was not taken as the render engine (another engine rendered, 130 s).
     bl_idname = "IMPOSTOR_CLOUDS_RENDER_GEOMETRY"
-    bl_label = "Impostor Clouds scene geometry"
-    exclude = ()
-    region = None
-    triangles = None
+    bl_label = "Impostor Clouds scene evaluation"
+    job = None
+    outcome = None  # ("done", result) or ("error", exception), set by render()
 
     def render(self, depsgraph):
-        type(self).triangles = opaque_triangles(depsgraph, exclude=type(self).exclude, region=type(self).region)
+        cls = type(self)
+        try:
+            cls.outcome = ("done", cls.job(depsgraph))
+        except Exception as error:  # noqa: BLE001 - raised again by in_render_depsgraph, outside Blender's loop
+            cls.outcome = ("error", error)
         self.end_result(self.begin_result(0, 0, 1, 1))
 
 
-def render_triangles(scene, exclude=(), region=None):
-    """(T, 3, 3) world triangles of what the scene's render shows (its active view layer),
-    without the ``exclude`` objects and what they instance, and (given a ScreenRegion) without
-    the objects whose bounding box cannot touch ``region``."""
+def in_render_depsgraph(scene, job):
+    """``job(depsgraph)`` run on ``scene`` as its render evaluates it (the active view layer),
+    its result returned and its exception raised here; the depsgraph lives only during the job.
+    Inside Blender's own render (native_render.py) no second render may start: the job runs on
+    the evaluated depsgraph instead."""
     if _inside_render:
-        depsgraph = scene_bridge.evaluated_depsgraph(scene)
-        return opaque_triangles(depsgraph, exclude=exclude, region=region)
-    engine = _RenderGeometryEngine
+        return job(evaluated_depsgraph(scene))
+    engine = _RenderEvaluation
     # Registered only for the call, so it never shows among the user's render engines.
     bpy.utils.register_class(engine)
     try:
-        engine.exclude, engine.region, engine.triangles = tuple(exclude), region, None
+        engine.job, engine.outcome = job, None
         with _temporarily(scene.render, engine=engine.bl_idname, use_single_layer=True):
             _own_render(scene)
-        if engine.triangles is None:
+        if engine.outcome is None:
             raise CloudError(f"scene {scene.name!r} rendered no view layer: enable its active view layer for rendering")
-        return engine.triangles
+        kind, value = engine.outcome
+        if kind == "error":
+            raise value
+        return value
     finally:
-        engine.exclude = engine.region = engine.triangles = None
+        engine.job = engine.outcome = None
         bpy.utils.unregister_class(engine)
+
+
+def render_triangles(scene, exclude=(), region=None, origin=None):
+    """(T, 3, 3) world triangles of what the scene's render shows (its active view layer),
+    without the ``exclude`` objects and what they instance, and (given a ScreenRegion) without
+    the objects whose bounding box cannot touch ``region``; relative to ``origin`` where given."""
+    return in_render_depsgraph(scene, lambda depsgraph: opaque_triangles(depsgraph, exclude=exclude, region=region,
+                                                                         origin=origin))
+
+
+def occluder_triangles(depsgraph, view, clouds, region=None):
+    """The triangles ``depth_of_occluders`` draws: what ``depsgraph`` shows but the ``clouds``
+    (given ``region``, only what may touch it; None when the clouds are not in view at all),
+    about the camera, where float32 keeps the precision of the visible scene wherever it is."""
+    if region is not None and region.rectangle is None:
+        return None
+    return opaque_triangles(depsgraph, exclude=clouds, region=region, origin=view.camera_position)
+
+
+def depth_of_occluders(triangles, view):
+    """SceneDepth of ``occluder_triangles``, or None when there are none in view (view depths do
+    not change under the translation to the camera)."""
+    global _depth_pass
+    if triangles is None:
+        return None
+    if _depth_pass is None:
+        _depth_pass = SceneDepthPass()
+    return _depth_pass.render(triangles, translated_view(view, view.camera_position))
 
 
 def scene_depth(scene, view, clouds, region=None):
     """SceneDepth of everything the scene's render shows except the ``clouds``, or None when no
     opaque object overlaps the view. Given ``region`` (a ScreenRegion: where the clouds can be
     seen), only the objects whose bounding box may touch it, and None at once when the clouds
-    are not in view at all."""
-    global _depth_pass
+    are not in view at all. (api.render_frame takes the clouds and these triangles from one
+    render depsgraph instead: in_render_depsgraph with occluder_triangles.)"""
     if region is not None and region.rectangle is None:
         return None
-    if _depth_pass is None:
-        _depth_pass = SceneDepthPass()
-    return _depth_pass.render(render_triangles(scene, exclude=clouds, region=region), view)
+    triangles = in_render_depsgraph(scene, lambda depsgraph: occluder_triangles(depsgraph, view, clouds, region))
+    return depth_of_occluders(triangles, view)
 
 
 def release_gpu():

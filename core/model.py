@@ -44,11 +44,11 @@ class CloudSettings:
 
     def validated(self):
         """Return self, or raise CloudError naming the first bad setting and its fix."""
-        _require_int(self.particles_per_block, "particles_per_block", 1, 10000)
-        _require_int(self.prototype_count, "prototype_count", 1, 64)
-        _require_int(self.rotations_per_prototype, "rotations_per_prototype", 1, 64)
-        _require_int(self.impostor_resolution, "impostor_resolution", 8, 1024)
-        _require_int(self.impostor_views, "impostor_views", 1, 4)
+        require_int(self.particles_per_block, "particles_per_block", 1, 10000)
+        require_int(self.prototype_count, "prototype_count", 1, 64)
+        require_int(self.rotations_per_prototype, "rotations_per_prototype", 1, 64)
+        require_int(self.impostor_resolution, "impostor_resolution", 8, 1024)
+        require_int(self.impostor_views, "impostor_views", 1, 4)
         _require_positive(self.block_radius, "block_radius")
         _require_positive(self.particle_radius, "particle_radius")
         _require_range(self.radius_variation, "radius_variation", 0.0, 1.0)
@@ -100,11 +100,11 @@ class SceneSettings:
 
     def validated(self):
         """Return self, or raise CloudError naming the first bad setting and its fix."""
-        _require_int(self.light_resolution, "light_resolution", 8, 1024)
-        _require_int(self.final_antialias, "final_antialias", 1, 8)
+        require_int(self.light_resolution, "light_resolution", 8, 1024)
+        require_int(self.final_antialias, "final_antialias", 1, 8)
         if self.gather_mode not in GATHER_MODES:
             raise CloudError(f"gather_mode is {self.gather_mode!r}: use one of {', '.join(GATHER_MODES)}")
-        _require_int(self.slices, "slices", 1, 64)
+        require_int(self.slices, "slices", 1, 64)
         for name in ("auto_slices", "self_shadowing", "multiple_scattering", "object_occlusion"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise CloudError(f"{name} is {getattr(self, name)!r}: set True or False")
@@ -168,7 +168,7 @@ INVALIDATES = {
 }
 
 
-def _require_int(value, name, lo, hi):
+def require_int(value, name, lo, hi):
     if isinstance(value, bool) or int(value) != value or not (lo <= value <= hi):
         raise CloudError(f"{name} is {value}: set a whole number from {lo} to {hi}")
 

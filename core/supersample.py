@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .model import CloudError, _require_int
+from .model import CloudError, require_int
 
 MAX_SUBPIXELS = 8
 # The references' sub-pixels for comparisons with Cycles: the change from n = 4 to 6 is 0.6 to 1 %
@@ -21,7 +21,7 @@ REFERENCE_SUBPIXELS = 4
 
 def check_subpixels(subpixels, name="subpixels"):
     """``subpixels`` as an int, or CloudError unless it is a whole number from 1 to MAX_SUBPIXELS."""
-    _require_int(subpixels, name, 1, MAX_SUBPIXELS)
+    require_int(subpixels, name, 1, MAX_SUBPIXELS)
     return int(subpixels)
 
 

@@ -14,7 +14,8 @@ import numpy as np
 from .model import CloudError
 from .optics import LightDepthGrid, henyey_greenstein
 from .rays import iter_tile_hits, ray_ends
-from .reference_discrete import checked_lights, particle_arrays
+from .optics import checked_lights
+from .reference_discrete import particle_arrays
 
 SPACINGS = ("LINEAR", "EXPONENTIAL")
 PLACEMENTS = ("MIDDLE", "QUANTILE", "CENTROID", "ENDS")

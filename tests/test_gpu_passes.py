@@ -122,7 +122,8 @@ def test_particle_in_anothers_shadow():
     print("shadow attenuation: reference", reference.mean(), "gpu", gpu.mean(),
           "max relative difference", np.max(np.abs(gpu / reference - 1.0)))
     assert 0.1 < reference.mean() < 0.5
-    assert np.all(np.abs(gpu / reference - 1.0) < 0.02)
+    # Measured at most 0.00023 (bpy 4.5.17 and 5.3.1, llvmpipe); bound: measured + 0.002.
+    assert np.all(np.abs(gpu / reference - 1.0) < 0.00023 + 0.002)
 
 
 @pytest.fixture(scope="module")
@@ -134,23 +135,28 @@ def cloud_frame():
     return blocks, view, render_discrete(particles, [SUN], view), render_continuous(particles, [SUN], view)
 
 
+@pytest.mark.slow   # 12 s measured: both references of 8000 particles (the fixture)
 def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
     blocks, view, discrete, continuous = cloud_frame
     assert len(expand_particles(blocks)["radii"]) == 8000
     renderer = CloudRenderer()
     errors = {}
     for slices in (4, 8, 16):
-        result = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, self_shadowing=False))
+        # Every setting the bounds below were measured with, pinned (not the defaults).
+        result = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, impostor_resolution=64,
+                                                                     light_resolution=128, self_shadowing=False))
         errors[slices] = (relative_rmse(result.image, discrete), relative_rmse(result.image, continuous))
         print(f"cloud, {slices} slices: relative RMSE discrete {errors[slices][0]:.3f} "
               f"continuous {errors[slices][1]:.3f}; ms {result.timings}")
     print(f"cloud: the references differ by {relative_rmse(discrete, continuous):.3f}")
     # The slices approximate the continuous light integral: that error falls with slices.
     assert errors[4][1] > errors[8][1] > errors[16][1]
-    # The default VOLUME gather measured 0.268 (continuous) and 0.313 (discrete) at 16 slices (the
-    # PAPER gather 0.270 and 0.312); what remains is docs/accuracy.md's table: one camera impostor
+    # The default VOLUME gather measured 0.268 (continuous) and 0.313 (discrete) at 16 slices, bpy
+    # 4.5.17 and 5.3.1 on llvmpipe (the PAPER gather 0.270 and 0.312; 0.42 and 0.45 before the
+    # depth-sliced impostors); what remains is docs/accuracy.md's table: one camera impostor
     # direction per frame (perspective parallax), the light slices, and the references' own 0.21.
-    assert errors[16][1] < 0.28 and errors[16][0] < 0.33
+    # Bound: measured + 0.012 (a real regression, e.g. 4 slices' 0.50, is far above).
+    assert errors[16][1] < 0.268 + 0.012 and errors[16][0] < 0.313 + 0.012
 
 
 def test_flat_blocks_match_the_discrete_reference():
@@ -163,12 +169,14 @@ def test_flat_blocks_match_the_discrete_reference():
     renderer = CloudRenderer()
     errors = {}
     for slices in (2, 16, 64):
-        image = renderer.render(blocks, [SUN], view, PaperSettings(slices=slices, self_shadowing=False)).image
+        image = renderer.render(blocks, [SUN], view, PaperSettings(slices=slices, impostor_resolution=64,
+                                                                   light_resolution=128, self_shadowing=False)).image
         errors[slices] = relative_rmse(image, reference)
         print(f"flat b = 1, {slices} slices: relative RMSE against discrete {errors[slices]:.4f}")
-    # Measured 0.28, 0.013, 0.007: the rest is the sort by centre instead of per ray.
+    # Measured 0.2837, 0.0134, 0.0072 (bpy 4.5.17 and 5.3.1, llvmpipe): the rest is the sort by
+    # centre instead of per ray. Bound: measured + 0.0025 (a third of it).
     assert errors[2] > errors[16] > errors[64]
-    assert errors[64] < 0.015
+    assert errors[64] < 0.0072 + 0.0025
 
 
 def test_self_shadowing_darkens_by_the_factor():

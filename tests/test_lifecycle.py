@@ -66,6 +66,7 @@ def draw(scene=None, view=None):
 
 
 # First in the module: it runs before the tests below register the add-on (conftest's ``addon``).
+@pytest.mark.slow   # 15.3 s measured in a full run on 2 shared cores
 def test_register_and_unregister_twenty_times_leaves_nothing_behind():
     gpu_before = None
     for cycle in range(20):
@@ -166,6 +167,7 @@ def test_undo_of_a_setting_redraws_the_old_cloud(addon):
     np.testing.assert_allclose(redone, after, atol=1e-6)
 
 
+@pytest.mark.slow   # 9 s measured
 def test_two_hundred_frames_hold_no_more_gpu_resources(addon):
     scene = cloud_scene(density=2.0, swirl_speed=1.0, size=32)
     # The sun turns too, so every frame needs new impostors and light slices.
