@@ -13,7 +13,7 @@ import time
 import bpy
 import numpy as np
 
-from . import compositing, properties, scene_bridge
+from . import budget, compositing, properties, scene_bridge
 from .core import particles
 from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError
@@ -48,13 +48,15 @@ def _alive(obj, what="object"):
     return obj
 
 
-def create_cloud(obj, source=None, **settings):
+def create_cloud(obj, source=None, allow_large=False, **settings):
     """Make ``obj`` a cloud source and return it.
 
     ``source``: "VOLUME" (fill the closed mesh) or "PARTICLES" (one block per particle of its
     first particle system); by default PARTICLES when the object has a particle system, else
     VOLUME. ``settings``: any ``CloudSettings`` fields, e.g. ``density=4.0``. A VOLUME cloud is
     built once here, so an open or empty mesh is reported now, not at the first render.
+    A cloud over the preferred particle or time budget (budget.py) raises CloudError naming
+    its counts and the setting that would fix it, unless ``allow_large=True``.
     """
     names = [item[0] for item in properties.SOURCES]
     _alive(obj)
@@ -66,6 +68,8 @@ def create_cloud(obj, source=None, **settings):
         raise CloudError(f"{obj.name!r} has no particle system: add one, or use source='VOLUME' on a closed mesh")
     if source == "VOLUME" and obj.type != "MESH":
         raise CloudError(f"{obj.name!r} is a {obj.type.lower()}, not a mesh: a VOLUME cloud needs a closed mesh")
+    budget.check(bpy.context.scene, bpy.context.evaluated_depsgraph_get(), [obj], allow_large=allow_large,
+                 settings=properties.settings_from_object(obj).with_changes(**settings).validated(), source=source)
     group = obj.impostor_cloud
     before = {name: _plain(getattr(group, name)) for name in ("enabled", "source", *settings)}
     properties.apply_settings(obj, **settings)   # validates everything before changing anything
@@ -97,10 +101,12 @@ def _cloud(obj):
     return obj
 
 
-def refresh_cloud(obj):
+def refresh_cloud(obj, allow_large=False):
     """Rebuild cloud ``obj``'s blocks from its current mesh or particles (after editing them);
-    returns the number of blocks."""
-    scene_bridge.invalidate(_cloud(obj), scene_bridge.BLOCKS)
+    returns the number of blocks. Over the budget: CloudError unless ``allow_large=True``."""
+    budget.check(bpy.context.scene, bpy.context.evaluated_depsgraph_get(), [_cloud(obj)], allow_large=allow_large,
+                 settings=obj.impostor_cloud.to_settings().validated())
+    scene_bridge.invalidate(obj, scene_bridge.BLOCKS)
     return len(scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get()))
 
 
@@ -111,7 +117,8 @@ def expand_particles(obj):
     return particles.expand_particles(scene_bridge.block_set(_cloud(obj), bpy.context.evaluated_depsgraph_get()))
 
 
-def render_frame(scene, camera=None, width=None, height=None, with_scene=False, depth_layer=True, reuse=True):
+def render_frame(scene, camera=None, width=None, height=None, with_scene=False, depth_layer=True, reuse=True,
+                 allow_large=False):
     """Render every visible cloud of ``scene`` from ``camera`` (default the scene camera).
 
     Size: the scene's resolution times its percentage unless ``width`` and ``height`` are
@@ -131,6 +138,9 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
 
     ``reuse=False`` recomputes every pass of the renderer (impostors, light slices) instead of
     reusing what an earlier frame left that is still valid: the full cost of a frame.
+
+    A frame (with the build of clouds not built yet) over the preferred particle or time budget
+    raises CloudError naming the counts and the fix, unless ``allow_large=True``.
     """
     camera = scene.camera if camera is None else _alive(camera, "camera")
     if camera is None:
@@ -148,6 +158,7 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     if not clouds:
         raise CloudError(f"scene {scene.name!r} has no visible cloud: make an object a cloud (create_cloud)")
     view = scene_bridge.view_from_camera(scene, camera, width, height, depsgraph)
+    budget.check(scene, depsgraph, clouds, width, height, view, allow_large)
     blocks = scene_bridge.merged_block_set(clouds, depsgraph)
     lights = scene_bridge.sun_lights(scene, depsgraph)
     settings = scene_bridge.render_settings(scene, clouds)
