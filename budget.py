@@ -26,16 +26,21 @@ _costs = None
 _confirmed = {}
 
 
-def costs():
-    """Per-unit costs of this session, calibrated at the first call that has a GPU."""
+def calibrated():
+    return _costs is not None
+
+
+def costs(measure=True):
+    """Per-unit costs of this session, calibrated at the first call that has a GPU (``measure``
+    False: the stand-in costs until then, for a draw that must not wait for the calibration)."""
     global _costs
-    if _costs is None:
+    if _costs is None and measure:
         from .gpu_shaders.context import gpu_available
         if not gpu_available():
             return MEASURED_COSTS
         from .gpu_shaders.calibration import calibrate
         _costs = calibrate()
-    return _costs
+    return _costs if _costs is not None else MEASURED_COSTS
 
 
 def workload(obj, depsgraph, settings=None, source=None):
@@ -97,11 +102,11 @@ def _inputs(scene, depsgraph, clouds, view, settings, source):
     return loads, _render_settings(scene, settings_list), _light_count(scene, depsgraph), scale
 
 
-def estimate(scene, depsgraph, clouds, width, height, view=None, settings=None, source=None):
+def estimate(scene, depsgraph, clouds, width, height, view=None, settings=None, source=None, measure=True):
     """The core Estimate of building ``clouds`` and one ``width`` x ``height`` frame.
     ``settings``/``source``: what a single cloud is about to get, instead of its own."""
     loads, frame_settings, lights, scale = _inputs(scene, depsgraph, clouds, view, settings, source)
-    return cost.estimate(loads, frame_settings, lights, width, height, costs(), scale)
+    return cost.estimate(loads, frame_settings, lights, width, height, costs(measure), scale)
 
 
 def confirm(obj):
@@ -119,7 +124,7 @@ def _built(obj):
 
 
 def check(scene, depsgraph, clouds, width=256, height=256, view=None, allow_large=False, settings=None,
-          source=None):
+          source=None, measure=True):
     """CloudError naming the counts and the setting that would fix it when building ``clouds``
     (unless all are built already) and rendering one frame would go over the preferred budgets;
     nothing is checked with ``allow_large``. Returns the Estimate (None with ``allow_large``)."""
@@ -128,5 +133,10 @@ def check(scene, depsgraph, clouds, width=256, height=256, view=None, allow_larg
     particle_budget, time_budget, _ = budgets()
     loads, frame_settings, lights, scale = _inputs(scene, depsgraph, clouds, view, settings, source)
     include_build = settings is not None or not all(_built(obj) for obj in clouds)
-    return cost.check_budget([obj.name for obj in clouds], loads, frame_settings, lights, width, height, costs(),
-                             particle_budget, time_budget, scale, include_build)
+    return cost.check_budget([obj.name for obj in clouds], loads, frame_settings, lights, width, height,
+                             costs(measure), particle_budget, time_budget, scale, include_build)
+
+
+def built(clouds):
+    """Whether every cloud of ``clouds`` has its blocks built."""
+    return all(_built(obj) for obj in clouds)

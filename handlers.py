@@ -1,9 +1,10 @@
-"""Every handler the add-on installs, in one place: the 3D viewport's POST_VIEW draw handler and
-the app handlers that ask for redraws and release GPU resources. (The add-on uses no timers.)
+"""Every handler the add-on installs, in one place: the 3D viewport's POST_VIEW draw handler,
+the app handlers that ask for redraws and release GPU resources, and the one timer, the
+viewport's refinement (``viewport_draw.refine_tick``, registered while a view refines).
 
 ``register`` adds them, ``unregister`` removes them and frees every GPU resource. Loading a
-file removes the draw handler and frees the GPU resources before the file changes (load_pre),
-and adds the draw handler again once it is loaded (load_post).
+file removes the draw handler and the timer and frees the GPU resources before the file changes
+(load_pre), and adds the draw handler again once it is loaded (load_post).
 """
 
 import bpy
@@ -31,6 +32,22 @@ def draw_handler_installed():
     return _draw_handle is not None
 
 
+def start_refining():
+    """Run ``viewport_draw.refine_tick`` on a timer until no view refines (it then unregisters
+    itself by returning None)."""
+    if not bpy.app.timers.is_registered(viewport_draw.refine_tick):
+        bpy.app.timers.register(viewport_draw.refine_tick, first_interval=0.0)
+
+
+def stop_refining():
+    if bpy.app.timers.is_registered(viewport_draw.refine_tick):
+        bpy.app.timers.unregister(viewport_draw.refine_tick)
+
+
+def refine_timer_installed():
+    return bpy.app.timers.is_registered(viewport_draw.refine_tick)
+
+
 def _matters(depsgraph):
     """Whether an update can change the clouds' image: a transform, geometry or shading change
     of anything (a light, an occluder, a cloud's mesh or particles). Selection alone does not."""
@@ -52,6 +69,7 @@ def _on_frame_change(scene, depsgraph=None):
 
 
 def _release_gpu():
+    stop_refining()
     viewport_draw.free()
     api.release_gpu()
     scene_bridge.invalidate_all()

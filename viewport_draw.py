@@ -8,6 +8,15 @@ re-rendered only when its key (view, projection, size, settings and scene genera
 changes, otherwise the quad is drawn again from the kept texture; the renderer itself then
 reuses the impostors and light slices that are still valid. The depth is read back only when
 an object's bounding box can touch the clouds' screen rectangle and depth range.
+
+The frame budget (ui/preferences.py, 100 ms): before a new image, the cost of building the
+clouds and rendering it is estimated (budget.py). Within the budget it is rendered in the draw.
+Over it, the draw keeps showing the last finished image and starts a refinement that
+``refine_tick`` (a timer, handlers.py) runs one step per tick: the blocks, then a coarse image
+(core/coarse.py, sized to the frame budget), then the full one; the Statistics panel says
+"Refining" meanwhile. An edit or a view change drops the refinement before its next step and the
+next draw starts a new one. A cloud over the particle or time budget is not built at all until
+confirmed (Build Anyway); its message is kept in ``runtime["errors"]``.
 """
 
 from collections import OrderedDict
@@ -17,26 +26,30 @@ import bpy
 import gpu
 import numpy as np
 
-from . import scene_bridge
+from . import budget, scene_bridge
+from .core import cost
+from .core.coarse import Level
 from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError, View
 from .gpu_shaders.overlay_pass import OverlayPass
 from .gpu_shaders.renderer import CloudRenderer
 from .scene_depth import touches_region
-from .ui.preferences import impostor_cache_size
+from .ui.preferences import budgets, impostor_cache_size
 
 SHADINGS = {"SOLID", "MATERIAL"}
 
 # What the Statistics panel shows: the last viewport frame rendered.
 # ``errors``: by cloud object name, why it could not be built; ``error``: why the whole frame failed;
 # ``counters``: the renderer's (which passes ran or were reused, blocks culled) and ``scene_depth``
-# ("off", "ran" or "skipped").
+# ("off", "ran" or "skipped"); ``refining``: a coarse or older image is shown while the full one is
+# made; ``estimate``: the core.cost Estimate of the last new image; ``over_budget``: the names of
+# the clouds left out until confirmed.
 runtime = {}
 
 
 def _reset_runtime(**values):
     runtime.update({"clouds": [], "blocks": 0, "particles": 0, "timings": {}, "counters": {}, "errors": {},
-                    "error": ""}, **values)
+                    "error": "", "refining": False, "estimate": None, "over_budget": []}, **values)
 
 
 _reset_runtime()
@@ -45,8 +58,16 @@ _reset_runtime()
 class _ViewState:
     def __init__(self):
         self.renderer = CloudRenderer()
+        self.coarse = None       # a second CloudRenderer for coarse images (the full one keeps its reuse)
         self.key = None
-        self.texture = None
+        self.texture = None      # what is drawn: the last finished image, full or coarse
+        self.job = None          # the _Refinement toward ``key``, if any
+
+    def free(self):
+        self.job = None
+        for renderer in (self.renderer, self.coarse):
+            if renderer is not None:
+                renderer.free()
 
 
 _views = OrderedDict()       # view id -> _ViewState
@@ -92,8 +113,22 @@ def _view_state(view_id):
     _views[view_id] = state
     while len(_views) > impostor_cache_size():
         _, oldest = _views.popitem(last=False)
-        oldest.renderer.free()
+        oldest.free()
     return state
+
+
+def _within_budget(scene, depsgraph, view, clouds, errors):
+    """The clouds within the particle and time budgets (or confirmed with Build Anyway); each one
+    left out has its message in ``errors``."""
+    good = []
+    for obj in clouds:
+        try:
+            if not budget.confirmed(obj):
+                budget.check(scene, depsgraph, [obj], view.width, view.height, view, measure=False)
+            good.append(obj)
+        except CloudError as error:
+            errors[obj.name] = f"{error} (or Build Anyway in the Source panel)"
+    return good
 
 
 def _renderable_clouds(clouds, depsgraph, errors):
@@ -108,24 +143,28 @@ def _renderable_clouds(clouds, depsgraph, errors):
     return good
 
 
-def _render(state, scene, depsgraph, view, clouds):
-    errors = {}
-    clouds = _renderable_clouds(clouds, depsgraph, errors)
-    _reset_runtime(clouds=[obj.name for obj in clouds], errors=errors)
-    if not clouds:
-        return None
-    settings = scene_bridge.render_settings(scene, clouds)
-    blocks = scene_bridge.merged_block_set(clouds, depsgraph)
-    scene_depth, depth_state = None, "off"
-    if settings.object_occlusion:
+def _scene_depth(depsgraph, view, clouds, settings, blocks=None):
+    """(linear scene depth or None, "off"/"ran"/"skipped") from the bound framebuffer; with
+    ``blocks`` only when an object can touch them."""
+    if not settings.object_occlusion:
+        return None, "off"
+    depth = None
+    if blocks is None:
+        depth = framebuffer_scene_depth(view)
+    else:
         region = ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution), view)
         if region.rectangle is not None and touches_region(depsgraph, region, exclude=clouds):
-            scene_depth = framebuffer_scene_depth(view)
-        depth_state = "ran" if scene_depth is not None else "skipped"
+            depth = framebuffer_scene_depth(view)
+    return depth, "ran" if depth is not None else "skipped"
+
+
+def _frame(renderer, scene, depsgraph, view, blocks, settings, depth):
+    """Render ``blocks`` into ``renderer``'s texture; the Statistics panel's numbers updated."""
+    scene_depth, depth_state = depth
     lights = scene_bridge.sun_lights(scene, depsgraph, for_viewport=True)
     viewport = gpu.state.viewport_get()
     try:
-        result = state.renderer.render_texture(blocks, lights, view, settings, scene_depth=scene_depth)
+        result = renderer.render_texture(blocks, lights, view, settings, scene_depth=scene_depth)
     finally:
         gpu.state.viewport_set(*viewport)
     per_prototype = np.array([len(p.radii) for p in blocks.prototypes])
@@ -134,27 +173,170 @@ def _render(state, scene, depsgraph, view, clouds):
     return result.texture
 
 
+def _render(state, scene, depsgraph, view, clouds, errors):
+    clouds = _renderable_clouds(clouds, depsgraph, errors)
+    runtime.update(clouds=[obj.name for obj in clouds], errors=errors)
+    if not clouds:
+        return None
+    settings = scene_bridge.render_settings(scene, clouds)
+    blocks = scene_bridge.merged_block_set(clouds, depsgraph)
+    return _frame(state.renderer, scene, depsgraph, view, blocks, settings,
+                  _scene_depth(depsgraph, view, clouds, settings, blocks))
+
+
+class _Refinement:
+    """The steps toward one view's image over the frame budget, one per ``refine_tick``: the
+    blocks of each cloud, a coarse image, the full image. Stale (and dropped) as soon as a cloud
+    setting or the scene changes; a view change replaces it at the next draw."""
+
+    def __init__(self, state, scene, view_layer, view, clouds, depth):
+        self.state, self.scene, self.view_layer, self.view = state, scene, view_layer, view
+        self.names = [obj.name for obj in clouds]
+        self.depth = depth
+        self.generations = (scene_bridge.generation(), _scene_generation, scene.frame_float)
+        self.steps = self._steps()
+
+    def stale(self):
+        return self.generations != (scene_bridge.generation(), _scene_generation, self.scene.frame_float)
+
+    def _depsgraph(self):
+        return scene_bridge.evaluated_depsgraph(self.scene, self.view_layer)
+
+    def _clouds(self):
+        objects = self.scene.objects
+        return [objects[name] for name in self.names if name in objects]
+
+    def _steps(self):
+        if not budget.calibrated():
+            budget.costs()                       # once per session, about a second
+            yield "calibrate"
+        errors = dict(runtime["errors"])
+        for obj in self._clouds():
+            _renderable_clouds([obj], self._depsgraph(), errors)
+            yield "build"
+        depsgraph = self._depsgraph()
+        clouds = [obj for obj in self._clouds() if obj.name not in errors]
+        runtime.update(clouds=[obj.name for obj in clouds], errors=errors)
+        if not clouds:
+            self.state.texture = None
+            return
+        settings = scene_bridge.render_settings(self.scene, clouds)
+        blocks = scene_bridge.merged_block_set(clouds, depsgraph)
+        level = _coarse_level(blocks, settings, self.scene, depsgraph, self.view)
+        if level is not None:
+            if self.state.coarse is None:
+                self.state.coarse = CloudRenderer()
+            view = level.view(self.view)
+            self.state.texture = _frame(self.state.coarse, self.scene, depsgraph, view, level.blocks(blocks),
+                                        level.settings(settings), _coarse_depth(self.depth, view))
+            yield "coarse"
+            depsgraph = self._depsgraph()
+            blocks = scene_bridge.merged_block_set(clouds, depsgraph)
+        self.state.texture = _frame(self.state.renderer, self.scene, depsgraph, self.view, blocks, settings,
+                                    self.depth)
+        yield "full"
+
+
+# Coarse images tried (core/coarse.py), the finest first.
+_COARSE_FACTORS = (0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625)
+
+
+def _coarse_level(blocks, settings, scene, depsgraph, view):
+    """The finest coarse Level whose image fits the frame budget, None when the full one does."""
+    _, _, frame_budget = budgets()
+    lights = max(1, len(scene_bridge.sun_lights(scene, depsgraph, for_viewport=True)))
+    center = np.asarray(blocks.centers, dtype=float).reshape(-1, 3).mean(axis=0) if len(blocks) else np.zeros(3)
+    for level in (None, *map(Level, _COARSE_FACTORS)):
+        coarse_view = view if level is None else level.view(view)
+        workload = cost.blocks_workload(blocks if level is None else level.blocks(blocks))
+        features = cost.frame_features([workload], settings if level is None else level.settings(settings), lights,
+                                       coarse_view.width, coarse_view.height,
+                                       budget.pixels_per_unit(coarse_view, center))
+        if cost.seconds(features, budget.costs()) <= frame_budget:
+            return level
+    return level
+
+
+def _coarse_depth(depth, view):
+    """The scene depth (array, state) at a coarse view's size: every k-th pixel."""
+    scene_depth, state = depth
+    if scene_depth is None:
+        return depth
+    step = max(1, round(scene_depth.shape[1] / view.width))
+    small = scene_depth[::step, ::step][:view.height, :view.width]
+    return (small, state) if small.shape == (view.height, view.width) else (None, "skipped")
+
+
+def _new_image(state, scene, depsgraph, view, view_layer, clouds):
+    """Render the view's image now when it fits the frame budget, else start its refinement
+    (the last image stays drawn meanwhile)."""
+    errors = {}
+    within = _within_budget(scene, depsgraph, view, clouds, errors)
+    _reset_runtime(clouds=[obj.name for obj in within], errors=errors,
+                   over_budget=[obj.name for obj in clouds if obj not in within])
+    if not within:
+        state.texture = None
+        return
+    estimate = budget.estimate(scene, depsgraph, within, view.width, view.height, view, measure=False)
+    runtime["estimate"] = estimate
+    now = estimate.frame_seconds + (0.0 if budget.built(within) else estimate.build_seconds)
+    if now <= budgets()[2]:   # before the calibration, with the stand-in costs
+        state.texture = None    # first: a frame that fails is not retried on every redraw
+        state.texture = _render(state, scene, depsgraph, view, within, errors)
+        return
+    settings = scene_bridge.render_settings(scene, within)
+    state.job = _Refinement(state, scene, view_layer or depsgraph.view_layer, view, within,
+                            _scene_depth(depsgraph, view, within, settings))
+    runtime["refining"] = True
+    from . import handlers   # here: handlers imports this module
+    handlers.start_refining()
+
+
+def refine_tick():
+    """One step of every view's refinement; the seconds until the next tick, or None when no
+    view is refining (the bpy.app.timers function handlers.py registers)."""
+    for state in list(_views.values()):
+        job = state.job
+        if job is None:
+            continue
+        try:
+            if job.stale() or next(job.steps) == "full":
+                state.job = None
+        except StopIteration:
+            state.job = None
+        except (CloudError, ReferenceError) as error:
+            state.job = None
+            runtime["error"] = str(error)
+        tag_viewports()
+    runtime["refining"] = any(state.job is not None for state in _views.values())
+    return 0.0 if runtime["refining"] else None
+
+
+def refining():
+    """Whether any view is still refining its image."""
+    return any(state.job is not None for state in _views.values())
+
+
 def draw_clouds(scene, depsgraph, view, view_layer=None, view_id="offscreen"):
     """Draw ``scene``'s clouds visible in the viewport as seen by ``view`` over the bound
     framebuffer (its size must be the view's), occluded by the depth already in it.
     ``view_id`` names the view whose renderer and last image are kept. Returns whether
     anything was drawn; a cloud that cannot be built is skipped and its message kept in
-    ``runtime["errors"]``."""
+    ``runtime["errors"]``. Work over the frame budget is left to ``refine_tick``."""
     global _overlay
     clouds = scene_bridge.cloud_objects(scene, view_layer or depsgraph.view_layer, for_viewport=True)
     if not clouds:
         state = _views.pop(view_id, None)
         if state is not None:
-            state.renderer.free()
+            state.free()
         _reset_runtime()
         return False
     state = _view_state(view_id)
     key = (view.view_matrix.tobytes(), view.projection_matrix.tobytes(), view.width, view.height,
            scene_bridge.generation(), _scene_generation, scene.frame_float, tuple(obj.name for obj in clouds))
     if key != state.key:
-        # Set first: a frame that fails is not retried on every redraw, only when something changes.
-        state.key, state.texture = key, None
-        state.texture = _render(state, scene, depsgraph, view, clouds)
+        state.key, state.job = key, None
+        _new_image(state, scene, depsgraph, view, view_layer, clouds)
     if state.texture is None:
         return False
     if _overlay is None:
@@ -200,7 +382,7 @@ def free():
     """Give back every GPU resource the viewport drawing holds (renderers, kept images, shader)."""
     global _overlay, _last_failure
     for state in _views.values():
-        state.renderer.free()
+        state.free()
     _views.clear()
     _overlay = None
     _last_failure = None

@@ -29,12 +29,12 @@ SLICES_PER_TARGET, TARGETS_PER_PASS = 4, 6
 # of radius r on a grid of spacing r overlap about 4/3 pi times (used for the optical thickness).
 _OVERLAP = 4.0 / 3.0 * math.pi
 
-FRAME_FEATURES = ("frame", "tiles", "impostor_fragments", "light_instances", "light_texels",
-                  "gather_instances", "gather_pixels")
+FRAME_FEATURES = ("frame", "impostor_pass", "tiles", "impostor_fragments", "light_pass", "light_instances",
+                  "light_texels", "gather_instances", "gather_pixels")
 BUILD_FEATURES = ("build", "grid_points", "blocks", "prototype_particles")
 # Which frame features each timed pass pays for (the calibration fits each pass on its own).
-PASS_FEATURES = {"impostor": ("tiles", "impostor_fragments"),
-                 "light": ("light_instances", "light_texels"),
+PASS_FEATURES = {"impostor": ("impostor_pass", "tiles", "impostor_fragments"),
+                 "light": ("light_pass", "light_instances", "light_texels"),
                  "gather": ("frame", "gather_instances", "gather_pixels")}
 
 
@@ -95,6 +95,22 @@ def _workload(settings, blocks, grid_points, radius):
                     cloud_radius=max(float(radius), float(settings.block_radius)))
 
 
+def blocks_workload(blocks):
+    """The Workload of an already built BlockSet (typical block and particle sizes: medians)."""
+    if len(blocks) == 0:
+        return Workload(0, 1, max(1, len(blocks.prototypes)), 0, 1.0, 0.1, 0.0, 1.0)
+    ids = np.asarray(blocks.prototype_ids, dtype=np.int64)
+    counts = np.array([len(p.radii) for p in blocks.prototypes])
+    scale = float(np.median(blocks.scales))
+    centers = np.asarray(blocks.centers, dtype=float).reshape(-1, 3)
+    radius = 0.5 * float(np.linalg.norm(np.ptp(centers, axis=0))) + scale
+    local_radius = float(np.median(np.concatenate([p.radii for p in blocks.prototypes])))
+    density = float(np.median(np.concatenate([p.densities for p in blocks.prototypes])))
+    return Workload(blocks=len(blocks), particles_per_block=int(round(counts[ids].mean())),
+                    prototypes=len(blocks.prototypes), grid_points=0, block_radius=scale,
+                    particle_radius=local_radius * scale, density=density, cloud_radius=radius)
+
+
 def estimated_slices(workload, slices):
     """The light slices a frame will use: ``slices``, or for "AUTO" the automatic rule applied
     to a thickness guessed from the settings (the cloud's diameter times the particles'
@@ -113,7 +129,8 @@ def frame_features(workloads, settings, lights, width, height, pixels_per_unit=N
     ``pixels_per_unit``: screen pixels per world unit at the clouds (None: the clouds span half
     the image)."""
     total = dict.fromkeys(FRAME_FEATURES, 0.0)
-    total["frame"] = 1.0
+    total["frame"] = total["impostor_pass"] = 1.0
+    total["light_pass"] = float(lights > 0)
     size = float(max(width, height))
     resolution, light_res = float(settings.impostor_resolution), float(settings.light_resolution)
     for w in workloads:

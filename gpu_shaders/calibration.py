@@ -3,8 +3,8 @@ real passes (impostors, light slices, gather) and the real volume fill, fitted o
 
 A few small clouds chosen so the features vary apart (many small blocks; few blocks of many
 large particles; large screen and light footprints), each pass timed on its own (the renderer
-waits for the GPU after each), the best of two runs (the machine is shared). About 0.8 s on
-llvmpipe with 2 cores.
+waits for the GPU after each), the best of two runs (the machine is shared). 0.8 to 1.5 s on
+llvmpipe with 2 shared cores, depending on their load.
 """
 
 import time
@@ -29,7 +29,7 @@ _FRAMES = (
      {"impostor_resolution": 48, "light_resolution": 32, "slices": 4}, 32),
     (0.3, {"particles_per_block": 16, "prototype_count": 1, "rotations_per_prototype": 2, "particle_radius": 0.07},
      {"impostor_resolution": 16, "light_resolution": 128, "slices": 16}, 48),
-    (0.12, {"particles_per_block": 8, "prototype_count": 1, "rotations_per_prototype": 1, "particle_radius": 0.03},
+    (0.15, {"particles_per_block": 8, "prototype_count": 1, "rotations_per_prototype": 1, "particle_radius": 0.03},
      {"impostor_resolution": 8, "light_resolution": 16, "slices": 28}, 16),
 )
 _CLOUD_RADIUS = 1.0

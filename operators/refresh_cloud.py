@@ -2,7 +2,7 @@
 
 import bpy
 
-from .. import api, viewport_draw
+from .. import api, budget, viewport_draw
 from ..core.model import CloudError
 from .common import ModePoll, active_cloud
 
@@ -29,4 +29,27 @@ class IMPOSTOR_CLOUDS_OT_refresh_cloud(ModePoll, bpy.types.Operator):
         return {"FINISHED"}
 
 
-CLASSES = (IMPOSTOR_CLOUDS_OT_refresh_cloud,)
+class IMPOSTOR_CLOUDS_OT_build_anyway(ModePoll, bpy.types.Operator):
+    """Build and draw the active cloud with its current settings even though it goes over the particle or time budget (the preferences)"""
+
+    bl_idname = "impostor_clouds.build_anyway"
+    bl_label = "Build Anyway"
+    bl_options = {"REGISTER"}
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_confirm(self, event)
+
+    def execute(self, context):
+        try:
+            obj = active_cloud(context)
+        except CloudError as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        budget.confirm(obj)
+        viewport_draw.scene_changed()
+        viewport_draw.tag_viewports(context)
+        self.report({"INFO"}, f"{obj.name!r}: building over the budget; the viewport refines it in steps")
+        return {"FINISHED"}
+
+
+CLASSES = (IMPOSTOR_CLOUDS_OT_refresh_cloud, IMPOSTOR_CLOUDS_OT_build_anyway)

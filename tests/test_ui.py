@@ -52,12 +52,16 @@ def test_source_panel_warns_about_a_missing_sun_a_build_error_and_a_huge_cloud()
     obj = cube()
     api.create_cloud(obj)
     viewport_draw.runtime["errors"][obj.name] = "the mesh of 'Cube' is not closed: close it"
-    viewport_draw.runtime["particles"] = panels.LARGE_PARTICLE_COUNT + 1
     _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_source, obj)
     text = labels(log)
     assert "No sun light" in text
     assert "is not closed" in text
-    assert "slow" in text
+    assert ("operator", "impostor_clouds.build_anyway", True) not in log
+    # The counts and cost of the current settings, before building: the 2-unit cube at block radius 0.5.
+    assert "Particles 12,800" in text and "Frame (256 px)" in text
+    viewport_draw.runtime["over_budget"] = [obj.name]     # the viewport left it out: over the budget
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_source, obj)
+    assert ("operator", "impostor_clouds.build_anyway", True) in log
 
 
 def test_settings_panels_show_every_cloud_setting_once_and_only_for_a_cloud():
@@ -101,13 +105,18 @@ def test_statistics_panel_shows_the_last_viewport_frame():
     text = labels(log)
     for expected in ("Blocks 64", "Particles 12,800", "Impostor 12.2 ms", "Light 3.5 ms", "Gather 7.0 ms"):
         assert expected in text
+    assert "Refining" not in text
+    viewport_draw.runtime["refining"] = True
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_statistics, None)
+    assert "Refining" in labels(log)
 
 
 def test_preferences_draw_and_their_presets_are_valid_settings():
     log = []
     cls = preferences.IMPOSTOR_CLOUDS_AP_preferences
     cls.draw(SimpleNamespace(layout=CheckingLayout(log), bl_rna=cls.bl_rna), bpy.context)
-    assert [name for kind, name, _ in log] == ["quality", "impostor_cache_size"]
+    assert [name for kind, name, _ in log] == ["quality", "impostor_cache_size", "particle_budget", "time_budget",
+                                               "frame_budget"]
     prefs_rna = preferences.IMPOSTOR_CLOUDS_AP_preferences.bl_rna.properties
     assert prefs_rna["quality"].default == "BALANCED"
     assert set(prefs_rna["quality"].enum_items.keys()) == set(preferences.QUALITY_PRESETS)

@@ -17,6 +17,14 @@ pytestmark = pytest.mark.usefixtures("addon")
 SIZE = 64
 
 
+@pytest.fixture(autouse=True)
+def ample_frame_budget(monkeypatch):
+    """These tests check the image path, drawn at once: a frame budget nothing here exceeds
+    (test_viewport_budget.py tests the refinement over the real one)."""
+    particles, seconds, _ = viewport_draw.budgets()
+    monkeypatch.setattr(viewport_draw, "budgets", lambda context=None: (particles, seconds, 600.0))
+
+
 @pytest.fixture
 def scene():
     """A cube cloud lit by a sun, a wall cutting through it, a camera; Workbench for speed."""

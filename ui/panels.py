@@ -3,11 +3,8 @@ statistics of the last viewport frame."""
 
 import bpy
 
-from .. import scene_bridge, viewport_draw
+from .. import budget, scene_bridge, viewport_draw
 from ..core.model import CloudError
-
-# Above this many particles the viewport slows down enough to say so.
-LARGE_PARTICLE_COUNT = 2_000_000
 
 
 class _CloudsPanel:
@@ -68,9 +65,27 @@ class IMPOSTOR_CLOUDS_PT_source(_CloudsPanel, bpy.types.Panel):
                 _warn(layout, error)
         if not _has_sun(context):
             _warn(layout, "No sun light in the scene: the cloud is lit by nothing. Add a Sun light")
-        if viewport_draw.runtime["particles"] > LARGE_PARTICLE_COUNT:
-            _warn(layout, f"{viewport_draw.runtime['particles']:,} particles: the viewport will be slow. "
-                          "Raise the block radius or lower the particles per block")
+        if obj.name in viewport_draw.runtime["over_budget"]:
+            layout.operator("impostor_clouds.build_anyway", icon="ERROR")
+        _estimate_rows(layout, context, obj)
+
+
+def _estimate_rows(layout, context, obj):
+    """The active cloud's counts and estimated cost (core/cost.py), before anything is built."""
+    try:
+        estimate = budget.estimate(context.scene, context.evaluated_depsgraph_get(), [obj], 256, 256,
+                                   measure=False)
+    except CloudError:
+        return   # the settings' own error is shown above
+    grid = layout.grid_flow(columns=2, even_columns=True, align=True)
+    for name, value in (("Blocks", f"{estimate.blocks:,}"), ("Particles", f"{estimate.particles:,}"),
+                        ("Build", _seconds(estimate.build_seconds)), ("Frame (256 px)", _seconds(estimate.frame_seconds))):
+        grid.label(text=name)
+        grid.label(text=f"~ {value}" if name in ("Build", "Frame (256 px)") else value)
+
+
+def _seconds(value):
+    return f"{value * 1000.0:.0f} ms" if value < 1.0 else f"{value:.1f} s"
 
 
 class _CloudSettingsPanel(_CloudsPanel):
@@ -145,6 +160,8 @@ class IMPOSTOR_CLOUDS_PT_statistics(_CloudsPanel, bpy.types.Panel):
         if not stats["clouds"]:
             layout.label(text="No cloud drawn yet (Solid or Material shading)")
             return
+        if stats["refining"]:
+            layout.label(text="Refining: a coarse or earlier image is shown", icon="SORTTIME")
         grid = layout.grid_flow(columns=2, even_columns=True, align=True)
         rows = [("Clouds", f"{len(stats['clouds'])}"), ("Blocks", f"{stats['blocks']:,}"),
                 ("Particles", f"{stats['particles']:,}")]

@@ -1,0 +1,168 @@
+"""The viewport's frame budget (viewport_draw.py): slider drags never block a draw beyond it, work
+over it is refined in timer ticks (coarse image first), an edit restarts the refinement, a cloud
+over the particle or time budget waits for Build Anyway; the final image is render_frame's."""
+
+import time
+
+import bpy
+import numpy as np
+import pytest
+
+from impostor_clouds import api, budget, handlers, scene_bridge, viewport_draw
+from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+from scene_builders import cube_cloud_scene
+from ui_harness import camera_view, draw_offscreen, run
+
+pytestmark = pytest.mark.usefixtures("addon")
+
+SIZE = 256
+PARTICLE_BUDGET, _, FRAME_BUDGET = viewport_draw.budgets()   # the preferences' defaults: 2 million, 100 ms
+# A draw may exceed the budget by the estimate's error (within 2x, test_cost.py) and this shared
+# machine's load: every draw is held to twice the budget.
+DRAW_LIMIT = 2.0 * FRAME_BUDGET
+# The default cube cloud takes about 1.7 s a frame at 256 x 256 on llvmpipe, near the default time
+# budget (2 s): the tests raise it so the states between the frame and time budgets are refined.
+TIME_BUDGET = 60.0
+
+
+@pytest.fixture(autouse=True)
+def time_budget(monkeypatch):
+    monkeypatch.setattr(budget, "budgets", lambda context=None: (PARTICLE_BUDGET, TIME_BUDGET, FRAME_BUDGET))
+
+
+def cloud_scene(size, **settings):
+    """The 2-unit cube cloud (50 particles per block, one rotation per prototype, so the sequence's
+    last states render in seconds), a sun, a camera on -Y; ``size`` x ``size``."""
+    scene = cube_cloud_scene(size, particles_per_block=50, rotations_per_prototype=1, **settings)
+    bpy.context.view_layer.update()
+    return scene
+
+
+@pytest.fixture
+def scene():
+    return cloud_scene(128)
+
+
+def timed_draw(scene):
+    view, depsgraph = camera_view(scene)
+    start = time.perf_counter()
+    image, drawn = draw_offscreen(scene, view, depsgraph, occluders=False)
+    return image, drawn, time.perf_counter() - start
+
+
+def finish_refining(limit=50):
+    """Run the timer's ticks until no view refines (what Blender's event loop does); their times."""
+    ticks = []
+    while viewport_draw.refining():
+        assert len(ticks) < limit, "the refinement never ends"
+        start = time.perf_counter()
+        viewport_draw.refine_tick()
+        ticks.append(time.perf_counter() - start)
+    return ticks
+
+
+def test_slider_drags_never_block_a_draw_beyond_the_budget_and_the_image_converges():
+    scene = cloud_scene(SIZE)
+    cloud = bpy.data.objects["Cloud"].impostor_cloud
+    # block radius down to its soft minimum and back, prototypes and impostor resolution up to theirs
+    changes = [("block_radius", r) for r in (0.4, 0.3, 0.2, 0.14, 0.1, 0.07, 0.05, 0.03, 0.01, 0.5)]
+    changes += [("prototype_count", n) for n in (6, 10, 16)]
+    changes += [("impostor_resolution", r) for r in (96, 160, 256)]
+    draws, ticks, refused = [], [], []
+    timed_draw(scene)
+    finish_refining()                                    # calibrated, shaders compiled
+    for name, value in changes:
+        setattr(cloud, name, value)
+        image, drawn, seconds = timed_draw(scene)
+        draws.append((name, value, seconds, viewport_draw.runtime["refining"]))
+        if "Cloud" in viewport_draw.runtime["over_budget"]:
+            refused.append(value)
+        start = time.perf_counter()
+        viewport_draw.refine_tick()                      # one tick of the timer between drags
+        ticks.append(time.perf_counter() - start)
+    print("\ndraw s (setting, value, seconds, refining):", [(n, v, round(s, 3), r) for n, v, s, r in draws])
+    print("tick s:", [round(t, 3) for t in ticks])
+    assert max(seconds for _, _, seconds, _ in draws) < DRAW_LIMIT, draws
+    assert 0.01 in refused and 0.4 not in refused        # 8 million blocks wait for a confirmation
+    assert any(refining for *_, refining in draws)       # work over the budget went to the ticks
+    print("refinement to the last state, tick s:", [round(t, 3) for t in finish_refining()])
+    image, drawn, _ = timed_draw(scene)
+    assert drawn and not viewport_draw.runtime["refining"]
+    reference, _ = api.render_frame(scene, allow_large=True)
+    assert reference[..., 3].max() > 0.5
+    np.testing.assert_allclose(image, reference, atol=2e-3)
+
+
+def test_over_the_budget_a_draw_shows_the_last_image_then_a_coarse_one_then_the_full_one(scene, monkeypatch):
+    first, drawn, _ = timed_draw(scene)
+    finish_refining()
+    first, drawn, _ = timed_draw(scene)
+    assert drawn
+    cloud = bpy.data.objects["Cloud"].impostor_cloud
+    cloud.block_radius = 0.2                             # about 1,000 blocks: seconds on llvmpipe
+    kept, drawn, seconds = timed_draw(scene)
+    assert seconds < DRAW_LIMIT and viewport_draw.runtime["refining"]
+    np.testing.assert_array_equal(kept, first)           # the last finished image, unchanged
+    assert handlers.refine_timer_installed()
+    steps = []
+    while viewport_draw.refining():
+        viewport_draw.refine_tick()
+        image, _, _ = timed_draw(scene)
+        steps.append((viewport_draw.runtime["blocks"], image))
+    coarse_blocks, coarse = steps[-2]
+    full_blocks, full = steps[-1]
+    assert coarse_blocks < full_blocks == len(scene_bridge.block_set(bpy.data.objects["Cloud"],
+                                                                     bpy.context.evaluated_depsgraph_get()))
+    # The coarse cloud has the full one's coverage and brightness, roughly (fewer, larger blocks).
+    assert abs(coarse[..., 3].mean() - full[..., 3].mean()) < 0.25 * full[..., 3].mean()
+    reference, _ = api.render_frame(scene, allow_large=True)
+    np.testing.assert_allclose(full, reference, atol=2e-3)
+
+
+def test_an_edit_during_refinement_restarts_it_and_nothing_is_computed_for_the_stale_state(scene, monkeypatch):
+    timed_draw(scene)
+    finish_refining()
+    calls = []
+    original = CloudRenderer.render_texture
+
+    def counting(self, blocks, *args, **kwargs):
+        calls.append(bpy.data.objects["Cloud"].impostor_cloud.density)
+        return original(self, blocks, *args, **kwargs)
+
+    monkeypatch.setattr(CloudRenderer, "render_texture", counting)
+    cloud = bpy.data.objects["Cloud"].impostor_cloud
+    cloud.block_radius = 0.2
+    timed_draw(scene)
+    viewport_draw.refine_tick()                          # the blocks
+    cloud.density = 3.0                                  # an edit before the coarse image
+    viewport_draw.refine_tick()                          # stale: dropped, nothing rendered
+    assert calls == [] and not viewport_draw.refining()
+    timed_draw(scene)                                    # the next draw starts again
+    finish_refining()
+    assert calls and set(calls) == {3.0}
+    image, _, _ = timed_draw(scene)
+    reference, _ = api.render_frame(scene, allow_large=True)
+    np.testing.assert_allclose(image, reference, atol=2e-3)
+
+
+def test_a_cloud_over_the_budget_is_not_built_until_build_anyway(scene):
+    obj = bpy.data.objects["Cloud"]
+    obj.impostor_cloud.block_radius = 0.02               # a million blocks in the 2-unit cube
+    _, drawn, seconds = timed_draw(scene)
+    assert not drawn and seconds < DRAW_LIMIT
+    assert viewport_draw.runtime["over_budget"] == ["Cloud"]
+    message = viewport_draw.runtime["errors"]["Cloud"]
+    assert "particles" in message and "raise block_radius to" in message and "Build Anyway" in message
+    assert not budget.built([obj])                       # nothing was built
+    obj.impostor_cloud.block_radius = 0.25
+    _, drawn, _ = timed_draw(scene)
+    finish_refining()
+    assert viewport_draw.runtime["over_budget"] == []
+
+
+def test_the_refinement_timer_is_removed_on_file_load_and_unregister(scene):
+    bpy.data.objects["Cloud"].impostor_cloud.block_radius = 0.2
+    timed_draw(scene)
+    assert handlers.refine_timer_installed()
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    assert not handlers.refine_timer_installed() and not viewport_draw.refining()
