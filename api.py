@@ -48,15 +48,17 @@ def _alive(obj, what="object"):
     return obj
 
 
-def create_cloud(obj, source=None, allow_large=False, **settings):
+def create_cloud(obj, source=None, allow_large=False, build=True, **settings):
     """Make ``obj`` a cloud source and return it.
 
     ``source``: "VOLUME" (fill the closed mesh) or "PARTICLES" (one block per particle of its
     first particle system); by default PARTICLES when the object has a particle system, else
     VOLUME. ``settings``: any ``CloudSettings`` fields, e.g. ``density=4.0``. A VOLUME cloud is
     built once here, so an open or empty mesh is reported now, not at the first render.
-    A cloud over the preferred particle or time budget (budget.py) raises CloudError naming
-    its counts and the setting that would fix it, unless ``allow_large=True``.
+    A cloud over the preferred particle budget, or whose build would take longer than the time
+    budget (budget.py), raises CloudError naming its counts and the setting that would fix it,
+    unless ``allow_large=True``. ``build=False``
+    leaves the build to the first render (Make Cloud builds it in steps, cancellably).
     """
     names = [item[0] for item in properties.SOURCES]
     _alive(obj)
@@ -69,13 +71,14 @@ def create_cloud(obj, source=None, allow_large=False, **settings):
     if source == "VOLUME" and obj.type != "MESH":
         raise CloudError(f"{obj.name!r} is a {obj.type.lower()}, not a mesh: a VOLUME cloud needs a closed mesh")
     budget.check(bpy.context.scene, bpy.context.evaluated_depsgraph_get(), [obj], allow_large=allow_large,
-                 settings=properties.settings_from_object(obj).with_changes(**settings).validated(), source=source)
+                 settings=properties.settings_from_object(obj).with_changes(**settings).validated(), source=source,
+                 frame=False)
     group = obj.impostor_cloud
     before = {name: _plain(getattr(group, name)) for name in ("enabled", "source", *settings)}
     properties.apply_settings(obj, **settings)   # validates everything before changing anything
     group.source = source
     group.enabled = True
-    if source == "VOLUME":
+    if source == "VOLUME" and build:
         try:
             scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get())
         except CloudError:
@@ -103,9 +106,10 @@ def _cloud(obj):
 
 def refresh_cloud(obj, allow_large=False):
     """Rebuild cloud ``obj``'s blocks from its current mesh or particles (after editing them);
-    returns the number of blocks. Over the budget: CloudError unless ``allow_large=True``."""
+    returns the number of blocks. Over the particle budget or a build over the time budget:
+    CloudError unless ``allow_large=True``."""
     budget.check(bpy.context.scene, bpy.context.evaluated_depsgraph_get(), [_cloud(obj)], allow_large=allow_large,
-                 settings=obj.impostor_cloud.to_settings().validated())
+                 settings=obj.impostor_cloud.to_settings().validated(), frame=False)
     scene_bridge.invalidate(obj, scene_bridge.BLOCKS)
     return len(scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get()))
 

@@ -124,17 +124,18 @@ def _built(obj):
 
 
 def check(scene, depsgraph, clouds, width=256, height=256, view=None, allow_large=False, settings=None,
-          source=None, measure=True):
+          source=None, measure=True, frame=True):
     """CloudError naming the counts and the setting that would fix it when building ``clouds``
-    (unless all are built already) and rendering one frame would go over the preferred budgets;
-    nothing is checked with ``allow_large``. Returns the Estimate (None with ``allow_large``)."""
+    (unless all are built already) and, with ``frame``, rendering one ``width`` x ``height`` frame
+    would go over the preferred budgets; nothing is checked with ``allow_large``. Returns the
+    Estimate (None with ``allow_large``)."""
     if allow_large or not clouds:
         return None
     particle_budget, time_budget, _ = budgets()
     loads, frame_settings, lights, scale = _inputs(scene, depsgraph, clouds, view, settings, source)
     include_build = settings is not None or not all(_built(obj) for obj in clouds)
     return cost.check_budget([obj.name for obj in clouds], loads, frame_settings, lights, width, height,
-                             costs(measure), particle_budget, time_budget, scale, include_build)
+                             costs(measure), particle_budget, time_budget, scale, include_build, frame)
 
 
 def built(clouds):

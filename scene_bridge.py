@@ -17,7 +17,7 @@ from .core.culling import subset_blocks
 from .core.model import BlockSet, CloudError, RenderSettings, SunLight, View
 from .core.slice_count import AUTO_SLICES
 from .core.particles import blocks_from_centers, make_prototypes, merge_block_sets, swirl
-from .core.volume_fill import fill_mesh_volume
+from .core.volume_fill import fill_steps, run_steps
 from .scene_depth import evaluated_mesh_arrays
 
 # What a settings change invalidates (see ``invalidate``).
@@ -171,7 +171,12 @@ def render_settings(scene, clouds):
 
 
 def _volume_centers(obj, obj_eval, entry, matrix, rotation):
-    """World block centres filling the object's mesh.
+    """World block centres filling the object's mesh (``_volume_center_steps`` run to its end)."""
+    return run_steps(_volume_center_steps(obj, obj_eval, entry, matrix, rotation))
+
+
+def _volume_center_steps(obj, obj_eval, entry, matrix, rotation):
+    """World block centres filling the object's mesh, in steps (yields the fill's progress).
 
     The fill runs in the object's ROTATION frame (world axes turned with the object, scale and
     modifiers applied): the spacing stays exactly block_radius in world units even under
@@ -191,8 +196,8 @@ def _volume_centers(obj, obj_eval, entry, matrix, rotation):
     # Rotating the object moves this frame matrix only by rounding: compare it with a tolerance.
     if not (_same_arrays(entry.fill_inputs[:2], (vertices, triangles))
             and np.allclose(entry.fill_inputs[2], frame, rtol=0.0, atol=1e-6 * np.abs(frame).max())):
-        entry.fill_centers = fill_mesh_volume(vertices @ frame.T, triangles, entry.settings.block_radius,
-                                              entry.settings.seed)
+        entry.fill_centers = yield from fill_steps(vertices @ frame.T, triangles, entry.settings.block_radius,
+                                                   entry.settings.seed)
         entry.fill_inputs = (vertices, triangles, frame)
     if len(entry.fill_centers) == 0:
         raise CloudError(f"the mesh of {obj.name!r} is thinner than a block: no block centre lies "
@@ -236,6 +241,38 @@ def _geometry(settings):
     return tuple((name, getattr(settings, name)) for name in settings.names() if name not in RENDER_ONLY)
 
 
+def _entry(obj, fresh=False):
+    """The cache entry for ``obj``'s current settings: the cached one while they match (unless
+    ``fresh``), else a new one with its prototypes (not yet in the cache)."""
+    group = obj.impostor_cloud
+    try:
+        settings = group.to_settings().validated()
+    except CloudError as error:
+        raise CloudError(f"cloud {obj.name!r}: {error}") from None
+    entry = _cache.get(_cache_key(obj))
+    geometry = _geometry(settings)
+    if fresh or entry is None or entry.geometry != geometry or entry.source != group.source:
+        entry = _Built(geometry=geometry, settings=settings, source=group.source, prototypes=make_prototypes(settings))
+    return entry
+
+
+def build_steps(obj, depsgraph, fresh=False):
+    """The slow part of ``block_set`` in steps (a generator yielding its progress, 0 to 1): the
+    prototypes and, for a Mesh Volume, the fill. Only when it ends is the result put in the
+    cache (``block_set`` then only places the blocks), so stopping early changes nothing.
+    ``fresh``: rebuild even what is cached (Refresh Cloud)."""
+    entry = _entry(obj, fresh)
+    yield 0.0
+    if obj.impostor_cloud.source == "VOLUME":
+        obj_eval = obj.evaluated_get(depsgraph)
+        matrix = np.array(obj_eval.matrix_world, dtype=float)
+        rotation = np.array(obj_eval.matrix_world.to_quaternion().to_matrix(), dtype=float)
+        yield from _volume_center_steps(obj, obj_eval, entry, matrix, rotation)
+    _cache[_cache_key(obj)] = entry
+    invalidate(obj, RENDER)   # a new generation: the viewport draws the new blocks
+    yield 1.0
+
+
 def block_set(obj, depsgraph):
     """The world BlockSet of one cloud source at the depsgraph's frame (CloudError naming the
     object when it cannot be a cloud).
@@ -249,16 +286,8 @@ def block_set(obj, depsgraph):
     object's local Z axis through its origin.
     """
     group = obj.impostor_cloud
-    try:
-        settings = group.to_settings().validated()
-    except CloudError as error:
-        raise CloudError(f"cloud {obj.name!r}: {error}") from None
-    key = _cache_key(obj)
-    entry = _cache.get(key)
-    geometry = _geometry(settings)
-    if entry is None or entry.geometry != geometry or entry.source != group.source:
-        entry = _cache[key] = _Built(geometry=geometry, settings=settings, source=group.source,
-                                     prototypes=make_prototypes(settings))
+    entry = _cache[_cache_key(obj)] = _entry(obj)
+    settings = entry.settings
     obj_eval = obj.evaluated_get(depsgraph)
     matrix = np.array(obj_eval.matrix_world, dtype=float)
     rotation = np.array(obj_eval.matrix_world.to_quaternion().to_matrix(), dtype=float)

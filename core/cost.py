@@ -21,6 +21,7 @@ import numpy as np
 
 from .model import CloudError
 from .slice_count import MAX_SLICES, MIN_SLICES
+from .volume_fill import _as_vertices
 
 # What the passes are made of (gpu_shaders: impostor_pass.DEPTH_LAYERS, light_pass.MAX_COLOR_SLOTS).
 IMPOSTOR_DRAWS_PER_TILE = 3 + 2     # optical depth, front, back, and the depth-slice layers
@@ -75,10 +76,13 @@ def volume_workload(vertices, triangles, settings):
     """The Workload of filling the mesh (world-scaled vertices (V, 3), triangles (T, 3)) with
     ``settings`` (CloudSettings) blocks; no fill is run."""
     v = np.asarray(vertices, dtype=float).reshape(-1, 3)
+    if len(v) == 0 or len(triangles) == 0:
+        return _workload(settings, 0, 0, 0.0)      # nothing to fill: the build says so
+    v = _as_vertices(v)                            # NaN or infinite: the build's own message
     spacing = float(settings.block_radius)
-    lo, hi = (v.min(axis=0), v.max(axis=0)) if len(v) else (np.zeros(3), np.zeros(3))
+    lo, hi = v.min(axis=0), v.max(axis=0)
     grid = float(np.prod(np.maximum(np.ceil((hi - lo) / spacing), 1.0)))
-    blocks = max(1.0, mesh_volume(v, triangles) / spacing ** 3)
+    blocks = max(1.0, min(mesh_volume(v, triangles) / spacing ** 3, 1e18))
     return _workload(settings, min(blocks, grid), grid, 0.5 * float(np.linalg.norm(hi - lo)))
 
 
@@ -211,13 +215,9 @@ def estimate(workloads, settings, lights, width, height, costs, pixels_per_unit=
                                                          pixels_per_unit), costs))
 
 
-def _total(workloads, frame_settings, lights, width, height, costs, pixels_per_unit, include_build):
-    result = estimate(workloads, frame_settings, lights, width, height, costs, pixels_per_unit)
-    return result if include_build else replace(result, build_seconds=0.0)
-
-
-def _fits(result, particle_budget, time_budget):
-    return result.particles <= particle_budget and result.build_seconds + result.frame_seconds <= time_budget
+def _fits(result, particle_budget, time_budget, include_build, include_frame):
+    seconds_ = include_build * result.build_seconds + include_frame * result.frame_seconds
+    return result.particles <= particle_budget and seconds_ <= time_budget
 
 
 def _changed(workload, name, value):
@@ -248,22 +248,25 @@ def _candidates(workload, frame_settings):
 
 
 def check_budget(names, workloads, frame_settings, lights, width, height, costs, particle_budget, time_budget,
-                 pixels_per_unit=None, include_build=True):
+                 pixels_per_unit=None, include_build=True, include_frame=True):
     """The Estimate of building ``workloads`` (clouds ``names``) and one frame, or CloudError naming
     the counts and the one setting of the largest cloud that would bring it within
-    ``particle_budget`` particles and ``time_budget`` seconds (build + frame)."""
+    ``particle_budget`` particles and ``time_budget`` seconds (of the build and the frame, those
+    included)."""
     workloads = list(workloads)
-    args = (frame_settings, lights, width, height, costs, pixels_per_unit, include_build)
-    result = _total(workloads, *args)
-    if _fits(result, particle_budget, time_budget):
+    view = (lights, width, height, costs, pixels_per_unit)
+    limits = (particle_budget, time_budget, include_build, include_frame)
+    result = estimate(workloads, frame_settings, *view)
+    if _fits(result, *limits):
         return result
     largest = max(range(len(workloads)), key=lambda i: workloads[i].particles)
     fix = "lower the particle count of the particle system"
     for action, value, changed, changed_settings in _candidates(workloads[largest], frame_settings):
         trial = workloads[:largest] + [changed] + workloads[largest + 1:]
-        if _fits(_total(trial, changed_settings, *args[1:]), particle_budget, time_budget):
+        if _fits(estimate(trial, changed_settings, *view), *limits):
             fix = f"{action} {value}"
             break
+    over = "a build" if not include_frame else "a frame" if not include_build else "a build and a frame"
     raise CloudError(f"cloud {names[largest]!r} would have {result.summary()}, over the budget of "
-                     f"{particle_budget:,} particles and {time_budget:g} s: {fix}, raise the budget in the "
-                     "add-on's preferences, or pass allow_large=True")
+                     f"{particle_budget:,} particles and {time_budget:g} s for {over}: {fix}, raise the budget "
+                     "in the add-on's preferences, or pass allow_large=True")

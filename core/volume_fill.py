@@ -231,6 +231,27 @@ def fill_mesh_volume(vertices, triangles, spacing, seed=0, jitter=0.35):
     its volume if that is inside, otherwise the inside point nearest the centroid on a grid of
     halved spacing (halved up to 6 times); empty only if even that finds none (a sliver).
     """
+    return run_steps(fill_steps(vertices, triangles, spacing, seed, jitter))
+
+
+def run_steps(steps):
+    """The value a step generator returns, running it to its end."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
+# Grid points tested per step of ``fill_steps``: about 30 ms each on llvmpipe's 2-core machine.
+FILL_STEP_POINTS = 20_000
+
+
+def fill_steps(vertices, triangles, spacing, seed=0, jitter=0.35, points_per_step=None):
+    """``fill_mesh_volume`` in steps (a generator): yields the fraction of the grid tested so far
+    and returns the centres, the same ones (the grid and its jitter are drawn first, whole).
+    ``points_per_step``: default FILL_STEP_POINTS."""
+    points_per_step = int(points_per_step or FILL_STEP_POINTS)
     verts = _as_vertices(vertices)
     tris = _as_triangles(triangles, len(verts))
     check_closed_mesh(tris)
@@ -241,9 +262,18 @@ def fill_mesh_volume(vertices, triangles, spacing, seed=0, jitter=0.35):
     rng = np.random.default_rng(seed)
     lo, hi = _bounds(verts, tris)
     grid = _jittered_grid(lo, hi, spacing, rng, jitter)
-    centers = grid[_inside(grid, verts, tris)]
+    inside = np.zeros(len(grid), dtype=bool)
+    for start in range(0, len(grid), points_per_step):
+        inside[start:start + points_per_step] = _inside(grid[start:start + points_per_step], verts, tris)
+        yield min(1.0, (start + points_per_step) / len(grid))
+    centers = grid[inside]
     if len(centers):
         return centers
+    return _fallback_center(verts, tris, spacing, rng, lo, hi)
+
+
+def _fallback_center(verts, tris, spacing, rng, lo, hi):
+    """The one block of a mesh too small for the grid (see ``fill_mesh_volume``)."""
     centroid = _volume_centroid(verts, tris)
     if _inside(centroid[None], verts, tris)[0]:
         return centroid[None]

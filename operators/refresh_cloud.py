@@ -1,10 +1,41 @@
-"""Refresh Cloud: rebuild the active cloud's blocks (after editing its mesh or particle system)."""
+"""Refresh Cloud: rebuild the active cloud's blocks (after editing its mesh or particle system),
+in steps with a progress bar; Esc cancels and keeps the blocks it had. Build Anyway: draw a cloud
+over the particle or time budget."""
 
 import bpy
+from bpy.props import BoolProperty
 
-from .. import api, budget, viewport_draw
+from .. import budget, scene_bridge, viewport_draw
 from ..core.model import CloudError
 from .common import ModePoll, active_cloud
+from .modal_steps import StepJob, modal_step, run_job
+
+
+def _make_job(operator, context):
+    """The job: a fresh build, put in the cache only at its end (cancelled, the old blocks stay)."""
+    obj = active_cloud(context)
+    depsgraph = context.evaluated_depsgraph_get()
+    if getattr(operator, "allow_large", False):
+        budget.confirm(obj)
+    elif not budget.confirmed(obj):
+        budget.check(context.scene, depsgraph, [obj], settings=obj.impostor_cloud.to_settings().validated(),
+                     frame=False)
+    result = {}
+
+    def steps():
+        yield from scene_bridge.build_steps(obj, depsgraph, fresh=True)
+        result["blocks"] = len(scene_bridge.block_set(obj, depsgraph))
+        yield 1.0
+
+    job = StepJob(f"Refresh Cloud {obj.name!r}", steps())
+    job.result = result
+    return job
+
+
+def _finished(operator, context, job):
+    viewport_draw.tag_viewports(context)
+    operator.report({"INFO"}, f"{context.active_object.name!r}: {job.result['blocks']} blocks")
+    return {"FINISHED"}
 
 
 class IMPOSTOR_CLOUDS_OT_refresh_cloud(ModePoll, bpy.types.Operator):
@@ -17,16 +48,30 @@ class IMPOSTOR_CLOUDS_OT_refresh_cloud(ModePoll, bpy.types.Operator):
     poll_modes = frozenset({"OBJECT", "EDIT_MESH"})
     poll_message = "Switch to Object or Edit Mode to refresh a cloud"
 
-    def execute(self, context):
+    allow_large: BoolProperty(name="Allow Large", default=False, options={"HIDDEN", "SKIP_SAVE"},
+                              description="Build even over the particle or time budget (the preferences)")
+
+    def invoke(self, context, event):
         try:
             obj = active_cloud(context)
-            count = api.refresh_cloud(obj)
+            if not budget.confirmed(obj):
+                budget.check(context.scene, context.evaluated_depsgraph_get(), [obj],
+                             settings=obj.impostor_cloud.to_settings().validated(), frame=False)
         except CloudError as error:
-            self.report({"ERROR"}, str(error))
-            return {"CANCELLED"}
-        viewport_draw.tag_viewports(context)
-        self.report({"INFO"}, f"{obj.name!r}: {count} blocks")
-        return {"FINISHED"}
+            if "allow_large=True" not in str(error):
+                self.report({"ERROR"}, str(error))
+                return {"CANCELLED"}
+            self.allow_large = True
+            return context.window_manager.invoke_confirm(self, event, title="Rebuild a large cloud?",
+                                                         message=str(error).split(": raise")[0].split(": lower")[0],
+                                                         confirm_text="Build Anyway", icon="WARNING")
+        return self.execute(context)
+
+    def execute(self, context):
+        return run_job(self, context, _make_job, _finished)
+
+    def modal(self, context, event):
+        return modal_step(self, context, event, _finished)
 
 
 class IMPOSTOR_CLOUDS_OT_build_anyway(ModePoll, bpy.types.Operator):

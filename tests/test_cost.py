@@ -58,9 +58,11 @@ def test_counts_before_building_match_the_built_cloud():
 def test_estimate_is_within_2x_of_the_measured_cost_over_a_sweep_of_block_counts():
     scene, obj = sphere_cloud(block_radius=0.5)
     api.render_frame(scene)   # shaders compiled: a per-session cost, not a per-frame one
-    budget._costs = None      # calibrated now, beside the measurements (the machine's load changes)
     rows = []
     for radius in (0.5, 0.3, 0.2, 0.13, 0.09):
+        # Calibrated again beside each measurement: this machine's load (five engineers on two
+        # cores) changes the cost of everything by up to 2x within minutes.
+        budget._costs = None
         obj.impostor_cloud.block_radius = radius
         obj.impostor_cloud.particle_radius = 0.24 * radius
         depsgraph = bpy.context.evaluated_depsgraph_get()
@@ -94,11 +96,11 @@ def test_api_refuses_a_cloud_over_the_particle_budget_and_names_the_fix():
     suggested = float(message.split("raise block_radius to ")[1].split(",")[0])
     settings = CloudSettings(block_radius=suggested, particles_per_block=250)
     depsgraph = bpy.context.evaluated_depsgraph_get()
-    # The fix is within the budget (particles and time) and not far above what is needed.
-    budget.check(bpy.context.scene, depsgraph, [obj], settings=settings, source="VOLUME")
+    # The fix is within the budget (particles and build time) and not far above what is needed.
+    budget.check(bpy.context.scene, depsgraph, [obj], settings=settings, source="VOLUME", frame=False)
     with pytest.raises(CloudError):
-        budget.check(bpy.context.scene, depsgraph, [obj], settings=settings.with_changes(block_radius=0.6 * suggested),
-                     source="VOLUME")
+        budget.check(bpy.context.scene, depsgraph, [obj], settings=settings.with_changes(block_radius=0.8 * suggested),
+                     source="VOLUME", frame=False)
 
 
 def test_refresh_and_render_refuse_over_a_lowered_budget_unless_allow_large(monkeypatch):
