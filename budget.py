@@ -141,3 +141,20 @@ def check(scene, depsgraph, clouds, width=256, height=256, view=None, allow_larg
 def built(clouds):
     """Whether every cloud of ``clouds`` has its blocks built."""
     return all(_built(obj) for obj in clouds)
+
+
+def animation_line(scene, frames):
+    """The first progress line of an animation render: the clouds' counts and the estimated time
+    of the clouds for ``frames`` frames at the scene's render size."""
+    percent = scene.render.resolution_percentage / 100.0
+    width, height = round(scene.render.resolution_x * percent), round(scene.render.resolution_y * percent)
+    try:
+        depsgraph = scene_bridge.evaluated_depsgraph(scene)
+        clouds = scene_bridge.cloud_objects(scene, depsgraph.view_layer)
+        view = scene_bridge.view_from_camera(scene, scene.camera, width, height, depsgraph)
+        result = estimate(scene, depsgraph, clouds, width, height, view)
+    except CloudError as error:
+        return f"estimate: not available ({error})"
+    total = result.build_seconds + frames * result.frame_seconds
+    return (f"estimate: {result.summary()} at {width} x {height}; the clouds of {frames} frame(s) in about "
+            f"{cost.duration(total)} (the scene's own render not counted)")

@@ -256,12 +256,15 @@ def _entry(obj, fresh=False):
     return entry
 
 
-def build_steps(obj, depsgraph, fresh=False):
+def build_steps(obj, depsgraph, fresh=False, announce=True):
     """The slow part of ``block_set`` in steps (a generator yielding its progress, 0 to 1): the
     prototypes and, for a Mesh Volume, the fill. Only when it ends is the result put in the
     cache (``block_set`` then only places the blocks), so stopping early changes nothing.
-    ``fresh``: rebuild even what is cached (Refresh Cloud)."""
+    ``fresh``: rebuild even what is cached (Refresh Cloud); ``announce``: bump ``generation()``
+    when the entry is new (the viewport's own refinement does not, or it would restart itself)."""
+    new = fresh or _cache_key(obj) not in _cache
     entry = _entry(obj, fresh)
+    new = new or _cache.get(_cache_key(obj)) is not entry
     yield 0.0
     if obj.impostor_cloud.source == "VOLUME":
         obj_eval = obj.evaluated_get(depsgraph)
@@ -269,7 +272,8 @@ def build_steps(obj, depsgraph, fresh=False):
         rotation = np.array(obj_eval.matrix_world.to_quaternion().to_matrix(), dtype=float)
         yield from _volume_center_steps(obj, obj_eval, entry, matrix, rotation)
     _cache[_cache_key(obj)] = entry
-    invalidate(obj, RENDER)   # a new generation: the viewport draws the new blocks
+    if new and announce:
+        invalidate(obj, RENDER)   # a new generation: the viewport draws the new blocks
     yield 1.0
 
 

@@ -212,7 +212,13 @@ class _Refinement:
             yield "calibrate"
         errors = dict(runtime["errors"])
         for obj in self._clouds():
-            _renderable_clouds([obj], self._depsgraph(), errors)
+            try:
+                # The prototypes and the fill, a few tens of ms a tick (core/volume_fill.fill_steps).
+                for _ in scene_bridge.build_steps(obj, self._depsgraph(), announce=False):
+                    yield "build"
+            except CloudError as error:
+                errors[obj.name] = str(error)
+            _renderable_clouds([obj], self._depsgraph(), errors)   # placed (or why it cannot be)
             yield "build"
         depsgraph = self._depsgraph()
         clouds = [obj for obj in self._clouds() if obj.name not in errors]

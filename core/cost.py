@@ -197,11 +197,11 @@ class Estimate:
     frame_seconds: float
 
     def summary(self):
-        return (f"{self.blocks:,} blocks, {self.particles:,} particles, about {_duration(self.build_seconds)} "
-                f"to build and {_duration(self.frame_seconds)} a frame")
+        return (f"{self.blocks:,} blocks, {self.particles:,} particles, about {duration(self.build_seconds)} "
+                f"to build and {duration(self.frame_seconds)} a frame")
 
 
-def _duration(value):
+def duration(value):
     return f"{value * 1000.0:.0f} ms" if value < 1.0 else f"{value:.1f} s"
 
 

@@ -11,7 +11,7 @@ import time
 import bpy
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from .. import api, compositing, scene_bridge
+from .. import api, budget, compositing, scene_bridge
 from ..core.model import CloudError
 
 FORMATS = {"PNG": ("png",), "EXR": ("exr",), "BOTH": ("png", "exr")}
@@ -39,7 +39,7 @@ def render_frames(scene, output_dir, frames, extensions=("png",), skip_existing=
             start = time.perf_counter()
             scene.frame_set(frame)
             # Without an EXR there is no depth layer to write: depth only where it meets the clouds.
-            image, info = api.render_frame(scene, with_scene=True, depth_layer="exr" in paths)
+            image, info = api.render_frame(scene, with_scene=True, depth_layer="exr" in paths, allow_large=True)
             if "png" in paths:
                 compositing.write_png(paths["png"], image, scene)
             if "exr" in paths:
@@ -107,6 +107,7 @@ class IMPOSTOR_CLOUDS_OT_render_animation(bpy.types.Operator):
             self.report({"ERROR"}, f"cannot create the output folder {output_dir}: {error.strerror}; choose another")
             return {"CANCELLED"}
         frames = range(scene.frame_start, scene.frame_end + 1, max(1, scene.frame_step))
+        self.report({"INFO"}, budget.animation_line(scene, len(frames)))   # the first progress line
         window_manager = context.window_manager
         window_manager.progress_begin(0, len(frames))
         try:

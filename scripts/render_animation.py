@@ -159,6 +159,7 @@ def main():
     frames = arguments.frames or range(scene.frame_start, scene.frame_end + 1)
     extensions = ("png", "exr") if arguments.format == "both" else (arguments.format,)
     os.makedirs(arguments.output, exist_ok=True)
+    print(importlib.import_module(package.__name__ + ".budget").animation_line(scene, len(frames)), flush=True)
     started = time.perf_counter()
     rendered = animation.render_frames(scene, arguments.output, frames, extensions, arguments.skip_existing,
                                        progress_printer(len(frames), started))

@@ -117,3 +117,11 @@ def test_refresh_and_render_refuse_over_a_lowered_budget_unless_allow_large(monk
     monkeypatch.setattr(budget, "budgets", lambda context=None: (10 ** 9, 1e-3, 0.1))    # 1 ms for a frame
     with pytest.raises(CloudError, match="over the budget of .* and 0.001 s"):
         api.render_frame(scene)
+
+
+def test_the_animation_estimate_line_names_the_counts_and_the_time():
+    scene, obj = sphere_cloud(block_radius=0.3)
+    line = budget.animation_line(scene, 24)
+    blocks = len(scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get()))
+    assert line.startswith("estimate: ") and f"{SIZE} x {SIZE}" in line and "24 frame(s)" in line
+    assert abs(int(line.split(" blocks")[0].split()[-1].replace(",", "")) - blocks) < 0.1 * blocks

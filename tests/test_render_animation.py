@@ -105,6 +105,8 @@ def test_the_blender_dash_p_form_renders_the_open_blend(blends, tmp_path):
     assert process.returncode == 0, process.stderr
     assert sorted(os.listdir(output)) == ["frame_0002.png", "frame_0003.png"]
     assert len(_progress_lines(process.stdout)) == 2
+    # The first progress line: the estimate (budget.animation_line).
+    assert process.stdout.split("\nframe ")[0].splitlines()[-1].startswith("estimate: ")
 
 
 def test_resume_renders_only_the_missing_frames(blends, tmp_path):
