@@ -30,7 +30,7 @@ _FRAMES = (
     (0.3, {"particles_per_block": 16, "prototype_count": 1, "rotations_per_prototype": 2, "particle_radius": 0.07},
      {"impostor_resolution": 16, "light_resolution": 128, "slices": 16}, 48),
     (0.15, {"particles_per_block": 8, "prototype_count": 1, "rotations_per_prototype": 1, "particle_radius": 0.03},
-     {"impostor_resolution": 8, "light_resolution": 16, "slices": 28}, 16),
+     {"impostor_resolution": 8, "light_resolution": 32, "slices": 28}, 32),
 )
 _CLOUD_RADIUS = 1.0
 _SUN = SunLight(direction=np.array([0.3, 0.2, -0.93]) / np.linalg.norm([0.3, 0.2, -0.93]), radiance=np.ones(3))

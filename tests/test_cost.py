@@ -31,10 +31,10 @@ def sphere_cloud(**settings):
     return scene, obj
 
 
-def best_of_two(function):
-    """The shorter of two timed calls, in seconds (this machine is shared: load comes and goes)."""
+def best_of(function, runs=3):
+    """The shortest of ``runs`` timed calls, in seconds (this machine is shared: load comes and goes)."""
     times = []
-    for _ in range(2):
+    for _ in range(runs):
         start = time.perf_counter()
         function()
         times.append(time.perf_counter() - start)
@@ -69,8 +69,8 @@ def test_estimate_is_within_2x_of_the_measured_cost_over_a_sweep_of_block_counts
         view = scene_bridge.view_from_camera(scene, scene.camera, SIZE, SIZE, depsgraph)
         estimate = budget.estimate(scene, depsgraph, [obj], SIZE, SIZE, view)
         blocks = api.refresh_cloud(obj, allow_large=True)
-        build = best_of_two(lambda: api.refresh_cloud(obj, allow_large=True))
-        frame = best_of_two(lambda: api.render_frame(scene, reuse=False, allow_large=True))
+        build = best_of(lambda: api.refresh_cloud(obj, allow_large=True))
+        frame = best_of(lambda: api.render_frame(scene, reuse=False, allow_large=True))
         rows.append((blocks, estimate.blocks, build, estimate.build_seconds, frame, estimate.frame_seconds))
     print("\nblocks (built, estimated), build s (measured, estimated), frame s (measured, estimated)")
     for row in rows:
