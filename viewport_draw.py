@@ -13,13 +13,15 @@ The frame budget (ui/preferences.py, 100 ms): before a new image, the cost of bu
 clouds and rendering it is estimated (budget.py). Within the budget it is rendered in the draw.
 Over it, the draw keeps showing the last finished image and starts a refinement that
 ``refine_tick`` (a timer, handlers.py) runs one step per tick: the blocks, then a coarse image
-(core/coarse.py, sized to the frame budget), then the full one; the Statistics panel says
+(core/coarse.py, sized to the frame budget), then the full one (its camera impostors, its light
+impostors and slices, its gather: a tick each); the Statistics panel says
 "Refining" meanwhile. An edit or a view change drops the refinement before its next step and the
 next draw starts a new one. A cloud over the particle or time budget is not built at all until
 confirmed (Build Anyway); its message is kept in ``runtime["errors"]``.
 """
 
 from collections import OrderedDict
+from dataclasses import replace
 import traceback
 
 import bpy
@@ -158,10 +160,11 @@ def _scene_depth(depsgraph, view, clouds, settings, blocks=None):
     return depth, "ran" if depth is not None else "skipped"
 
 
-def _frame(renderer, scene, depsgraph, view, blocks, settings, depth):
-    """Render ``blocks`` into ``renderer``'s texture; the Statistics panel's numbers updated."""
+def _frame(renderer, scene, depsgraph, view, blocks, settings, depth, lit=True):
+    """Render ``blocks`` into ``renderer``'s texture (``lit`` False: without the suns); the
+    Statistics panel's numbers updated."""
     scene_depth, depth_state = depth
-    lights = scene_bridge.sun_lights(scene, depsgraph, for_viewport=True)
+    lights = scene_bridge.sun_lights(scene, depsgraph, for_viewport=True) if lit else []
     viewport = gpu.state.viewport_get()
     try:
         result = renderer.render_texture(blocks, lights, view, settings, scene_depth=scene_depth)
@@ -186,7 +189,8 @@ def _render(state, scene, depsgraph, view, clouds, errors):
 
 class _Refinement:
     """The steps toward one view's image over the frame budget, one per ``refine_tick``: the
-    blocks of each cloud, a coarse image, the full image. Stale (and dropped) as soon as a cloud
+    blocks of each cloud (the fill in steps), a coarse image, the full image's camera impostors,
+    its light impostors and slices, its gather. Stale (and dropped) as soon as a cloud
     setting or the scene changes; a view change replaces it at the next draw."""
 
     def __init__(self, state, scene, view_layer, view, clouds, depth):
@@ -238,6 +242,15 @@ class _Refinement:
             yield "coarse"
             depsgraph = self._depsgraph()
             blocks = scene_bridge.merged_block_set(clouds, depsgraph)
+        # The camera impostors, then the light impostors and slices, through a one-pixel view (the
+        # renderer keeps them: they do not depend on the image size); the full image's tick is then
+        # only the gather.
+        pixel = replace(self.view, width=1, height=1)
+        for lit in (False, True):
+            _frame(self.state.renderer, self.scene, depsgraph, pixel, blocks, settings, (None, "off"), lit)
+            yield "prepare"
+        depsgraph = self._depsgraph()
+        blocks = scene_bridge.merged_block_set(clouds, depsgraph)
         self.state.texture = _frame(self.state.renderer, self.scene, depsgraph, self.view, blocks, settings,
                                     self.depth)
         yield "full"

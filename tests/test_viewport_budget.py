@@ -108,9 +108,13 @@ def test_over_the_budget_a_draw_shows_the_last_image_then_a_coarse_one_then_the_
     while viewport_draw.refining():
         viewport_draw.refine_tick()
         image, _, _ = timed_draw(scene)
-        steps.append((viewport_draw.runtime["blocks"], image))
-    coarse_blocks, coarse = steps[-2]
-    full_blocks, full = steps[-1]
+        steps.append((viewport_draw.runtime["blocks"], image, dict(viewport_draw.runtime["counters"])))
+    coarse_blocks, coarse, _ = steps[-4]
+    full_blocks, full, counters = steps[-1]
+    # The full image's last tick is its gather alone: impostors and light slices were made before.
+    assert counters["impostor"] == counters["light"] == "reused"
+    for _, kept, _ in steps[-3:-1]:
+        np.testing.assert_array_equal(kept, coarse)      # meanwhile the coarse image stays up
     assert coarse_blocks < full_blocks == len(scene_bridge.block_set(bpy.data.objects["Cloud"],
                                                                      bpy.context.evaluated_depsgraph_get()))
     # The coarse cloud has the full one's coverage and brightness, roughly (fewer, larger blocks).
