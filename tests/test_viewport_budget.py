@@ -46,7 +46,7 @@ def scene():
 def timed_draw(scene):
     view, depsgraph = camera_view(scene)
     start = time.perf_counter()
-    image, drawn = draw_offscreen(scene, view, depsgraph, occluders=False)
+    image, drawn = draw_offscreen(scene, view, depsgraph, occluders=False, settle=False)
     return image, drawn, time.perf_counter() - start
 
 

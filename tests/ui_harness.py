@@ -103,9 +103,20 @@ def camera_view(scene):
     return scene_bridge.view_from_camera(scene, scene.camera, width, height, depsgraph), depsgraph
 
 
-def draw_offscreen(scene, view, depsgraph, occluders=True, view_id="test"):
+def draw_offscreen(scene, view, depsgraph, occluders=True, view_id="test", settle=True):
     """What a viewport does: its objects' depth first, then the POST_VIEW clouds. Returns the
-    (H, W, 4) colour and draw_clouds' answer."""
+    (H, W, 4) colour and draw_clouds' answer. ``settle``: when the draw left work to the
+    refinement timer (over the frame budget), run its ticks to the end and draw again, as the
+    viewport redraws after each tick: the image once it has settled."""
+    image, drawn = _draw_once(scene, view, depsgraph, occluders, view_id)
+    if settle and viewport_draw.refining():
+        while viewport_draw.refining():
+            viewport_draw.refine_tick()
+        image, drawn = _draw_once(scene, view, depsgraph, occluders, view_id)
+    return image, drawn
+
+
+def _draw_once(scene, view, depsgraph, occluders, view_id):
     width, height = view.width, view.height
     offscreen = gpu.types.GPUOffScreen(width, height, format="RGBA32F")
     clouds = scene_bridge.cloud_objects(scene, for_viewport=True)
