@@ -304,8 +304,11 @@ def _new_image(state, scene, depsgraph, view, view_layer, clouds):
         state.texture = _render(state, scene, depsgraph, view, within, errors)
         return
     settings = scene_bridge.render_settings(scene, within)
+    # The depth is read now (the framebuffer is the viewport's only in the draw): built blocks
+    # tell whether an object can touch them, otherwise it is read anyway.
+    blocks = scene_bridge.merged_block_set(within, depsgraph) if budget.built(within) else None
     state.job = _Refinement(state, scene, view_layer or depsgraph.view_layer, view, within,
-                            _scene_depth(depsgraph, view, within, settings))
+                            _scene_depth(depsgraph, view, within, settings, blocks))
     runtime["refining"] = True
     from . import handlers   # here: handlers imports this module
     handlers.start_refining()
@@ -326,6 +329,9 @@ def refine_tick():
         except (CloudError, ReferenceError) as error:
             state.job = None
             runtime["error"] = str(error)
+        except Exception:  # noqa: BLE001 - a bug: printed once, the timer goes on for the other views
+            state.job = None
+            traceback.print_exc()
         tag_viewports()
     runtime["refining"] = any(state.job is not None for state in _views.values())
     return 0.0 if runtime["refining"] else None
