@@ -229,22 +229,25 @@ def _changed(workload, name, value):
     return replace(workload, **{name: value})
 
 
-def _candidates(workload, frame_settings):
-    """(setting, value, workload, frame settings) changes that lower the cost, smallest first."""
+def _sequences(workload, frame_settings):
+    """Per setting, the changes that lower the cost, 5 to 10 % a step: lists of
+    (action, value, workload, frame settings)."""
+    sequences = []
     if workload.grid_points:
-        for step in range(1, 80):
-            radius = workload.block_radius * 1.05 ** step
-            yield "raise block_radius to", f"{radius:.3g}", _changed(workload, "block_radius", radius), frame_settings
-    per_block = workload.particles_per_block
-    while per_block > 1:
-        per_block = int(per_block * 0.9)
-        yield "lower particles_per_block to", str(per_block), _changed(workload, "particles_per_block",
-                                                                     max(1, per_block)), frame_settings
-    resolution = frame_settings.impostor_resolution
-    while resolution > 16:
-        resolution = max(16, int(resolution * 0.9))
-        yield "lower impostor_resolution to", str(resolution), workload, replace(frame_settings,
-                                                                                 impostor_resolution=resolution)
+        radii = [workload.block_radius * 1.05 ** step for step in range(1, 80)]
+        sequences.append([("raise block_radius to", f"{r:.3g}", _changed(workload, "block_radius", r), frame_settings)
+                          for r in radii])
+    counts = sorted({max(1, int(workload.particles_per_block * 0.9 ** step)) for step in range(1, 60)}, reverse=True)
+    sequences.append([("lower particles_per_block to", str(n), _changed(workload, "particles_per_block", n),
+                       frame_settings) for n in counts if n < workload.particles_per_block])
+    resolutions = sorted({max(16, int(frame_settings.impostor_resolution * 0.9 ** step)) for step in range(1, 40)},
+                         reverse=True)
+    sequences.append([("lower impostor_resolution to", str(r), workload, replace(frame_settings, impostor_resolution=r))
+                      for r in resolutions if r < frame_settings.impostor_resolution])
+    if frame_settings.impostor_views > 1:
+        sequences.append([("lower impostor_views to", str(v), workload, replace(frame_settings, impostor_views=v))
+                          for v in range(frame_settings.impostor_views - 1, 0, -1)])
+    return sequences
 
 
 def check_budget(names, workloads, frame_settings, lights, width, height, costs, particle_budget, time_budget,
@@ -260,12 +263,14 @@ def check_budget(names, workloads, frame_settings, lights, width, height, costs,
     if _fits(result, *limits):
         return result
     largest = max(range(len(workloads)), key=lambda i: workloads[i].particles)
-    fix = "lower the particle count of the particle system"
-    for action, value, changed, changed_settings in _candidates(workloads[largest], frame_settings):
-        trial = workloads[:largest] + [changed] + workloads[largest + 1:]
-        if _fits(estimate(trial, changed_settings, *view), *limits):
-            fix = f"{action} {value}"
-            break
+    # The setting that fits in the fewest steps: the one that costs the most.
+    fix, fewest = "lower the particle count of the particle system", None
+    for sequence in _sequences(workloads[largest], frame_settings):
+        for steps, (action, value, changed, changed_settings) in enumerate(sequence[:fewest]):
+            trial = workloads[:largest] + [changed] + workloads[largest + 1:]
+            if _fits(estimate(trial, changed_settings, *view), *limits):
+                fix, fewest = f"{action} {value}", steps
+                break
     over = "a build" if not include_frame else "a frame" if not include_build else "a build and a frame"
     raise CloudError(f"cloud {names[largest]!r} would have {result.summary()}, over the budget of "
                      f"{particle_budget:,} particles and {time_budget:g} s for {over}: {fix}, raise the budget "
