@@ -11,7 +11,8 @@ an object's bounding box can touch the clouds' screen rectangle and depth range.
 
 The frame budget (ui/preferences.py, 100 ms): before a new image, the cost of building the
 clouds and rendering it is estimated (budget.py). Within the budget it is rendered in the draw.
-Over it, the draw keeps showing the last finished image and starts a refinement that
+Over it, the draw shows a coarse image when one fits the budget and its blocks are built (else
+the last finished image stays) and starts a refinement that
 ``refine_tick`` (a timer, handlers.py) runs one step per tick: the blocks, then a coarse image
 (core/coarse.py, sized to the frame budget), then the full one (its camera impostors, its light
 impostors and slices, its gather: a tick each); the Statistics panel says
@@ -198,6 +199,7 @@ class _Refinement:
         self.names = [obj.name for obj in clouds]
         self.depth = depth
         self.generations = (scene_bridge.generation(), _scene_generation, scene.frame_float)
+        self.coarse_drawn = False   # the draw already made the coarse image
         self.steps = self._steps()
 
     def stale(self):
@@ -232,8 +234,8 @@ class _Refinement:
             return
         settings = scene_bridge.render_settings(self.scene, clouds)
         blocks = scene_bridge.merged_block_set(clouds, depsgraph)
-        level = _coarse_level(blocks, settings, self.scene, depsgraph, self.view)
-        if level is not None:
+        level, _ = _coarse_level(blocks, settings, self.scene, depsgraph, self.view)
+        if level is not None and not self.coarse_drawn:
             if self.state.coarse is None:
                 self.state.coarse = CloudRenderer()
             view = level.view(self.view)
@@ -260,8 +262,9 @@ class _Refinement:
 _COARSE_FACTORS = (0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625)
 
 
-def _coarse_level(blocks, settings, scene, depsgraph, view):
-    """The finest coarse Level whose image fits the frame budget, None when the full one does."""
+def _coarse_level(blocks, settings, scene, depsgraph, view, measure=True):
+    """(Level, fits): the finest coarse Level whose image fits the frame budget (None when the
+    full one does), else the coarsest and False."""
     _, _, frame_budget = budgets()
     lights = max(1, len(scene_bridge.sun_lights(scene, depsgraph, for_viewport=True)))
     center = np.asarray(blocks.centers, dtype=float).reshape(-1, 3).mean(axis=0) if len(blocks) else np.zeros(3)
@@ -271,9 +274,9 @@ def _coarse_level(blocks, settings, scene, depsgraph, view):
         features = cost.frame_features([workload], settings if level is None else level.settings(settings), lights,
                                        coarse_view.width, coarse_view.height,
                                        budget.pixels_per_unit(coarse_view, center))
-        if cost.seconds(features, budget.costs()) <= frame_budget:
-            return level
-    return level
+        if cost.seconds(features, budget.costs(measure)) <= frame_budget:
+            return level, True
+    return level, False
 
 
 def _coarse_depth(depth, view):
@@ -309,9 +312,25 @@ def _new_image(state, scene, depsgraph, view, view_layer, clouds):
     blocks = scene_bridge.merged_block_set(within, depsgraph) if budget.built(within) else None
     state.job = _Refinement(state, scene, view_layer or depsgraph.view_layer, view, within,
                             _scene_depth(depsgraph, view, within, settings, blocks))
+    if blocks is not None:
+        _coarse_now(state, scene, depsgraph, view, blocks, settings)
     runtime["refining"] = True
     from . import handlers   # here: handlers imports this module
     handlers.start_refining()
+
+
+def _coarse_now(state, scene, depsgraph, view, blocks, settings):
+    """The coarse image in the draw itself when it fits the frame budget (a camera orbit then
+    shows a live coarse cloud, as Blender's own viewports do)."""
+    level, fits = _coarse_level(blocks, settings, scene, depsgraph, view, measure=False)
+    if level is None or not fits:
+        return
+    if state.coarse is None:
+        state.coarse = CloudRenderer()
+    coarse_view = level.view(view)
+    state.texture = _frame(state.coarse, scene, depsgraph, coarse_view, level.blocks(blocks),
+                           level.settings(settings), _coarse_depth(state.job.depth, coarse_view))
+    state.job.coarse_drawn = True
 
 
 def refine_tick():

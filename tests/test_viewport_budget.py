@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from impostor_clouds import api, budget, handlers, scene_bridge, viewport_draw
+from impostor_clouds.core.model import View
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from scene_builders import cube_cloud_scene
 from ui_harness import camera_view, draw_offscreen, run
@@ -170,3 +171,21 @@ def test_the_refinement_timer_is_removed_on_file_load_and_unregister(scene):
     assert handlers.refine_timer_installed()
     bpy.ops.wm.read_factory_settings(use_empty=True)
     assert not handlers.refine_timer_installed() and not viewport_draw.refining()
+
+
+def test_orbiting_a_built_cloud_over_the_budget_draws_a_live_coarse_image(scene):
+    bpy.data.objects["Cloud"].impostor_cloud.block_radius = 0.2
+    timed_draw(scene)
+    finish_refining()
+    view, depsgraph = camera_view(scene)
+    full, _ = draw_offscreen(scene, view, depsgraph, occluders=False, settle=False)
+    blocks = viewport_draw.runtime["blocks"]
+    turned = view.view_matrix.copy()
+    turned[0, 3] += 0.3                                  # the camera moved: a new image is needed
+    start = time.perf_counter()
+    coarse, drawn = draw_offscreen(scene, View(turned, view.projection_matrix, view.width, view.height), depsgraph,
+                                   occluders=False, settle=False)
+    seconds = time.perf_counter() - start
+    assert drawn and seconds < DRAW_LIMIT and viewport_draw.runtime["refining"]
+    assert viewport_draw.runtime["blocks"] < blocks or viewport_draw.runtime["particles"] < blocks * 50
+    assert np.abs(coarse - full).max() > 0.05            # the moved view, coarse, not the old image
