@@ -189,3 +189,19 @@ def test_orbiting_a_built_cloud_over_the_budget_draws_a_live_coarse_image(scene)
     assert drawn and seconds < DRAW_LIMIT and viewport_draw.runtime["refining"]
     assert viewport_draw.runtime["blocks"] < blocks or viewport_draw.runtime["particles"] < blocks * 50
     assert np.abs(coarse - full).max() > 0.05            # the moved view, coarse, not the old image
+
+
+def test_build_anyway_draws_a_cloud_over_the_budget_until_its_settings_change(scene, monkeypatch):
+    monkeypatch.setattr(budget, "budgets", lambda context=None: (5000, TIME_BUDGET, FRAME_BUDGET))
+    obj = bpy.data.objects["Cloud"]
+    obj.impostor_cloud.block_radius = 0.3                # about 300 blocks of 50: over 5,000 particles
+    _, drawn, _ = timed_draw(scene)
+    assert not drawn and viewport_draw.runtime["over_budget"] == ["Cloud"]
+    assert run(bpy.ops.impostor_clouds.build_anyway, obj) == {"FINISHED"}
+    timed_draw(scene)
+    finish_refining()
+    image, drawn, _ = timed_draw(scene)
+    assert drawn and viewport_draw.runtime["over_budget"] == [] and image[..., 3].max() > 0.3
+    obj.impostor_cloud.block_radius = 0.25               # another over-budget state: asked again
+    _, drawn, _ = timed_draw(scene)
+    assert viewport_draw.runtime["over_budget"] == ["Cloud"]
