@@ -16,7 +16,7 @@ import time
 import bpy
 import numpy as np
 
-from . import bake_volume as _bake_volume, compositing, gpu_start, properties, scene_bridge, source_display
+from . import bake_volume as _bake_volume, budget, compositing, gpu_start, properties, scene_bridge, source_display
 from .core import particles
 from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError, SceneSettings
@@ -58,7 +58,7 @@ def _alive(obj, what="object"):
     return obj
 
 
-def create_cloud(obj, source=None, **settings):
+def create_cloud(obj, source=None, allow_large=False, build=True, **settings):
     """Make ``obj`` a cloud source and return it.
 
     ``source``: "VOLUME" (fill the closed mesh) or "PARTICLES" (one block per particle of its
@@ -66,6 +66,10 @@ def create_cloud(obj, source=None, **settings):
     VOLUME. ``settings``: any ``CloudSettings`` fields, e.g. ``density=4.0`` (the frame-wide
     ones, such as ``self_shadowing``, are the scene's: ``set_render_settings``). A VOLUME cloud is
     built once here, so an open or empty mesh is reported now, not at the first render.
+    A cloud over the preferred particle budget, or whose build would take longer than the time
+    budget (budget.py), raises CloudError naming its counts and the setting that would fix it,
+    unless ``allow_large=True``. ``build=False``
+    leaves the build to the first render (Make Cloud builds it in steps, cancellably).
     """
     names = [item[0] for item in properties.SOURCES]
     _alive(obj)
@@ -77,13 +81,16 @@ def create_cloud(obj, source=None, **settings):
         raise CloudError(f"{obj.name!r} has no particle system: add one, or use source='VOLUME' on a closed mesh")
     if source == "VOLUME" and obj.type != "MESH":
         raise CloudError(f"{obj.name!r} is a {obj.type.lower()}, not a mesh: a VOLUME cloud needs a closed mesh")
+    budget.check(bpy.context.scene, bpy.context.evaluated_depsgraph_get(), [obj], allow_large=allow_large,
+                 settings=properties.settings_from_object(obj).with_changes(**settings).validated(), source=source,
+                 frame=False)
     group = obj.impostor_cloud
     group.to_settings().with_changes(**settings)   # a scene or unknown setting: CloudError, nothing changed
     before = {name: _plain(getattr(group, name)) for name in ("enabled", "source", *settings)}
     properties.apply_settings(obj, **settings)   # validates everything before changing anything
     group.source = source
     group.enabled = True
-    if source == "VOLUME":
+    if source == "VOLUME" and build:
         try:
             scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get())
         except CloudError:
@@ -120,10 +127,13 @@ def _cloud(obj):
     return obj
 
 
-def refresh_cloud(obj):
+def refresh_cloud(obj, allow_large=False):
     """Rebuild cloud ``obj``'s blocks from its current mesh or particles (after editing them);
-    returns the number of blocks."""
-    scene_bridge.invalidate(_cloud(obj), scene_bridge.BLOCKS)
+    returns the number of blocks. Over the particle budget or a build over the time budget:
+    CloudError unless ``allow_large=True``."""
+    budget.check(bpy.context.scene, bpy.context.evaluated_depsgraph_get(), [_cloud(obj)], allow_large=allow_large,
+                 settings=obj.impostor_cloud.to_settings().validated(), frame=False)
+    scene_bridge.invalidate(obj, scene_bridge.BLOCKS)
     return len(scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get()))
 
 
@@ -143,15 +153,18 @@ def bake_volume(obj, folder, voxel_size, frames=None):
     return _bake_volume.bake(scene, _cloud(obj), bpy.path.abspath(str(folder)), voxel_size, frames)
 
 
-def _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialias):
+def _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialias, allow_large):
     """What one frame renders, read from ``depsgraph``: dict of ``clouds``, ``view``, ``blocks``,
     ``lights``, ``settings`` and ``occluders`` (compositing.occluder_triangles, or None: not
     wanted, ``depth_layer`` None, or not in view) with ``occluders_ms``; the settings carry
-    ``antialias``."""
+    ``antialias``. Over the preferred budgets (budget.py) a CloudError, unless ``allow_large``."""
     clouds = scene_bridge.cloud_objects(scene, depsgraph.view_layer)
     if not clouds:
         raise CloudError(f"scene {scene.name!r} has no visible cloud: make an object a cloud (create_cloud)")
     view = scene_bridge.view_from_camera(scene, camera, width, height, depsgraph)
+    # The estimate before any block is built, at the size the gather really draws.
+    budget.check(scene, depsgraph, clouds, width * antialias, height * antialias, supersampled_view(view, antialias),
+                 allow_large)
     blocks = scene_bridge.merged_block_set(clouds, depsgraph)
     settings = replace(scene_bridge.render_settings(scene, clouds), antialias=antialias)
     frame = {"clouds": clouds, "view": view, "blocks": blocks, "lights": scene_bridge.sun_lights(scene, depsgraph),
@@ -166,7 +179,7 @@ def _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialia
 
 
 def render_frame(scene, camera=None, width=None, height=None, with_scene=False, depth_layer=True, reuse=True,
-                 antialias=None):
+                 antialias=None, allow_large=False):
     """Render every visible cloud of ``scene`` from ``camera`` (default the scene camera).
 
     Size: the scene's resolution times its percentage unless ``width`` and ``height`` are
@@ -190,7 +203,11 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
 
     ``antialias`` n (1 to 8; default the scene's Final Anti-Aliasing, ``final_antialias``, 2 unless
     changed): n x n samples per pixel, box-filtered, as Cycles averages over the pixel; the scene
-    depth is drawn at n times the size, so object edges inside the cloud composite without a ring (info ``scene_depth``: the nearest of each pixel's samples).
+    depth is drawn at n times the size, so object edges inside the cloud composite without a ring
+    (info ``scene_depth``: the nearest of each pixel's samples).
+
+    A frame (with the build of clouds not built yet) over the preferred particle or time budget
+    raises CloudError naming the counts and the fix, unless ``allow_large=True``.
     """
     antialias = check_subpixels(scene.impostor_clouds.final_antialias if antialias is None else antialias,
                                 "antialias")
@@ -208,9 +225,11 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
         # Clouds and occluders from the one depsgraph the render evaluates (render particle
         # amounts and visibility), the one Blender's own render underneath them sees too.
         frame = compositing.in_render_depsgraph(
-            scene, lambda depsgraph: _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialias))
+            scene, lambda depsgraph: _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialias,
+                                             allow_large))
     else:
-        frame = _frame_inputs(scene, camera, width, height, scene_bridge.evaluated_depsgraph(scene), None, antialias)
+        frame = _frame_inputs(scene, camera, width, height, scene_bridge.evaluated_depsgraph(scene), None, antialias,
+                              allow_large)
     clouds, view, blocks, lights, settings = (frame[key] for key in ("clouds", "view", "blocks", "lights", "settings"))
     bridge_ms = (time.perf_counter() - start) * 1000.0 - frame["occluders_ms"]
     depth_start = time.perf_counter()

@@ -1,18 +1,19 @@
 """Every handler the add-on installs, in one place: the 3D viewport's POST_VIEW draw handler; the
 app handlers that ask for redraws and release GPU resources; Blender's render handlers
 (native_render.py) and the one-shot timer that shows F12's composite in the interface; the
+viewport's refinement timer (``viewport_draw.refine_tick``, registered while a view refines); the
 Render menu entries. (The modal frame jobs add and remove their own event timer.)
 
 ``register`` adds them, ``unregister`` removes them and frees every GPU resource. Loading a
-file removes the draw handler and frees the GPU resources before the file changes (load_pre),
-and adds the draw handler again once it is loaded (load_post).
+file removes the draw handler and the timer and frees the GPU resources before the file changes
+(load_pre), and adds the draw handler again once it is loaded (load_post).
 """
 
 import bpy
 from bpy.app.handlers import persistent
 
 from . import api, native_render, scene_bridge, viewport_draw
-from .gpu_shaders.context import ensure_gpu
+from .gpu_start import ensure_gpu
 from .operators.render_image import render_menu_entry
 
 _draw_handle = None
@@ -33,6 +34,22 @@ def _remove_draw_handler():
 
 def draw_handler_installed():
     return _draw_handle is not None
+
+
+def start_refining():
+    """Run ``viewport_draw.refine_tick`` on a timer until no view refines (it then unregisters
+    itself by returning None)."""
+    if not bpy.app.timers.is_registered(viewport_draw.refine_tick):
+        bpy.app.timers.register(viewport_draw.refine_tick, first_interval=0.0)
+
+
+def stop_refining():
+    if bpy.app.timers.is_registered(viewport_draw.refine_tick):
+        bpy.app.timers.unregister(viewport_draw.refine_tick)
+
+
+def refine_timer_installed():
+    return bpy.app.timers.is_registered(viewport_draw.refine_tick)
 
 
 def _matters(depsgraph):
@@ -56,6 +73,7 @@ def _on_frame_change(scene, depsgraph=None):
 
 
 def _release_gpu():
+    stop_refining()
     viewport_draw.free()
     api.release_gpu()
     scene_bridge.invalidate_all()

@@ -21,7 +21,7 @@ from .core.model import (BLOCK_GEOMETRY, INVALIDATES, INVALIDATION_CLASSES, PER_
                          BlockSet, CloudError, CloudSettings, RenderSettings, SceneSettings, SunLight, View)
 from .core.slice_count import AUTO_SLICES
 from .core.particles import blocks_from_centers, make_prototypes, merge_block_sets, swirl
-from .core.volume_fill import fill_mesh_volume
+from .core.volume_fill import fill_steps, run_steps
 from .scene_depth import evaluated_mesh_arrays
 
 # What a settings change invalidates (see ``invalidate``): a class of core.model.INVALIDATES, or
@@ -201,7 +201,11 @@ def render_settings(scene, clouds):
     slices, light map, the frame-wide switches) and the clouds' quality, the largest impostor
     resolution and views any cloud asks for (each cloud renders at least at its own). A scene
     property named like another RenderSettings field (a scene setting added later) is passed on."""
-    settings = [obj.impostor_cloud.to_settings().validated() for obj in clouds]
+    return frame_render_settings(scene, [obj.impostor_cloud.to_settings().validated() for obj in clouds])
+
+
+def frame_render_settings(scene, settings):
+    """``render_settings`` of clouds with the CloudSettings ``settings`` (a list, one per cloud)."""
     if not settings:
         raise CloudError("there is no cloud: make an object a cloud first (Make Cloud)")
     group = scene.impostor_clouds
@@ -218,7 +222,12 @@ def render_settings(scene, clouds):
 
 
 def _volume_centers(obj, obj_eval, entry, matrix, rotation):
-    """World block centres filling the object's mesh.
+    """World block centres filling the object's mesh (``_volume_center_steps`` run to its end)."""
+    return run_steps(_volume_center_steps(obj, obj_eval, entry, matrix, rotation))
+
+
+def _volume_center_steps(obj, obj_eval, entry, matrix, rotation):
+    """World block centres filling the object's mesh, in steps (yields the fill's progress).
 
     The fill runs in the object's ROTATION frame (world axes turned with the object, scale and
     modifiers applied): the spacing stays exactly block_radius in world units even under
@@ -238,8 +247,8 @@ def _volume_centers(obj, obj_eval, entry, matrix, rotation):
     # Rotating the object moves this frame matrix only by rounding: compare it with a tolerance.
     if not (_same_arrays(entry.fill_inputs[:2], (vertices, triangles))
             and np.allclose(entry.fill_inputs[2], frame, rtol=0.0, atol=1e-6 * np.abs(frame).max())):
-        entry.fill_centers = fill_mesh_volume(vertices @ frame.T, triangles, entry.settings.block_radius,
-                                              entry.settings.seed)
+        entry.fill_centers = yield from fill_steps(vertices @ frame.T, triangles, entry.settings.block_radius,
+                                                   entry.settings.seed)
         entry.fill_inputs = (vertices, triangles, frame)
     if len(entry.fill_centers) == 0:
         raise CloudError(f"the mesh of {obj.name!r} is thinner than a block: no block centre lies "
@@ -284,13 +293,24 @@ def _values(settings, names):
     return tuple((name, getattr(settings, name)) for name in names)
 
 
-def _entry(obj, settings, source):
-    """The object's cache entry, made anew when its geometry changed, its prototypes when they did."""
+def _cloud_settings(obj):
+    """The validated CloudSettings of cloud ``obj`` (CloudError naming the object)."""
+    try:
+        return obj.impostor_cloud.to_settings().validated()
+    except CloudError as error:
+        raise CloudError(f"cloud {obj.name!r}: {error}") from None
+
+
+def _entry(obj, settings, source, fresh=False, store=True):
+    """The object's cache entry, made anew when its geometry changed (or ``fresh``), its
+    prototypes when they did; a new entry goes into the cache only with ``store``."""
     key = _cache_key(obj)
     entry = _cache.get(key)
     geometry = (source, *_values(settings, _GEOMETRY_FIELDS))
-    if entry is None or entry.geometry != geometry:
-        entry = _cache[key] = _Built(geometry=geometry, settings=settings)
+    if fresh or entry is None or entry.geometry != geometry:
+        entry = _Built(geometry=geometry, settings=settings)
+        if store:
+            _cache[key] = entry
     entry.settings = settings
     prototype_inputs = _values(settings, _PROTOTYPE_FIELDS)
     if entry.prototype_inputs != prototype_inputs:
@@ -328,6 +348,27 @@ def _placed(obj, obj_eval, entry, settings, matrix, rotation, scene):
     return placed
 
 
+def build_steps(obj, depsgraph, fresh=False, announce=True):
+    """The slow part of ``block_set`` in steps (a generator yielding its progress, 0 to 1): the
+    prototypes and, for a Mesh Volume, the fill. Only when it ends is the result put in the
+    cache (``block_set`` then only places the blocks), so stopping early changes nothing.
+    ``fresh``: rebuild even what is cached (Refresh Cloud); ``announce``: bump ``generation()``
+    when the entry is new (the viewport's own refinement does not, or it would restart itself)."""
+    new = fresh or _cache_key(obj) not in _cache
+    entry = _entry(obj, _cloud_settings(obj), obj.impostor_cloud.source, fresh, store=False)
+    new = new or _cache.get(_cache_key(obj)) is not entry
+    yield 0.0
+    if obj.impostor_cloud.source == "VOLUME":
+        obj_eval = obj.evaluated_get(depsgraph)
+        matrix = np.array(obj_eval.matrix_world, dtype=float)
+        rotation = np.array(obj_eval.matrix_world.to_quaternion().to_matrix(), dtype=float)
+        yield from _volume_center_steps(obj, obj_eval, entry, matrix, rotation)
+    _cache[_cache_key(obj)] = entry
+    if new and announce:
+        invalidate(obj, RENDER)   # a new generation: the viewport draws the new blocks
+    yield 1.0
+
+
 def block_set(obj, depsgraph):
     """The world BlockSet of one cloud source at the depsgraph's frame (CloudError naming the
     object when it cannot be a cloud).
@@ -340,10 +381,7 @@ def block_set(obj, depsgraph):
     Swirl: the whole cloud turned by ``swirl_speed * time`` (time = frame / fps) about the
     object's local Z axis through its origin.
     """
-    try:
-        settings = obj.impostor_cloud.to_settings().validated()
-    except CloudError as error:
-        raise CloudError(f"cloud {obj.name!r}: {error}") from None
+    settings = _cloud_settings(obj)
     entry = _entry(obj, settings, obj.impostor_cloud.source)
     obj_eval = obj.evaluated_get(depsgraph)
     matrix = np.array(obj_eval.matrix_world, dtype=float)

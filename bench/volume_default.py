@@ -27,7 +27,7 @@ from .. import scene_bridge
 from ..core.model import RenderSettings
 from ..core.particles import expand_particles, flat_blocks
 from ..core.reference_continuous import render_continuous
-from ..gpu_shaders.context import ensure_gpu
+from ..gpu_start import ensure_gpu
 from ..gpu_shaders.renderer import CloudRenderer
 from ..gpu_shaders.volume_pass import VolumePass
 from . import configs, cycles_reference, metrics

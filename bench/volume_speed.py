@@ -24,7 +24,7 @@ from dataclasses import replace
 
 from ..core.model import RenderSettings
 from ..core.particles import flat_blocks
-from ..gpu_shaders.context import ensure_gpu
+from ..gpu_start import ensure_gpu
 from ..gpu_shaders.renderer import CloudRenderer
 from ..gpu_shaders.volume_pass import VOLUME_SLICES, VolumePass, grid_size
 from . import configs

@@ -11,7 +11,7 @@ import time
 import bpy
 from bpy.props import BoolProperty, EnumProperty, StringProperty
 
-from .. import api, compositing, scene_bridge
+from .. import api, budget, compositing, scene_bridge
 from ..core.model import CloudError
 from .frame_job import FrameJob
 
@@ -33,7 +33,8 @@ def render_one_frame(scene, output_dir, frame, extensions=("png",), skip_existin
         return False
     scene.frame_set(frame)
     # Without an EXR there is no depth layer to write: depth only where it meets the clouds.
-    image, info = api.render_frame(scene, with_scene=True, depth_layer="exr" in paths)
+    # Final renders never refuse: the estimate is the first progress line instead (budget.py).
+    image, info = api.render_frame(scene, with_scene=True, depth_layer="exr" in paths, allow_large=True)
     if "png" in paths:
         compositing.write_png(paths["png"], image, scene)
     if "exr" in paths:
@@ -120,7 +121,9 @@ class IMPOSTOR_CLOUDS_OT_render_animation(FrameJob, bpy.types.Operator):
                              "choose another") from None
         self._previous_frame = scene.frame_current
         self._written = 0
-        return scene_frames(scene)
+        frames = scene_frames(scene)
+        self.report({"INFO"}, budget.animation_line(scene, len(frames)))   # the first progress line
+        return frames
 
     def job_frame(self, context, frame):
         self._written += render_one_frame(context.scene, self._output, frame, FORMATS[self.file_format],

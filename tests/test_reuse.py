@@ -353,8 +353,8 @@ def test_cloud_region_covers_the_cloud_and_rejects_boxes_beside_or_behind_it():
 def test_the_viewport_reads_its_depth_only_when_an_object_can_touch_the_cloud(monkeypatch, wall, expected):
     scene = _scene(wall)
     reads = []
-    original = viewport_draw.framebuffer_scene_depth
-    monkeypatch.setattr(viewport_draw, "framebuffer_scene_depth", lambda view: reads.append(1) or original(view))
+    original = viewport_draw.occluder_depth
+    monkeypatch.setattr(viewport_draw, "occluder_depth", lambda *args: reads.append(1) or original(*args))
     depsgraph = bpy.context.evaluated_depsgraph_get()
     view = scene_bridge.view_from_camera(scene, scene.camera, 64, 64, depsgraph)
     image, drawn = draw_offscreen(scene, view, depsgraph, view_id=f"reuse-{expected}")

@@ -59,6 +59,9 @@ def test_source_panel_warns_about_a_missing_sun_a_build_error_and_a_huge_cloud()
     api.create_cloud(obj)
     add_camera((0.0, -7.0, 0.0), (math.pi / 2, 0.0, 0.0))
     render_size(32, 32)
+    # The counts and cost of the current settings, before building: the 2-unit cube at block radius 0.5.
+    text = labels(draw_panel(panels.IMPOSTOR_CLOUDS_PT_source, obj)[1])
+    assert "Particles 12,800" in text and "Frame (256 px)" in text
     # The mesh opened after the cloud was made: the viewport's build fails and says why.
     mesh = obj.data
     faces = [list(face.vertices) for face in mesh.polygons][1:]
@@ -72,11 +75,10 @@ def test_source_panel_warns_about_a_missing_sun_a_build_error_and_a_huge_cloud()
     text = labels(log)
     assert "No sun light" in text
     assert "not closed" in text and "edges belong to only one face" in text
-    assert "slow" not in text
-    # The particle count is the last frame's; the warning starts just above the limit.
-    for count, slow in ((panels.LARGE_PARTICLE_COUNT, False), (panels.LARGE_PARTICLE_COUNT + 1, True)):
-        viewport_draw.runtime["particles"] = count
-        assert ("slow" in labels(draw_panel(panels.IMPOSTOR_CLOUDS_PT_source, obj)[1])) == slow
+    assert ("operator", "impostor_clouds.build_anyway", True) not in log
+    viewport_draw.runtime["over_budget"] = [obj.name]     # the viewport left it out: over the budget
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_source, obj)
+    assert ("operator", "impostor_clouds.build_anyway", True) in log
 
 
 def test_settings_panels_show_every_cloud_setting_once_and_only_for_a_cloud():
@@ -127,13 +129,18 @@ def test_statistics_panel_shows_the_last_viewport_frame():
     assert f"Blocks {info['blocks']:,}" in text and f"Particles {info['particles']:,}" in text
     for name in ("Impostor", "Light", "Gather"):
         assert re.search(rf"{name} \d+\.\d ms", text), (name, text)
+    assert "Refining" not in text
+    viewport_draw.runtime["refining"] = True
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_statistics, None)
+    assert "Refining" in labels(log)
 
 
 def test_preferences_draw_and_their_presets_are_valid_settings():
     log = []
     cls = preferences.IMPOSTOR_CLOUDS_AP_preferences
     cls.draw(SimpleNamespace(layout=CheckingLayout(log), bl_rna=cls.bl_rna), bpy.context)
-    assert [name for kind, name, _ in log] == ["quality", "impostor_cache_size"]
+    assert [name for kind, name, _ in log] == ["quality", "impostor_cache_size", "particle_budget", "time_budget",
+                                               "frame_budget"]
     prefs_rna = preferences.IMPOSTOR_CLOUDS_AP_preferences.bl_rna.properties
     assert prefs_rna["quality"].default == "BALANCED"
     assert set(prefs_rna["quality"].enum_items.keys()) == set(preferences.QUALITY_PRESETS)
