@@ -192,8 +192,9 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
 
     ``with_scene``: the clouds over the scene rendered by its own engine (cloud sources left
     out), opaque objects occluding the clouds; only at the scene's render size. The image is
-    then the composite; info adds ``cloud`` (the clouds alone) and ``scene_depth`` ((H, W)
-    linear view depth, inf where empty), and ``scene_depth``, ``scene_render``, ``composite`` timings.
+    then the composite; info adds ``cloud`` (the clouds alone), ``transmittance`` (see
+    compositing.composite; None without anti-aliasing) and ``scene_depth`` ((H, W) linear view
+    depth, inf where empty), and ``scene_depth``, ``scene_render``, ``composite`` timings.
     ``depth_layer=False``: the scene depth is only wanted for the clouds (no EXR depth layer), so
     only objects whose bounding box can touch the clouds' screen rectangle and depth range are
     drawn, none at all when no object can ("skipped"); ``info["scene_depth"]`` then holds only those.
@@ -257,6 +258,6 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
         image, layers = compositing.over_scene(scene, camera, result.image, pixel_depth, clouds,
                                                transmittance=result.transmittance)
         info["timings"].update(layers.pop("timings"), scene_depth=depth_ms)
-        info.update(layers)
+        info.update(layers, transmittance=result.transmittance)
         return image, info
     return result.image, info

@@ -137,14 +137,14 @@ def animation_line(scene, frames):
     of the clouds for ``frames`` frames at the scene's render size."""
     # The gather draws final_antialias^2 samples per pixel of the render.
     samples = scene.impostor_clouds.final_antialias
-    width, height = (samples * size for size in compositing.render_size(scene))
+    width, height = compositing.render_size(scene)
     try:
         depsgraph = scene_bridge.evaluated_depsgraph(scene)
         clouds = scene_bridge.cloud_objects(scene, depsgraph.view_layer)
-        view = scene_bridge.view_from_camera(scene, scene.camera, width, height, depsgraph)
-        result = estimate(scene, depsgraph, clouds, width, height, view)
+        view = scene_bridge.view_from_camera(scene, scene.camera, samples * width, samples * height, depsgraph)
+        result = estimate(scene, depsgraph, clouds, samples * width, samples * height, view)
     except CloudError as error:
         return f"estimate: not available ({error})"
     total = result.build_seconds + frames * result.frame_seconds
-    return (f"estimate: {result.summary()} at {width} x {height}; the clouds of {frames} frame(s) in about "
-            f"{cost.duration(total)} (the scene's own render not counted)")
+    return (f"estimate: {result.summary()} at {width} x {height} ({samples} x {samples} samples a pixel); the "
+            f"clouds of {frames} frame(s) in about {cost.duration(total)} (the scene's own render not counted)")

@@ -54,8 +54,9 @@ def job_started(scene):
 
 
 def cloud_layer(scene):
-    """The clouds of the current frame (premultiplied linear, (H, W, 4)) occluded by the scene,
-    drawn now; the same as render_frame's ``cloud`` layer."""
+    """The clouds of the current frame occluded by the scene, drawn now: (cloud, transmittance),
+    render_frame's ``cloud`` layer (premultiplied linear, (H, W, 4)) and its transmittance over
+    the scene's sub-pixels (compositing.composite)."""
     depsgraph = scene_bridge.evaluated_depsgraph(scene)
     if depsgraph.scene_eval.frame_current != scene.frame_current:
         # An animation job moves the render's own depsgraph to the frame, not the one read here.
@@ -63,7 +64,15 @@ def cloud_layer(scene):
     with compositing.inside_blenders_render():
         _, info = api.render_frame(scene, with_scene=True, depth_layer=False)
     # A copy: the renderer's image may alias a GPU read-back buffer that the next frame reuses.
-    return np.array(info["cloud"], dtype=np.float32, copy=True)
+    transmittance = info["transmittance"]
+    return (np.array(info["cloud"], dtype=np.float32, copy=True),
+            None if transmittance is None else np.array(transmittance, dtype=np.float32, copy=True))
+
+
+def over_render(layer, scene_image):
+    """The ``cloud_layer`` over Blender's own render (or one of its EXR's RGBA)."""
+    cloud, transmittance = layer
+    return compositing.composite(cloud, scene_image, transmittance)
 
 
 def _skip(scene, why):
@@ -146,7 +155,7 @@ def _composite_exr(path, cloud):
     names = list(spec.channelnames)
     pixels = compositing.read_image(path)
     rgba = [names.index(name) for name in ("R", "G", "B", "A")]
-    pixels[..., rgba] = compositing.composite(cloud, pixels[..., rgba])
+    pixels[..., rgba] = over_render(cloud, pixels[..., rgba])
     out_spec = io.ImageSpec(spec)
     out_spec.set_format(io.FLOAT)
     with compositing.atomic_output(path) as temporary:
@@ -169,7 +178,7 @@ def job_complete(scene):
             _skip(scene, "animation frames get clouds only as OpenEXR (or render them with "
                          "scripts/render_animation.py)")
         return
-    image = compositing.composite(_frame["cloud"], compositing.read_render_result(scene))
+    image = over_render(_frame["cloud"], compositing.read_render_result(scene))
     if "path" in _frame:
         write_like_blender(_frame["path"], image, scene)
     store_image(image)
@@ -192,7 +201,7 @@ def show_after_render(scene):
     (main thread, from a one-shot timer). Returns None (the timer does not repeat)."""
     try:
         if _wanted(scene) and scene_bridge.cloud_objects(scene):
-            image = compositing.composite(cloud_layer(scene), compositing.read_render_result(scene))
+            image = over_render(cloud_layer(scene), compositing.read_render_result(scene))
             show_image(bpy.context, store_image(image))
     except (CloudError, KeyError, ReferenceError) as error:
         print(f"Impostor Clouds: the render has no clouds: {error}", flush=True)

@@ -37,7 +37,7 @@ from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError, View
 from .gpu_shaders.overlay_pass import OverlayPass
 from .gpu_shaders.renderer import CloudRenderer
-from .gpu_shaders.scene_depth_pass import SceneDepthPass
+from .gpu_shaders.scene_depth_pass import SceneDepth, SceneDepthPass
 from .scene_depth import opaque_triangles, touches_region
 from .ui.preferences import budgets, impostor_cache_size
 
@@ -309,8 +309,9 @@ def _coarse_depth(depth, view):
     scene_depth, state = depth
     if scene_depth is None:
         return depth
-    step = max(1, round(scene_depth.shape[1] / view.width))
-    small = scene_depth[::step, ::step][:view.height, :view.width]
+    full = scene_depth.depth if isinstance(scene_depth, SceneDepth) else scene_depth
+    step = max(1, round(full.shape[1] / view.width))
+    small = full[::step, ::step][:view.height, :view.width]
     return (small, state) if small.shape == (view.height, view.width) else (None, "skipped")
 
 
@@ -334,7 +335,14 @@ def _new_image(state, scene, depsgraph, view, view_layer, clouds):
     settings = scene_bridge.render_settings(scene, within)
     # The depth is read now (the framebuffer is the viewport's only in the draw): built blocks
     # tell whether an object can touch them, otherwise it is read anyway.
-    blocks = scene_bridge.merged_block_set(within, depsgraph) if budget.built(within) else None
+    blocks = None
+    if budget.built(within):
+        # Built, but placed again: a mesh edited into an invalid one fails here, kept per cloud.
+        within = _renderable_clouds(within, depsgraph, errors)
+        if not within:
+            state.texture = None
+            return
+        blocks = scene_bridge.merged_block_set(within, depsgraph)
     state.job = _Refinement(state, scene, view_layer or depsgraph.view_layer, view, within,
                             _scene_depth(depsgraph, view, within, settings, blocks))
     if blocks is not None:

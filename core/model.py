@@ -74,7 +74,7 @@ class CloudSettings:
         if scene:
             raise CloudError(f"{', '.join(scene)} {'is a scene setting' if len(scene) == 1 else 'are scene settings'}"
                              f" (one for every cloud of a frame): set {'it' if len(scene) == 1 else 'them'} with "
-                             f"api.set_render_settings(scene, {scene[0]}=...) or in the Clouds tab's Render panel")
+                             f"api.set_render_settings(scene, {scene[0]}=...) or in the Clouds tab's Scene panel")
         unknown = set(changes) - set(self.names())
         if unknown:
             raise CloudError(f"unknown cloud setting(s) {', '.join(sorted(unknown))}: "

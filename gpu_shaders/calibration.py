@@ -48,7 +48,7 @@ def _view(size):
 
 
 def _frame_sample(renderer, mesh, spacing, changes, render_changes, size, repeats=2):
-    settings = CloudSettings().with_changes(block_radius=spacing, **changes, auto_slices=False)
+    settings = CloudSettings().with_changes(block_radius=spacing, **changes)
     blocks = blocks_from_centers(settings, make_prototypes(settings), fill_mesh_volume(*mesh, spacing))
     render = RenderSettings(**render_changes)
     view, pixels_per_unit = _view(size)

@@ -6,7 +6,7 @@ import bpy
 from bpy.props import BoolProperty
 import numpy as np
 
-from .. import api, budget, scene_bridge, viewport_draw
+from .. import api, budget, scene_bridge, source_display, viewport_draw
 from ..core.model import CloudError
 from ..ui.preferences import quality_settings
 from .common import ModePoll
@@ -92,9 +92,11 @@ def _snapshot(group):
 
 
 def _restore(obj, values):
+    """Put back the cloud properties and the source's display as they were before the job."""
     group = obj.impostor_cloud
     for name, value in values.items():
         setattr(group, name, value)
+    source_display.restore_source(obj)
     scene_bridge.invalidate(obj, scene_bridge.BLOCKS)
 
 

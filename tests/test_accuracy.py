@@ -35,7 +35,13 @@ def ortho_cloud():
             render_discrete(particles, [SUN], view, self_shadowing=True))
 
 
-def test_a_blocks_own_shadow_follows_its_particles():
+# GPU / continuous over each particle's disc (thin shadowed one, dense lit one), measured on bpy
+# 4.5.17 and 5.3.1, llvmpipe; bounds: measured +- 0.03.
+_OWN_SHADOW_RATIOS = {"PAPER": (0.873, 0.974), "VOLUME": (1.096, 1.029)}
+
+
+@pytest.mark.parametrize("gather_mode", sorted(_OWN_SHADOW_RATIOS))
+def test_a_blocks_own_shadow_follows_its_particles(gather_mode):
     """One block of a dense particle on the light's side of a thin one: the thin one is lit through
     the dense one (its depth slices), not through a uniform ramp over the block's depth."""
     light = SunLight(np.array([1.0, 0.0, 0.0]), np.array([2.0, 2.0, 2.0]))
@@ -44,40 +50,53 @@ def test_a_blocks_own_shadow_follows_its_particles():
                       np.full((1, 3), 0.9), np.zeros(1))
     view = view_of("ORTHO", eye=(0.0, -5.0, 0.0), half_height=1.0)
     reference = render_continuous(expand_particles(blocks), [light], view)
-    image = CloudRenderer().render(blocks, [light], view, RenderSettings(slices=16, self_shadowing=False)).image
+    image = CloudRenderer().render(blocks, [light], view, RenderSettings(slices=16, self_shadowing=False,
+                                                                         gather_mode=gather_mode)).image
     x, z = np.meshgrid((np.arange(64) + 0.5) / 32 - 1.0, (np.arange(64) + 0.5) / 32 - 1.0)
-    # Measured 0.873 and 0.974 (bpy 4.5.17 and 5.3.1, llvmpipe); bounds: measured +- 0.03.
-    for centre, (lo, hi) in ((0.5, (0.873 - 0.03, 0.873 + 0.03)), (-0.5, (0.974 - 0.03, 0.974 + 0.03))):
+    for centre, measured in zip((0.5, -0.5), _OWN_SHADOW_RATIOS[gather_mode]):
+        lo, hi = measured - 0.03, measured + 0.03
         disc = (x - centre) ** 2 + z ** 2 < 0.25 ** 2
         ratio = image[disc, 0].mean() / reference[disc, 0].mean()
         # Measured 0.87 (shadowed, thin) and 0.97 (lit, dense); the uniform ramp gave 2.1 and 2.3.
-        print(f"particle at x = {centre}: GPU / continuous {ratio:.3f}")
+        print(f"{gather_mode} particle at x = {centre}: GPU / continuous {ratio:.3f}")
         assert lo < ratio < hi
 
 
-def test_orthographic_cloud_error_and_convergence(ortho_cloud):
+# Per gather mode, measured on bpy 4.5.17 and 5.3.1, llvmpipe: the 16-slice error against the
+# continuous and the discrete reference, and alpha at impostor resolution 64.
+_ORTHO_MEASURED = {"PAPER": {"continuous": 0.161, "discrete": 0.242, "alpha": 0.0099},
+                   "VOLUME": {"continuous": 0.179, "discrete": 0.253, "alpha": 0.0099}}
+
+
+@pytest.mark.parametrize("gather_mode", sorted(_ORTHO_MEASURED))
+def test_orthographic_cloud_error_and_convergence(ortho_cloud, gather_mode):
     blocks, view, discrete, continuous, _ = ortho_cloud
+    measured = _ORTHO_MEASURED[gather_mode]
     renderer = CloudRenderer()
     colour, alpha = {}, {}
     for slices in (4, 8, 16):
-        image = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, self_shadowing=False)).image
+        image = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, self_shadowing=False,
+                                                                    gather_mode=gather_mode)).image
         colour[slices] = (relative_rmse(image, discrete), relative_rmse(image, continuous))
-        print(f"ortho {slices} slices: discrete {colour[slices][0]:.3f} continuous {colour[slices][1]:.3f}")
-    # Measured 0.487 / 0.478, 0.286 / 0.242, 0.242 / 0.161 (0.425 / 0.381 at 16 before the
+        print(f"{gather_mode} ortho {slices} slices: discrete {colour[slices][0]:.3f} "
+              f"continuous {colour[slices][1]:.3f}")
+    # PAPER measured 0.487 / 0.478, 0.286 / 0.242, 0.242 / 0.161 (0.425 / 0.381 at 16 before the
     # depth-sliced impostors); the references differ by 0.23.
     assert colour[4][1] > colour[8][1] > colour[16][1]
     assert colour[4][0] > colour[8][0] > colour[16][0]
-    # Bound: measured (bpy 4.5.17 and 5.3.1, llvmpipe) + 0.01.
-    assert colour[16][1] < 0.161 + 0.01 and colour[16][0] < 0.242 + 0.01
+    # Bound: measured + 0.01.
+    assert colour[16][1] < measured["continuous"] + 0.01 and colour[16][0] < measured["discrete"] + 0.01
     for resolution in (16, 32, 64, 128):
         image = renderer.render(blocks, [SUN], view, RenderSettings(impostor_resolution=resolution,
-                                                                    self_shadowing=False)).image
+                                                                    self_shadowing=False,
+                                                                    gather_mode=gather_mode)).image
         colour[resolution] = relative_rmse(image, continuous)
         alpha[resolution] = alpha_error(image, continuous)
-        print(f"ortho impostors {resolution}: continuous {colour[resolution]:.3f} alpha {alpha[resolution]:.4f}")
-    # Measured alpha 0.039, 0.018, 0.0099, 0.0047 (edge texels); colour 0.188, 0.164, 0.161, 0.160.
+        print(f"{gather_mode} ortho impostors {resolution}: continuous {colour[resolution]:.3f} "
+              f"alpha {alpha[resolution]:.4f}")
+    # PAPER measured alpha 0.039, 0.018, 0.0099, 0.0047 (edge texels); colour 0.188, 0.164, 0.161, 0.160.
     assert alpha[16] > alpha[32] > alpha[64] > alpha[128]
-    assert alpha[64] < 0.0099 + 0.001   # measured + 10 %
+    assert alpha[64] < measured["alpha"] * 1.1   # measured + 10 %
     assert colour[16] > colour[64] + 0.015
 
 

@@ -306,6 +306,7 @@ def test_two_clouds_keep_their_own_settings_and_share_the_scenes():
     render_size(96, 48)
     add_light(rotation=(0.4, 0.3, 0.0), energy=3.0)
     scene = bpy.context.scene
+    api.set_render_settings(scene, gather_mode="PAPER")   # the frame-wide switch below is the paper's
     plain, info = api.render_frame(scene)
     halves = plain[:, :48], plain[:, 48:]
     red, blue = (half[..., :3].sum(axis=(0, 1)) for half in halves)

@@ -24,7 +24,10 @@ pytestmark = pytest.mark.usefixtures("addon")
 
 @pytest.fixture
 def renders(monkeypatch):
-    """The frames the renderer was asked for (none, after bad input)."""
+    """The frames the renderer was asked for (none, after bad input). The budget's once-a-session
+    calibration (its own tiny frames) runs first, outside the count."""
+    from impostor_clouds import budget
+    budget.costs()
     calls = []
     original = CloudRenderer.render_texture
 
@@ -51,7 +54,13 @@ def execute_directly(operator_class, context, **properties):
     """(return value, reports) of the operator's execute, so the test sees its {'CANCELLED'}
     (through bpy.ops an ERROR report becomes a RuntimeError and hides the return value)."""
     reports = []
-    fake = types.SimpleNamespace(report=lambda kind, message: reports.append((set(kind), message)), **properties)
+
+    class Fake(types.SimpleNamespace):
+        # The operator's own methods (its mixins' too, e.g. FrameJob.run_job), bound to this one.
+        def __getattr__(self, name):
+            return getattr(operator_class, name).__get__(self)
+
+    fake = Fake(report=lambda kind, message: reports.append((set(kind), message)), **properties)
     return operator_class.execute(fake, context), reports
 
 

@@ -35,7 +35,10 @@ def test_each_description_names_exactly_what_its_preset_sets(name):
 
 @pytest.mark.parametrize("name", sorted(preferences.QUALITY_PRESETS))
 def test_a_cloud_made_with_each_preset_renders_with_what_it_says(name, monkeypatch):
-    monkeypatch.setattr(preferences, "addon_preferences", lambda context=None: SimpleNamespace(quality=name))
+    chosen = SimpleNamespace(quality=name, impostor_cache_size=preferences.DEFAULT_IMPOSTOR_CACHE,
+                             particle_budget=preferences.DEFAULT_PARTICLE_BUDGET,
+                             time_budget=preferences.DEFAULT_TIME_BUDGET, frame_budget=preferences.DEFAULT_FRAME_BUDGET)
+    monkeypatch.setattr(preferences, "addon_preferences", lambda context=None: chosen)
     preset = preferences.QUALITY_PRESETS[name]
     add_camera((0.0, -7.0, 0.0), (math.pi / 2, 0.0, 0.0))
     add_light(rotation=(0.4, 0.3, 0.0), energy=3.0)

@@ -368,11 +368,10 @@ def test_statistics_panel_shows_which_passes_ran_and_what_was_culled():
     viewport_draw.runtime.update(clouds=["Cube"], blocks=64, particles=12800, timings={"gather": 7.0},
                                  counters={"impostor": "reused", "light_impostor": "reused", "light": "ran",
                                            "scene_depth": "skipped", "slices": 16, "gather_blocks": 50,
-                                           "blocks_culled_frustum": 10, "blocks_culled_occluded": 4,
-                                           "empty_texels": 0.625})
+                                           "blocks_culled_frustum": 10, "blocks_culled_occluded": 4})
     _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_statistics, None)
     text = labels(log)
     for expected in ("Camera Impostors Reused", "Light Slices Ran", "Scene Depth Skipped", "Outside View 10",
-                     "Behind Objects 4", "Blocks Drawn 50", "Empty Texels 62 %", "Gather 7.0 ms"):
+                     "Behind Objects 4", "Blocks Drawn 50", "Gather 7.0 ms"):
         assert expected in text
     viewport_draw.free()

@@ -20,6 +20,8 @@ pytestmark = pytest.mark.usefixtures("addon")
 SIZE = 64
 # The settings that change nothing visible in a scene without opaque objects.
 NO_VISIBLE_EFFECT = {"object_occlusion", "occlusion_mode"}
+# The paper's switches: the VOLUME gather integrates the medium without them.
+PAPER_ONLY = {"self_shadowing", "multiple_scattering"}
 
 
 def _cloud():
@@ -40,6 +42,8 @@ def _changed(name, value):
         return "UNIFORM"
     if name == "occlusion_mode":
         return "BILLBOARD"
+    if name == "gather_mode":
+        return "PAPER"
     if isinstance(value, bool):
         return not value
     if isinstance(value, int):
@@ -70,6 +74,8 @@ def _expected(name, what):
 def test_a_change_rebuilds_only_what_its_class_says(name):
     cube = _cloud()
     scene = bpy.context.scene
+    if name in PAPER_ONLY:
+        api.set_render_settings(scene, gather_mode="PAPER")
     before, counters = _frame(scene)
     _, still = _frame(scene)
     assert (still["impostor"], still["light"]) == ("reused", "reused")   # a still frame reuses all

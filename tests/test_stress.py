@@ -283,40 +283,42 @@ CASES = [
 
 
 # The errors each case measured (bpy 5.3.1 and 4.5.17, llvmpipe, 48x48, the RenderSettings of
-# scene_of with the renderer's default gather; docs/stability.md prints the same table). None:
+# scene_of with the renderer's default gather, VOLUME; docs/stability.md prints the same table).
+# Against the discrete reference VOLUME is far off where the discrete model is far from the
+# medium (dense, self-shadowed particles lit at their centres: 21, against 1.49 for PAPER). None:
 # not measured (no reference affordable). A case fails when an error exceeds its own measurement
 # x 1.25 + 0.01: 25 % for a change of driver or numpy rounding, 0.01 for the errors near 0.
 MEASURED_COLUMNS = ("discrete", "continuous", "alpha_rmse", "alpha_rel", "light_od_total", "light_od_middle")
 MEASURED = {
-    "default": (0.675, 0.437, 0.0809, 0.042, 0.0148, 0.0224),
+    "default": (0.63, 0.361, 0.0809, 0.042, 0.0148, 0.0224),
     "density 1e-6": (0.0945, 0.0945, 1.44e-07, 0.0641, 0.0148, 0.0224),
     "density 1e-2": (0.0945, 0.0944, 0.0014, 0.0636, 0.0148, 0.0224),
-    "density 1e2": (1.68, None, 0.158, 0.0527, 0.0148, 0.0224),
-    "density 1e4": (1.81, None, 0.171, 0.0576, 0.0148, 0.0224),
-    "radius 1e-4 (scene x6.7e-4)": (0.675, 0.437, 0.0809, 0.042, 0.0148, 0.0224),
-    "radius 1e3 (scene x6.7e3)": (0.675, 0.437, 0.0809, 0.042, 0.0148, 0.0224),
+    "density 1e2": (1.51, None, 0.158, 0.0527, 0.0148, 0.0224),
+    "density 1e4": (1.67, None, 0.171, 0.0576, 0.0148, 0.0224),
+    "radius 1e-4 (scene x6.7e-4)": (0.63, 0.361, 0.0809, 0.042, 0.0148, 0.0224),
+    "radius 1e3 (scene x6.7e3)": (0.63, 0.361, 0.0809, 0.042, 0.0148, 0.0224),
     "particle 1e-3 in block 0.5": (1.11, 1.11, 0.014, 1.37, 1.02, 1.02),
-    "particle 2 in block 0.5": (3.26, None, 0.00235, 0.00115, 0.00344, 0.00649),
-    "b = 1 (flat, 768 blocks)": (0.171, 0.533, 0.00523, 0.00107, 0.00489, 0.0052),
-    "b = 10000, 2 blocks": (0.0744, None, 0.008, 0.0302, 0.0156, 0.042),
+    "particle 2 in block 0.5": (4.05, None, 0.00235, 0.00115, 0.00344, 0.00649),
+    "b = 1 (flat, 768 blocks)": (0.524, 0.131, 0.00523, 0.00107, 0.00489, 0.0052),
+    "b = 10000, 2 blocks": (0.0713, None, 0.008, 0.0302, 0.0156, 0.042),
     "N = 1e6 (100 x 10000)": (None, None, None, None, None, None),
-    "camera inside": (0.528, 0.401, 0.0735, 0.0913, 0.0148, 0.0224),
-    "light parallel": (0.608, 0.393, 0.0809, 0.042, 0.0161, 0.0431),
-    "light antiparallel": (1.75, 1.02, 0.0809, 0.042, 0.0161, 0.0179),
-    "g = -0.99": (0.719, 0.435, 0.0809, 0.042, 0.0148, 0.0224),
-    "g = 0.99": (0.678, 0.441, 0.0809, 0.042, 0.0148, 0.0224),
-    "slices 1": (0.883, 0.712, 0.0809, 0.042, 0.0148, 0.0148),
-    "slices 64": (0.671, 0.431, 0.0809, 0.042, 0.0148, 0.0224),
-    "impostor 8": (0.724, 0.478, 0.129, 0.0925, 0.146, 0.151),
-    "impostor 1024": (0.68, 0.445, 0.0821, 0.0412, 0.000877, 0.0145),
-    "light map 8": (0.706, 0.589, 0.0809, 0.042, 0.0155, 0.0243),
-    "light map 1024": (0.685, 0.444, 0.0809, 0.042, 0.0162, 0.0227),
-    "g 0.99 antiparallel, ortho": (1.28, 0.309, 0.012, 0.00608, 0.0161, 0.0179),
-    "g -0.99 parallel": (3.43, 2.23, 0.0809, 0.042, 0.0161, 0.0431),
-    "dense, inside, slices 1": (0.0, None, 0.0, 0.0, 0.0148, 0.0148),
+    "camera inside": (0.43, 0.271, 0.053, 0.0642, 0.0148, 0.0224),
+    "light parallel": (0.563, 0.292, 0.0809, 0.042, 0.0161, 0.0431),
+    "light antiparallel": (1.71, 0.938, 0.0809, 0.042, 0.0161, 0.0179),
+    "g = -0.99": (0.698, 0.373, 0.0809, 0.042, 0.0148, 0.0224),
+    "g = 0.99": (0.632, 0.365, 0.0809, 0.042, 0.0148, 0.0224),
+    "slices 1": (1.03, 0.875, 0.0809, 0.042, 0.0148, 0.0148),
+    "slices 64": (0.633, 0.364, 0.0809, 0.042, 0.0148, 0.0224),
+    "impostor 8": (0.668, 0.393, 0.129, 0.0925, 0.146, 0.151),
+    "impostor 1024": (0.634, 0.369, 0.0821, 0.0412, 0.000877, 0.0145),
+    "light map 8": (0.675, 0.556, 0.0809, 0.042, 0.0155, 0.0243),
+    "light map 1024": (0.638, 0.366, 0.0809, 0.042, 0.0162, 0.0227),
+    "g 0.99 antiparallel, ortho": (1.26, 0.244, 0.012, 0.00608, 0.0161, 0.0179),
+    "g -0.99 parallel": (2.04, 1.41, 0.0809, 0.042, 0.0161, 0.0431),
+    "dense, inside, slices 1": (0, None, 0, 0, 0.0148, 0.0148),
     "thin, impostor 8, slices 64": (0.149, 0.148, 0.00228, 0.11, 0.146, 0.151),
-    "dense, self-shadow, multiple scattering": (1.49, None, 0.158, 0.0527, 0.0148, 0.0224),
-    "radius 1e3, inside, g 0.99": (0.578, 0.447, 0.0735, 0.0913, 0.0148, 0.0224),
+    "dense, self-shadow, multiple scattering": (21, None, 0.158, 0.0527, 0.0148, 0.0224),
+    "radius 1e3, inside, g 0.99": (0.474, 0.308, 0.053, 0.0642, 0.0148, 0.0224),
 }
 
 

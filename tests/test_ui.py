@@ -33,7 +33,7 @@ def test_every_panel_lives_in_the_clouds_tab_of_the_sidebar():
     for panel in panels.CLASSES:
         assert (panel.bl_space_type, panel.bl_region_type, panel.bl_category) == ("VIEW_3D", "UI", "Clouds")
         assert getattr(bpy.types, panel.__name__).is_registered
-    assert [p.bl_label for p in panels.CLASSES] == ["Source", "Blocks", "Shading", "Quality", "Render (All Clouds)",
+    assert [p.bl_label for p in panels.CLASSES] == ["Source", "Blocks", "Shading", "Quality", "Scene (All Clouds)",
                                                     "Statistics"]
 
 
@@ -93,7 +93,7 @@ def test_settings_panels_show_every_cloud_setting_once_and_only_for_a_cloud():
         assert polled
         shown += [name for kind, name, _ in log if kind == "prop"]
     assert sorted(shown) == sorted(CloudSettings.names())
-    polled, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_render, obj)   # the scene's: every one once
+    polled, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_scene, obj)   # the scene's: every one once
     assert polled and sorted(name for kind, name, _ in log if kind == "prop") == sorted(SceneSettings.names())
 
 
@@ -101,17 +101,17 @@ def test_occlusion_mode_is_greyed_out_without_object_occlusion():
     obj = cube()
     api.create_cloud(obj)
     bpy.context.scene.impostor_clouds.object_occlusion = False
-    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_render, obj)
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_scene, obj)
     assert ("prop", "occlusion_mode", False) in log and ("prop", "self_shadowing", True) in log
 
 
 def test_slices_are_greyed_out_while_automatic():
     obj = cube()
     api.create_cloud(obj)
-    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_render, obj)
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_scene, obj)
     assert ("prop", "auto_slices", True) in log and ("prop", "slices", False) in log
     bpy.context.scene.impostor_clouds.auto_slices = False
-    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_render, obj)
+    _, log = draw_panel(panels.IMPOSTOR_CLOUDS_PT_scene, obj)
     assert ("prop", "slices", True) in log
 
 

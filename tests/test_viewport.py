@@ -58,7 +58,7 @@ def test_viewport_path_matches_render_frame_for_the_camera_view(scene):
     image, drawn = draw_offscreen(scene, view, depsgraph)
     assert drawn
     # The wall really hides part of the cloud: without the scene depth it would differ.
-    unoccluded, _ = api.render_frame(scene)
+    unoccluded, _ = api.render_frame(scene, antialias=1)
     assert np.abs(unoccluded - cloud_alone).max() > 0.2
     # Same renderer, same blocks; the depth read back from the viewport's 24/32-bit buffer
     # and linearised matches the render path's drawn linear depth to about 1e-5 relative.
@@ -70,7 +70,7 @@ def test_viewport_path_matches_render_frame_for_the_camera_view(scene):
 def test_rendered_shading_is_occluded_without_the_engines_depth(scene):
     """Rendered shading: Cycles leaves no depth in the viewport's framebuffer (EEVEE and Workbench
     their own); the clouds are still occluded as in render_frame, by the depth drawn here."""
-    _, info = api.render_frame(scene, with_scene=True)
+    _, info = api.render_frame(scene, with_scene=True, antialias=1)   # the viewport samples pixel centres
     view, depsgraph = camera_view(scene)
     image, drawn = draw_offscreen(scene, view, depsgraph, occluders=False, view_id="rendered")
     assert drawn and info["cloud"][..., 3].max() > 0.5

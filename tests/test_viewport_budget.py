@@ -89,7 +89,7 @@ def test_slider_drags_never_block_a_draw_beyond_the_budget_and_the_image_converg
     print("refinement to the last state, tick s:", [round(t, 3) for t in finish_refining()])
     image, drawn, _ = timed_draw(scene)
     assert drawn and not viewport_draw.runtime["refining"]
-    reference, _ = api.render_frame(scene, allow_large=True)
+    reference, _ = api.render_frame(scene, allow_large=True, antialias=1)   # the viewport samples pixel centres
     assert reference[..., 3].max() > 0.5
     np.testing.assert_allclose(image, reference, atol=2e-3)
 
@@ -109,18 +109,20 @@ def test_over_the_budget_a_draw_shows_the_last_image_then_a_coarse_one_then_the_
     while viewport_draw.refining():
         viewport_draw.refine_tick()
         image, _, _ = timed_draw(scene)
-        steps.append((viewport_draw.runtime["blocks"], image, dict(viewport_draw.runtime["counters"])))
+        steps.append(((viewport_draw.runtime["blocks"], viewport_draw.runtime["particles"]), image,
+                      dict(viewport_draw.runtime["counters"])))
     coarse_blocks, coarse, _ = steps[-4]
     full_blocks, full, counters = steps[-1]
     # The full image's last tick is its gather alone: impostors and light slices were made before.
     assert counters["impostor"] == counters["light"] == "reused"
     for _, kept, _ in steps[-3:-1]:
         np.testing.assert_array_equal(kept, coarse)      # meanwhile the coarse image stays up
-    assert coarse_blocks < full_blocks == len(scene_bridge.block_set(bpy.data.objects["Cloud"],
-                                                                     bpy.context.evaluated_depsgraph_get()))
-    # The coarse cloud has the full one's coverage and brightness, roughly (fewer, larger blocks).
+    # The coarse cloud is cheaper: fewer particles (fewer per block, or fewer, larger blocks).
+    assert full_blocks[0] == len(scene_bridge.block_set(bpy.data.objects["Cloud"], bpy.context.evaluated_depsgraph_get()))
+    assert coarse_blocks[0] <= full_blocks[0] and coarse_blocks[1] < full_blocks[1]
+    # The coarse cloud has the full one's coverage and brightness, roughly.
     assert abs(coarse[..., 3].mean() - full[..., 3].mean()) < 0.25 * full[..., 3].mean()
-    reference, _ = api.render_frame(scene, allow_large=True)
+    reference, _ = api.render_frame(scene, allow_large=True, antialias=1)   # the viewport samples pixel centres
     np.testing.assert_allclose(full, reference, atol=2e-3)
 
 
@@ -146,7 +148,7 @@ def test_an_edit_during_refinement_restarts_it_and_nothing_is_computed_for_the_s
     finish_refining()
     assert calls and set(calls) == {3.0}
     image, _, _ = timed_draw(scene)
-    reference, _ = api.render_frame(scene, allow_large=True)
+    reference, _ = api.render_frame(scene, allow_large=True, antialias=1)   # the viewport samples pixel centres
     np.testing.assert_allclose(image, reference, atol=2e-3)
 
 

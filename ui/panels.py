@@ -135,13 +135,13 @@ class IMPOSTOR_CLOUDS_PT_quality(_CloudSettingsPanel, bpy.types.Panel):
     properties = ("impostor_resolution", "impostor_views")
 
 
-class IMPOSTOR_CLOUDS_PT_render(_CloudSettingsPanel, bpy.types.Panel):
+class IMPOSTOR_CLOUDS_PT_scene(_CloudSettingsPanel, bpy.types.Panel):
     """The scene's settings, the same for every cloud of a frame (shown whatever is selected)."""
 
-    bl_label = "Render (All Clouds)"
+    bl_label = "Scene (All Clouds)"
     bl_options = {"DEFAULT_CLOSED"}
-    properties = ("auto_slices", "slices", "light_resolution", "self_shadowing", "multiple_scattering",
-                  "object_occlusion", "occlusion_mode")
+    properties = ("gather_mode", "auto_slices", "slices", "light_resolution", "self_shadowing",
+                  "multiple_scattering", "object_occlusion", "occlusion_mode", "final_antialias")
 
     @classmethod
     def poll(cls, context):
@@ -159,8 +159,6 @@ def counter_rows(counters):
     """(label, value) rows of the renderer's frame counters for the Statistics panel."""
     rows = [(label, str(counters[name]).title()) for name, label in PASS_ROWS if name in counters]
     rows += [(label, f"{counters[name]:,}") for name, label in COUNT_ROWS if name in counters]
-    if "empty_texels" in counters:
-        rows.append(("Empty Texels", f"{100.0 * counters['empty_texels']:.0f} %"))
     return rows
 
 
@@ -191,6 +189,6 @@ CLASSES = (
     IMPOSTOR_CLOUDS_PT_blocks,
     IMPOSTOR_CLOUDS_PT_shading,
     IMPOSTOR_CLOUDS_PT_quality,
-    IMPOSTOR_CLOUDS_PT_render,
+    IMPOSTOR_CLOUDS_PT_scene,
     IMPOSTOR_CLOUDS_PT_statistics,
 )

@@ -16,7 +16,7 @@ QUALITY_PRESETS = {
     "BALANCED": {"particles_per_block": 200, "impostor_resolution": 64},
     "HIGH": {"particles_per_block": 400, "impostor_resolution": 128},
 }
-_SLICES_NOTE = "; light slices: the scene's (automatic unless set in the Render panel)"
+_SLICES_NOTE = "; light slices: the scene's (automatic unless set in the Scene panel)"
 _QUALITY_ITEMS = (
     ("DRAFT", "Draft", "100 particles per block, 32 px impostors: fast on any GPU" + _SLICES_NOTE),
     ("BALANCED", "Balanced", "200 particles per block, 64 px impostors" + _SLICES_NOTE),
