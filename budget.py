@@ -107,9 +107,6 @@ def confirmed(obj):
     return _confirmed.get(scene_bridge._cache_key(obj)) == obj.impostor_cloud.to_settings()
 
 
-def _built(obj):
-    """Whether ``obj``'s blocks are already built (the build then costs nothing more)."""
-    return scene_bridge._cache_key(obj) in scene_bridge._cache
 
 
 def check(scene, depsgraph, clouds, width=256, height=256, view=None, allow_large=False, settings=None,
@@ -122,14 +119,15 @@ def check(scene, depsgraph, clouds, width=256, height=256, view=None, allow_larg
         return None
     particle_budget, time_budget, _ = budgets()
     loads, frame_settings, lights, scale = _inputs(scene, depsgraph, clouds, view, settings, source)
-    include_build = settings is not None or not all(_built(obj) for obj in clouds)
+    include_build = settings is not None or not built(clouds, depsgraph)
     return cost.check_budget([obj.name for obj in clouds], loads, frame_settings, lights, width, height,
                              costs(measure), particle_budget, time_budget, scale, include_build, frame)
 
 
-def built(clouds):
-    """Whether every cloud of ``clouds`` has its blocks built."""
-    return all(_built(obj) for obj in clouds)
+def built(clouds, depsgraph):
+    """Whether every cloud of ``clouds`` has its blocks built for its settings and mesh as they
+    are (the build then costs nothing more; scene_bridge.is_built)."""
+    return all(scene_bridge.is_built(obj, depsgraph) for obj in clouds)
 
 
 def animation_line(scene, frames):

@@ -226,14 +226,9 @@ def _volume_centers(obj, obj_eval, entry, matrix, rotation):
     return run_steps(_volume_center_steps(obj, obj_eval, entry, matrix, rotation))
 
 
-def _volume_center_steps(obj, obj_eval, entry, matrix, rotation):
-    """World block centres filling the object's mesh, in steps (yields the fill's progress).
-
-    The fill runs in the object's ROTATION frame (world axes turned with the object, scale and
-    modifiers applied): the spacing stays exactly block_radius in world units even under
-    non-uniform scale, and the lattice turns and moves rigidly with the object instead of
-    reshuffling under a world-aligned grid. Moving or rotating the object therefore never refills.
-    """
+def _fill_inputs(obj, obj_eval, matrix, rotation):
+    """(vertices, triangles, frame matrix) the fill of ``obj``'s mesh is made from (CloudError
+    for what cannot be filled)."""
     if obj.type != "MESH":
         raise CloudError(f"{obj.name!r} is a {obj.type.lower()}, not a mesh: a Mesh Volume cloud needs "
                          "a closed mesh (or give the object a particle system and use Particles)")
@@ -243,17 +238,57 @@ def _volume_center_steps(obj, obj_eval, entry, matrix, rotation):
         raise CloudError(f"the mesh of {obj.name!r} is empty (no faces): give it a closed mesh, "
                          "or use a particle system as the source")
     # world = R @ (frame point) + t, so frame point = R^T (M3 @ local): the object's scale and shear.
-    frame = rotation.T @ matrix[:3, :3]
-    # Rotating the object moves this frame matrix only by rounding: compare it with a tolerance.
-    if not (_same_arrays(entry.fill_inputs[:2], (vertices, triangles))
-            and np.allclose(entry.fill_inputs[2], frame, rtol=0.0, atol=1e-6 * np.abs(frame).max())):
+    return vertices, triangles, rotation.T @ matrix[:3, :3]
+
+
+def _fill_current(entry, inputs):
+    """Whether the entry's fill was made from ``inputs`` (rotating the object moves the frame
+    matrix only by rounding: it is compared with a tolerance)."""
+    frame = inputs[2]
+    return entry.fill_centers is not None and _same_arrays(entry.fill_inputs[:2], inputs[:2]) \
+        and np.allclose(entry.fill_inputs[2], frame, rtol=0.0, atol=1e-6 * np.abs(frame).max())
+
+
+def _volume_center_steps(obj, obj_eval, entry, matrix, rotation):
+    """World block centres filling the object's mesh, in steps (yields the fill's progress).
+
+    The fill runs in the object's ROTATION frame (world axes turned with the object, scale and
+    modifiers applied): the spacing stays exactly block_radius in world units even under
+    non-uniform scale, and the lattice turns and moves rigidly with the object instead of
+    reshuffling under a world-aligned grid. Moving or rotating the object therefore never refills.
+    """
+    inputs = _fill_inputs(obj, obj_eval, matrix, rotation)
+    if not _fill_current(entry, inputs):
+        vertices, triangles, frame = inputs
         entry.fill_centers = yield from fill_steps(vertices @ frame.T, triangles, entry.settings.block_radius,
                                                    entry.settings.seed)
-        entry.fill_inputs = (vertices, triangles, frame)
+        entry.fill_inputs = inputs
     if len(entry.fill_centers) == 0:
         raise CloudError(f"the mesh of {obj.name!r} is thinner than a block: no block centre lies "
                          "inside it; lower block_radius or thicken the mesh")
     return matrix[:3, 3] + entry.fill_centers @ rotation.T
+
+
+def is_built(obj, depsgraph):
+    """Whether ``block_set`` of ``obj`` would only place blocks already built: its cache entry
+    holds the prototypes of its settings and (Mesh Volume) the fill of its mesh as it is now. A
+    cloud that cannot be built at all counts as built: it fails at once, without work."""
+    entry = _cache.get(_cache_key(obj))
+    if entry is None:
+        return False
+    try:
+        settings = _cloud_settings(obj)
+        if entry.geometry != (obj.impostor_cloud.source, *_values(settings, _GEOMETRY_FIELDS)) \
+                or entry.prototype_inputs != _values(settings, _PROTOTYPE_FIELDS):
+            return False
+        if obj.impostor_cloud.source != "VOLUME":
+            return True
+        obj_eval = obj.evaluated_get(depsgraph)
+        matrix = np.array(obj_eval.matrix_world, dtype=float)
+        rotation = np.array(obj_eval.matrix_world.to_quaternion().to_matrix(), dtype=float)
+        return _fill_current(entry, _fill_inputs(obj, obj_eval, matrix, rotation))
+    except CloudError:
+        return True
 
 
 def _particle_arrays(obj, obj_eval, settings, scene):

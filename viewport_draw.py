@@ -327,7 +327,8 @@ def _new_image(state, scene, depsgraph, view, view_layer, clouds):
         return
     estimate = budget.estimate(scene, depsgraph, within, view.width, view.height, view, measure=False)
     runtime["estimate"] = estimate
-    now = estimate.frame_seconds + (0.0 if budget.built(within) else estimate.build_seconds)
+    built = budget.built(within, depsgraph)
+    now = estimate.frame_seconds + (0.0 if built else estimate.build_seconds)
     if now <= budgets()[2]:   # before the calibration, with the stand-in costs
         state.texture = None    # first: a frame that fails is not retried on every redraw
         state.texture = _render(state, scene, depsgraph, view, within, errors)
@@ -336,7 +337,7 @@ def _new_image(state, scene, depsgraph, view, view_layer, clouds):
     # The depth is read now (the framebuffer is the viewport's only in the draw): built blocks
     # tell whether an object can touch them, otherwise it is read anyway.
     blocks = None
-    if budget.built(within):
+    if built:
         # Built, but placed again: a mesh edited into an invalid one fails here, kept per cloud.
         within = _renderable_clouds(within, depsgraph, errors)
         if not within:

@@ -9,17 +9,9 @@ dense validation cloud (bench/configs.py DENSE, its camera as a pinhole of the s
 """
 
 if __name__ == "__main__" and not __package__:
-    import pathlib
-    import runpy
-    import sys
-
-    _repo = pathlib.Path(__file__).resolve().parent.parent
-    _root = _repo / ".pytest_pkgroot"
-    _root.mkdir(exist_ok=True)
-    if not (_root / "impostor_clouds").exists():
-        (_root / "impostor_clouds").symlink_to(_repo, target_is_directory=True)
-    sys.path.insert(0, str(_root))
-    runpy.run_module("impostor_clouds.bench.antialias", run_name="__main__", alter_sys=True)
+    # Run as a script: as a module of the package, so its relative imports work (as_package.py).
+    import as_package
+    as_package.run("antialias")
     raise SystemExit(0)
 
 import argparse

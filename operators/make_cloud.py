@@ -10,7 +10,7 @@ from .. import api, budget, scene_bridge, source_display, viewport_draw
 from ..core.model import CloudError
 from ..ui.preferences import quality_settings
 from .common import ModePoll
-from .modal_steps import StepJob, modal_step, run_job
+from .modal_steps import StepJob, invoke_checked, modal_step, run_job
 
 # A new cloud is about this many blocks thick across the object's largest dimension: a volume
 # gets blocks of that size, a particle system the optical depth of that many blocks.
@@ -112,21 +112,14 @@ class IMPOSTOR_CLOUDS_OT_make_cloud(ModePoll, bpy.types.Operator):
                               description="Build even over the particle or time budget (the preferences)")
 
     def invoke(self, context, event):
-        try:
+        def check():
             obj, settings = _checked(context)
             source = "PARTICLES" if len(obj.particle_systems) else "VOLUME"
             budget.check(context.scene, context.evaluated_depsgraph_get(), [obj],
                          settings=obj.impostor_cloud.to_settings().with_changes(**settings).validated(),
                          source=source, frame=False)
-        except CloudError as error:
-            if "allow_large=True" not in str(error):
-                self.report({"ERROR"}, str(error))
-                return {"CANCELLED"}
-            self.allow_large = True
-            return context.window_manager.invoke_confirm(self, event, title="Build a large cloud?",
-                                                         message=str(error).split(": raise")[0].split(": lower")[0],
-                                                         confirm_text="Build Anyway", icon="WARNING")
-        return self.execute(context)
+
+        return invoke_checked(self, context, event, check, "Build a large cloud?")
 
     def execute(self, context):
         return run_job(self, context, _make_job, _finished)

@@ -105,3 +105,20 @@ def modal_step(operator, context, event, finished):
         return {"RUNNING_MODAL"}
     _stop(operator, context)
     return finished(operator, context, job)
+
+
+def invoke_checked(operator, context, event, check, title):
+    """An operator's invoke: ``check()`` the budget first; over it (a CloudError that names
+    ``allow_large=True``) ask before building, with ``allow_large`` then set; any other
+    CloudError is reported and cancels."""
+    try:
+        check()
+    except CloudError as error:
+        if "allow_large=True" not in str(error):
+            operator.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        operator.allow_large = True
+        return context.window_manager.invoke_confirm(operator, event, title=title,
+                                                     message=str(error).split(": raise")[0].split(": lower")[0],
+                                                     confirm_text="Build Anyway", icon="WARNING")
+    return operator.execute(context)

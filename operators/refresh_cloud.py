@@ -8,7 +8,7 @@ from bpy.props import BoolProperty
 from .. import budget, scene_bridge, viewport_draw
 from ..core.model import CloudError
 from .common import ModePoll, active_cloud
-from .modal_steps import StepJob, modal_step, run_job
+from .modal_steps import StepJob, invoke_checked, modal_step, run_job
 
 
 def _make_job(operator, context):
@@ -52,20 +52,13 @@ class IMPOSTOR_CLOUDS_OT_refresh_cloud(ModePoll, bpy.types.Operator):
                               description="Build even over the particle or time budget (the preferences)")
 
     def invoke(self, context, event):
-        try:
+        def check():
             obj = active_cloud(context)
             if not budget.confirmed(obj):
                 budget.check(context.scene, context.evaluated_depsgraph_get(), [obj],
                              settings=obj.impostor_cloud.to_settings().validated(), frame=False)
-        except CloudError as error:
-            if "allow_large=True" not in str(error):
-                self.report({"ERROR"}, str(error))
-                return {"CANCELLED"}
-            self.allow_large = True
-            return context.window_manager.invoke_confirm(self, event, title="Rebuild a large cloud?",
-                                                         message=str(error).split(": raise")[0].split(": lower")[0],
-                                                         confirm_text="Build Anyway", icon="WARNING")
-        return self.execute(context)
+
+        return invoke_checked(self, context, event, check, "Rebuild a large cloud?")
 
     def execute(self, context):
         return run_job(self, context, _make_job, _finished)

@@ -160,7 +160,7 @@ def test_a_cloud_over_the_budget_is_not_built_until_build_anyway(scene):
     assert viewport_draw.runtime["over_budget"] == ["Cloud"]
     message = viewport_draw.runtime["errors"]["Cloud"]
     assert "particles" in message and "raise block_radius to" in message and "Build Anyway" in message
-    assert not budget.built([obj])                       # nothing was built
+    assert not budget.built([obj], bpy.context.evaluated_depsgraph_get())   # nothing was built
     obj.impostor_cloud.block_radius = 0.25
     _, drawn, _ = timed_draw(scene)
     finish_refining()
@@ -207,3 +207,28 @@ def test_build_anyway_draws_a_cloud_over_the_budget_until_its_settings_change(sc
     obj.impostor_cloud.block_radius = 0.25               # another over-budget state: asked again
     _, drawn, _ = timed_draw(scene)
     assert viewport_draw.runtime["over_budget"] == ["Cloud"]
+
+
+def test_an_edited_mesh_is_refilled_by_the_refinement_not_in_the_draw(scene, monkeypatch):
+    """A mesh edit makes the fill stale (scene_bridge.is_built): the draw then leaves the refill to
+    the refinement's steps instead of refilling inside the draw."""
+    timed_draw(scene)
+    finish_refining()
+    obj = bpy.data.objects["Cloud"]
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    assert scene_bridge.is_built(obj, depsgraph)
+    for vertex in obj.data.vertices:                     # three times the volume: a new fill
+        vertex.co *= 1.45
+    obj.data.update()
+    bpy.context.view_layer.update()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    assert not scene_bridge.is_built(obj, depsgraph)
+    fills = []
+    original = scene_bridge.fill_steps
+    monkeypatch.setattr(scene_bridge, "fill_steps", lambda *args: fills.append(1) or (yield from original(*args)))
+    monkeypatch.setattr(budget, "budgets", lambda context=None: (PARTICLE_BUDGET, TIME_BUDGET, 1e-6))
+    viewport_draw.scene_changed()
+    _, _, seconds = timed_draw(scene)
+    assert fills == [] and viewport_draw.runtime["refining"]     # nothing refilled in the draw
+    finish_refining()
+    assert fills == [1] and scene_bridge.is_built(obj, bpy.context.evaluated_depsgraph_get())
