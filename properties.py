@@ -168,7 +168,7 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
         name="Final Anti-Aliasing", default=_SCENE_DEFAULTS.final_antialias, min=1, max=8, soft_max=4,
         update=_invalidates("final_antialias"),
         description="Samples per pixel axis of final renders (Render Cloud Image, animations, native renders), "
-                    "averaged over the pixel as Cycles does; the viewport draws one per pixel")
+                    "averaged over the pixel as Cycles does; the viewport accumulates jittered frames instead")
 
     native_renders: BoolProperty(
         name="Clouds in Blender's Renders", default=True,

@@ -35,6 +35,8 @@ from .core import cost
 from .core.coarse import Level
 from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError, View
+from .core.supersample import jittered_view
+from .gpu_shaders.accumulate_pass import FrameAccumulator
 from .gpu_shaders.overlay_pass import OverlayPass
 from .gpu_shaders.renderer import CloudRenderer
 from .gpu_shaders.scene_depth_pass import SceneDepth, SceneDepthPass
@@ -69,12 +71,17 @@ class _ViewState:
         self.key = None
         self.texture = None      # what is drawn: the last finished image, full or coarse
         self.job = None          # the _Refinement toward ``key``, if any
+        self.accumulator = None  # FrameAccumulator of the still view's jittered frames, made at first use
+        self.accumulation = None # the _Accumulation toward ``key``'s anti-aliased image, if any
 
     def free(self):
-        self.job = None
+        self.job = self.accumulation = None
         for renderer in (self.renderer, self.coarse):
             if renderer is not None:
                 renderer.free()
+        if self.accumulator is not None:
+            self.accumulator.free()
+            self.accumulator = None
 
 
 _views = OrderedDict()       # view id -> _ViewState
@@ -283,6 +290,52 @@ class _Refinement:
         yield "full"
 
 
+class _Accumulation:
+    """While the view stays still after its full image: one jittered frame per ``refine_tick``
+    (core.supersample.jittered_view, Halton offsets), averaged with the ones before it into the
+    drawn image (gpu_shaders/accumulate_pass.py), as EEVEE's viewport does: the image converges
+    to the pixel-averaged one in ``samples`` frames (docs/accuracy.md, "Aliasing"). Only the
+    gather runs again (the renderer reuses impostors and light slices). A change of the view's
+    key drops it; so does any cloud or scene change (stale)."""
+
+    def __init__(self, state, scene, view_layer, view, names):
+        self.state, self.scene, self.view_layer, self.view, self.names = state, scene, view_layer, view, names
+        self.key = state.key
+        self.generations = (scene_bridge.generation(), _scene_generation, scene.frame_float)
+        self.steps = self._steps()
+
+    def stale(self):
+        return self.key != self.state.key or \
+            self.generations != (scene_bridge.generation(), _scene_generation, self.scene.frame_float)
+
+    def _steps(self):
+        state = self.state
+        if state.accumulator is None:
+            state.accumulator = FrameAccumulator()
+        accumulator = state.accumulator
+        state.texture = accumulator.add(state.texture, self.key)   # the unjittered image: frame 1
+        yield "accumulate"
+        while accumulator.count < accumulator.samples:
+            depsgraph = scene_bridge.evaluated_depsgraph(self.scene, self.view_layer)
+            clouds = [self.scene.objects[name] for name in self.names if name in self.scene.objects]
+            settings = scene_bridge.render_settings(self.scene, clouds)
+            blocks = scene_bridge.merged_block_set(clouds, depsgraph)
+            view = jittered_view(self.view, *accumulator.offset(self.key))
+            frame = _frame(state.renderer, self.scene, depsgraph, view, blocks, settings,
+                           _scene_depth(depsgraph, view, clouds, settings, blocks))
+            state.texture = accumulator.add(frame, self.key)
+            yield "accumulate"
+
+
+def _start_accumulation(state, scene, view_layer, view):
+    """Accumulate the view's finished full image (the timer then runs its frames)."""
+    if state.texture is None or not runtime["clouds"]:
+        return
+    state.accumulation = _Accumulation(state, scene, view_layer, view, list(runtime["clouds"]))
+    from . import handlers   # here: handlers imports this module
+    handlers.start_refining()
+
+
 # Coarse images tried (core/coarse.py), the finest first.
 _COARSE_FACTORS = (0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625)
 
@@ -368,31 +421,61 @@ def _coarse_now(state, scene, depsgraph, view, blocks, settings):
 
 
 def refine_tick():
-    """One step of every view's refinement; the seconds until the next tick, or None when no
-    view is refining (the bpy.app.timers function handlers.py registers)."""
+    """One step of every view's refinement, or else of its accumulation; the seconds until the
+    next tick, or None when no view has any left (the bpy.app.timers function handlers.py
+    registers)."""
     for state in list(_views.values()):
-        job = state.job
-        if job is None:
+        if state.job is not None:
+            _refinement_step(state)
+        elif state.accumulation is not None:
+            _accumulation_step(state)
+        else:
             continue
-        try:
-            if job.stale() or next(job.steps) == "full":
-                state.job = None
-        except StopIteration:
-            state.job = None
-        except (CloudError, ReferenceError) as error:
-            state.job = None
-            runtime["error"] = str(error)
-        except Exception:  # noqa: BLE001 - a bug: printed once, the timer goes on for the other views
-            state.job = None
-            traceback.print_exc()
         tag_viewports()
-    runtime["refining"] = any(state.job is not None for state in _views.values())
-    return 0.0 if runtime["refining"] else None
+    runtime["refining"] = refining()
+    return 0.0 if runtime["refining"] or accumulating() else None
+
+
+def _refinement_step(state):
+    job = state.job
+    try:
+        if job.stale():
+            state.job = None
+        elif next(job.steps) == "full":
+            state.job = None
+            _start_accumulation(state, job.scene, job.view_layer, job.view)
+    except StopIteration:
+        state.job = None
+    except (CloudError, ReferenceError) as error:
+        state.job = None
+        runtime["error"] = str(error)
+    except Exception:  # noqa: BLE001 - a bug: printed once, the timer goes on for the other views
+        state.job = None
+        traceback.print_exc()
+
+
+def _accumulation_step(state):
+    accumulation = state.accumulation
+    try:
+        if accumulation.stale():
+            state.accumulation = None
+        else:
+            next(accumulation.steps)
+    except (StopIteration, CloudError, ReferenceError):
+        state.accumulation = None      # converged, or the scene changed under it: the image stays
+    except Exception:  # noqa: BLE001 - a bug: printed once, the timer goes on for the other views
+        state.accumulation = None
+        traceback.print_exc()
 
 
 def refining():
     """Whether any view is still refining its image."""
     return any(state.job is not None for state in _views.values())
+
+
+def accumulating():
+    """Whether any still view is still adding jittered frames to its image."""
+    return any(state.accumulation is not None for state in _views.values())
 
 
 def draw_clouds(scene, depsgraph, view, view_layer=None, view_id="offscreen"):
@@ -413,8 +496,10 @@ def draw_clouds(scene, depsgraph, view, view_layer=None, view_id="offscreen"):
     key = (view.view_matrix.tobytes(), view.projection_matrix.tobytes(), view.width, view.height,
            scene_bridge.generation(), _scene_generation, scene.frame_float, tuple(obj.name for obj in clouds))
     if key != state.key:
-        state.key, state.job = key, None
+        state.key, state.job, state.accumulation = key, None, None
         _new_image(state, scene, depsgraph, view, view_layer, clouds)
+        if state.job is None:
+            _start_accumulation(state, scene, view_layer or depsgraph.view_layer, view)
     if state.texture is None:
         return False
     if _overlay is None:

@@ -164,7 +164,7 @@ INVALIDATES = {
     "object_occlusion": UNIFORMS,
     "occlusion_mode": UNIFORMS,
     "gather_mode": UNIFORMS,                # which gather runs; impostors and light slices serve both
-    "final_antialias": UNIFORMS,            # final renders only: the viewport draws at pixel centres
+    "final_antialias": UNIFORMS,            # final renders only: the viewport accumulates jittered frames
 }
 
 

@@ -2,7 +2,7 @@
 frames rendered with ``core.supersample.jittered_view(view, *offset)``, converging to the
 pixel-averaged image; any change of the caller's key starts again.
 
-For the viewport (the lead hooks it into viewport_draw.py): per redraw, ``offset = acc.offset(key)``,
+For the viewport (viewport_draw._Accumulation, one frame per timer tick): ``offset = acc.offset(key)``,
 render the cloud with ``jittered_view(view, *offset)``, ``acc.add(texture, key)``, draw
 ``acc.texture``; keep redrawing while ``acc.count < acc.samples``.
 """

@@ -314,7 +314,7 @@ def test_render_frame_antialiases_by_default_and_the_viewport_settings_do_not(ad
 
 
 def test_jittered_frames_accumulate_to_the_supersampled_image():
-    """The viewport's path (for later): jittered frames' running mean converges to the
+    """The viewport's path (viewport_draw._Accumulation): jittered frames' running mean converges to the
     pixel-averaged image; a new key starts again."""
     from impostor_clouds.core.model import RenderSettings
     from impostor_clouds.core.supersample import jitter_offsets

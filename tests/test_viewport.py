@@ -222,3 +222,34 @@ def test_draw_callback_reports_scene_errors_in_the_panel_and_prints_a_bug_once(m
         viewport_draw.draw_callback()
         viewport_draw.draw_callback()
     assert capsys.readouterr().err.count("RuntimeError: a bug") == 1   # no flood on every redraw
+
+
+def test_a_still_view_accumulates_jittered_frames_toward_the_antialiased_image(scene):
+    """After its full image a still view adds one jittered frame per timer tick (16 in all): the
+    drawn image converges to the pixel-averaged one; a view change starts again."""
+    from image_measures import relative_rmse_rgba
+    view, depsgraph = camera_view(scene)
+    plain, drawn = draw_offscreen(scene, view, depsgraph, view_id="accumulate")
+    assert drawn and viewport_draw.accumulating() and handlers.refine_timer_installed()
+    ticks = 0
+    while viewport_draw.accumulating():
+        viewport_draw.refine_tick()
+        ticks += 1
+        assert ticks <= 20, "the accumulation never ends"
+    accumulated, _ = draw_offscreen(scene, view, depsgraph, view_id="accumulate")
+    state = viewport_draw._views["accumulate"]
+    assert state.accumulator.count == state.accumulator.samples == 16
+    _, info = api.render_frame(scene, with_scene=True, antialias=4)    # the pixel-averaged cloud layer
+    before, after = relative_rmse_rgba(plain, info["cloud"]), relative_rmse_rgba(accumulated, info["cloud"])
+    print(f"viewport against 4 x 4 samples: centre-sampled {before:.3f}, accumulated {after:.3f}")
+    # Measured 0.041 -> 0.015 (relative RMSE of RGBA, llvmpipe); bound: under two thirds of the first.
+    assert after < 0.67 * before
+    turned = View(np.array(view.view_matrix) @ _turn_z(0.05), view.projection_matrix, view.width, view.height)
+    draw_offscreen(scene, turned, depsgraph, view_id="accumulate")
+    assert state.accumulation is not None and state.accumulation.key == state.key    # started again
+    assert state.texture is not state.accumulator.texture                            # the plain image first
+
+
+def _turn_z(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=float)
