@@ -15,6 +15,8 @@ if __name__ == "__main__" and not __package__:
     raise SystemExit(0)
 
 import argparse
+from pathlib import Path
+import sys
 import time
 from dataclasses import replace
 
@@ -25,50 +27,21 @@ from ..core.particles import expand_particles
 from ..core.reference_continuous import render_continuous
 from ..core.supersample import jittered_view
 from . import configs
+from .run import shot_view
 
-
-def _look_at(eye, target, up=(0.0, 0.0, 1.0)):
-    eye = np.asarray(eye, dtype=float)
-    forward = np.asarray(target, dtype=float) - eye
-    forward /= np.linalg.norm(forward)
-    side = np.cross(forward, up)
-    side /= np.linalg.norm(side)
-    matrix = np.eye(4)
-    matrix[0, :3], matrix[1, :3], matrix[2, :3] = side, np.cross(side, forward), -forward
-    matrix[:3, 3] = -matrix[:3, :3] @ eye
-    return matrix
-
-
-def _projection(size, near=0.1, far=100.0, half_height=None, lens=50.0, sensor=36.0):
-    """A square pinhole of ``lens`` mm on a ``sensor`` mm film, or orthographic of ``half_height``."""
-    matrix = np.zeros((4, 4))
-    if half_height is not None:
-        matrix[0, 0] = matrix[1, 1] = 1.0 / half_height
-        matrix[2, 2], matrix[2, 3], matrix[3, 3] = -2.0 / (far - near), -(far + near) / (far - near), 1.0
-        return matrix
-    matrix[0, 0] = matrix[1, 1] = 2.0 * lens / sensor
-    matrix[2, 2], matrix[2, 3], matrix[3, 2] = (far + near) / (near - far), 2.0 * far * near / (near - far), -1.0
-    return matrix
+# The tests' cloud and image measures (tests/render_inputs.py, tests/image_measures.py).
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from image_measures import relative_rmse  # noqa: E402
 
 
 def clouds(size):
     """[(name, blocks, lights, view)]: the tests' cloud and the benchmark's dense cloud."""
-    import sys
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from render_inputs import SUN, cloud_blocks
-    test_view = View(_look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), _projection(size, half_height=1.9), size, size)
+    from render_inputs import SUN, cloud_blocks, look_at, orthographic
+    test_view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), orthographic(1.9, 1.9, 0.1, 100.0), size, size)
     shot = configs.Shot(size, size)
-    bench_view = View(_look_at(shot.location, shot.target), _projection(size, lens=shot.lens), size, size)
+    bench_view = shot_view(shot)
     return [("test_8000", cloud_blocks(), [SUN], test_view),
             ("bench_dense", configs.cloud_blocks(configs.DENSE), shot.lights(), bench_view)]
-
-
-def relative_rmse(image, reference):
-    """RGB RMSE over the covered pixels (reference alpha > 1e-3) over the mean reference colour."""
-    covered = reference[..., 3] > 1e-3
-    return float(np.sqrt(np.mean((image[covered, :3] - reference[covered, :3]) ** 2))
-                 / np.mean(reference[covered, :3]))
 
 
 def convergence(size):

@@ -108,6 +108,15 @@ def read_csv(path):
         return list(csv.DictReader(line for line in f if not line.startswith("#")))
 
 
+def shot_view(shot):
+    """The View of ``shot``'s camera, built by the add-on's scene bridge from a Blender camera
+    (in a fresh empty file)."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    camera = cycles_reference.add_camera(scene, shot.camera_spec())
+    return scene_bridge.view_from_camera(scene, camera, shot.width, shot.height, bpy.context.evaluated_depsgraph_get())
+
+
 class Bench:
     def __init__(self, plan, output, work, use_cycles=True, use_eevee=True):
         self.plan = plan
@@ -133,13 +142,9 @@ class Bench:
         print(f"[bench {time.strftime('%H:%M:%S')}] {message}", flush=True)
 
     def view(self, shot):
-        """The View of ``shot``'s camera, built by the add-on's scene bridge from a Blender camera."""
+        """The View of ``shot``'s camera (``shot_view``), made once per shot."""
         if shot not in self._views:
-            bpy.ops.wm.read_factory_settings(use_empty=True)
-            scene = bpy.context.scene
-            camera = cycles_reference.add_camera(scene, shot.camera_spec())
-            depsgraph = bpy.context.evaluated_depsgraph_get()
-            self._views[shot] = scene_bridge.view_from_camera(scene, camera, shot.width, shot.height, depsgraph)
+            self._views[shot] = shot_view(shot)
         return self._views[shot]
 
     def time_ours(self, blocks, shot, settings, frames=None, raw=False, renderer=None, moving=None):

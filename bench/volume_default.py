@@ -14,24 +14,14 @@ if __name__ == "__main__" and not __package__:
 import argparse
 from dataclasses import replace
 
-import bpy
-
-from .. import scene_bridge
 from ..core.model import RenderSettings
 from ..core.particles import expand_particles, flat_blocks
 from ..core.reference_continuous import render_continuous
 from ..gpu_start import ensure_gpu
 from ..gpu_shaders.renderer import CloudRenderer
 from ..gpu_shaders.volume_pass import VolumePass
-from . import configs, cycles_reference, metrics
-
-
-def view_of(shot):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
-    camera = cycles_reference.add_camera(scene, shot.camera_spec())
-    return scene_bridge.view_from_camera(scene, camera, shot.width, shot.height,
-                                         bpy.context.evaluated_depsgraph_get())
+from . import configs, metrics
+from .run import shot_view
 
 
 def main():
@@ -51,7 +41,7 @@ def main():
     for case, shot in cases:
         shot = configs.backlit(shot) if case.anisotropy > 0.5 else shot
         blocks = configs.cloud_blocks(case)
-        view = view_of(shot)
+        view = shot_view(shot)
         truth = render_continuous(expand_particles(blocks), shot.lights(), view)
         errors = []
         for these, mode in ((blocks, "VOLUME"), (blocks, "PAPER"), (flat_blocks(blocks), "PAPER")):

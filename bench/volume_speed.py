@@ -21,12 +21,12 @@ from ..gpu_start import ensure_gpu
 from ..gpu_shaders.renderer import CloudRenderer
 from ..gpu_shaders.volume_pass import VOLUME_SLICES, VolumePass, grid_size
 from . import configs
-from .volume_default import view_of
+from .run import shot_view
 
 
 def frame_ms(renderer, blocks, shot, settings, frames):
     """Minimum wall time of ``frames`` frames after one warm-up, and the last frame's pass times."""
-    view, lights = view_of(shot), shot.lights()
+    view, lights = shot_view(shot), shot.lights()
     renderer.render(blocks, lights, view, settings)
     times = []
     for _ in range(frames):

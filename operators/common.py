@@ -18,6 +18,17 @@ class ModePoll:
         return True
 
 
+class CameraPoll:
+    """``poll()`` for operators that render the scene camera's view: none without a camera."""
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None or context.scene.camera is None:
+            cls.poll_message_set("The scene has no camera: add one and make it the active camera")
+            return False
+        return True
+
+
 def active_cloud(context):
     """The active object when it is a cloud, else CloudError saying what to select."""
     obj = context.active_object

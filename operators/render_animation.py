@@ -13,6 +13,7 @@ from bpy.props import BoolProperty, EnumProperty, StringProperty
 
 from .. import api, budget, compositing, scene_bridge
 from ..core.model import CloudError
+from .common import CameraPoll
 from .frame_job import FrameJob
 
 FORMATS = {"PNG": ("png",), "EXR": ("exr",), "BOTH": ("png", "exr")}
@@ -78,7 +79,7 @@ def check_renderable(scene):
         raise CloudError(f"scene {scene.name!r} has no visible cloud: make an object a cloud (Make Cloud)")
 
 
-class IMPOSTOR_CLOUDS_OT_render_animation(FrameJob, bpy.types.Operator):
+class IMPOSTOR_CLOUDS_OT_render_animation(CameraPoll, FrameJob, bpy.types.Operator):
     """Render the scene's frame range with its clouds into image files (Esc stops after the current frame)"""
 
     bl_idname = "impostor_clouds.render_animation"
@@ -96,13 +97,6 @@ class IMPOSTOR_CLOUDS_OT_render_animation(FrameJob, bpy.types.Operator):
                ("BOTH", "Both", "PNG and EXR")))
     skip_existing: BoolProperty(
         name="Skip Existing", default=False, description="Keep frames already written (resume a render)")
-
-    @classmethod
-    def poll(cls, context):
-        if context.scene is None or context.scene.camera is None:
-            cls.poll_message_set("The scene has no camera: add one and make it the active camera")
-            return False
-        return True
 
     def invoke(self, context, event):
         return context.window_manager.invoke_props_dialog(self)

@@ -8,6 +8,7 @@ import numpy as np
 
 from .. import api
 from ..core.model import CloudError
+from .common import CameraPoll
 from .render_animation import check_renderable
 
 IMAGE_NAME = "Impostor Clouds Render"
@@ -67,19 +68,12 @@ def render_image(context):
     return target, time.perf_counter() - start
 
 
-class IMPOSTOR_CLOUDS_OT_render_image(bpy.types.Operator):
+class IMPOSTOR_CLOUDS_OT_render_image(CameraPoll, bpy.types.Operator):
     """Render the current frame with its clouds over the scene's own render, into an image shown in an Image Editor"""
 
     bl_idname = "impostor_clouds.render_image"
     bl_label = "Render Cloud Image"
     bl_options = {"REGISTER"}
-
-    @classmethod
-    def poll(cls, context):
-        if context.scene is None or context.scene.camera is None:
-            cls.poll_message_set("The scene has no camera: add one and make it the active camera")
-            return False
-        return True
 
     def execute(self, context):
         try:
