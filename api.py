@@ -17,7 +17,7 @@ import bpy
 import numpy as np
 
 from . import bake_volume as _bake_volume, budget, compositing, gpu_start, properties, scene_bridge, source_display
-from .core import particles
+from .core import looks, particles
 from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError, SceneSettings
 from .core.supersample import check_subpixels, nearest_depth, supersampled_view
@@ -135,6 +135,26 @@ def refresh_cloud(obj, allow_large=False):
                  settings=obj.impostor_cloud.to_settings().validated(), frame=False)
     scene_bridge.invalidate(obj, scene_bridge.BLOCKS)
     return len(scene_bridge.block_set(obj, bpy.context.evaluated_depsgraph_get()))
+
+
+def apply_look(obj, name):
+    """Give cloud ``obj`` the look ``name`` (core/looks.py: "CUMULUS", "FOG_BANK", "SMOKE_PLUME",
+    "WISPY"): its shading and particle settings, scaled to the cloud's block radius and particles
+    per block. Only the settings that differ are set, so only what they invalidate is redone.
+    Returns the names of the settings it changed. An unknown look: CloudError naming the looks,
+    nothing changed."""
+    group = _cloud(obj).impostor_cloud
+    values = looks.look_settings(name, group.to_settings())
+    changed = {key: value for key, value in values.items() if not _same(getattr(group, key), value)}
+    properties.apply_settings(obj, **changed)
+    return tuple(changed)
+
+
+def _same(stored, value):
+    """Whether a property already holds ``value`` (floats as stored, in single precision)."""
+    if isinstance(value, str):
+        return stored == value
+    return bool(np.all(np.float32(_plain(stored)) == np.float32(value)))
 
 
 def expand_particles(obj):

@@ -1,6 +1,6 @@
 """The add-on's operators (``impostor_clouds.*``), one file per operator."""
 
-from . import bake_volume, export_particles, make_cloud, refresh_cloud, remove_cloud, render_animation, render_image
+from . import apply_look, bake_volume, export_particles, make_cloud, refresh_cloud, remove_cloud, render_animation, render_image
 
 CLASSES = (
     *make_cloud.CLASSES,
@@ -10,4 +10,5 @@ CLASSES = (
     *render_animation.CLASSES,
     *render_image.CLASSES,
     *bake_volume.CLASSES,
+    *apply_look.CLASSES,
 )

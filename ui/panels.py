@@ -5,6 +5,7 @@ viewport frame."""
 import bpy
 
 from .. import budget, scene_bridge, viewport_draw
+from ..core.looks import LOOKS
 from ..core.model import CloudError, SceneSettings
 
 
@@ -127,6 +128,18 @@ class IMPOSTOR_CLOUDS_PT_blocks(_CloudSettingsPanel, bpy.types.Panel):
 class IMPOSTOR_CLOUDS_PT_shading(_CloudSettingsPanel, bpy.types.Panel):
     bl_label = "Shading"
     properties = ("density", "density_variation", "albedo", "anisotropy")
+
+    def draw(self, context):
+        _CloudSettingsPanel.draw(self, context)
+        _look_rows(self.layout)
+
+
+def _look_rows(layout):
+    """The look presets (core/looks.py), a button each: they set shading and particle settings."""
+    layout.label(text="Looks")
+    grid = layout.grid_flow(columns=2, even_columns=True, align=True)
+    for name, look in LOOKS.items():
+        grid.operator("impostor_clouds.apply_look", text=look.label).look = name
 
 
 class IMPOSTOR_CLOUDS_PT_quality(_CloudSettingsPanel, bpy.types.Panel):
