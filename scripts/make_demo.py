@@ -1,17 +1,18 @@
-"""The paper's Figure 7 from code: an aeroplane flying through a swirling particle cloud.
+"""The paper's Figure 7 from code: an aeroplane flying in and out of a cumulus.
 
     .venv-5.3/bin/python scripts/make_demo.py --output out/demo      (make demo)
+    options: --frames A-B (default 1-48), --resolution-percent N (of 240x135)
 
-Builds the scene (a particle-system cloud lit by a turning sun, an aeroplane of a few boxes
-keyframed through it, a ground plane, a camera; Workbench renders the scene under the cloud),
-saves it as DIR/scene.blend, renders its frames into DIR/frame_NNNN.png and writes
-DIR/contact_sheet.png of every sixth frame. Re-render the saved scene with
-scripts/render_animation.py.
+Builds the scene (a cumulus: a closed mesh of overlapping lobes on a flat base, filled with
+blocks and given the CUMULUS look; a sun from the upper left, a sky-coloured world, an aeroplane
+of a few boxes keyframed through the cloud, a ground plane, a camera below the cloud's base;
+Workbench renders the scene under the cloud), saves it as DIR/scene.blend, renders its frames
+into DIR/frame_NNNN.png and writes DIR/contact_sheet.png of every sixth frame. Re-render the
+saved scene with scripts/render_animation.py.
 """
 
 import argparse
 import importlib
-import math
 import os
 import sys
 import time
@@ -19,6 +20,7 @@ import time
 import bpy
 import bmesh  # after bpy: the wheel provides bmesh only once bpy is imported
 from mathutils import Matrix, Vector
+import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import render_animation  # noqa: E402  (the CLI's package loading and frame loop)
@@ -26,7 +28,11 @@ import render_animation  # noqa: E402  (the CLI's package loading and frame loop
 FRAMES = range(1, 49)
 SHEET_EVERY = 6
 SHEET_COLUMNS = 4
-CLOUD_CENTER = Vector((0.0, 0.0, 3.0))
+CLOUD_CENTER = Vector((0.0, 0.0, 3.4))          # the aeroplane flies through here
+CAMERA_TARGET = Vector((0.0, 0.0, 3.5))
+SUN_DIRECTION = Vector((0.6, 0.35, -0.72)).normalized()   # the light travels along this: from the upper left
+SUN_STRENGTH = 10.0
+SKY = (0.35, 0.5, 0.8)
 
 
 def _boxes_mesh(name, boxes):
@@ -73,23 +79,51 @@ def _fcurves(obj):
             for curve in strip.channelbag(slot).fcurves]
 
 
-def _cloud_emitter(scene):
-    bpy.ops.mesh.primitive_uv_sphere_add(radius=2.4, location=CLOUD_CENTER)
-    emitter = bpy.context.object
-    emitter.name = "Cloud"
-    emitter.scale = (1.5, 1.0, 0.75)
-    modifier = emitter.modifiers.new("Cloud particles", "PARTICLE_SYSTEM")
-    particles = modifier.particle_system.settings
-    particles.count = 110
-    particles.emit_from = "VOLUME"
-    particles.frame_start = particles.frame_end = 1
-    particles.lifetime = 1000
-    particles.physics_type = "NO"
-    particles.render_type = "NONE"
-    particles.particle_size = 1.0
-    modifier.particle_system.seed = 7
-    emitter.show_instancer_for_render = False
-    return emitter
+# The cumulus: lobes (centre, radius) about the cloud's base centre, big ones on the base and
+# smaller ones heaped on them (a cauliflower), cut flat at the base (z = 0).
+CUMULUS_LOBES = (
+    ((0.0, 0.0, 0.9), 1.6),                                                    # the core (first: the outline's origin)
+    ((-4.0, 0.0, 0.5), 1.0), ((-2.6, 0.2, 0.7), 1.3), ((-1.2, -0.3, 0.8), 1.4), ((1.3, 0.2, 0.8), 1.4),  # the base
+    ((2.7, -0.1, 0.7), 1.3), ((4.1, 0.0, 0.5), 1.0), ((-1.5, 1.2, 0.6), 1.1), ((1.6, -1.2, 0.6), 1.1),
+    ((0.0, 1.3, 0.6), 1.2),
+    ((-2.4, 0.0, 1.9), 1.1), ((-2.6, 0.1, 2.7), 0.8),                          # the left tower
+    ((0.1, 0.0, 2.3), 1.4), ((-0.5, 0.2, 3.3), 1.1), ((0.5, -0.1, 3.9), 0.9), ((0.0, 0.0, 4.6), 0.6),    # the middle
+    ((2.5, 0.0, 1.8), 1.1), ((2.9, 0.0, 2.6), 0.75), ((1.5, 0.0, 2.9), 0.8),   # the right tower
+)
+CUMULUS_BASE = 2.2            # world height of the flat base
+BLOCK_RADIUS = 0.45
+
+
+def _lobe_distance(directions, origin, lobes):
+    """Along each unit direction from ``origin``: the farthest exit from any lobe (the star-shaped
+    outline of their union seen from ``origin``, which lies inside the first lobe)."""
+    reach = np.zeros(len(directions))
+    for centre, radius in lobes:
+        offset = origin - np.asarray(centre)
+        b = directions @ offset
+        disc = b * b - (offset @ offset - radius * radius)
+        far = -b + np.sqrt(np.maximum(disc, 0.0))
+        reach = np.maximum(reach, np.where(disc > 0.0, far, 0.0))
+    return reach
+
+
+def _cumulus(scene):
+    """A closed mesh: a UV sphere moved out to the lobes' outline, flattened below the base."""
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=64, ring_count=32, radius=1.0)
+    obj = bpy.context.object
+    obj.name = "Cloud"
+    mesh = obj.data
+    points = np.empty(len(mesh.vertices) * 3)
+    mesh.vertices.foreach_get("co", points)
+    directions = points.reshape(-1, 3)
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    origin = np.asarray(CUMULUS_LOBES[0][0])
+    points = origin + directions * _lobe_distance(directions, origin, CUMULUS_LOBES)[:, None]
+    points[:, 2] = np.maximum(points[:, 2], 0.0)
+    mesh.vertices.foreach_set("co", points.ravel())
+    mesh.update()
+    obj.location = (CLOUD_CENTER.x, CLOUD_CENTER.y, CUMULUS_BASE)
+    return obj
 
 
 def build_scene(api):
@@ -104,7 +138,7 @@ def build_scene(api):
     scene.display.shading.color_type = "OBJECT"
     scene.display.shading.show_shadows = True
     world = bpy.data.worlds.new("Sky")
-    world.color = (0.35, 0.5, 0.8)
+    world.color = SKY
     scene.world = world
 
     ground = _link(scene, bpy.data.objects.new("Ground", _boxes_mesh("Ground", [((0.0, 0.0, -0.05), (60.0, 60.0, 0.1))])))
@@ -112,21 +146,17 @@ def build_scene(api):
     _aeroplane(scene).color = (0.8, 0.15, 0.1, 1.0)
 
     sun = _link(scene, bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN")))
-    sun.data.energy = 10.0
-    for frame, turn in ((FRAMES.start, -0.4), (FRAMES.stop - 1, 0.4)):
-        sun.rotation_euler = (math.radians(40.0), 0.0, turn)
-        sun.keyframe_insert("rotation_euler", frame=frame)
-
+    sun.data.energy = SUN_STRENGTH
+    sun.rotation_euler = (-SUN_DIRECTION).to_track_quat("Z", "Y").to_euler()   # the lamp's -Z is its light
     camera = _link(scene, bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera")))
-    camera.location = (0.0, -12.5, 4.0)
-    camera.rotation_euler = (CLOUD_CENTER - camera.location).to_track_quat("-Z", "Y").to_euler()
-    camera.data.lens = 35.0
+    camera.location = (0.0, -14.0, 1.3)   # below the base: its flat underside, the ground under it
+    camera.rotation_euler = (CAMERA_TARGET - camera.location).to_track_quat("-Z", "Y").to_euler()
+    camera.data.lens = 30.0
     scene.camera = camera
 
-    api.create_cloud(_cloud_emitter(scene), source="PARTICLES", particles_per_block=160, block_radius=0.9,
-                     particle_radius=0.22, density=2.5, prototype_count=4, rotations_per_prototype=4,
-                     swirl_speed=0.9, anisotropy=0.3, impostor_resolution=64,
-                     albedo=(0.95, 0.95, 0.95))
+    cloud = api.create_cloud(_cumulus(scene), source="VOLUME", block_radius=BLOCK_RADIUS, particles_per_block=160,
+                             impostor_resolution=64, allow_large=True)
+    api.apply_look(cloud, "CUMULUS")
     return scene
 
 
@@ -146,12 +176,18 @@ def contact_sheet(io, frame_files, path):
 def main():
     parser = argparse.ArgumentParser(description="Render the aeroplane-through-a-cloud demo.")
     parser.add_argument("--output", default="out/demo", help="folder for the frames, the .blend and the sheet")
+    parser.add_argument("--frames", type=render_animation.frame_range, default=FRAMES,
+                        help=f"A-B: render only these frames (default {FRAMES.start}-{FRAMES.stop - 1})")
+    parser.add_argument("--resolution-percent", type=render_animation.percent, default=100,
+                        help="the frames' size in percent of 240x135 (the tests render small ones)")
     arguments = parser.parse_args()
+    frames = arguments.frames
     render_animation.check_output_folder(arguments.output)
     started = time.perf_counter()
     package = render_animation.load_package().__name__
     importlib.import_module(package + ".gpu_start").ensure_gpu()
     scene = build_scene(importlib.import_module(package + ".api"))
+    scene.render.resolution_percentage = arguments.resolution_percent
     os.makedirs(arguments.output, exist_ok=True)
     blend = os.path.join(os.path.abspath(arguments.output), "scene.blend")
     bpy.context.preferences.filepaths.save_version = 0   # no scene.blend1 when the demo runs again
@@ -161,14 +197,14 @@ def main():
     animation = importlib.import_module(package + ".operators.render_animation")
     compositing = importlib.import_module(package + ".compositing")
     render_started = time.perf_counter()
-    animation.render_frames(scene, arguments.output, FRAMES, ("png",),
-                            on_frame=render_animation.progress_printer(len(FRAMES), render_started))
-    sheet_frames = FRAMES[::SHEET_EVERY]
+    animation.render_frames(scene, arguments.output, frames, ("png",),
+                            on_frame=render_animation.progress_printer(len(frames), render_started))
+    sheet_frames = frames[::SHEET_EVERY]
     sheet = os.path.join(arguments.output, "contact_sheet.png")
     with compositing.atomic_output(sheet) as temporary:
         contact_sheet(compositing.oiio(),
                       [animation.frame_paths(arguments.output, f, ("png",))["png"] for f in sheet_frames], temporary)
-    print(f"{len(FRAMES)} frames in {time.perf_counter() - render_started:.1f} s, contact sheet of frames "
+    print(f"{len(frames)} frames in {time.perf_counter() - render_started:.1f} s, contact sheet of frames "
           f"{', '.join(map(str, sheet_frames))}: {sheet}; total {time.perf_counter() - started:.1f} s", flush=True)
 
 
