@@ -7,7 +7,8 @@ Each look is applied to the same cloud (a flattened sphere filled with blocks), 
 and seen by one camera, rendered by the add-on and written as DIR/looks_<name>.png over a sky
 colour. ``--cycles`` also renders the same medium (the particles voxelised, bench/cycles_reference.py)
 in Cycles 4.5 (the .venv-4.5 Python, about a minute a look on 2 cores) and puts it on the right
-of the add-on's image; the script prints both images' mean alpha and colour over the cloud.
+of the add-on's image; the script prints both images' mean alpha and colour over the cloud and
+the add-on's errors against Cycles (bench/metrics.image_errors).
 """
 
 import argparse
@@ -95,6 +96,7 @@ def main():
     looks = importlib.import_module(package + ".core.looks")
     compositing = importlib.import_module(package + ".compositing")
     cycles_reference = importlib.import_module(package + ".bench.cycles_reference")
+    metrics = importlib.import_module(package + ".bench.metrics")
     names = arguments.looks or list(looks.LOOKS)
     os.makedirs(arguments.output, exist_ok=True)
     work = tempfile.mkdtemp(prefix="look_images_")
@@ -117,7 +119,10 @@ def main():
         tiles = [images[name]]
         if jobs:
             truth = cycles_reference.read_exr(jobs[index]["renders"][0]["exr"])
-            print(f"{name}: " + describe("Cycles", truth), flush=True)
+            errors = metrics.image_errors(images[name], truth)
+            print(f"{name}: " + describe("Cycles", truth) + f"; ours against it: relative RMSE "
+                  f"{errors['rel_rmse_covered']:.3f} (covered pixels), alpha RMSE {errors['alpha_rmse']:.3f}",
+                  flush=True)
             tiles.append(truth)
         path = os.path.join(arguments.output, f"looks_{name.lower()}.png")
         compositing.write_png(path, np.concatenate([over_sky(tile) for tile in tiles], axis=1), scene)
