@@ -126,6 +126,19 @@ def _cumulus(scene):
     return obj
 
 
+def _sky_world():
+    """A world of the uniform sky colour: ``world.color`` (Workbench's background, and the sky
+    where a world has no nodes) and, where the world has nodes (a new world in Blender 5), its
+    Background node's colour at strength 1."""
+    world = bpy.data.worlds.new("Sky")
+    world.color = SKY
+    for node in world.node_tree.nodes if world.node_tree else ():   # no use_nodes: deprecated in 5
+        if node.type == "BACKGROUND":
+            node.inputs["Color"].default_value = (*SKY, 1.0)
+            node.inputs["Strength"].default_value = 1.0
+    return world
+
+
 def build_scene(api):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
@@ -137,9 +150,7 @@ def build_scene(api):
     scene.display.shading.light = "STUDIO"
     scene.display.shading.color_type = "OBJECT"
     scene.display.shading.show_shadows = True
-    world = bpy.data.worlds.new("Sky")
-    world.color = SKY
-    scene.world = world
+    scene.world = _sky_world()
 
     ground = _link(scene, bpy.data.objects.new("Ground", _boxes_mesh("Ground", [((0.0, 0.0, -0.05), (60.0, 60.0, 0.1))])))
     ground.color = (0.25, 0.32, 0.18, 1.0)

@@ -61,7 +61,12 @@ def test_the_saved_scene_is_a_cumulus_with_an_aeroplane_flying_through(demo):
     width = np.ptp(points[:, 0])
     assert np.ptp(flat[:, 0]) > 0.6 * width     # a flat base most of the cloud's width
     assert top - base > 0.4 * width              # heaped lobes on it
-    assert scene.world.color[:] != (0.0, 0.0, 0.0)
+    sky = scene.world.color[:]
+    assert sky[2] > sky[0] > 0.1                  # a blue sky lights the cloud
+    tree = scene.world.node_tree      # a new world has nodes in Blender 5, none in 4.5
+    backgrounds = [node for node in tree.nodes if node.type == "BACKGROUND"] if tree else []
+    assert (tree is None or backgrounds) and \
+        all(node.inputs["Color"].default_value[:3] == pytest.approx(sky) for node in backgrounds)
     assert [obj.data.type for obj in scene.objects if obj.type == "LIGHT"] == ["SUN"]
     plane = bpy.data.objects["Aeroplane"]
     low, high = points.min(axis=0), points.max(axis=0)
