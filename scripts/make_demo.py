@@ -166,7 +166,7 @@ def build_scene(api):
     scene.camera = camera
 
     cloud = api.create_cloud(_cumulus(scene), source="VOLUME", block_radius=BLOCK_RADIUS, particles_per_block=160,
-                             impostor_resolution=64, allow_large=True)
+                             impostor_resolution=64)
     api.apply_look(cloud, "CUMULUS")
     return scene
 
