@@ -2,7 +2,7 @@
 converge in the sub-pixel count, and the anti-aliased renderer's error and frame time against them.
 
     .venv-5.3/bin/python bench/antialias.py convergence [--size 64]
-    .venv-5.3/bin/python bench/antialias.py renderer [--size 64] [--no-errors]
+    .venv-5.3/bin/python bench/antialias.py renderer [--size 64] [--no-errors] [--gather VOLUME]
 
 Clouds: the tests' 8000-particle cloud (tests/render_inputs.py, orthographic) and the benchmark's
 dense validation cloud (bench/configs.py DENSE, its camera as a pinhole of the same lens).
@@ -63,41 +63,64 @@ def convergence(size):
               f"n=4 by {100 * relative_rmse(quarter4, images[4]):.2f} %", flush=True)
 
 
-def _timed(render, frames):
-    """(image, median ms of ``frames`` calls of ``render()`` after a warm-up)."""
-    render()
-    times = []
+def _timed(renders, frames):
+    """{name: (image, min ms, median ms, {pass: median ms})} of ``frames`` calls of each ``renders``
+    [name]() -> FrameResult after a warm-up, interleaved (one frame of each in turn), so a load
+    change on the shared machine touches every candidate alike; the min is the least disturbed."""
+    times = {name: [] for name in renders}
+    passes = {name: [] for name in renders}
+    results = {name: render() for name, render in renders.items()}
     for _ in range(frames):
-        start = time.perf_counter()
-        image = render()
-        times.append((time.perf_counter() - start) * 1e3)
-    return image, float(np.median(times))
+        for name, render in renders.items():
+            start = time.perf_counter()
+            results[name] = render()
+            times[name].append((time.perf_counter() - start) * 1e3)
+            passes[name].append(results[name].timings)
+    out = {}
+    for name in renders:
+        keys = sorted({k for t in passes[name] for k in t})
+        out[name] = (results[name].image, float(np.min(times[name])), float(np.median(times[name])),
+                     {k: float(np.median([t.get(k, 0.0) for t in passes[name]])) for k in keys})
+    return out
 
 
-def _candidates(renderer, blocks, lights, settings):
-    """name -> render(view): centre samples, supersampled n = 2, 3, and two jittered gathers
-    (the diagonal pair of the 2 x 2 grid, averaged: half the supersampled pixels)."""
-    def frame(view, n=1):
-        renderer.forget()   # the full frame: every pass runs
-        return renderer.render(blocks, lights, view, replace(settings, antialias=n)).image
+def _candidates(blocks, lights, settings):
+    """name -> render(view, full) -> FrameResult: centre samples; supersampled n = 2 with the colour
+    grid of the centre-sampled frame (now) and at the supersampled frame's own grid (before);
+    n = 3 (now); two jittered gathers (the diagonal pair of the 2 x 2 grid, averaged). ``full``:
+    every pass runs (reuse forgotten), else impostors and light slices are kept (a still view)."""
+    from ..gpu_shaders.renderer import CloudRenderer
+    now, before = CloudRenderer(), CloudRenderer(antialias_colour_grid=False)
 
-    def jittered(view):
-        renderer.forget()
-        first = renderer.render(blocks, lights, jittered_view(view, -0.25, -0.25), settings).image
-        return 0.5 * (first + renderer.render(blocks, lights, jittered_view(view, 0.25, 0.25), settings).image)
+    def frame(renderer, n=1):
+        def render(view, full):
+            if full:
+                renderer.forget()
+            return renderer.render(blocks, lights, view, replace(settings, antialias=n))
+        return render
 
-    return {"centre": frame, "supersample 2": lambda v: frame(v, 2), "supersample 3": lambda v: frame(v, 3),
-            "jitter 2 samples": jittered}
+    def jittered(view, full):
+        if full:
+            now.forget()
+        first = now.render(blocks, lights, jittered_view(view, -0.25, -0.25), settings)
+        second = now.render(blocks, lights, jittered_view(view, 0.25, 0.25), settings)
+        timings = {k: first.timings.get(k, 0.0) + second.timings.get(k, 0.0) for k in first.timings}
+        return replace(first, image=0.5 * (first.image + second.image), timings=timings)
+
+    return {"centre": frame(now), "supersample 2 (colour grid of the centre frame)": frame(now, 2),
+            "supersample 2 (supersampled colour grid, before)": frame(before, 2),
+            "supersample 3 (colour grid of the centre frame)": frame(now, 3),
+            "jitter 2 samples": jittered}, (now, before)
 
 
-def renderer_candidates(size, frames=7, truth_subpixels=4, errors=True):
-    """Error against the pixel-averaged continuous reference and full frame time of each candidate
-    (one script, side by side), and the half-pixel flicker (the change a half-pixel camera shift
-    makes that the truth does not)."""
+def renderer_candidates(size, frames=7, truth_subpixels=4, errors=True, gather_mode="VOLUME"):
+    """Error against the pixel-averaged continuous reference and frame time of each candidate (one
+    script, side by side, interleaved per candidate: full frames, then still frames), where the
+    time goes (median ms per pass), and the half-pixel flicker (the change a half-pixel camera
+    shift makes that the truth does not)."""
     import bpy  # noqa: F401  (the GPU lives in Blender)
     from ..core.model import RenderSettings
     from ..gpu_start import ensure_gpu
-    from ..gpu_shaders.renderer import CloudRenderer
     ensure_gpu()
     for name, blocks, lights, view in clouds(size):
         moved_view = jittered_view(view, 0.5, 0.5)
@@ -109,20 +132,27 @@ def renderer_candidates(size, frames=7, truth_subpixels=4, errors=True):
             covered = truth[..., 3] > 1e-3
             print(f"{name} {size}px: continuous at pixel centres vs averaged "
                   f"{100 * relative_rmse(centre, truth):.2f} %", flush=True)
-        renderer = CloudRenderer()
-        base_ms = None
-        for label, render in _candidates(renderer, blocks, lights, RenderSettings()).items():
-            image, ms = _timed(lambda: render(view), frames)
-            base_ms = base_ms or ms
-            line = f"{name} {size}px {label}: frame {ms:.0f} ms ({ms / base_ms:.2f}x)"
+        candidates, renderers = _candidates(blocks, lights, RenderSettings(gather_mode=gather_mode))
+        lines = {label: f"{name} {size}px {gather_mode} {label}:" for label in candidates}
+        for full in (True, False):
+            kind = "full" if full else "still"
+            measured = _timed({label: (lambda r=render: r(view, full)) for label, render in candidates.items()}, frames)
+            base = measured["centre"][1]
+            for label, (image, least, median, passes) in measured.items():
+                spent = " / ".join(f"{k} {v:.0f}" for k, v in passes.items() if v >= 0.5)
+                lines[label] += f" {kind} frame min {least:.0f} ms ({least / base:.2f}x), median {median:.0f} ({spent});"
+        for label, render in candidates.items():
+            line = lines[label]
             if errors:
-                flicker = (render(moved_view) - image) - (moved_truth - truth)
+                image = render(view, True).image
+                flicker = (render(moved_view, True).image - image) - (moved_truth - truth)
                 flicker = float(np.sqrt(np.mean(flicker[covered, :3] ** 2)) / np.mean(truth[covered, :3]))
-                line += (f", error {100 * relative_rmse(image, truth):.2f} % "
+                line += (f" error {100 * relative_rmse(image, truth):.2f} % "
                          f"(vs the centre-sampled reference {100 * relative_rmse(image, centre):.2f} %), "
                          f"half-pixel flicker {100 * flicker:.2f} %")
             print(line, flush=True)
-        renderer.free()
+        for renderer in renderers:
+            renderer.free()
 
 
 def main(argv=None):
@@ -130,11 +160,12 @@ def main(argv=None):
     parser.add_argument("what", choices=("convergence", "renderer"))
     parser.add_argument("--size", type=int, default=64)
     parser.add_argument("--no-errors", action="store_true", help="frame times only (no CPU references)")
+    parser.add_argument("--gather", default="VOLUME", choices=("VOLUME", "PAPER"))
     args = parser.parse_args(argv)
     if args.what == "convergence":
         convergence(args.size)
     else:
-        renderer_candidates(args.size, errors=not args.no_errors)
+        renderer_candidates(args.size, errors=not args.no_errors, gather_mode=args.gather)
 
 
 if __name__ == "__main__":

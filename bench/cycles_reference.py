@@ -10,8 +10,16 @@ holds the mean density over its cell, and Cycles interpolates those values trili
 Cycles settings for single scattering of the same model: Principled Volume with the grid as
 density (extinction per unit length), Color = albedo, Absorption Color black (so absorption =
 density * (1 - albedo)), the same Henyey-Greenstein g; a sun of angle 0 whose strength is the
-irradiance; volume bounces 0; transparent film; pixel filter 0.01 px (a ray through each pixel
-centre, as the references trace); no denoising, no adaptive sampling.
+irradiance; volume bounces 0; transparent film; a BOX pixel filter 1 px wide (each pixel's area, what the
+references' n x n box average computes: ``PIXEL_FILTER``; ``USER_PIXEL_FILTER`` is what a user's
+Cycles frame gets); no denoising, no adaptive sampling.
+
+Cycles' pixel filter (intern/cycles/scene/film.cpp, ``filter_table``) draws each sample's place
+in its pixel from the filter, x and y apart: a BOX of width w spreads it over [-w/2, w/2] pixels
+(so a width of 0.01 is centre sampling, not the pixel's area), a Blackman-Harris of width w over
+[-w, w]. Before issue 14 the benchmark set a width of 0.01 and left the type at Blender's default
+Blackman-Harris: centre samples, which is why its Cycles truth sat closer to the centre-sampled
+reference than to the pixel-averaged one (docs/benchmarks.md, "Cycles validation").
 
 Blender 5.0.1's Cycles renders a Volume object loaded from a .vdb file as almost empty (a few
 stray pixels), whether the file was written here or saved by Blender itself, while the same
@@ -40,6 +48,10 @@ if __package__:
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CYCLES_BLENDER = "4.5"   # the Blender whose Cycles renders .vdb files (see the module docstring)
+# (type, width in pixels): the truth's filter, the pixel's area as the references' box average;
+# and Blender's default for a new scene, what a user's Cycles frame is filtered with.
+PIXEL_FILTER = ("BOX", 1.0)
+USER_PIXEL_FILTER = ("BLACKMAN_HARRIS", 1.5)
 
 
 def write_vdb(path, grid, origin, voxel_size):
@@ -140,7 +152,15 @@ def volume_scene(job):
     settings.file_format = "OPEN_EXR"
     settings.color_mode = "RGBA"
     settings.color_depth = "32"
+    set_pixel_filter(scene, job.get("pixel_filter", PIXEL_FILTER))
     return scene
+
+
+def set_pixel_filter(scene, pixel_filter):
+    """Cycles' pixel filter of ``scene``: ``(type, width in pixels)``, e.g. PIXEL_FILTER."""
+    kind, width = pixel_filter
+    scene.cycles.pixel_filter_type = str(kind)
+    scene.cycles.filter_width = float(width)
 
 
 def read_exr(path):
@@ -155,10 +175,11 @@ def read_exr(path):
     return np.ascontiguousarray(pixels[::-1].astype(np.float32))
 
 
-def render_cycles(scene, samples, seed, exr_path, threads=0, volume_bounces=0):
+def render_cycles(scene, samples, seed, exr_path, threads=0, volume_bounces=0, pixel_filter=None):
     """Render ``scene`` with Cycles on the CPU; returns ``(image, seconds)`` (seconds: the whole
     ``render.render`` call, scene sync and volume load included). ``volume_bounces`` 0 is single
-    scattering (the references' model); more is the multiple-scattering truth."""
+    scattering (the references' model); more is the multiple-scattering truth. ``pixel_filter``
+    (type, width) replaces the scene's (``volume_scene`` sets PIXEL_FILTER)."""
     scene.render.engine = "CYCLES"
     cycles = scene.cycles
     cycles.device = "CPU"
@@ -169,7 +190,8 @@ def render_cycles(scene, samples, seed, exr_path, threads=0, volume_bounces=0):
     cycles.use_denoising = False
     cycles.volume_bounces = int(volume_bounces)
     cycles.max_bounces = max(int(volume_bounces), cycles.max_bounces)
-    cycles.filter_width = 0.01
+    if pixel_filter is not None:
+        set_pixel_filter(scene, pixel_filter)
     cycles.sample_clamp_direct = 0.0
     cycles.sample_clamp_indirect = 0.0
     if threads:
@@ -257,7 +279,7 @@ def run_cycles_jobs(jobs, jobs_path, timeout=3600):
 
 def render_jobs(jobs_path):
     """Each job (dict): vdb, camera, lights, albedo, anisotropy, and ``renders``: a list of
-    {samples, seed, exr, optional volume_bounces}. Writes ``<jobs_path>.out.json``: per render its seconds, and Blender's
+    {samples, seed, exr, optional volume_bounces, optional pixel_filter [type, width]}. Writes ``<jobs_path>.out.json``: per render its seconds, and Blender's
     version."""
     with open(jobs_path) as f:
         jobs = json.load(f)
@@ -268,7 +290,7 @@ def render_jobs(jobs_path):
         scene = volume_scene(job)
         for render in job["renders"]:
             _, seconds = render_cycles(scene, render["samples"], render["seed"], render["exr"], threads,
-                                       render.get("volume_bounces", 0))
+                                       render.get("volume_bounces", 0), render.get("pixel_filter"))
             results["renders"].append({"exr": render["exr"], "seconds": seconds})
     with open(str(jobs_path) + ".out.json", "w") as f:
         json.dump(results, f)

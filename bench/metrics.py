@@ -110,3 +110,53 @@ def timing_summary(frame_ms, pass_ms, python_ms):
 def peak_memory_mb():
     """Peak resident memory of this process so far (Linux reports ru_maxrss in KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _blackman_harris(offset, width):
+    """Cycles' Blackman-Harris (film.cpp ``filter_func_blackman_harris`` at its doubled width):
+    1 at the pixel centre, 0 at ``width`` pixels from it."""
+    v = 2.0 * np.pi * (offset / (2.0 * width) + 0.5)
+    return 0.35875 - 0.48829 * np.cos(v) + 0.14128 * np.cos(2.0 * v) - 0.01168 * np.cos(3.0 * v)
+
+
+def pixel_filter_weights(pixels, subpixels, pixel_filter):
+    """(pixels, pixels * subpixels) weights, each row summing to 1, that filter one axis of an
+    image supersampled ``subpixels`` times into ``pixels`` pixels with Cycles' pixel filter
+    ``(type, width)`` (bench/cycles_reference.PIXEL_FILTER): BOX over [-w/2, w/2] pixels,
+    BLACKMAN_HARRIS over [-w, w]. Cycles draws x and y apart, so the filter is separable.
+    Outside the image the supersampled image counts as empty (the clouds' background)."""
+    kind, width = pixel_filter
+    centres = np.arange(pixels) + 0.5
+    samples = (np.arange(pixels * subpixels) + 0.5) / subpixels
+    offset = samples[None, :] - centres[:, None]
+    if kind == "BOX":
+        weights = (np.abs(offset) < 0.5 * width).astype(float)
+    elif kind == "BLACKMAN_HARRIS":
+        weights = np.where(np.abs(offset) < width, _blackman_harris(offset, width), 0.0)
+    else:
+        raise ValueError(f"pixel filter {kind!r}: use BOX or BLACKMAN_HARRIS")
+    if not np.all(weights.sum(axis=1) > 0):
+        raise ValueError(f"a {kind} filter {width} px wide holds no sub-pixel of {subpixels} per pixel: "
+                         f"widen it or render more sub-pixels")
+    # Normalised over the whole filter (as Cycles' importance sampling is), not the image's part.
+    return weights / _filter_sum(kind, width, subpixels)
+
+
+def _filter_sum(kind, width, subpixels):
+    """The sum of the filter's weights over its whole support on the sub-pixel grid (the row sum
+    of a pixel far from the image's edges)."""
+    reach = int(np.ceil(width)) + 1
+    samples = (np.arange(-reach * subpixels, reach * subpixels) + 0.5) / subpixels - 0.5
+    if kind == "BOX":
+        return float(np.sum(np.abs(samples) < 0.5 * width))
+    return float(np.sum(np.where(np.abs(samples) < width, _blackman_harris(samples, width), 0.0)))
+
+
+def pixel_filtered(supersampled, subpixels, pixel_filter):
+    """(H, W, C) image from an (nH, nW, C) one rendered at ``subpixels`` n times the size
+    (core.supersample.supersampled_view), filtered with Cycles' ``pixel_filter`` (type, width)."""
+    image = np.asarray(supersampled, dtype=np.float64)
+    n = int(subpixels)
+    rows = pixel_filter_weights(image.shape[0] // n, n, pixel_filter)
+    columns = pixel_filter_weights(image.shape[1] // n, n, pixel_filter)
+    return np.einsum("ij,jkc,lk->ilc", rows, image, columns).astype(np.float32)

@@ -227,7 +227,10 @@ class Bench:
         cycles_reference.write_vdb(vdb, grid, origin, voxel_size)
         self.log(f"voxelised {name}: {grid.shape} at {voxel_size} in {time.perf_counter() - start:.1f} s")
         digest = hashlib.sha1(grid.tobytes() + np.asarray([*origin, voxel_size]).tobytes()).hexdigest()
+        # The pixel filter is part of the job (and so of the reuse key: renders before issue 14
+        # had Blackman-Harris at 0.01 px, centre samples).
         return {"vdb": str(vdb), "grid_sha1": digest, "camera": shot.camera_spec(), "lights": shot.light_specs(),
+                "pixel_filter": list(cycles_reference.PIXEL_FILTER),
                 "albedo": list(case.albedo), "anisotropy": case.anisotropy, "name": name,
                 "renders": [{"tag": tag, "samples": samples, "seed": seed,
                              "volume_bounces": bounces[0] if bounces else 0,
@@ -240,7 +243,8 @@ class Bench:
         optics, samples and seed (its ``.key`` file) is reused, with the seconds it took then."""
         def key(job, render):
             described = {k: v for k, v in job.items() if k != "renders"}
-            return json.dumps([described, render["samples"], render["seed"], render["volume_bounces"]],
+            extra = [render["pixel_filter"]] if "pixel_filter" in render else []   # a render's own filter
+            return json.dumps([described, render["samples"], render["seed"], render["volume_bounces"], *extra],
                               sort_keys=True)
 
         def cached(job, render):

@@ -23,7 +23,7 @@ from .light_pass import LightPass
 from .scene_depth_pass import EMPTY_DEPTH, SceneDepth
 from .textures import float_texture, read_texture, wait_for
 from .volume_integrate_pass import VolumeIntegratePass
-from .volume_pass import VolumePass, froxel_range
+from .volume_pass import VolumePass, antialias_grid_scale, froxel_range
 
 
 @dataclass
@@ -162,7 +162,7 @@ class CloudRenderer:
     """
 
     def __init__(self, sync_timings=True, reuse=True, culling=True, camera_tolerance=CAMERA_TOLERANCE,
-                 light_tolerance=LIGHT_TOLERANCE):
+                 light_tolerance=LIGHT_TOLERANCE, antialias_colour_grid=True):
         self.impostor_pass = ImpostorPass()
         self.light_pass = LightPass()
         self.gather_pass = GatherPass()
@@ -174,6 +174,9 @@ class CloudRenderer:
         self.culling = culling
         self.camera_tolerance = float(camera_tolerance)
         self.light_tolerance = float(light_tolerance)
+        # Anti-aliased VOLUME frames keep the centre-sampled frame's reduced colour grid where it
+        # has one (antialias_grid_scale); False: the supersampled frame's own grid (as before).
+        self.antialias_colour_grid = bool(antialias_colour_grid)
         self._camera, self._light_impostors, self._slices = _Kept(), _Kept(), _Kept()
 
     def forget(self):
@@ -203,8 +206,11 @@ class CloudRenderer:
             result.counters["antialias"] = 1
             return result
         check_view(view)
+        check_blocks(blocks)
         depth = _supersampled_scene_depth(scene_depth, view, subpixels)
-        result = self._frame(blocks, lights, supersampled_view(view, subpixels), settings, depth)
+        grid_scale = antialias_grid_scale(blocks, view, self.volume_pass.grid_scale, subpixels) \
+            if self.antialias_colour_grid else None
+        result = self._frame(blocks, lights, supersampled_view(view, subpixels), settings, depth, grid_scale)
         start = time.perf_counter()
         depth_texture = depth.texture if isinstance(depth, SceneDepth) else depth
         result.texture, transmittance = self.downsample_pass.render(result.texture, subpixels, depth_texture)
@@ -215,8 +221,9 @@ class CloudRenderer:
         result.counters["antialias"] = subpixels
         return result
 
-    def _frame(self, blocks, lights, view, settings, scene_depth=None):
-        """FrameResult of one frame at the view's own size, ``texture`` on the GPU.
+    def _frame(self, blocks, lights, view, settings, scene_depth=None, grid_scale=None):
+        """FrameResult of one frame at the view's own size, ``texture`` on the GPU (``grid_scale``:
+        the VOLUME slice grid's, None for VolumePass's own choice).
         ``scene_depth``: None, an (H, W) array of linear view depth (inf where empty), an R32F
         GPUTexture of it (1e30 where empty) or a SceneDepth (both; only a depth on the CPU lets
         occluded blocks be culled).
@@ -250,7 +257,7 @@ class CloudRenderer:
         state = (gpu.state.blend_get(), gpu.state.depth_test_get(), gpu.state.depth_mask_get())
         try:
             texture = self._passes(blocks, lit, lit_directions, view, settings, depth_texture, depth_map,
-                                   timings, counters)
+                                   timings, counters, grid_scale)
         finally:
             gpu.state.blend_set(state[0])
             gpu.state.depth_test_set(state[1])
@@ -265,7 +272,8 @@ class CloudRenderer:
         kept.keep(key, self.impostor_pass.render(prototypes, directions, resolution, slot=slot), directions)
         return kept.value, "ran"
 
-    def _passes(self, blocks, lights, directions, view, settings, scene_depth, depth_map, timings, counters):
+    def _passes(self, blocks, lights, directions, view, settings, scene_depth, depth_map, timings, counters,
+                grid_scale=None):
         prototypes = blocks.prototypes
         extents = np.array([p.extent for p in prototypes])
         resolution = int(settings.impostor_resolution)
@@ -311,7 +319,8 @@ class CloudRenderer:
         seen = self._seen_blocks(blocks, view, settings, depth_map, counters)
         if settings.gather_mode == "VOLUME":
             depth_range = froxel_range(blocks, view, settings.impostor_resolution)
-            texture, gather_counters = self._volume(seen, view, camera, slices, settings, scene_depth, depth_range)
+            texture, gather_counters = self._volume(seen, view, camera, slices, settings, scene_depth, depth_range,
+                                                    grid_scale)
         else:
             texture, gather_counters = self.gather_pass.render(seen, view, camera, light_impostors, slices,
                                                                settings, scene_depth)
@@ -338,12 +347,12 @@ class CloudRenderer:
             keep &= ~hidden
         return blocks if np.all(keep) else subset_blocks(blocks, keep)
 
-    def _volume(self, blocks, view, camera, slices, settings, scene_depth, depth_range):
+    def _volume(self, blocks, view, camera, slices, settings, scene_depth, depth_range, grid_scale=None):
         """(texture, counters) of the VOLUME gather: froxel injection over ``depth_range``, then
         integration. The scene depth cuts the medium (either occlusion mode) when object
         occlusion is on."""
         cut = scene_depth if settings.object_occlusion else None
-        froxels, counters = self.volume_pass.render(blocks, view, camera, depth_range, cut)
+        froxels, counters = self.volume_pass.render(blocks, view, camera, depth_range, cut, grid_scale)
         counters["volume_slices"] = froxels.slices
         return self.volume_integrate_pass.render(froxels, view, slices, cut), counters
 

@@ -22,6 +22,7 @@ import numpy as np
 from ..core.culling import block_reach, block_spheres, spheres_in_frustum
 from ..core.model import CloudError
 from ..core.sorting import view_depths
+from ..core.supersample import MAX_SUBPIXELS
 from .gather_pass import BLOCK_TEXELS, block_gather_data, near_depth
 from .impostor_pass import DEPTH_SLICES
 from .light_pass import MAX_COLOR_SLOTS
@@ -97,10 +98,23 @@ def grid_size(width, height, scale):
     return -(-int(width) // scale), -(-int(height) // scale)
 
 
-def check_grid_scale(scale):
-    if isinstance(scale, bool) or int(scale) != scale or not 1 <= scale <= MAX_GRID_SCALE:
-        raise CloudError(f"volume grid scale is {scale}: give a whole number from 1 to {MAX_GRID_SCALE}")
+def check_grid_scale(scale, limit=MAX_GRID_SCALE):
+    if isinstance(scale, bool) or int(scale) != scale or not 1 <= scale <= limit:
+        raise CloudError(f"volume grid scale is {scale}: give a whole number from 1 to {limit}")
     return int(scale)
+
+
+def antialias_grid_scale(blocks, view, scale, subpixels):
+    """The slice grid's scale for the frame of ``view`` supersampled ``subpixels`` times, or None
+    for grid_scale_for's own choice there. Where the centre-sampled frame already has a reduced
+    colour grid (grid_scale_for of ``view`` above 1: the image is large enough that colour at that
+    grid measured as good as at full resolution), the anti-aliased frame keeps that grid,
+    ``subpixels`` times as many supersampled pixels per texel: the edges that alias are in the
+    alpha, which the full-resolution optical depth draw keeps per sub-pixel. Below that size the
+    colour itself aliases: at 32 px a colour grid of the pixels' size kept 17 % of the aliasing
+    share's removal against 53 % at the supersampled grid (tests/test_antialias.py)."""
+    base = grid_scale_for(blocks, view, scale)
+    return base * int(subpixels) if base > 1 else None
 
 
 def grid_scale_for(blocks, view, scale):
@@ -183,13 +197,15 @@ class VolumePass:
                 self._framebuffers.append(gpu.types.GPUFrameBuffer(color_slots=(self._optical_depth,)))
             self._key = key
 
-    def render(self, blocks, view, camera_impostors, depth_range, scene_depth=None):
+    def render(self, blocks, view, camera_impostors, depth_range, scene_depth=None, grid_scale=None):
         """Froxels of ``blocks`` (valid until the next call) over ``depth_range`` (near, far:
         froxel_range); ``scene_depth`` an R32F GPUTexture of linear view depth (1e30 where
-        empty) cutting the medium, or None. Also returns the counters ``gather_blocks``,
-        ``full_screen_blocks``, ``volume_draws`` and ``volume_grid_scale`` (grid_scale_for)."""
+        empty) cutting the medium, or None. ``grid_scale`` replaces grid_scale_for's (an
+        anti-aliased frame's: antialias_grid_scale). Also returns the counters ``gather_blocks``,
+        ``full_screen_blocks``, ``volume_draws`` and ``volume_grid_scale``."""
         width, height = int(view.width), int(view.height)
-        scale = grid_scale_for(blocks, view, self.grid_scale)
+        scale = grid_scale_for(blocks, view, self.grid_scale) if grid_scale is None else \
+            check_grid_scale(grid_scale, MAX_GRID_SCALE * MAX_SUBPIXELS)
         self._prepare(width, height, scale)
         near, far = depth_range
         grid = grid_size(width, height, scale)

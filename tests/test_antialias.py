@@ -139,11 +139,22 @@ def test_antialias_renders_the_supersampled_frame_box_filtered():
     blocks, view = cloud_blocks(), View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)),
                                         orthographic(1.9, 1.9, 0.1, 100.0), 24, 24)
     renderer = CloudRenderer()
-    result = renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=2))
-    big = renderer.render(blocks, [OBLIQUE], supersampled_view(view, 2), RenderSettings()).image
-    assert result.image.shape == (24, 24, 4) and result.counters["antialias"] == 2
-    assert "downsample" in result.timings and result.transmittance is None
-    np.testing.assert_allclose(result.image, box_downsample(big, 2), atol=1e-6)
+    # PAPER, and VOLUME where the centre-sampled frame has the full colour grid (24 px): the box filter.
+    for settings in (RenderSettings(gather_mode="PAPER"), RenderSettings()):
+        result = renderer.render(blocks, [OBLIQUE], view, replace(settings, antialias=2))
+        big = renderer.render(blocks, [OBLIQUE], supersampled_view(view, 2), settings).image
+        assert result.image.shape == (24, 24, 4) and result.counters["antialias"] == 2
+        assert "downsample" in result.timings and result.transmittance is None
+        np.testing.assert_allclose(result.image, box_downsample(big, 2), atol=1e-6)
+    # At 96 px the centre-sampled frame's colour grid is halved, and the anti-aliased frame keeps it
+    # (2 sub-pixels per texel more), the alpha still per sub-pixel (the full-resolution optical depth).
+    wide = replace(view, width=96, height=96)
+    result = renderer.render(blocks, [OBLIQUE], wide, RenderSettings(antialias=2))
+    centre = renderer.render(blocks, [OBLIQUE], wide, RenderSettings())
+    assert centre.counters["volume_grid_scale"] == 2 and result.counters["volume_grid_scale"] == 4
+    before = CloudRenderer(antialias_colour_grid=False).render(blocks, [OBLIQUE], wide, RenderSettings(antialias=2))
+    assert before.counters["volume_grid_scale"] == 2
+    np.testing.assert_allclose(result.image[..., 3], before.image[..., 3], atol=1e-5)
     for bad in (0, 9, 2.5):
         with pytest.raises(CloudError, match="antialias"):
             renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=bad))

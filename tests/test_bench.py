@@ -57,6 +57,41 @@ def test_voxelised_spheres_keep_their_mass_and_sum_where_they_overlap():
     assert grid[tuple(index)] == pytest.approx(4.0, rel=0.005)
 
 
+def test_the_cycles_truth_is_filtered_over_the_pixel_area(tmp_path):
+    """volume_scene sets Cycles' pixel filter to BOX 1 px (the pixel's area, what the references'
+    n x n box average computes; Blender's default Blackman-Harris at the 0.01 px the benchmark
+    had was centre sampling), and a render may set the user's Blackman-Harris 1.5 px instead."""
+    from impostor_clouds.bench import configs
+    shot = configs.Shot(16, 16)
+    job = {"camera": shot.camera_spec(), "lights": shot.light_specs(), "vdb": str(tmp_path / "cloud.vdb"),
+           "albedo": [0.9, 0.9, 0.9], "anisotropy": 0.0}
+    scene = cycles_reference.volume_scene(job)
+    assert (scene.cycles.pixel_filter_type, scene.cycles.filter_width) == ("BOX", pytest.approx(1.0))
+    assert cycles_reference.PIXEL_FILTER == ("BOX", 1.0)
+    cycles_reference.set_pixel_filter(scene, cycles_reference.USER_PIXEL_FILTER)
+    assert (scene.cycles.pixel_filter_type, scene.cycles.filter_width) == ("BLACKMAN_HARRIS", pytest.approx(1.5))
+    scene = cycles_reference.volume_scene({**job, "pixel_filter": ["BLACKMAN_HARRIS", 0.01]})
+    assert scene.cycles.pixel_filter_type == "BLACKMAN_HARRIS"
+
+
+def test_references_filtered_like_cycles():
+    """metrics.pixel_filtered: BOX 1 px of a 4 x 4 supersampled image is its box average; the
+    Blackman-Harris 1.5 px keeps a constant, reaches 1.5 px each side and weighs the centre most."""
+    from impostor_clouds.core.supersample import box_downsample
+    rng = np.random.default_rng(2)
+    image = rng.random((32, 24, 4)).astype(np.float32)
+    np.testing.assert_allclose(metrics.pixel_filtered(image, 4, ("BOX", 1.0)), box_downsample(image, 4), atol=1e-6)
+    flat = np.ones((64, 64, 1), np.float32)
+    assert metrics.pixel_filtered(flat, 4, cycles_reference.USER_PIXEL_FILTER)[8, 8, 0] == pytest.approx(1.0)
+    weights = metrics.pixel_filter_weights(16, 4, cycles_reference.USER_PIXEL_FILTER)[8]
+    offsets = (np.arange(64) + 0.5) / 4 - 8.5
+    assert np.all(weights[np.abs(offsets) > 1.5] == 0) and np.all(weights[np.abs(offsets) < 1.4] > 0)
+    assert weights[np.argmin(np.abs(offsets))] == pytest.approx(weights.max())
+    assert np.allclose(weights[28:40], weights[28:40][::-1])     # symmetric about the pixel centre (8.5)
+    with pytest.raises(ValueError, match="pixel filter"):
+        metrics.pixel_filter_weights(4, 2, ("GAUSSIAN", 1.0))
+
+
 def test_pareto_front():
     points = [(1.0, 0.5), (2.0, 0.6), (3.0, 0.2), (0.5, 0.9), (4.0, 0.2)]
     assert plots.pareto_front(points) == [(0.5, 0.9), (1.0, 0.5), (3.0, 0.2)]
