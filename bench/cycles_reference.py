@@ -15,11 +15,12 @@ references' n x n box average computes: ``PIXEL_FILTER``; ``USER_PIXEL_FILTER`` 
 Cycles frame gets); no denoising, no adaptive sampling.
 
 Cycles' pixel filter (intern/cycles/scene/film.cpp, ``filter_table``) draws each sample's place
-in its pixel from the filter, x and y apart: a BOX of width w spreads it over [-w/2, w/2] pixels
-(so a width of 0.01 is centre sampling, not the pixel's area), a Blackman-Harris of width w over
-[-w, w]. Before issue 14 the benchmark set a width of 0.01 and left the type at Blender's default
-Blackman-Harris: centre samples, which is why its Cycles truth sat closer to the centre-sampled
-reference than to the pixel-averaged one (docs/benchmarks.md, "Cycles validation").
+in its pixel from the filter, x and y apart: a Blackman-Harris of width w over [-w, w] pixels, so
+at 0.01 px it is centre sampling. A BOX measured the same at 0.01 px as at 1 px, the pixel's area
+(bench/results/error_split_64.md; /work/shared/notes/blender-gpu-facts.md). Before issue 14 the
+benchmark set a width of 0.01 and left the type at Blender's default Blackman-Harris: centre
+samples, which is why its Cycles truth sat closer to the centre-sampled reference than to the
+pixel-averaged one (docs/benchmarks.md, "Cycles validation and the error split").
 
 Blender 5.0.1's Cycles renders a Volume object loaded from a .vdb file as almost empty (a few
 stray pixels), whether the file was written here or saved by Blender itself, while the same

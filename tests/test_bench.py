@@ -144,9 +144,12 @@ def test_tiny_benchmark_writes_complete_tables_and_plots(tmp_path):
     validation = run.read_csv(results / "tiny_validation.csv")
     noise = [r for r in validation if r["method"] == "cycles_ref"]
     assert noise and all(_finite(r["cycles_noise_rel"]) for r in noise)
-    # Cycles and the continuous reference see the same cloud: their coverage agrees (measured
-    # alpha RMSE 0.0356 at 4 samples, 32 x 32; bound: measured x 1.25 + 0.01).
-    assert float(noise[0]["cont_alpha_rmse"]) < 0.0356 * 1.25 + 0.01
+    # Cycles and the continuous reference see the same cloud: their coverage agrees (alpha RMSE at
+    # 4 samples, 32 x 32, Cycles box-filtered over the pixel: measured 0.0437 against the reference
+    # through pixel centres, 0.0388 against the pixel-averaged one; bounds: measured x 1.25 + 0.01).
+    assert float(noise[0]["cont_alpha_rmse"]) < 0.0437 * 1.25 + 0.01
+    averaged = next(r for r in validation if r["method"] == "continuous_ref_averaged")
+    assert float(averaged["cyc_alpha_rmse"]) < 0.0388 * 1.25 + 0.01
     # Multiple scattering on and off, each measured against Cycles with volume bounces (which
     # differs from single-scattering Cycles: the bounces add light).
     multiple = {r["multiple_scattering"] for r in validation if r["method"] == "hierarchical"}
