@@ -3,6 +3,7 @@ converge in the sub-pixel count, and the anti-aliased renderer's error and frame
 
     .venv-5.3/bin/python bench/antialias.py convergence [--size 64]
     .venv-5.3/bin/python bench/antialias.py renderer [--size 64] [--no-errors] [--gather VOLUME]
+        [--clouds test_8000 bench_dense] [--frames 7]
 
 Clouds: the tests' 8000-particle cloud (tests/render_inputs.py, orthographic) and the benchmark's
 dense validation cloud (bench/configs.py DENSE, its camera as a pinhole of the same lens).
@@ -85,12 +86,14 @@ def _timed(renders, frames):
 
 
 def _candidates(blocks, lights, settings):
-    """name -> render(view, full) -> FrameResult: centre samples; supersampled n = 2 with the colour
-    grid of the centre-sampled frame (now) and at the supersampled frame's own grid (before);
-    n = 3 (now); two jittered gathers (the diagonal pair of the 2 x 2 grid, averaged). ``full``:
-    every pass runs (reuse forgotten), else impostors and light slices are kept (a still view)."""
+    """name -> render(view, full) -> FrameResult: centre samples; supersampled n = 2 (the default:
+    the supersampled frame's own VOLUME grid) and with the colour grid of the centre-sampled frame
+    (CloudRenderer antialias_colour_grid, tried for issue 14 and rejected); n = 3; two jittered
+    gathers (the diagonal pair of the 2 x 2 grid, averaged; impostors and light slices reused
+    across them). ``full``: every pass runs (reuse forgotten), else impostors and light slices
+    are kept (a still view)."""
     from ..gpu_shaders.renderer import CloudRenderer
-    now, before = CloudRenderer(), CloudRenderer(antialias_colour_grid=False)
+    now, coarse = CloudRenderer(), CloudRenderer(antialias_colour_grid=True)
 
     def frame(renderer, n=1):
         def render(view, full):
@@ -107,13 +110,12 @@ def _candidates(blocks, lights, settings):
         timings = {k: first.timings.get(k, 0.0) + second.timings.get(k, 0.0) for k in first.timings}
         return replace(first, image=0.5 * (first.image + second.image), timings=timings)
 
-    return {"centre": frame(now), "supersample 2 (colour grid of the centre frame)": frame(now, 2),
-            "supersample 2 (supersampled colour grid, before)": frame(before, 2),
-            "supersample 3 (colour grid of the centre frame)": frame(now, 3),
-            "jitter 2 samples": jittered}, (now, before)
+    return {"centre": frame(now), "supersample 2": frame(now, 2),
+            "supersample 2, colour grid of the centre frame": frame(coarse, 2),
+            "supersample 3": frame(now, 3), "jitter 2 samples": jittered}, (now, coarse)
 
 
-def renderer_candidates(size, frames=7, truth_subpixels=4, errors=True, gather_mode="VOLUME"):
+def renderer_candidates(size, frames=7, truth_subpixels=4, errors=True, gather_mode="VOLUME", only=None):
     """Error against the pixel-averaged continuous reference and frame time of each candidate (one
     script, side by side, interleaved per candidate: full frames, then still frames), where the
     time goes (median ms per pass), and the half-pixel flicker (the change a half-pixel camera
@@ -123,6 +125,8 @@ def renderer_candidates(size, frames=7, truth_subpixels=4, errors=True, gather_m
     from ..gpu_start import ensure_gpu
     ensure_gpu()
     for name, blocks, lights, view in clouds(size):
+        if only and name not in only:
+            continue
         moved_view = jittered_view(view, 0.5, 0.5)
         if errors:
             particles = expand_particles(blocks)
@@ -161,11 +165,14 @@ def main(argv=None):
     parser.add_argument("--size", type=int, default=64)
     parser.add_argument("--no-errors", action="store_true", help="frame times only (no CPU references)")
     parser.add_argument("--gather", default="VOLUME", choices=("VOLUME", "PAPER"))
+    parser.add_argument("--clouds", nargs="*", help="test_8000, bench_dense (default: both)")
+    parser.add_argument("--frames", type=int, default=7)
     args = parser.parse_args(argv)
     if args.what == "convergence":
         convergence(args.size)
     else:
-        renderer_candidates(args.size, errors=not args.no_errors, gather_mode=args.gather)
+        renderer_candidates(args.size, args.frames, errors=not args.no_errors, gather_mode=args.gather,
+                            only=args.clouds)
 
 
 if __name__ == "__main__":

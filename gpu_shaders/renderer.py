@@ -162,7 +162,7 @@ class CloudRenderer:
     """
 
     def __init__(self, sync_timings=True, reuse=True, culling=True, camera_tolerance=CAMERA_TOLERANCE,
-                 light_tolerance=LIGHT_TOLERANCE, antialias_colour_grid=True):
+                 light_tolerance=LIGHT_TOLERANCE, antialias_colour_grid=False):
         self.impostor_pass = ImpostorPass()
         self.light_pass = LightPass()
         self.gather_pass = GatherPass()
@@ -174,8 +174,9 @@ class CloudRenderer:
         self.culling = culling
         self.camera_tolerance = float(camera_tolerance)
         self.light_tolerance = float(light_tolerance)
-        # Anti-aliased VOLUME frames keep the centre-sampled frame's reduced colour grid where it
-        # has one (antialias_grid_scale); False: the supersampled frame's own grid (as before).
+        # True: anti-aliased VOLUME frames keep the centre-sampled frame's colour grid (cheaper, but
+        # loses most of the anti-aliasing's gain: volume_pass.antialias_grid_scale); False (default):
+        # the supersampled frame's own grid.
         self.antialias_colour_grid = bool(antialias_colour_grid)
         self._camera, self._light_impostors, self._slices = _Kept(), _Kept(), _Kept()
 

@@ -104,19 +104,6 @@ def check_grid_scale(scale, limit=MAX_GRID_SCALE):
     return int(scale)
 
 
-def antialias_grid_scale(blocks, view, scale, subpixels):
-    """The slice grid's scale for the frame of ``view`` supersampled ``subpixels`` times, or None
-    for grid_scale_for's own choice there. Where the centre-sampled frame already has a reduced
-    colour grid (grid_scale_for of ``view`` above 1: the image is large enough that colour at that
-    grid measured as good as at full resolution), the anti-aliased frame keeps that grid,
-    ``subpixels`` times as many supersampled pixels per texel: the edges that alias are in the
-    alpha, which the full-resolution optical depth draw keeps per sub-pixel. Below that size the
-    colour itself aliases: at 32 px a colour grid of the pixels' size kept 17 % of the aliasing
-    share's removal against 53 % at the supersampled grid (tests/test_antialias.py)."""
-    base = grid_scale_for(blocks, view, scale)
-    return base * int(subpixels) if base > 1 else None
-
-
 def grid_scale_for(blocks, view, scale):
     """The slice grid's scale for ``blocks`` seen by ``view``: ``scale``, or 1 where the reduced
     grid would keep fewer than MIN_GRID_TEXELS across the image's shorter side, or where a cloud's
@@ -125,6 +112,18 @@ def grid_scale_for(blocks, view, scale):
     peaked = len(blocks) and float(np.max(np.abs(np.asarray(blocks.anisotropy, dtype=float)))) > PEAKED_ANISOTROPY
     small = min(int(view.width), int(view.height)) < MIN_GRID_TEXELS * scale
     return 1 if peaked or small else scale
+
+
+def antialias_grid_scale(blocks, view, scale, subpixels):
+    """The slice grid's scale that keeps the centre-sampled frame's colour grid (grid_scale_for of
+    ``view``) in the frame of ``view`` supersampled ``subpixels`` times: ``subpixels`` times as
+    many supersampled pixels per texel, the alpha still per sub-pixel (the full-resolution optical
+    depth draw). Cheaper, but the aliasing is in the colour too (alpha saturates inside a cloud,
+    the particles' edges show in its shading): on the sharp cloud of tests/test_antialias.py at 96
+    and 128 px it removed 8 to 9 % of the aliasing share (in squares) against 150 % for the
+    supersampled frame's own grid (docs/accuracy.md "Aliasing"). CloudRenderer's
+    ``antialias_colour_grid`` option, off by default."""
+    return grid_scale_for(blocks, view, scale) * int(subpixels)
 
 
 def check_volume_slices(slices):

@@ -139,22 +139,17 @@ def test_antialias_renders_the_supersampled_frame_box_filtered():
     blocks, view = cloud_blocks(), View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)),
                                         orthographic(1.9, 1.9, 0.1, 100.0), 24, 24)
     renderer = CloudRenderer()
-    # PAPER, and VOLUME where the centre-sampled frame has the full colour grid (24 px): the box filter.
     for settings in (RenderSettings(gather_mode="PAPER"), RenderSettings()):
         result = renderer.render(blocks, [OBLIQUE], view, replace(settings, antialias=2))
         big = renderer.render(blocks, [OBLIQUE], supersampled_view(view, 2), settings).image
         assert result.image.shape == (24, 24, 4) and result.counters["antialias"] == 2
         assert "downsample" in result.timings and result.transmittance is None
         np.testing.assert_allclose(result.image, box_downsample(big, 2), atol=1e-6)
-    # At 96 px the centre-sampled frame's colour grid is halved, and the anti-aliased frame keeps it
-    # (2 sub-pixels per texel more), the alpha still per sub-pixel (the full-resolution optical depth).
-    wide = replace(view, width=96, height=96)
-    result = renderer.render(blocks, [OBLIQUE], wide, RenderSettings(antialias=2))
-    centre = renderer.render(blocks, [OBLIQUE], wide, RenderSettings())
-    assert centre.counters["volume_grid_scale"] == 2 and result.counters["volume_grid_scale"] == 4
-    before = CloudRenderer(antialias_colour_grid=False).render(blocks, [OBLIQUE], wide, RenderSettings(antialias=2))
-    assert before.counters["volume_grid_scale"] == 2
-    np.testing.assert_allclose(result.image[..., 3], before.image[..., 3], atol=1e-5)
+    # The option that keeps the centre-sampled frame's colour grid (2 sub-pixels per texel more):
+    # the alpha is still per sub-pixel (the full-resolution optical depth).
+    coarse = CloudRenderer(antialias_colour_grid=True).render(blocks, [OBLIQUE], view, RenderSettings(antialias=2))
+    assert coarse.counters["volume_grid_scale"] == 2 * result.counters["volume_grid_scale"]
+    np.testing.assert_allclose(coarse.image[..., 3], result.image[..., 3], atol=1e-5)
     for bad in (0, 9, 2.5):
         with pytest.raises(CloudError, match="antialias"):
             renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=bad))
@@ -284,6 +279,33 @@ def test_antialiasing_removes_the_aliasing_share_of_the_error(product_cases, gat
         least_removed, least_fall = _AA_BOUNDS[gather_mode]
         assert removed > least_removed
         assert plain - smooth > least_fall * share
+
+
+def test_antialiasing_keeps_its_gain_where_the_volume_grid_is_reduced():
+    """From 96 px the VOLUME slice grid is at half the image's resolution (volume_pass.grid_scale_for):
+    the anti-aliased frame keeps the supersampled frame's own grid there, and the aliasing share of
+    the sharp cloud's error goes. Keeping the centre-sampled frame's colour grid instead (cheaper)
+    removes almost none of it: the aliasing is in the colour too."""
+    from impostor_clouds.core.model import RenderSettings
+    from impostor_clouds.core.particles import expand_particles
+    from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+    from render_inputs import SUN as OBLIQUE
+    blocks = _sharp_blocks()
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), orthographic(1.9, 1.9, 0.1, 100.0), 96, 96)
+    particles = expand_particles(blocks)
+    truth = render_continuous(particles, [OBLIQUE], view, subpixels=4)
+    share = relative_rmse(render_continuous(particles, [OBLIQUE], view), truth)
+    plain = relative_rmse(CloudRenderer().render(blocks, [OBLIQUE], view, RenderSettings()).image, truth)
+    removed = {}
+    for coarse in (False, True):
+        image = CloudRenderer(antialias_colour_grid=coarse).render(blocks, [OBLIQUE], view,
+                                                                   RenderSettings(antialias=2)).image
+        removed[coarse] = (plain ** 2 - relative_rmse(image, truth) ** 2) / share ** 2
+    print(f"96 px sharp cloud: share {100 * share:.1f} %, removed in squares {100 * removed[False]:.0f} % "
+          f"(centre frame's colour grid: {100 * removed[True]:.0f} %)")
+    # Measured 151 % and 9 % (share 13.0 %, 22.2 -> 15.4 % and 21.9 %); bounds: two thirds of the
+    # first, and the second below half of the first.
+    assert removed[False] > 1.0 and removed[True] < 0.5 * removed[False]
 
 
 def test_a_half_pixel_shift_hardly_changes_the_antialiased_cloud(product_cases):
