@@ -93,14 +93,22 @@ def _candidates(blocks, lights, settings):
     across them). ``full``: every pass runs (reuse forgotten), else impostors and light slices
     are kept (a still view)."""
     from ..gpu_shaders.renderer import CloudRenderer
-    now, coarse = CloudRenderer(), CloudRenderer(antialias_colour_grid=True)
+    # One renderer per candidate: its targets are sized per resolution, so a renderer shared by
+    # candidates of different sizes would reallocate them every interleaved frame.
+    renderers = []
 
-    def frame(renderer, n=1):
+    def frame(n=1, **options):
+        renderer = CloudRenderer(**options)
+        renderers.append(renderer)
+
         def render(view, full):
             if full:
                 renderer.forget()
             return renderer.render(blocks, lights, view, replace(settings, antialias=n))
         return render
+
+    now = CloudRenderer()
+    renderers.append(now)
 
     def jittered(view, full):
         if full:
@@ -110,9 +118,9 @@ def _candidates(blocks, lights, settings):
         timings = {k: first.timings.get(k, 0.0) + second.timings.get(k, 0.0) for k in first.timings}
         return replace(first, image=0.5 * (first.image + second.image), timings=timings)
 
-    return {"centre": frame(now), "supersample 2": frame(now, 2),
-            "supersample 2, colour grid of the centre frame": frame(coarse, 2),
-            "supersample 3": frame(now, 3), "jitter 2 samples": jittered}, (now, coarse)
+    return {"centre": frame(), "supersample 2": frame(2),
+            "supersample 2, colour grid of the centre frame": frame(2, antialias_colour_grid=True),
+            "supersample 3": frame(3), "jitter 2 samples": jittered}, renderers
 
 
 def renderer_candidates(size, frames=7, truth_subpixels=4, errors=True, gather_mode="VOLUME", only=None):
