@@ -17,6 +17,8 @@ large dense particles, so much of the image is particle edges):
   error against the box reference at the three voxel sizes, fitted as E(h)^2 = E0^2 + (k h)^2
   (the voxelisation error of the optical depth is linear in h: quick_voxels.csv); aliasing as
   sqrt(E_centre^2 - E_box^2) at the benchmark's grid; the rest is E0 without the noise.
+- The product (CloudRenderer at its defaults) at pixel centres and with the final renders'
+  anti-aliasing, against the BOX Cycles truth.
 Writes ``<output>/error_split_<size>.csv`` and ``.md``.
 """
 
@@ -38,6 +40,7 @@ import numpy as np
 
 from ..core.particles import expand_particles
 from ..core.reference_continuous import render_continuous
+from ..core.model import SceneSettings
 from ..core.supersample import REFERENCE_SUBPIXELS, supersampled_view
 from ..gpu_start import ensure_gpu
 from . import configs, cycles_reference, metrics
@@ -45,6 +48,7 @@ from .run import Bench, machine_header, write_csv
 
 # Made for the test: 400 particles of radius 0.3 at density 3, so edges cover much of the image.
 EDGES = configs.CloudCase("edges", particles=400, blocks=8, density=3.0, particle_radius=0.3)
+FINAL_ANTIALIAS = SceneSettings().final_antialias      # as api.FINAL_ANTIALIAS (final renders)
 VOXEL_SIZES = (0.04, 0.02, 0.01)        # the last is the benchmark's (configs.QUICK.voxel_size)
 LEGACY_FILTER = ("BLACKMAN_HARRIS", 0.01)   # what render_cycles had before issue 14
 NARROW_BOX = ("BOX", 0.01)
@@ -54,7 +58,8 @@ COLUMNS = ("case", "noise", "grid_e0", "grid_share", "aliasing_share", "rest",
            "box_vs_centre", "box_vs_box", "box_h0.04", "box_h0.02", "box_h0.01",
            "user_vs_user", "user_vs_box", "user_vs_centre", "user_noise",
            "legacy_vs_centre", "legacy_vs_box", "narrow_box_vs_centre", "narrow_box_vs_box",
-           "centre_vs_box", "user_ref_vs_box")
+           "centre_vs_box", "user_ref_vs_box",
+           "ours_centre_vs_cycles", "ours_aa_vs_cycles", "ours_centre_vs_box", "ours_aa_vs_box", "ours_removed")
 
 
 def rel(image, reference):
@@ -106,6 +111,26 @@ def grid_fit(errors):
     design = np.stack([np.ones_like(h), h ** 2], axis=1)
     (a, b), *_ = np.linalg.lstsq(design, e2, rcond=None)
     return math.sqrt(max(a, 0.0)), math.sqrt(max(b, 0.0))
+
+
+def ours(case, shot, view, truth, refs, row):
+    """Add to ``row`` the product's error (the hierarchical renderer at its defaults, VOLUME) at
+    pixel centres and with the final renders' anti-aliasing, against the BOX Cycles ``truth`` and
+    the pixel-averaged reference, and the share of the aliasing that anti-aliasing removes (in
+    squares, as errors add in quadrature)."""
+    from ..core.model import RenderSettings
+    from ..gpu_shaders.renderer import CloudRenderer
+    blocks, renderer = configs.cloud_blocks(case), CloudRenderer()
+    images = {label: renderer.render(blocks, shot.lights(), view, RenderSettings(antialias=n)).image
+              for label, n in (("centre", 1), ("aa", FINAL_ANTIALIAS))}
+    renderer.free()
+    for label, image in images.items():
+        row[f"ours_{label}_vs_cycles"] = rel(image, truth)
+        row[f"ours_{label}_vs_box"] = rel(image, refs["box"])
+    share = row["aliasing_share"]
+    row["ours_removed"] = (row["ours_centre_vs_cycles"] ** 2 - row["ours_aa_vs_cycles"] ** 2) / share ** 2 \
+        if share > 0 else 0.0
+    return row
 
 
 def split(case, refs, rendered):
@@ -163,8 +188,14 @@ def markdown(rows, size, samples):
                      f"| {pct(r['user_noise'])} | {pct(r['legacy_vs_centre'])} | {pct(r['legacy_vs_box'])} "
                      f"| {pct(r['narrow_box_vs_centre'])} | {pct(r['narrow_box_vs_box'])} "
                      f"| {pct(r['centre_vs_box'])} | {pct(r['user_ref_vs_box'])} |")
-    lines.append("")
-    lines.append("Single-seed columns (BH 0.01, BOX 0.01) carry sqrt 2 times the noise of the two-seed mean.")
+    lines += ["", "Single-seed columns (BH 0.01, BOX 0.01) carry sqrt 2 times the noise of the two-seed mean.", "",
+              f"### The product (hierarchical, VOLUME, defaults) at pixel centres and anti-aliased ({FINAL_ANTIALIAS} x "
+              f"{FINAL_ANTIALIAS}, final renders)", "",
+              "| case | centre vs Cycles BOX | anti-aliased vs Cycles BOX | centre vs pixel-averaged | anti-aliased vs "
+              "pixel-averaged | aliasing share removed (squares) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['case']} | {pct(r['ours_centre_vs_cycles'])} | {pct(r['ours_aa_vs_cycles'])} "
+                     f"| {pct(r['ours_centre_vs_box'])} | {pct(r['ours_aa_vs_box'])} | {100 * r['ours_removed']:.0f} % |")
     return "\n".join(lines) + "\n"
 
 
@@ -188,7 +219,11 @@ def main(argv=None):
     rendered = bench.run_cycles(jobs)
     rows = []
     for case, particles, shot in inputs:
-        rows.append(split(case, references(bench, particles, shot), rendered))
+        refs = references(bench, particles, shot)
+        row = split(case, refs, rendered)
+        h = VOXEL_SIZES[-1]
+        truth = 0.5 * (rendered[(f"split_{case.name}_{h}", "box0")][0] + rendered[(f"split_{case.name}_{h}", "box1")][0])
+        rows.append(ours(case, shot, bench.view(shot), truth, refs, row))
         bench.log(", ".join(f"{k} {100 * v:.1f} %" if isinstance(v, float) else str(v) for k, v in rows[-1].items()))
     stem = Path(args.output) / f"error_split_{args.size}"
     write_csv(f"{stem}.csv", machine_header("error_split", bench.cycles_blender), COLUMNS, rows)
