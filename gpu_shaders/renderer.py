@@ -207,10 +207,11 @@ class CloudRenderer:
             result.counters["antialias"] = 1
             return result
         check_view(view)
-        check_blocks(blocks)
         depth = _supersampled_scene_depth(scene_depth, view, subpixels)
-        grid_scale = antialias_grid_scale(blocks, view, self.volume_pass.grid_scale, subpixels) \
-            if self.antialias_colour_grid else None
+        grid_scale = None
+        if self.antialias_colour_grid:
+            check_blocks(blocks)   # before grid_scale_for reads them
+            grid_scale = antialias_grid_scale(blocks, view, self.volume_pass.grid_scale, subpixels)
         result = self._frame(blocks, lights, supersampled_view(view, subpixels), settings, depth, grid_scale)
         start = time.perf_counter()
         depth_texture = depth.texture if isinstance(depth, SceneDepth) else depth
