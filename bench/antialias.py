@@ -90,15 +90,18 @@ def _candidates(blocks, lights, settings):
     the supersampled frame's own VOLUME grid) and with the colour grid of the centre-sampled frame
     (CloudRenderer antialias_colour_grid, tried for issue 14 and rejected); n = 3; two jittered
     gathers (the diagonal pair of the 2 x 2 grid, averaged; impostors and light slices reused
-    across them). ``full``: every pass runs (reuse forgotten), else impostors and light slices
+    across them); centre samples with the VOLUME slice grid at full resolution. ``full``: every pass runs (reuse forgotten), else impostors and light slices
     are kept (a still view)."""
     from ..gpu_shaders.renderer import CloudRenderer
+    from ..gpu_shaders.volume_pass import VolumePass
     # One renderer per candidate: its targets are sized per resolution, so a renderer shared by
     # candidates of different sizes would reallocate them every interleaved frame.
     renderers = []
 
-    def frame(n=1, **options):
+    def frame(n=1, grid_scale=None, **options):
         renderer = CloudRenderer(**options)
+        if grid_scale is not None:       # the VOLUME slice grid's scale (volume_pass.VOLUME_GRID_SCALE)
+            renderer.volume_pass = VolumePass(grid_scale=grid_scale)
         renderers.append(renderer)
 
         def render(view, full):
@@ -120,7 +123,8 @@ def _candidates(blocks, lights, settings):
 
     return {"centre": frame(), "supersample 2": frame(2),
             "supersample 2, colour grid of the centre frame": frame(2, antialias_colour_grid=True),
-            "supersample 3": frame(3), "jitter 2 samples": jittered}, renderers
+            "supersample 3": frame(3), "jitter 2 samples": jittered,
+            "centre, full slice grid": frame(grid_scale=1)}, renderers
 
 
 def renderer_candidates(size, frames=7, truth_subpixels=4, errors=True, gather_mode="VOLUME", only=None):
