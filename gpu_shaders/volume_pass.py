@@ -22,6 +22,7 @@ import numpy as np
 from ..core.culling import block_reach, block_spheres, spheres_in_frustum
 from ..core.model import CloudError
 from ..core.sorting import view_depths
+from ..core.supersample import MAX_SUBPIXELS
 from .gather_pass import BLOCK_TEXELS, block_gather_data, near_depth
 from .impostor_pass import DEPTH_SLICES
 from .light_pass import MAX_COLOR_SLOTS
@@ -97,9 +98,9 @@ def grid_size(width, height, scale):
     return -(-int(width) // scale), -(-int(height) // scale)
 
 
-def check_grid_scale(scale):
-    if isinstance(scale, bool) or int(scale) != scale or not 1 <= scale <= MAX_GRID_SCALE:
-        raise CloudError(f"volume grid scale is {scale}: give a whole number from 1 to {MAX_GRID_SCALE}")
+def check_grid_scale(scale, limit=MAX_GRID_SCALE):
+    if isinstance(scale, bool) or int(scale) != scale or not 1 <= scale <= limit:
+        raise CloudError(f"volume grid scale is {scale}: give a whole number from 1 to {limit}")
     return int(scale)
 
 
@@ -111,6 +112,18 @@ def grid_scale_for(blocks, view, scale):
     peaked = len(blocks) and float(np.max(np.abs(np.asarray(blocks.anisotropy, dtype=float)))) > PEAKED_ANISOTROPY
     small = min(int(view.width), int(view.height)) < MIN_GRID_TEXELS * scale
     return 1 if peaked or small else scale
+
+
+def antialias_grid_scale(blocks, view, scale, subpixels):
+    """The slice grid's scale that keeps the centre-sampled frame's colour grid (grid_scale_for of
+    ``view``) in the frame of ``view`` supersampled ``subpixels`` times: ``subpixels`` times as
+    many supersampled pixels per texel, the alpha still per sub-pixel (the full-resolution optical
+    depth draw). Cheaper, but the aliasing is in the colour too (alpha saturates inside a cloud,
+    the particles' edges show in its shading): on the sharp cloud of tests/test_antialias.py at 96
+    and 128 px it removed 8 to 9 % of the aliasing share (in squares) against 150 % for the
+    supersampled frame's own grid (docs/accuracy.md "Aliasing"). CloudRenderer's
+    ``antialias_colour_grid`` option, off by default."""
+    return grid_scale_for(blocks, view, scale) * int(subpixels)
 
 
 def check_volume_slices(slices):
@@ -183,13 +196,15 @@ class VolumePass:
                 self._framebuffers.append(gpu.types.GPUFrameBuffer(color_slots=(self._optical_depth,)))
             self._key = key
 
-    def render(self, blocks, view, camera_impostors, depth_range, scene_depth=None):
+    def render(self, blocks, view, camera_impostors, depth_range, scene_depth=None, grid_scale=None):
         """Froxels of ``blocks`` (valid until the next call) over ``depth_range`` (near, far:
         froxel_range); ``scene_depth`` an R32F GPUTexture of linear view depth (1e30 where
-        empty) cutting the medium, or None. Also returns the counters ``gather_blocks``,
-        ``full_screen_blocks``, ``volume_draws`` and ``volume_grid_scale`` (grid_scale_for)."""
+        empty) cutting the medium, or None. ``grid_scale`` replaces grid_scale_for's (an
+        anti-aliased frame's: antialias_grid_scale). Also returns the counters ``gather_blocks``,
+        ``full_screen_blocks``, ``volume_draws`` and ``volume_grid_scale``."""
         width, height = int(view.width), int(view.height)
-        scale = grid_scale_for(blocks, view, self.grid_scale)
+        scale = grid_scale_for(blocks, view, self.grid_scale) if grid_scale is None else \
+            check_grid_scale(grid_scale, MAX_GRID_SCALE * MAX_SUBPIXELS)
         self._prepare(width, height, scale)
         near, far = depth_range
         grid = grid_size(width, height, scale)
