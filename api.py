@@ -167,7 +167,7 @@ def _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialia
                  allow_large)
     blocks = scene_bridge.merged_block_set(clouds, depsgraph)
     settings = replace(scene_bridge.render_settings(scene, clouds), antialias=antialias)
-    frame = {"clouds": clouds, "view": view, "blocks": blocks, "lights": scene_bridge.sun_lights(scene, depsgraph),
+    frame = {"clouds": clouds, "view": view, "blocks": blocks, "lights": scene_bridge.frame_lights(scene, depsgraph),
              "settings": settings, "occluders": None, "occluders_ms": 0.0}
     if depth_layer is not None and (depth_layer or settings.object_occlusion):
         start = time.perf_counter()

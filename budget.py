@@ -66,7 +66,7 @@ def workload(obj, depsgraph, settings=None, source=None):
 
 def _light_count(scene, depsgraph):
     try:
-        return max(1, len(scene_bridge.sun_lights(scene, depsgraph)))
+        return max(1, len(scene_bridge.frame_lights(scene, depsgraph)))
     except CloudError:
         return 1
 

@@ -169,6 +169,10 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
         update=_invalidates("final_antialias"),
         description="Samples per pixel axis of final renders (Render Cloud Image, animations, native renders), "
                     "averaged over the pixel as Cycles does; the viewport accumulates jittered frames instead")
+    world_light: BoolProperty(
+        name="World Light", default=_SCENE_DEFAULTS.world_light, update=_invalidates("world_light"),
+        description="The world's uniform colour (Background colour x strength) lights the clouds as sky light "
+                    "from above and below; no effect with a black world")
 
     native_renders: BoolProperty(
         name="Clouds in Blender's Renders", default=True,

@@ -19,6 +19,7 @@ import numpy as np
 from .core.culling import subset_blocks
 from .core.model import (BLOCK_GEOMETRY, INVALIDATES, INVALIDATION_CLASSES, PER_INSTANCE, PROTOTYPE_IMPOSTORS,
                          BlockSet, CloudError, CloudSettings, RenderSettings, SceneSettings, SunLight, View)
+from .core import sky
 from .core.slice_count import AUTO_SLICES
 from .core.particles import blocks_from_centers, make_prototypes, merge_block_sets, swirl
 from .core.volume_fill import fill_steps, run_steps
@@ -182,6 +183,37 @@ def sun_lights(scene, depsgraph, for_viewport=False):
                              "give it a non-zero scale")
         lights.append(SunLight(direction=direction / length,
                                radiance=np.array(lamp.data.color, dtype=float) * float(lamp.data.energy)))
+    return lights
+
+
+def world_radiance(world):
+    """(3,) radiance of a uniform world (core.sky.world_radiance), zero for none. With nodes: the
+    Background node on the active World Output's Surface, its Color x Strength; a linked input
+    (an image, a sky texture) is not read: its socket's own value stands for it (the docs say
+    so); any other surface shader: zero. Without nodes: ``world.color``."""
+    if world is None:
+        return np.zeros(3)
+    uses_nodes = world.node_tree is not None and (bpy.app.version >= (5, 0, 0) or world.use_nodes)
+    if not uses_nodes:
+        return sky.world_radiance(world.color)
+    outputs = [node for node in world.node_tree.nodes if node.type == "OUTPUT_WORLD"]
+    output = next((node for node in outputs if node.is_active_output), outputs[0] if outputs else None)
+    links = output.inputs["Surface"].links if output is not None else ()
+    background = links[0].from_node if links else None
+    if background is None or background.type != "BACKGROUND":
+        return np.zeros(3)
+    try:
+        return sky.world_radiance(background.inputs["Color"].default_value, background.inputs["Strength"].default_value)
+    except CloudError as error:
+        raise CloudError(f"world {world.name!r}: {error}") from None
+
+
+def frame_lights(scene, depsgraph, for_viewport=False):
+    """The lights of a frame: the visible suns (``sun_lights``) and, where the scene's World Light
+    is on and its world is not black, the sky lights of core.sky standing for the world."""
+    lights = sun_lights(scene, depsgraph, for_viewport)
+    if scene.impostor_clouds.world_light:
+        lights += sky.sky_lights(world_radiance(scene.world))
     return lights
 
 

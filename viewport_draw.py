@@ -197,7 +197,7 @@ def _frame(renderer, scene, depsgraph, view, blocks, settings, depth, lit=True):
     """Render ``blocks`` into ``renderer``'s texture (``lit`` False: without the suns); the
     Statistics panel's numbers updated."""
     scene_depth, depth_state = depth
-    lights = scene_bridge.sun_lights(scene, depsgraph, for_viewport=True) if lit else []
+    lights = scene_bridge.frame_lights(scene, depsgraph, for_viewport=True) if lit else []
     viewport = gpu.state.viewport_get()
     try:
         result = renderer.render_texture(blocks, lights, view, settings, scene_depth=scene_depth)
@@ -344,7 +344,7 @@ def _coarse_level(blocks, settings, scene, depsgraph, view, measure=True):
     """(Level, fits): the finest coarse Level whose image fits the frame budget (None when the
     full one does), else the coarsest and False."""
     _, _, frame_budget = budgets()
-    lights = max(1, len(scene_bridge.sun_lights(scene, depsgraph, for_viewport=True)))
+    lights = max(1, len(scene_bridge.frame_lights(scene, depsgraph, for_viewport=True)))
     center = np.asarray(blocks.centers, dtype=float).reshape(-1, 3).mean(axis=0) if len(blocks) else np.zeros(3)
     for level in (None, *map(Level, _COARSE_FACTORS)):
         coarse_view = view if level is None else level.view(view)

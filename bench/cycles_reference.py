@@ -118,12 +118,26 @@ def add_volume(scene, vdb_path, albedo, anisotropy):
     return obj
 
 
+def uniform_world(color, strength=1.0):
+    """None (no world: black) where ``color`` is None, else a World whose Background node is
+    ``color`` (RGB) x ``strength``: a uniform sky from every direction (no ground)."""
+    if color is None:
+        return None
+    world = bpy.data.worlds.new("bench_world")
+    world.use_nodes = True
+    background = next(node for node in world.node_tree.nodes if node.type == "BACKGROUND")
+    background.inputs["Color"].default_value = (*[float(c) for c in color], 1.0)
+    background.inputs["Strength"].default_value = float(strength)
+    return world
+
+
 def volume_scene(job):
-    """A fresh scene holding the job's camera, sun and volume (the window shows it)."""
+    """A fresh scene holding the job's camera, sun and volume (the window shows it), and the
+    job's uniform world where it has ``world_color`` (RGB, optional ``world_strength``)."""
     scene = bpy.data.scenes.new("bench_volume")
     if bpy.context.window is not None:
         bpy.context.window.scene = scene
-    scene.world = None
+    scene.world = uniform_world(job.get("world_color"), job.get("world_strength", 1.0))
     add_camera(scene, job["camera"])
     for light in job["lights"]:
         add_sun(scene, light["direction"], light["strength"], light.get("color", (1.0, 1.0, 1.0)))

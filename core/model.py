@@ -97,11 +97,14 @@ class SceneSettings:
     occlusion_mode: str = "DEPTH_IMPOSTOR"  # one of OCCLUSION_MODES
     gather_mode: str = "VOLUME"             # one of GATHER_MODES: the summed medium, or the paper's back to front
     final_antialias: int = 2                # samples per pixel axis of final renders (docs/accuracy.md "Aliasing")
+    world_light: bool = True                # a non-black uniform world lights the clouds (core/sky.py)
 
     def validated(self):
         """Return self, or raise CloudError naming the first bad setting and its fix."""
         require_int(self.light_resolution, "light_resolution", 8, 1024)
         require_int(self.final_antialias, "final_antialias", 1, 8)
+        if not isinstance(self.world_light, (bool, np.bool_)):
+            raise CloudError(f"world_light is {self.world_light!r}: set True or False")
         if self.gather_mode not in GATHER_MODES:
             raise CloudError(f"gather_mode is {self.gather_mode!r}: use one of {', '.join(GATHER_MODES)}")
         require_int(self.slices, "slices", 1, 64)
@@ -165,6 +168,8 @@ INVALIDATES = {
     "occlusion_mode": UNIFORMS,
     "gather_mode": UNIFORMS,                # which gather runs; impostors and light slices serve both
     "final_antialias": UNIFORMS,            # final renders only: the viewport accumulates jittered frames
+    "world_light": LIGHT_SLICES,            # adds or drops the sky lights: their slices (and light impostors,
+                                            # as a sun turned on or off, by the renderer's direction keys)
 }
 
 

@@ -14,6 +14,7 @@ from .model import CloudError
 from .optics import LightDepthGrid, checked_lights, henyey_greenstein
 from .rays import iter_tile_hits, ray_ends
 from .reference_discrete import particle_arrays
+from .sky import light_terms
 from .supersample import pixel_averaged
 
 # Longest piece one set of nodes covers, in particle radii and in optical depth: the light
@@ -28,21 +29,39 @@ def render_continuous(particles, lights, view, scene_depth=None, samples_per_seg
     the bottom; alpha is ``1 - exp(-optical depth along the ray)``. ``subpixels`` n: the mean of
     n x n rays per pixel on a stratified grid (core/supersample.py), what Cycles' pixel sees;
     1 is one ray through the pixel centre. ``scene_depth`` (H, W), or (nH, nW) per sub-pixel."""
-    return pixel_averaged(lambda v, d: _render_continuous(particles, lights, v, d, samples_per_segment),
+    return pixel_averaged(lambda v, d: _render_lit(particles, lights, v, d, samples_per_segment),
                           view, scene_depth, subpixels)
 
 
-def _render_continuous(particles, lights, view, scene_depth, samples_per_segment):
+def _render_lit(particles, lights, view, scene_depth, samples_per_segment):
+    """The suns' image plus, per (optical depth scale, anisotropy scale) of the sky lights
+    (core/sky.py), their light: the same integral with the light's optical depth scaled and g
+    scaled (0: isotropic)."""
+    groups = {}
+    for light in lights:
+        groups.setdefault(light_terms(light), []).append(light)
+    suns = groups.pop((1.0, 1.0), [])
+    image = _render_continuous(particles, suns, view, scene_depth, samples_per_segment)
+    for (od_scale, g_scale), group in groups.items():
+        image[..., :3] += _render_continuous(particles, group, view, scene_depth, samples_per_segment,
+                                             od_scale, g_scale)[..., :3]
+    return image
+
+
+def _render_continuous(particles, lights, view, scene_depth, samples_per_segment, light_od_scale=1.0,
+                       anisotropy_scale=1.0):
     if isinstance(samples_per_segment, bool) or int(samples_per_segment) != samples_per_segment \
             or not 1 <= samples_per_segment <= 64:
         raise CloudError(f"samples_per_segment is {samples_per_segment}: give a whole number from 1 to 64")
     p = particle_arrays(particles)
+    p["anisotropy"] = p["anisotropy"] * anisotropy_scale
     lights = checked_lights(lights)
     ray_end = ray_ends(view, scene_depth)
     image = np.zeros((view.height * view.width, 4))
     if len(p["radii"]) == 0:
         return image.reshape(view.height, view.width, 4).astype(np.float32)
-    grids = [LightDepthGrid(p["positions"], p["radii"], p["densities"], direction) for direction, _ in lights]
+    grids = [LightDepthGrid(p["positions"], p["radii"], light_od_scale * p["densities"], direction)
+             for direction, _ in lights]
     nodes, weights = np.polynomial.legendre.leggauss(int(samples_per_segment))
     piece = _PIECE_RADII * float(np.median(p["radii"]))
     pending = []

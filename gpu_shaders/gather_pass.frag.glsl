@@ -76,12 +76,13 @@ SlicePoint slice_point(Block block, int light, vec3 point, Profile own)
   return s;
 }
 
-/* Transmittance from the light: optical depth interpolated between the enclosing slices, then exp. */
+/* Transmittance from the light: optical depth interpolated between the enclosing slices, times
+ * the light's optical depth scale (record 4's z: 1 for a sun, k for a sky light), then exp. */
 float direct_transmittance(int light, SlicePoint s)
 {
   float optical_depth = mix(slice_optical_depth(light, s.k_lo, s.uv), slice_optical_depth(light, s.k_hi, s.uv),
                             s.weight);
-  return exp(-max(optical_depth - s.excluded, 0.0));
+  return exp(-P.lights[5 * light + 4].z * max(optical_depth - s.excluded, 0.0));
 }
 
 /* The paper's multiple forward scattering: the transmittance of the enclosing slices' texels
@@ -104,7 +105,8 @@ float scattered_transmittance(Block block, int light, SlicePoint s)
         float rho = length(vec2(i, j)) * texel * size;
         float w = phase_hg(dz / sqrt(dz * dz + rho * rho), block.anisotropy);
         if (w >= 1e-2 * peak) {
-          sum += w * exp(-max(slice_optical_depth(light, k, s.uv + vec2(i, j) * texel) - s.excluded, 0.0));
+          sum += w * exp(-P.lights[5 * light + 4].z
+                         * max(slice_optical_depth(light, k, s.uv + vec2(i, j) * texel) - s.excluded, 0.0));
           weights += w;
         }
       }
@@ -206,7 +208,8 @@ void main()
       transmittance = clamp(transmittance + scattered_transmittance(block, light, s) - direct_transmittance(light, s),
                             0.0, 1.0);
     }
-    colour += radiance * phase_hg(cos_theta, block.anisotropy) * transmittance;
+    /* Record 4's w scales g: 1 for a sun, 0 (isotropic) for a sky light. */
+    colour += radiance * phase_hg(cos_theta, block.anisotropy * P.lights[5 * light + 4].w) * transmittance;
   }
   colour *= block.albedo * block.self_shadow;
   gather_out = vec4(alpha * colour, alpha);

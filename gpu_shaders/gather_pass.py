@@ -152,7 +152,7 @@ struct GatherParams {{
   vec4 camera_atlas;       /* the Atlas layouts (textures.py) */
   vec4 light_atlas;
   vec4 bank_atlas;
-  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile */
+  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile|optical depth scale|g scale */
 }};
 """
 
@@ -230,7 +230,8 @@ class GatherPass:
             z0, z1 = light_map.depth_range
             lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
                 vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
-                vec4(light_map.radiance, z1), (size, index * light_slices.passes, 0.0, 0.0)]
+                vec4(light_map.radiance, z1), (size, index * light_slices.passes,
+                                                             light_map.optical_depth_scale, light_map.anisotropy_scale)]
         view_matrix = np.asarray(view.view_matrix, dtype=float)
         view_projection = view_projection_of(view)
         params = uniform_block(

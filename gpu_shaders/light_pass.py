@@ -24,13 +24,17 @@ MAX_COLOR_SLOTS = 6
 @dataclass
 class LightMap:
     """Where one light's slices lie: ``frame`` (u, v, d) rows, the square window
-    ``(u0, v0, size)`` in (u, v), the depth range ``(z0, z1)`` along d, and ``radiance``."""
+    ``(u0, v0, size)`` in (u, v), the depth range ``(z0, z1)`` along d, and ``radiance``; the
+    gathers scale the optical depth by ``optical_depth_scale`` and the phase's g by
+    ``anisotropy_scale`` (a sun 1 and 1, a sky light core.sky.SkyLight's)."""
 
     direction: np.ndarray
     radiance: np.ndarray
     frame: np.ndarray
     window: tuple
     depth_range: tuple
+    optical_depth_scale: float = 1.0
+    anisotropy_scale: float = 1.0
 
 
 @dataclass

@@ -13,6 +13,7 @@ from ..core.model import GATHER_MODES, OCCLUSION_MODES, CloudError, require_int
 from ..core.optics import checked_lights
 from ..core.particles import recentred
 from ..core.rays import check_view
+from ..core.sky import light_terms
 from ..core.slice_count import AUTO_SLICES, automatic_slices
 from ..core.supersample import MAX_SUBPIXELS, supersampled_depth, supersampled_view
 from ..core.reuse import CAMERA_TOLERANCE, LIGHT_TOLERANCE, directions_within, light_blocks_key, prototypes_key
@@ -303,6 +304,7 @@ class CloudRenderer:
             # The slices hold optical depth only: the radiance is this frame's.
             for light_map, light in zip(slices.maps, lights):
                 light_map.radiance = np.asarray(light.radiance, dtype=float)
+                light_map.optical_depth_scale, light_map.anisotropy_scale = light_terms(light)
         timings["light"] = (time.perf_counter() - start) * 1e3
         counters["slices"] = slices.slices if slices is not None else 0
         counters["light_passes"] = len(lights) * slices.passes if counters["light"] == "ran" else 0

@@ -31,7 +31,8 @@ float froxel_depth(float k)
 }
 
 /* Optical depth from light `light` down to `point`: linear between the two enclosing slices,
- * both read from one texel where they share it. */
+ * both read from one texel where they share it; times the light's optical depth scale (record
+ * 4's z: 1 for a sun, k for a sky light, core/sky.py). */
 float light_optical_depth(int light, vec3 point)
 {
   vec4 light_u = P.lights[5 * light + 0];
@@ -48,7 +49,7 @@ float light_optical_depth(int light, vec3 point)
   vec4 texel = bank_texel(group % MAX_COLOR_SLOTS, atlas_coord(P.bank_atlas, tile, uv));
   float od_hi = texel[(k_hi - 1) % 4];
   float od_lo = (k_lo == 0) ? 0.0 : ((k_lo % 4 != 0) ? texel[(k_lo - 1) % 4] : slice_optical_depth(light, k_lo, uv));
-  return mix(od_lo, od_hi, kf - float(k_lo));
+  return P.lights[5 * light + 4].z * mix(od_lo, od_hi, kf - float(k_lo));
 }
 
 /* int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
@@ -124,7 +125,9 @@ void main()
   vec3 colour = vec3(0.0);
   for (int light = 0; light < lights; light++) {
     float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
-    colour += P.lights[5 * light + 3].xyz * phase_hg(cos_theta, clamp(material.a * weight, -0.999, 0.999)) * lit[light];
+    /* Record 4's w scales g: 1 for a sun, 0 (isotropic) for a sky light. */
+    float g = clamp(material.a * weight, -0.999, 0.999) * P.lights[5 * light + 4].w;
+    colour += P.lights[5 * light + 3].xyz * phase_hg(cos_theta, g) * lit[light];
   }
   volume_out = vec4(colour * material.rgb * weight, opacity(total));
 }

@@ -28,7 +28,7 @@ struct IntegrateParams {{
   vec4 froxels;            /* near, far, light slices S, occlusion on */
   vec4 bank_atlas;         /* the light banks' Atlas (textures.py) */
   vec4 grid;               /* image pixels per slice-grid texel, -, -, - */
-  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile */
+  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile|optical depth scale|g scale */
 }};
 """
 
@@ -78,7 +78,8 @@ def light_records(maps, light_slices):
         z0, z1 = light_map.depth_range
         lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
             vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
-            vec4(light_map.radiance, z1), (size, index * light_slices.passes, 0.0, 0.0)]
+            vec4(light_map.radiance, z1), (size, index * light_slices.passes,
+                                           light_map.optical_depth_scale, light_map.anisotropy_scale)]
     return lights
 
 

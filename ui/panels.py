@@ -36,7 +36,7 @@ def _warn(layout, text):
 
 def _has_sun(context):
     try:
-        return bool(scene_bridge.sun_lights(context.scene, context.evaluated_depsgraph_get(), for_viewport=True))
+        return bool(scene_bridge.frame_lights(context.scene, context.evaluated_depsgraph_get(), for_viewport=True))
     except CloudError:
         return True  # a broken sun is reported by the draw path, not as a missing one
 
@@ -141,7 +141,7 @@ class IMPOSTOR_CLOUDS_PT_scene(_CloudSettingsPanel, bpy.types.Panel):
     bl_label = "Scene (All Clouds)"
     bl_options = {"DEFAULT_CLOSED"}
     properties = ("gather_mode", "auto_slices", "slices", "light_resolution", "self_shadowing",
-                  "multiple_scattering", "object_occlusion", "occlusion_mode", "final_antialias")
+                  "multiple_scattering", "object_occlusion", "occlusion_mode", "final_antialias", "world_light")
 
     @classmethod
     def poll(cls, context):
