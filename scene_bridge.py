@@ -23,6 +23,7 @@ from .core import sky
 from .core.slice_count import AUTO_SLICES
 from .core.particles import blocks_from_centers, make_prototypes, merge_block_sets, swirl
 from .core.volume_fill import fill_steps, run_steps
+from .gpu_shaders.gather_pass import MAX_LIGHTS
 from .scene_depth import evaluated_mesh_arrays
 
 # What a settings change invalidates (see ``invalidate``): a class of core.model.INVALIDATES, or
@@ -210,10 +211,11 @@ def world_radiance(world):
 
 def frame_lights(scene, depsgraph, for_viewport=False):
     """The lights of a frame: the visible suns (``sun_lights``) and, where the scene's World Light
-    is on and its world is not black, the sky lights of core.sky standing for the world."""
+    is on and its world is not black, the sky lights of core.sky standing for the world (six, or
+    fewer where the suns leave fewer of the renderer's MAX_LIGHTS slots)."""
     lights = sun_lights(scene, depsgraph, for_viewport)
     if scene.impostor_clouds.world_light:
-        lights += sky.sky_lights(world_radiance(scene.world))
+        lights += sky.sky_lights(world_radiance(scene.world), sky.sky_directions(MAX_LIGHTS - len(lights)))
     return lights
 
 

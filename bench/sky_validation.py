@@ -1,9 +1,11 @@
 """World light (core/sky.py) against Cycles 4.5: a uniform world and no sun, and sun + world, on
 the benchmark's clouds at 64x64, single scattering (volume bounces 0). Fits the sky lights'
-optical depth scale k on the continuous reference extended with the sky model (the sparse and
-dense clouds), reports the GPU image's errors at that k (and the held-out forward cloud), the
-frame-time ratio of sun + world to sun alone, and writes the Cycles results the tests keep
-(tests/data/sky_<case>.npz, with this script's settings).
+optical depth scale k (sparse and dense clouds, g = 0) and anisotropy scale (the forward cloud,
+g = 0.8) on the continuous reference extended with the sky model, for each of core.sky's
+direction sets; reports the GPU image's errors at the fitted constants, on those clouds and on a
+held-out one (g = 0.5), the frame-time ratio of sun + world to sun alone, and writes the Cycles
+results the tests keep (tests/data/sky_<case>.npz, with this script's settings). Cycles renders
+already in ``--work`` from the same job are reused.
 
     .venv-5.3/bin/python bench/sky_validation.py [--work DIR] [--samples 256] [--store]
 """
@@ -26,7 +28,7 @@ import numpy as np
 
 from ..core.particles import expand_particles
 from ..core.reference_continuous import render_continuous
-from ..core.sky import SKY_OPTICAL_DEPTH_SCALE, sky_lights
+from ..core.sky import DIRECTION_SETS, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE, sky_lights
 from ..gpu_shaders.renderer import CloudRenderer
 from ..gpu_start import ensure_gpu
 from . import configs, cycles_reference, metrics
@@ -37,9 +39,11 @@ DATA = REPO / "tests" / "data"
 SHOT = configs.Shot(64, 64)
 VOXEL_SIZE = 0.01                       # as the quick plan's Cycles grid
 WORLD_COLOUR = (0.25, 0.3, 0.4)         # about the sun's in-scattering (3 / (4 pi)) per unit
-FIT_CASES = (configs.SPARSE, configs.DENSE)
-HELD_OUT = (configs.FORWARD,)
-SCALES = (1.0, 1.25, 1.5, 1.75, 2.0, 2.5)
+FIT_CASES = (configs.SPARSE, configs.DENSE)          # k
+ANISOTROPY_CASES = (configs.FORWARD,)                  # the anisotropy scale
+HELD_OUT = (configs.CloudCase("sparse_g0.5", particles=2000, blocks=20, density=1.0, anisotropy=0.5),)
+SCALES = (0.9, 1.0, 1.1)
+ANISOTROPY_SCALES = (0.0, 0.5, 0.6, 0.7)
 SETTINGS = replace(configs.QUICK.render, slices=32)
 
 
@@ -48,36 +52,43 @@ def shot_of(case):
 
 
 def cycles_images(cases, work, samples):
-    """{(case name, "world" | "sun_world"): (mean of 2 seeds, seed noise relative)}."""
-    jobs = []
+    """({(case name, "world" | "sun_world"): (mean of 2 seeds, seed noise relative)}, Blender)."""
+    jobs, done = [], []
     for case in cases:
-        particles = expand_particles(configs.cloud_blocks(case))
-        grid, origin = cycles_reference.voxelise(particles["positions"], particles["radii"],
-                                                 particles["densities"], VOXEL_SIZE)
-        vdb = work / f"sky_{case.name}.vdb"
-        cycles_reference.write_vdb(vdb, grid, origin, VOXEL_SIZE)
         shot = shot_of(case)
+        vdb = work / f"sky_{case.name}.vdb"
         for tag, lights in (("world", []), ("sun_world", shot.light_specs())):
-            jobs.append({"vdb": str(vdb), "camera": shot.camera_spec(), "lights": lights,
-                         "albedo": list(case.albedo), "anisotropy": case.anisotropy,
-                         "world_color": list(WORLD_COLOUR), "world_strength": 1.0,
-                         "renders": [{"samples": samples, "seed": seed, "exr": str(work / f"sky_{case.name}_{tag}_{seed}.exr")}
-                                     for seed in (0, 1)]})
-    start = time.perf_counter()
-    result = cycles_reference.run_cycles_jobs(jobs, work / "sky_jobs.json")
-    print(f"Cycles {result['blender']}: {len(jobs) * 2} renders in {time.perf_counter() - start:.0f} s")
+            job = {"vdb": str(vdb), "camera": shot.camera_spec(), "lights": lights,
+                   "albedo": list(case.albedo), "anisotropy": case.anisotropy,
+                   "world_color": list(WORLD_COLOUR), "world_strength": 1.0, "tag": f"{case.name}|{tag}",
+                   "renders": [{"samples": samples, "seed": seed,
+                                "exr": str(work / f"sky_{case.name}_{tag}_{seed}.exr")} for seed in (0, 1)]}
+            key = json.dumps({k: v for k, v in job.items()}, sort_keys=True)
+            keyfile = work / f"sky_{case.name}_{tag}.key"
+            (done if keyfile.exists() and keyfile.read_text() == key else jobs).append((job, keyfile, key))
+        if any(job["vdb"] == str(vdb) for job, _, _ in jobs):
+            particles = expand_particles(configs.cloud_blocks(case))
+            grid, origin = cycles_reference.voxelise(particles["positions"], particles["radii"],
+                                                     particles["densities"], VOXEL_SIZE)
+            cycles_reference.write_vdb(vdb, grid, origin, VOXEL_SIZE)
+    blender = "reused"
+    if jobs:
+        start = time.perf_counter()
+        result = cycles_reference.run_cycles_jobs([job for job, _, _ in jobs], work / "sky_jobs.json")
+        blender = result["blender"]
+        print(f"Cycles {blender}: {len(jobs) * 2} renders in {time.perf_counter() - start:.0f} s")
+        for _, keyfile, key in jobs:
+            keyfile.write_text(key)
     images = {}
-    for job in jobs:
+    for job, _, _ in jobs + done:
         first, second = (cycles_reference.read_exr(render["exr"]) for render in job["renders"])
-        name = Path(job["renders"][0]["exr"]).name[len("sky_"):-len("_0.exr")]
-        case, tag = (name[:-len("_sun_world")], "sun_world") if name.endswith("_sun_world") else (name[:-len("_world")], "world")
         _, noise = metrics.seed_noise(first, second)
-        images[(case, tag)] = (0.5 * (first + second), noise / np.sqrt(2.0))
-    return images, result["blender"]
+        images[tuple(job["tag"].split("|"))] = (0.5 * (first + second), noise / np.sqrt(2.0))
+    return images, blender
 
 
-def lights_of(tag, shot, scale):
-    sky = sky_lights(np.asarray(WORLD_COLOUR), optical_depth_scale=scale)
+def lights_of(tag, shot, directions, scale, anisotropy_scale):
+    sky = sky_lights(np.asarray(WORLD_COLOUR), directions, scale, anisotropy_scale)
     return sky if tag == "world" else shot.lights() + sky
 
 
@@ -85,14 +96,75 @@ def error(image, truth):
     return metrics.image_errors(image, truth)["rel_rmse_covered"]
 
 
-def frame_ms(renderer, blocks, lights, view, frames=5):
-    renderer.render(blocks, lights, view, SETTINGS)
-    times = []
-    for _ in range(frames):
-        start = time.perf_counter()
-        renderer.render(blocks, lights, view, SETTINGS)
-        times.append((time.perf_counter() - start) * 1e3)
-    return float(np.median(times))
+def frame_ratios(blocks, shot, view, directions, rounds=5, frames=3):
+    """Median frame ms of sun + world over sun alone, both warm (a still frame: the light slices
+    reused) and full (``reuse=False``: every pass, as an animated cloud pays), measured in
+    interleaved rounds on one renderer per configuration."""
+    ratios = {}
+    for mode, reuse in (("warm", True), ("full", False)):
+        configurations = {"sun": shot.lights(), "sun_world": lights_of("sun_world", shot, directions, 1.0, 0.0)}
+        renderers = {name: CloudRenderer(reuse=reuse) for name in configurations}
+        times = {name: [] for name in configurations}
+        for name, lights in configurations.items():
+            renderers[name].render(blocks, lights, view, SETTINGS)
+        for _ in range(rounds):
+            for name, lights in configurations.items():
+                for _ in range(frames):
+                    start = time.perf_counter()
+                    renderers[name].render(blocks, lights, view, SETTINGS)
+                    times[name].append((time.perf_counter() - start) * 1e3)
+        for renderer in renderers.values():
+            renderer.free()
+        ratios[mode] = float(np.median(times["sun_world"]) / np.median(times["sun"]))
+        ratios[mode + "_sun_ms"] = float(np.median(times["sun"]))
+    return ratios
+
+
+def cost(sets):
+    """The frame-time ratios on the sparse and dense clouds, per direction set."""
+    for case in FIT_CASES:
+        shot = shot_of(case)
+        blocks = configs.cloud_blocks(case)
+        view = shot_view(shot)
+        for directions in (d for d in DIRECTION_SETS if len(d) in sets):
+            print(f"cost {case.name}, {len(directions)} directions (llvmpipe): {frame_ratios(blocks, shot, view, directions)}",
+                  flush=True)
+
+
+def continuous_errors(case, truths, directions, constants):
+    """{(tag, k, anisotropy scale): continuous reference vs Cycles} of ``case``."""
+    shot = shot_of(case)
+    particles = expand_particles(configs.cloud_blocks(case))
+    view = shot_view(shot)
+    # Sun + world is the sun's image plus the world's (the same alpha): one sun render.
+    sun = render_continuous(particles, shot.lights(), view)
+    errors = {}
+    for scale, anisotropy_scale in constants:
+        sky = render_continuous(particles, lights_of("world", shot, directions, scale, anisotropy_scale), view)
+        both = np.concatenate([sun[..., :3] + sky[..., :3], sun[..., 3:]], axis=-1)
+        errors[("world", scale, anisotropy_scale)] = error(sky, truths[(case.name, "world")][0])
+        errors[("sun_world", scale, anisotropy_scale)] = error(both, truths[(case.name, "sun_world")][0])
+    print(f"{case.name}, {len(directions)} directions: " + ", ".join(
+        f"{tag} k {k} c {c}: {e:.4f}" for (tag, k, c), e in errors.items()), flush=True)
+    return errors
+
+
+def fit(truths, directions):
+    """(k, anisotropy scale, {case: errors}): k on FIT_CASES (g = 0), then the anisotropy scale
+    on ANISOTROPY_CASES at that k; least squares over both lightings."""
+    errors = {case.name: continuous_errors(case, truths, directions, [(k, 0.0) for k in SCALES])
+              for case in FIT_CASES}
+    k = min(SCALES, key=lambda k: sum(errors[c.name][(t, k, 0.0)] ** 2 for c in FIT_CASES
+                                      for t in ("world", "sun_world")))
+    errors.update({case.name: continuous_errors(case, truths, directions, [(k, c) for c in ANISOTROPY_SCALES])
+                   for case in ANISOTROPY_CASES})
+    c = min(ANISOTROPY_SCALES, key=lambda c: sum(errors[a.name][(t, k, c)] ** 2 for a in ANISOTROPY_CASES
+                                                 for t in ("world", "sun_world")))
+    errors.update({case.name: continuous_errors(case, truths, directions, [(k, 0.0), (k, c)]) for case in HELD_OUT})
+    for case in FIT_CASES:   # g = 0: the anisotropy scale changes nothing
+        assert case.anisotropy == 0.0
+        errors[case.name].update({(t, k, c): errors[case.name][(t, k, 0.0)] for t in ("world", "sun_world")})
+    return k, c, errors
 
 
 def main(argv=None):
@@ -100,60 +172,56 @@ def main(argv=None):
     parser.add_argument("--work", default="/tmp/impostor_sky")
     parser.add_argument("--samples", type=int, default=256)
     parser.add_argument("--store", action="store_true", help="write tests/data/sky_<case>.npz")
+    parser.add_argument("--sets", type=int, nargs="*", default=[len(d) for d in DIRECTION_SETS],
+                        help="direction counts to fit (6, 4, 2)")
+    parser.add_argument("--cost", action="store_true", help="only the frame-time ratios")
     args = parser.parse_args(argv)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     ensure_gpu()
-    cases = FIT_CASES + HELD_OUT
+    if args.cost:
+        cost(args.sets)
+        return
+    cases = FIT_CASES + ANISOTROPY_CASES + HELD_OUT
     truths, blender = cycles_images(cases, work, args.samples)
-    rows, fit = [], {}
-    for case in cases:
-        shot = shot_of(case)
-        particles = expand_particles(configs.cloud_blocks(case))
-        view = shot_view(shot)
-        # Sun + world is the sun's image plus the world's (the same alpha): one sun render.
-        sun = render_continuous(particles, shot.lights(), view)
-        for scale in SCALES:
-            sky = render_continuous(particles, lights_of("world", shot, scale), view)
-            both = np.concatenate([sun[..., :3] + sky[..., :3], sun[..., 3:]], axis=-1)
-            fit[(case.name, "world", scale)] = error(sky, truths[(case.name, "world")][0])
-            fit[(case.name, "sun_world", scale)] = error(both, truths[(case.name, "sun_world")][0])
-        for tag in ("world", "sun_world"):
-            noise = truths[(case.name, tag)][1]
-            print(f"{case.name} {tag}: Cycles noise {noise:.4f}; continuous vs Cycles by k: "
-                  + ", ".join(f"{s}: {fit[(case.name, tag, s)]:.4f}" for s in SCALES))
-    best = min(SCALES, key=lambda s: sum(fit[(c.name, t, s)] ** 2 for c in FIT_CASES for t in ("world", "sun_world")))
-    print(f"fitted k = {best} (core.sky.SKY_OPTICAL_DEPTH_SCALE is {SKY_OPTICAL_DEPTH_SCALE})")
+    rows, constants = [], {}
     renderer = CloudRenderer()
-    for case in cases:
-        shot = shot_of(case)
-        blocks = configs.cloud_blocks(case)
-        view = shot_view(shot)
-        for tag in ("world", "sun_world"):
-            truth, noise = truths[(case.name, tag)]
-            gpu_image = renderer.render(blocks, lights_of(tag, shot, best), view, SETTINGS).image
-            rows.append({"case": case.name, "light": tag, "k": best, "cycles_noise": noise,
-                         "continuous_vs_cycles": fit[(case.name, tag, best)],
-                         "gpu_vs_cycles": error(gpu_image, truth),
-                         "fitted_on": case in FIT_CASES})
-            print(rows[-1])
-        sun_ms = frame_ms(renderer, blocks, shot.lights(), view)
-        both_ms = frame_ms(renderer, blocks, lights_of("sun_world", shot, best), view)
-        print(f"{case.name}: frame ms sun {sun_ms:.1f}, sun + world {both_ms:.1f}, ratio {both_ms / sun_ms:.2f} "
-              f"(llvmpipe)")
-        rows[-1]["frame_ratio"] = both_ms / sun_ms
-        if args.store:
-            DATA.mkdir(exist_ok=True)
+    for directions in (d for d in DIRECTION_SETS if len(d) in args.sets):
+        k, c, errors = fit(truths, directions)
+        constants[len(directions)] = (k, c)
+        print(f"{len(directions)} directions: fitted k = {k}, anisotropy scale = {c} "
+              f"(core.sky: {SKY_OPTICAL_DEPTH_SCALE}, {len(SKY_DIRECTIONS)} directions)", flush=True)
+        for case in cases:
+            shot = shot_of(case)
+            blocks = configs.cloud_blocks(case)
+            view = shot_view(shot)
+            row = {"directions": len(directions), "case": case.name, "k": k, "anisotropy_scale": c,
+                   "role": "k fit" if case in FIT_CASES else "g fit" if case in ANISOTROPY_CASES else "held out"}
+            for tag in ("world", "sun_world"):
+                truth, noise = truths[(case.name, tag)]
+                image = renderer.render(blocks, lights_of(tag, shot, directions, k, c), view, SETTINGS).image
+                row.update({f"{tag}_cycles_noise": noise, f"{tag}_continuous": errors[case.name][(tag, k, c)],
+                            f"{tag}_gpu": error(image, truth)})
+            rows.append(row)
+            print(row, flush=True)
+    if args.store:
+        DATA.mkdir(exist_ok=True)
+        for case in cases:
             np.savez_compressed(DATA / f"sky_{case.name}.npz",
                                 world=truths[(case.name, "world")][0].astype(np.float32),
                                 sun_world=truths[(case.name, "sun_world")][0].astype(np.float32),
                                 noise=np.array([truths[(case.name, t)][1] for t in ("world", "sun_world")]),
                                 meta=json.dumps({"case": case.name, "world_colour": WORLD_COLOUR,
                                                  "samples": 2 * args.samples, "voxel_size": VOXEL_SIZE,
-                                                 "blender": blender, "script": "bench/sky_validation.py"}))
+                                                 "cycles": blender, "script": "bench/sky_validation.py"}))
     with open(work / "sky_validation.json", "w") as f:
-        json.dump({"k": best, "fit": {"|".join(map(str, k)): v for k, v in fit.items()}, "rows": rows}, f, indent=1)
-    print(json.dumps(rows, indent=1))
+        json.dump({"constants": constants, "rows": rows}, f, indent=1)
+    print(f"| directions | cloud | role | world: continuous | world: GPU | sun + world: continuous | "
+          f"sun + world: GPU |")
+    for r in rows:
+        print(f"| {r['directions']} | {r['case']} | {r['role']} | {100 * r['world_continuous']:.1f} % | "
+              f"{100 * r['world_gpu']:.1f} % | {100 * r['sun_world_continuous']:.1f} % | "
+              f"{100 * r['sun_world_gpu']:.1f} % |")
 
 
 if __name__ == "__main__":

@@ -1,15 +1,14 @@
 """World (sky) light: a uniform world as a few virtual lights that reuse the sun's machinery.
 
 A world of uniform radiance W lights a point of the medium with ``sigma_s int p(w) W T(w) dw``
-over the whole sphere. The model splits the sphere into hemispheres, each a virtual light
-travelling straight along one direction (down: the sky above; up: the world below, which a
-uniform world with no ground also has): irradiance-like strength ``W x 4 pi / n`` (``n`` lights
-share the sphere), an isotropic phase ``1 / (4 pi)`` (the phase integrated over a hemisphere
-is about half for any g; ``anisotropy_scale`` 0), and the light slices' optical depth along that
-direction times ``optical_depth_scale`` k: diffuse light crosses more medium than the straight
-ray does (for a slab, the hemisphere's mean transmittance E2(tau) is exp(-k tau) with k from
-about 1.5 to 2; fitted against Cycles: docs/benchmarks.md "World light").
-Unattenuated the lights sum to ``sigma_s W``, the exact in-scattering of a uniform world.
+over the whole sphere. The model is a quadrature of that integral over a few fixed directions
+(the octahedron's six by default): each a virtual light travelling along its direction, lit
+through the light slices like a sun, with strength ``W x 4 pi / n`` (``n`` lights share the
+sphere), its optical depth times ``optical_depth_scale`` k (1 measures best with six directions:
+docs/benchmarks.md "World light") and its phase's g times ``anisotropy_scale`` c (0.6, fitted;
+0 would be isotropic, ``1 / (4 pi)``: the phase averaged over a sixth of the sphere is flatter
+than HG itself). Unattenuated the lights sum to ``sigma_s W``, the exact in-scattering of a uniform world (no
+ground: the world below lights the cloud too, as in Cycles).
 """
 
 from dataclasses import dataclass
@@ -18,12 +17,37 @@ import numpy as np
 
 from .model import CloudError
 
-# Optical depth scale of the sky lights, fitted against Cycles 4.5 with a uniform world and no
-# sun on the benchmark's sparse and dense clouds (bench/sky_validation.py, docs/benchmarks.md).
+# Optical depth scale of the sky lights, fitted against Cycles 4.5 with a uniform world (no sun,
+# and with the sun) on the benchmark's sparse and dense clouds (bench/sky_validation.py,
+# docs/benchmarks.md "World light"): with six directions 0.9 / 1.0 / 1.1 give 8.3 / 4.3 / 6.8 %
+# (sparse) and 13.4 / 12.3 / 14.0 % (dense), world only.
 SKY_OPTICAL_DEPTH_SCALE = 1.0
 
-# Straight down (the sky above lights the top) and straight up (the world below).
-SKY_DIRECTIONS = (np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 1.0]))
+# The directions the sky lights travel along, the largest set first: the octahedron's six (down:
+# the sky above; up: the world below; and the four horizontal ones), the tetrahedron's four (one
+# straight down), straight down and up. Measured against Cycles (docs/benchmarks.md "World
+# light"): uniform world, no sun, relative RMSE of the continuous reference with the model, sparse
+# / dense cloud: 4.3 / 12.3 % (six), 6.9 / 19.3 % (four), 15.1 / 30.7 % (two).
+OCTAHEDRON = tuple(np.array(d, dtype=float) for d in
+                   ((0, 0, -1), (0, 0, 1), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0)))
+TETRAHEDRON = tuple(np.array(d) / np.linalg.norm(d) for d in
+                    ((0.0, 0.0, -1.0), (np.sqrt(8) / 3, 0.0, 1 / 3), (-np.sqrt(2) / 3, np.sqrt(2 / 3), 1 / 3),
+                     (-np.sqrt(2) / 3, -np.sqrt(2 / 3), 1 / 3)))
+UP_DOWN = (np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 1.0]))
+DIRECTION_SETS = (OCTAHEDRON, TETRAHEDRON, UP_DOWN)
+SKY_DIRECTIONS = OCTAHEDRON
+
+
+def sky_directions(free_lights):
+    """The largest of DIRECTION_SETS with at most ``free_lights`` lights (the renderer's light
+    slots the suns leave), () when even two do not fit."""
+    return next((d for d in DIRECTION_SETS if len(d) <= free_lights), ())
+
+
+# Anisotropy scale of the sky lights, fitted on the forward cloud (g 0.8, backlit): 0 (isotropic)
+# 62.8 %, 0.5: 33.4 %, 0.6: 30.8 %, 0.7: 31.8 % relative RMSE against Cycles (uniform world, six
+# directions); held out, a sparse cloud of g 0.5: 37.3 % isotropic, 17.5 % at 0.6.
+SKY_ANISOTROPY_SCALE = 0.6
 
 
 @dataclass(frozen=True)
@@ -35,7 +59,7 @@ class SkyLight:
     direction: np.ndarray           # (3,) unit vector the light travels along
     radiance: np.ndarray            # (3,) world radiance x the solid angle this light stands for
     optical_depth_scale: float = SKY_OPTICAL_DEPTH_SCALE
-    anisotropy_scale: float = 0.0
+    anisotropy_scale: float = SKY_ANISOTROPY_SCALE
 
 
 def world_radiance(colour, strength=1.0):
@@ -48,17 +72,19 @@ def world_radiance(colour, strength=1.0):
     return value
 
 
-def sky_lights(radiance, directions=SKY_DIRECTIONS, optical_depth_scale=SKY_OPTICAL_DEPTH_SCALE):
+def sky_lights(radiance, directions=SKY_DIRECTIONS, optical_depth_scale=SKY_OPTICAL_DEPTH_SCALE,
+               anisotropy_scale=SKY_ANISOTROPY_SCALE):
     """SkyLights standing for a uniform world of ``radiance`` (3,): one per direction, each
     4 pi / n of the sphere; [] for a black world."""
     radiance = np.asarray(radiance, dtype=float).reshape(3)
-    if not np.any(radiance > 0):
+    if not np.any(radiance > 0) or not len(directions):
         return []
     if not (np.isfinite(optical_depth_scale) and optical_depth_scale >= 0):
         raise CloudError(f"optical_depth_scale is {optical_depth_scale}: give a finite value of at least 0")
     share = 4.0 * np.pi / len(directions)
     return [SkyLight(direction=np.asarray(d, dtype=float) / np.linalg.norm(d), radiance=radiance * share,
-                     optical_depth_scale=float(optical_depth_scale)) for d in directions]
+                     optical_depth_scale=float(optical_depth_scale), anisotropy_scale=float(anisotropy_scale))
+            for d in directions]
 
 
 def light_terms(light):

@@ -76,6 +76,12 @@ def test_a_change_rebuilds_only_what_its_class_says(name):
     scene = bpy.context.scene
     if name in PAPER_ONLY:
         api.set_render_settings(scene, gather_mode="PAPER")
+    if name == "world_light":
+        scene.world = bpy.data.worlds.new("Sky")   # a 4.5 world without nodes: its colour lights
+        scene.world.color = (0.2, 0.2, 0.2)
+        if bpy.app.version >= (5, 0, 0):
+            next(n for n in scene.world.node_tree.nodes if n.type == "BACKGROUND").inputs["Color"].default_value = \
+                (0.2, 0.2, 0.2, 1.0)
     before, counters = _frame(scene)
     _, still = _frame(scene)
     assert (still["impostor"], still["light"]) == ("reused", "reused")   # a still frame reuses all

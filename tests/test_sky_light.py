@@ -4,6 +4,7 @@ today's image, and the stored Cycles result of a uniform world (tests/data/sky_*
 bench/sky_validation.py)."""
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import bpy
@@ -14,7 +15,8 @@ from impostor_clouds import api, scene_bridge
 from impostor_clouds.core.model import CloudError, RenderSettings, SunLight, View
 from impostor_clouds.core.particles import expand_particles, single_particle_blocks
 from impostor_clouds.core.reference_continuous import render_continuous
-from impostor_clouds.core.sky import SKY_OPTICAL_DEPTH_SCALE, SkyLight, sky_lights, world_radiance
+from impostor_clouds.core.sky import (DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_OPTICAL_DEPTH_SCALE, SkyLight, sky_directions, sky_lights,
+                                      world_radiance)
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from image_measures import relative_rmse
 from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
@@ -30,10 +32,14 @@ def _view():
 
 def test_sky_lights_share_the_sphere_and_black_gives_none():
     lights = sky_lights(WORLD)
-    assert [tuple(light.direction) for light in lights] == [(0.0, 0.0, -1.0), (0.0, 0.0, 1.0)]
+    assert len(lights) == 6 and np.allclose(sum(light.direction for light in lights), 0.0)
+    assert [len(sky_directions(free)) for free in (8, 6, 5, 4, 3, 2, 1)] == [6, 6, 4, 4, 2, 2, 0]
+    for directions in DIRECTION_SETS:
+        assert np.allclose(np.linalg.norm(directions, axis=1), 1.0)
+        assert np.allclose(np.sum(directions, axis=0), 0.0)   # balanced: no side gets more sky
     # Unattenuated, isotropic phase 1 / (4 pi): the lights sum to the world's radiance.
     assert np.allclose(sum(light.radiance for light in lights) / (4 * np.pi), WORLD)
-    assert all(light.anisotropy_scale == 0.0 and light.optical_depth_scale == SKY_OPTICAL_DEPTH_SCALE
+    assert all(light.anisotropy_scale == SKY_ANISOTROPY_SCALE and light.optical_depth_scale == SKY_OPTICAL_DEPTH_SCALE
                for light in lights)
     assert sky_lights(np.zeros(3)) == []
     with pytest.raises(CloudError, match="world"):
@@ -43,10 +49,10 @@ def test_sky_lights_share_the_sphere_and_black_gives_none():
 
 
 def test_a_thin_particle_in_a_uniform_world_scatters_albedo_times_the_world():
-    """Optical depth 0.02 through the centre: the colour is albedo x world x alpha to within the
-    particle's own attenuation (about 1 %) on the GPU (both gathers) and the CPU reference."""
+    """Optical depth 0.02 through the centre, g = 0: the colour is albedo x world x alpha to within
+    the particle's own attenuation (about 1 %) on the GPU (both gathers) and the CPU reference."""
     albedo = np.array([0.9, 0.7, 0.5])
-    blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.5], [0.02], tuple(albedo), 0.6)
+    blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.5], [0.02], tuple(albedo), 0.0)
     view = view_of("ORTHO", size=32, eye=(0.0, -5.0, 0.0), half_height=0.6)
     lights = sky_lights(WORLD)
     centre = (16, 16)
@@ -61,19 +67,23 @@ def test_a_thin_particle_in_a_uniform_world_scatters_albedo_times_the_world():
         assert np.allclose(pixel[:3] / pixel[3], expected, rtol=0.02), (name, pixel)
 
 
-def test_a_sky_light_is_a_sun_with_scaled_optical_depth_and_no_anisotropy():
-    """With g = 0 and k = 1 a sky light gives the sun's very image; k scales the shadow."""
-    blocks = cloud_blocks()
+@pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
+def test_a_sky_light_is_a_sun_with_scaled_optical_depth_and_anisotropy(mode):
+    """With k = 1 and g scale 1 a sky light gives the sun's very image; k scales the shadow, the
+    g scale the phase (g = 0.5 here, the light from straight above: a side view scatters less
+    with a larger g)."""
+    blocks = replace(cloud_blocks(), anisotropy=np.full(40, 0.5))
     view = _view()
-    down = np.array([0.0, 0.0, -1.0])
+    down, radiance = np.array([0.0, 0.0, -1.0]), np.full(3, 3.0)
     renderer = CloudRenderer()
-    settings = RenderSettings(slices=32)
-    sun = renderer.render(blocks, [SunLight(down, np.full(3, 3.0))], view, settings).image
-    same = renderer.render(blocks, [SkyLight(down, np.full(3, 3.0), 1.0)], view, settings).image
-    darker = renderer.render(blocks, [SkyLight(down, np.full(3, 3.0), 2.0)], view, settings).image
+    settings = RenderSettings(slices=32, gather_mode=mode)
+    sun, same, darker, isotropic = (renderer.render(blocks, [light], view, settings).image for light in (
+        SunLight(down, radiance), SkyLight(down, radiance, 1.0, 1.0), SkyLight(down, radiance, 2.0, 1.0),
+        SkyLight(down, radiance, 1.0, 0.0)))
     assert np.array_equal(sun, same)
     assert darker[..., :3].sum() < 0.9 * sun[..., :3].sum()
     assert np.array_equal(darker[..., 3], sun[..., 3])
+    assert isotropic[..., :3].sum() > 1.05 * sun[..., :3].sum()
 
 
 @pytest.fixture(scope="module")
@@ -95,15 +105,15 @@ def test_gpu_sky_against_the_continuous_reference_with_the_same_sky(sky_frame, m
         errors[name] = relative_rmse(image, references[name])
         assert np.all(np.isfinite(image))
     print(f"{mode}: relative RMSE against the continuous reference {errors}")
-    # Measured (64x64, llvmpipe, 4.5 and 5.3), VOLUME: world 0.XXX, sun + world 0.XXX; PAPER: world
-    # 0.XXX, sun + world 0.XXX. The same renderer lit by the test's sun gives 0.241 and 0.263
-    # (test_volume_pass); a light from straight above is harder for it (a sun there: 0.332, VOLUME).
+    # Measured (64x64, llvmpipe, 4.5 and 5.3), VOLUME: world 0.245, sun + world 0.224; PAPER: world
+    # 0.255, sun + world 0.239; bounds 10 % above. The same renderer lit by the test's sun alone
+    # gives 0.241 and 0.263 (test_volume_pass): the sky adds no error of its own.
     bounds = BOUNDS[mode]
     assert errors["world"] < bounds[0]
     assert errors["sun_world"] < bounds[1]
 
 
-BOUNDS = {"VOLUME": (0.45, 0.35), "PAPER": (0.45, 0.35)}
+BOUNDS = {"VOLUME": (0.27, 0.247), "PAPER": (0.281, 0.263)}
 
 
 # -- the world read from a scene ----------------------------------------------------------------
@@ -128,8 +138,8 @@ def test_the_world_colour_is_the_background_colour_times_strength():
     scene.world = world
     assert np.allclose(scene_bridge.world_radiance(world), [0.5, 1.0, 1.5])
     lights = scene_bridge.frame_lights(scene, bpy.context.evaluated_depsgraph_get())
-    assert len(lights) == 3 and isinstance(lights[0], SunLight)
-    assert np.allclose(lights[1].radiance, 2 * np.pi * np.array([0.5, 1.0, 1.5]))
+    assert len(lights) == 7 and isinstance(lights[0], SunLight)
+    assert np.allclose(lights[1].radiance, 4 * np.pi / 6 * np.array([0.5, 1.0, 1.5]))
     # A linked colour (here a sky texture) is not read: the socket's own value stands for it.
     texture = world.node_tree.nodes.new("ShaderNodeTexSky")
     world.node_tree.links.new(texture.outputs["Color"], background.inputs["Color"])
@@ -165,7 +175,42 @@ def test_a_black_world_leaves_the_image_and_a_grey_one_lights_the_underside():
     assert np.array_equal(none, black)
     scene.world, _ = _world_with_background((0.3, 0.3, 0.3), 1.0)
     grey, info = api.render_frame(scene, antialias=1)
-    assert info["lights"] == 3
+    assert info["lights"] == 7
     assert np.array_equal(grey[..., 3], none[..., 3])
     covered = none[..., 3] > 0.5
     assert np.all(grey[covered, :3] > none[covered, :3])
+
+
+# -- against Cycles (tests/data/sky_<cloud>.npz: bench/sky_validation.py --store) -----------------
+
+# Relative RMSE over the covered pixels, (world only, sun + world), measured at 64x64 (llvmpipe,
+# 4.5 and 5.3; Cycles 4.5.17, 2 x 256 samples, seed noise 2.8 / 1.4 % and 3.3 / 2.5 %). GPU:
+# sparse 13.1 / 12.2 %, sparse g 0.5 (held out of the fit) 24.7 / 20.9 %; the continuous reference
+# with the same sky (the model's own error), sparse: 4.3 / 2.3 %. Bounds: those plus 15 %.
+CYCLES_BOUNDS = {("sparse", "gpu"): (0.151, 0.141), ("sparse_g0.5", "gpu"): (0.285, 0.241),
+                 ("sparse", "continuous"): (0.050, 0.027)}
+
+
+@pytest.mark.parametrize("case_name", ["sparse", "sparse_g0.5"])
+def test_sky_against_the_stored_cycles_render(case_name):
+    from impostor_clouds.bench import metrics, sky_validation
+    from impostor_clouds.bench.run import shot_view
+
+    stored = np.load(DATA / f"sky_{case_name}.npz")
+    meta = json.loads(str(stored["meta"]))
+    case = next(c for c in sky_validation.FIT_CASES + sky_validation.HELD_OUT if c.name == case_name)
+    shot = sky_validation.shot_of(case)
+    world = sky_lights(np.asarray(meta["world_colour"]))
+    lights = {"world": world, "sun_world": shot.lights() + world}
+    blocks = sky_validation.configs.cloud_blocks(case)
+    view = shot_view(shot)
+    renderer = CloudRenderer()
+    methods = {"gpu": lambda these: renderer.render(blocks, these, view, sky_validation.SETTINGS).image}
+    if case_name == "sparse":
+        methods["continuous"] = lambda these: render_continuous(expand_particles(blocks), these, view)
+    for method, render in methods.items():
+        errors = [metrics.image_errors(render(lights[tag]), stored[tag])["rel_rmse_covered"]
+                  for tag in ("world", "sun_world")]
+        print(f"{case_name}, {method} vs Cycles (world, sun + world): {errors}")
+        bounds = CYCLES_BOUNDS[(case_name, method)]
+        assert errors[0] < bounds[0] and errors[1] < bounds[1], (method, errors, bounds)
