@@ -194,17 +194,18 @@ def world_radiance(world):
     so); any other surface shader: zero. Without nodes: ``world.color``."""
     if world is None:
         return np.zeros(3)
-    uses_nodes = world.node_tree is not None and (bpy.app.version >= (5, 0, 0) or world.use_nodes)
-    if not uses_nodes:
-        return sky.world_radiance(world.color)
-    outputs = [node for node in world.node_tree.nodes if node.type == "OUTPUT_WORLD"]
-    output = next((node for node in outputs if node.is_active_output), outputs[0] if outputs else None)
-    links = output.inputs["Surface"].links if output is not None else ()
-    background = links[0].from_node if links else None
-    if background is None or background.type != "BACKGROUND":
-        return np.zeros(3)
+    if world.node_tree is None or not (bpy.app.version >= (5, 0, 0) or world.use_nodes):
+        colour, strength = world.color, 1.0
+    else:
+        outputs = [node for node in world.node_tree.nodes if node.type == "OUTPUT_WORLD"]
+        output = next((node for node in outputs if node.is_active_output), outputs[0] if outputs else None)
+        links = output.inputs["Surface"].links if output is not None else ()
+        background = links[0].from_node if links else None
+        if background is None or background.type != "BACKGROUND":
+            return np.zeros(3)
+        colour, strength = background.inputs["Color"].default_value, background.inputs["Strength"].default_value
     try:
-        return sky.world_radiance(background.inputs["Color"].default_value, background.inputs["Strength"].default_value)
+        return sky.world_radiance(colour, strength)
     except CloudError as error:
         raise CloudError(f"world {world.name!r}: {error}") from None
 
@@ -215,7 +216,8 @@ def frame_lights(scene, depsgraph, for_viewport=False):
     fewer where the suns leave fewer of the renderer's MAX_LIGHTS slots)."""
     lights = sun_lights(scene, depsgraph, for_viewport)
     if scene.impostor_clouds.world_light:
-        lights += sky.sky_lights(world_radiance(scene.world), sky.sky_directions(MAX_LIGHTS - len(lights)))
+        lit = sum(bool(np.any(light.radiance > 0)) for light in lights)   # the renderer skips dark suns
+        lights += sky.sky_lights(world_radiance(scene.world), sky.sky_directions(MAX_LIGHTS - lit))
     return lights
 
 

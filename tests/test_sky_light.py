@@ -214,3 +214,27 @@ def test_sky_against_the_stored_cycles_render(case_name):
         print(f"{case_name}, {method} vs Cycles (world, sun + world): {errors}")
         bounds = CYCLES_BOUNDS[(case_name, method)]
         assert errors[0] < bounds[0] and errors[1] < bounds[1], (method, errors, bounds)
+
+
+@pytest.mark.usefixtures("addon")
+def test_suns_leave_the_sky_fewer_directions_and_a_bad_world_names_itself():
+    from scene_builders import add_light
+
+    scene = cube_cloud_scene()
+    scene.world, background = _world_with_background((0.2, 0.2, 0.2), 1.0)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    def sky_count():
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        return len(scene_bridge.frame_lights(scene, depsgraph)) - len(scene_bridge.sun_lights(scene, depsgraph))
+
+    counts = [sky_count()]
+    for index in range(5):      # 2 to 6 suns of the renderer's 8 light slots
+        add_light(name=f"Sun{index}", rotation=(0.1 * index, 0.2, 0.0), energy=2.0)
+        counts.append(sky_count())
+    assert counts == [6, 6, 4, 4, 2, 2]
+    add_light(name="Dark", energy=0.0)       # the renderer skips it: it takes no slot
+    assert sky_count() == 2
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    background.inputs["Strength"].default_value = float("nan")
+    with pytest.raises(CloudError, match="world 'Sky'"):
+        scene_bridge.frame_lights(scene, depsgraph)
