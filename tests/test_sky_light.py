@@ -92,9 +92,13 @@ def sky_frame():
     view = _view()
     lights = {"world": sky_lights(WORLD), "sun_world": [SUN] + sky_lights(WORLD)}
     particles = expand_particles(blocks)
-    return blocks, view, lights, {name: render_continuous(particles, these, view) for name, these in lights.items()}
+    # Sun + world is the sun's image plus the world's (the same alpha): two renders, not three.
+    world, sun = render_continuous(particles, lights["world"], view), render_continuous(particles, [SUN], view)
+    both = np.concatenate([sun[..., :3] + world[..., :3], sun[..., 3:]], axis=-1)
+    return blocks, view, lights, {"world": world, "sun_world": both}
 
 
+@pytest.mark.slow   # the fixture's continuous references: about 50 s on 2 shared cores
 @pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
 def test_gpu_sky_against_the_continuous_reference_with_the_same_sky(sky_frame, mode):
     blocks, view, lights, references = sky_frame
@@ -191,6 +195,7 @@ CYCLES_BOUNDS = {("sparse", "gpu"): (0.151, 0.141), ("sparse_g0.5", "gpu"): (0.2
                  ("sparse", "continuous"): (0.050, 0.027)}
 
 
+@pytest.mark.slow   # 10 s (sparse: the continuous reference too)
 @pytest.mark.parametrize("case_name", ["sparse", "sparse_g0.5"])
 def test_sky_against_the_stored_cycles_render(case_name):
     from impostor_clouds.bench import metrics, sky_validation
