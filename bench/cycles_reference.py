@@ -124,7 +124,8 @@ def uniform_world(color, strength=1.0):
     if color is None:
         return None
     world = bpy.data.worlds.new("bench_world")
-    world.use_nodes = True
+    if bpy.app.version < (5, 0, 0):   # a 5.x world always has its nodes (use_nodes is deprecated)
+        world.use_nodes = True
     background = next(node for node in world.node_tree.nodes if node.type == "BACKGROUND")
     background.inputs["Color"].default_value = (*[float(c) for c in color], 1.0)
     background.inputs["Strength"].default_value = float(strength)

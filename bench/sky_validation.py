@@ -127,8 +127,8 @@ def cost(sets):
         blocks = configs.cloud_blocks(case)
         view = shot_view(shot)
         for directions in (d for d in DIRECTION_SETS if len(d) in sets):
-            print(f"cost {case.name}, {len(directions)} directions (llvmpipe): {frame_ratios(blocks, shot, view, directions)}",
-                  flush=True)
+            ratios = frame_ratios(blocks, shot, view, directions)
+            print(f"cost {case.name}, {len(directions)} directions (llvmpipe): {ratios}", flush=True)
 
 
 def continuous_errors(case, truths, directions, constants):

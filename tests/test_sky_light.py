@@ -15,8 +15,8 @@ from impostor_clouds import api, scene_bridge
 from impostor_clouds.core.model import CloudError, RenderSettings, SunLight, View
 from impostor_clouds.core.particles import expand_particles, single_particle_blocks
 from impostor_clouds.core.reference_continuous import render_continuous
-from impostor_clouds.core.sky import (DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_OPTICAL_DEPTH_SCALE, SkyLight, sky_directions, sky_lights,
-                                      world_radiance)
+from impostor_clouds.core.sky import (DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_OPTICAL_DEPTH_SCALE, SkyLight,
+                                      sky_directions, sky_lights, world_radiance)
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from image_measures import relative_rmse
 from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
@@ -39,7 +39,7 @@ def test_sky_lights_share_the_sphere_and_black_gives_none():
         assert np.allclose(np.sum(directions, axis=0), 0.0)   # balanced: no side gets more sky
     # Unattenuated, isotropic phase 1 / (4 pi): the lights sum to the world's radiance.
     assert np.allclose(sum(light.radiance for light in lights) / (4 * np.pi), WORLD)
-    assert all(light.anisotropy_scale == SKY_ANISOTROPY_SCALE and light.optical_depth_scale == SKY_OPTICAL_DEPTH_SCALE
+    assert all((light.optical_depth_scale, light.anisotropy_scale) == (SKY_OPTICAL_DEPTH_SCALE, SKY_ANISOTROPY_SCALE)
                for light in lights)
     assert sky_lights(np.zeros(3)) == []
     with pytest.raises(CloudError, match="world"):
