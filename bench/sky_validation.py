@@ -3,11 +3,13 @@ the benchmark's clouds at 64x64, single scattering (volume bounces 0). Fits the 
 optical depth scale k (sparse and dense clouds, g = 0) and anisotropy scale (the forward cloud,
 g = 0.8) on the continuous reference extended with the sky model, for each of core.sky's
 direction sets; reports the GPU image's errors at the fitted constants, on those clouds and on a
-held-out one (g = 0.5), the frame-time ratio of sun + world to sun alone, and writes the Cycles
-results the tests keep (tests/data/sky_<case>.npz, with this script's settings). Cycles renders
-already in ``--work`` from the same job are reused.
+held-out one (g = 0.5), and writes the Cycles results the tests keep (tests/data/sky_<case>.npz,
+with this script's settings). Cycles renders already in ``--work`` from the same job are reused
+(about 6 minutes on 2 shared cores from nothing, 3 with the renders kept). ``--cost``: only the
+frame-time ratios of sun + world to the sun alone.
 
-    .venv-5.3/bin/python bench/sky_validation.py [--work DIR] [--samples 256] [--store]
+    .venv-5.3/bin/python bench/sky_validation.py [--work DIR] [--samples 256] [--store] [--sets 6 4 2]
+    .venv-5.3/bin/python bench/sky_validation.py --cost
 """
 
 if __name__ == "__main__" and not __package__:
