@@ -5,8 +5,8 @@ g = 0.8) on the continuous reference extended with the sky model, for each of co
 direction sets; reports the GPU image's errors at the fitted constants, on those clouds and on a
 held-out one (g = 0.5), and writes the Cycles results the tests keep (tests/data/sky_<case>.npz,
 with this script's settings). Cycles renders already in ``--work`` from the same job are reused
-(about 6 minutes on 2 shared cores from nothing, 3 with the renders kept). ``--cost``: only the
-frame-time ratios of sun + world to the sun alone.
+(16 Cycles renders: about 6 minutes on 2 shared cores; the fits about 3 minutes per direction
+set). ``--cost``: only the frame-time ratios of sun + world to the sun alone.
 
     .venv-5.3/bin/python bench/sky_validation.py [--work DIR] [--samples 256] [--store] [--sets 6 4 2]
     .venv-5.3/bin/python bench/sky_validation.py --cost
