@@ -67,20 +67,20 @@ def cycles_images(cases, work, samples):
                                 "exr": str(work / f"sky_{case.name}_{tag}_{seed}.exr")} for seed in (0, 1)]}
             key = json.dumps({k: v for k, v in job.items()}, sort_keys=True)
             keyfile = work / f"sky_{case.name}_{tag}.key"
-            (done if keyfile.exists() and keyfile.read_text() == key else jobs).append((job, keyfile, key))
+            stored = json.loads(keyfile.read_text()) if keyfile.exists() else {}
+            (done if stored.get("key") == key else jobs).append((job, keyfile, key))
         if any(job["vdb"] == str(vdb) for job, _, _ in jobs):
             particles = expand_particles(configs.cloud_blocks(case))
             grid, origin = cycles_reference.voxelise(particles["positions"], particles["radii"],
                                                      particles["densities"], VOXEL_SIZE)
             cycles_reference.write_vdb(vdb, grid, origin, VOXEL_SIZE)
-    blender = "reused"
     if jobs:
         start = time.perf_counter()
         result = cycles_reference.run_cycles_jobs([job for job, _, _ in jobs], work / "sky_jobs.json")
-        blender = result["blender"]
-        print(f"Cycles {blender}: {len(jobs) * 2} renders in {time.perf_counter() - start:.0f} s")
+        print(f"Cycles {result['blender']}: {len(jobs) * 2} renders in {time.perf_counter() - start:.0f} s")
         for _, keyfile, key in jobs:
-            keyfile.write_text(key)
+            keyfile.write_text(json.dumps({"key": key, "blender": result["blender"]}))
+    blender = ", ".join(sorted({json.loads(keyfile.read_text())["blender"] for _, keyfile, _ in jobs + done}))
     images = {}
     for job, _, _ in jobs + done:
         first, second = (cycles_reference.read_exr(render["exr"]) for render in job["renders"])
@@ -186,6 +186,16 @@ def main(argv=None):
         return
     cases = FIT_CASES + ANISOTROPY_CASES + HELD_OUT
     truths, blender = cycles_images(cases, work, args.samples)
+    if args.store:
+        DATA.mkdir(exist_ok=True)
+        for case in cases:
+            np.savez_compressed(DATA / f"sky_{case.name}.npz",
+                                world=truths[(case.name, "world")][0].astype(np.float32),
+                                sun_world=truths[(case.name, "sun_world")][0].astype(np.float32),
+                                noise=np.array([truths[(case.name, t)][1] for t in ("world", "sun_world")]),
+                                meta=json.dumps({"case": case.name, "world_colour": WORLD_COLOUR,
+                                                 "samples": 2 * args.samples, "voxel_size": VOXEL_SIZE,
+                                                 "cycles": blender, "script": "bench/sky_validation.py"}))
     rows, constants = [], {}
     renderer = CloudRenderer()
     for directions in (d for d in DIRECTION_SETS if len(d) in args.sets):
@@ -206,16 +216,6 @@ def main(argv=None):
                             f"{tag}_gpu": error(image, truth)})
             rows.append(row)
             print(row, flush=True)
-    if args.store:
-        DATA.mkdir(exist_ok=True)
-        for case in cases:
-            np.savez_compressed(DATA / f"sky_{case.name}.npz",
-                                world=truths[(case.name, "world")][0].astype(np.float32),
-                                sun_world=truths[(case.name, "sun_world")][0].astype(np.float32),
-                                noise=np.array([truths[(case.name, t)][1] for t in ("world", "sun_world")]),
-                                meta=json.dumps({"case": case.name, "world_colour": WORLD_COLOUR,
-                                                 "samples": 2 * args.samples, "voxel_size": VOXEL_SIZE,
-                                                 "cycles": blender, "script": "bench/sky_validation.py"}))
     with open(work / "sky_validation.json", "w") as f:
         json.dump({"constants": constants, "rows": rows}, f, indent=1)
     print(f"| directions | cloud | role | world: continuous | world: GPU | sun + world: continuous | "
