@@ -153,7 +153,8 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
     multiple_scattering: BoolProperty(
         name="Multiple Scattering", default=_SCENE_DEFAULTS.multiple_scattering,
         update=_invalidates("multiple_scattering"),
-        description="Approximate forward multiple scattering from neighbouring light-map texels")
+        description="Add the light scattered more than once, as octaves of the single scattering with less "
+                    "extinction, energy and anisotropy (fitted against Cycles with 16 volume bounces)")
     object_occlusion: BoolProperty(
         name="Object Occlusion", default=_SCENE_DEFAULTS.object_occlusion, update=_invalidates("object_occlusion"),
         description="Opaque scene objects hide the parts of the cloud behind them")
@@ -169,6 +170,11 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
         update=_invalidates("final_antialias"),
         description="Samples per pixel axis of final renders (Render Cloud Image, animations, native renders), "
                     "averaged over the pixel as Cycles does; the viewport accumulates jittered frames instead")
+    scattering_octaves: IntProperty(
+        name="Scattering Octaves", default=_SCENE_DEFAULTS.scattering_octaves, min=1, max=4,
+        update=_invalidates("scattering_octaves"),
+        description="Octaves of multiple scattering when it is on: more is brighter and softer inside dense "
+                    "clouds (1 is single scattering); each costs one more exponential per light lookup")
 
     native_renders: BoolProperty(
         name="Clouds in Blender's Renders", default=True,

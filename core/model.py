@@ -92,16 +92,18 @@ class SceneSettings:
     auto_slices: bool = True                # slices from the optical thickness along the light (core/slice_count.py)
     slices: int = 16                        # light slices S, 1..64, used when auto_slices is off
     self_shadowing: bool = False            # each particle's shadowing of itself (off: docs/benchmarks.md)
-    multiple_scattering: bool = False       # the paper's neighbouring-texel forward scattering
+    multiple_scattering: bool = False       # multiple scattering as octaves (core/octaves.py), both gathers
     object_occlusion: bool = True           # opaque objects inside the cloud
     occlusion_mode: str = "DEPTH_IMPOSTOR"  # one of OCCLUSION_MODES
     gather_mode: str = "VOLUME"             # one of GATHER_MODES: the summed medium, or the paper's back to front
     final_antialias: int = 2                # samples per pixel axis of final renders (docs/accuracy.md "Aliasing")
+    scattering_octaves: int = 4             # octaves when multiple_scattering is on (1: single; core/octaves.py)
 
     def validated(self):
         """Return self, or raise CloudError naming the first bad setting and its fix."""
         require_int(self.light_resolution, "light_resolution", 8, 1024)
         require_int(self.final_antialias, "final_antialias", 1, 8)
+        require_int(self.scattering_octaves, "scattering_octaves", 1, 4)
         if self.gather_mode not in GATHER_MODES:
             raise CloudError(f"gather_mode is {self.gather_mode!r}: use one of {', '.join(GATHER_MODES)}")
         require_int(self.slices, "slices", 1, 64)
@@ -165,6 +167,7 @@ INVALIDATES = {
     "occlusion_mode": UNIFORMS,
     "gather_mode": UNIFORMS,                # which gather runs; impostors and light slices serve both
     "final_antialias": UNIFORMS,            # final renders only: the viewport accumulates jittered frames
+    "scattering_octaves": UNIFORMS,         # the gathers' octave loop count
 }
 
 
@@ -263,7 +266,8 @@ class RenderSettings:
     occlusion_mode: str = "DEPTH_IMPOSTOR"
     antialias: int = 1                      # gather samples per pixel axis, box-filtered (1: pixel centres;
                                             # final renders: SceneSettings.final_antialias, docs/accuracy.md "Aliasing")
-    gather_mode: str = "VOLUME"             # one of GATHER_MODES (VOLUME ignores self_shadowing, multiple_scattering)
+    gather_mode: str = "VOLUME"             # one of GATHER_MODES (VOLUME ignores self_shadowing)
+    scattering_octaves: int = 4             # octaves when multiple_scattering is on (core/octaves.py)
 
 
 def orthonormal_basis(direction):

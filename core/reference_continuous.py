@@ -10,9 +10,12 @@ T_light the exact transmittance toward the sun through every sphere (``LightDept
 
 import numpy as np
 
+from functools import partial
+
 from .model import CloudError
+from .octaves import octave_scattering
 from .optics import LightDepthGrid, checked_lights, henyey_greenstein
-from .rays import iter_tile_hits, ray_ends
+from .rays import camera_rays, iter_tile_hits, ray_ends
 from .reference_discrete import particle_arrays
 from .supersample import pixel_averaged
 
@@ -23,16 +26,36 @@ _PIECE_OPTICAL_DEPTH = 1.0
 _SAMPLES_PER_FLUSH = 1 << 19
 
 
-def render_continuous(particles, lights, view, scene_depth=None, samples_per_segment=4, subpixels=1):
+def render_continuous(particles, lights, view, scene_depth=None, samples_per_segment=4, subpixels=1, octaves=None):
     """(H, W, 4) float32 premultiplied linear RGBA of the single-scattering integral, row 0 at
     the bottom; alpha is ``1 - exp(-optical depth along the ray)``. ``subpixels`` n: the mean of
     n x n rays per pixel on a stratified grid (core/supersample.py), what Cycles' pixel sees;
-    1 is one ray through the pixel centre. ``scene_depth`` (H, W), or (nH, nW) per sub-pixel."""
-    return pixel_averaged(lambda v, d: _render_continuous(particles, lights, v, d, samples_per_segment),
+    1 is one ray through the pixel centre. ``scene_depth`` (H, W), or (nH, nW) per sub-pixel.
+    ``octaves``: a core.octaves.Octaves for multiple scattering (None: single scattering)."""
+    return pixel_averaged(lambda v, d: _render_continuous(particles, lights, v, d, samples_per_segment,
+                                                          partial(_gather, octaves=octaves, view=v,
+                                                                  anisotropy=_anisotropy(particles))),
                           view, scene_depth, subpixels)
 
 
-def _render_continuous(particles, lights, view, scene_depth, samples_per_segment):
+def octave_samples(particles, lights, view, samples_per_segment=4):
+    """The reference's quadrature samples lit once, for fitting octaves cheaply (bench/fit_octaves.py):
+    ``(alpha (H, W), [per light: pixel (S,), phase-free weight (S, 3), light optical depth (S,),
+    cos_theta (S,)], g)``; ``_gather`` with octaves makes the same image from them (octave_image)."""
+    collected = []
+
+    def collect(pending, grids, image):
+        if pending:
+            collected.append(_lit_samples(pending, grids, view, _anisotropy(particles)))
+
+    image = _render_continuous(particles, lights, view, None, samples_per_segment, collect)
+    per_light = [tuple(np.concatenate([c[light][k] for c in collected]) for k in range(4))
+                 for light in range(len(lights))] if collected else []
+    return image[..., 3], per_light, _anisotropy(particles)
+
+
+def _render_continuous(particles, lights, view, scene_depth, samples_per_segment, gather=None):
+    gather = gather or _gather
     if isinstance(samples_per_segment, bool) or int(samples_per_segment) != samples_per_segment \
             or not 1 <= samples_per_segment <= 64:
         raise CloudError(f"samples_per_segment is {samples_per_segment}: give a whole number from 1 to 64")
@@ -52,9 +75,9 @@ def _render_continuous(particles, lights, view, scene_depth, samples_per_segment
         pending.append(samples)
         pending_count += len(samples["pixel"])
         if pending_count >= _SAMPLES_PER_FLUSH:
-            _gather(pending, grids, image)
+            gather(pending, grids, image)
             pending, pending_count = [], 0
-    _gather(pending, grids, image)
+    gather(pending, grids, image)
     return image.reshape(view.height, view.width, 4).astype(np.float32)
 
 
@@ -117,9 +140,15 @@ def _per_ray_cumsum(values, first, counts, axis=0):
     return total - np.repeat(before, counts, axis=axis)
 
 
-def _gather(pending, grids, image):
-    """Light each pending sample through each sun and add it to its pixel."""
+def _gather(pending, grids, image, octaves=None, view=None, anisotropy=0.0):
+    """Light each pending sample through each sun and add it to its pixel. ``octaves``
+    (core/octaves.py) with more than one octave: multiple scattering, each sample's phase
+    re-evaluated per octave from ``anisotropy`` g along its ``view`` ray."""
     if not pending:
+        return
+    if octaves is not None and octaves.count > 1:
+        for pixel, weight, depth, cos_theta in _lit_samples(pending, grids, view, anisotropy):
+            octave_image(image, pixel, weight * octave_scattering(cos_theta, anisotropy, depth, octaves)[:, None])
         return
     pixel = np.concatenate([s["pixel"] for s in pending])
     points = np.concatenate([s["points"] for s in pending])
@@ -130,3 +159,32 @@ def _gather(pending, grids, image):
         lit = weight * np.exp(-grid.optical_depth(points))
         for channel in range(3):
             image[:, channel] += np.bincount(pixel, lit * scatter_l[:, channel], minlength=size)
+
+
+def _lit_samples(pending, grids, view, anisotropy):
+    """Per light ``(pixel, weight x scatter / HG(g) (S, 3), light optical depth, cos_theta)``:
+    the samples with the phase taken out, so the octaves can put theirs in."""
+    pixel = np.concatenate([s["pixel"] for s in pending])
+    points = np.concatenate([s["points"] for s in pending])
+    weight = np.concatenate([s["weight"] for s in pending])
+    scatter = np.concatenate([s["scatter"] for s in pending], axis=1)
+    directions = camera_rays(view)[1].reshape(-1, 3)[pixel]
+    out = []
+    for grid, scatter_l in zip(grids, scatter):
+        cos_theta = -(directions @ grid.w)
+        phase_free = (weight / henyey_greenstein(cos_theta, anisotropy))[:, None] * scatter_l
+        out.append((pixel, phase_free, grid.optical_depth(points), cos_theta))
+    return out
+
+
+def octave_image(image, pixel, values):
+    """Add ``values`` (S, 3) into the flat (P, 4) ``image``'s RGB at ``pixel`` (S,)."""
+    for channel in range(3):
+        image[:, channel] += np.bincount(pixel, values[:, channel], minlength=len(image))
+
+
+def _anisotropy(particles):
+    """The cloud's g, which the octaves scale: the density-weighted mean (exact for one g per
+    cloud, as every cloud of the add-on has; a mix of g is approximated by its mean)."""
+    p = particle_arrays(particles)
+    return float(np.average(p["anisotropy"], weights=p["densities"])) if len(p["densities"]) else 0.0

@@ -76,42 +76,13 @@ SlicePoint slice_point(Block block, int light, vec3 point, Profile own)
   return s;
 }
 
-/* Transmittance from the light: optical depth interpolated between the enclosing slices, then exp. */
-float direct_transmittance(int light, SlicePoint s)
+/* Optical depth from the light: interpolated between the enclosing slices, less what the slices
+ * wrongly hold of the block's own shadow. */
+float direct_optical_depth(int light, SlicePoint s)
 {
   float optical_depth = mix(slice_optical_depth(light, s.k_lo, s.uv), slice_optical_depth(light, s.k_hi, s.uv),
                             s.weight);
-  return exp(-max(optical_depth - s.excluded, 0.0));
-}
-
-/* The paper's multiple forward scattering: the transmittance of the enclosing slices' texels
- * around the point, each weighted by the phase function from the texel toward the point, where
- * that weight is not negligible (a normalised, phase-shaped blur of the light). */
-float scattered_transmittance(Block block, int light, SlicePoint s)
-{
-  float z0 = P.lights[5 * light + 2].w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
-  float slices = P.viewport.z;
-  float texel = 1.0 / P.options.w;
-  float peak = phase_hg(1.0, block.anisotropy);
-  float transmittance = 0.0;
-  for (int side = 0; side < 2; side++) {
-    int k = (side == 0) ? s.k_lo : s.k_hi;
-    /* Distance along the light from the slice to the point, at least half a slice. */
-    float dz = max(abs(s.depth - slice_depth(float(k), z0, z1, slices)), 0.5 * (z1 - z0) / slices);
-    float sum = 0.0, weights = 0.0;
-    for (int j = -MS_RADIUS; j <= MS_RADIUS; j++) {
-      for (int i = -MS_RADIUS; i <= MS_RADIUS; i++) {
-        float rho = length(vec2(i, j)) * texel * size;
-        float w = phase_hg(dz / sqrt(dz * dz + rho * rho), block.anisotropy);
-        if (w >= 1e-2 * peak) {
-          sum += w * exp(-max(slice_optical_depth(light, k, s.uv + vec2(i, j) * texel) - s.excluded, 0.0));
-          weights += w;
-        }
-      }
-    }
-    transmittance += ((side == 0) ? 1.0 - s.weight : s.weight) * sum / weights;
-  }
-  return transmittance;
+  return max(optical_depth - s.excluded, 0.0);
 }
 
 Block fetch_block(int index)
@@ -194,19 +165,13 @@ void main()
     vec3 radiance = P.lights[5 * light + 3].xyz;
     float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
     Profile own = light_profile(block, light, median_point);
-    float transmittance = 0.0;
+    /* Per octave (light_slices.glsl), the mean over the samples of the light's transmittance. */
+    vec4 transmittance = vec4(0.0);
     for (int i = 0; i < samples; i++) {
-      transmittance += direct_transmittance(light, slice_point(block, light, points[i], own));
+      transmittance += octave_transmittance(direct_optical_depth(light, slice_point(block, light, points[i], own)));
     }
     transmittance /= float(samples);
-    if (P.options.y > 0.5) {
-      /* Forward scattering changes the light by what the blur adds at the median sample (the
-       * blur is costly; once per fragment and light). */
-      SlicePoint s = slice_point(block, light, median_point, own);
-      transmittance = clamp(transmittance + scattered_transmittance(block, light, s) - direct_transmittance(light, s),
-                            0.0, 1.0);
-    }
-    colour += radiance * phase_hg(cos_theta, block.anisotropy) * transmittance;
+    colour += radiance * octave_phase(cos_theta, block.anisotropy, transmittance);
   }
   colour *= block.albedo * block.self_shadow;
   gather_out = vec4(alpha * colour, alpha);

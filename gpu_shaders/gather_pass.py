@@ -7,6 +7,7 @@ import gpu
 import numpy as np
 
 from ..core.model import OCCLUSION_MODES, CloudError, orthonormal_basis
+from ..core.octaves import MAX_OCTAVES, octaves_for
 from ..core.optics import self_shadow_factor
 from ..core.rays import near_depth, view_depths, view_projection as view_projection_of
 from ..core.sorting import back_to_front
@@ -16,11 +17,16 @@ from .textures import InstanceData, float_texture, quad_batch, shader_source, un
 
 MAX_LIGHTS = 8
 BLOCK_TEXELS = 4
-# Texels each side of the point in the multiple-scattering neighbourhood of a slice.
-MS_RADIUS = 2
 # Light samples per fragment along the block's visible interval (see gather_pass.frag.glsl).
 GATHER_SAMPLES = 4
 _LIGHT_RECORDS = 5
+# The multiple-scattering octaves both gathers read (light_slices.glsl): one vec4 per octave value.
+OCTAVE_TYPEDEF = """
+struct OctaveParams {
+  vec4 model;              /* octave count n (1: single scattering), extinction a, energy b, anisotropy c */
+};
+"""
+assert MAX_OCTAVES == 4, "light_slices.glsl keeps one octave per vec4 component"
 _OCCLUSION_CODES = {"DEPTH_IMPOSTOR": 1, "BILLBOARD": 2}
 # Widest angle between the camera impostor direction and a ray through a block drawn as a quad;
 # beyond it (and near the near plane) a block is drawn over the whole screen.
@@ -140,19 +146,20 @@ def block_gather_data(blocks, extents, view, directions, self_shadowing):
 
 
 def _typedefs():
-    return f"""
+    return OCTAVE_TYPEDEF + f"""
 struct GatherParams {{
   mat4 view_projection;
   mat4 inverse_view_projection;
   vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
   vec4 viewport;           /* width, height, slices S, light count */
-  vec4 options;            /* -, multiple scattering, occlusion code, light resolution */
+  vec4 options;            /* -, -, occlusion code, light resolution */
   ivec4 counts;            /* per-row counts: blocks, camera frames, light frames; prototypes */
   ivec4 layers;            /* depth slice layer strides: camera, light impostors */
   vec4 camera_atlas;       /* the Atlas layouts (textures.py) */
   vec4 light_atlas;
   vec4 bank_atlas;
   vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile */
+  OctaveParams octaves;
 }};
 """
 
@@ -165,7 +172,7 @@ def _shader():
     info.uniform_buf(0, "GatherParams", "P")
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
     info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
-    info.define("MS_RADIUS", str(MS_RADIUS))
+    info.define("MAX_OCTAVES", str(MAX_OCTAVES))
     info.define("GATHER_SAMPLES", str(GATHER_SAMPLES))
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
     samplers = ["blocks", "camera_frames", "camera_impostors", "light_frames", "light_impostors", "scene_depth"]
@@ -236,7 +243,7 @@ class GatherPass:
         params = uniform_block(
             view_projection, np.linalg.inv(view_projection), -view_matrix[2],
             (width, height, light_slices.slices if maps else 1, len(maps)),
-            (0.0, float(settings.multiple_scattering), occlusion, light_slices.resolution if maps else 1),
+            (0.0, 0.0, occlusion, light_slices.resolution if maps else 1),
             np.array([block_data.per_row, camera_frames.per_row,
                       light_frames.per_row if maps else 1, camera_impostors.prototype_count], dtype=np.int32),
             np.array([camera_impostors.layer_stride, light_impostors.layer_stride if maps else 1, 0, 0],
@@ -244,7 +251,7 @@ class GatherPass:
             camera_impostors.atlas.glsl(),
             light_impostors.atlas.glsl() if maps else np.ones(4),
             light_slices.atlas.glsl() if maps else np.ones(4),
-            lights)
+            lights, octaves_for(settings).uniform())
         placeholders = self._placeholders
         shader = self._shader
         with self._framebuffer.bind():

@@ -1,6 +1,7 @@
-/* Looking up the light slices (light_pass.py) and the phase function, shared by the PAPER gather
- * and the VOLUME integration. Expects samplers bank0..bank5 (the slice banks) and a uniform block
- * P with `lights` (5 vec4 per light; record 4's y: the light's first bank tile) and `bank_atlas`. */
+/* Looking up the light slices (light_pass.py), the phase function and the multiple-scattering
+ * octaves, shared by the PAPER gather and the VOLUME integration. Expects samplers bank0..bank5
+ * (the slice banks) and a uniform block P with `lights` (5 vec4 per light; record 4's y: the
+ * light's first bank tile), `bank_atlas` and `octaves` (OctaveParams, gather_pass.py). */
 
 #define PI 3.14159265358979
 
@@ -33,4 +34,39 @@ float slice_optical_depth(int light, int k, vec2 uv)
   int group = (k - 1) / 4;
   int tile = int(P.lights[5 * light + 4].y) + group / MAX_COLOR_SLOTS;
   return bank_texel(group % MAX_COLOR_SLOTS, atlas_coord(P.bank_atlas, tile, uv))[(k - 1) % 4];
+}
+
+/* Multiple scattering as octaves (core/octaves.py): P.octaves.model = (count n, a, b, c); octave
+ * i has energy b^i, extinction a^i and anisotropy c^i; octave 0 is single scattering. A vec4
+ * holds one value per octave (MAX_OCTAVES is 4), 0 beyond n. */
+
+/* exp(-a^i od) per octave: the light's transmittance each octave sees through optical depth od. */
+vec4 octave_transmittance(float optical_depth)
+{
+  vec4 transmittance = vec4(0.0);
+  float extinction = 1.0;
+  for (int i = 0; i < MAX_OCTAVES; i++) {
+    if (float(i) >= P.octaves.model.x) {
+      break;
+    }
+    transmittance[i] = exp(-extinction * optical_depth);
+    extinction *= P.octaves.model.y;
+  }
+  return transmittance;
+}
+
+/* sum_i b^i HG(cos_theta, g c^i) light[i]: the octaves' phase-weighted light (octave_scattering). */
+float octave_phase(float cos_theta, float g, vec4 light)
+{
+  float total = phase_hg(cos_theta, g) * light.x;
+  float energy = 1.0, anisotropy = 1.0;
+  for (int i = 1; i < MAX_OCTAVES; i++) {
+    if (float(i) >= P.octaves.model.x) {
+      break;
+    }
+    energy *= P.octaves.model.z;
+    anisotropy *= P.octaves.model.w;
+    total += energy * phase_hg(cos_theta, g * anisotropy) * light[i];
+  }
+  return total;
 }

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..core.culling import block_spheres, occluded_spheres, spheres_in_frustum, subset_blocks
 from ..core.model import GATHER_MODES, OCCLUSION_MODES, CloudError, require_int
+from ..core.octaves import octaves_for
 from ..core.optics import checked_lights
 from ..core.particles import recentred
 from ..core.rays import check_view
@@ -345,7 +346,7 @@ class CloudRenderer:
         cut = scene_depth if settings.object_occlusion else None
         froxels, counters = self.volume_pass.render(blocks, view, camera, depth_range, cut)
         counters["volume_slices"] = froxels.slices
-        return self.volume_integrate_pass.render(froxels, view, slices, cut), counters
+        return self.volume_integrate_pass.render(froxels, view, slices, cut, octaves_for(settings)), counters
 
     def _passes_held(self):
         return (self.impostor_pass, self.light_pass, self.gather_pass, self.downsample_pass, self.volume_pass,

@@ -5,7 +5,9 @@
  * froxel's far end (its near end is the previous froxel's far end, kept) plus one at its near
  * end when the froxel in front was empty; a lookup is 1 bank fetch where the two enclosing light
  * slices share an RGBA texel (3 cases in 4), else 2. At K = 32 and one sun: 10 + about 1.25 per
- * non-empty froxel in a contiguous medium (50 when all 32 hold medium), at most 10 + 4 x 32. */
+ * non-empty froxel in a contiguous medium (50 when all 32 hold medium), at most 10 + 4 x 32.
+ * Multiple scattering (n octaves) fetches nothing more: n slice_light integrals of the same
+ * looked-up optical depths per froxel and light. */
 
 #define OCCLUSION_ON 0.5
 #define MIN_TRANSMITTANCE 1e-4
@@ -60,6 +62,22 @@ float slice_light(float od, float a, float b)
   return (abs(rate) < 1e-4) ? od * exp(-a) * (1.0 - 0.5 * rate) : od * (exp(-a) - exp(-(od + b))) / rate;
 }
 
+/* The octaves of slice_light: octave i sees the light's optical depth scaled by a^i
+ * (light_slices.glsl octave_transmittance), 0 beyond the octave count. */
+vec4 octave_slice_light(float od, float a, float b)
+{
+  vec4 lit = vec4(0.0);
+  float extinction = 1.0;
+  for (int i = 0; i < MAX_OCTAVES; i++) {
+    if (float(i) >= P.octaves.model.x) {
+      break;
+    }
+    lit[i] = slice_light(od, extinction * a, extinction * b);
+    extinction *= P.octaves.model.y;
+  }
+  return lit;
+}
+
 void main()
 {
   ivec2 pixel = ivec2(gl_FragCoord.xy);
@@ -76,9 +94,10 @@ void main()
   }
   int slices = int(P.viewport.z);
   int lights = int(P.viewport.w);
-  float lit[MAX_LIGHTS], at_end[MAX_LIGHTS];
+  vec4 lit[MAX_LIGHTS];      /* per light, one value per octave */
+  float at_end[MAX_LIGHTS];
   for (int light = 0; light < MAX_LIGHTS; light++) {
-    lit[light] = 0.0;
+    lit[light] = vec4(0.0);
     at_end[light] = 0.0;
   }
   float transmittance = 1.0, total = 0.0, t_kept = -1.0;
@@ -110,7 +129,7 @@ void main()
           }
           float a = (t_kept == t_a) ? at_end[light] : light_optical_depth(light, origin + t_a * ray);
           at_end[light] = light_optical_depth(light, origin + t_lit * ray);
-          lit[light] += transmittance * slice_light(od, a, at_end[light]);
+          lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
         }
         t_kept = t_lit;
       }
@@ -124,7 +143,7 @@ void main()
   vec3 colour = vec3(0.0);
   for (int light = 0; light < lights; light++) {
     float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
-    colour += P.lights[5 * light + 3].xyz * phase_hg(cos_theta, clamp(material.a * weight, -0.999, 0.999)) * lit[light];
+    colour += P.lights[5 * light + 3].xyz * octave_phase(cos_theta, clamp(material.a * weight, -0.999, 0.999), lit[light]);
   }
   volume_out = vec4(colour * material.rgb * weight, opacity(total));
 }

@@ -6,21 +6,23 @@ light's optical depth at both ends of the slice's part of the ray (the light sli
 world positions), taken linear between them and integrated exactly with the slice's view
 transmittance, times the transmittance in front of the slice. The scene depth ends the last
 slice at the surface. Albedo and anisotropy are the pixel's optical-depth-weighted means; HG
-phase per light. Output: premultiplied RGBA (alpha 1 - exp(-sum od)).
+phase per light, or with multiple scattering the octaves' (core/octaves.py: each octave scales the
+same looked-up light optical depths). Output: premultiplied RGBA (alpha 1 - exp(-sum od)).
 """
 
 import gpu
 import numpy as np
 
 from ..core.model import CloudError
-from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS
+from ..core.octaves import MAX_OCTAVES, SINGLE
+from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS, OCTAVE_TYPEDEF
 from .light_pass import MAX_COLOR_SLOTS
 from .textures import float_texture, quad_batch, shader_source, uniform_block, vec4
 from .volume_pass import MAX_VOLUME_SLICES
 
 
 def _typedefs():
-    return f"""
+    return OCTAVE_TYPEDEF + f"""
 struct IntegrateParams {{
   mat4 inverse_view_projection;
   vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
@@ -29,6 +31,7 @@ struct IntegrateParams {{
   vec4 bank_atlas;         /* the light banks' Atlas (textures.py) */
   vec4 grid;               /* image pixels per slice-grid texel, -, -, - */
   vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile */
+  OctaveParams octaves;
 }};
 """
 
@@ -41,6 +44,7 @@ def _shader():
     info.uniform_buf(0, "IntegrateParams", "P")
     info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
     info.define("MAX_LIGHTS", str(MAX_LIGHTS))
+    info.define("MAX_OCTAVES", str(MAX_OCTAVES))
     info.define("MAX_VOLUME_SLICES", str(MAX_VOLUME_SLICES))
     samplers = [f"froxels{k}" for k in range(MAX_VOLUME_SLICES // 4)] + ["material", "scene_depth"]
     samplers += [f"bank{slot}" for slot in range(MAX_COLOR_SLOTS)]
@@ -105,9 +109,10 @@ class VolumeIntegratePass:
             self._grid_target = gpu.types.GPUTexture(grid, format="RGBA32F")
             self._grid_framebuffer = gpu.types.GPUFrameBuffer(color_slots=(self._grid_target,))
 
-    def render(self, froxels, view, light_slices, scene_depth=None):
+    def render(self, froxels, view, light_slices, scene_depth=None, octaves=SINGLE):
         """The RGBA32F texture of the integrated froxels; ``light_slices`` may be None (no lit
-        sun: the image has alpha only); ``scene_depth`` the R32F texture the injection used."""
+        sun: the image has alpha only); ``scene_depth`` the R32F texture the injection used;
+        ``octaves`` the multiple scattering (core/octaves.py; SINGLE: single scattering)."""
         maps = light_slices.maps if light_slices is not None else []
         if len(maps) > MAX_LIGHTS:
             raise CloudError(f"{len(maps)} sun lights with radiance: the cloud renderer takes at most "
@@ -121,7 +126,7 @@ class VolumeIntegratePass:
             return self._target
         with self._grid_framebuffer.bind():
             gpu.state.viewport_set(0, 0, froxels.grid[0], froxels.grid[1])
-            self._integrate(froxels, view, maps, light_slices, scene_depth)
+            self._integrate(froxels, view, maps, light_slices, scene_depth, octaves)
         if froxels.grid_scale > 1:
             with self._framebuffer.bind():
                 gpu.state.viewport_set(0, 0, width, height)
@@ -132,7 +137,7 @@ class VolumeIntegratePass:
                 self._batch.draw(self._upsample)
         return self._target
 
-    def _integrate(self, froxels, view, maps, light_slices, scene_depth):
+    def _integrate(self, froxels, view, maps, light_slices, scene_depth, octaves):
         """Draw the integration into the bound (grid-sized) framebuffer."""
         view_matrix = np.asarray(view.view_matrix, dtype=float)
         view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
@@ -140,7 +145,7 @@ class VolumeIntegratePass:
             np.linalg.inv(view_projection), -view_matrix[2], (*froxels.grid, froxels.slices, len(maps)),
             (froxels.near, froxels.far, light_slices.slices if maps else 1, float(scene_depth is not None)),
             light_slices.atlas.glsl() if maps else np.ones(4), (float(froxels.grid_scale), 0.0, 0.0, 0.0),
-            light_records(maps, light_slices))
+            light_records(maps, light_slices), octaves.uniform())
         gpu.state.depth_test_set("NONE")
         gpu.state.blend_set("NONE")
         shader = self._shader

@@ -95,7 +95,8 @@ class _CloudSettingsPanel(_CloudsPanel):
 
     properties = ()
     # A setting greyed out unless the switch it depends on is in the given state.
-    active_when = {"occlusion_mode": ("object_occlusion", True), "slices": ("auto_slices", False)}
+    active_when = {"occlusion_mode": ("object_occlusion", True), "slices": ("auto_slices", False),
+                   "scattering_octaves": ("multiple_scattering", True)}
 
     @classmethod
     def poll(cls, context):
@@ -141,7 +142,8 @@ class IMPOSTOR_CLOUDS_PT_scene(_CloudSettingsPanel, bpy.types.Panel):
     bl_label = "Scene (All Clouds)"
     bl_options = {"DEFAULT_CLOSED"}
     properties = ("gather_mode", "auto_slices", "slices", "light_resolution", "self_shadowing",
-                  "multiple_scattering", "object_occlusion", "occlusion_mode", "final_antialias")
+                  "multiple_scattering", "scattering_octaves", "object_occlusion", "occlusion_mode",
+                  "final_antialias")
 
     @classmethod
     def poll(cls, context):

@@ -1,0 +1,285 @@
+"""Fit the multiple-scattering octaves (core/octaves.py) against Cycles with volume bounces.
+
+    .venv-4.5/bin/python bench/fit_octaves.py [--work out/octaves] [--output bench/results]
+    .venv-4.5/bin/python bench/fit_octaves.py --test-data     (tests/data/octaves_cycles.npz)
+
+Cycles 4.5 (bench/cycles_reference.py, ``volume_bounces=16``, two seeds, cached in the work
+folder by Bench.run_cycles) renders a set of FIT clouds (albedo 0.5 to 0.99, density 0.5 to 8,
+g 0 to 0.8) and the bench's HELD-OUT clouds (sparse, dense, forward at albedo 0.9, never used to
+fit). The continuous reference's samples are lit once per cloud (``octave_samples``), so a
+parameter set's image is a few bincounts: a grid search over the octave count and the a, b, c
+grid, then a coordinate refinement, minimises the mean relative RMSE over the fit clouds.
+Writes ``<output>/octaves_fit.csv`` (per cloud: single scattering, fitted octaves, Cycles noise)
+and ``<output>/octaves_fit.md``.
+"""
+
+if __name__ == "__main__" and not __package__:
+    import as_package
+    as_package.run("fit_octaves")
+    raise SystemExit(0)
+
+import argparse
+import itertools
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import gpu
+import numpy as np
+
+from ..core import octaves
+from ..core.optics import henyey_greenstein
+from ..core.particles import expand_particles
+from ..core.rays import camera_rays
+from ..core.reference_continuous import octave_samples, render_continuous
+from ..gpu_start import ensure_gpu
+from . import configs, metrics
+from .run import Bench, machine_header, write_csv
+
+BOUNCES = 16
+FIT_SHOT = configs.Shot(48, 48)
+HELD_OUT_SHOT = configs.QUICK.validation_shot     # 64 x 64, the bench's validation image
+VOXEL_SIZE = 0.02                                 # voxelisation error: bench/results/*_voxels.csv
+SAMPLES = 256                                     # per seed: 4 to 12 % noise (the .md table)
+HELD_OUT_SAMPLES = 512
+SEEDS = (0, 1)
+
+
+def _fit_case(name, albedo, density, anisotropy, seed):
+    return configs.CloudCase(name, particles=1000, blocks=10, density=density, anisotropy=anisotropy,
+                             albedo=(albedo,) * 3, particle_radius=0.15, seed=seed)
+
+
+# Spread over albedo x density x g (not a full grid: Cycles time); seeds differ from the held-out clouds'.
+FIT_CASES = (
+    _fit_case("fit_a0.5_d2_g0", 0.5, 2.0, 0.0, 11),
+    _fit_case("fit_a0.8_d0.5_g0.4", 0.8, 0.5, 0.4, 12),
+    _fit_case("fit_a0.95_d8_g0", 0.95, 8.0, 0.0, 13),
+    _fit_case("fit_a0.99_d1_g0.8", 0.99, 1.0, 0.8, 14),
+    _fit_case("fit_a0.9_d4_g0.4", 0.9, 4.0, 0.4, 15),
+    _fit_case("fit_a0.7_d8_g0.8", 0.7, 8.0, 0.8, 16),
+    _fit_case("fit_a0.99_d4_g0", 0.99, 4.0, 0.0, 17),
+    _fit_case("fit_a0.95_d0.5_g0.8", 0.95, 0.5, 0.8, 18),
+)
+HELD_OUT_CASES = configs.QUICK.validation_cases   # sparse, dense, forward_g0.8 (albedo 0.9)
+
+# The stored test case (tests/test_octaves.py): small, quick to render, one of each optic.
+TEST_CASE = configs.CloudCase("octaves_test", particles=200, blocks=4, density=2.0, anisotropy=0.4,
+                              albedo=(0.9, 0.9, 0.9), particle_radius=0.25, seed=5)
+TEST_SHOT = configs.Shot(32, 32)
+TEST_SAMPLES = 256
+TEST_VOXEL_SIZE = 0.04
+
+
+def shot_for(case, shot):
+    """The bench's rule: a forward-scattering cloud is seen nearly against the sun."""
+    return configs.backlit(shot) if case.anisotropy > 0.5 else shot
+
+
+def cycles_images(bench, cases, shot, samples, voxel_size):
+    """{case name: (mean of the seeds, per-image relative noise, seconds)} with BOUNCES bounces."""
+    jobs = []
+    for case in cases:
+        particles = expand_particles(configs.cloud_blocks(case))
+        renders = [(f"b{BOUNCES}_s{seed}", samples, seed, BOUNCES) for seed in SEEDS]
+        jobs.append(bench.cycles_job(case.name, case, particles, shot_for(case, shot), voxel_size, renders))
+    rendered = bench.run_cycles(jobs)
+    out = {}
+    for case in cases:
+        images = [rendered[(case.name, f"b{BOUNCES}_s{seed}")] for seed in SEEDS]
+        _, noise = metrics.seed_noise(images[0][0], images[1][0])
+        out[case.name] = (0.5 * (images[0][0] + images[1][0]), noise / np.sqrt(2.0),
+                          sum(seconds for _, seconds in images))
+    return out
+
+
+# -- the fit: the continuous reference's samples lit once, octaves applied per candidate ---------
+
+class CloudFit:
+    """One cloud's reference samples, its Cycles truth, and cached per-pixel sums
+    ``sum w exp(-e OD)`` for each octave extinction e = a^i seen so far."""
+
+    def __init__(self, bench, case, shot, truth):
+        self.case, self.shot = case, shot_for(case, shot)
+        self.particles = expand_particles(configs.cloud_blocks(case))
+        self.view = bench.view(self.shot)
+        self.lights = self.shot.lights()
+        alpha, self.per_light, self.g = octave_samples(self.particles, self.lights, self.view)
+        self.truth = truth
+        self.covered = (truth[..., 3] > metrics.COVERED_ALPHA).reshape(-1)
+        self.pixels = self.view.width * self.view.height
+        self._sums = {}
+        directions = camera_rays(self.view)[1].reshape(-1, 3)
+        self.cos = [-(directions @ np.asarray(light.direction, dtype=float) / np.linalg.norm(light.direction))
+                    for light in self.lights]
+
+    def sums(self, light, extinction):
+        key = (light, round(float(extinction), 9))
+        if key not in self._sums:
+            pixel, weight, depth, _ = self.per_light[light]
+            lit = weight * np.exp(-extinction * depth)[:, None]
+            self._sums[key] = np.stack([np.bincount(pixel, lit[:, c], minlength=self.pixels) for c in range(3)], 1)
+        return self._sums[key]
+
+    def image_rgb(self, model):
+        """(P, 3) RGB of ``model`` (octaves.Octaves): the same sum as _gather's, per pixel."""
+        energy, extinction, anisotropy = model.terms()
+        rgb = np.zeros((self.pixels, 3))
+        for light in range(len(self.lights)):
+            for b_i, a_i, c_i in zip(energy, extinction, anisotropy):
+                phase = henyey_greenstein(self.cos[light], self.g * c_i)
+                rgb += b_i * phase[:, None] * self.sums(light, a_i)
+        return rgb
+
+    def rel_rmse(self, model):
+        """metrics.image_errors' rel_rmse_covered, in numpy (the search's inner loop)."""
+        ref = self.truth[..., :3].reshape(-1, 3)[self.covered]
+        diff = self.image_rgb(model)[self.covered] - ref
+        return float(np.sqrt(np.mean(diff ** 2)) / np.mean(ref))
+
+
+def objective(fits, model):
+    return float(np.mean([fit.rel_rmse(model) for fit in fits]))
+
+
+def grid_search(fits, log):
+    """The best Octaves over a coarse grid of (n, a, b, c) with a <= b, then two finer grids."""
+    best = (objective(fits, octaves.SINGLE), octaves.SINGLE)
+    log(f"single scattering: mean rel. RMSE {best[0]:.3f}")
+    a_values, b_values, c_values = np.linspace(0.1, 1.0, 10), np.linspace(0.1, 1.0, 10), np.linspace(0.0, 1.0, 6)
+    for count in range(2, octaves.MAX_OCTAVES + 1):
+        for a, b, c in itertools.product(a_values, b_values, c_values):
+            if a <= b:
+                model = octaves.Octaves(count, float(a), float(b), float(c))
+                best = min(best, (objective(fits, model), model), key=lambda item: item[0])
+        log(f"up to {count} octaves: {best[1]} mean rel. RMSE {best[0]:.3f}")
+    for step in (0.05, 0.02):
+        centre = best[1]
+        for da, db, dc in itertools.product((-2, -1, 0, 1, 2), repeat=3):
+            a = float(np.clip(centre.extinction + da * step, 0.02, 1.0))
+            b = float(np.clip(centre.energy + db * step, 0.02, 1.0))
+            c = float(np.clip(centre.anisotropy + dc * step * 2, 0.0, 1.0))
+            if a <= b:
+                model = octaves.Octaves(centre.count, a, b, c)
+                best = min(best, (objective(fits, model), model), key=lambda item: item[0])
+        log(f"refined at step {step}: {best[1]} mean rel. RMSE {best[0]:.3f}")
+    return best[1]
+
+
+# -- the report ---------------------------------------------------------------------------------
+
+CSV_COLUMNS = ("set", "case", "albedo", "density", "anisotropy", "width", "height", "cycles_samples",
+               "cycles_noise_rel", "single_rel_rmse", "octaves_rel_rmse", "single_alpha_rmse", "octaves_alpha_rmse")
+
+
+def error_rows(name, fits, cycles, model, samples):
+    """Per cloud: single scattering and ``model`` (the real render_continuous(octaves=...))
+    against Cycles with BOUNCES bounces."""
+    rows = []
+    for fit in fits:
+        single = render_continuous(fit.particles, fit.lights, fit.view)
+        multi = render_continuous(fit.particles, fit.lights, fit.view, octaves=model)
+        truth, noise, _ = cycles[fit.case.name]
+        single_errors, multi_errors = metrics.image_errors(single, truth), metrics.image_errors(multi, truth)
+        rows.append({"set": name, "case": fit.case.name, "albedo": fit.case.albedo[0], "density": fit.case.density,
+                     "anisotropy": fit.case.anisotropy, "width": fit.view.width, "height": fit.view.height,
+                     "cycles_samples": 2 * samples, "cycles_noise_rel": noise,
+                     "single_rel_rmse": single_errors["rel_rmse_covered"],
+                     "octaves_rel_rmse": multi_errors["rel_rmse_covered"],
+                     "single_alpha_rmse": single_errors["alpha_rmse"], "octaves_alpha_rmse": multi_errors["alpha_rmse"]})
+    return rows
+
+
+def summary_markdown(model, rows, gpu_rows, seconds):
+    lines = ["# Multiple-scattering octaves fitted against Cycles", "",
+             f"Cycles 4.5, {BOUNCES} volume bounces, mean of seeds {SEEDS}; voxel size {VOXEL_SIZE}; "
+             f"fit and report by bench/fit_octaves.py in {seconds:.0f} s.", "",
+             f"Fitted: n = {model.count}, a = {model.extinction:.3f}, b = {model.energy:.3f}, "
+             f"c = {model.anisotropy:.3f}", "",
+             "| set | cloud | albedo | density | g | Cycles noise | single scattering | octaves |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['set']} | {r['case']} | {r['albedo']:g} | {r['density']:g} | {r['anisotropy']:g} | "
+                     f"{100 * r['cycles_noise_rel']:.1f} % | {100 * r['single_rel_rmse']:.1f} % | "
+                     f"{100 * r['octaves_rel_rmse']:.1f} % |")
+    if gpu_rows:
+        lines += ["", "GPU gathers on the held-out clouds (rel. RMSE against Cycles with bounces; frame ms "
+                  "median, octaves on and off timed side by side):", "",
+                  "| cloud | gather | single scattering | octaves | frame ms single | frame ms octaves | ratio |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in gpu_rows:
+            lines.append(f"| {r['case']} | {r['gather']} | {100 * r['single_rel_rmse']:.1f} % | "
+                         f"{100 * r['octaves_rel_rmse']:.1f} % | {r['single_ms']:.1f} | {r['octaves_ms']:.1f} | "
+                         f"{r['octaves_ms'] / r['single_ms']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def gpu_rows(bench, fits, cycles, model, rounds=2):
+    """The GPU VOLUME and PAPER images with the octaves and without, against Cycles, and their
+    frame times measured side by side (``rounds`` alternating rounds of 3 warm frames)."""
+    rows = []
+    for fit in fits:
+        blocks = configs.cloud_blocks(fit.case)
+        truth = cycles[fit.case.name][0]
+        for gather in ("VOLUME", "PAPER"):
+            base = replace(configs.QUICK.render, gather_mode=gather)
+            chosen = {False: base, True: replace(base, multiple_scattering=True, scattering_octaves=model.count)}
+            images, times = {}, {False: [], True: []}
+            for _ in range(rounds):
+                for on, settings in chosen.items():
+                    images[on], timing = bench.time_ours(blocks, fit.shot, settings, frames=3)
+                    times[on].append(timing["frame_ms_median"])
+            rows.append({"case": fit.case.name, "gather": gather,
+                         "single_rel_rmse": metrics.image_errors(images[False], truth)["rel_rmse_covered"],
+                         "octaves_rel_rmse": metrics.image_errors(images[True], truth)["rel_rmse_covered"],
+                         "single_ms": float(np.median(times[False])), "octaves_ms": float(np.median(times[True]))})
+    return rows
+
+
+def write_test_data(bench, path):
+    """tests/data/octaves_cycles.npz: TEST_CASE by Cycles with BOUNCES bounces (mean of SEEDS)."""
+    truth, noise, seconds = cycles_images(bench, [TEST_CASE], TEST_SHOT, TEST_SAMPLES, TEST_VOXEL_SIZE)[TEST_CASE.name]
+    np.savez_compressed(path, image=truth.astype(np.float32), noise_rel=noise, bounces=BOUNCES,
+                        samples=2 * TEST_SAMPLES, voxel_size=TEST_VOXEL_SIZE, seconds=seconds)
+    bench.log(f"wrote {path}: Cycles noise {100 * noise:.1f} % in {seconds:.0f} s")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--work", default="out/octaves", help="VDB files and EXR images (not committed)")
+    parser.add_argument("--output", default="bench/results")
+    parser.add_argument("--test-data", action="store_true", help="render tests/data/octaves_cycles.npz only")
+    parser.add_argument("--no-gpu", action="store_true", help="skip the GPU images and timings")
+    args = parser.parse_args(argv)
+    ensure_gpu()
+    bench = Bench(configs.QUICK, args.output, args.work)
+    if args.test_data:
+        write_test_data(bench, Path(__file__).resolve().parent.parent / "tests" / "data" / "octaves_cycles.npz")
+        return
+    start = time.perf_counter()
+    fit_truth = cycles_images(bench, FIT_CASES, FIT_SHOT, SAMPLES, VOXEL_SIZE)
+    held_truth = cycles_images(bench, HELD_OUT_CASES, HELD_OUT_SHOT, HELD_OUT_SAMPLES, VOXEL_SIZE)
+    fits = [CloudFit(bench, case, FIT_SHOT, fit_truth[case.name][0]) for case in FIT_CASES]
+    held = [CloudFit(bench, case, HELD_OUT_SHOT, held_truth[case.name][0]) for case in HELD_OUT_CASES]
+    bench.log(f"reference samples lit: {sum(len(f.per_light[0][0]) for f in fits + held):,} "
+              f"in {time.perf_counter() - start:.0f} s")
+    model = grid_search(fits, bench.log)
+    rows = error_rows("fit", fits, fit_truth, model, SAMPLES) + error_rows("held-out", held, held_truth, model,
+                                                                            HELD_OUT_SAMPLES)
+    on_gpu = [] if args.no_gpu else gpu_rows(bench, held, held_truth, model)
+    output = Path(args.output)
+    output.mkdir(parents=True, exist_ok=True)
+    header = machine_header("octaves", bench.cycles_blender) + [f"octaves fitted: {model}"]
+    write_csv(output / "octaves_fit.csv", header, CSV_COLUMNS, rows)
+    if on_gpu:
+        write_csv(output / "octaves_gpu.csv", header, tuple(on_gpu[0]), on_gpu)
+    (output / "octaves_fit.md").write_text(summary_markdown(model, rows, on_gpu, time.perf_counter() - start))
+    print((output / "octaves_fit.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
+    sys.stdout.flush()
+    os._exit(0)

@@ -1,0 +1,82 @@
+"""Multiple scattering as octaves (Wrenninge et al. 2013, "Oz: the great and volumetric";
+Hillaire 2016, Frostbite): the in-scattering toward the eye is
+
+    sum over octaves i = 0..n-1 of  b^i * albedo * HG(cos, g c^i) * radiance * exp(-a^i * OD_light)
+
+Octave 0 is single scattering. Each further octave stands for light that scattered more often:
+it sees less extinction (a^i: it has leaked around the optical depth in front of it), has less
+energy (b^i) and a broader phase function (c^i). ``a <= b`` keeps the sum energy conserving (an
+octave never adds more than it was attenuated by). The light slices hold optical depth, so an
+octave is one more exp of the same lookup, not another pass.
+
+The one model of the CPU reference (``reference_continuous._gather``), the benchmark's fit
+(bench/fit_octaves.py) and, mirrored, the GPU gathers (light_slices.glsl ``octave_scattering``).
+"""
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .model import CloudError, require_int
+from .optics import henyey_greenstein
+
+MAX_OCTAVES = 4     # the GPU gathers' accumulator arrays (light_slices.glsl MAX_OCTAVES)
+
+
+@dataclass(frozen=True)
+class Octaves:
+    """n octaves with extinction scale a, energy scale b and anisotropy scale c."""
+
+    count: int
+    extinction: float    # a
+    energy: float        # b
+    anisotropy: float    # c
+
+    def validated(self):
+        require_int(self.count, "scattering_octaves", 1, MAX_OCTAVES)
+        a, b, c = float(self.extinction), float(self.energy), float(self.anisotropy)
+        if not all(np.isfinite((a, b, c))) or not (0.0 < a <= b <= 1.0) or not 0.0 <= c <= 1.0:
+            raise CloudError(f"octave constants a={a}, b={b}, c={c}: give 0 < a <= b <= 1 (a above b "
+                             "would add energy) and 0 <= c <= 1")
+        return self
+
+    def terms(self):
+        """(energy b^i, extinction a^i, anisotropy c^i), each (count,)."""
+        i = np.arange(int(self.count))
+        return self.energy ** i, self.extinction ** i, self.anisotropy ** i
+
+    def uniform(self):
+        """The GLSL ``OctaveParams.model``: count, a, b, c (count 1 is single scattering)."""
+        return np.array([float(self.count), self.extinction, self.energy, self.anisotropy])
+
+
+# Fitted against Cycles 4.5 with 16 volume bounces by bench/fit_octaves.py (2 cores, 48 x 48,
+# 128 samples x 2 seeds, 8 clouds: albedo 0.5-0.99, density 0.5-8, g 0-0.8); errors in
+# bench/results/octaves_fit.md and docs/benchmarks.md "Multiple scattering".
+FITTED = Octaves(count=4, extinction=0.25, energy=0.6, anisotropy=0.5)
+
+# Single scattering: what the switch off means (one octave, today's image).
+SINGLE = Octaves(count=1, extinction=1.0, energy=1.0, anisotropy=1.0)
+
+
+def octaves_for(settings):
+    """The Octaves a RenderSettings/SceneSettings asks for: FITTED with its octave count when
+    ``multiple_scattering`` is on, else SINGLE."""
+    if not getattr(settings, "multiple_scattering", False):
+        return SINGLE
+    return replace(FITTED, count=int(getattr(settings, "scattering_octaves", FITTED.count))).validated()
+
+
+def octave_scattering(cos_theta, g, optical_depth, octaves):
+    """``sum_i b^i HG(cos_theta, g c^i) exp(-a^i optical_depth)``: the phase x light-transmittance
+    factor of the in-scattering (broadcasts over the three arrays)."""
+    energy, extinction, anisotropy = octaves.terms()
+    total = 0.0
+    for b_i, a_i, c_i in zip(energy, extinction, anisotropy):
+        total = total + b_i * henyey_greenstein(cos_theta, np.asarray(g) * c_i) * np.exp(-a_i * np.asarray(optical_depth))
+    return total
+
+
+def energy_bound(octaves):
+    """The sum of b^i: how many times the unshadowed single scattering the octaves can add up to."""
+    return float(np.sum(octaves.terms()[0]))
