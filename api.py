@@ -104,7 +104,7 @@ def create_cloud(obj, source=None, allow_large=False, build=True, **settings):
 def set_render_settings(scene, **settings):
     """Set the frame-wide settings of ``scene`` that every cloud in it shares (``SceneSettings``:
     ``auto_slices``, ``slices``, ``light_resolution``, ``self_shadowing``,
-    ``multiple_scattering``, ``object_occlusion``, ``occlusion_mode``) and return them all as a
+    ``multiple_scattering``, ``scattering_octaves``, ``object_occlusion``, ``occlusion_mode``) and return them all as a
     ``SceneSettings``. All are validated before any is set."""
     return properties.apply_scene_settings(_alive(scene, "scene"), **settings)
 

@@ -69,7 +69,7 @@ HELD_OUT_CASES = configs.QUICK.validation_cases   # sparse, dense, forward_g0.8 
 TEST_CASE = configs.CloudCase("octaves_test", particles=200, blocks=4, density=2.0, anisotropy=0.4,
                               albedo=(0.9, 0.9, 0.9), particle_radius=0.25, seed=5)
 TEST_SHOT = configs.Shot(32, 32)
-TEST_SAMPLES = 256
+TEST_SAMPLES = 1024
 TEST_VOXEL_SIZE = 0.04
 
 
@@ -106,7 +106,7 @@ class CloudFit:
         self.particles = expand_particles(configs.cloud_blocks(case))
         self.view = bench.view(self.shot)
         self.lights = self.shot.lights()
-        alpha, self.per_light, self.g = octave_samples(self.particles, self.lights, self.view)
+        alpha, self.per_light, (self.g, self.albedo) = octave_samples(self.particles, self.lights, self.view)
         self.truth = truth
         self.covered = (truth[..., 3] > metrics.COVERED_ALPHA).reshape(-1)
         self.pixels = self.view.width * self.view.height
@@ -125,12 +125,12 @@ class CloudFit:
 
     def image_rgb(self, model):
         """(P, 3) RGB of ``model`` (octaves.Octaves): the same sum as _gather's, per pixel."""
-        energy, extinction, anisotropy = model.terms()
+        energy, extinction, anisotropy = model.terms(self.albedo)
         rgb = np.zeros((self.pixels, 3))
         for light in range(len(self.lights)):
             for b_i, a_i, c_i in zip(energy, extinction, anisotropy):
                 phase = henyey_greenstein(self.cos[light], self.g * c_i)
-                rgb += b_i * phase[:, None] * self.sums(light, a_i)
+                rgb += b_i[None, :] * phase[:, None] * self.sums(light, a_i)
         return rgb
 
     def rel_rmse(self, model):
@@ -148,7 +148,7 @@ def grid_search(fits, log):
     """The best Octaves over a coarse grid of (n, a, b, c) with a <= b, then two finer grids."""
     best = (objective(fits, octaves.SINGLE), octaves.SINGLE)
     log(f"single scattering: mean rel. RMSE {best[0]:.3f}")
-    a_values, b_values, c_values = np.linspace(0.1, 1.0, 10), np.linspace(0.1, 1.0, 10), np.linspace(0.0, 1.0, 6)
+    a_values, b_values, c_values = np.arange(1, 11) / 10, np.arange(1, 11) / 10, np.arange(6) / 5
     for count in range(2, octaves.MAX_OCTAVES + 1):
         for a, b, c in itertools.product(a_values, b_values, c_values):
             if a <= b:
@@ -158,9 +158,9 @@ def grid_search(fits, log):
     for step in (0.05, 0.02):
         centre = best[1]
         for da, db, dc in itertools.product((-2, -1, 0, 1, 2), repeat=3):
-            a = float(np.clip(centre.extinction + da * step, 0.02, 1.0))
-            b = float(np.clip(centre.energy + db * step, 0.02, 1.0))
-            c = float(np.clip(centre.anisotropy + dc * step * 2, 0.0, 1.0))
+            a = round(float(np.clip(centre.extinction + da * step, 0.02, 1.0)), 3)
+            b = round(float(np.clip(centre.energy + db * step, 0.02, 1.0)), 3)
+            c = round(float(np.clip(centre.anisotropy + dc * step * 2, 0.0, 1.0)), 3)
             if a <= b:
                 model = octaves.Octaves(centre.count, a, b, c)
                 best = min(best, (objective(fits, model), model), key=lambda item: item[0])

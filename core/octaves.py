@@ -1,16 +1,19 @@
 """Multiple scattering as octaves (Wrenninge et al. 2013, "Oz: the great and volumetric";
 Hillaire 2016, Frostbite): the in-scattering toward the eye is
 
-    sum over octaves i = 0..n-1 of  b^i * albedo * HG(cos, g c^i) * radiance * exp(-a^i * OD_light)
+    sum over octaves i = 0..n-1 of  (b albedo)^i * albedo * HG(cos, g c^i) * radiance * exp(-a^i * OD_light)
 
 Octave 0 is single scattering. Each further octave stands for light that scattered more often:
 it sees less extinction (a^i: it has leaked around the optical depth in front of it), has less
-energy (b^i) and a broader phase function (c^i). ``a <= b`` keeps the sum energy conserving (an
-octave never adds more than it was attenuated by). The light slices hold optical depth, so an
-octave is one more exp of the same lookup, not another pass.
+energy and a broader phase function (c^i). ``a <= b`` keeps the sum energy conserving (an octave
+never adds more than it was attenuated by). The papers' energy is b^i; here it is (b albedo)^i,
+one more albedo per octave as one more scattering event loses, because a fixed b cannot fit
+albedo 0.5 and 0.99 together: fitted over the same clouds, b^i leaves a mean 43 % relative
+RMSE, (b albedo)^i 32 % (bench/fit_octaves.py, docs/benchmarks.md "Multiple scattering"). The
+light slices hold optical depth, so an octave is one more exp of the same lookup, not another pass.
 
 The one model of the CPU reference (``reference_continuous._gather``), the benchmark's fit
-(bench/fit_octaves.py) and, mirrored, the GPU gathers (light_slices.glsl ``octave_scattering``).
+(bench/fit_octaves.py) and, mirrored, the GPU gathers (light_slices.glsl ``octave_transmittance``, ``octave_phase``).
 """
 
 from dataclasses import dataclass, replace
@@ -40,10 +43,11 @@ class Octaves:
                              "would add energy) and 0 <= c <= 1")
         return self
 
-    def terms(self):
-        """(energy b^i, extinction a^i, anisotropy c^i), each (count,)."""
+    def terms(self, albedo=1.0):
+        """(energy (b albedo)^i (count, *albedo's shape), extinction a^i, anisotropy c^i (count,))."""
         i = np.arange(int(self.count))
-        return self.energy ** i, self.extinction ** i, self.anisotropy ** i
+        energy = (self.energy * np.asarray(albedo, dtype=float)[None, ...]) ** i.reshape((-1,) + (1,) * np.ndim(albedo))
+        return energy, self.extinction ** i, self.anisotropy ** i
 
     def uniform(self):
         """The GLSL ``OctaveParams.model``: count, a, b, c (count 1 is single scattering)."""
@@ -51,9 +55,9 @@ class Octaves:
 
 
 # Fitted against Cycles 4.5 with 16 volume bounces by bench/fit_octaves.py (2 cores, 48 x 48,
-# 128 samples x 2 seeds, 8 clouds: albedo 0.5-0.99, density 0.5-8, g 0-0.8); errors in
+# 256 samples x 2 seeds, 8 clouds: albedo 0.5-0.99, density 0.5-8, g 0-0.8); errors in
 # bench/results/octaves_fit.md and docs/benchmarks.md "Multiple scattering".
-FITTED = Octaves(count=4, extinction=0.25, energy=0.6, anisotropy=0.5)
+FITTED = Octaves(count=4, extinction=0.34, energy=0.57, anisotropy=0.64)
 
 # Single scattering: what the switch off means (one octave, today's image).
 SINGLE = Octaves(count=1, extinction=1.0, energy=1.0, anisotropy=1.0)
@@ -67,16 +71,18 @@ def octaves_for(settings):
     return replace(FITTED, count=int(getattr(settings, "scattering_octaves", FITTED.count))).validated()
 
 
-def octave_scattering(cos_theta, g, optical_depth, octaves):
-    """``sum_i b^i HG(cos_theta, g c^i) exp(-a^i optical_depth)``: the phase x light-transmittance
-    factor of the in-scattering (broadcasts over the three arrays)."""
-    energy, extinction, anisotropy = octaves.terms()
+def octave_scattering(cos_theta, g, optical_depth, octaves, albedo):
+    """``sum_i (b albedo)^i HG(cos_theta, g c^i) exp(-a^i optical_depth)``: the phase x light
+    transmittance factor of the in-scattering, (S, 3) for (S,) arrays and an RGB ``albedo``."""
+    energy, extinction, anisotropy = octaves.terms(albedo)
     total = 0.0
     for b_i, a_i, c_i in zip(energy, extinction, anisotropy):
-        total = total + b_i * henyey_greenstein(cos_theta, np.asarray(g) * c_i) * np.exp(-a_i * np.asarray(optical_depth))
+        total = total + b_i * (henyey_greenstein(cos_theta, np.asarray(g) * c_i)
+                               * np.exp(-a_i * np.asarray(optical_depth)))[..., None]
     return total
 
 
-def energy_bound(octaves):
-    """The sum of b^i: how many times the unshadowed single scattering the octaves can add up to."""
-    return float(np.sum(octaves.terms()[0]))
+def energy_bound(octaves, albedo=1.0):
+    """The sum of (b albedo)^i: how many times the unshadowed single scattering the octaves can
+    add up to (per channel for an RGB albedo)."""
+    return np.sum(octaves.terms(albedo)[0], axis=0)

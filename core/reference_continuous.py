@@ -34,24 +34,24 @@ def render_continuous(particles, lights, view, scene_depth=None, samples_per_seg
     ``octaves``: a core.octaves.Octaves for multiple scattering (None: single scattering)."""
     return pixel_averaged(lambda v, d: _render_continuous(particles, lights, v, d, samples_per_segment,
                                                           partial(_gather, octaves=octaves, view=v,
-                                                                  anisotropy=_anisotropy(particles))),
+                                                                  optics=_cloud_optics(particles))),
                           view, scene_depth, subpixels)
 
 
 def octave_samples(particles, lights, view, samples_per_segment=4):
     """The reference's quadrature samples lit once, for fitting octaves cheaply (bench/fit_octaves.py):
     ``(alpha (H, W), [per light: pixel (S,), phase-free weight (S, 3), light optical depth (S,),
-    cos_theta (S,)], g)``; ``_gather`` with octaves makes the same image from them (octave_image)."""
+    cos_theta (S,)], (g, RGB albedo))``; ``_gather`` with octaves makes the same image from them."""
     collected = []
 
     def collect(pending, grids, image):
         if pending:
-            collected.append(_lit_samples(pending, grids, view, _anisotropy(particles)))
+            collected.append(_lit_samples(pending, grids, view, _cloud_optics(particles)[0]))
 
     image = _render_continuous(particles, lights, view, None, samples_per_segment, collect)
     per_light = [tuple(np.concatenate([c[light][k] for c in collected]) for k in range(4))
                  for light in range(len(lights))] if collected else []
-    return image[..., 3], per_light, _anisotropy(particles)
+    return image[..., 3], per_light, _cloud_optics(particles)
 
 
 def _render_continuous(particles, lights, view, scene_depth, samples_per_segment, gather=None):
@@ -140,15 +140,16 @@ def _per_ray_cumsum(values, first, counts, axis=0):
     return total - np.repeat(before, counts, axis=axis)
 
 
-def _gather(pending, grids, image, octaves=None, view=None, anisotropy=0.0):
+def _gather(pending, grids, image, octaves=None, view=None, optics=(0.0, np.ones(3))):
     """Light each pending sample through each sun and add it to its pixel. ``octaves``
     (core/octaves.py) with more than one octave: multiple scattering, each sample's phase
-    re-evaluated per octave from ``anisotropy`` g along its ``view`` ray."""
+    re-evaluated per octave along its ``view`` ray from the cloud's ``optics`` (g, RGB albedo)."""
     if not pending:
         return
     if octaves is not None and octaves.count > 1:
+        anisotropy, albedo = optics
         for pixel, weight, depth, cos_theta in _lit_samples(pending, grids, view, anisotropy):
-            octave_image(image, pixel, weight * octave_scattering(cos_theta, anisotropy, depth, octaves)[:, None])
+            octave_image(image, pixel, weight * octave_scattering(cos_theta, anisotropy, depth, octaves, albedo))
         return
     pixel = np.concatenate([s["pixel"] for s in pending])
     points = np.concatenate([s["points"] for s in pending])
@@ -183,8 +184,11 @@ def octave_image(image, pixel, values):
         image[:, channel] += np.bincount(pixel, values[:, channel], minlength=len(image))
 
 
-def _anisotropy(particles):
-    """The cloud's g, which the octaves scale: the density-weighted mean (exact for one g per
-    cloud, as every cloud of the add-on has; a mix of g is approximated by its mean)."""
+def _cloud_optics(particles):
+    """The cloud's g and RGB albedo, which the octaves scale: density-weighted means (exact for one
+    g and albedo per cloud, as every cloud of the add-on has; a mix is approximated by its mean)."""
     p = particle_arrays(particles)
-    return float(np.average(p["anisotropy"], weights=p["densities"])) if len(p["densities"]) else 0.0
+    if not len(p["densities"]):
+        return 0.0, np.ones(3)
+    return (float(np.average(p["anisotropy"], weights=p["densities"])),
+            np.average(p["albedo"], axis=0, weights=p["densities"]))

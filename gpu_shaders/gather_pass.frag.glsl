@@ -171,7 +171,7 @@ void main()
       transmittance += octave_transmittance(direct_optical_depth(light, slice_point(block, light, points[i], own)));
     }
     transmittance /= float(samples);
-    colour += radiance * octave_phase(cos_theta, block.anisotropy, transmittance);
+    colour += radiance * octave_phase(cos_theta, block.anisotropy, block.albedo, transmittance);
   }
   colour *= block.albedo * block.self_shadow;
   gather_out = vec4(alpha * colour, alpha);

@@ -37,8 +37,8 @@ float slice_optical_depth(int light, int k, vec2 uv)
 }
 
 /* Multiple scattering as octaves (core/octaves.py): P.octaves.model = (count n, a, b, c); octave
- * i has energy b^i, extinction a^i and anisotropy c^i; octave 0 is single scattering. A vec4
- * holds one value per octave (MAX_OCTAVES is 4), 0 beyond n. */
+ * i has energy (b albedo)^i, extinction a^i and anisotropy c^i; octave 0 is single scattering.
+ * A vec4 holds one value per octave (MAX_OCTAVES is 4), 0 beyond n. */
 
 /* exp(-a^i od) per octave: the light's transmittance each octave sees through optical depth od. */
 vec4 octave_transmittance(float optical_depth)
@@ -55,16 +55,18 @@ vec4 octave_transmittance(float optical_depth)
   return transmittance;
 }
 
-/* sum_i b^i HG(cos_theta, g c^i) light[i]: the octaves' phase-weighted light (octave_scattering). */
-float octave_phase(float cos_theta, float g, vec4 light)
+/* sum_i (b albedo)^i HG(cos_theta, g c^i) light[i]: the octaves' phase-weighted light per
+ * channel (core/octaves.py octave_scattering). */
+vec3 octave_phase(float cos_theta, float g, vec3 albedo, vec4 light)
 {
-  float total = phase_hg(cos_theta, g) * light.x;
-  float energy = 1.0, anisotropy = 1.0;
+  vec3 total = vec3(phase_hg(cos_theta, g) * light.x);
+  vec3 energy = vec3(1.0);
+  float anisotropy = 1.0;
   for (int i = 1; i < MAX_OCTAVES; i++) {
     if (float(i) >= P.octaves.model.x) {
       break;
     }
-    energy *= P.octaves.model.z;
+    energy *= P.octaves.model.z * albedo;
     anisotropy *= P.octaves.model.w;
     total += energy * phase_hg(cos_theta, g * anisotropy) * light[i];
   }

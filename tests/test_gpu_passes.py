@@ -223,7 +223,9 @@ def test_billboard_rule_is_all_or_nothing_at_the_centre():
     assert np.array_equal(behind, plain)
 
 
-def test_multiple_scattering_softens_only_where_light_varies():
+def test_multiple_scattering_adds_light_and_keeps_alpha():
+    """The octaves (core/octaves.py; tests/test_octaves.py measures them) brighten the lit cloud
+    and most where the light is most shadowed; the opacity stays."""
     light = SunLight(np.array([1.0, 0.0, 0.0]), np.array([2.0, 2.0, 2.0]))
     view = view_of("ORTHO", size=64, eye=(0.0, -5.0, 0.0), half_height=1.6)
     blocks = single_particle_blocks([[-1.0, 0.0, 0.3], [0.6, 0.0, 0.0]], [0.5, 0.5], [3.0, 1.0],
@@ -232,9 +234,9 @@ def test_multiple_scattering_softens_only_where_light_varies():
     off = renderer.render(blocks, [light], view, PaperSettings(light_resolution=32)).image
     on = renderer.render(blocks, [light], view, PaperSettings(light_resolution=32, multiple_scattering=True)).image
     assert np.array_equal(on[..., 3], off[..., 3])
-    assert np.abs(on - off).max() > 1e-3
-    # Energy stays put: a blur of the light, not a new source.
-    assert abs(on[..., 0].sum() / off[..., 0].sum() - 1.0) < 0.1
+    lit = off[..., 3] > 0.5
+    assert np.all(on[..., 0][lit] > off[..., 0][lit])
+    assert on[..., 0].sum() > 1.2 * off[..., 0].sum()
 
 
 @pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])

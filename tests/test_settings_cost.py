@@ -21,7 +21,9 @@ SIZE = 64
 # The settings that change nothing visible in a scene without opaque objects.
 NO_VISIBLE_EFFECT = {"object_occlusion", "occlusion_mode"}
 # The paper's switches: the VOLUME gather integrates the medium without them.
-PAPER_ONLY = {"self_shadowing", "multiple_scattering"}
+PAPER_ONLY = {"self_shadowing"}
+# Settings that only show with another one on.
+NEEDS = {"scattering_octaves": {"multiple_scattering": True}}
 
 
 def _cloud():
@@ -44,6 +46,8 @@ def _changed(name, value):
         return "BILLBOARD"
     if name == "gather_mode":
         return "PAPER"
+    if name == "scattering_octaves":
+        return value - 1     # the default is the most there is
     if isinstance(value, bool):
         return not value
     if isinstance(value, int):
@@ -76,6 +80,7 @@ def test_a_change_rebuilds_only_what_its_class_says(name):
     scene = bpy.context.scene
     if name in PAPER_ONLY:
         api.set_render_settings(scene, gather_mode="PAPER")
+    api.set_render_settings(scene, **NEEDS.get(name, {}))
     before, counters = _frame(scene)
     _, still = _frame(scene)
     assert (still["impostor"], still["light"]) == ("reused", "reused")   # a still frame reuses all

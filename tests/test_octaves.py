@@ -1,0 +1,150 @@
+"""Multiple scattering as octaves (core/octaves.py): the energy the octaves add and its bounds, the
+GPU gathers against the CPU reference with the same octaves, the fitted constants against a
+stored Cycles render with 16 volume bounces (tests/data/octaves_cycles.npz, made by
+``bench/fit_octaves.py --test-data``), and the switch off giving the single-scattering image."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import bpy
+import numpy as np
+import pytest
+
+from impostor_clouds import api, scene_bridge
+from impostor_clouds.bench import configs, cycles_reference, fit_octaves
+from impostor_clouds.core.model import CloudError, RenderSettings, SceneSettings
+from impostor_clouds.core.octaves import FITTED, MAX_OCTAVES, SINGLE, Octaves, energy_bound, octaves_for
+from impostor_clouds.core.particles import expand_particles
+from impostor_clouds.core.reference_continuous import render_continuous
+from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+from render_inputs import view_of
+
+DATA = Path(__file__).resolve().parent / "data" / "octaves_cycles.npz"
+CASE = configs.CloudCase("octaves", particles=200, blocks=4, density=2.0, anisotropy=0.4, particle_radius=0.25)
+LIGHTS = configs.Shot().lights()
+
+
+def _rel_rmse(image, reference):
+    """bench.metrics' rel_rmse_covered: RGB RMSE over covered pixels / mean reference RGB there."""
+    covered = reference[..., 3] > 0.01
+    return float(np.sqrt(np.mean((image[..., :3] - reference[..., :3])[covered] ** 2))
+                 / reference[..., :3][covered].mean())
+
+
+@pytest.fixture(scope="module")
+def isotropic():
+    """A g = 0 cloud (every octave's phase is the same), its view, and the unshadowed single
+    scattering U (RGB): 2 octaves with b = 1 and a -> 0 add albedo x U to the single scattering."""
+    particles = expand_particles(configs.cloud_blocks(replace(CASE, anisotropy=0.0)))
+    view = view_of("PERSP", size=32, eye=(0.0, -6.0, 0.5))
+    single = render_continuous(particles, LIGHTS, view)
+    doubled = render_continuous(particles, LIGHTS, view, octaves=Octaves(2, 1e-12, 1.0, 1.0))
+    unshadowed = (doubled[..., :3].astype(np.float64) - single[..., :3]) / np.asarray(CASE.albedo)
+    return particles, view, single, unshadowed
+
+
+def test_energy_grows_with_octaves_and_stays_below_the_albedo_bound(isotropic):
+    particles, view, single, unshadowed = isotropic
+    rgb = lambda image: image[..., :3].astype(np.float64)
+    previous = rgb(single)
+    for count in range(2, MAX_OCTAVES + 1):
+        model = replace(FITTED, count=count)
+        image = render_continuous(particles, LIGHTS, view, octaves=model)
+        assert np.array_equal(image[..., 3], single[..., 3])                 # the view's extinction is real
+        assert np.all(rgb(image) >= previous - 1e-6) and rgb(image).sum() > 1.05 * previous.sum()
+        # Each octave sees no more extinction than single scattering and no less than none:
+        # sum b^i x single <= image <= sum b^i x unshadowed (float32 rounding: 1e-5 relative).
+        # sum (b albedo)^i x single <= image <= sum (b albedo)^i x unshadowed (float32: 1e-5 relative).
+        bound = energy_bound(model, CASE.albedo)
+        assert np.all(rgb(image) >= bound * rgb(single) * (1 - 1e-5) - 1e-7)
+        assert np.all(rgb(image) <= bound * unshadowed * (1 + 1e-5) + 1e-6)
+        # Never above the infinite-bounce bound of the geometric series: unshadowed / (1 - b albedo).
+        assert np.all(rgb(image) <= unshadowed / (1.0 - FITTED.energy * np.asarray(CASE.albedo)) + 1e-6)
+        previous = rgb(image)
+
+
+def test_octave_constants_are_checked():
+    assert FITTED.validated() is FITTED and SceneSettings().scattering_octaves == FITTED.count
+    for bad in (Octaves(0, 0.5, 0.5, 0.5), Octaves(MAX_OCTAVES + 1, 0.5, 0.5, 0.5), Octaves(2, 0.6, 0.5, 0.5),
+                Octaves(2, 0.0, 0.5, 0.5), Octaves(2, 0.5, 0.5, 1.5), Octaves(2, float("nan"), 0.5, 0.5)):
+        with pytest.raises(CloudError):
+            bad.validated()
+    for count in (0, MAX_OCTAVES + 1, 2.5, True):
+        with pytest.raises(CloudError, match="scattering_octaves"):
+            SceneSettings(scattering_octaves=count).validated()
+    assert octaves_for(RenderSettings()) is SINGLE
+    assert octaves_for(RenderSettings(multiple_scattering=True, scattering_octaves=2)) == replace(FITTED, count=2)
+
+
+def test_octaves_off_is_single_scattering(isotropic):
+    """Off (the default) and one octave are single scattering: the CPU reference exactly, and the
+    GPU gathers exactly the image of one octave whatever the constants."""
+    particles, view, single, _ = isotropic
+    assert np.array_equal(render_continuous(particles, LIGHTS, view, octaves=SINGLE), single)
+    assert not SceneSettings().multiple_scattering and not RenderSettings().multiple_scattering
+    blocks = configs.cloud_blocks(CASE)
+    renderer = CloudRenderer()
+    try:
+        for mode in ("VOLUME", "PAPER"):
+            off = renderer.render(blocks, LIGHTS, view, RenderSettings(gather_mode=mode)).image
+            one = renderer.render(blocks, LIGHTS, view, RenderSettings(gather_mode=mode, multiple_scattering=True,
+                                                                      scattering_octaves=1)).image
+            assert off[..., 3].max() > 0.5 and np.array_equal(off, one)
+    finally:
+        renderer.free()
+
+
+# GPU against the CPU reference, both with the fitted octaves, on CASE at 32 x 32 (llvmpipe, 4.5
+# and 5.3): the octaves multiply the energy by 3.50 (VOLUME) and 3.75 (PAPER) where the reference's
+# grows 3.72 (6.0 and 0.8 % apart); rel. RMSE against the reference 0.296 / 0.322 with the octaves
+# (0.500 / 0.531 without: the gathers' single-scattering error at this size). Bounds: the gain
+# within 10 %, the error 1.2 x measured.
+GPU_BOUNDS = {"VOLUME": 0.355, "PAPER": 0.385}
+
+
+@pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
+def test_gpu_octaves_match_the_reference_with_the_same_octaves(mode):
+    blocks = configs.cloud_blocks(CASE)
+    particles = expand_particles(blocks)
+    view = view_of("PERSP", size=32, eye=(0.0, -6.0, 0.5))
+    reference_off = render_continuous(particles, LIGHTS, view)
+    reference_on = render_continuous(particles, LIGHTS, view, octaves=FITTED)
+    renderer = CloudRenderer()
+    try:
+        off = renderer.render(blocks, LIGHTS, view, RenderSettings(gather_mode=mode)).image
+        on = renderer.render(blocks, LIGHTS, view, RenderSettings(gather_mode=mode, multiple_scattering=True)).image
+    finally:
+        renderer.free()
+    assert np.array_equal(on[..., 3], off[..., 3])
+    gain, reference_gain = on[..., :3].sum() / off[..., :3].sum(), reference_on[..., :3].sum() / reference_off[..., :3].sum()
+    assert reference_gain > 2.0 and abs(gain / reference_gain - 1.0) < 0.10
+    assert _rel_rmse(on, reference_on) < GPU_BOUNDS[mode]
+
+
+def _stored_view(width, height):
+    """The camera Cycles rendered the stored image from (fit_octaves.TEST_SHOT), in this test's file."""
+    shot = fit_octaves.shot_for(fit_octaves.TEST_CASE, fit_octaves.TEST_SHOT)
+    assert (shot.width, shot.height) == (width, height)
+    camera = cycles_reference.add_camera(bpy.context.scene, shot.camera_spec())
+    return scene_bridge.view_from_camera(bpy.context.scene, camera, width, height, bpy.context.evaluated_depsgraph_get())
+
+
+# Against the stored Cycles image (fit_octaves.TEST_CASE, 32 x 32, 16 bounces, 2 x 1024 samples:
+# 2.7 % noise in the mean), the continuous reference's rel. RMSE (4.5 and 5.3): single scattering
+# 87.5 %, the fitted octaves 30.7 %. Bounds: the octaves within 3 points (the noise) of measured,
+# single scattering at least 0.9 x measured (so the test tells the two apart).
+SINGLE_MEASURED = 0.875
+FITTED_MEASURED = 0.307
+FITTED_MARGIN = 0.03
+
+
+def test_fitted_octaves_against_cycles_with_volume_bounces():
+    """The stored Cycles image: single scattering is far from it, the fitted octaves near."""
+    stored = np.load(DATA)
+    truth = stored["image"]
+    view = _stored_view(truth.shape[1], truth.shape[0])
+    particles = expand_particles(configs.cloud_blocks(fit_octaves.TEST_CASE))
+    single = _rel_rmse(render_continuous(particles, fit_octaves.TEST_SHOT.lights(), view), truth)
+    fitted = _rel_rmse(render_continuous(particles, fit_octaves.TEST_SHOT.lights(), view, octaves=FITTED), truth)
+    assert single > SINGLE_MEASURED * 0.9
+    assert fitted < FITTED_MEASURED + FITTED_MARGIN
