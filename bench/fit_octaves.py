@@ -144,17 +144,24 @@ def objective(fits, model):
     return float(np.mean([fit.rel_rmse(model) for fit in fits]))
 
 
+# The octave count: the fewest whose best mean error is within this of the best count's (each
+# octave costs exps per light lookup on the GPU; 4 octaves fit 1 point better than 3).
+COUNT_TOLERANCE = 0.02
+
+
 def grid_search(fits, log):
-    """The best Octaves over a coarse grid of (n, a, b, c) with a <= b, then two finer grids."""
-    best = (objective(fits, octaves.SINGLE), octaves.SINGLE)
-    log(f"single scattering: mean rel. RMSE {best[0]:.3f}")
+    """The best Octaves over a coarse grid of (a, b, c) with a <= b per octave count, the count
+    chosen by COUNT_TOLERANCE, then two finer grids about the best (a, b, c) of that count."""
+    log(f"single scattering: mean rel. RMSE {objective(fits, octaves.SINGLE):.3f}")
     a_values, b_values, c_values = np.arange(1, 11) / 10, np.arange(1, 11) / 10, np.arange(6) / 5
+    per_count = {}
     for count in range(2, octaves.MAX_OCTAVES + 1):
-        for a, b, c in itertools.product(a_values, b_values, c_values):
-            if a <= b:
-                model = octaves.Octaves(count, float(a), float(b), float(c))
-                best = min(best, (objective(fits, model), model), key=lambda item: item[0])
-        log(f"up to {count} octaves: {best[1]} mean rel. RMSE {best[0]:.3f}")
+        candidates = [octaves.Octaves(count, float(a), float(b), float(c))
+                      for a, b, c in itertools.product(a_values, b_values, c_values) if a <= b]
+        per_count[count] = min((objective(fits, model), model) for model in candidates)
+        log(f"{count} octaves: {per_count[count][1]} mean rel. RMSE {per_count[count][0]:.3f}")
+    lowest = min(error for error, _ in per_count.values())
+    best = next(per_count[count] for count in sorted(per_count) if per_count[count][0] <= lowest + COUNT_TOLERANCE)
     for step in (0.05, 0.02):
         centre = best[1]
         for da, db, dc in itertools.product((-2, -1, 0, 1, 2), repeat=3):
@@ -192,7 +199,7 @@ def error_rows(name, fits, cycles, model, samples):
     return rows
 
 
-def summary_markdown(model, rows, gpu_rows, seconds):
+def summary_markdown(model, rows, seconds):
     lines = ["# Multiple-scattering octaves fitted against Cycles", "",
              f"Cycles 4.5, {BOUNCES} volume bounces, mean of seeds {SEEDS}; voxel size {VOXEL_SIZE}; "
              f"fit and report by bench/fit_octaves.py in {seconds:.0f} s.", "",
@@ -204,38 +211,51 @@ def summary_markdown(model, rows, gpu_rows, seconds):
         lines.append(f"| {r['set']} | {r['case']} | {r['albedo']:g} | {r['density']:g} | {r['anisotropy']:g} | "
                      f"{100 * r['cycles_noise_rel']:.1f} % | {100 * r['single_rel_rmse']:.1f} % | "
                      f"{100 * r['octaves_rel_rmse']:.1f} % |")
-    if gpu_rows:
-        lines += ["", "GPU gathers on the held-out clouds (rel. RMSE against Cycles with bounces; frame ms "
-                  "median, octaves on and off timed side by side):", "",
-                  "| cloud | gather | single scattering | octaves | frame ms single | frame ms octaves | ratio |",
-                  "|---|---|---|---|---|---|---|"]
-        for r in gpu_rows:
-            lines.append(f"| {r['case']} | {r['gather']} | {100 * r['single_rel_rmse']:.1f} % | "
-                         f"{100 * r['octaves_rel_rmse']:.1f} % | {r['single_ms']:.1f} | {r['octaves_ms']:.1f} | "
-                         f"{r['octaves_ms'] / r['single_ms']:.2f} |")
     return "\n".join(lines) + "\n"
 
 
-def gpu_rows(bench, fits, cycles, model, rounds=2):
-    """The GPU VOLUME and PAPER images with the octaves and without, against Cycles, and their
-    frame times measured side by side (``rounds`` alternating rounds of 3 warm frames)."""
+def gpu_rows(bench, cases, cycles, rounds=6, frames=3):
+    """The GPU VOLUME and PAPER images with the shipped octaves (core/octaves.FITTED) and without,
+    against Cycles, and their frame times side by side: ``rounds`` alternating rounds of
+    ``frames`` warm frames each; the fastest round of each (the 2 shared cores' other load only
+    adds time) and the median round."""
     rows = []
-    for fit in fits:
-        blocks = configs.cloud_blocks(fit.case)
-        truth = cycles[fit.case.name][0]
+    for case in cases:
+        blocks, shot, truth = configs.cloud_blocks(case), shot_for(case, HELD_OUT_SHOT), cycles[case.name][0]
         for gather in ("VOLUME", "PAPER"):
             base = replace(configs.QUICK.render, gather_mode=gather)
-            chosen = {False: base, True: replace(base, multiple_scattering=True, scattering_octaves=model.count)}
-            images, times = {}, {False: [], True: []}
+            chosen = {False: base, True: replace(base, multiple_scattering=True)}
+            images, times, gather_ms = {}, {False: [], True: []}, {False: [], True: []}
             for _ in range(rounds):
                 for on, settings in chosen.items():
-                    images[on], timing = bench.time_ours(blocks, fit.shot, settings, frames=3)
+                    images[on], timing = bench.time_ours(blocks, shot, settings, frames=frames)
                     times[on].append(timing["frame_ms_median"])
-            rows.append({"case": fit.case.name, "gather": gather,
+                    gather_ms[on].append(timing.get("pass_gather_ms", float("nan")))
+            rows.append({"case": case.name, "gather": gather,
                          "single_rel_rmse": metrics.image_errors(images[False], truth)["rel_rmse_covered"],
                          "octaves_rel_rmse": metrics.image_errors(images[True], truth)["rel_rmse_covered"],
-                         "single_ms": float(np.median(times[False])), "octaves_ms": float(np.median(times[True]))})
+                         "single_ms_min": min(times[False]), "octaves_ms_min": min(times[True]),
+                         "single_ms_median": float(np.median(times[False])),
+                         "octaves_ms_median": float(np.median(times[True])),
+                         "single_gather_ms_min": min(gather_ms[False]), "octaves_gather_ms_min": min(gather_ms[True])})
     return rows
+
+
+def gpu_markdown(rows, renderer):
+    lines = ["# The fitted octaves on the GPU gathers", "",
+             f"core/octaves.FITTED = {octaves.FITTED}; {renderer}; held-out clouds at "
+             f"{HELD_OUT_SHOT.width} x {HELD_OUT_SHOT.height}, QUICK render settings. Rel. RMSE against Cycles "
+             f"with {BOUNCES} bounces; frame and gather-pass ms of the fastest of the alternating rounds "
+             "(median round in brackets).", "",
+             "| cloud | gather | single scattering | octaves | frame ms single | frame ms octaves | frame ratio "
+             "| gather ms single | gather ms octaves |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['case']} | {r['gather']} | {100 * r['single_rel_rmse']:.1f} % | "
+                     f"{100 * r['octaves_rel_rmse']:.1f} % | {r['single_ms_min']:.1f} ({r['single_ms_median']:.1f}) | "
+                     f"{r['octaves_ms_min']:.1f} ({r['octaves_ms_median']:.1f}) | "
+                     f"{r['octaves_ms_min'] / r['single_ms_min']:.2f} | {r['single_gather_ms_min']:.1f} | "
+                     f"{r['octaves_gather_ms_min']:.1f} |")
+    return "\n".join(lines) + "\n"
 
 
 def write_test_data(bench, path):
@@ -252,31 +272,38 @@ def main(argv=None):
     parser.add_argument("--output", default="bench/results")
     parser.add_argument("--test-data", action="store_true", help="render tests/data/octaves_cycles.npz only")
     parser.add_argument("--no-gpu", action="store_true", help="skip the GPU images and timings")
+    parser.add_argument("--gpu-only", action="store_true", help="only the GPU images and timings (no fit)")
     args = parser.parse_args(argv)
     ensure_gpu()
     bench = Bench(configs.QUICK, args.output, args.work)
+    output = Path(args.output)
+    output.mkdir(parents=True, exist_ok=True)
     if args.test_data:
         write_test_data(bench, Path(__file__).resolve().parent.parent / "tests" / "data" / "octaves_cycles.npz")
         return
     start = time.perf_counter()
-    fit_truth = cycles_images(bench, FIT_CASES, FIT_SHOT, SAMPLES, VOXEL_SIZE)
     held_truth = cycles_images(bench, HELD_OUT_CASES, HELD_OUT_SHOT, HELD_OUT_SAMPLES, VOXEL_SIZE)
-    fits = [CloudFit(bench, case, FIT_SHOT, fit_truth[case.name][0]) for case in FIT_CASES]
-    held = [CloudFit(bench, case, HELD_OUT_SHOT, held_truth[case.name][0]) for case in HELD_OUT_CASES]
-    bench.log(f"reference samples lit: {sum(len(f.per_light[0][0]) for f in fits + held):,} "
-              f"in {time.perf_counter() - start:.0f} s")
-    model = grid_search(fits, bench.log)
-    rows = error_rows("fit", fits, fit_truth, model, SAMPLES) + error_rows("held-out", held, held_truth, model,
-                                                                            HELD_OUT_SAMPLES)
-    on_gpu = [] if args.no_gpu else gpu_rows(bench, held, held_truth, model)
-    output = Path(args.output)
-    output.mkdir(parents=True, exist_ok=True)
-    header = machine_header("octaves", bench.cycles_blender) + [f"octaves fitted: {model}"]
-    write_csv(output / "octaves_fit.csv", header, CSV_COLUMNS, rows)
-    if on_gpu:
+    if not args.gpu_only:
+        fit_truth = cycles_images(bench, FIT_CASES, FIT_SHOT, SAMPLES, VOXEL_SIZE)
+        fits = [CloudFit(bench, case, FIT_SHOT, fit_truth[case.name][0]) for case in FIT_CASES]
+        held = [CloudFit(bench, case, HELD_OUT_SHOT, held_truth[case.name][0]) for case in HELD_OUT_CASES]
+        bench.log(f"reference samples lit: {sum(len(f.per_light[0][0]) for f in fits + held):,} "
+                  f"in {time.perf_counter() - start:.0f} s")
+        model = grid_search(fits, bench.log)
+        if model != octaves.FITTED:
+            bench.log(f"the fit {model} is not core/octaves.FITTED {octaves.FITTED}: update FITTED")
+        rows = error_rows("fit", fits, fit_truth, model, SAMPLES) + error_rows("held-out", held, held_truth, model,
+                                                                                HELD_OUT_SAMPLES)
+        header = machine_header("octaves", bench.cycles_blender) + [f"octaves fitted: {model}"]
+        write_csv(output / "octaves_fit.csv", header, CSV_COLUMNS, rows)
+        (output / "octaves_fit.md").write_text(summary_markdown(model, rows, time.perf_counter() - start))
+        print((output / "octaves_fit.md").read_text())
+    if not args.no_gpu:
+        on_gpu = gpu_rows(bench, HELD_OUT_CASES, held_truth)
+        header = machine_header("octaves", bench.cycles_blender) + [f"octaves: {octaves.FITTED}"]
         write_csv(output / "octaves_gpu.csv", header, tuple(on_gpu[0]), on_gpu)
-    (output / "octaves_fit.md").write_text(summary_markdown(model, rows, on_gpu, time.perf_counter() - start))
-    print((output / "octaves_fit.md").read_text())
+        (output / "octaves_gpu.md").write_text(gpu_markdown(on_gpu, gpu.platform.renderer_get()))
+        print((output / "octaves_gpu.md").read_text())
 
 
 if __name__ == "__main__":

@@ -97,7 +97,7 @@ class SceneSettings:
     occlusion_mode: str = "DEPTH_IMPOSTOR"  # one of OCCLUSION_MODES
     gather_mode: str = "VOLUME"             # one of GATHER_MODES: the summed medium, or the paper's back to front
     final_antialias: int = 2                # samples per pixel axis of final renders (docs/accuracy.md "Aliasing")
-    scattering_octaves: int = 4             # octaves when multiple_scattering is on (1: single; core/octaves.py)
+    scattering_octaves: int = 3             # octaves when multiple_scattering is on (1: single; core/octaves.FITTED)
 
     def validated(self):
         """Return self, or raise CloudError naming the first bad setting and its fix."""
@@ -267,7 +267,7 @@ class RenderSettings:
     antialias: int = 1                      # gather samples per pixel axis, box-filtered (1: pixel centres;
                                             # final renders: SceneSettings.final_antialias, docs/accuracy.md "Aliasing")
     gather_mode: str = "VOLUME"             # one of GATHER_MODES (VOLUME ignores self_shadowing)
-    scattering_octaves: int = 4             # octaves when multiple_scattering is on (core/octaves.py)
+    scattering_octaves: int = 3             # octaves when multiple_scattering is on (core/octaves.FITTED)
 
 
 def orthonormal_basis(direction):

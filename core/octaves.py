@@ -57,7 +57,7 @@ class Octaves:
 # Fitted against Cycles 4.5 with 16 volume bounces by bench/fit_octaves.py (2 cores, 48 x 48,
 # 256 samples x 2 seeds, 8 clouds: albedo 0.5-0.99, density 0.5-8, g 0-0.8); errors in
 # bench/results/octaves_fit.md and docs/benchmarks.md "Multiple scattering".
-FITTED = Octaves(count=4, extinction=0.34, energy=0.57, anisotropy=0.64)
+FITTED = Octaves(count=3, extinction=0.3, energy=0.62, anisotropy=0.6)
 
 # Single scattering: what the switch off means (one octave, today's image).
 SINGLE = Octaves(count=1, extinction=1.0, energy=1.0, anisotropy=1.0)

@@ -95,11 +95,11 @@ def test_octaves_off_is_single_scattering(isotropic):
 
 
 # GPU against the CPU reference, both with the fitted octaves, on CASE at 32 x 32 (llvmpipe, 4.5
-# and 5.3): the octaves multiply the energy by 3.50 (VOLUME) and 3.75 (PAPER) where the reference's
-# grows 3.72 (6.0 and 0.8 % apart); rel. RMSE against the reference 0.296 / 0.322 with the octaves
+# and 5.3): the octaves multiply the energy by 3.36 (VOLUME) and 3.59 (PAPER) where the reference's
+# grows 3.57 (5.9 and 0.4 % apart); rel. RMSE against the reference 0.301 / 0.330 with the octaves
 # (0.500 / 0.531 without: the gathers' single-scattering error at this size). Bounds: the gain
 # within 10 %, the error 1.2 x measured.
-GPU_BOUNDS = {"VOLUME": 0.355, "PAPER": 0.385}
+GPU_BOUNDS = {"VOLUME": 0.36, "PAPER": 0.395}
 
 
 @pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
@@ -131,10 +131,10 @@ def _stored_view(width, height):
 
 # Against the stored Cycles image (fit_octaves.TEST_CASE, 32 x 32, 16 bounces, 2 x 1024 samples:
 # 2.7 % noise in the mean), the continuous reference's rel. RMSE (4.5 and 5.3): single scattering
-# 87.5 %, the fitted octaves 30.7 %. Bounds: the octaves within 3 points (the noise) of measured,
+# 87.5 %, the fitted octaves 32.7 %. Bounds: the octaves within 3 points (the noise) of measured,
 # single scattering at least 0.9 x measured (so the test tells the two apart).
 SINGLE_MEASURED = 0.875
-FITTED_MEASURED = 0.307
+FITTED_MEASURED = 0.327
 FITTED_MARGIN = 0.03
 
 

@@ -47,7 +47,7 @@ def _changed(name, value):
     if name == "gather_mode":
         return "PAPER"
     if name == "scattering_octaves":
-        return value - 1     # the default is the most there is
+        return value - 1     # the default is near the most there is (4)
     if isinstance(value, bool):
         return not value
     if isinstance(value, int):
