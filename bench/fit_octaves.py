@@ -10,7 +10,8 @@ fit). The continuous reference's samples are lit once per cloud (``octave_sample
 parameter set's image is a few bincounts: a grid search over the octave count and the a, b, c
 grid, then a coordinate refinement, minimises the mean relative RMSE over the fit clouds.
 Writes ``<output>/octaves_fit.csv`` (per cloud: single scattering, fitted octaves, Cycles noise)
-and ``<output>/octaves_fit.md``.
+and ``octaves_fit.md``; then (``--gpu-only``: only) ``octaves_gpu.csv``/``.md``: the GPU gathers
+with the shipped constants (core/octaves.FITTED) against Cycles, and their cost side by side.
 """
 
 if __name__ == "__main__" and not __package__:
@@ -44,6 +45,7 @@ HELD_OUT_SHOT = configs.QUICK.validation_shot     # 64 x 64, the bench's validat
 VOXEL_SIZE = 0.02                                 # voxelisation error: bench/results/*_voxels.csv
 SAMPLES = 256                                     # per seed: 4 to 12 % noise (the .md table)
 HELD_OUT_SAMPLES = 512
+TIMING_SIZE = 256                                 # where the gathers are most of the frame
 SEEDS = (0, 1)
 
 
@@ -215,46 +217,48 @@ def summary_markdown(model, rows, seconds):
 
 
 def gpu_rows(bench, cases, cycles, rounds=6, frames=3):
-    """The GPU VOLUME and PAPER images with the shipped octaves (core/octaves.FITTED) and without,
-    against Cycles, and their frame times side by side: ``rounds`` alternating rounds of
-    ``frames`` warm frames each; the fastest round of each (the 2 shared cores' other load only
-    adds time) and the median round."""
+    """Per held-out cloud and gather: the GPU image with the shipped octaves (core/octaves.FITTED)
+    and without against Cycles (HELD_OUT_SHOT), and the frame and gather-pass times at
+    TIMING_SIZE: ``rounds`` alternating rounds of ``frames`` warm frames, the on/off ratio of
+    each round (its two halves ran back to back) and their median (the 2 shared cores' other
+    load moves whole rounds)."""
     rows = []
     for case in cases:
         blocks, shot, truth = configs.cloud_blocks(case), shot_for(case, HELD_OUT_SHOT), cycles[case.name][0]
         for gather in ("VOLUME", "PAPER"):
             base = replace(configs.QUICK.render, gather_mode=gather)
             chosen = {False: base, True: replace(base, multiple_scattering=True)}
-            images, times, gather_ms = {}, {False: [], True: []}, {False: [], True: []}
+            row = {"case": case.name, "gather": gather}
+            for on, settings in chosen.items():
+                image = bench.renderer.render(blocks, shot.lights(), bench.view(shot), settings).image
+                row["octaves_rel_rmse" if on else "single_rel_rmse"] = \
+                    metrics.image_errors(image, truth)["rel_rmse_covered"]
+            timed = {False: [], True: []}
             for _ in range(rounds):
                 for on, settings in chosen.items():
-                    images[on], timing = bench.time_ours(blocks, shot, settings, frames=frames)
-                    times[on].append(timing["frame_ms_median"])
-                    gather_ms[on].append(timing.get("pass_gather_ms", float("nan")))
-            rows.append({"case": case.name, "gather": gather,
-                         "single_rel_rmse": metrics.image_errors(images[False], truth)["rel_rmse_covered"],
-                         "octaves_rel_rmse": metrics.image_errors(images[True], truth)["rel_rmse_covered"],
-                         "single_ms_min": min(times[False]), "octaves_ms_min": min(times[True]),
-                         "single_ms_median": float(np.median(times[False])),
-                         "octaves_ms_median": float(np.median(times[True])),
-                         "single_gather_ms_min": min(gather_ms[False]), "octaves_gather_ms_min": min(gather_ms[True])})
+                    timed[on].append(bench.time_ours(blocks, shot.sized(TIMING_SIZE), settings, frames=frames)[1])
+            for key, name in (("frame_ms_median", "frame"), ("pass_gather_ms", "gather")):
+                off = np.array([t[key] for t in timed[False]])
+                on = np.array([t[key] for t in timed[True]])
+                row.update({f"single_{name}_ms": float(np.median(off)), f"octaves_{name}_ms": float(np.median(on)),
+                            f"{name}_ratio": float(np.median(on / off))})
+            rows.append(row)
     return rows
 
 
 def gpu_markdown(rows, renderer):
     lines = ["# The fitted octaves on the GPU gathers", "",
-             f"core/octaves.FITTED = {octaves.FITTED}; {renderer}; held-out clouds at "
-             f"{HELD_OUT_SHOT.width} x {HELD_OUT_SHOT.height}, QUICK render settings. Rel. RMSE against Cycles "
-             f"with {BOUNCES} bounces; frame and gather-pass ms of the fastest of the alternating rounds "
-             "(median round in brackets).", "",
+             f"core/octaves.FITTED = {octaves.FITTED}; {renderer}; QUICK render settings. Rel. RMSE against "
+             f"Cycles with {BOUNCES} bounces at {HELD_OUT_SHOT.width} x {HELD_OUT_SHOT.height}; frame and "
+             f"gather-pass ms at {TIMING_SIZE} x {TIMING_SIZE} (median rounds) and the median of the rounds' "
+             "octaves / single ratios.", "",
              "| cloud | gather | single scattering | octaves | frame ms single | frame ms octaves | frame ratio "
-             "| gather ms single | gather ms octaves |", "|---|---|---|---|---|---|---|---|---|"]
+             "| gather ms single | gather ms octaves | gather ratio |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['case']} | {r['gather']} | {100 * r['single_rel_rmse']:.1f} % | "
-                     f"{100 * r['octaves_rel_rmse']:.1f} % | {r['single_ms_min']:.1f} ({r['single_ms_median']:.1f}) | "
-                     f"{r['octaves_ms_min']:.1f} ({r['octaves_ms_median']:.1f}) | "
-                     f"{r['octaves_ms_min'] / r['single_ms_min']:.2f} | {r['single_gather_ms_min']:.1f} | "
-                     f"{r['octaves_gather_ms_min']:.1f} |")
+                     f"{100 * r['octaves_rel_rmse']:.1f} % | {r['single_frame_ms']:.1f} | {r['octaves_frame_ms']:.1f} | "
+                     f"{r['frame_ratio']:.2f} | {r['single_gather_ms']:.1f} | {r['octaves_gather_ms']:.1f} | "
+                     f"{r['gather_ratio']:.2f} |")
     return "\n".join(lines) + "\n"
 
 
