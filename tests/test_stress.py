@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from impostor_clouds.core.model import CloudSettings, RenderSettings, SunLight, View
+from impostor_clouds.core.octaves import octaves_for
 from impostor_clouds.core.optics import LightDepthGrid, henyey_greenstein, sphere_chords
 from impostor_clouds.core.particles import (blocks_from_centers, expand_particles, flat_blocks, make_prototypes,
                                             recentred, single_particle_blocks)
@@ -178,11 +179,16 @@ def check_case(case):
     assert np.all(np.isfinite(image)), "non-finite pixels"
     assert alpha.min() >= 0.0 and alpha.max() <= 1.0, f"alpha in [{alpha.min()}, {alpha.max()}]"
     assert rgb.min() >= 0.0, f"negative radiance {rgb.min()}"
-    global_bound = alpha[..., None] * np.asarray(ALBEDO) * RADIANCE * phase_maximum(case.anisotropy)
+    # Multiple scattering: octave i adds at most (b albedo)^i x the bound at its g c^i
+    # (core/octaves.py; c <= 1, so its phase maximum is at most g's).
+    octave_energy, _, octave_anisotropy = octaves_for(settings).terms(np.asarray(ALBEDO))
+    global_bound = (alpha[..., None] * np.asarray(ALBEDO) * RADIANCE * phase_maximum(case.anisotropy)
+                    * octave_energy.sum(axis=0))
     assert np.all(rgb <= global_bound * (1.0 + 1e-5) + 1e-30), "radiance above albedo x phase max x radiance"
     # The per-pixel bound holds the phase at the pixel's own ray: it is tight enough to catch a
     # light counted twice or alpha applied twice; float32 phase and ray rounding stay within 1%.
-    pixel_bound = alpha[..., None] * energy_bound(view, lights, ALBEDO, case.anisotropy)
+    pixel_bound = alpha[..., None] * sum(energy * energy_bound(view, lights, ALBEDO, case.anisotropy * c)
+                                         for energy, c in zip(octave_energy, octave_anisotropy))
     ratio = rgb / np.maximum(pixel_bound, 1e-30)
     measured["bound_ratio"] = float(ratio[alpha > 1e-6].max()) if np.any(alpha > 1e-6) else 0.0
     assert np.all(rgb <= pixel_bound * 1.01 + 1e-30), f"radiance / per-pixel bound up to {ratio.max()}"
@@ -317,7 +323,7 @@ MEASURED = {
     "g -0.99 parallel": (2.04, 1.41, 0.0809, 0.042, 0.0161, 0.0431),
     "dense, inside, slices 1": (0, None, 0, 0, 0.0148, 0.0148),
     "thin, impostor 8, slices 64": (0.149, 0.148, 0.00228, 0.11, 0.146, 0.151),
-    "dense, self-shadow, multiple scattering": (21, None, 0.158, 0.0527, 0.0148, 0.0224),
+    "dense, self-shadow, multiple scattering": (61.9, None, 0.158, 0.0527, 0.0148, 0.0224),   # vs single scattering: octaves on
     "radius 1e3, inside, g 0.99": (0.474, 0.308, 0.053, 0.0642, 0.0148, 0.0224),
 }
 
