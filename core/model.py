@@ -103,7 +103,7 @@ class SceneSettings:
         """Return self, or raise CloudError naming the first bad setting and its fix."""
         require_int(self.light_resolution, "light_resolution", 8, 1024)
         require_int(self.final_antialias, "final_antialias", 1, 8)
-        require_int(self.scattering_octaves, "scattering_octaves", 1, 4)
+        require_int(self.scattering_octaves, "scattering_octaves", 1, 4)   # 4: octaves.MAX_OCTAVES
         if self.gather_mode not in GATHER_MODES:
             raise CloudError(f"gather_mode is {self.gather_mode!r}: use one of {', '.join(GATHER_MODES)}")
         require_int(self.slices, "slices", 1, 64)

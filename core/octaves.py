@@ -9,11 +9,12 @@ energy and a broader phase function (c^i). ``a <= b`` keeps the sum energy conse
 never adds more than it was attenuated by). The papers' energy is b^i; here it is (b albedo)^i,
 one more albedo per octave as one more scattering event loses, because a fixed b cannot fit
 albedo 0.5 and 0.99 together: fitted over the same clouds, b^i leaves a mean 43 % relative
-RMSE, (b albedo)^i 32 % (bench/fit_octaves.py, docs/benchmarks.md "Multiple scattering"). The
+RMSE, (b albedo)^i 33 % (bench/fit_octaves.py, docs/benchmarks.md "Multiple scattering"). The
 light slices hold optical depth, so an octave is one more exp of the same lookup, not another pass.
 
 The one model of the CPU reference (``reference_continuous._gather``), the benchmark's fit
-(bench/fit_octaves.py) and, mirrored, the GPU gathers (light_slices.glsl ``octave_transmittance``, ``octave_phase``).
+(bench/fit_octaves.py) and, mirrored, the GPU gathers (light_slices.glsl ``octave_transmittance``
+and ``octave_phase``, volume_integrate_pass.frag.glsl ``octave_slice_light``).
 """
 
 from dataclasses import dataclass, replace
@@ -23,7 +24,7 @@ import numpy as np
 from .model import CloudError, require_int
 from .optics import henyey_greenstein
 
-MAX_OCTAVES = 4     # the GPU gathers' accumulator arrays (light_slices.glsl MAX_OCTAVES)
+MAX_OCTAVES = 4     # one per vec4 component in the GPU gathers (light_slices.glsl); model.py's range
 
 
 @dataclass(frozen=True)
