@@ -8,9 +8,9 @@ transmittance is exact; each constant piece's in-scattering
 T_light the exact transmittance toward the sun through every sphere (``LightDepthGrid``).
 """
 
-import numpy as np
-
 from functools import partial
+
+import numpy as np
 
 from .model import CloudError
 from .octaves import octave_scattering
@@ -149,7 +149,7 @@ def _gather(pending, grids, image, octaves=None, view=None, optics=(0.0, np.ones
     if octaves is not None and octaves.count > 1:
         anisotropy, albedo = optics
         for pixel, weight, depth, cos_theta in _lit_samples(pending, grids, view, anisotropy):
-            octave_image(image, pixel, weight * octave_scattering(cos_theta, anisotropy, depth, octaves, albedo))
+            _add_rgb(image, pixel, weight * octave_scattering(cos_theta, anisotropy, depth, octaves, albedo))
         return
     pixel = np.concatenate([s["pixel"] for s in pending])
     points = np.concatenate([s["points"] for s in pending])
@@ -178,7 +178,7 @@ def _lit_samples(pending, grids, view, anisotropy):
     return out
 
 
-def octave_image(image, pixel, values):
+def _add_rgb(image, pixel, values):
     """Add ``values`` (S, 3) into the flat (P, 4) ``image``'s RGB at ``pixel`` (S,)."""
     for channel in range(3):
         image[:, channel] += np.bincount(pixel, values[:, channel], minlength=len(image))

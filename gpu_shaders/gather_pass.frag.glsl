@@ -2,7 +2,8 @@
  * passes the block centre gives (od, front, back) and the block's depth profile; the ray interval
  * is clipped by the near and far planes and the scene depth; sample points in the block (see
  * main) are lit through the light slices; equation 1 comes out premultiplied for ALPHA_PREMULT
- * blending. */
+ * blending. Multiple scattering (the octaves, light_slices.glsl) fetches nothing more: one exp
+ * per octave of each sample's looked-up optical depth. */
 
 #define OCCLUSION_DEPTH_IMPOSTOR 1
 #define OCCLUSION_BILLBOARD 2
