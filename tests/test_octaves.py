@@ -3,21 +3,20 @@ GPU gathers against the CPU reference with the same octaves, the fitted constant
 stored Cycles render with 16 volume bounces (tests/data/octaves_cycles.npz, made by
 ``bench/fit_octaves.py --test-data``), and the switch off giving the single-scattering image."""
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
-import bpy
 import numpy as np
 import pytest
 
-from impostor_clouds import api, scene_bridge
-from impostor_clouds.bench import configs, cycles_reference, fit_octaves
-from impostor_clouds.core.model import CloudError, RenderSettings, SceneSettings
+from impostor_clouds.bench import configs, fit_octaves
+from impostor_clouds.core.model import CloudError, RenderSettings, SceneSettings, View
 from impostor_clouds.core.octaves import FITTED, MAX_OCTAVES, SINGLE, Octaves, energy_bound, octaves_for
 from impostor_clouds.core.particles import expand_particles
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
-from render_inputs import view_of
+from render_inputs import look_at, perspective, view_of
 
 DATA = Path(__file__).resolve().parent / "data" / "octaves_cycles.npz"
 CASE = configs.CloudCase("octaves", particles=200, blocks=4, density=2.0, anisotropy=0.4, particle_radius=0.25)
@@ -122,11 +121,13 @@ def test_gpu_octaves_match_the_reference_with_the_same_octaves(mode):
 
 
 def _stored_view(width, height):
-    """The camera Cycles rendered the stored image from (fit_octaves.TEST_SHOT), in this test's file."""
+    """The camera Cycles rendered the stored image from (fit_octaves.TEST_SHOT: bench
+    cycles_reference.add_camera, lens 50 mm on a 36 mm sensor; Blender's own matrices for it
+    agree to 1.1e-6)."""
     shot = fit_octaves.shot_for(fit_octaves.TEST_CASE, fit_octaves.TEST_SHOT)
     assert (shot.width, shot.height) == (width, height)
-    camera = cycles_reference.add_camera(bpy.context.scene, shot.camera_spec())
-    return scene_bridge.view_from_camera(bpy.context.scene, camera, width, height, bpy.context.evaluated_depsgraph_get())
+    fov = 2.0 * math.atan(0.5 * 36.0 / shot.lens)
+    return View(look_at(shot.location, shot.target), perspective(fov, 1.0, 0.1, 100.0), width, height)
 
 
 # Against the stored Cycles image (fit_octaves.TEST_CASE, 32 x 32, 16 bounces, 2 x 1024 samples:
