@@ -197,7 +197,8 @@ def error_rows(name, fits, cycles, model, samples):
                      "cycles_samples": 2 * samples, "cycles_noise_rel": noise,
                      "single_rel_rmse": single_errors["rel_rmse_covered"],
                      "octaves_rel_rmse": multi_errors["rel_rmse_covered"],
-                     "single_alpha_rmse": single_errors["alpha_rmse"], "octaves_alpha_rmse": multi_errors["alpha_rmse"]})
+                     "single_alpha_rmse": single_errors["alpha_rmse"],
+                     "octaves_alpha_rmse": multi_errors["alpha_rmse"]})
     return rows
 
 
@@ -256,7 +257,8 @@ def gpu_markdown(rows, renderer):
              "| gather ms single | gather ms octaves | gather ratio |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['case']} | {r['gather']} | {100 * r['single_rel_rmse']:.1f} % | "
-                     f"{100 * r['octaves_rel_rmse']:.1f} % | {r['single_frame_ms']:.1f} | {r['octaves_frame_ms']:.1f} | "
+                     f"{100 * r['octaves_rel_rmse']:.1f} % | {r['single_frame_ms']:.1f} | "
+                     f"{r['octaves_frame_ms']:.1f} | "
                      f"{r['frame_ratio']:.2f} | {r['single_gather_ms']:.1f} | {r['octaves_gather_ms']:.1f} | "
                      f"{r['gather_ratio']:.2f} |")
     return "\n".join(lines) + "\n"

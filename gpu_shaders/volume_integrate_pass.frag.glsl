@@ -142,9 +142,10 @@ void main()
   float weight = (total > 0.0) ? 1.0 / total : 0.0;
   vec3 colour = vec3(0.0);
   vec3 albedo = material.rgb * weight;
+  float g = clamp(material.a * weight, -0.999, 0.999);
   for (int light = 0; light < lights; light++) {
     float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
-    colour += P.lights[5 * light + 3].xyz * octave_phase(cos_theta, clamp(material.a * weight, -0.999, 0.999), albedo, lit[light]);
+    colour += P.lights[5 * light + 3].xyz * octave_phase(cos_theta, g, albedo, lit[light]);
   }
   volume_out = vec4(colour * material.rgb * weight, opacity(total));
 }

@@ -115,7 +115,8 @@ def test_gpu_octaves_match_the_reference_with_the_same_octaves(mode):
     finally:
         renderer.free()
     assert np.array_equal(on[..., 3], off[..., 3])
-    gain, reference_gain = on[..., :3].sum() / off[..., :3].sum(), reference_on[..., :3].sum() / reference_off[..., :3].sum()
+    gain = on[..., :3].sum() / off[..., :3].sum()
+    reference_gain = reference_on[..., :3].sum() / reference_off[..., :3].sum()
     assert reference_gain > 2.0 and abs(gain / reference_gain - 1.0) < 0.10
     assert _rel_rmse(on, reference_on) < GPU_BOUNDS[mode]
 
