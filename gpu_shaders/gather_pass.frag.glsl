@@ -172,7 +172,7 @@ void main()
       transmittance += octave_transmittance(direct_optical_depth(light, slice_point(block, light, points[i], own)));
     }
     transmittance /= float(samples);
-    colour += radiance * octave_phase(cos_theta, block.anisotropy, block.albedo, transmittance);
+    colour += octave_phase(radiance, cos_theta, block.anisotropy, block.albedo, transmittance);
   }
   colour *= block.albedo * block.self_shadow;
   gather_out = vec4(alpha * colour, alpha);

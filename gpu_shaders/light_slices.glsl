@@ -55,11 +55,12 @@ vec4 octave_transmittance(float optical_depth)
   return transmittance;
 }
 
-/* sum_i (b albedo)^i HG(cos_theta, g c^i) light[i]: the octaves' phase-weighted light per
- * channel (core/octaves.py octave_scattering). */
-vec3 octave_phase(float cos_theta, float g, vec3 albedo, vec4 light)
+/* radiance x sum_i (b albedo)^i HG(cos_theta, g c^i) light[i]: the octaves' phase-weighted light
+ * per channel (core/octaves.py octave_scattering); octave 0 in single scattering's own order of
+ * products, so that one octave is its image bit for bit. */
+vec3 octave_phase(vec3 radiance, float cos_theta, float g, vec3 albedo, vec4 light)
 {
-  vec3 total = vec3(phase_hg(cos_theta, g) * light.x);
+  vec3 total = radiance * phase_hg(cos_theta, g) * light.x;
   vec3 energy = vec3(1.0);
   float anisotropy = 1.0;
   for (int i = 1; i < MAX_OCTAVES; i++) {
@@ -68,7 +69,7 @@ vec3 octave_phase(float cos_theta, float g, vec3 albedo, vec4 light)
     }
     energy *= P.octaves.model.z * albedo;
     anisotropy *= P.octaves.model.w;
-    total += energy * phase_hg(cos_theta, g * anisotropy) * light[i];
+    total += radiance * energy * phase_hg(cos_theta, g * anisotropy) * light[i];
   }
   return total;
 }

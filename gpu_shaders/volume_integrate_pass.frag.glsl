@@ -145,7 +145,7 @@ void main()
   float g = clamp(material.a * weight, -0.999, 0.999);
   for (int light = 0; light < lights; light++) {
     float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
-    colour += P.lights[5 * light + 3].xyz * octave_phase(cos_theta, g, albedo, lit[light]);
+    colour += octave_phase(P.lights[5 * light + 3].xyz, cos_theta, g, albedo, lit[light]);
   }
   volume_out = vec4(colour * material.rgb * weight, opacity(total));
 }

@@ -77,7 +77,8 @@ def test_octave_constants_are_checked():
 
 def test_octaves_off_is_single_scattering(isotropic):
     """Off (the default) and one octave are single scattering: the CPU reference exactly, and the
-    GPU gathers exactly the image of one octave whatever the constants."""
+    GPU gathers exactly the image of one octave whatever the constants (and, measured on 4.5
+    and 5.3, bit for bit the images of the commit before the octaves, 72fb26b)."""
     particles, view, single, _ = isotropic
     assert np.array_equal(render_continuous(particles, LIGHTS, view, octaves=SINGLE), single)
     assert not SceneSettings().multiple_scattering and not RenderSettings().multiple_scattering
