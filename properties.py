@@ -153,7 +153,8 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
     multiple_scattering: BoolProperty(
         name="Multiple Scattering", default=_SCENE_DEFAULTS.multiple_scattering,
         update=_invalidates("multiple_scattering"),
-        description="Approximate forward multiple scattering from neighbouring light-map texels")
+        description="Add the light scattered more than once, as octaves of the single scattering with less "
+                    "extinction, energy and anisotropy (fitted against Cycles with 16 volume bounces)")
     object_occlusion: BoolProperty(
         name="Object Occlusion", default=_SCENE_DEFAULTS.object_occlusion, update=_invalidates("object_occlusion"),
         description="Opaque scene objects hide the parts of the cloud behind them")
@@ -173,6 +174,11 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
         name="World Light", default=_SCENE_DEFAULTS.world_light, update=_invalidates("world_light"),
         description="The world's uniform colour (Background colour x strength) lights the clouds as sky light "
                     "from above and below; no effect with a black world")
+    scattering_octaves: IntProperty(
+        name="Scattering Octaves", default=_SCENE_DEFAULTS.scattering_octaves, min=1, max=4,
+        update=_invalidates("scattering_octaves"),
+        description="Octaves of multiple scattering when it is on: more is brighter and softer inside dense "
+                    "clouds (1 is single scattering); each costs one more exponential per light lookup")
 
     native_renders: BoolProperty(
         name="Clouds in Blender's Renders", default=True,

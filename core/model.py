@@ -92,12 +92,13 @@ class SceneSettings:
     auto_slices: bool = True                # slices from the optical thickness along the light (core/slice_count.py)
     slices: int = 16                        # light slices S, 1..64, used when auto_slices is off
     self_shadowing: bool = False            # each particle's shadowing of itself (off: docs/benchmarks.md)
-    multiple_scattering: bool = False       # the paper's neighbouring-texel forward scattering
+    multiple_scattering: bool = False       # multiple scattering as octaves (core/octaves.py), both gathers
     object_occlusion: bool = True           # opaque objects inside the cloud
     occlusion_mode: str = "DEPTH_IMPOSTOR"  # one of OCCLUSION_MODES
     gather_mode: str = "VOLUME"             # one of GATHER_MODES: the summed medium, or the paper's back to front
     final_antialias: int = 2                # samples per pixel axis of final renders (docs/accuracy.md "Aliasing")
     world_light: bool = True                # a non-black uniform world lights the clouds (core/sky.py)
+    scattering_octaves: int = 3             # octaves when multiple_scattering is on (1: single; core/octaves.FITTED)
 
     def validated(self):
         """Return self, or raise CloudError naming the first bad setting and its fix."""
@@ -105,6 +106,7 @@ class SceneSettings:
         require_int(self.final_antialias, "final_antialias", 1, 8)
         if not isinstance(self.world_light, (bool, np.bool_)):
             raise CloudError(f"world_light is {self.world_light!r}: set True or False")
+        require_int(self.scattering_octaves, "scattering_octaves", 1, 4)   # 4: octaves.MAX_OCTAVES
         if self.gather_mode not in GATHER_MODES:
             raise CloudError(f"gather_mode is {self.gather_mode!r}: use one of {', '.join(GATHER_MODES)}")
         require_int(self.slices, "slices", 1, 64)
@@ -170,6 +172,7 @@ INVALIDATES = {
     "final_antialias": UNIFORMS,            # final renders only: the viewport accumulates jittered frames
     "world_light": LIGHT_SLICES,            # adds or drops the sky lights: their slices (and light impostors,
                                             # as a sun turned on or off, by the renderer's direction keys)
+    "scattering_octaves": UNIFORMS,         # the gathers' octave loop count
 }
 
 
@@ -268,7 +271,8 @@ class RenderSettings:
     occlusion_mode: str = "DEPTH_IMPOSTOR"
     antialias: int = 1                      # gather samples per pixel axis, box-filtered (1: pixel centres;
                                             # final renders: SceneSettings.final_antialias, docs/accuracy.md "Aliasing")
-    gather_mode: str = "VOLUME"             # one of GATHER_MODES (VOLUME ignores self_shadowing, multiple_scattering)
+    gather_mode: str = "VOLUME"             # one of GATHER_MODES (VOLUME ignores self_shadowing)
+    scattering_octaves: int = 3             # octaves when multiple_scattering is on (core/octaves.FITTED)
 
 
 def orthonormal_basis(direction):

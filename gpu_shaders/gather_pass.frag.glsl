@@ -2,7 +2,8 @@
  * passes the block centre gives (od, front, back) and the block's depth profile; the ray interval
  * is clipped by the near and far planes and the scene depth; sample points in the block (see
  * main) are lit through the light slices; equation 1 comes out premultiplied for ALPHA_PREMULT
- * blending. */
+ * blending. Multiple scattering (the octaves, light_slices.glsl) fetches nothing more: one exp
+ * per octave of each sample's looked-up optical depth. */
 
 #define OCCLUSION_DEPTH_IMPOSTOR 1
 #define OCCLUSION_BILLBOARD 2
@@ -76,44 +77,14 @@ SlicePoint slice_point(Block block, int light, vec3 point, Profile own)
   return s;
 }
 
-/* Transmittance from the light: optical depth interpolated between the enclosing slices, times
- * the light's optical depth scale (record 4's z: 1 for a sun, k for a sky light), then exp. */
-float direct_transmittance(int light, SlicePoint s)
+/* Optical depth from the light: interpolated between the enclosing slices, less what the slices
+ * wrongly hold of the block's own shadow, times the light's optical depth scale (record 4's z:
+ * 1 for a sun, k for a sky light, core/sky.py). */
+float direct_optical_depth(int light, SlicePoint s)
 {
   float optical_depth = mix(slice_optical_depth(light, s.k_lo, s.uv), slice_optical_depth(light, s.k_hi, s.uv),
                             s.weight);
-  return exp(-P.lights[5 * light + 4].z * max(optical_depth - s.excluded, 0.0));
-}
-
-/* The paper's multiple forward scattering: the transmittance of the enclosing slices' texels
- * around the point, each weighted by the phase function from the texel toward the point, where
- * that weight is not negligible (a normalised, phase-shaped blur of the light). */
-float scattered_transmittance(Block block, int light, SlicePoint s)
-{
-  float z0 = P.lights[5 * light + 2].w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
-  float slices = P.viewport.z;
-  float texel = 1.0 / P.options.w;
-  float peak = phase_hg(1.0, block.anisotropy);
-  float transmittance = 0.0;
-  for (int side = 0; side < 2; side++) {
-    int k = (side == 0) ? s.k_lo : s.k_hi;
-    /* Distance along the light from the slice to the point, at least half a slice. */
-    float dz = max(abs(s.depth - slice_depth(float(k), z0, z1, slices)), 0.5 * (z1 - z0) / slices);
-    float sum = 0.0, weights = 0.0;
-    for (int j = -MS_RADIUS; j <= MS_RADIUS; j++) {
-      for (int i = -MS_RADIUS; i <= MS_RADIUS; i++) {
-        float rho = length(vec2(i, j)) * texel * size;
-        float w = phase_hg(dz / sqrt(dz * dz + rho * rho), block.anisotropy);
-        if (w >= 1e-2 * peak) {
-          sum += w * exp(-P.lights[5 * light + 4].z
-                         * max(slice_optical_depth(light, k, s.uv + vec2(i, j) * texel) - s.excluded, 0.0));
-          weights += w;
-        }
-      }
-    }
-    transmittance += ((side == 0) ? 1.0 - s.weight : s.weight) * sum / weights;
-  }
-  return transmittance;
+  return P.lights[5 * light + 4].z * max(optical_depth - s.excluded, 0.0);
 }
 
 Block fetch_block(int index)
@@ -196,20 +167,15 @@ void main()
     vec3 radiance = P.lights[5 * light + 3].xyz;
     float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
     Profile own = light_profile(block, light, median_point);
-    float transmittance = 0.0;
+    /* Per octave (light_slices.glsl), the mean over the samples of the light's transmittance. */
+    vec4 transmittance = vec4(0.0);
     for (int i = 0; i < samples; i++) {
-      transmittance += direct_transmittance(light, slice_point(block, light, points[i], own));
+      transmittance += octave_transmittance(direct_optical_depth(light, slice_point(block, light, points[i], own)));
     }
     transmittance /= float(samples);
-    if (P.options.y > 0.5) {
-      /* Forward scattering changes the light by what the blur adds at the median sample (the
-       * blur is costly; once per fragment and light). */
-      SlicePoint s = slice_point(block, light, median_point, own);
-      transmittance = clamp(transmittance + scattered_transmittance(block, light, s) - direct_transmittance(light, s),
-                            0.0, 1.0);
-    }
-    /* Record 4's w scales g: 1 for a sun, 0 (isotropic) for a sky light. */
-    colour += radiance * phase_hg(cos_theta, block.anisotropy * P.lights[5 * light + 4].w) * transmittance;
+    /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light. */
+    colour += octave_phase(radiance, cos_theta, block.anisotropy * P.lights[5 * light + 4].w, block.albedo,
+                           transmittance);
   }
   colour *= block.albedo * block.self_shadow;
   gather_out = vec4(alpha * colour, alpha);
