@@ -167,12 +167,20 @@ def _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialia
                  allow_large)
     blocks = scene_bridge.merged_block_set(clouds, depsgraph)
     settings = replace(scene_bridge.render_settings(scene, clouds), antialias=antialias)
-    frame = {"clouds": clouds, "view": view, "blocks": blocks, "lights": scene_bridge.sun_lights(scene, depsgraph),
-             "settings": settings, "occluders": None, "occluders_ms": 0.0}
-    if depth_layer is not None and (depth_layer or settings.object_occlusion):
+    lights = scene_bridge.sun_lights(scene, depsgraph)
+    frame = {"clouds": clouds, "view": view, "blocks": blocks, "lights": lights, "settings": settings,
+             "occluders": None, "occluders_ms": 0.0,
+             # The suns that can cast the clouds' shadow on the scene: those with radiance.
+             "shadow_suns": [name for name, light in zip(scene_bridge.sun_light_names(depsgraph), lights)
+                             if np.any(np.asarray(light.radiance) > 0)]}
+    if depth_layer is not None and (depth_layer or settings.object_occlusion or frame["shadow_suns"]):
         start = time.perf_counter()
-        region = None if depth_layer else ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution),
-                                                                 view)
+        region = None
+        if not depth_layer:
+            spheres = block_spheres(blocks, settings.impostor_resolution)
+            occlusion = ScreenRegion.of_spheres(*spheres, view) if settings.object_occlusion else None
+            region = compositing.ShadowRegion(occlusion, view, *spheres,
+                                              [light.direction for light in lights if np.any(np.asarray(light.radiance) > 0)])
         frame["occluders"] = compositing.occluder_triangles(depsgraph, view, clouds, region)
         frame["occluders_ms"] = (time.perf_counter() - start) * 1000.0
     return frame
@@ -254,10 +262,16 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
         "height": height,
     }
     if with_scene:
+        shadow_start = time.perf_counter()
+        shadows, info["counters"]["shadows"] = compositing.sun_shadows(renderer, depth, view, antialias,
+                                                                       frame["shadow_suns"])
+        info["timings"]["shadow"] = (time.perf_counter() - shadow_start) * 1000.0
+        info["counters"]["shadow_renders"] = len(shadows)
         pixel_depth = None if depth is None else SceneDepth(nearest_depth(depth.depth, antialias), None)
         image, layers = compositing.over_scene(scene, camera, result.image, pixel_depth, clouds,
-                                               transmittance=result.transmittance)
+                                               transmittance=result.transmittance, shadows=shadows)
         info["timings"].update(layers.pop("timings"), scene_depth=depth_ms)
-        info.update(layers, transmittance=result.transmittance)
+        info.update(layers, transmittance=result.transmittance,
+                    shadows={name: transmittance for name, transmittance in shadows})
         return image, info
     return result.image, info

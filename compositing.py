@@ -17,9 +17,12 @@ import bpy
 import numpy as np
 
 from .bundled import bundled_module
-from .core.model import CloudError
+from .core.culling import frustum_planes
+from .core.model import CloudError, orthonormal_basis
 from .core.particles import translated_view
+from .core.supersample import box_downsample, supersampled_view
 from .gpu_shaders.scene_depth_pass import SceneDepthPass
+from .gpu_shaders.shadow_pass import ShadowPass, could_be_shadowed, depth_texture
 from .scene_bridge import evaluated_depsgraph, scene_camera
 from .scene_depth import opaque_triangles
 
@@ -28,6 +31,10 @@ EXR_CLOUD_LAYER = "cloud"
 EXR_DEPTH_CHANNEL = "depth.Z"
 
 _depth_pass = None  # one SceneDepthPass for every frame, so its targets are reused
+_shadow_pass = None  # one ShadowPass for every frame (cloud shadows on the scene)
+# A sun whose transmittance stays above this at every surface pixel casts no shadow worth a
+# second render of the scene (1e-4 of its light: below an 8-bit step).
+UNSHADOWED = 1.0 - 1e-4
 
 
 def oiio():
@@ -257,12 +264,91 @@ def scene_depth(scene, view, clouds, region=None):
     return depth_of_occluders(triangles, view)
 
 
+class ShadowRegion:
+    """What a composite's scene depth must hold: the objects that may hide the clouds
+    (``occlusion``, a ScreenRegion, or None for none) and, for cloud shadows, every object in
+    view that may lie in a sun's shadow of the clouds: inside the prism the block spheres
+    (``centres``, ``radii``) sweep along the sun, from their light-side bound on (what
+    light_pass.light_map_bounds encloses). Used as a ScreenRegion by scene_depth.opaque_triangles."""
+
+    def __init__(self, occlusion, view, centres, radii, directions):
+        self.occlusion = occlusion
+        self.planes = frustum_planes(view)
+        centres, radii = np.asarray(centres, dtype=float).reshape(-1, 3), np.asarray(radii, dtype=float)
+        self.prisms = []
+        for direction in directions if len(centres) else ():
+            frame = np.array(orthonormal_basis(direction))
+            local = centres @ frame.T
+            self.prisms.append((frame, (local - radii[:, None]).min(axis=0), (local + radii[:, None]).max(axis=0)))
+        # Not None while anything can matter (occluder_triangles then draws what overlaps_boxes keeps).
+        self.rectangle = (0, 0, view.width - 1, view.height - 1) if self.prisms else \
+            None if occlusion is None else occlusion.rectangle
+
+    def overlaps_boxes(self, corners):
+        """(K,) bool: each box (K, C, 3 world corners) may hide the clouds or take their shadow in view."""
+        corners = np.asarray(corners, dtype=float).reshape(len(corners), -1, 3)
+        hit = np.zeros(len(corners), dtype=bool)
+        if self.occlusion is not None and self.occlusion.rectangle is not None:
+            hit |= self.occlusion.overlaps_boxes(corners)
+        # In view unless wholly outside one frustum plane (conservative).
+        side = corners @ self.planes[:, :3].T + self.planes[:, 3]
+        in_view = ~np.any(np.all(side < 0.0, axis=1), axis=1)
+        for frame, lo, hi in self.prisms:
+            local = corners @ frame.T
+            hit |= (in_view & np.all(local[..., :2].max(axis=1) >= lo[:2], axis=1)
+                    & np.all(local[..., :2].min(axis=1) <= hi[:2], axis=1) & (local[..., 2].max(axis=1) > lo[2]))
+        return hit
+
+
+def sun_shadows(renderer, depth, view, subpixels, sun_names):
+    """The cloud shadows of the frame ``renderer`` just rendered: ``(shadows, state)``, shadows a
+    list of (sun name, (H, W) float32 transmittance at the surface, the mean over each pixel's
+    surface sub-pixels, 1 where none) for each lit sun (``sun_names``, in the order of the
+    frame's lights with radiance) that shadows a visible surface, state "ran" or "skipped" (no
+    surface can be in a shadow: the cheap test of shadow_pass.could_be_shadowed, no pass drawn).
+    ``depth``: the frame's SceneDepth at ``subpixels`` times ``view``'s size, or None."""
+    global _shadow_pass
+    slices, origin = renderer.frame_light_slices()
+    if depth is None or slices is None or _inside_render:
+        return [], "skipped"
+    fine = supersampled_view(view, subpixels)
+    candidates = could_be_shadowed(depth.depth, fine, slices, origin)
+    if not np.any(candidates):
+        return [], "skipped"
+    if _shadow_pass is None:
+        _shadow_pass = ShadowPass()
+    texture = depth.texture if depth.texture is not None else depth_texture(depth.depth)
+    transmittance = _shadow_pass.render(texture, fine, slices, origin)
+    surface = np.isfinite(depth.depth).astype(np.float32)
+    covered = box_downsample(surface, subpixels)
+    shadows = []
+    for name, candidate, fine_t in zip(sun_names, candidates, transmittance):
+        pixel_t = np.where(covered > 0, box_downsample(fine_t * surface, subpixels) / np.maximum(covered, 1e-30), 1.0)
+        if candidate and pixel_t.min() < UNSHADOWED:
+            shadows.append((name, np.clip(pixel_t, 0.0, 1.0).astype(np.float32)))
+    return shadows, "ran"
+
+
+def shadowed_scene(lit, unlit_by_sun, shadows):
+    """The scene's render ``lit`` (H, W, 4) with each shadowing sun's direct light scaled by its
+    transmittance: lit + sum over suns of (T - 1) (lit - the render without that sun). Linear
+    light makes this exact per sun; alpha is the same in every render and stays."""
+    image = np.array(lit, dtype=np.float32, copy=True)
+    for (name, transmittance), unlit in zip(shadows, unlit_by_sun):
+        image[..., :3] += (transmittance - 1.0)[..., None] * (lit[..., :3] - unlit[..., :3])
+    image[..., :3] = np.maximum(image[..., :3], 0.0)   # render noise in several suns' differences
+    return image
+
+
 def release_gpu():
-    """Free the scene depth pass's GPU targets (the next frame makes new ones)."""
-    global _depth_pass
+    """Free the scene depth and shadow passes' GPU targets (the next frame makes new ones)."""
+    global _depth_pass, _shadow_pass
     if _depth_pass is not None:
         _depth_pass.free()
         _depth_pass = None
+    if _shadow_pass is not None:
+        _shadow_pass.free()
+        _shadow_pass = None
 
 
 def render_size(scene):
@@ -279,20 +365,26 @@ def check_scene_size(scene, width, height):
                          "leave width and height out (or set the scene's resolution)")
 
 
-def over_scene(scene, camera, cloud, depth, clouds, transmittance=None):
+def over_scene(scene, camera, cloud, depth, clouds, transmittance=None, shadows=()):
     """The cloud image over the scene's own render: (composite, layers) with layers ``cloud``,
-    ``scene_depth`` ((H, W), inf where empty) and ``timings`` (ms: ``scene_render``, ``composite``);
-    ``transmittance``: see composite."""
+    ``scene_depth`` ((H, W), inf where empty) and ``timings`` (ms: ``scene_render``,
+    ``shadow_render``, ``composite``); ``transmittance``: see composite. ``shadows`` (sun_shadows):
+    the scene is rendered once more per shadowing sun, without it, for shadowed_scene."""
     start = time.perf_counter()
     background = render_scene(scene, hidden=clouds, camera=camera)
     rendered = time.perf_counter()
+    if shadows:
+        unlit = [render_scene(scene, hidden=[*clouds, bpy.data.objects[name]], camera=camera) for name, _ in shadows]
+        background = shadowed_scene(background, unlit, shadows)
+    shadowed = time.perf_counter()
     image = composite(cloud, background, transmittance)
     done = time.perf_counter()
     height, width = cloud.shape[:2]
     return image, {
         "cloud": cloud,
         "scene_depth": depth.depth if depth is not None else np.full((height, width), np.inf, dtype=np.float32),
-        "timings": {"scene_render": (rendered - start) * 1e3, "composite": (done - rendered) * 1e3},
+        "timings": {"scene_render": (rendered - start) * 1e3, "shadow_render": (shadowed - rendered) * 1e3,
+                    "composite": (done - shadowed) * 1e3},
     }
 
 

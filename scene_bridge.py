@@ -185,6 +185,13 @@ def sun_lights(scene, depsgraph, for_viewport=False):
     return lights
 
 
+def sun_light_names(depsgraph, for_viewport=False):
+    """The names of the suns ``sun_lights`` returns, in its order (the objects a composite hides
+    for its render without the cloud-casting suns, compositing.py)."""
+    return [obj.name for obj in sorted(depsgraph.view_layer.objects, key=lambda o: o.name)
+            if obj.type == "LIGHT" and obj.data.type == "SUN" and _visible(obj, depsgraph.view_layer, for_viewport)]
+
+
 # -- clouds ------------------------------------------------------------------------------------
 
 def cloud_objects(scene, view_layer=None, for_viewport=False):

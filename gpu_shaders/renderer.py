@@ -175,6 +175,14 @@ class CloudRenderer:
         self.camera_tolerance = float(camera_tolerance)
         self.light_tolerance = float(light_tolerance)
         self._camera, self._light_impostors, self._slices = _Kept(), _Kept(), _Kept()
+        self._frame_light = (None, np.zeros(3))
+
+    def frame_light_slices(self):
+        """(LightSlices or None, origin (3,)) of the last frame: its light slices (one LightMap per
+        lit sun, in the order of the lights given; None without a lit sun or a block), valid until
+        the next frame or free(), in the world translated so ``origin`` is its origin
+        (core.particles.recentred)."""
+        return self._frame_light
 
     def forget(self):
         """Drop every kept result (the next frame recomputes all passes; GPU targets stay)."""
@@ -234,7 +242,7 @@ class CloudRenderer:
         check_view(view)
         check_settings(settings)
         # float32 shader arithmetic on numbers of the cloud's size, wherever it is in the world.
-        blocks, view, _ = recentred(blocks, view)
+        blocks, view, origin = recentred(blocks, view)
         if any(np.any(radiance < 0) for _, radiance in checked):
             raise CloudError("a sun's radiance is negative: give colour times strength of at least 0")
         lit = [light for light, (_, radiance) in zip(lights, checked) if np.any(radiance > 0)]
@@ -251,6 +259,7 @@ class CloudRenderer:
         try:
             texture = self._passes(blocks, lit, lit_directions, view, settings, depth_texture, depth_map,
                                    timings, counters)
+            self._frame_light = (self._slices.value if counters["light"] != "none" else None, origin)
         finally:
             gpu.state.blend_set(state[0])
             gpu.state.depth_test_set(state[1])
@@ -360,3 +369,4 @@ class CloudRenderer:
         for part in self._passes_held():
             part.free()
         self.forget()
+        self._frame_light = (None, np.zeros(3))

@@ -1,0 +1,52 @@
+/* The cloud's transmittance toward each sun at the scene's visible surface points
+ * (shadow_pass.py): per pixel the surface's view depth gives its world position on the pixel's
+ * camera ray, and the light slices the optical depth from the sun down to it.
+ *
+ * Texture fetches per fragment: scene depth 1; per sun of this draw (up to 4) 2 bank fetches
+ * (the two enclosing slices; 1 where the point is before the first slice, 0 outside the light
+ * map's window or without a surface): at most 1 + 4 x 2 = 9. */
+
+#define EMPTY_HALF 5e29
+
+/* Optical depth from light `light` down to world `point`: 0 outside the light map's window or
+ * before its first slice, linear between the two enclosing slices, the full optical depth of
+ * the last slice where the point lies beyond it. */
+float surface_optical_depth(int light, vec3 point)
+{
+  vec4 light_u = P.lights[5 * light + 0];
+  vec4 light_v = P.lights[5 * light + 1];
+  vec4 light_d = P.lights[5 * light + 2];
+  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
+  float slices = P.params.x;
+  vec2 uv = (vec2(dot(point, light_u.xyz), dot(point, light_v.xyz)) - vec2(light_u.w, light_v.w)) / size;
+  if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) {
+    return 0.0;
+  }
+  float kf = clamp((dot(point, light_d.xyz) - z0) / (z1 - z0) * slices, 0.0, slices);
+  int k_lo = min(int(floor(kf)), int(slices) - 1);
+  float od_hi = slice_optical_depth(light, k_lo + 1, uv);
+  float od_lo = slice_optical_depth(light, k_lo, uv);
+  return mix(od_lo, od_hi, kf - float(k_lo));
+}
+
+void main()
+{
+  ivec2 pixel = ivec2(gl_FragCoord.xy);
+  float depth = texelFetch(scene_depth, pixel, 0).r;
+  vec4 transmittance = vec4(1.0);
+  if (depth < EMPTY_HALF) {
+    vec3 origin, ray;
+    float ray_length;
+    camera_ray(P.inverse_view_projection, P.viewport.xy, gl_FragCoord.xy, origin, ray, ray_length);
+    float origin_depth = dot(P.depth_row, vec4(origin, 1.0));
+    vec3 point = origin + (depth - origin_depth) / dot(P.depth_row.xyz, ray) * ray;
+    int first = int(P.viewport.w);
+    int count = int(P.viewport.z);
+    for (int c = 0; c < 4; c++) {
+      if (first + c < count) {
+        transmittance[c] = exp(-surface_optical_depth(first + c, point));
+      }
+    }
+  }
+  shadow_out = transmittance;
+}

@@ -1,0 +1,159 @@
+"""Cloud shadows on the scene (README "Rendering", docs/benchmarks.md "Cloud shadows"): per pixel
+the cloud's transmittance toward each lit sun at the visible opaque surface, one full-screen pass.
+
+The scene depth (scene_depth_pass.py: linear view depth per pixel) and the camera's inverse
+matrices give the surface's world position; the frame's light slices (light_pass.py, read by
+light_slices.glsl as the gathers do) give the optical depth from the sun down to it: 0 outside
+the light map's window or before its first slice, the full optical depth where the point is
+beyond the last. Output: exp(-optical depth), four suns per RGBA32F draw; 1 where no surface.
+
+``could_be_shadowed`` is the cheap CPU test that lets a composite skip the pass and the scene's
+second render: no surface pixel lies in a light map's window behind its first slice.
+"""
+
+import gpu
+import numpy as np
+
+from ..core.model import CloudError
+from ..core.particles import translated_view
+from ..core.rays import camera_rays, ray_t_from_view_depth, view_projection
+from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS
+from .light_pass import MAX_COLOR_SLOTS
+from .scene_depth_pass import EMPTY_DEPTH
+from .textures import float_texture, quad_batch, read_texture, shader_source, uniform_block
+from .volume_integrate_pass import light_records
+
+SUNS_PER_DRAW = 4
+
+
+def _typedefs():
+    return f"""
+struct ShadowParams {{
+  mat4 inverse_view_projection;
+  vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
+  vec4 viewport;           /* width, height, light count, first light of this draw */
+  vec4 params;             /* light slices S, -, -, - */
+  vec4 bank_atlas;         /* the light banks' Atlas (textures.py) */
+  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile */
+}};
+"""
+
+
+def _shader():
+    interface = gpu.types.GPUStageInterfaceInfo("shadow_interface")
+    interface.smooth("VEC2", "unused_uv")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.typedef_source(_typedefs())
+    info.uniform_buf(0, "ShadowParams", "P")
+    info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
+    info.sampler(0, "FLOAT_2D", "scene_depth")
+    for slot in range(MAX_COLOR_SLOTS):
+        info.sampler(slot + 1, "FLOAT_2D", f"bank{slot}")
+    info.vertex_in(0, "VEC2", "corner")
+    info.vertex_out(interface)
+    info.fragment_out(0, "VEC4", "shadow_out")
+    info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
+    info.fragment_source(shader_source("atlas.glsl", "block_ray.glsl", "light_slices.glsl",
+                                       "shadow_pass.frag.glsl"))
+    return gpu.shader.create_from_info(info)
+
+
+def surface_points(depth, view):
+    """(H, W, 3) world positions of the surfaces of a view depth map (H, W) of ``view``, and the
+    (H, W) mask of the pixels that have one (depth finite)."""
+    origins, directions = camera_rays(view)
+    t = ray_t_from_view_depth(view, depth)
+    seen = np.isfinite(t)
+    return origins + np.where(seen, t, 0.0)[..., None] * directions, seen
+
+
+def could_be_shadowed(depth, view, light_slices, origin):
+    """(L,) bool per light map of ``light_slices`` (whose world is translated by ``origin``,
+    CloudRenderer.frame_light_slices): whether any surface pixel of ``depth`` (H, W view depth,
+    inf where empty) lies inside its window and behind its first slice, where the cloud may
+    shadow it."""
+    if light_slices is None or not light_slices.maps or depth is None:
+        return np.zeros(0 if light_slices is None else len(light_slices.maps), dtype=bool)
+    points, seen = surface_points(depth, view)
+    points = points[seen] - np.asarray(origin, dtype=float)
+    result = []
+    for light_map in light_slices.maps:
+        local = points @ np.asarray(light_map.frame, dtype=float).T
+        u0, v0, size = light_map.window
+        inside = ((local[:, 0] >= u0) & (local[:, 0] <= u0 + size) & (local[:, 1] >= v0)
+                  & (local[:, 1] <= v0 + size) & (local[:, 2] > light_map.depth_range[0]))
+        result.append(bool(np.any(inside)))
+    return np.array(result, dtype=bool)
+
+
+class ShadowPass:
+    """Renders the suns' transmittance at the scene's surfaces; keeps its shader and target."""
+
+    def __init__(self):
+        self._shader = self._batch = self._placeholder = None
+        self._target = self._framebuffer = None
+
+    def _prepare(self, width, height):
+        if self._shader is None:
+            self._shader = _shader()
+            self._batch = quad_batch(self._shader)
+            self._placeholder = float_texture(np.zeros((1, 1, 4)))
+        if self._target is None or (self._target.width, self._target.height) != (width, height):
+            self._target = gpu.types.GPUTexture((width, height), format="RGBA32F")
+            self._framebuffer = gpu.types.GPUFrameBuffer(color_slots=(self._target,))
+
+    def render(self, depth_texture, view, light_slices, origin):
+        """(L, H, W) float32 transmittance toward each of the L light maps of ``light_slices``
+        (in the world translated by ``origin``) at the surfaces of ``depth_texture`` (R32F view
+        depth of ``view``'s size, EMPTY_DEPTH where none: 1 there)."""
+        width, height = int(view.width), int(view.height)
+        if (depth_texture.width, depth_texture.height) != (width, height) or depth_texture.format != "R32F":
+            raise CloudError(f"scene depth texture is {depth_texture.width}x{depth_texture.height} "
+                             f"{depth_texture.format}: give an R32F texture of the view's size ({width}x{height})")
+        maps = light_slices.maps
+        if len(maps) > MAX_LIGHTS:
+            raise CloudError(f"{len(maps)} sun lights with radiance: the cloud renderer takes at most {MAX_LIGHTS}")
+        if not maps:
+            return np.ones((0, height, width), dtype=np.float32)
+        self._prepare(width, height)
+        # The slices' world: float32 arithmetic on numbers about the cloud's size (recentred).
+        local_view = translated_view(view, origin)
+        view_matrix = np.asarray(local_view.view_matrix, dtype=float)
+        records = light_records(maps, light_slices)
+        shader = self._shader
+        layers = []
+        state = (gpu.state.blend_get(), gpu.state.depth_test_get())
+        try:
+            gpu.state.depth_test_set("NONE")
+            gpu.state.blend_set("NONE")
+            for first in range(0, len(maps), SUNS_PER_DRAW):
+                params = uniform_block(np.linalg.inv(view_projection(local_view)), -view_matrix[2],
+                                       (width, height, len(maps), first), (light_slices.slices, 0.0, 0.0, 0.0),
+                                       light_slices.atlas.glsl(), records)
+                with self._framebuffer.bind():
+                    gpu.state.viewport_set(0, 0, width, height)
+                    shader.bind()
+                    shader.uniform_block("P", params)
+                    shader.uniform_sampler("scene_depth", depth_texture)
+                    for slot in range(MAX_COLOR_SLOTS):
+                        bank = light_slices.banks[slot] if slot < len(light_slices.banks) else self._placeholder
+                        shader.uniform_sampler(f"bank{slot}", bank)
+                    self._batch.draw(shader)
+                texels = read_texture(self._target)
+                layers += [texels[..., c] for c in range(min(SUNS_PER_DRAW, len(maps) - first))]
+        finally:
+            gpu.state.blend_set(state[0])
+            gpu.state.depth_test_set(state[1])
+        return np.stack(layers).astype(np.float32)
+
+    def texture_bytes(self):
+        return 0 if self._target is None else self._target.width * self._target.height * 16
+
+    def free(self):
+        self._shader = self._batch = self._placeholder = None
+        self._target = self._framebuffer = None
+
+
+def depth_texture(depth):
+    """An R32F texture of a view depth map (H, W), EMPTY_DEPTH where inf."""
+    return float_texture(np.minimum(np.asarray(depth, dtype=np.float32), EMPTY_DEPTH)[..., None], format="R32F")
