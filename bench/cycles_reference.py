@@ -118,6 +118,27 @@ def add_volume(scene, vdb_path, albedo, anisotropy):
     return obj
 
 
+def add_ground_plane(scene, height, size):
+    """A square plane of side ``size`` at z = ``height`` (normal +Z) with a white Diffuse BSDF
+    (the cloud-shadow validation's ground: docs/benchmarks.md "Cloud shadows")."""
+    half = 0.5 * float(size)
+    mesh = bpy.data.meshes.new("bench_ground")
+    mesh.from_pydata([(-half, -half, height), (half, -half, height), (half, half, height), (-half, half, height)],
+                     [], [(0, 1, 2, 3)])
+    material = bpy.data.materials.new("bench_ground")
+    material.use_nodes = True
+    nodes = material.node_tree.nodes
+    nodes.clear()
+    diffuse = nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    output = nodes.new("ShaderNodeOutputMaterial")
+    material.node_tree.links.new(diffuse.outputs[0], output.inputs["Surface"])
+    mesh.materials.append(material)
+    obj = bpy.data.objects.new("bench_ground", mesh)
+    scene.collection.objects.link(obj)
+    return obj
+
+
 def volume_scene(job):
     """A fresh scene holding the job's camera, sun and volume (the window shows it)."""
     scene = bpy.data.scenes.new("bench_volume")
@@ -128,6 +149,8 @@ def volume_scene(job):
     for light in job["lights"]:
         add_sun(scene, light["direction"], light["strength"], light.get("color", (1.0, 1.0, 1.0)))
     add_volume(scene, job["vdb"], job["albedo"], job["anisotropy"])
+    if job.get("ground_plane"):   # {"height", "size"}: the medium over a white diffuse plane
+        add_ground_plane(scene, job["ground_plane"]["height"], job["ground_plane"]["size"])
     # Cycles ray-marches the grid in steps of voxel size x this rate (4.5).
     scene.cycles.volume_step_rate = float(job.get("step_rate", 1.0))
     scene.cycles.volume_max_steps = 4096
@@ -256,7 +279,7 @@ def run_cycles_jobs(jobs, jobs_path, timeout=3600):
 # Script mode: render the jobs of a JSON file (run by the benchmark under Blender 4.5)
 
 def render_jobs(jobs_path):
-    """Each job (dict): vdb, camera, lights, albedo, anisotropy, and ``renders``: a list of
+    """Each job (dict): vdb, camera, lights, albedo, anisotropy, optional ground_plane, and ``renders``: a list of
     {samples, seed, exr, optional volume_bounces}. Writes ``<jobs_path>.out.json``: per render its seconds, and Blender's
     version."""
     with open(jobs_path) as f:
