@@ -263,7 +263,7 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     }
     if with_scene:
         shadow_start = time.perf_counter()
-        shadows, info["counters"]["shadows"] = compositing.sun_shadows(renderer, depth, view, antialias,
+        shadows, info["counters"]["shadows"] = compositing.sun_shadows(scene, renderer, depth, view, antialias,
                                                                        frame["shadow_suns"])
         info["timings"]["shadow"] = (time.perf_counter() - shadow_start) * 1000.0
         info["counters"]["shadow_renders"] = len(shadows)

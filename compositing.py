@@ -300,16 +300,18 @@ class ShadowRegion:
         return hit
 
 
-def sun_shadows(renderer, depth, view, subpixels, sun_names):
-    """The cloud shadows of the frame ``renderer`` just rendered: ``(shadows, state)``, shadows a
+def sun_shadows(scene, renderer, depth, view, subpixels, sun_names):
+    """The cloud shadows on ``scene`` of the frame ``renderer`` just rendered: ``(shadows, state)``, shadows a
     list of (sun name, (H, W) float32 transmittance at the surface, the mean over each pixel's
     surface sub-pixels, 1 where none) for each lit sun (``sun_names``, in the order of the
     frame's lights with radiance) that shadows a visible surface, state "ran" or "skipped" (no
-    surface can be in a shadow: the cheap test of shadow_pass.could_be_shadowed, no pass drawn).
+    surface can be in a shadow: the cheap test of shadow_pass.could_be_shadowed, no pass drawn;
+    or a Workbench scene, which the suns do not light).
     ``depth``: the frame's SceneDepth at ``subpixels`` times ``view``'s size, or None."""
     global _shadow_pass
     slices, origin = renderer.frame_light_slices()
-    if depth is None or slices is None or _inside_render:
+    if depth is None or slices is None or scene.render.engine == "BLENDER_WORKBENCH":
+        # Workbench lights by its studio light or matcap, never by the scene's suns.
         return [], "skipped"
     fine = supersampled_view(view, subpixels)
     candidates = could_be_shadowed(depth.depth, fine, slices, origin)
@@ -327,6 +329,14 @@ def sun_shadows(renderer, depth, view, subpixels, sun_names):
         if candidate and pixel_t.min() < UNSHADOWED:
             shadows.append((name, np.clip(pixel_t, 0.0, 1.0).astype(np.float32)))
     return shadows, "ran"
+
+
+def without_suns(scene, lit, shadows, clouds, camera=None):
+    """``lit`` (the scene's render without the ``clouds``) with the cloud ``shadows``
+    (sun_shadows): one more render of the scene per shadowing sun, without it, then
+    shadowed_scene."""
+    unlit = [render_scene(scene, hidden=[*clouds, bpy.data.objects[name]], camera=camera) for name, _ in shadows]
+    return shadowed_scene(lit, unlit, shadows)
 
 
 def shadowed_scene(lit, unlit_by_sun, shadows):
@@ -373,9 +383,8 @@ def over_scene(scene, camera, cloud, depth, clouds, transmittance=None, shadows=
     start = time.perf_counter()
     background = render_scene(scene, hidden=clouds, camera=camera)
     rendered = time.perf_counter()
-    if shadows:
-        unlit = [render_scene(scene, hidden=[*clouds, bpy.data.objects[name]], camera=camera) for name, _ in shadows]
-        background = shadowed_scene(background, unlit, shadows)
+    if shadows and not _inside_render:   # inside, native_render.py renders them after Blender's render
+        background = without_suns(scene, background, shadows, clouds, camera)
     shadowed = time.perf_counter()
     image = composite(cloud, background, transmittance)
     done = time.perf_counter()

@@ -16,7 +16,11 @@ What works where (measured, bpy 4.5.17 and 5.3.1 wheels, Workbench, EEVEE, Cycle
 - A one-frame job (F12 from a script, ``write_still``, ``-f N``) is composited in
   ``render_complete``: the Render Result read back linear, the clouds over it, the written file
   written again with the scene's output settings and colour management (atomically), and the
-  composite put in the "Impostor Clouds Render" image.
+  composite put in the "Impostor Clouds Render" image. The clouds' shadows on the scene
+  (compositing.sun_shadows: their transmittance drawn in ``render_pre``) need one more render
+  per shadowing sun, without it: a render started in ``render_complete`` works (4.5.17, 5.3.1),
+  one started in ``render_pre`` or ``render_write`` of an animation crashed the process, so
+  animation frames rendered by Blender have no cloud shadows (a message; the script's have).
 - In the interface renders run in a thread: nothing is drawn or changed there. After F12 a
   one-shot timer (handlers.py) composites on the main thread into "Impostor Clouds Render" and
   shows it in an Image Editor (not testable in the wheel, which has no interface).
@@ -54,9 +58,11 @@ def job_started(scene):
 
 
 def cloud_layer(scene):
-    """The clouds of the current frame occluded by the scene, drawn now: (cloud, transmittance),
-    render_frame's ``cloud`` layer (premultiplied linear, (H, W, 4)) and its transmittance over
-    the scene's sub-pixels (compositing.composite)."""
+    """The clouds of the current frame occluded by the scene, drawn now: (cloud, transmittance,
+    shadows), render_frame's ``cloud`` layer (premultiplied linear, (H, W, 4)), its transmittance
+    over the scene's sub-pixels (compositing.composite) and its ``shadows`` (sun name:
+    transmittance at the surfaces, compositing.sun_shadows; the renders without those suns
+    come after Blender's render, in ``over_render``)."""
     depsgraph = scene_bridge.evaluated_depsgraph(scene)
     if depsgraph.scene_eval.frame_current != scene.frame_current:
         # An animation job moves the render's own depsgraph to the frame, not the one read here.
@@ -66,12 +72,18 @@ def cloud_layer(scene):
     # A copy: the renderer's image may alias a GPU read-back buffer that the next frame reuses.
     transmittance = info["transmittance"]
     return (np.array(info["cloud"], dtype=np.float32, copy=True),
-            None if transmittance is None else np.array(transmittance, dtype=np.float32, copy=True))
+            None if transmittance is None else np.array(transmittance, dtype=np.float32, copy=True),
+            list(info["shadows"].items()))
 
 
-def over_render(layer, scene_image):
-    """The ``cloud_layer`` over Blender's own render (or one of its EXR's RGBA)."""
-    cloud, transmittance = layer
+def over_render(layer, scene_image, scene=None):
+    """The ``cloud_layer`` over Blender's own render (or one of its EXR's RGBA). Given ``scene``
+    (after the job's render: a render may start again) the clouds' shadows too, one more render
+    of the scene per shadowing sun (compositing.without_suns); between the frames of an
+    animation a render crashed the next frame (bpy 4.5.17 and 5.3.1), so those have none."""
+    cloud, transmittance, shadows = layer
+    if shadows and scene is not None:
+        scene_image = compositing.without_suns(scene, scene_image, shadows, scene_bridge.cloud_objects(scene))
     return compositing.composite(cloud, scene_image, transmittance)
 
 
@@ -141,6 +153,9 @@ def frame_written(scene):
         _skip(scene, "its file was not found after Blender wrote it")
     elif settings.file_format == "OPEN_EXR":
         _composite_exr(path, _frame["cloud"])
+        if _frame["cloud"][2]:
+            print(f"Impostor Clouds: frame {scene.frame_current} has no cloud shadows on the scene: Blender's "
+                  "animation renders allow no second render (scripts/render_animation.py has them)", flush=True)
     elif settings.file_format in _UNWRITABLE_FORMATS:
         _skip(scene, f"{settings.file_format} output cannot be rewritten: write PNG or EXR frames")
     else:
@@ -178,9 +193,11 @@ def job_complete(scene):
             _skip(scene, "animation frames get clouds only as OpenEXR (or render them with "
                          "scripts/render_animation.py)")
         return
-    image = over_render(_frame["cloud"], compositing.read_render_result(scene))
-    if "path" in _frame:
-        write_like_blender(_frame["path"], image, scene)
+    # Read before over_render's renders for the shadows replace the Render Result.
+    layer, path = _frame["cloud"], _frame.get("path")
+    image = over_render(layer, compositing.read_render_result(scene), scene)
+    if path is not None:
+        write_like_blender(path, image, scene)
     store_image(image)
 
 
@@ -201,7 +218,8 @@ def show_after_render(scene):
     (main thread, from a one-shot timer). Returns None (the timer does not repeat)."""
     try:
         if _wanted(scene) and scene_bridge.cloud_objects(scene):
-            image = over_render(cloud_layer(scene), compositing.read_render_result(scene))
+            layer = cloud_layer(scene)
+            image = over_render(layer, compositing.read_render_result(scene), scene)
             show_image(bpy.context, store_image(image))
     except (CloudError, KeyError, ReferenceError) as error:
         print(f"Impostor Clouds: the render has no clouds: {error}", flush=True)

@@ -126,7 +126,8 @@ def add_ground_plane(scene, height, size):
     mesh.from_pydata([(-half, -half, height), (half, -half, height), (half, half, height), (-half, half, height)],
                      [], [(0, 1, 2, 3)])
     material = bpy.data.materials.new("bench_ground")
-    material.use_nodes = True
+    if material.node_tree is None:   # 4.5; 5.x materials always have nodes (use_nodes deprecated)
+        material.use_nodes = True
     nodes = material.node_tree.nodes
     nodes.clear()
     diffuse = nodes.new("ShaderNodeBsdfDiffuse")

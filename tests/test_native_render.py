@@ -86,18 +86,27 @@ _EXR_OUTPUT = ("settings = bpy.context.scene.render.image_settings; settings.fil
 
 
 def test_an_exr_animation_render_composites_every_frame_like_the_script(blends, tmp_path):
-    """Cycles (``blender -b cycles.blend -a``, EXR output): every frame gets its clouds."""
+    """Cycles (``blender -b cycles.blend -a``, EXR output): every frame gets its clouds; not their
+    shadows on the box (no second render between an animation's frames: native_render.py), which
+    the script's frames have, and it says so."""
     native = tmp_path / "native"
-    _blender(blends["cycles"], _EXR_OUTPUT + f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
-                                             "bpy.ops.render.render(animation=True)")
+    out = _blender(blends["cycles"], _EXR_OUTPUT + f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
+                                                   "bpy.ops.render.render(animation=True)")
+    assert "has no cloud shadows on the scene" in out
     script = tmp_path / "script"
     _script_exr(blends["cycles"], script, "1-3")
     assert sorted(os.listdir(native)) == sorted(os.listdir(script)) == [f"frame_000{f}.exr" for f in (1, 2, 3)]
+    shadowed = 0
     for frame in (1, 2, 3):
         ours = compositing.read_image(str(native / f"frame_000{frame}.exr"))[..., :4]
         theirs = compositing.read_exr_layers(str(script / f"frame_000{frame}.exr"))
         assert theirs["cloud"][..., 3].max() > 0.5
-        np.testing.assert_allclose(ours, theirs["composite"], atol=1e-5)
+        same = np.all(np.abs(theirs["composite"] - ours) <= 1e-5, axis=2)
+        assert same.mean() > 0.9   # the shadows: pixels of the box, darker in the script's frame
+        np.testing.assert_array_less(theirs["composite"][~same][..., :3].sum(axis=1),
+                                     ours[~same][..., :3].sum(axis=1))
+        shadowed += int(np.count_nonzero(~same))
+    assert shadowed > 0
 
 
 def test_a_png_animation_keeps_blenders_frames_and_says_why(blends, tmp_path):
