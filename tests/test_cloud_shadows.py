@@ -182,3 +182,41 @@ def test_plane_shadow_matches_the_stored_cycles_render():
     assert errors["mean_rel"] < 0.05
     assert abs(errors["ratio_of_means"]) < 0.04
     assert errors["unshadowed_mean_rel"] < 0.02
+
+
+def test_a_native_still_render_has_the_shadows(tmp_path):
+    """``blender -b shot.blend -f 1`` (Cycles, the add-on enabled, a fresh process): the written
+    still is render_frame's composite, shadows included (the renders without the sun run in
+    render_complete: native_render.py)."""
+    import os
+    import subprocess
+    import sys
+
+    scene = cloud_shadows.product_scene(samples=2)
+    scene.render.dither_intensity = 0.0
+    settings = scene.render.image_settings
+    settings.file_format, settings.color_mode, settings.color_depth = "PNG", "RGBA", "8"
+    scene.view_settings.view_transform = "Standard"
+    blend, still = str(tmp_path / "shot.blend"), str(tmp_path / "still.png")
+    bpy.ops.wm.save_as_mainfile(filepath=blend, check_existing=False)
+    root = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".pytest_pkgroot")
+    program = (f"import sys, os; sys.path.insert(0, {root!r}); import bpy, impostor_clouds; "
+               f"impostor_clouds.register(); bpy.ops.wm.open_mainfile(filepath={blend!r}); "
+               f"bpy.context.scene.render.filepath = {still!r}; bpy.ops.render.render(write_still=True); "
+               "sys.stdout.flush(); os._exit(0)")
+    process = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=600)
+    assert process.returncode == 0, process.stderr[-3000:]
+    expected, info = api.render_frame(scene, with_scene=True, depth_layer=False)
+    assert info["counters"]["shadow_renders"] == 1
+    plain = compositing.composite(info["cloud"], compositing.render_scene(scene, hidden=[bpy.data.objects["Cloud"]]),
+                                  info["transmittance"])
+    compositing.write_png(str(tmp_path / "ours.png"), expected, scene)
+    compositing.write_png(str(tmp_path / "plain.png"), plain, scene)
+    native, ours, unshadowed = (compositing.read_image(str(path)) for path in
+                                (still, tmp_path / "ours.png", tmp_path / "plain.png"))
+    difference = np.abs(native - ours).max()
+    assert difference <= 2.0 / 65535
+    # ...and the shadow is in it: darker than the composite without shadows where the sun is blocked.
+    shadowed = next(iter(info["shadows"].values())) < 0.8
+    assert shadowed.sum() > 20
+    assert np.all(native[shadowed][..., :3] < unshadowed[shadowed][..., :3])
