@@ -203,9 +203,16 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     then the composite; info adds ``cloud`` (the clouds alone), ``transmittance`` (see
     compositing.composite; None without anti-aliasing) and ``scene_depth`` ((H, W) linear view
     depth, inf where empty), and ``scene_depth``, ``scene_render``, ``composite`` timings.
+    Cloud shadows: where a sun with light is blocked by a cloud, its light on the scene's
+    surfaces is scaled by the cloud's transmittance there (gpu_shaders/shadow_pass.py), one more
+    scene render per shadowing sun, without it (compositing.shadowed_scene); info ``shadows``
+    ({sun name: (H, W) transmittance}), counters ``shadows`` ("ran", or "skipped": no surface
+    can be in a shadow, or Workbench, which the suns do not light) and ``shadow_renders``,
+    timings ``shadow`` (the test and the pass) and ``shadow_render``.
     ``depth_layer=False``: the scene depth is only wanted for the clouds (no EXR depth layer), so
     only objects whose bounding box can touch the clouds' screen rectangle and depth range are
-    drawn, none at all when no object can ("skipped"); ``info["scene_depth"]`` then holds only those.
+    drawn, none at all when no object can ("skipped"), and those in view that can be in a cloud's
+    shadow (compositing.ShadowRegion); ``info["scene_depth"]`` then holds only those.
 
     ``reuse=False`` recomputes every pass of the renderer (impostors, light slices) instead of
     reusing what an earlier frame left that is still valid: the full cost of a frame.
