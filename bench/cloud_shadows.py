@@ -10,7 +10,8 @@ plane's pixels in the cloud's shadow that are not seen through the cloud.
     .venv-4.5/bin/python -c "from bench.as_package import run; run('cloud_shadows')" [--store]
 
 ``--store`` writes tests/data/shadow_cycles.npz (the Cycles image and the shot), which
-tests/test_cloud_shadows.py compares against.
+tests/test_cloud_shadows.py compares against. ``--cost ENGINE SIZE`` (e.g. ``BLENDER_EEVEE_NEXT
+128``) times the shadows' share of a frame instead.
 """
 
 import argparse
@@ -111,13 +112,39 @@ def shadow_errors(ours, info, truth):
             if shadowed.any() else []}
 
 
+def cost(engine, size, frames=3):
+    """Median ms per part of render_frame(with_scene=True) for the shot at ``size`` x ``size``
+    rendered by ``engine`` (the default anti-aliasing), and the shadows' share of the frame:
+    the test and pass (``shadow``) and the second render (``shadow_render``)."""
+    scene = product_scene(samples=16)
+    scene.render.engine = engine
+    scene.render.resolution_x = scene.render.resolution_y = int(size)
+    runs = []
+    for _ in range(frames + 1):   # the first compiles shaders
+        start = time.perf_counter()
+        _, info = api.render_frame(scene, with_scene=True)
+        runs.append({**info["timings"], "total": (time.perf_counter() - start) * 1e3})
+    median = {key: float(np.median([run[key] for run in runs[1:]])) for key in runs[1]}
+    return {"engine": engine, "size": int(size), "shadow_renders": info["counters"]["shadow_renders"],
+            "ms": median, "shadow_share": (median["shadow"] + median["shadow_render"]) / median["total"],
+            "second_render_over_first": median["shadow_render"] / median["scene_render"]}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--store", action="store_true", help="write tests/data/shadow_cycles.npz")
+    parser.add_argument("--cost", nargs=2, metavar=("ENGINE", "SIZE"),
+                        help="only the cost of the shadows with this scene engine at SIZE x SIZE")
     args = parser.parse_args(argv)
     ensure_gpu()
     bpy.ops.wm.read_factory_settings(use_empty=True)
     register()
+    if args.cost:
+        try:
+            print(json.dumps({"blender": bpy.app.version_string, **cost(args.cost[0], int(args.cost[1]))}, indent=1))
+        finally:
+            unregister()
+        return
     try:
         scene = product_scene()
         truth, cycles_s = cycles_truth()
