@@ -20,7 +20,7 @@ from .bundled import bundled_module
 from .core.culling import frustum_planes
 from .core.model import CloudError, orthonormal_basis
 from .core.particles import translated_view
-from .core.supersample import box_downsample, supersampled_view
+from .core.supersample import box_downsample, nearest_depth, supersampled_view
 from .gpu_shaders.scene_depth_pass import SceneDepthPass
 from .gpu_shaders.shadow_pass import ShadowPass, could_be_shadowed, depth_texture
 from .scene_bridge import evaluated_depsgraph, scene_camera
@@ -314,7 +314,9 @@ def sun_shadows(scene, renderer, depth, view, subpixels, sun_names):
         # Workbench lights by its studio light or matcap, never by the scene's suns.
         return [], "skipped"
     fine = supersampled_view(view, subpixels)
-    candidates = could_be_shadowed(depth.depth, fine, slices, origin)
+    # Tested at the pixels' nearest surfaces (subpixels^2 times cheaper than every sub-pixel's;
+    # a surface seen only in sub-pixels behind another's edge is not tested).
+    candidates = could_be_shadowed(nearest_depth(depth.depth, subpixels), view, slices, origin)
     if not np.any(candidates):
         return [], "skipped"
     if _shadow_pass is None:
