@@ -220,3 +220,30 @@ def test_a_native_still_render_has_the_shadows(tmp_path):
     shadowed = next(iter(info["shadows"].values())) < 0.8
     assert shadowed.sum() > 20
     assert np.all(native[shadowed][..., :3] < unshadowed[shadowed][..., :3])
+
+
+def test_animation_frames_have_the_shadows(tmp_path):
+    """The frame loop of Render Cloud Animation and scripts/render_animation.py: each frame's
+    EXR composite is render_frame's, with the cloud's shadow on the plane."""
+    from impostor_clouds.operators.render_animation import render_frames
+
+    scene = cloud_shadows.product_scene(samples=2)
+    cloud = bpy.data.objects["Cloud"]
+    cloud.location.x = 0.0
+    cloud.keyframe_insert("location", frame=1)
+    cloud.location.x = 0.6
+    cloud.keyframe_insert("location", frame=2)
+    assert render_frames(scene, str(tmp_path), [1, 2], ("exr",)) == [1, 2]
+    lit = compositing.render_scene(scene, hidden=[cloud])
+    shadow_columns = []
+    for frame in (1, 2):
+        scene.frame_set(frame)
+        expected, info = api.render_frame(scene, with_scene=True)
+        layers = compositing.read_exr_layers(str(tmp_path / f"frame_000{frame}.exr"))
+        np.testing.assert_allclose(layers["composite"], expected, atol=1e-6)
+        assert info["counters"]["shadow_renders"] == 1
+        shadowed = (info["cloud"][..., 3] < 1e-4) & np.isfinite(info["scene_depth"]) & \
+            (layers["composite"][..., 0] < lit[..., 0] - 0.05)
+        assert shadowed.sum() > 20
+        shadow_columns.append(np.argwhere(shadowed)[:, 1].mean())
+    assert shadow_columns[1] > shadow_columns[0] + 1   # the shadow moves with the cloud (+x: right)
