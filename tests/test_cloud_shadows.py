@@ -247,3 +247,25 @@ def test_animation_frames_have_the_shadows(tmp_path):
         assert shadowed.sum() > 20
         shadow_columns.append(np.argwhere(shadowed)[:, 1].mean())
     assert shadow_columns[1] > shadow_columns[0] + 1   # the shadow moves with the cloud (+x: right)
+
+
+def test_two_suns_each_get_their_own_shadow():
+    """Two shadowing suns: one render without each (two more in all), each sun's light scaled by
+    its own transmittance: lit + sum (T_i - 1) (lit - unlit_i), exact in linear light."""
+    scene = cloud_shadows.product_scene(samples=2)
+    second = cloud_shadows.cycles_reference.add_sun(scene, [-0.6, 0.3, -0.75], 2.0, (1.0, 0.8, 0.6))
+    second.name = "second_sun"
+    bpy.context.view_layer.update()
+    image, info = api.render_frame(scene, with_scene=True, antialias=1)
+    assert info["counters"]["shadow_renders"] == 2 and sorted(info["shadows"]) == ["bench_sun", "second_sun"]
+    cloud = bpy.data.objects["Cloud"]
+    lit = compositing.render_scene(scene, hidden=[cloud])
+    expected = lit[..., :3].copy()
+    for name, transmittance in info["shadows"].items():
+        unlit = compositing.render_scene(scene, hidden=[cloud, bpy.data.objects[name]])
+        expected += (transmittance - 1.0)[..., None] * (lit[..., :3] - unlit[..., :3])
+    clear = (info["cloud"][..., 3] < 1e-4) & np.isfinite(info["scene_depth"])
+    np.testing.assert_allclose(image[..., :3][clear], np.maximum(expected, 0.0)[clear], rtol=1e-4, atol=1e-6)
+    first, other = info["shadows"]["bench_sun"] < 0.9, info["shadows"]["second_sun"] < 0.9
+    assert (first & ~other & clear).sum() > 10 and (other & ~first & clear).sum() > 10   # two shadows
+    assert np.all(np.isfinite(image)) and np.all((image[..., 3] >= 0) & (image[..., 3] <= 1))
