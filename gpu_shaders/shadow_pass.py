@@ -59,12 +59,24 @@ def _shader():
 
 
 def surface_points(depth, view):
-    """(H, W, 3) world positions of the surfaces of a view depth map (H, W) of ``view``, and the
-    (H, W) mask of the pixels that have one (depth finite)."""
-    origins, directions = camera_rays(view)
-    t = ray_t_from_view_depth(view, depth)
-    seen = np.isfinite(t)
-    return origins + np.where(seen, t, 0.0)[..., None] * directions, seen
+    """((K, 3) world positions of the K surface pixels of a view depth map (H, W) of ``view``,
+    (H, W) mask of those pixels (depth finite)). Each pixel centre's NDC with the NDC depth of
+    its view depth, unprojected once (Blender's perspective and orthographic matrices, shifted
+    or not, give clip z and w from the view z alone)."""
+    depth = np.asarray(depth, dtype=float)
+    seen = np.isfinite(depth)
+    projection = np.asarray(view.projection_matrix, dtype=float)
+    if np.any(projection[2:, :2] != 0.0):   # not a camera projection: along the camera rays
+        origins, directions = camera_rays(view)
+        t = ray_t_from_view_depth(view, np.where(seen, depth, np.inf))
+        return (origins + np.where(seen, t, 0.0)[..., None] * directions)[seen], seen
+    ys, xs = np.nonzero(seen)
+    z = -depth[seen]
+    ndc = np.stack([2.0 * (xs + 0.5) / view.width - 1.0, 2.0 * (ys + 0.5) / view.height - 1.0,
+                    (projection[2, 2] * z + projection[2, 3]) / (projection[3, 2] * z + projection[3, 3]),
+                    np.ones(len(z))], axis=-1)
+    world = ndc @ np.linalg.inv(view_projection(view)).T
+    return world[:, :3] / world[:, 3:4], seen
 
 
 def could_be_shadowed(depth, view, light_slices, origin):
@@ -74,8 +86,8 @@ def could_be_shadowed(depth, view, light_slices, origin):
     shadow it."""
     if light_slices is None or not light_slices.maps or depth is None:
         return np.zeros(0 if light_slices is None else len(light_slices.maps), dtype=bool)
-    points, seen = surface_points(depth, view)
-    points = points[seen] - np.asarray(origin, dtype=float)
+    points, _ = surface_points(depth, view)
+    points = points - np.asarray(origin, dtype=float)
     result = []
     for light_map in light_slices.maps:
         local = points @ np.asarray(light_map.frame, dtype=float).T

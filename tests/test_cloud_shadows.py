@@ -18,7 +18,7 @@ from impostor_clouds.core.particles import expand_particles
 from impostor_clouds.core.rays import camera_rays, view_depths
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from impostor_clouds.gpu_shaders.shadow_pass import ShadowPass, could_be_shadowed, depth_texture, surface_points
-from render_inputs import SUN, cloud_blocks, look_at, perspective
+from render_inputs import SUN, cloud_blocks, look_at, orthographic, perspective
 
 pytestmark = pytest.mark.usefixtures("addon")
 
@@ -72,8 +72,12 @@ def test_surface_points_are_on_the_surface():
     view = View(look_at((0.0, -6.0, 3.0), (0.0, 0.0, -1.5)), perspective(0.9, 1.0, 0.1, 100.0), 32, 32)
     depth, points = _plane_depth(view, -1.0)
     found, seen = surface_points(depth, view)
-    assert seen.sum() > 100
-    np.testing.assert_allclose(found[seen], points[seen], atol=1e-4)
+    assert seen.sum() > 100 and found.shape == (seen.sum(), 3)
+    np.testing.assert_allclose(found, points[seen], atol=1e-4)
+    ortho = View(view.view_matrix, orthographic(3.0, 3.0, 0.1, 100.0), 32, 32)
+    depth, points = _plane_depth(ortho, -1.0)
+    found, seen = surface_points(depth, ortho)
+    np.testing.assert_allclose(found, points[seen], atol=1e-4)
 
 
 def _with_world(scene, colour):
@@ -110,11 +114,11 @@ def test_plane_under_a_cloud_is_darker_by_the_transmittance():
     assert np.all(unlit[..., :3][shadowed] > 0)   # the world's light is there and kept
     # T at the plane points against the exact optical depth (bound as the pass's test, below the cloud).
     view = api.scene_bridge.view_from_camera(scene, scene.camera, 64, 64, bpy.context.evaluated_depsgraph_get())
-    points, seen = surface_points(info["scene_depth"], view)
+    points, seen = surface_points(np.where(plane, info["scene_depth"], np.inf), view)
     particles = api.expand_particles(cloud)
     grid = LightDepthGrid(particles["positions"], particles["radii"], particles["densities"],
                           api.scene_bridge.sun_lights(scene, bpy.context.evaluated_depsgraph_get())[0].direction)
-    exact = np.exp(-grid.optical_depth(points[plane]))
+    exact = np.exp(-grid.optical_depth(points))
     # Measured 0.0002 (4.5.17 and 5.3.1): this cloud's shadow is mostly away from sphere edges.
     assert np.abs(transmittance[plane] - exact).mean() < 0.001
 
