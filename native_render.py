@@ -152,25 +152,27 @@ def frame_written(scene):
     if path is None:
         _skip(scene, "its file was not found after Blender wrote it")
     elif settings.file_format == "OPEN_EXR":
-        _composite_exr(path, _frame["cloud"])
-        if _frame["cloud"][2]:
-            print(f"Impostor Clouds: frame {scene.frame_current} has no cloud shadows on the scene: Blender's "
-                  "animation renders allow no second render (scripts/render_animation.py has them)", flush=True)
+        layer = _frame["cloud"]
+        _rewrite_exr(path, lambda rgba: over_render(layer, rgba))
+        if layer[2]:   # shadows: only render_complete may render them, for a one-frame job
+            _frame["exr"] = path
+            _job["unshadowed"] = _job.get("unshadowed", 0) + 1
     elif settings.file_format in _UNWRITABLE_FORMATS:
         _skip(scene, f"{settings.file_format} output cannot be rewritten: write PNG or EXR frames")
     else:
         _frame["path"] = path
 
 
-def _composite_exr(path, cloud):
-    """The clouds over the RGBA of Blender's linear EXR at ``path``, its other channels kept."""
+def _rewrite_exr(path, new_rgba):
+    """The RGBA of the linear EXR at ``path`` replaced by ``new_rgba(rgba)`` (the clouds over
+    Blender's render), its other channels kept; atomically."""
     io = compositing.oiio()
     buffer = io.ImageBuf(path)
     spec = buffer.spec()
     names = list(spec.channelnames)
     pixels = compositing.read_image(path)
     rgba = [names.index(name) for name in ("R", "G", "B", "A")]
-    pixels[..., rgba] = over_render(cloud, pixels[..., rgba])
+    pixels[..., rgba] = new_rgba(pixels[..., rgba])
     out_spec = io.ImageSpec(spec)
     out_spec.set_format(io.FLOAT)
     with compositing.atomic_output(path) as temporary:
@@ -192,12 +194,18 @@ def job_complete(scene):
         if "path" in _frame:
             _skip(scene, "animation frames get clouds only as OpenEXR (or render them with "
                          "scripts/render_animation.py)")
+        if _job.get("unshadowed"):
+            print(f"Impostor Clouds: {_job['unshadowed']} frames have no cloud shadows on the scene: Blender's "
+                  "animation renders allow no second render (scripts/render_animation.py has them)", flush=True)
         return
     # Read before over_render's renders for the shadows replace the Render Result.
     layer, path = _frame["cloud"], _frame.get("path")
+    exr = _frame.get("exr")
     image = over_render(layer, compositing.read_render_result(scene), scene)
     if path is not None:
         write_like_blender(path, image, scene)
+    if exr is not None:   # its clouds were laid in render_write; now with their shadows
+        _rewrite_exr(exr, lambda rgba: image)
     store_image(image)
 
 

@@ -188,20 +188,14 @@ def test_plane_shadow_matches_the_stored_cycles_render():
     assert errors["unshadowed_mean_rel"] < 0.02
 
 
-def test_a_native_still_render_has_the_shadows(tmp_path):
-    """``blender -b shot.blend -f 1`` (Cycles, the add-on enabled, a fresh process): the written
-    still is render_frame's composite, shadows included (the renders without the sun run in
-    render_complete: native_render.py)."""
+def _native_still(scene, folder, name):
+    """``blender -b shot.blend -f 1`` emulated: the scene saved, rendered with write_still in a
+    fresh process with the add-on enabled; the written file's path."""
     import os
     import subprocess
     import sys
 
-    scene = cloud_shadows.product_scene(samples=2)
-    scene.render.dither_intensity = 0.0
-    settings = scene.render.image_settings
-    settings.file_format, settings.color_mode, settings.color_depth = "PNG", "RGBA", "8"
-    scene.view_settings.view_transform = "Standard"
-    blend, still = str(tmp_path / "shot.blend"), str(tmp_path / "still.png")
+    blend, still = str(folder / "shot.blend"), str(folder / name)
     bpy.ops.wm.save_as_mainfile(filepath=blend, check_existing=False)
     root = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".pytest_pkgroot")
     program = (f"import sys, os; sys.path.insert(0, {root!r}); import bpy, impostor_clouds; "
@@ -210,6 +204,32 @@ def test_a_native_still_render_has_the_shadows(tmp_path):
                "sys.stdout.flush(); os._exit(0)")
     process = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=600)
     assert process.returncode == 0, process.stderr[-3000:]
+    return still
+
+
+def test_a_native_exr_still_has_the_shadows(tmp_path):
+    """``-f 1`` with OpenEXR output: the clouds laid in render_write, their shadows in
+    render_complete; the file's RGBA is render_frame's composite."""
+    scene = cloud_shadows.product_scene(samples=2)
+    settings = scene.render.image_settings
+    settings.file_format, settings.color_mode, settings.color_depth = "OPEN_EXR", "RGBA", "32"
+    still = _native_still(scene, tmp_path, "still.exr")
+    expected, info = api.render_frame(scene, with_scene=True, depth_layer=False)
+    assert info["counters"]["shadow_renders"] == 1
+    native = compositing.read_image(still)[..., :4]
+    np.testing.assert_allclose(native, expected, atol=1e-5)
+
+
+def test_a_native_still_render_has_the_shadows(tmp_path):
+    """``blender -b shot.blend -f 1`` (Cycles, the add-on enabled, a fresh process): the written
+    still is render_frame's composite, shadows included (the renders without the sun run in
+    render_complete: native_render.py)."""
+    scene = cloud_shadows.product_scene(samples=2)
+    scene.render.dither_intensity = 0.0
+    settings = scene.render.image_settings
+    settings.file_format, settings.color_mode, settings.color_depth = "PNG", "RGBA", "8"
+    scene.view_settings.view_transform = "Standard"
+    still = _native_still(scene, tmp_path, "still.png")
     expected, info = api.render_frame(scene, with_scene=True, depth_layer=False)
     assert info["counters"]["shadow_renders"] == 1
     plain = compositing.composite(info["cloud"], compositing.render_scene(scene, hidden=[bpy.data.objects["Cloud"]]),

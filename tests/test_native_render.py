@@ -92,7 +92,7 @@ def test_an_exr_animation_render_composites_every_frame_like_the_script(blends, 
     native = tmp_path / "native"
     out = _blender(blends["cycles"], _EXR_OUTPUT + f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
                                                    "bpy.ops.render.render(animation=True)")
-    assert "has no cloud shadows on the scene" in out
+    assert "frames have no cloud shadows on the scene" in out
     script = tmp_path / "script"
     _script_exr(blends["cycles"], script, "1-3")
     assert sorted(os.listdir(native)) == sorted(os.listdir(script)) == [f"frame_000{f}.exr" for f in (1, 2, 3)]
