@@ -21,6 +21,7 @@ What works where (measured, bpy 4.5.17 and 5.3.1 wheels, Workbench, EEVEE, Cycle
   per shadowing sun, without it: a render started in ``render_complete`` works (4.5.17, 5.3.1),
   one started in ``render_pre`` or ``render_write`` of an animation crashed the process, so
   animation frames rendered by Blender have no cloud shadows (a message; the script's have).
+  A one-frame job's OpenEXR, composited in ``render_write``, is written again with them then.
 - In the interface renders run in a thread: nothing is drawn or changed there. After F12 a
   one-shot timer (handlers.py) composites on the main thread into "Impostor Clouds Render" and
   shows it in an Image Editor (not testable in the wheel, which has no interface).
