@@ -168,11 +168,11 @@ def _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialia
     blocks = scene_bridge.merged_block_set(clouds, depsgraph)
     settings = replace(scene_bridge.render_settings(scene, clouds), antialias=antialias)
     lights = scene_bridge.sun_lights(scene, depsgraph)
+    # The suns that can cast the clouds' shadow on the scene: those with radiance.
+    casting = [np.any(np.asarray(light.radiance) > 0) for light in lights]
     frame = {"clouds": clouds, "view": view, "blocks": blocks, "lights": lights, "settings": settings,
              "occluders": None, "occluders_ms": 0.0,
-             # The suns that can cast the clouds' shadow on the scene: those with radiance.
-             "shadow_suns": [name for name, light in zip(scene_bridge.sun_light_names(depsgraph), lights)
-                             if np.any(np.asarray(light.radiance) > 0)]}
+             "shadow_suns": [name for name, cast in zip(scene_bridge.sun_light_names(depsgraph), casting) if cast]}
     if depth_layer is not None and (depth_layer or settings.object_occlusion or frame["shadow_suns"]):
         start = time.perf_counter()
         region = None
@@ -180,7 +180,7 @@ def _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialia
             spheres = block_spheres(blocks, settings.impostor_resolution)
             occlusion = ScreenRegion.of_spheres(*spheres, view) if settings.object_occlusion else None
             region = compositing.ShadowRegion(occlusion, view, *spheres,
-                                              [light.direction for light in lights if np.any(np.asarray(light.radiance) > 0)])
+                                              [light.direction for light, cast in zip(lights, casting) if cast])
         frame["occluders"] = compositing.occluder_triangles(depsgraph, view, clouds, region)
         frame["occluders_ms"] = (time.perf_counter() - start) * 1000.0
     return frame

@@ -301,13 +301,13 @@ class ShadowRegion:
 
 
 def sun_shadows(scene, renderer, depth, view, subpixels, sun_names):
-    """The cloud shadows on ``scene`` of the frame ``renderer`` just rendered: ``(shadows, state)``, shadows a
-    list of (sun name, (H, W) float32 transmittance at the surface, the mean over each pixel's
-    surface sub-pixels, 1 where none) for each lit sun (``sun_names``, in the order of the
-    frame's lights with radiance) that shadows a visible surface, state "ran" or "skipped" (no
-    surface can be in a shadow: the cheap test of shadow_pass.could_be_shadowed, no pass drawn;
-    or a Workbench scene, which the suns do not light).
-    ``depth``: the frame's SceneDepth at ``subpixels`` times ``view``'s size, or None."""
+    """The cloud shadows on ``scene`` of the frame ``renderer`` just rendered: ``(shadows,
+    state)``, shadows a list of (sun name, (H, W) float32 transmittance at the surface, the mean
+    over each pixel's surface sub-pixels, 1 where none) for each lit sun (``sun_names``, in the
+    order of the frame's lights with radiance) that shadows a visible surface; state "ran" or
+    "skipped" (no surface can be in a shadow: the cheap test of shadow_pass.could_be_shadowed,
+    no pass drawn; or a Workbench scene, which the suns do not light). ``depth``: the frame's
+    SceneDepth at ``subpixels`` times ``view``'s size, or None."""
     global _shadow_pass
     slices, origin = renderer.frame_light_slices()
     if depth is None or slices is None or scene.render.engine == "BLENDER_WORKBENCH":
