@@ -187,12 +187,21 @@ def _frame_inputs(scene, camera, width, height, depsgraph, depth_layer, antialia
                  allow_large)
     blocks = scene_bridge.merged_block_set(clouds, depsgraph)
     settings = replace(scene_bridge.render_settings(scene, clouds), antialias=antialias)
+    suns = scene_bridge.sun_lights(scene, depsgraph)
+    # The suns that can cast the clouds' shadow on the scene: those with radiance (the sky lights of
+    # frame_lights come after the suns and cast none).
+    casting = [np.any(np.asarray(light.radiance) > 0) for light in suns]
     frame = {"clouds": clouds, "view": view, "blocks": blocks, "lights": scene_bridge.frame_lights(scene, depsgraph),
-             "settings": settings, "occluders": None, "occluders_ms": 0.0}
-    if depth_layer is not None and (depth_layer or settings.object_occlusion):
+             "settings": settings, "occluders": None, "occluders_ms": 0.0,
+             "shadow_suns": [name for name, cast in zip(scene_bridge.sun_light_names(depsgraph), casting) if cast]}
+    if depth_layer is not None and (depth_layer or settings.object_occlusion or frame["shadow_suns"]):
         start = time.perf_counter()
-        region = None if depth_layer else ScreenRegion.of_spheres(*block_spheres(blocks, settings.impostor_resolution),
-                                                                 view)
+        region = None
+        if not depth_layer:
+            spheres = block_spheres(blocks, settings.impostor_resolution)
+            occlusion = ScreenRegion.of_spheres(*spheres, view) if settings.object_occlusion else None
+            region = compositing.ShadowRegion(occlusion, view, *spheres,
+                                              [light.direction for light, cast in zip(suns, casting) if cast])
         frame["occluders"] = compositing.occluder_triangles(depsgraph, view, clouds, region)
         frame["occluders_ms"] = (time.perf_counter() - start) * 1000.0
     return frame
@@ -215,9 +224,16 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
     then the composite; info adds ``cloud`` (the clouds alone), ``transmittance`` (see
     compositing.composite; None without anti-aliasing) and ``scene_depth`` ((H, W) linear view
     depth, inf where empty), and ``scene_depth``, ``scene_render``, ``composite`` timings.
+    Cloud shadows: where a sun with light is blocked by a cloud, its light on the scene's
+    surfaces is scaled by the cloud's transmittance there (gpu_shaders/shadow_pass.py), one more
+    scene render per shadowing sun, without it (compositing.shadowed_scene); info ``shadows``
+    ({sun name: (H, W) transmittance}), counters ``shadows`` ("ran", or "skipped": no surface
+    can be in a shadow, or Workbench, which the suns do not light) and ``shadow_renders``,
+    timings ``shadow`` (the test and the pass) and ``shadow_render``.
     ``depth_layer=False``: the scene depth is only wanted for the clouds (no EXR depth layer), so
     only objects whose bounding box can touch the clouds' screen rectangle and depth range are
-    drawn, none at all when no object can ("skipped"); ``info["scene_depth"]`` then holds only those.
+    drawn, none at all when no object can ("skipped"), and those in view that can be in a cloud's
+    shadow (compositing.ShadowRegion); ``info["scene_depth"]`` then holds only those.
 
     ``reuse=False`` recomputes every pass of the renderer (impostors, light slices) instead of
     reusing what an earlier frame left that is still valid: the full cost of a frame.
@@ -274,10 +290,16 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
         "height": height,
     }
     if with_scene:
+        shadow_start = time.perf_counter()
+        shadows, info["counters"]["shadows"] = compositing.sun_shadows(scene, renderer, depth, view, antialias,
+                                                                       frame["shadow_suns"])
+        info["timings"]["shadow"] = (time.perf_counter() - shadow_start) * 1000.0
+        info["counters"]["shadow_renders"] = len(shadows)
         pixel_depth = None if depth is None else SceneDepth(nearest_depth(depth.depth, antialias), None)
         image, layers = compositing.over_scene(scene, camera, result.image, pixel_depth, clouds,
-                                               transmittance=result.transmittance)
+                                               transmittance=result.transmittance, shadows=shadows)
         info["timings"].update(layers.pop("timings"), scene_depth=depth_ms)
-        info.update(layers, transmittance=result.transmittance)
+        info.update(layers, transmittance=result.transmittance,
+                    shadows={name: transmittance for name, transmittance in shadows})
         return image, info
     return result.image, info

@@ -145,6 +145,28 @@ def uniform_world(color, strength=1.0):
     return world
 
 
+def add_ground_plane(scene, height, size):
+    """A square plane of side ``size`` at z = ``height`` (normal +Z) with a white Diffuse BSDF
+    (the cloud-shadow validation's ground: docs/benchmarks.md "Cloud shadows")."""
+    half = 0.5 * float(size)
+    mesh = bpy.data.meshes.new("bench_ground")
+    mesh.from_pydata([(-half, -half, height), (half, -half, height), (half, half, height), (-half, half, height)],
+                     [], [(0, 1, 2, 3)])
+    material = bpy.data.materials.new("bench_ground")
+    if material.node_tree is None:   # 4.5; 5.x materials always have nodes (use_nodes deprecated)
+        material.use_nodes = True
+    nodes = material.node_tree.nodes
+    nodes.clear()
+    diffuse = nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    output = nodes.new("ShaderNodeOutputMaterial")
+    material.node_tree.links.new(diffuse.outputs[0], output.inputs["Surface"])
+    mesh.materials.append(material)
+    obj = bpy.data.objects.new("bench_ground", mesh)
+    scene.collection.objects.link(obj)
+    return obj
+
+
 def volume_scene(job):
     """A fresh scene holding the job's camera, sun and volume (the window shows it), and the
     job's uniform world where it has ``world_color`` (RGB, optional ``world_strength``)."""
@@ -156,6 +178,8 @@ def volume_scene(job):
     for light in job["lights"]:
         add_sun(scene, light["direction"], light["strength"], light.get("color", (1.0, 1.0, 1.0)))
     add_volume(scene, job["vdb"], job["albedo"], job["anisotropy"])
+    if job.get("ground_plane"):   # {"height", "size"}: the medium over a white diffuse plane
+        add_ground_plane(scene, job["ground_plane"]["height"], job["ground_plane"]["size"])
     # Cycles ray-marches the grid in steps of voxel size x this rate (4.5).
     scene.cycles.volume_step_rate = float(job.get("step_rate", 1.0))
     scene.cycles.volume_max_steps = 4096
@@ -294,7 +318,7 @@ def run_cycles_jobs(jobs, jobs_path, timeout=3600):
 # Script mode: render the jobs of a JSON file (run by the benchmark under Blender 4.5)
 
 def render_jobs(jobs_path):
-    """Each job (dict): vdb, camera, lights, albedo, anisotropy, and ``renders``: a list of
+    """Each job (dict): vdb, camera, lights, albedo, anisotropy, optional ground_plane, and ``renders``: a list of
     {samples, seed, exr, optional volume_bounces, optional pixel_filter [type, width]}. Writes ``<jobs_path>.out.json``: per render its seconds, and Blender's
     version."""
     with open(jobs_path) as f:
