@@ -76,7 +76,8 @@ def bake_estimate(particles, voxel_size):
 def bake_frame(particles, voxel_size, path):
     """Voxelise one frame's particles and write them to ``path``; returns the grid's integral
     (sum of voxel density times voxel volume, the same as the particles' sum of tau x volume)."""
-    grid, origin = voxelize.voxelise(particles["positions"], particles["radii"], particles["densities"], voxel_size)
+    grid, origin = voxelize.voxelise(particles["positions"], particles["radii"], particles["densities"], voxel_size,
+                                     smooth=particles.get("smooth"))
     write_vdb(path, grid, origin, voxel_size)
     return float(grid.sum(dtype=np.float64) * float(voxel_size) ** 3)
 

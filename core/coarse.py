@@ -24,7 +24,7 @@ def _thinned(prototype, count):
     if count >= b:
         return prototype
     return Prototype(prototype.positions[:count], prototype.radii[:count],
-                     prototype.densities[:count] * (b / count), prototype.rotation)
+                     prototype.densities[:count] * (b / count), prototype.rotation, prototype.profile)
 
 
 def coarse_blocks(blocks, block_fraction=1.0, particle_fraction=1.0, seed=0):

@@ -19,6 +19,9 @@ OCCLUSION_MODES = ("DEPTH_IMPOSTOR", "BILLBOARD")
 # VOLUME: the continuous medium in camera-depth slices, order independent (gpu_shaders/volume_pass.py);
 # PAPER: the paper's back-to-front block gather (gpu_shaders/gather_pass.py).
 GATHER_MODES = ("VOLUME", "PAPER")
+# CONSTANT: each particle a sphere of constant density (the paper's); SMOOTH: density falling as
+# 1 - d^2/r^2 from the centre (Epanechnikov), the same mass (core/optics.py, docs/accuracy.md).
+PARTICLE_PROFILES = ("CONSTANT", "SMOOTH")
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,7 @@ class CloudSettings:
     impostor_resolution: int = 64           # impostor texture size in pixels
     impostor_views: int = 1                 # camera impostor directions per axis: a views x views fan
     swirl_speed: float = 0.0                # radians per second about the cloud's axis
+    particle_profile: str = "CONSTANT"      # one of PARTICLE_PROFILES (density is the particle's mean)
 
     def validated(self):
         """Return self, or raise CloudError naming the first bad setting and its fix."""
@@ -61,6 +65,8 @@ class CloudSettings:
             raise CloudError(f"albedo is {tuple(self.albedo)}: give three values between 0 and 1")
         if self.distribution not in DISTRIBUTIONS:
             raise CloudError(f"distribution is {self.distribution!r}: use one of {', '.join(DISTRIBUTIONS)}")
+        if self.particle_profile not in PARTICLE_PROFILES:
+            raise CloudError(f"particle_profile is {self.particle_profile!r}: use one of {', '.join(PARTICLE_PROFILES)}")
         if not math.isfinite(float(self.swirl_speed)):
             raise CloudError("swirl_speed is not finite: give a number of radians per second")
         return self
@@ -150,6 +156,7 @@ INVALIDATES = {
     "density_variation": PROTOTYPE_IMPOSTORS,
     "impostor_resolution": PROTOTYPE_IMPOSTORS,      # the impostors only (the renderer's key)
     "impostor_views": PROTOTYPE_IMPOSTORS,           # the camera impostor fan only
+    "particle_profile": PROTOTYPE_IMPOSTORS,         # the impostors and light slices; the fill stays
     "density": PER_INSTANCE,                # prototypes are unit density, this is density_scales (and
                                             # so the light slices, which hold optical depth)
     "albedo": PER_INSTANCE,
@@ -196,6 +203,7 @@ class Prototype:
     radii: np.ndarray       # (b,) particle radii, local units
     densities: np.ndarray   # (b,) extinction tau per WORLD unit
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # (3, 3) local -> world
+    profile: str = "CONSTANT"   # one of PARTICLE_PROFILES, for every particle of the block
 
     @property
     def extent(self):

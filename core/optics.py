@@ -1,5 +1,15 @@
-"""Optics of constant-density spheres: ray chords, the phase function, self-shadowing, and the
-exact optical depth toward a sun through many spheres. Pure numpy, float64."""
+"""Optics of particle spheres: ray chords and their optical depth for both particle profiles, the
+phase function, self-shadowing, and the exact optical depth toward a sun through many spheres.
+Pure numpy, float64.
+
+Profiles (``core.model.PARTICLE_PROFILES``) of a sphere of radius r and density ``tau``:
+CONSTANT is ``tau`` inside; SMOOTH is ``SMOOTH_PEAK tau (1 - d^2/r^2)`` (Epanechnikov), whose
+mass ``SMOOTH_PEAK tau 8 pi r^3 / 15`` equals the constant sphere's ``tau 4 pi r^3 / 3``: tau
+is the particle's MEAN density either way. Along a line at impact parameter q (half chord
+``h = sqrt(r^2 - q^2)``, x measured from the chord's midpoint) the smooth density is
+``k (h^2 - x^2)``, ``k = SMOOTH_PEAK tau / r^2``: the full chord holds ``k 4/3 h^3`` and the part
+from the entry to x holds ``k (h^2 x - x^3/3 + 2/3 h^3)``.
+"""
 
 import math
 
@@ -29,6 +39,43 @@ def sphere_chords(origins, directions, centers, radii):
     half2 = np.asarray(radii, dtype=float)[None, :] ** 2 - (distance2 - t_closest ** 2)
     half = np.sqrt(np.maximum(half2, 0.0))
     return t_closest - half, t_closest + half
+
+
+# Peak over mean density of the smooth profile: (4/3) / (8/15), so both profiles hold the same mass.
+SMOOTH_PEAK = 2.5
+
+
+def profile_flags(profile, count):
+    """(count,) bool, True for SMOOTH particles, from one profile name or an array of flags."""
+    if isinstance(profile, str):
+        return np.full(count, profile == "SMOOTH")
+    flags = np.zeros(count, dtype=bool) if profile is None else np.asarray(profile, dtype=bool).reshape(-1)
+    if flags.shape != (count,):
+        raise CloudError(f"{flags.shape[0]} smooth flags for {count} particles: give one per particle")
+    return flags
+
+
+def chord_optical_depth(tau, radius, half, smooth):
+    """Optical depth of a whole chord of half length ``half`` through a sphere (broadcasts)."""
+    constant = 2.0 * tau * half
+    return np.where(smooth, SMOOTH_PEAK * tau * (4.0 / 3.0) * half ** 3 / np.square(radius), constant)
+
+
+def partial_optical_depth(tau, radius, half, depth, smooth):
+    """Optical depth from a chord's entry to ``depth`` along it (clipped to [0, 2 half];
+    broadcasts): the closed-form cubic for SMOOTH, ``tau depth`` for CONSTANT."""
+    s = np.clip(depth, 0.0, 2.0 * half)
+    x = s - half
+    cubic = SMOOTH_PEAK * tau / np.square(radius) * (half * half * x - x ** 3 / 3.0 + (2.0 / 3.0) * half ** 3)
+    return np.where(smooth, cubic, tau * s)
+
+
+def interval_optical_depth(tau, radius, half, t_mid, t_lo, t_hi, smooth):
+    """Optical depth of the part ``[t_lo, t_hi]`` (inside the chord) of a chord centred at
+    ``t_mid`` with half length ``half`` (broadcasts)."""
+    entry = t_mid - half
+    return (partial_optical_depth(tau, radius, half, t_hi - entry, smooth)
+            - partial_optical_depth(tau, radius, half, t_lo - entry, smooth))
 
 
 def henyey_greenstein(cos_theta, g):
@@ -67,7 +114,8 @@ def self_shadow_factor(optical_radius):
 
 
 class LightDepthGrid:
-    """Exact optical depth from points toward a sun through a set of constant-density spheres.
+    """Exact optical depth from points toward a sun through a set of spheres of either profile
+    (``smooth`` (K,) flags, a profile name, or None for all CONSTANT).
 
     Spheres are binned in the light's (u, v) plane (``orthonormal_basis(light direction)``):
     a cell lists every sphere whose disk overlaps it, so a point tests only the spheres of its
@@ -77,11 +125,12 @@ class LightDepthGrid:
     _MAX_CELLS_PER_AXIS = 256
     _PAIRS_PER_BATCH = 1 << 21
 
-    def __init__(self, centers, radii, densities, direction):
+    def __init__(self, centers, radii, densities, direction, smooth=None):
         self.u, self.v, self.w = orthonormal_basis(direction)
         centers = np.asarray(centers, dtype=float).reshape(-1, 3)
         self.radii = np.asarray(radii, dtype=float)
         self.densities = np.asarray(densities, dtype=float)
+        self.smooth = profile_flags(smooth, len(self.radii))
         self.cu = centers @ self.u
         self.cv = centers @ self.v
         self.cw = centers @ self.w
@@ -161,6 +210,11 @@ class LightDepthGrid:
                 chord += half
                 np.maximum(chord, 0.0, out=chord)
                 np.minimum(chord, 2.0 * half, out=chord)
+                smooth = self.smooth[members]
+                if np.any(smooth):
+                    # The smooth spheres' share of the chord, per unit tau (partial_optical_depth).
+                    chord[:, smooth] = partial_optical_depth(1.0, self.radii[members][smooth], half[:, smooth],
+                                                             chord[:, smooth], True)
                 if exclude is not None:
                     chord[exclude[at, None] == members[None, :]] = 0.0
                 result[at] = chord @ self.densities[members]

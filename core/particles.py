@@ -10,6 +10,7 @@ from dataclasses import replace
 import numpy as np
 
 from .model import BlockSet, CloudError, Prototype
+from .optics import profile_flags
 
 # Independent random streams per purpose, so changing e.g. the instance count never changes the
 # prototypes drawn for the same seed.
@@ -111,7 +112,7 @@ def make_prototypes(settings):
         rotations = _random_rotations(_rng(settings.seed, _STREAM_ROTATION, k), settings.rotations_per_prototype)
         rotations[0] = np.eye(3)
         for rotation in rotations:
-            prototypes.append(Prototype(positions, radii, densities, rotation))
+            prototypes.append(Prototype(positions, radii, densities, rotation, settings.particle_profile))
     return prototypes
 
 
@@ -125,7 +126,7 @@ def _as_rotation(matrix):
 
 
 def _rotated(prototypes, rotation):
-    return [Prototype(p.positions, p.radii, p.densities, rotation @ p.rotation) for p in prototypes]
+    return [replace(p, rotation=rotation @ p.rotation) for p in prototypes]
 
 
 def blocks_from_centers(settings, prototypes, centers, scales=None, object_rotation=None):
@@ -169,18 +170,20 @@ def blocks_from_centers(settings, prototypes, centers, scales=None, object_rotat
 
 def expand_particles(blocks):
     """The world particles of ``blocks``: dict of float64 ``positions (N,3)``, ``radii (N,)``,
-    ``densities (N,)``, ``albedo (N,3)``, ``anisotropy (N,)``; instance i's particles are
+    ``densities (N,)`` (each particle's mean density), ``albedo (N,3)``, ``anisotropy (N,)``,
+    ``smooth (N,)`` bool (its prototype's profile is SMOOTH); instance i's particles are
     contiguous, in instance order."""
     counts_per_prototype = np.array([len(p.radii) for p in blocks.prototypes], dtype=np.int64)
     ids = np.asarray(blocks.prototype_ids, dtype=np.int64)
     if len(ids) == 0:
         return {"positions": np.zeros((0, 3)), "radii": np.zeros(0), "densities": np.zeros(0),
-                "albedo": np.zeros((0, 3)), "anisotropy": np.zeros(0)}
+                "albedo": np.zeros((0, 3)), "anisotropy": np.zeros(0), "smooth": np.zeros(0, dtype=bool)}
     # Rotate each prototype once, then gather: particle k of the output is local particle
     # local_index[k] of the concatenated rotated prototypes, belonging to instance instance_of[k].
     rotated = np.concatenate([p.positions @ np.asarray(p.rotation, dtype=float).T for p in blocks.prototypes])
     radii = np.concatenate([p.radii for p in blocks.prototypes]).astype(float)
     densities = np.concatenate([p.densities for p in blocks.prototypes]).astype(float)
+    smooth = np.concatenate([np.full(len(p.radii), p.profile == "SMOOTH") for p in blocks.prototypes])
     first = np.concatenate([[0], np.cumsum(counts_per_prototype)[:-1]])
     counts = counts_per_prototype[ids]
     instance_of = np.repeat(np.arange(len(ids)), counts)
@@ -193,6 +196,7 @@ def expand_particles(blocks):
         "densities": np.asarray(blocks.density_scales, dtype=float)[instance_of] * densities[local_index],
         "albedo": np.asarray(blocks.albedo, dtype=float)[instance_of],
         "anisotropy": np.asarray(blocks.anisotropy, dtype=float)[instance_of],
+        "smooth": smooth[local_index],
     }
 
 
@@ -239,11 +243,11 @@ def swirl(blocks, axis_point, axis_direction, angle):
     )
 
 
-def single_particle_blocks(positions, radii, densities, albedo, anisotropy):
-    """The flat (non-hierarchical) method as b = 1 blocks: one prototype, a single particle of
-    local radius 1 and density 1 at the origin; one instance per particle with scale = its
-    radius and density_scale = its density. ``albedo`` may be (N,3) or (3,), ``anisotropy``
-    (N,) or a scalar."""
+def single_particle_blocks(positions, radii, densities, albedo, anisotropy, smooth=None):
+    """The flat (non-hierarchical) method as b = 1 blocks: one prototype per profile, a single
+    particle of local radius 1 and density 1 at the origin; one instance per particle with
+    scale = its radius and density_scale = its density. ``albedo`` may be (N,3) or (3,),
+    ``anisotropy`` (N,) or a scalar, ``smooth`` (N,) flags, a profile name or None (CONSTANT)."""
     positions = np.asarray(positions, dtype=float)
     if positions.size == 0:
         positions = positions.reshape(0, 3)
@@ -263,12 +267,13 @@ def single_particle_blocks(positions, radii, densities, albedo, anisotropy):
         raise CloudError("particle radii must be positive and finite: check particle_radius")
     if not np.all(np.isfinite(densities) & (densities >= 0)):
         raise CloudError("particle densities must be finite and not negative: check density")
-    single = Prototype(np.zeros((1, 3)), np.ones(1), np.ones(1), np.eye(3))
+    smooth = profile_flags(smooth, n)
+    profiles = ("CONSTANT", "SMOOTH") if np.any(smooth) else ("CONSTANT",)
     return BlockSet(
-        prototypes=[single],
+        prototypes=[Prototype(np.zeros((1, 3)), np.ones(1), np.ones(1), np.eye(3), name) for name in profiles],
         centers=positions.copy(),
         scales=radii.copy(),
-        prototype_ids=np.zeros(n, dtype=np.int64),
+        prototype_ids=smooth.astype(np.int64),
         density_scales=densities.copy(),
         albedo=albedo.copy(),
         anisotropy=anisotropy.copy(),

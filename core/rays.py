@@ -109,7 +109,8 @@ def iter_tile_hits(view, centers, radii, ray_end, tile=16, max_pairs=1 << 20):
     Keys: ``pixels`` (R,) flat pixel indices ``y * W + x``, ``origins``/``directions`` (R, 3),
     and per hit (ray, sphere) with a chord of positive length inside ``[0, ray_end]``:
     ``ray`` (index into the tile's rays), ``sphere``, ``t0``, ``t1`` (clipped), ``t_mid`` (the
-    unclipped chord midpoint, the depth order).
+    unclipped chord midpoint, the depth order), ``half`` (the unclipped half chord: with
+    t_mid, where the clipped part lies in the particle's profile).
     """
     origins, directions = camera_rays(view)
     centers = np.asarray(centers, dtype=float)
@@ -134,9 +135,10 @@ def iter_tile_hits(view, centers, radii, ray_end, tile=16, max_pairs=1 << 20):
                 lo = np.maximum(t0, 0.0)
                 hi = np.minimum(t1, end[:, None])
                 ray, k = np.nonzero(hi > lo)
-                parts.append((ray, chunk[k], lo[ray, k], hi[ray, k], 0.5 * (t0[ray, k] + t1[ray, k])))
-            ray, sphere, lo, hi, mid = (np.concatenate(p) for p in zip(*parts))
+                parts.append((ray, chunk[k], lo[ray, k], hi[ray, k], 0.5 * (t0[ray, k] + t1[ray, k]),
+                              0.5 * (t1[ray, k] - t0[ray, k])))
+            ray, sphere, lo, hi, mid, half = (np.concatenate(p) for p in zip(*parts))
             if len(ray) == 0:
                 continue
             yield {"pixels": pixels, "origins": o, "directions": d,
-                   "ray": ray, "sphere": sphere, "t0": lo, "t1": hi, "t_mid": mid}
+                   "ray": ray, "sphere": sphere, "t0": lo, "t1": hi, "t_mid": mid, "half": half}

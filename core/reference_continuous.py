@@ -1,9 +1,10 @@
 """The physical single-scattering integral of the particle density field, on the CPU.
 
-The medium is ``sigma(x) = sum of tau_k over the spheres holding x``; where spheres overlap the
-scattering adds, ``sum tau_k albedo_k HG(g_k)`` (the density-weighted mix of albedo x phase).
-Along a view ray sigma is piecewise constant between sphere entry and exit points, so the view
-transmittance is exact; each constant piece's in-scattering
+The medium is ``sigma(x) = sum of sigma_k(x) over the spheres holding x`` (sigma_k the sphere's
+profile: tau_k, or the smooth quadratic of core/optics.py); where spheres overlap the
+scattering adds, ``sum sigma_k albedo_k HG(g_k)`` (the density-weighted mix of albedo x phase).
+Along a view ray sigma is a polynomial of degree at most 2 between sphere entry and exit points,
+so the view transmittance (its cubic integral) is exact; each piece's in-scattering
 ``int sigma albedo HG radiance T_light(x) T_view(x) dt`` is Gauss-Legendre quadrature, with
 T_light the exact transmittance toward the sun through every sphere (``LightDepthGrid``).
 """
@@ -11,7 +12,7 @@ T_light the exact transmittance toward the sun through every sphere (``LightDept
 import numpy as np
 
 from .model import CloudError
-from .optics import LightDepthGrid, checked_lights, henyey_greenstein
+from .optics import SMOOTH_PEAK, LightDepthGrid, checked_lights, henyey_greenstein
 from .rays import iter_tile_hits, ray_ends
 from .reference_discrete import particle_arrays
 from .supersample import pixel_averaged
@@ -42,7 +43,8 @@ def _render_continuous(particles, lights, view, scene_depth, samples_per_segment
     image = np.zeros((view.height * view.width, 4))
     if len(p["radii"]) == 0:
         return image.reshape(view.height, view.width, 4).astype(np.float32)
-    grids = [LightDepthGrid(p["positions"], p["radii"], p["densities"], direction) for direction, _ in lights]
+    grids = [LightDepthGrid(p["positions"], p["radii"], p["densities"], direction, p["smooth"])
+             for direction, _ in lights]
     nodes, weights = np.polynomial.legendre.leggauss(int(samples_per_segment))
     piece = _PIECE_RADII * float(np.median(p["radii"]))
     pending = []
@@ -64,15 +66,15 @@ def _tile_samples(hits, p, lights, nodes, weights, piece, image):
     Returns ``pixel`` (S,), ``points`` (S, 3), ``weight`` (S,) quadrature weight x view
     transmittance, ``scatter`` (L, S, 3) sigma-weighted albedo x phase x radiance per light.
     """
-    tau = p["densities"][hits["sphere"]]
+    coef = _density_coefficients(hits, p)
     ray_dirs = hits["directions"][hits["ray"]]
-    # Each sphere adds tau (and its scattering) at its entry and removes it at its exit.
-    scatter = np.stack([tau[:, None] * p["albedo"][hits["sphere"]] * radiance
-                        * henyey_greenstein(-(ray_dirs @ direction), p["anisotropy"][hits["sphere"]])[:, None]
-                        for direction, radiance in lights]) if lights else np.zeros((0, len(tau), 3))
+    # Each sphere adds its density quadratic (and its scattering) at its entry, removes it at its exit.
+    scatter = np.stack([coef[:, None, :] * (p["albedo"][hits["sphere"]] * radiance
+                        * henyey_greenstein(-(ray_dirs @ direction), p["anisotropy"][hits["sphere"]])[:, None])[..., None]
+                        for direction, radiance in lights]) if lights else np.zeros((0, len(coef), 3, 3))
     ray = np.concatenate([hits["ray"], hits["ray"]])
-    t = np.concatenate([hits["t0"], hits["t1"]])
-    d_sigma = np.concatenate([tau, -tau])
+    t = np.concatenate([hits["t0"], hits["t1"]]) - np.concatenate([coef[:, 3], coef[:, 3]])
+    d_sigma = np.concatenate([coef[:, :3], -coef[:, :3]])
     d_scatter = np.concatenate([scatter, -scatter], axis=1)
     order = np.lexsort((t, ray))
     ray, t, d_sigma, d_scatter = ray[order], t[order], d_sigma[order], d_scatter[:, order]
@@ -80,19 +82,24 @@ def _tile_samples(hits, p, lights, nodes, weights, piece, image):
     counts = np.diff(np.r_[first, len(ray)])
     sigma = _per_ray_cumsum(d_sigma, first, counts)
     scatter = _per_ray_cumsum(d_scatter, first, counts, axis=1)
-    # Segment e runs from event e to event e + 1 of the same ray, with the sums after event e.
+    # Segment e runs from event e to event e + 1 of the same ray, with the sums after event e;
+    # its density is a + b x + c x^2 at x from its start (a quadratic: smooth spheres).
     same_ray = np.r_[ray[1:] == ray[:-1], False]
     length = np.where(same_ray, np.r_[t[1:], 0.0] - t, 0.0)
-    keep = same_ray & (length > 0) & (sigma > 1e-9 * p["densities"].max())
-    seg_ray, seg_t, seg_len, seg_sigma = ray[keep], t[keep], length[keep], sigma[keep]
+    local = np.stack([sigma[:, 0] + sigma[:, 1] * t + sigma[:, 2] * t * t, sigma[:, 1] + 2.0 * sigma[:, 2] * t,
+                      sigma[:, 2]], axis=1)
+    depth = _quadratic_integral(local, length)
+    keep = same_ray & (length > 0) & (depth > 1e-9 * p["densities"].max() * length)
+    seg_ray, seg_t, seg_len, seg_local, seg_depth = ray[keep], t[keep], length[keep], local[keep], depth[keep]
     seg_scatter = scatter[:, keep]
-    seg_depth = seg_sigma * seg_len
     rays = len(hits["pixels"])
     image[hits["pixels"], 3] = -np.expm1(-np.bincount(seg_ray, seg_depth, minlength=rays))
     seg_first = np.flatnonzero(np.r_[True, seg_ray[1:] != seg_ray[:-1]]) if len(seg_ray) else np.zeros(0, int)
     ahead = _per_ray_cumsum(seg_depth, seg_first, np.diff(np.r_[seg_first, len(seg_ray)])) - seg_depth
-    # Split each segment into pieces short against a radius and against one optical depth.
-    pieces = np.maximum(np.ceil(seg_len / np.minimum(piece, _PIECE_OPTICAL_DEPTH / seg_sigma)), 1).astype(np.int64)
+    # Split each segment into pieces short against a radius and against one optical depth (of
+    # its mean density: a concave quadratic's peak is at most twice its mean).
+    mean_sigma = seg_depth / seg_len
+    pieces = np.maximum(np.ceil(seg_len / np.minimum(piece, _PIECE_OPTICAL_DEPTH / mean_sigma)), 1).astype(np.int64)
     seg = np.repeat(np.arange(len(seg_len)), pieces)
     piece_index = np.arange(len(seg)) - np.repeat(np.cumsum(pieces) - pieces, pieces)
     piece_len = seg_len[seg] / pieces[seg]
@@ -102,12 +109,42 @@ def _tile_samples(hits, p, lights, nodes, weights, piece, image):
     offset = offset.ravel()
     t_sample = seg_t[seg] + offset
     weight = np.tile(weights, len(piece_len)) * np.repeat(0.5 * piece_len, len(nodes))
-    weight *= np.exp(-(ahead[seg] + seg_sigma[seg] * offset))
+    weight *= np.exp(-(ahead[seg] + _quadratic_integral(seg_local[seg], offset)))
+    sample_scatter = seg_scatter[:, seg]
+    sample_scatter = (sample_scatter[..., 0] + sample_scatter[..., 1] * t_sample[None, :, None]
+                      + sample_scatter[..., 2] * (t_sample * t_sample)[None, :, None])
     sample_ray = seg_ray[seg]
+    t_ray = t_sample + _ray_reference(hits)[sample_ray]
     return {"pixel": hits["pixels"][sample_ray],
-            "points": hits["origins"][sample_ray] + t_sample[:, None] * hits["directions"][sample_ray],
+            "points": hits["origins"][sample_ray] + t_ray[:, None] * hits["directions"][sample_ray],
             "weight": weight,
-            "scatter": seg_scatter[:, seg]}
+            "scatter": sample_scatter}
+
+
+def _ray_reference(hits):
+    """(R,) each ray's nearest clipped entry: ray distances are taken from it, so the quadratics'
+    coefficients stay of the cloud's size (not the camera distance's) in float64."""
+    reference = np.full(len(hits["pixels"]), np.inf)
+    np.minimum.at(reference, hits["ray"], hits["t0"])
+    return np.where(np.isfinite(reference), reference, 0.0)
+
+
+def _density_coefficients(hits, p):
+    """(hits, 4): each hit's density ``a + b t + c t^2`` (columns a, b, c) at t from its ray's
+    reference (column 3: that reference): tau for CONSTANT, ``k (h^2 - (t - m)^2)`` with
+    ``k = SMOOTH_PEAK tau / r^2`` for SMOOTH (core/optics.py)."""
+    sphere = hits["sphere"]
+    tau = p["densities"][sphere]
+    reference = _ray_reference(hits)[hits["ray"]]
+    m = hits["t_mid"] - reference
+    k = np.where(p["smooth"][sphere], SMOOTH_PEAK * tau / np.square(p["radii"][sphere]), 0.0)
+    a = np.where(p["smooth"][sphere], k * (hits["half"] ** 2 - m * m), tau)
+    return np.stack([a, 2.0 * k * m, -k, reference], axis=1)
+
+
+def _quadratic_integral(coefficients, x):
+    """int_0^x (a + b s + c s^2) ds per row of ``coefficients`` (n, 3)."""
+    return x * (coefficients[:, 0] + x * (0.5 * coefficients[:, 1] + x * coefficients[:, 2] / 3.0))
 
 
 def _per_ray_cumsum(values, first, counts, axis=0):

@@ -1,7 +1,8 @@
 """The discrete particle model, exactly (the paper's equation 1 per particle), on the CPU.
 
 Per pixel ray, every sphere it crosses with its exact chord (clipped to the near plane and to
-the opaque scene surface), opacity ``1 - exp(-tau ds)``, in-scattering
+the opaque scene surface), opacity ``1 - exp(-od)`` with od the chord's optical depth in the
+particle's profile (``tau ds`` for CONSTANT, the cubic of ``core.optics`` for SMOOTH), in-scattering
 ``C_j = albedo * HG * radiance * T_j`` with T_j the exact light transmittance at the particle's
 centre through every other particle, composited back to front in chord-midpoint order.
 """
@@ -9,7 +10,8 @@ centre through every other particle, composited back to front in chord-midpoint 
 import numpy as np
 
 from .model import CloudError
-from .optics import LightDepthGrid, checked_lights, henyey_greenstein, self_shadow_factor
+from .optics import (LightDepthGrid, checked_lights, henyey_greenstein, interval_optical_depth, profile_flags,
+                     self_shadow_factor)
 from .rays import iter_tile_hits, ray_ends
 from .supersample import pixel_averaged
 
@@ -25,6 +27,7 @@ def particle_arrays(particles):
             "densities": np.asarray(particles["densities"], dtype=float).reshape(n),
             "albedo": np.asarray(particles["albedo"], dtype=float).reshape(n, 3),
             "anisotropy": np.asarray(particles["anisotropy"], dtype=float).reshape(n),
+            "smooth": profile_flags(particles.get("smooth"), n),
         }
     except (KeyError, ValueError, TypeError) as error:
         raise CloudError(f"particles are not a valid particle dict ({error}): pass what "
@@ -38,6 +41,13 @@ def particle_arrays(particles):
     return arrays
 
 
+def hit_optical_depth(hits, p):
+    """(hits,) optical depth of each clipped chord of ``iter_tile_hits`` in its sphere's profile."""
+    sphere = hits["sphere"]
+    return interval_optical_depth(p["densities"][sphere], p["radii"][sphere], hits["half"], hits["t_mid"],
+                                  hits["t0"], hits["t1"], p["smooth"][sphere])
+
+
 def light_transmittance(particles, light):
     """(N,) exact transmittance from the sun to each particle's centre through every OTHER
     particle (only the part of each chord on the light's side of the centre)."""
@@ -46,7 +56,7 @@ def light_transmittance(particles, light):
 
 
 def _transmittance(p, direction):
-    grid = LightDepthGrid(p["positions"], p["radii"], p["densities"], direction)
+    grid = LightDepthGrid(p["positions"], p["radii"], p["densities"], direction, p["smooth"])
     return np.exp(-grid.optical_depth(p["positions"], exclude=np.arange(len(p["radii"]))))
 
 
@@ -70,7 +80,7 @@ def _render_discrete(particles, lights, view, scene_depth, self_shadowing):
         order = np.lexsort((hits["t_mid"], hits["ray"]))
         ray = hits["ray"][order]
         sphere = hits["sphere"][order]
-        depth = p["densities"][sphere] * (hits["t1"] - hits["t0"])[order]
+        depth = hit_optical_depth(hits, p)[order]
         # Front to back, T in front of hit j = exp(-sum of earlier depths on the same ray): the
         # same sum as compositing L = L (1 - alpha_j) + alpha_j C_j back to front.
         ahead = np.cumsum(depth) - depth

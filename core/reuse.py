@@ -58,7 +58,7 @@ def content_key(*values):
 
 
 def prototypes_key(prototypes):
-    """Content key of the particles and rotation of every prototype, in order."""
+    """Content key of the particles, rotation and profile of every prototype, in order."""
     digests = {}
     parts = []
     for prototype in prototypes:
@@ -67,7 +67,7 @@ def prototypes_key(prototypes):
             if id(array) not in digests:
                 digests[id(array)] = content_key(np.asarray(array, dtype=float))
             parts.append(digests[id(array)])
-        parts.append(content_key(np.asarray(prototype.rotation, dtype=float)))
+        parts.append(content_key(np.asarray(prototype.rotation, dtype=float), np.frombuffer(prototype.profile.encode(), np.uint8)))
     return content_key(np.frombuffer(b"".join(parts), dtype=np.uint8))
 
 

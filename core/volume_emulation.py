@@ -12,7 +12,7 @@ design study (bench/volume_design.py) and by tests.
 import numpy as np
 
 from .model import CloudError
-from .optics import LightDepthGrid, henyey_greenstein
+from .optics import LightDepthGrid, henyey_greenstein, interval_optical_depth
 from .rays import iter_tile_hits, ray_ends
 from .optics import checked_lights
 from .reference_discrete import particle_arrays
@@ -75,7 +75,7 @@ def render_volume_emulated(particles, lights, view, bounds, scene_depth=None, pl
     image = np.zeros((view.height * view.width, 4))
     if len(p["radii"]) == 0:
         return image.reshape(view.height, view.width, 4).astype(np.float32)
-    grids = [LightDepthGrid(p["positions"], p["radii"], p["densities"], d) for d, _ in lights]
+    grids = [LightDepthGrid(p["positions"], p["radii"], p["densities"], d, p["smooth"]) for d, _ in lights]
     view_row = -np.asarray(view.view_matrix, dtype=float)[2]
     ends = ray_ends(view, scene_depth)
     for hits in iter_tile_hits(view, p["positions"], p["radii"], ends):
@@ -91,11 +91,12 @@ def _integrate_tile(hits, p, lights, grids, view_row, bounds, image, placement, 
     t_bounds = (bounds[None, :] - origin_depth[:, None]) / depth_per_t[:, None]   # (R, K + 1)
     t_bounds = np.maximum(t_bounds, 0.0)
     ray, sphere = hits["ray"], hits["sphere"]
-    tau = p["densities"][sphere]
-    # Each chord's overlap with each slice, summed per ray: the optical depth per froxel.
+    # Each chord's overlap with each slice in its profile, summed per ray: the optical depth per froxel.
     lo = np.maximum(hits["t0"][:, None], t_bounds[ray, :-1])
-    hi = np.minimum(hits["t1"][:, None], t_bounds[ray, 1:])
-    overlap = tau[:, None] * np.maximum(hi - lo, 0.0)
+    hi = np.maximum(np.minimum(hits["t1"][:, None], t_bounds[ray, 1:]), lo)
+    overlap = interval_optical_depth(p["densities"][sphere][:, None], p["radii"][sphere][:, None],
+                                     hits["half"][:, None], hits["t_mid"][:, None], lo, hi,
+                                     p["smooth"][sphere][:, None])
     count = bounds.size - 1
     od = np.zeros((rays, count))
     np.add.at(od, ray, overlap)

@@ -1,10 +1,11 @@
 """The particles' summed density on a voxel grid (pure numpy): what Bake to Volume writes and
 what the benchmark's Cycles ground truth renders.
 
-The density field of a cloud is the SUM of its constant-density spheres (Geometry Nodes'
-"Points to Volume" makes their union instead, see bench/cycles_reference.py). A voxel holds the
-mean density over its cell: each sphere's overlap with the cells is found by supersampling, then
-scaled so the sphere deposits exactly its own mass ``tau * 4/3 pi r^3`` (a sphere smaller than
+The density field of a cloud is the SUM of its spheres, each in its profile (constant, or the
+smooth ``1 - d^2/r^2`` of core/optics.py; Geometry Nodes' "Points to Volume" makes the union of
+constant spheres instead, see bench/cycles_reference.py). A voxel holds the mean density over
+its cell: each sphere's profile over the cells is found by supersampling, then scaled so the
+sphere deposits exactly its own mass ``tau * 4/3 pi r^3`` (the same for both profiles) (a sphere smaller than
 the sample spacing would otherwise vanish or double). So the grid's integral equals the
 particles' sum of tau times volume to rounding, at any voxel size; the shape is what the voxel
 size costs, and ``voxelisation_error`` measures it along camera rays.
@@ -13,6 +14,7 @@ size costs, and ``voxelisation_error`` measures it along camera rays.
 import numpy as np
 
 from .model import CloudError
+from .optics import profile_flags
 
 SUPERSAMPLE = 2          # sub-samples per voxel axis for the sphere/voxel overlap fractions
 # (4 per axis changed the measured optical-depth error by under 2 % of itself: the voxel size dominates)
@@ -67,25 +69,29 @@ def estimate(positions, radii, voxel_size):
     return {"shape": shape, "voxels": dense, "active_voxels": active, "file_bytes": active * VDB_BYTES_PER_VOXEL}
 
 
-def voxelise(positions, radii, densities, voxel_size, supersample=SUPERSAMPLE):
-    """The summed sphere densities as cell means on a grid of ``voxel_size``.
+def voxelise(positions, radii, densities, voxel_size, supersample=SUPERSAMPLE, smooth=None):
+    """The summed sphere densities as cell means on a grid of ``voxel_size``; ``smooth`` (N,)
+    flags (or a profile name; None: all CONSTANT) give each sphere's profile.
 
     Returns ``(grid (nx, ny, nz) float32, origin (3,))`` (see ``grid_layout``). CloudError when
     the grid would exceed MAX_VOXELS (the message gives a voxel size that fits).
     """
     positions, radii, densities = _as_particles(positions, radii, densities)
+    smooth = profile_flags(smooth, len(radii))
     h = float(voxel_size)
     shape, origin = grid_layout(positions, radii, h)
     check_size(shape, h)
     grid = np.zeros(shape, dtype=np.float64)
     s = int(supersample)
     sub = (np.arange(s) + 0.5) / s - 0.5  # sub-sample offsets inside a voxel, in voxels
-    for p, r, tau in zip(positions, radii, densities):
+    for p, r, tau, is_smooth in zip(positions, radii, densities, smooth):
         first = np.maximum(np.floor((p - r - origin) / h + 0.5).astype(int), 0)
         last = np.minimum(np.floor((p + r - origin) / h + 0.5).astype(int) + 1, shape)
         axes = [((np.arange(first[a], last[a])[:, None] + sub[None, :]).ravel() * h + origin[a] - p[a]) ** 2
                 for a in range(3)]
-        inside = (axes[0][:, None, None] + axes[1][None, :, None] + axes[2][None, None, :]) <= r * r
+        d2 = axes[0][:, None, None] + axes[1][None, :, None] + axes[2][None, None, :]
+        # The profile's shape at the sub-samples (its scale comes from the mass below).
+        inside = np.maximum(1.0 - d2 / (r * r), 0.0) if is_smooth else (d2 <= r * r).astype(float)
         n = last - first
         fraction = inside.reshape(n[0], s, n[1], s, n[2], s).mean(axis=(1, 3, 5))
         # Each sphere deposits exactly its mass (in voxel units: tau * volume / h^3).

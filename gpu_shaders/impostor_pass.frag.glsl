@@ -1,7 +1,21 @@
 /* The sphere's chord at the texel centre. mode 0: optical depth (added up by blending);
  * 1: front depth, 2: back depth (kept by the depth test: LESS for front, GREATER for back);
  * 3: depth slices 4 slice_group + 1 .. + 4, the optical depth in front of each slice depth
- * (added up by blending). */
+ * (added up by blending). particle_smooth 1: the SMOOTH profile, density
+ * SMOOTH_PEAK tau (1 - d^2/r^2): k (h^2 - x^2) along the chord, k = SMOOTH_PEAK tau / r^2, x
+ * from the chord's middle (core/optics.py). No texture fetch. */
+
+/* Optical depth from the chord's entry to depth s along it (s already clipped to [0, 2h]). */
+vec4 partial_optical_depth(vec4 s, float half_chord)
+{
+  if (particle_smooth < 0.5) {
+    return particle_density * s;
+  }
+  vec4 x = s - half_chord;
+  float k = SMOOTH_PEAK * particle_density / (particle_radius * particle_radius);
+  return k * (half_chord * half_chord * x - x * x * x / 3.0 + (2.0 / 3.0) * half_chord * half_chord * half_chord);
+}
+
 void main()
 {
   float squared_half_chord = particle_radius * particle_radius - dot(disc_offset, disc_offset);
@@ -12,12 +26,12 @@ void main()
   float front = particle_depth - half_chord;
   float back = particle_depth + half_chord;
   if (mode == 0) {
-    impostor_out = vec4(2.0 * particle_density * half_chord, 0.0, 0.0, 0.0);
+    impostor_out = vec4(partial_optical_depth(vec4(2.0 * half_chord), half_chord).x, 0.0, 0.0, 0.0);
     gl_FragDepth = 0.5;
   }
   else if (mode == 3) {
     vec4 depths = depth_slice_depths(slice_group, axis_d.w);
-    impostor_out = particle_density * clamp(depths - front, 0.0, 2.0 * half_chord);
+    impostor_out = partial_optical_depth(clamp(depths - front, 0.0, 2.0 * half_chord), half_chord);
     gl_FragDepth = 0.5;
   }
   else {

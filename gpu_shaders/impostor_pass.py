@@ -2,7 +2,8 @@
 image of the block's optical depth, front and back depth and coverage over [-E, E]^2.
 
 Draws of the prototype's particles as instanced quads, each fragment the analytic chord of its
-sphere at the texel centre: optical depth by additive float blending (order independent), front
+sphere at the texel centre in the prototype's particle profile (constant, or the smooth cubic of
+core/optics.py): optical depth by additive float blending (order independent), front
 depth by a LESS depth test, back depth by a GREATER one (no MIN/MAX blend in Blender's gpu).
 A colour mask keeps each draw to its channels of the one target; every impostor of a call is a
 tile of one atlas texture.
@@ -21,7 +22,8 @@ import itertools
 import gpu
 import numpy as np
 
-from ..core.model import CloudError, orthonormal_basis
+from ..core.model import PARTICLE_PROFILES, CloudError, orthonormal_basis
+from ..core.optics import SMOOTH_PEAK
 from .textures import Atlas, InstanceData, quad_batch, read_texture, shader_source, vec4
 
 _MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK, _MODE_SLICES = 0, 1, 2, 3
@@ -96,6 +98,7 @@ def _shader():
     interface.flat("FLOAT", "particle_depth")
     interface.flat("FLOAT", "particle_radius")
     interface.flat("FLOAT", "particle_density")
+    interface.flat("FLOAT", "particle_smooth")
     info = gpu.types.GPUShaderCreateInfo()
     info.push_constant("VEC4", "axis_u")
     info.push_constant("VEC4", "axis_v")
@@ -104,6 +107,7 @@ def _shader():
     info.push_constant("INT", "mode")
     info.push_constant("INT", "slice_group")
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
+    info.define("SMOOTH_PEAK", repr(float(SMOOTH_PEAK)))
     info.sampler(0, "FLOAT_2D", "particles")
     info.vertex_in(0, "VEC2", "corner")
     info.vertex_out(interface)
@@ -120,6 +124,7 @@ def _particle_data(prototype):
     records[:, 0, :3] = positions
     records[:, 0, 3] = np.asarray(prototype.radii, dtype=float).reshape(-1)
     records[:, 1, 0] = np.asarray(prototype.densities, dtype=float).reshape(-1)
+    records[:, 1, 1] = float(prototype.profile == "SMOOTH")
     return InstanceData(records)
 
 
@@ -142,6 +147,9 @@ def check_prototypes(prototypes):
                              "densities: rebuild it with make_prototypes")
         if rotation.shape != (3, 3) or not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-4):
             raise CloudError(f"prototype {index} rotation is not a 3x3 rotation matrix: give an orthonormal one")
+        if prototype.profile not in PARTICLE_PROFILES:
+            raise CloudError(f"prototype {index} profile is {prototype.profile!r}: use one of "
+                             f"{', '.join(PARTICLE_PROFILES)}")
 
 
 class ImpostorPass:

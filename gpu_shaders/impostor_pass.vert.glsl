@@ -2,7 +2,9 @@
 void main()
 {
   vec4 sphere = instance_texel(particles, per_row, 2, gl_InstanceID, 0);
-  particle_density = instance_texel(particles, per_row, 2, gl_InstanceID, 1).x;
+  vec4 material = instance_texel(particles, per_row, 2, gl_InstanceID, 1);
+  particle_density = material.x;
+  particle_smooth = material.y;
   particle_radius = sphere.w;
   particle_depth = dot(sphere.xyz, axis_d.xyz);
   vec2 centre = vec2(dot(sphere.xyz, axis_u.xyz), dot(sphere.xyz, axis_v.xyz));
