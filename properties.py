@@ -10,7 +10,8 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
 from . import scene_bridge, viewport_draw
-from .core.model import DISTRIBUTIONS, GATHER_MODES, INVALIDATES, OCCLUSION_MODES, CloudError, CloudSettings, SceneSettings
+from .core.model import (DISTRIBUTIONS, GATHER_MODES, INVALIDATES, OCCLUSION_MODES, PARTICLE_PROFILES, CloudError,
+                         CloudSettings, SceneSettings)
 
 _DEFAULTS = CloudSettings()
 _SCENE_DEFAULTS = SceneSettings()
@@ -37,6 +38,11 @@ _GATHER_ITEMS = (
     ("PAPER", "Paper", "Composite whole blocks back to front, as the paper does (for comparison)"),
 )
 assert tuple(item[0] for item in _OCCLUSION_ITEMS) == OCCLUSION_MODES
+_PROFILE_ITEMS = (
+    ("CONSTANT", "Constant", "Each particle a sphere of constant density (the paper's; hard edges)"),
+    ("SMOOTH", "Smooth", "Each particle's density falls smoothly to zero at its edge (1 - d^2/r^2, the same mass)"),
+)
+assert tuple(item[0] for item in _PROFILE_ITEMS) == PARTICLE_PROFILES
 assert tuple(item[0] for item in _GATHER_ITEMS) == GATHER_MODES
 
 
@@ -108,6 +114,10 @@ class IMPOSTOR_CLOUDS_PG_cloud(bpy.types.PropertyGroup):
         name="Anisotropy", default=_DEFAULTS.anisotropy, min=-0.999, max=0.999, soft_min=-0.9, soft_max=0.9,
         update=_invalidates("anisotropy"),
         description="Henyey-Greenstein g: above 0 scatters forward (bright looking towards the sun)")
+    particle_profile: EnumProperty(
+        name="Particle Profile", items=_PROFILE_ITEMS, default=_DEFAULTS.particle_profile,
+        update=_invalidates("particle_profile"),
+        description="How density falls off inside a particle; Density is the particle's mean either way")
     swirl_speed: FloatProperty(
         name="Swirl Speed", default=_DEFAULTS.swirl_speed, soft_min=-6.283, soft_max=6.283, subtype="ANGLE",
         update=_invalidates("swirl_speed"),

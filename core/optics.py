@@ -8,7 +8,7 @@ mass ``SMOOTH_PEAK tau 8 pi r^3 / 15`` equals the constant sphere's ``tau 4 pi r
 is the particle's MEAN density either way. Along a line at impact parameter q (half chord
 ``h = sqrt(r^2 - q^2)``, x measured from the chord's midpoint) the smooth density is
 ``k (h^2 - x^2)``, ``k = SMOOTH_PEAK tau / r^2``: the full chord holds ``k 4/3 h^3`` and the part
-from the entry to x holds ``k (h^2 x - x^3/3 + 2/3 h^3)``.
+from the entry to depth s = x + h holds ``k (h^2 x - x^3/3 + 2/3 h^3) = k s^2 (h - s/3)``.
 """
 
 import math
@@ -65,8 +65,7 @@ def partial_optical_depth(tau, radius, half, depth, smooth):
     """Optical depth from a chord's entry to ``depth`` along it (clipped to [0, 2 half];
     broadcasts): the closed-form cubic for SMOOTH, ``tau depth`` for CONSTANT."""
     s = np.clip(depth, 0.0, 2.0 * half)
-    x = s - half
-    cubic = SMOOTH_PEAK * tau / np.square(radius) * (half * half * x - x ** 3 / 3.0 + (2.0 / 3.0) * half ** 3)
+    cubic = SMOOTH_PEAK * tau / np.square(radius) * s * s * (half - s / 3.0)
     return np.where(smooth, cubic, tau * s)
 
 

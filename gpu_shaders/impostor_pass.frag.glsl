@@ -11,9 +11,9 @@ vec4 partial_optical_depth(vec4 s, float half_chord)
   if (particle_smooth < 0.5) {
     return particle_density * s;
   }
-  vec4 x = s - half_chord;
+  /* k (h^2 x - x^3/3 + 2/3 h^3) with x = s - h, as k s^2 (h - s/3): no cancellation at the entry. */
   float k = SMOOTH_PEAK * particle_density / (particle_radius * particle_radius);
-  return k * (half_chord * half_chord * x - x * x * x / 3.0 + (2.0 / 3.0) * half_chord * half_chord * half_chord);
+  return k * s * s * (half_chord - s / 3.0);
 }
 
 void main()

@@ -172,7 +172,8 @@ def test_each_setting_tags_its_class_of_the_invalidation_table(monkeypatch):
         value = getattr(defaults if name in CloudSettings.names() else SceneSettings(), name)
         changed = {bool: lambda v: not v, int: lambda v: v + 1, float: lambda v: v + 0.01,
                    tuple: lambda v: tuple(x * 0.5 for x in v)}.get(type(value))
-        changed = changed(value) if changed else {"distribution": "UNIFORM", "occlusion_mode": "BILLBOARD", "gather_mode": "PAPER"}[name]
+        changed = changed(value) if changed else {"distribution": "UNIFORM", "occlusion_mode": "BILLBOARD", "gather_mode": "PAPER",
+                                                      "particle_profile": "SMOOTH"}[name]
         setattr(group, name, changed)
         assert tags == [INVALIDATES[name]], name
     tags.clear()

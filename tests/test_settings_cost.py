@@ -44,6 +44,8 @@ def _changed(name, value):
         return "BILLBOARD"
     if name == "gather_mode":
         return "PAPER"
+    if name == "particle_profile":
+        return "SMOOTH"
     if isinstance(value, bool):
         return not value
     if isinstance(value, int):

@@ -126,7 +126,7 @@ class IMPOSTOR_CLOUDS_PT_blocks(_CloudSettingsPanel, bpy.types.Panel):
 
 class IMPOSTOR_CLOUDS_PT_shading(_CloudSettingsPanel, bpy.types.Panel):
     bl_label = "Shading"
-    properties = ("density", "density_variation", "albedo", "anisotropy")
+    properties = ("density", "density_variation", "albedo", "anisotropy", "particle_profile")
 
 
 class IMPOSTOR_CLOUDS_PT_quality(_CloudSettingsPanel, bpy.types.Panel):
