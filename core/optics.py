@@ -112,6 +112,44 @@ def self_shadow_factor(optical_radius):
     return np.where(small, series, closed)
 
 
+def _smooth_self_shadow(optical_radius, nodes=48):
+    """The smooth sphere's self-shadowing factor by Gauss-Legendre over its disc (impact
+    parameter q) and chords (x from the middle toward the light), weighted by density."""
+    t, w = np.polynomial.legendre.leggauss(nodes)
+    q = 0.5 * (t + 1.0)                       # r = 1
+    h = np.sqrt(1.0 - q * q)
+    x = h[:, None] * t[None, :]
+    k = SMOOTH_PEAK * np.asarray(optical_radius, dtype=float)[..., None, None]
+    density = h[:, None] ** 2 - x * x
+    toward_light = h[:, None] ** 2 * (h[:, None] - x) - (h[:, None] ** 3 - x ** 3) / 3.0
+    weight = (0.5 * w * q)[:, None] * (w * h[:, None]) * density
+    return np.sum(weight * np.exp(-k * toward_light), axis=(-2, -1)) / np.sum(weight)
+
+
+# The smooth factor tabulated over log optical radius (smooth in log x; the table's interpolation
+# error measured under 1e-5 against _smooth_self_shadow, tests/test_particle_profile.py).
+_SMOOTH_TABLE_X = np.logspace(-4.0, 3.0, 561)
+_SMOOTH_TABLE = _smooth_self_shadow(_SMOOTH_TABLE_X)
+
+
+def smooth_self_shadow_factor(optical_radius):
+    """``self_shadow_factor`` of a SMOOTH sphere (mean density tau, x = tau r): the density-
+    weighted mean over the sphere of exp(-its own optical depth toward the light). 1 at x = 0;
+    beyond the table (x > 1000) it falls as 1/x like the constant sphere's."""
+    x = np.asarray(optical_radius, dtype=float)
+    log_x = np.log(np.clip(x, _SMOOTH_TABLE_X[0], None))
+    inside = np.interp(log_x, np.log(_SMOOTH_TABLE_X), _SMOOTH_TABLE)
+    # Below the table the factor is 1 - c x to first order: a line from (0, 1).
+    small = 1.0 - (1.0 - _SMOOTH_TABLE[0]) * x / _SMOOTH_TABLE_X[0]
+    big = _SMOOTH_TABLE[-1] * _SMOOTH_TABLE_X[-1] / np.maximum(x, _SMOOTH_TABLE_X[-1])
+    return np.where(x < _SMOOTH_TABLE_X[0], small, np.where(x > _SMOOTH_TABLE_X[-1], big, inside))
+
+
+def profile_self_shadow_factor(optical_radius, smooth):
+    """The self-shadowing factor of each sphere in its profile (``smooth`` flags broadcast)."""
+    return np.where(smooth, smooth_self_shadow_factor(optical_radius), self_shadow_factor(optical_radius))
+
+
 class LightDepthGrid:
     """Exact optical depth from points toward a sun through a set of spheres of either profile
     (``smooth`` (K,) flags, a profile name, or None for all CONSTANT).

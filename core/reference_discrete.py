@@ -11,7 +11,7 @@ import numpy as np
 
 from .model import CloudError
 from .optics import (LightDepthGrid, checked_lights, henyey_greenstein, interval_optical_depth, profile_flags,
-                     self_shadow_factor)
+                     profile_self_shadow_factor)
 from .rays import iter_tile_hits, ray_ends
 from .supersample import pixel_averaged
 
@@ -72,7 +72,8 @@ def _render_discrete(particles, lights, view, scene_depth, self_shadowing):
     lights = checked_lights(lights)
     ray_end = ray_ends(view, scene_depth)
     image = np.zeros((view.height * view.width, 4))
-    shadow = self_shadow_factor(p["densities"] * p["radii"]) if self_shadowing else np.ones(len(p["radii"]))
+    shadow = profile_self_shadow_factor(p["densities"] * p["radii"], p["smooth"]) if self_shadowing \
+        else np.ones(len(p["radii"]))
     # Per light, the view-independent part of C_j: albedo * radiance * T_j (* self-shadowing).
     lit = [p["albedo"] * radiance * (_transmittance(p, direction) * shadow)[:, None]
            for direction, radiance in lights]

@@ -7,7 +7,7 @@ import gpu
 import numpy as np
 
 from ..core.model import OCCLUSION_MODES, CloudError, orthonormal_basis
-from ..core.optics import self_shadow_factor
+from ..core.optics import profile_self_shadow_factor
 from ..core.rays import near_depth, view_depths, view_projection as view_projection_of
 from ..core.sorting import back_to_front
 from .impostor_pass import DEPTH_SLICES
@@ -128,7 +128,9 @@ def block_gather_data(blocks, extents, view, directions, self_shadowing):
     records[:count, 0, 3] = scales[order]
     records[:count, 1, 0] = (scales * density_scales)[order]
     records[:count, 1, 1] = ids[order]
-    records[:count, 1, 2] = self_shadow_factor(optical_radius[order]) if self_shadowing else 1.0
+    smooth = np.array([p.profile == "SMOOTH" for p in prototypes])
+    records[:count, 1, 2] = profile_self_shadow_factor(optical_radius[order], smooth[ids][order]) \
+        if self_shadowing else 1.0
     records[:count, 1, 3] = (nearest * len(prototypes) + ids)[order]
     records[:count, 2, :3] = np.asarray(blocks.albedo, dtype=float).reshape(-1, 3)[order]
     records[:count, 2, 3] = np.asarray(blocks.anisotropy, dtype=float)[order]

@@ -10,7 +10,7 @@ import pytest
 
 from impostor_clouds.core.model import CloudError, CloudSettings, RenderSettings, View
 from impostor_clouds.core.optics import (SMOOTH_PEAK, LightDepthGrid, chord_optical_depth, interval_optical_depth,
-                                         partial_optical_depth)
+                                         partial_optical_depth, self_shadow_factor, smooth_self_shadow_factor)
 from impostor_clouds.core.particles import expand_particles, make_prototypes, single_particle_blocks
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.reference_discrete import render_discrete
@@ -192,3 +192,22 @@ def test_profile_setting_is_validated_and_reaches_the_prototypes():
     assert {p.profile for p in make_prototypes(settings)} == {"SMOOTH"}
     with pytest.raises(CloudError, match="profile"):
         ImpostorPass().render([replace(make_prototypes(settings)[0], profile="SOFT")], [(0.0, 0.0, 1.0)], 16)
+
+
+def test_smooth_self_shadow_factor_against_monte_carlo():
+    """Density-weighted mean of exp(-own optical depth toward the light) over a smooth sphere."""
+    rng = np.random.default_rng(2)
+    points = rng.uniform(-1.0, 1.0, (400000, 3))
+    points = points[np.linalg.norm(points, axis=1) < 1.0]
+    density = 1.0 - np.sum(points ** 2, axis=1)
+    half = np.sqrt(1.0 - points[:, 0] ** 2 - points[:, 1] ** 2)
+    # The light comes from +z: the part of the chord above the point, per unit mean density.
+    own = chord_optical_depth(1.0, 1.0, half, True) - partial_optical_depth(1.0, 1.0, half, points[:, 2] + half, True)
+    for x in (0.01, 0.3, 1.0, 4.0, 30.0):
+        expected = np.sum(density * np.exp(-x * own)) / np.sum(density)
+        got = float(smooth_self_shadow_factor(x))
+        print(f"x = {x}: smooth {got:.5f} Monte Carlo {expected:.5f} constant {float(self_shadow_factor(x)):.5f}")
+        assert abs(got - expected) < 1.5e-2 * expected   # Monte Carlo: 1 % at x = 30 (a thin shell)
+    x = np.logspace(-6, 4, 200)
+    factor = smooth_self_shadow_factor(x)
+    assert np.all(np.diff(factor) < 0) and factor[0] > 1 - 1e-5 and abs(factor[-1] * x[-1] - 0.7) < 0.2
