@@ -36,7 +36,7 @@ from .. import scene_bridge
 from ..core.particles import expand_particles, flat_blocks
 from ..core.rays import camera_rays, iter_tile_hits
 from ..core.reference_continuous import render_continuous
-from ..core.reference_discrete import render_discrete
+from ..core.reference_discrete import hit_optical_depth, particle_arrays, render_discrete
 from ..core.supersample import REFERENCE_SUBPIXELS
 from ..gpu_start import ensure_gpu
 from ..gpu_shaders.renderer import CloudRenderer
@@ -222,7 +222,7 @@ class Bench:
         or [(tag, samples, seed, volume bounces)]."""
         start = time.perf_counter()
         grid, origin = cycles_reference.voxelise(particles["positions"], particles["radii"],
-                                                 particles["densities"], voxel_size)
+                                                 particles["densities"], voxel_size, smooth=particles["smooth"])
         vdb = self.work / f"{name}.vdb"
         cycles_reference.write_vdb(vdb, grid, origin, voxel_size)
         self.log(f"voxelised {name}: {grid.shape} at {voxel_size} in {time.perf_counter() - start:.1f} s")
@@ -308,16 +308,17 @@ class Bench:
             particles = expand_particles(blocks)
             view = self.view(shot)
             origins, directions = camera_rays(view)
+            checked = particle_arrays(particles)
             exact = np.zeros(view.width * view.height)
             ray_end = np.full((view.height, view.width), np.inf)
             for hits in iter_tile_hits(view, particles["positions"], particles["radii"], ray_end):
-                exact[hits["pixels"]] += np.bincount(
-                    hits["ray"], particles["densities"][hits["sphere"]] * (hits["t1"] - hits["t0"]),
-                    minlength=len(hits["pixels"]))
+                exact[hits["pixels"]] += np.bincount(hits["ray"], hit_optical_depth(hits, checked),
+                                                     minlength=len(hits["pixels"]))
             for voxel_size in plan.voxel_sizes:
                 start = time.perf_counter()
                 grid, origin = cycles_reference.voxelise(particles["positions"], particles["radii"],
-                                                         particles["densities"], voxel_size)
+                                                         particles["densities"], voxel_size,
+                                                         smooth=particles["smooth"])
                 seconds = time.perf_counter() - start
                 depth = cycles_reference.grid_optical_depth(grid, origin, voxel_size, origins.reshape(-1, 3),
                                                             directions.reshape(-1, 3))

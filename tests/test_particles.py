@@ -106,7 +106,8 @@ def test_expand_particles_by_hand():
     np.testing.assert_allclose(out["densities"], [50.0, 1.5, 2.0])
     np.testing.assert_allclose(out["albedo"], [[0.1, 0.2, 0.3], [0.4, 0.5, 0.6], [0.4, 0.5, 0.6]])
     np.testing.assert_allclose(out["anisotropy"], [0.2, -0.3, -0.3])
-    assert all(v.dtype == np.float64 for v in out.values())
+    assert all(v.dtype == np.float64 for name, v in out.items() if name != "smooth")
+    assert out["smooth"].dtype == bool and not out["smooth"].any()   # both prototypes CONSTANT
 
 
 def test_blocks_from_centers():
