@@ -28,7 +28,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from impostor_clouds import api
-from impostor_clouds.core.model import DISTRIBUTIONS, PARTICLE_PROFILES, CloudError, CloudSettings, SunLight
+from impostor_clouds.core.model import DISTRIBUTIONS, CloudError, CloudSettings, SunLight
 from impostor_clouds.scene_bridge import view_from_camera
 from scene_builders import add_camera, add_light, cube, emitter
 from test_lifecycle import live_gpu_objects
@@ -57,7 +57,6 @@ _valid = {
     "prototype_count": st.integers(1, 4),
     "rotations_per_prototype": st.integers(1, 4),
     "distribution": st.sampled_from(DISTRIBUTIONS),
-    "particle_profile": st.sampled_from(PARTICLE_PROFILES),
     "seed": st.integers(0, 2 ** 31 - 1),
     "swirl_speed": st.floats(-10.0, 10.0),
     "slices": st.integers(1, 64),
@@ -76,7 +75,6 @@ _invalid = {
     "slices": st.sampled_from([0, 65]),
     "impostor_resolution": st.sampled_from([4, 2048]),
     "distribution": st.just("SQUARE"),
-    "particle_profile": st.just("GAUSSIAN"),
     "swirl_speed": st.just(math.nan),
 }
 
