@@ -15,6 +15,7 @@ from impostor_clouds.core.particles import expand_particles, make_prototypes, si
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.reference_discrete import render_discrete
 from impostor_clouds.core.reuse import prototypes_key
+from impostor_clouds.core.volume_emulation import render_volume_emulated, slice_bounds
 from impostor_clouds.core.voxelize import voxelise
 from impostor_clouds.gpu_shaders.impostor_pass import DEPTH_SLICES, ImpostorPass
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
@@ -211,3 +212,21 @@ def test_smooth_self_shadow_factor_against_monte_carlo():
     x = np.logspace(-6, 4, 200)
     factor = smooth_self_shadow_factor(x)
     assert np.all(np.diff(factor) < 0) and factor[0] > 1 - 1e-5 and abs(factor[-1] * x[-1] - 0.7) < 0.2
+
+
+def test_froxel_emulation_bins_the_smooth_profile():
+    """The froxels' optical depths of smooth particles sum to their chords (alpha as the discrete
+    reference's) and the lit colour converges to the continuous reference as the slices shrink."""
+    blocks = single_particle_blocks([[0.0, 0.0, 0.0], [0.2, 0.1, 0.3]], [0.5, 0.3], [3.0, 5.0], (0.9, 0.9, 0.9),
+                                    0.3, smooth=[True, True])
+    particles = expand_particles(blocks)
+    view = view_of("PERSP", size=24)
+    discrete = render_discrete(particles, [SUN], view)
+    continuous = render_continuous(particles, [SUN], view, samples_per_segment=8)
+    errors = []
+    for count in (8, 64):
+        image = render_volume_emulated(particles, [SUN], view, slice_bounds(4.0, 6.0, count))
+        assert np.max(np.abs(image[..., 3] - discrete[..., 3])) < 1e-5
+        errors.append(relative_rmse(image, continuous))
+    print("froxel emulation against continuous, 8 and 64 slices:", errors)
+    assert errors[1] < 0.5 * errors[0] and errors[1] < 0.01
