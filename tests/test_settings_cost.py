@@ -48,6 +48,8 @@ def _changed(name, value):
         return "PAPER"
     if name == "scattering_octaves":
         return value - 1     # the default is near the most there is (4)
+    if name == "particle_profile":
+        return "SMOOTH"
     if isinstance(value, bool):
         return not value
     if isinstance(value, int):
