@@ -2,7 +2,7 @@
  * passes the block centre gives (od, front, back) and the block's depth profile; the ray interval
  * is clipped by the near and far planes and the scene depth; sample points in the block (see
  * main) are lit through the light slices; equation 1 comes out premultiplied for ALPHA_PREMULT
- * blending. Multiple scattering (the octaves, light_slices.glsl) fetches nothing more: one exp
+ * blending. Multiple scattering (the octaves, octaves.glsl) fetches nothing more: one exp
  * per octave of each sample's looked-up optical depth. */
 
 #define OCCLUSION_DEPTH_IMPOSTOR 1
@@ -167,7 +167,7 @@ void main()
     vec3 radiance = P.lights[5 * light + 3].xyz;
     float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
     Profile own = light_profile(block, light, median_point);
-    /* Per octave (light_slices.glsl), the mean over the samples of the light's transmittance. */
+    /* Per octave (octaves.glsl), the mean over the samples of the light's transmittance. */
     vec4 transmittance = vec4(0.0);
     for (int i = 0; i < samples; i++) {
       transmittance += octave_transmittance(direct_optical_depth(light, slice_point(block, light, points[i], own)));

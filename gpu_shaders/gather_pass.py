@@ -20,13 +20,13 @@ BLOCK_TEXELS = 4
 # Light samples per fragment along the block's visible interval (see gather_pass.frag.glsl).
 GATHER_SAMPLES = 4
 _LIGHT_RECORDS = 5
-# The multiple-scattering octaves both gathers read (light_slices.glsl): one vec4 per octave value.
+# The multiple-scattering octaves both gathers read (octaves.glsl): one vec4 per octave value.
 OCTAVE_TYPEDEF = """
 struct OctaveParams {
   vec4 model;              /* octave count n (1: single scattering), extinction a, energy b, anisotropy c */
 };
 """
-assert MAX_OCTAVES == 4, "light_slices.glsl keeps one octave per vec4 component"
+assert MAX_OCTAVES == 4, "octaves.glsl keeps one octave per vec4 component"
 _OCCLUSION_CODES = {"DEPTH_IMPOSTOR": 1, "BILLBOARD": 2}
 # Widest angle between the camera impostor direction and a ray through a block drawn as a quad;
 # beyond it (and near the near plane) a block is drawn over the whole screen.
@@ -186,7 +186,7 @@ def _shader():
     info.fragment_out(0, "VEC4", "gather_out")
     info.vertex_source(shader_source("instance_fetch.glsl", "gather_pass.vert.glsl"))
     info.fragment_source(shader_source("instance_fetch.glsl", "atlas.glsl", "slices.glsl", "block_ray.glsl",
-                                              "light_slices.glsl", "gather_pass.frag.glsl"))
+                                              "light_slices.glsl", "octaves.glsl", "gather_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
 
 

@@ -64,7 +64,7 @@ float slice_light(float od, float a, float b)
 }
 
 /* The octaves of slice_light: octave i sees the light's optical depth scaled by a^i
- * (light_slices.glsl octave_transmittance), 0 beyond the octave count. */
+ * (octaves.glsl octave_transmittance), 0 beyond the octave count. */
 vec4 octave_slice_light(float od, float a, float b)
 {
   vec4 lit = vec4(0.0);

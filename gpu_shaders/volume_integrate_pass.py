@@ -54,7 +54,7 @@ def _shader():
     info.vertex_out(interface)
     info.fragment_out(0, "VEC4", "volume_out")
     info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
-    info.fragment_source(shader_source("atlas.glsl", "block_ray.glsl", "light_slices.glsl", "opacity.glsl",
+    info.fragment_source(shader_source("atlas.glsl", "block_ray.glsl", "light_slices.glsl", "octaves.glsl", "opacity.glsl",
                                        "volume_integrate_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
 
