@@ -261,18 +261,24 @@ def operator(op, obj):
 
 
 def energy_limit(scene, width, height):
-    """(H, W, 3) bound on radiance per unit alpha (tests/test_stress.py energy_bound): each
-    pixel's phase at its own ray, the largest over the clouds' anisotropies, times the largest
-    albedo, summed over the suns (read here from the lamps, not through the add-on)."""
+    """(H, W, 3) bound on radiance per unit alpha (tests/test_stress.py energy_bound): the phase at
+    each ray, the largest over the clouds' anisotropies, times the largest albedo, summed over the
+    suns (read here from the lamps, not through the add-on). A final render averages n x n
+    sub-pixel rays (final_antialias) and the reduced VOLUME grid's colour is a bilinear mean of
+    neighbouring texels, so a pixel's bound is the largest of its sub-pixels' and its neighbours'
+    (with a wide lens and a strong lobe the phase changes by tens of % across one pixel)."""
     clouds = [obj.impostor_cloud for obj in scene.objects if obj.impostor_cloud.enabled]
     albedo = np.max([tuple(cloud.albedo) for cloud in clouds], axis=0)
-    view = view_from_camera(scene, scene.camera, width, height, bpy.context.evaluated_depsgraph_get())
+    n = scene.impostor_clouds.final_antialias
+    view = view_from_camera(scene, scene.camera, width * n, height * n, bpy.context.evaluated_depsgraph_get())
     lights = []
     for obj in objects_of("LIGHT"):
         if obj.data.type == "SUN" and not obj.hide_render:
             z = np.array(obj.matrix_world, dtype=float)[:3, 2]
             lights.append(SunLight(-z / np.linalg.norm(z), np.array(obj.data.color, dtype=float) * obj.data.energy))
-    return np.max([energy_bound(view, lights, albedo, g) for g in {cloud.anisotropy for cloud in clouds}], axis=0)
+    bound = np.max([energy_bound(view, lights, albedo, g) for g in {cloud.anisotropy for cloud in clouds}], axis=0)
+    pooled = np.pad(bound.reshape(height, n, width, n, 3).max(axis=(1, 3)), ((1, 1), (1, 1), (0, 0)), mode="edge")
+    return np.max([pooled[dy:dy + height, dx:dx + width] for dy in range(3) for dx in range(3)], axis=0)
 
 
 def check_viewport(scene, size):
