@@ -83,8 +83,12 @@ void main()
   }
   r.origin_depth = dot(P.depth_row, vec4(r.origin, 1.0));
   r.depth_per_t = dot(P.depth_row.xyz, r.direction);
-  r.lo = max(r.t_centre + r0.w * profile.front, 0.0);
-  r.hi = min(r.t_centre + r0.w * profile.back, ray_length);
+  /* Within the froxels' [near, far] too, so that the material and total optical depth targets
+   * hold the same medium as the slices' sum: a ray from inside the cloud otherwise weights the
+   * albedo by medium in front of near that no slice holds (the mean albedo came out 8 % above
+   * the cloud's in tests/test_fuzz.py). */
+  r.lo = max(max(r.t_centre + r0.w * profile.front, 0.0), (P.froxels.x - r.origin_depth) / r.depth_per_t);
+  r.hi = min(min(r.t_centre + r0.w * profile.back, ray_length), (P.froxels.y - r.origin_depth) / r.depth_per_t);
   if (P.froxels.w > 0.5) {
     /* The image pixel under this grid texel's centre (P.froxels.z image pixels per texel). */
     float scene = texelFetch(scene_depth, ivec2(gl_FragCoord.xy * P.froxels.z), 0).r;
