@@ -365,8 +365,9 @@ def release_gpu():
 
 def render_size(scene):
     """(width, height) in pixels of the scene's render (resolution times percentage)."""
-    percent = scene.render.resolution_percentage / 100.0
-    return round(scene.render.resolution_x * percent), round(scene.render.resolution_y * percent)
+    # Blender truncates (BKE_render_resolution: x * percentage / 100 in integers): 135 at 50 % is 67.
+    percent = scene.render.resolution_percentage
+    return scene.render.resolution_x * percent // 100, scene.render.resolution_y * percent // 100
 
 
 def check_scene_size(scene, width, height):
