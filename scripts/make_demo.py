@@ -168,6 +168,9 @@ def build_scene(api):
     cloud = api.create_cloud(_cumulus(scene), source="VOLUME", block_radius=BLOCK_RADIUS, particles_per_block=160,
                              impostor_resolution=64)
     api.apply_look(cloud, "CUMULUS")
+    # White as a cumulus is: the light scattered more than once (the octaves fitted against Cycles
+    # with 16 volume bounces, docs/benchmarks.md "Multiple scattering"); the sky lights it too.
+    api.set_render_settings(scene, multiple_scattering=True, world_light=True)
     return scene
 
 

@@ -60,6 +60,26 @@ def test_png_equals_blenders_own_render_output(tmp_path, view_transform, look, e
     assert sorted(os.listdir(tmp_path)) == ["blender.png", "ours.png"]
 
 
+@pytest.mark.parametrize("percent", [50, 33, 100])
+def test_render_size_is_the_size_blender_renders(percent, tmp_path):
+    """135 px at 50 % renders 67 px in Blender (integer truncation), not round()'s 68."""
+    scene = bpy.context.scene
+    if scene.camera is None:
+        add_camera(location=(0.0, -5.0, 0.0), rotation=(math.pi / 2, 0.0, 0.0))
+    render_size(240, 135)
+    scene.render.resolution_percentage = percent
+    scene.render.engine = "BLENDER_WORKBENCH"
+    size = compositing.render_size(scene)
+    assert size == (240 * percent // 100, 135 * percent // 100)
+    path = str(tmp_path / "render_size.png")
+    scene.render.filepath = path
+    scene.render.image_settings.file_format = "PNG"
+    bpy.ops.render.render(write_still=True)
+    written = bpy.data.images.load(path)
+    assert tuple(written.size) == size
+    bpy.data.images.remove(written)
+
+
 def test_render_scene_hides_the_given_objects():
     scene = _lit_monkey_scene()
     monkey = bpy.data.objects["Suzanne"]
