@@ -35,3 +35,25 @@ float slice_optical_depth(int light, int k, vec2 uv)
   int tile = int(P.lights[5 * light + 4].y) + group / MAX_COLOR_SLOTS;
   return bank_texel(group % MAX_COLOR_SLOTS, atlas_coord(P.bank_atlas, tile, uv))[(k - 1) % 4];
 }
+
+/* Where world `point` lies in light `light`'s slices (S of them): its light-map coordinate, and
+ * its fractional slice position kf in [0, S] with the lower enclosing slice k_lo (k_lo + 1 the
+ * upper); the point's depth clamped to the slices' range. */
+struct LightPoint {
+  vec2 uv;
+  float kf;
+  int k_lo;
+};
+
+LightPoint light_point(int light, vec3 point, float slices)
+{
+  vec4 light_u = P.lights[5 * light + 0];
+  vec4 light_v = P.lights[5 * light + 1];
+  vec4 light_d = P.lights[5 * light + 2];
+  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
+  LightPoint p;
+  p.uv = (vec2(dot(point, light_u.xyz), dot(point, light_v.xyz)) - vec2(light_u.w, light_v.w)) / size;
+  p.kf = clamp((dot(point, light_d.xyz) - z0) / (z1 - z0) * slices, 0.0, slices);
+  p.k_lo = min(int(floor(p.kf)), int(slices) - 1);
+  return p;
+}

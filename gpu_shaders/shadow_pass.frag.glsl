@@ -13,20 +13,12 @@
  * the last slice where the point lies beyond it. */
 float surface_optical_depth(int light, vec3 point)
 {
-  vec4 light_u = P.lights[5 * light + 0];
-  vec4 light_v = P.lights[5 * light + 1];
-  vec4 light_d = P.lights[5 * light + 2];
-  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
-  float slices = P.params.x;
-  vec2 uv = (vec2(dot(point, light_u.xyz), dot(point, light_v.xyz)) - vec2(light_u.w, light_v.w)) / size;
-  if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) {
+  LightPoint p = light_point(light, point, P.params.x);
+  if (any(lessThan(p.uv, vec2(0.0))) || any(greaterThan(p.uv, vec2(1.0)))) {
     return 0.0;
   }
-  float kf = clamp((dot(point, light_d.xyz) - z0) / (z1 - z0) * slices, 0.0, slices);
-  int k_lo = min(int(floor(kf)), int(slices) - 1);
-  float od_hi = slice_optical_depth(light, k_lo + 1, uv);
-  float od_lo = slice_optical_depth(light, k_lo, uv);
-  return mix(od_lo, od_hi, kf - float(k_lo));
+  return mix(slice_optical_depth(light, p.k_lo, p.uv), slice_optical_depth(light, p.k_lo + 1, p.uv),
+             p.kf - float(p.k_lo));
 }
 
 void main()

@@ -37,21 +37,15 @@ float froxel_depth(float k)
  * 4's z: 1 for a sun, k for a sky light, core/sky.py). */
 float light_optical_depth(int light, vec3 point)
 {
-  vec4 light_u = P.lights[5 * light + 0];
-  vec4 light_v = P.lights[5 * light + 1];
-  vec4 light_d = P.lights[5 * light + 2];
-  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
-  float slices = P.froxels.z;
-  vec2 uv = (vec2(dot(point, light_u.xyz), dot(point, light_v.xyz)) - vec2(light_u.w, light_v.w)) / size;
-  float kf = clamp((dot(point, light_d.xyz) - z0) / (z1 - z0) * slices, 0.0, slices);
-  int k_lo = min(int(floor(kf)), int(slices) - 1);
-  int k_hi = k_lo + 1;
+  LightPoint p = light_point(light, point, P.froxels.z);
+  int k_hi = p.k_lo + 1;
   int group = (k_hi - 1) / 4;
   int tile = int(P.lights[5 * light + 4].y) + group / MAX_COLOR_SLOTS;
-  vec4 texel = bank_texel(group % MAX_COLOR_SLOTS, atlas_coord(P.bank_atlas, tile, uv));
+  vec4 texel = bank_texel(group % MAX_COLOR_SLOTS, atlas_coord(P.bank_atlas, tile, p.uv));
   float od_hi = texel[(k_hi - 1) % 4];
-  float od_lo = (k_lo == 0) ? 0.0 : ((k_lo % 4 != 0) ? texel[(k_lo - 1) % 4] : slice_optical_depth(light, k_lo, uv));
-  return P.lights[5 * light + 4].z * mix(od_lo, od_hi, kf - float(k_lo));
+  float od_lo = (p.k_lo == 0) ? 0.0
+                : ((p.k_lo % 4 != 0) ? texel[(p.k_lo - 1) % 4] : slice_optical_depth(light, p.k_lo, p.uv));
+  return P.lights[5 * light + 4].z * mix(od_lo, od_hi, p.kf - float(p.k_lo));
 }
 
 /* int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
