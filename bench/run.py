@@ -363,7 +363,7 @@ class Bench:
                     image, timing = self.time_ours(these, shot, replace(plan.render, self_shadowing=shadowing),
                                                    frames=3)
                     rows.append({**base, **timing, "method": method, "_image": image})
-            # The paper's forward multiple-scattering approximation (self-shadowing at its default).
+            # Multiple scattering: the octaves (core/octaves.py; self-shadowing at its default).
             for method, these in (("hierarchical", blocks), ("flat", flat_blocks(blocks))):
                 image, timing = self.time_ours(these, shot, replace(plan.render, multiple_scattering=True), frames=3)
                 rows.append({**base, **timing, "method": method, "_image": image})
