@@ -9,6 +9,7 @@ temporary name in its folder first and then renamed, so a killed render leaves n
 """
 
 from contextlib import contextmanager
+from dataclasses import replace
 import os
 import tempfile
 import time
@@ -313,6 +314,9 @@ def sun_shadows(scene, renderer, depth, view, subpixels, sun_names):
     if depth is None or slices is None or scene.render.engine == "BLENDER_WORKBENCH":
         # Workbench lights by its studio light or matcap, never by the scene's suns.
         return [], "skipped"
+    # The lit suns' maps come first (each map's bank tiles follow from its index, so the prefix
+    # stands alone); the sky lights' maps after them cast no shadow: neither tested nor drawn.
+    slices = replace(slices, maps=slices.maps[:len(sun_names)])
     fine = supersampled_view(view, subpixels)
     # Tested at the pixels' nearest surfaces (subpixels^2 times cheaper than every sub-pixel's;
     # a surface seen only in sub-pixels behind another's edge is not tested).
