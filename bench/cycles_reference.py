@@ -108,14 +108,21 @@ def add_sun(scene, direction, strength, color=(1.0, 1.0, 1.0)):
     return sun
 
 
+def material_nodes(material):
+    """The node collection of a new ``material``: 4.5 gives it a tree only once use_nodes is set,
+    5.x always has one (and warns that use_nodes is deprecated)."""
+    if material.node_tree is None:
+        material.use_nodes = True
+    return material.node_tree.nodes
+
+
 def add_volume(scene, vdb_path, albedo, anisotropy):
     """The .vdb as a Volume object with a Principled Volume of the particles' optics."""
     volume = bpy.data.volumes.new("bench_cloud")
     volume.filepath = str(vdb_path)
     volume.render.precision = "FULL"   # not half floats: the grid is the ground truth
     material = bpy.data.materials.new("bench_cloud")
-    material.use_nodes = True
-    nodes = material.node_tree.nodes
+    nodes = material_nodes(material)
     nodes.clear()
     shader = nodes.new("ShaderNodeVolumePrincipled")
     output = nodes.new("ShaderNodeOutputMaterial")
@@ -153,9 +160,7 @@ def add_ground_plane(scene, height, size):
     mesh.from_pydata([(-half, -half, height), (half, -half, height), (half, half, height), (-half, half, height)],
                      [], [(0, 1, 2, 3)])
     material = bpy.data.materials.new("bench_ground")
-    if material.node_tree is None:   # 4.5; 5.x materials always have nodes (use_nodes deprecated)
-        material.use_nodes = True
-    nodes = material.node_tree.nodes
+    nodes = material_nodes(material)
     nodes.clear()
     diffuse = nodes.new("ShaderNodeBsdfDiffuse")
     diffuse.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
