@@ -35,6 +35,7 @@ from .textures import float_texture, quad_batch, shader_source, uniform_block
 # are 16 samplers.
 VOLUME_SLICES = 32
 MAX_VOLUME_SLICES = 32
+SLICE_FORMAT = "RGBA32F"     # the froxel targets: float32 sums of many blocks' shares
 # Image pixels per slice-grid texel along each axis (1: the grid at full resolution).
 VOLUME_GRID_SCALE = 2
 MAX_GRID_SCALE = 4
@@ -187,7 +188,7 @@ class VolumePass:
         key = (width, height, self.slices, scale)
         if self._key != key:
             grid = grid_size(width, height, scale)
-            self._targets = [gpu.types.GPUTexture(grid, format="RGBA32F") for _ in range(self.slices // 4 + 1)]
+            self._targets = [gpu.types.GPUTexture(grid, format=SLICE_FORMAT) for _ in range(self.slices // 4 + 1)]
             self._framebuffers = [gpu.types.GPUFrameBuffer(color_slots=tuple(self._targets[i:i + MAX_COLOR_SLOTS]))
                                   for i in range(0, len(self._targets), MAX_COLOR_SLOTS)]
             self._optical_depth = gpu.types.GPUTexture((width, height), format="R32F") \
