@@ -4,11 +4,14 @@
     options: --frames A-B (default 1-48), --resolution-percent N (of 240x135)
 
 Builds the scene (a cumulus: a closed mesh of overlapping lobes on a flat base, filled with
-blocks and given the CUMULUS look; a sun from the upper left, a sky-coloured world, an aeroplane
-of a few boxes keyframed through the cloud, a ground plane, a camera below the cloud's base;
-Workbench renders the scene under the cloud), saves it as DIR/scene.blend, renders its frames
-into DIR/frame_NNNN.png and writes DIR/contact_sheet.png of every sixth frame. Re-render the
-saved scene with scripts/render_animation.py.
+blocks and given the CUMULUS look; a sun from the upper left and behind, a sky-coloured world, an
+aeroplane of a few boxes keyframed through the cloud, a grass ground plane, a camera a little
+above the cloud's base; Cycles on the CPU renders the scene under the cloud at 4 samples with
+Blender's denoiser, so the sun lights it and the cloud's shadow falls on the ground: the scene
+is rendered once more without the sun and the two blended by the cloud's transmittance,
+compositing.sun_shadows), saves it as DIR/scene.blend, renders its frames into
+DIR/frame_NNNN.png and writes DIR/contact_sheet.png of every sixth frame. Re-render the saved
+scene with scripts/render_animation.py.
 """
 
 import argparse
@@ -29,10 +32,16 @@ FRAMES = range(1, 49)
 SHEET_EVERY = 6
 SHEET_COLUMNS = 4
 CLOUD_CENTER = Vector((0.0, 0.0, 3.4))          # the aeroplane flies through here
-CAMERA_TARGET = Vector((0.0, 0.0, 3.5))
-SUN_DIRECTION = Vector((0.6, 0.35, -0.72)).normalized()   # the light travels along this: from the upper left
+CAMERA_TARGET = Vector((0.0, 0.0, 3.0))
+CAMERA_LOCATION = Vector((0.0, -16.0, 3.5))     # a little above the base: the ground in front of the cloud
+# The light travels along this: from the upper left and behind, so the cloud's shadow falls on the
+# ground in front of it, to the right, where the camera sees it.
+SUN_DIRECTION = Vector((0.7, -0.25, -0.67)).normalized()
 SUN_STRENGTH = 10.0
 SKY = (0.35, 0.5, 0.8)
+GROUND = (0.1, 0.15, 0.06)      # grass: the sunlit ground stays below white in the view transform
+AEROPLANE = (0.8, 0.15, 0.1)
+CYCLES_SAMPLES = 4
 
 
 def _boxes_mesh(name, boxes):
@@ -139,28 +148,59 @@ def _sky_world():
     return world
 
 
+def _diffuse(obj, colour):
+    """Give ``obj`` one Diffuse BSDF material of ``colour`` (and the same viewport colour)."""
+    material = bpy.data.materials.new(obj.name)
+    if material.node_tree is None:   # 4.5; 5.x materials always have nodes (use_nodes deprecated)
+        material.use_nodes = True
+    nodes = material.node_tree.nodes
+    nodes.clear()
+    diffuse = nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (*colour, 1.0)
+    material.node_tree.links.new(diffuse.outputs[0], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    material.diffuse_color = obj.color = (*colour, 1.0)
+    obj.data.materials.append(material)
+    return obj
+
+
+def _cycles(scene):
+    """Cycles on the CPU, few samples and Blender's denoiser: the engine that the sun lights
+    (so the cloud's shadow on the ground is composited in, compositing.sun_shadows) at a few
+    seconds a frame on 2 cores. Direct light and one diffuse bounce: the scene is diffuse."""
+    scene.render.engine = "CYCLES"
+    cycles = scene.cycles
+    cycles.device = "CPU"
+    cycles.samples = CYCLES_SAMPLES
+    cycles.use_adaptive_sampling = False
+    cycles.seed = 0                  # the same noise in the render with and without the sun
+    cycles.use_denoising = True
+    cycles.denoiser = "OPENIMAGEDENOISE"
+    cycles.max_bounces = cycles.diffuse_bounces = 1
+    cycles.glossy_bounces = cycles.transmission_bounces = cycles.volume_bounces = 0
+    cycles.transparent_max_bounces = 0
+    cycles.caustics_reflective = cycles.caustics_refractive = False
+    scene.render.use_persistent_data = True   # keep the scene between the two renders of a frame
+
+
 def build_scene(api):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = FRAMES.start, FRAMES.stop - 1
     scene.render.fps = 24
-    scene.render.engine = "BLENDER_WORKBENCH"
+    _cycles(scene)
     scene.render.resolution_x, scene.render.resolution_y = 240, 135
     scene.render.resolution_percentage = 100
-    scene.display.shading.light = "STUDIO"
-    scene.display.shading.color_type = "OBJECT"
-    scene.display.shading.show_shadows = True
     scene.world = _sky_world()
 
     ground = _link(scene, bpy.data.objects.new("Ground", _boxes_mesh("Ground", [((0.0, 0.0, -0.05), (60.0, 60.0, 0.1))])))
-    ground.color = (0.25, 0.32, 0.18, 1.0)
-    _aeroplane(scene).color = (0.8, 0.15, 0.1, 1.0)
+    _diffuse(ground, GROUND)
+    _diffuse(_aeroplane(scene), AEROPLANE)
 
     sun = _link(scene, bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN")))
     sun.data.energy = SUN_STRENGTH
     sun.rotation_euler = (-SUN_DIRECTION).to_track_quat("Z", "Y").to_euler()   # the lamp's -Z is its light
     camera = _link(scene, bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera")))
-    camera.location = (0.0, -14.0, 1.3)   # below the base: its flat underside, the ground under it
+    camera.location = CAMERA_LOCATION
     camera.rotation_euler = (CAMERA_TARGET - camera.location).to_track_quat("-Z", "Y").to_euler()
     camera.data.lens = 30.0
     scene.camera = camera
