@@ -4,7 +4,7 @@
     options: --frames A-B (default 1-48), --resolution-percent N (of 240x135)
 
 Builds the scene (a cumulus: a closed mesh of overlapping lobes on a flat base, filled with
-blocks and given the CUMULUS look; a sun from the upper left and behind, a sky-coloured world, an
+blocks and given the CUMULUS look; a sun from the upper left, a sky-coloured world, an
 aeroplane of a few boxes keyframed through the cloud, a grass ground plane, a camera a little
 above the cloud's base; Cycles on the CPU renders the scene under the cloud at 4 samples with
 Blender's denoiser, so the sun lights it and the cloud's shadow falls on the ground: the scene
@@ -33,10 +33,9 @@ SHEET_EVERY = 6
 SHEET_COLUMNS = 4
 CLOUD_CENTER = Vector((0.0, 0.0, 3.4))          # the aeroplane flies through here
 CAMERA_TARGET = Vector((0.0, 0.0, 3.0))
-CAMERA_LOCATION = Vector((0.0, -16.0, 3.5))     # a little above the base: the ground in front of the cloud
-# The light travels along this: from the upper left and behind, so the cloud's shadow falls on the
-# ground in front of it, to the right, where the camera sees it.
-SUN_DIRECTION = Vector((0.7, -0.25, -0.67)).normalized()
+# A little above the base: the camera sees the ground under and behind the cloud, where its shadow falls.
+CAMERA_LOCATION = Vector((0.0, -16.0, 3.5))
+SUN_DIRECTION = Vector((0.6, 0.35, -0.72)).normalized()   # the light travels along this: from the upper left
 SUN_STRENGTH = 10.0
 SKY = (0.35, 0.5, 0.8)
 GROUND = (0.1, 0.15, 0.06)      # grass: the sunlit ground stays below white in the view transform
