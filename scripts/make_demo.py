@@ -6,7 +6,7 @@
 Builds the scene (a cumulus: a closed mesh of overlapping lobes on a flat base, filled with
 blocks and given the CUMULUS look; a sun from the upper left, a sky-coloured world, an
 aeroplane of a few boxes keyframed through the cloud, a grass ground plane, a camera a little
-above the cloud's base; Cycles on the CPU renders the scene under the cloud at 4 samples with
+above the cloud's base; Cycles on the CPU renders the scene under the cloud at 8 samples with
 Blender's denoiser, so the sun lights it and the cloud's shadow falls on the ground: the scene
 is rendered once more without the sun and the two blended by the cloud's transmittance,
 compositing.sun_shadows), saves it as DIR/scene.blend, renders its frames into
@@ -40,7 +40,7 @@ SUN_STRENGTH = 10.0
 SKY = (0.35, 0.5, 0.8)
 GROUND = (0.1, 0.15, 0.06)      # grass: the sunlit ground stays below white in the view transform
 AEROPLANE = (0.8, 0.15, 0.1)
-CYCLES_SAMPLES = 4
+CYCLES_SAMPLES = 8   # denoised: 1.0 % RMS from 256 samples on the ground, 0.6 % in the shadow
 
 
 def _boxes_mesh(name, boxes):
@@ -174,6 +174,9 @@ def _cycles(scene):
     cycles.seed = 0                  # the same noise in the render with and without the sun
     cycles.use_denoising = True
     cycles.denoiser = "OPENIMAGEDENOISE"
+    # Measured at 240x135 on 2 cores (docs/benchmarks.md "The demo"): the accurate prefilter of
+    # the albedo and normal passes took 3 to 5 times the fast one's time for 0.3 % less noise.
+    cycles.denoising_prefilter = "FAST"
     cycles.max_bounces = cycles.diffuse_bounces = 1
     cycles.glossy_bounces = cycles.transmission_bounces = cycles.volume_bounces = 0
     cycles.transparent_max_bounces = 0

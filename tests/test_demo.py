@@ -84,14 +84,14 @@ def test_the_saved_scene_is_a_cumulus_with_an_aeroplane_flying_through(demo):
 
 # Measured at 96x54, frame 24 (bpy 4.5.17 and 5.3.1 alike): 144 ground pixels with the sun's
 # transmittance below SHADOWED (1854 lit); their mean display value over the lit ground's is 0.411
-# in the PNG (0.179 in linear light: the sky alone lights them). Margin 15 % either way: Cycles'
-# noise at 4 samples, denoised, moved the ratio by under 1 % (docs/benchmarks.md "The demo"); a
+# in the PNG (0.178 in linear light: the sky alone lights them). Margin 15 % either way: Cycles'
+# noise (1 to 256 samples, denoised) moved the ratio by under 0.5 % (docs/benchmarks.md "The demo"); a
 # ground the cloud does not shadow reads 1, a ground shadowed twice (the source mesh in Cycles
-# too) darker still. In Cycles' own render the same pixels are 0.986 of the lit ones (bound 0.05).
+# too) darker still. In Cycles' own render the same pixels are 0.987 of the lit ones (bound 0.05).
 SHADOWED = 0.2
 SHADOW_PIXELS = 144
 SHADOW_RATIO_PNG = 0.411
-SHADOW_RATIO_LINEAR = 0.179
+SHADOW_RATIO_LINEAR = 0.178
 RATIO_MARGIN = 0.15
 BARE_RATIO_TOLERANCE = 0.05
 
