@@ -39,7 +39,7 @@ SUN_DIRECTION = Vector((0.6, 0.35, -0.72)).normalized()   # the light travels al
 SUN_STRENGTH = 10.0
 SKY = (0.35, 0.5, 0.8)
 GROUND = (0.1, 0.15, 0.06)      # grass: the sunlit ground stays below white in the view transform
-AEROPLANE = (0.8, 0.15, 0.1)
+AEROPLANE = (0.45, 0.05, 0.03)   # red in the sun (a brighter red comes out pink in the view transform)
 CYCLES_SAMPLES = 8   # denoised: 1.0 % RMS from 256 samples on the ground, 0.6 % in the shadow
 
 
