@@ -23,7 +23,8 @@ pytestmark = pytest.mark.usefixtures("addon")
 
 @pytest.fixture(scope="module")
 def demo(addon, tmp_path_factory):
-    """The demo's frames 24 and 25 (the aeroplane inside the cloud) at 40 % (96x54; at 50 % compositing.render_size rounds 67.5 up where Blender truncates): its output folder."""
+    """The demo's frames 24 and 25 (the aeroplane inside the cloud) at 40 % (96x54): its output
+    folder. (Two frames: the second reuses the first's impostors and light slices, as the demo does.)"""
     folder = tmp_path_factory.mktemp("demo")
     completed = subprocess.run([sys.executable, SCRIPT, "--output", str(folder), "--frames", "24-25",
                                 "--resolution-percent", "40"], capture_output=True, text=True, cwd=REPO, timeout=600)
