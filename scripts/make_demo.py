@@ -41,6 +41,7 @@ SKY = (0.35, 0.5, 0.8)
 GROUND = (0.1, 0.15, 0.06)      # grass: the sunlit ground stays below white in the view transform
 AEROPLANE = (0.45, 0.05, 0.03)   # red in the sun (a brighter red comes out pink in the view transform)
 CYCLES_SAMPLES = 8   # denoised: 1.0 % RMS from 256 samples on the ground, 0.6 % in the shadow
+CYCLES_SAMPLES_UNDENOISED = 32   # without a denoiser: 0.5 % and 2.2 %
 
 
 def _boxes_mesh(name, boxes):
@@ -164,18 +165,21 @@ def _diffuse(obj, colour):
 
 def _cycles(scene):
     """Cycles on the CPU, few samples and Blender's denoiser: the engine that the sun lights
-    (so the cloud's shadow on the ground is composited in, compositing.sun_shadows) at a few
-    seconds a frame on 2 cores. Direct light and one diffuse bounce: the scene is diffuse."""
+    (so the cloud's shadow on the ground is composited in, compositing.sun_shadows), its two
+    renders a frame 0.4-0.7 s on 2 shared cores. Direct light and one diffuse bounce: the scene
+    is diffuse."""
+    import _cycles   # Cycles' own module, there once bpy is
     scene.render.engine = "CYCLES"
     cycles = scene.cycles
     cycles.device = "CPU"
-    cycles.samples = CYCLES_SAMPLES
     cycles.use_adaptive_sampling = False
     cycles.seed = 0                  # the same noise in the render with and without the sun
-    cycles.use_denoising = True
+    # Both wheels (4.5.17, 5.3.1) have OpenImageDenoise; a build without it renders more samples.
+    cycles.use_denoising = bool(getattr(_cycles, "with_openimagedenoise", False))
+    cycles.samples = CYCLES_SAMPLES if cycles.use_denoising else CYCLES_SAMPLES_UNDENOISED
     cycles.denoiser = "OPENIMAGEDENOISE"
     # Measured at 240x135 on 2 cores (docs/benchmarks.md "The demo"): the accurate prefilter of
-    # the albedo and normal passes took 3 to 5 times the fast one's time for 0.3 % less noise.
+    # the albedo and normal passes took 3 to 5 times the fast one's time for 0.4 points less noise.
     cycles.denoising_prefilter = "FAST"
     cycles.max_bounces = cycles.diffuse_bounces = 1
     cycles.glossy_bounces = cycles.transmission_bounces = cycles.volume_bounces = 0
