@@ -22,6 +22,7 @@ import time
 
 import bpy
 import bmesh  # after bpy: the wheel provides bmesh only once bpy is imported
+import _cycles  # Cycles' own module (after bpy too): whether this build has OpenImageDenoise
 from mathutils import Matrix, Vector
 import numpy as np
 
@@ -168,7 +169,6 @@ def _cycles(scene):
     (so the cloud's shadow on the ground is composited in, compositing.sun_shadows), its two
     renders a frame 0.4-0.7 s on 2 shared cores. Direct light and one diffuse bounce: the scene
     is diffuse."""
-    import _cycles   # Cycles' own module, there once bpy is
     scene.render.engine = "CYCLES"
     cycles = scene.cycles
     cycles.device = "CPU"
