@@ -164,7 +164,7 @@ def _diffuse(obj, colour):
     return obj
 
 
-def _cycles(scene):
+def _use_cycles(scene):
     """Cycles on the CPU, few samples and Blender's denoiser: the engine that the sun lights
     (so the cloud's shadow on the ground is composited in, compositing.sun_shadows), its two
     renders a frame 0.4-0.7 s on 2 shared cores. Direct light and one diffuse bounce: the scene
@@ -193,7 +193,7 @@ def build_scene(api):
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = FRAMES.start, FRAMES.stop - 1
     scene.render.fps = 24
-    _cycles(scene)
+    _use_cycles(scene)
     scene.render.resolution_x, scene.render.resolution_y = 240, 135
     scene.render.resolution_percentage = 100
     scene.world = _sky_world()

@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import bpy
+import _cycles  # after bpy: Cycles' build options
 import numpy as np
 import pytest
 
@@ -142,6 +143,9 @@ def test_the_cloud_source_is_not_in_cycles_render_so_it_shadows_once(demo, shado
     scene = _frame_24(demo)
     cloud = bpy.data.objects["Cloud"]
     assert scene.render.engine == "CYCLES" and not cloud.hide_render
+    # Denoised at few samples where the build has OpenImageDenoise (both wheels do).
+    assert scene.cycles.use_denoising == _cycles.with_openimagedenoise and \
+        scene.cycles.samples == (8 if _cycles.with_openimagedenoise else 32)
     assert not (cloud.visible_camera or cloud.visible_shadow or cloud.visible_diffuse)
     plane = bpy.data.objects["Aeroplane"]   # out of both: its own shadow falls inside the cloud's
     shown, hidden = compositing.render_scene(scene, hidden=[plane]), compositing.render_scene(scene, hidden=[cloud, plane])
