@@ -4,11 +4,14 @@
     options: --frames A-B (default 1-48), --resolution-percent N (of 240x135)
 
 Builds the scene (a cumulus: a closed mesh of overlapping lobes on a flat base, filled with
-blocks and given the CUMULUS look; a sun from the upper left, a sky-coloured world, an aeroplane
-of a few boxes keyframed through the cloud, a ground plane, a camera below the cloud's base;
-Workbench renders the scene under the cloud), saves it as DIR/scene.blend, renders its frames
-into DIR/frame_NNNN.png and writes DIR/contact_sheet.png of every sixth frame. Re-render the
-saved scene with scripts/render_animation.py.
+blocks and given the CUMULUS look; a sun from the upper left, a sky-coloured world, an
+aeroplane of a few boxes keyframed through the cloud, a grass ground plane, a camera a little
+above the cloud's base; Cycles on the CPU renders the scene under the cloud at 8 samples with
+Blender's denoiser, so the sun lights it and the cloud's shadow falls on the ground: the scene
+is rendered once more without the sun and the two blended by the cloud's transmittance,
+compositing.sun_shadows), saves it as DIR/scene.blend, renders its frames into
+DIR/frame_NNNN.png and writes DIR/contact_sheet.png of every sixth frame. Re-render the saved
+scene with scripts/render_animation.py.
 """
 
 import argparse
@@ -19,6 +22,7 @@ import time
 
 import bpy
 import bmesh  # after bpy: the wheel provides bmesh only once bpy is imported
+import _cycles  # Cycles' own module (after bpy too): whether this build has OpenImageDenoise
 from mathutils import Matrix, Vector
 import numpy as np
 
@@ -29,10 +33,16 @@ FRAMES = range(1, 49)
 SHEET_EVERY = 6
 SHEET_COLUMNS = 4
 CLOUD_CENTER = Vector((0.0, 0.0, 3.4))          # the aeroplane flies through here
-CAMERA_TARGET = Vector((0.0, 0.0, 3.5))
+CAMERA_TARGET = Vector((0.0, 0.0, 3.0))
+# A little above the base: the camera sees the ground under and behind the cloud, where its shadow falls.
+CAMERA_LOCATION = Vector((0.0, -16.0, 3.5))
 SUN_DIRECTION = Vector((0.6, 0.35, -0.72)).normalized()   # the light travels along this: from the upper left
 SUN_STRENGTH = 10.0
 SKY = (0.35, 0.5, 0.8)
+GROUND = (0.1, 0.15, 0.06)      # grass: the sunlit ground stays below white in the view transform
+AEROPLANE = (0.45, 0.05, 0.03)   # red in the sun (a brighter red comes out pink in the view transform)
+CYCLES_SAMPLES = 8   # denoised: 1.0 % RMS from 256 samples on the ground, 0.6 % in the shadow
+CYCLES_SAMPLES_UNDENOISED = 32   # without a denoiser: 0.5 % and 2.2 %
 
 
 def _boxes_mesh(name, boxes):
@@ -139,28 +149,64 @@ def _sky_world():
     return world
 
 
+def _diffuse(obj, colour):
+    """Give ``obj`` one Diffuse BSDF material of ``colour`` (and the same viewport colour)."""
+    material = bpy.data.materials.new(obj.name)
+    if material.node_tree is None:   # 4.5; 5.x materials always have nodes (use_nodes deprecated)
+        material.use_nodes = True
+    nodes = material.node_tree.nodes
+    nodes.clear()
+    diffuse = nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (*colour, 1.0)
+    material.node_tree.links.new(diffuse.outputs[0], nodes.new("ShaderNodeOutputMaterial").inputs["Surface"])
+    material.diffuse_color = obj.color = (*colour, 1.0)
+    obj.data.materials.append(material)
+    return obj
+
+
+def _use_cycles(scene):
+    """Cycles on the CPU, few samples and Blender's denoiser: the engine that the sun lights
+    (so the cloud's shadow on the ground is composited in, compositing.sun_shadows), its two
+    renders a frame 0.4-0.7 s on 2 shared cores. Direct light and one diffuse bounce: the scene
+    is diffuse."""
+    scene.render.engine = "CYCLES"
+    cycles = scene.cycles
+    cycles.device = "CPU"
+    cycles.use_adaptive_sampling = False
+    cycles.seed = 0                  # the same noise in the render with and without the sun
+    # Both wheels (4.5.17, 5.3.1) have OpenImageDenoise; a build without it renders more samples.
+    cycles.use_denoising = bool(getattr(_cycles, "with_openimagedenoise", False))
+    cycles.samples = CYCLES_SAMPLES if cycles.use_denoising else CYCLES_SAMPLES_UNDENOISED
+    cycles.denoiser = "OPENIMAGEDENOISE"
+    # Measured at 240x135 on 2 cores (docs/benchmarks.md "The demo"): the accurate prefilter of
+    # the albedo and normal passes took 3 to 5 times the fast one's time for 0.4 points less noise.
+    cycles.denoising_prefilter = "FAST"
+    cycles.max_bounces = cycles.diffuse_bounces = 1
+    cycles.glossy_bounces = cycles.transmission_bounces = cycles.volume_bounces = 0
+    cycles.transparent_max_bounces = 0
+    cycles.caustics_reflective = cycles.caustics_refractive = False
+    scene.render.use_persistent_data = True   # keep the scene between the two renders of a frame
+
+
 def build_scene(api):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     scene.frame_start, scene.frame_end = FRAMES.start, FRAMES.stop - 1
     scene.render.fps = 24
-    scene.render.engine = "BLENDER_WORKBENCH"
+    _use_cycles(scene)
     scene.render.resolution_x, scene.render.resolution_y = 240, 135
     scene.render.resolution_percentage = 100
-    scene.display.shading.light = "STUDIO"
-    scene.display.shading.color_type = "OBJECT"
-    scene.display.shading.show_shadows = True
     scene.world = _sky_world()
 
     ground = _link(scene, bpy.data.objects.new("Ground", _boxes_mesh("Ground", [((0.0, 0.0, -0.05), (60.0, 60.0, 0.1))])))
-    ground.color = (0.25, 0.32, 0.18, 1.0)
-    _aeroplane(scene).color = (0.8, 0.15, 0.1, 1.0)
+    _diffuse(ground, GROUND)
+    _diffuse(_aeroplane(scene), AEROPLANE)
 
     sun = _link(scene, bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN")))
     sun.data.energy = SUN_STRENGTH
     sun.rotation_euler = (-SUN_DIRECTION).to_track_quat("Z", "Y").to_euler()   # the lamp's -Z is its light
     camera = _link(scene, bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera")))
-    camera.location = (0.0, -14.0, 1.3)   # below the base: its flat underside, the ground under it
+    camera.location = CAMERA_LOCATION
     camera.rotation_euler = (CAMERA_TARGET - camera.location).to_track_quat("-Z", "Y").to_euler()
     camera.data.lens = 30.0
     scene.camera = camera
