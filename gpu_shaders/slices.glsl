@@ -29,8 +29,11 @@ struct Profile {
 };
 
 /* The Profile at `uv` (0..1 across the tile) of impostor tile `tile`; its depth slice layers lie
- * `layer_stride` tiles apart in the atlas. od is 0 where no particle covers the texel. */
-Profile impostor_profile(sampler2D impostors, vec4 atlas, int tile, int layer_stride, vec2 uv, float extent)
+ * `layer_stride` tiles apart in the atlas. od is 0 where no particle covers the texel. Only the
+ * layers holding depth slices first..last are read (the others left 0): 1 + their layer count
+ * fetches. */
+Profile impostor_profile_slices(sampler2D impostors, vec4 atlas, int tile, int layer_stride, vec2 uv, float extent,
+                                int first, int last)
 {
   Profile p;
   vec4 texel = textureLod(impostors, atlas_coord(atlas, tile, uv), 0.0);
@@ -40,12 +43,21 @@ Profile impostor_profile(sampler2D impostors, vec4 atlas, int tile, int layer_st
   p.front = (texel.a > 0.0) ? texel.g / texel.a : 0.0;
   p.back = (texel.a > 0.0) ? texel.b / texel.a : 0.0;
   for (int layer = 0; layer < DEPTH_SLICES / 4; layer++) {
-    vec4 group = textureLod(impostors, atlas_coord(atlas, tile + (layer + 1) * layer_stride, uv), 0.0);
+    /* Constant bounds, so the loops unroll and before[] stays in registers. */
+    vec4 group = (layer >= first / 4 && layer <= last / 4)
+                 ? textureLod(impostors, atlas_coord(atlas, tile + (layer + 1) * layer_stride, uv), 0.0)
+                 : vec4(0.0);
     for (int c = 0; c < 4; c++) {
       p.before[4 * layer + c] = group[c];
     }
   }
   return p;
+}
+
+/* The whole Profile: 1 + DEPTH_SLICES / 4 fetches. */
+Profile impostor_profile(sampler2D impostors, vec4 atlas, int tile, int layer_stride, vec2 uv, float extent)
+{
+  return impostor_profile_slices(impostors, atlas, tile, layer_stride, uv, extent, 0, DEPTH_SLICES - 1);
 }
 
 /* Optical depth in front of local depth z: piecewise linear through (front, 0), the depth

@@ -24,16 +24,89 @@ struct Ray {
   float hi;
 };
 
-/* The profile's optical depth in front of ray distance t, for t clamped to [lo, hi]. */
-float before_on_ray(Profile profile, Ray r, float scale, float t)
+/* The block along one ray: RAY_PARTS impostor profiles, part j covering the block's local
+ * depths (along the impostor's direction d) [-E + 2E j / RAY_PARTS, -E + 2E (j + 1) / RAY_PARTS]
+ * (E its extent), each read at the texel where the ray passes that part's middle depth. The
+ * impostor is taken along d and the ray crosses the block at an angle to it: read at one texel
+ * (RAY_PARTS 1, the ray turned onto d), every depth sees the block turned by that angle (the
+ * parallax, docs/accuracy.md). Here the ray keeps its own line: at local ray distance z from its
+ * closest approach it lies at depth offset_d + z along and at texel local + z drift. */
+struct RayProfile {
+  Profile part[RAY_PARTS];
+  float start[RAY_PARTS];     /* part j's optical depth in front of its own range */
+  float in_front[RAY_PARTS];  /* the parts before j: their whole shares */
+  float extent;
+  float offset_d;
+  float along;
+};
+
+float part_low(RayProfile rp, int j)
 {
-  return profile_before(profile, (clamp(t, r.lo, r.hi) - r.t_centre) / scale);
+  return rp.extent * (-1.0 + 2.0 * float(j) / float(RAY_PARTS));
+}
+
+/* Optical depth along the ray in front of local ray distance z: the whole shares of the parts
+ * in front, and the share of the part holding z's depth; over `along` (a column's optical depth
+ * per depth, seen slanted). One profile evaluation. */
+float ray_profile_before(RayProfile rp, float z)
+{
+  float depth = rp.offset_d + z * rp.along;
+  if (depth <= -rp.extent) {
+    return 0.0;
+  }
+  int j = min(int(floor((depth + rp.extent) * float(RAY_PARTS) / (2.0 * rp.extent))), RAY_PARTS - 1);
+  float share = profile_before(rp.part[j], min(depth, part_low(rp, j + 1))) - rp.start[j];
+  return (rp.in_front[j] + share) / rp.along;
+}
+
+/* The RayProfile of the ray with closest approach `offset` (world, from the block's centre) to a
+ * block of `scale` in impostor tile `tile` (frame u, v, E = frame_u.w; d = u x v); false when
+ * every part is empty. front, back: the medium's extent in local ray distance.
+ * Texture fetches: per part 1 + the depth slice layers its range reads (1 or 2). */
+bool ray_profile(vec3 offset, vec3 ray, float scale, vec4 frame_u, vec4 frame_v, int tile, out RayProfile rp,
+                 out float front, out float back)
+{
+  vec3 d = cross(frame_u.xyz, frame_v.xyz);
+  float extent = frame_u.w;
+  rp.extent = extent;
+  rp.along = max(dot(ray, d), 0.1);
+  rp.offset_d = dot(offset, d) / scale;
+  vec2 local = vec2(dot(offset, frame_u.xyz), dot(offset, frame_v.xyz)) / (scale * extent);
+  vec2 drift = vec2(dot(ray, frame_u.xyz), dot(ray, frame_v.xyz)) / extent;
+  front = 1e30;
+  back = -1e30;
+  for (int j = 0; j < RAY_PARTS; j++) {
+    float a = part_low(rp, j), b = part_low(rp, j + 1);
+    vec2 at = local + ((0.5 * (a + b) - rp.offset_d) / rp.along) * drift;
+    /* The depth slices (knots at -E + 2E (k + 1) / DEPTH_SLICES) this part's range reads. */
+    int first = max(j * DEPTH_SLICES / RAY_PARTS - 1, 0);
+    int last = min((j + 1) * DEPTH_SLICES / RAY_PARTS, DEPTH_SLICES - 1);
+    rp.part[j] = impostor_profile_slices(camera_impostors, P.camera_atlas, tile, P.layers.x, 0.5 * at + 0.5, extent,
+                                         first, last);
+    if (any(greaterThan(abs(at), vec2(1.0)))) {
+      rp.part[j].od = 0.0;
+    }
+    Profile q = rp.part[j];
+    rp.start[j] = profile_before(q, a);
+    rp.in_front[j] = (j == 0) ? 0.0 : rp.in_front[j - 1] + profile_before(rp.part[j - 1], a) - rp.start[j - 1];
+    if (q.od > 0.0 && q.back > a && q.front < b) {
+      front = min(front, (max(q.front, a) - rp.offset_d) / rp.along);
+      back = max(back, (min(q.back, b) - rp.offset_d) / rp.along);
+    }
+  }
+  return back > front;
+}
+
+/* The ray profile's optical depth in front of ray distance t, for t clamped to [lo, hi]. */
+float before_on_ray(RayProfile profile, Ray r, float scale, float t)
+{
+  return ray_profile_before(profile, (clamp(t, r.lo, r.hi) - r.t_centre) / scale);
 }
 
 /* Output target `target`: slices 4 target + 0..3 (target < K/4), each the profile's optical depth
  * between its boundaries (one profile evaluation per boundary, none for a group outside
  * [lo, hi]); or (od albedo, od g) of the visible interval (target K/4). */
-vec4 target_value(int target, Profile profile, Ray r, float scale, float od_scale, vec4 material)
+vec4 target_value(int target, RayProfile profile, Ray r, float scale, float od_scale, vec4 material)
 {
   int groups = int(P.viewport.z) / 4;
   if (target > groups + 1) {
@@ -72,23 +145,40 @@ void main()
   camera_ray(P.inverse_view_projection, P.viewport.xy, gl_FragCoord.xy, r.origin, r.direction, ray_length);
   vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 0);
   vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 1);
+#if RAY_PARTS == 1
   vec2 local = ray_impostor_local(r.origin, r.direction, r0.xyz, r0.w, frame_u, frame_v, r.t_centre);
   if (any(greaterThan(abs(local), vec2(1.0)))) {
     discard;
   }
-  Profile profile = impostor_profile(camera_impostors, P.camera_atlas, camera_tile, P.layers.x,
+  RayProfile profile;
+  profile.part[0] = impostor_profile(camera_impostors, P.camera_atlas, camera_tile, P.layers.x,
                                      0.5 * local + 0.5, frame_u.w);
-  if (profile.od <= 0.0) {
+  profile.start[0] = 0.0;
+  profile.in_front[0] = 0.0;
+  profile.extent = frame_u.w;
+  profile.offset_d = 0.0;
+  profile.along = 1.0;
+  float front = profile.part[0].front, back = profile.part[0].back;
+  if (profile.part[0].od <= 0.0) {
     discard;
   }
+#else
+  r.t_centre = dot(r0.xyz - r.origin, r.direction);
+  RayProfile profile;
+  float front, back;
+  if (!ray_profile(r.origin + r.t_centre * r.direction - r0.xyz, r.direction, r0.w, frame_u, frame_v, camera_tile,
+                   profile, front, back)) {
+    discard;
+  }
+#endif
   r.origin_depth = dot(P.depth_row, vec4(r.origin, 1.0));
   r.depth_per_t = dot(P.depth_row.xyz, r.direction);
   /* Within the froxels' [near, far] too, so that the material and total optical depth targets
    * hold the same medium as the slices' sum: a ray from inside the cloud otherwise weights the
    * albedo by medium in front of near that no slice holds (the mean albedo came out 8 % above
    * the cloud's in tests/test_fuzz.py). */
-  r.lo = max(max(r.t_centre + r0.w * profile.front, 0.0), (P.froxels.x - r.origin_depth) / r.depth_per_t);
-  r.hi = min(min(r.t_centre + r0.w * profile.back, ray_length), (P.froxels.y - r.origin_depth) / r.depth_per_t);
+  r.lo = max(max(r.t_centre + r0.w * front, 0.0), (P.froxels.x - r.origin_depth) / r.depth_per_t);
+  r.hi = min(min(r.t_centre + r0.w * back, ray_length), (P.froxels.y - r.origin_depth) / r.depth_per_t);
   if (P.froxels.w > 0.5) {
     /* The image pixel under this grid texel's centre (P.froxels.z image pixels per texel). */
     float scene = texelFetch(scene_depth, ivec2(gl_FragCoord.xy * P.froxels.z), 0).r;

@@ -35,6 +35,7 @@ from .textures import float_texture, quad_batch, shader_source, uniform_block
 # are 16 samplers.
 VOLUME_SLICES = 32
 MAX_VOLUME_SLICES = 32
+RAY_PARTS = 8     # camera impostor profiles along each ray (volume_pass.frag.glsl RayProfile)
 SLICE_FORMAT = "RGBA32F"     # the froxel targets: float32 sums of many blocks' shares
 # Image pixels per slice-grid texel along each axis (1: the grid at full resolution).
 VOLUME_GRID_SCALE = 2
@@ -43,10 +44,14 @@ MAX_GRID_SCALE = 4
 # per radian near its peak is 27 at 0.9, about 7 % over a half-resolution texel at 512² and a 40
 # degree view; the g = -0.99 stress case (tests/test_stress.py) was 13 % above its per-pixel bound.
 PEAKED_ANISOTROPY = 0.9
-# The reduced grid keeps at least this many texels across the image's shorter side: at 64x64 the
-# half grid (32x32) lost the particles' detail (orthographic test cloud 0.19 to 0.24 from the
-# continuous reference, tests/test_accuracy.py); from 96x96 up it measured as good as the full grid.
-MIN_GRID_TEXELS = 48
+# The reduced grid keeps at least this many texels across the image's shorter side. With one
+# camera impostor profile per ray, 48 sufficed (from 96 px the half grid measured as good as the
+# full one); with the ray profiles (RAY_PARTS) the injection's own error fell and the half grid's
+# showed: at 96 px it is 0.052 / 0.175 / 0.120 / 0.087 from the continuous reference (bench sparse,
+# dense, forward, contender clouds) against 0.031 / 0.114 / 0.076 / 0.044 for the full grid, at
+# 192 px 0.037 / 0.130 / 0.082 / 0.056 against 0.033 / 0.114 / 0.074 / 0.045 (docs/accuracy.md
+# "Ray profiles").
+MIN_GRID_TEXELS = 96
 
 
 @dataclass
@@ -148,7 +153,7 @@ struct VolumeParams {
 """
 
 
-def _shader():
+def _shader(ray_parts):
     interface = gpu.types.GPUStageInterfaceInfo("volume_interface")
     interface.flat("INT", "block_index")
     info = gpu.types.GPUShaderCreateInfo()
@@ -156,6 +161,7 @@ def _shader():
     info.uniform_buf(0, "VolumeParams", "P")
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
+    info.define("RAY_PARTS", str(ray_parts))
     for slot, name in enumerate(("blocks", "camera_frames", "camera_impostors", "scene_depth")):
         info.sampler(slot, "FLOAT_2D", name)
     info.vertex_in(0, "VEC2", "corner")
@@ -174,15 +180,16 @@ class VolumePass:
     slice-grid texel along each axis (> 1: the blocks are drawn once more at full resolution for
     the total optical depth, so alpha keeps every pixel)."""
 
-    def __init__(self, slices=VOLUME_SLICES, grid_scale=VOLUME_GRID_SCALE):
+    def __init__(self, slices=VOLUME_SLICES, grid_scale=VOLUME_GRID_SCALE, ray_parts=RAY_PARTS):
         self.slices = check_volume_slices(slices)
         self.grid_scale = check_grid_scale(grid_scale)
+        self.ray_parts = int(ray_parts)
         self._shader = self._batch = self._placeholder = None
         self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None
 
     def _prepare(self, width, height, scale):
         if self._shader is None:
-            self._shader = _shader()
+            self._shader = _shader(self.ray_parts)
             self._batch = quad_batch(self._shader)
             self._placeholder = float_texture(np.full((1, 1, 1), 1e30), format="R32F")
         key = (width, height, self.slices, scale)

@@ -128,21 +128,55 @@ def test_self_shadowing_is_compared_like_with_like(ortho_cloud):
     assert errors["off/on"] > errors["on/on"] + 0.05
 
 
-@pytest.mark.slow   # 9 s measured: both references of 8000 particles
-def test_camera_impostor_fan_removes_parallax():
+def _parallax_case():
     blocks = cloud_blocks()
     view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 64, 64)
     particles = expand_particles(blocks)
-    discrete = render_discrete(particles, [SUN], view)
-    continuous = render_continuous(particles, [SUN], view)
-    settings = RenderSettings(slices=16, self_shadowing=False)
-    one = CloudRenderer(reuse=False).render(blocks, [SUN], view, settings).image
-    fan = CloudRenderer(reuse=False).render(blocks, [SUN], view, replace(settings, impostor_views=3)).image
-    errors = {grid: (relative_rmse(image, discrete), relative_rmse(image, continuous), alpha_error(image, continuous))
-              for grid, image in ((1, one), (3, fan))}
-    print("perspective, camera directions 1 and 3x3 (discrete, continuous, alpha):", errors)
+    return blocks, view, render_discrete(particles, [SUN], view), render_continuous(particles, [SUN], view)
+
+
+def _parallax_errors(images, discrete, continuous):
+    return {name: (relative_rmse(image, discrete), relative_rmse(image, continuous), alpha_error(image, continuous))
+            for name, image in images.items()}
+
+
+@pytest.mark.slow   # 9 s measured: both references of 8000 particles
+def test_camera_impostor_fan_removes_parallax():
+    """The PAPER gather reads one impostor texel per block and ray: a fan of camera impostor
+    directions (each block gathered with the nearest) takes most of the perspective parallax."""
+    blocks, view, discrete, continuous = _parallax_case()
+    settings = RenderSettings(slices=16, self_shadowing=False, gather_mode="PAPER")
+    images = {grid: CloudRenderer(reuse=False).render(blocks, [SUN], view, replace(settings, impostor_views=grid)).image
+              for grid in (1, 3)}
+    errors = _parallax_errors(images, discrete, continuous)
+    print("PAPER, perspective, camera directions 1 and 3x3 (discrete, continuous, alpha):", errors)
     # Measured 0.312 / 0.270 / 0.066 with one direction, 0.248 / 0.200 / 0.037 with 3 x 3 (bpy
     # 4.5.17 and 5.3.1, llvmpipe). Bound: measured + 0.01.
     assert errors[1][1] < 0.270 + 0.01 and errors[1][0] < 0.312 + 0.01
     assert errors[3][1] < errors[1][1] - 0.04 and errors[3][0] < errors[1][0] - 0.03
     assert errors[3][2] < 0.75 * errors[1][2]
+
+
+@pytest.mark.slow   # 9 s measured: both references of 8000 particles
+def test_ray_profiles_remove_parallax():
+    """The VOLUME injection follows each ray through the block's impostor (RAY_PARTS profiles,
+    volume_pass.frag.glsl RayProfile): the parallax that one texel per ray leaves, and that the fan
+    reduced, is gone, and a fan adds almost nothing."""
+    from impostor_clouds.gpu_shaders.volume_pass import VolumePass
+    blocks, view, discrete, continuous = _parallax_case()
+    settings = RenderSettings(slices=16, self_shadowing=False)
+    images = {}
+    for name, parts, grid in (("one texel", 1, 1), ("one texel, fan 3", 1, 3), ("ray", 8, 1), ("ray, fan 3", 8, 3)):
+        renderer = CloudRenderer(reuse=False)
+        renderer.volume_pass = VolumePass(ray_parts=parts)
+        images[name] = renderer.render(blocks, [SUN], view, replace(settings, impostor_views=grid)).image
+    errors = _parallax_errors(images, discrete, continuous)
+    print("VOLUME, perspective (discrete, continuous, alpha):", errors)
+    # Measured (continuous, alpha; bpy 5.3.1, llvmpipe): one texel 0.271 / 0.066, one texel with the
+    # 3 x 3 fan 0.215 / 0.037, ray profiles 0.176 / 0.0165, with the fan 0.174 / 0.011. Bounds:
+    # measured + 0.01 (alpha + 0.005).
+    assert errors["one texel"][1] < 0.271 + 0.01
+    assert errors["one texel, fan 3"][1] < errors["one texel"][1] - 0.04
+    assert errors["ray"][1] < 0.176 + 0.01 and errors["ray"][1] < errors["one texel"][1] - 0.08
+    assert errors["ray"][2] < 0.0165 + 0.005
+    assert abs(errors["ray, fan 3"][1] - errors["ray"][1]) < 0.002 + 0.01

@@ -150,9 +150,11 @@ def test_bad_gather_mode_and_volume_slices_raise():
 
 
 def test_reduced_grid_keeps_alpha_and_follows_the_full_grid():
+    """The half grid (from 192 px: MIN_GRID_TEXELS) against the full grid. Their errors against the
+    continuous reference were measured once, 0.0952 (grid 1) and 0.1016 (grid 2) on bpy 5.3.1
+    (60 s with the reference, so the test compares the grids only; docs/accuracy.md "Ray profiles")."""
     blocks = cloud_blocks()
-    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 96, 96)
-    continuous = render_continuous(expand_particles(blocks), [SUN], view)
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 192, 192)
     images, sizes, scales = {}, {}, {}
     for scale in (1, 2):
         renderer = CloudRenderer()
@@ -162,22 +164,20 @@ def test_reduced_grid_keeps_alpha_and_follows_the_full_grid():
         sizes[scale] = renderer.volume_pass.texture_bytes()
     difference = relative_rmse(images[2], images[1])
     alpha = np.max(np.abs(images[2][..., 3] - images[1][..., 3]))
-    errors = relative_rmse(images[1], continuous), relative_rmse(images[2], continuous)
-    print(f"96x96, grid 2 against grid 1: colour {difference:.4f}, alpha max {alpha:.2e}; against continuous "
-          f"{errors[0]:.4f} / {errors[1]:.4f}")
+    print(f"192x192, grid 2 against grid 1: colour {difference:.4f}, alpha max {alpha:.2e}")
     assert scales == {1: 1, 2: 2}
     # Alpha comes from the full-resolution optical depth either way (measured 1e-6 or less).
     assert alpha < 1e-4
-    # Measured: the grids 0.075 apart, 0.243 (grid 1) and 0.232 (grid 2) from the continuous reference.
-    assert difference < 0.15
-    assert errors[1] < errors[0] + 0.01
+    # Measured 0.0326 apart (bpy 5.3.1). Bound: measured + 0.02.
+    assert difference < 0.0326 + 0.02
     # 9 RGBA32F targets of the grid, and at grid 2 one R32F of the image.
-    assert sizes[1] == 9 * 96 * 96 * 16 and sizes[2] == 9 * 48 * 48 * 16 + 96 * 96 * 4
+    assert sizes[1] == 9 * 192 * 192 * 16 and sizes[2] == 9 * 96 * 96 * 16 + 192 * 192 * 4
 
 
 def test_small_images_and_peaked_phase_keep_the_full_grid():
     blocks = cloud_blocks()
     assert grid_scale_for(blocks, view_of("PERSP", size=64), 2) == 1
-    assert grid_scale_for(blocks, view_of("PERSP", size=96), 2) == 2
+    assert grid_scale_for(blocks, view_of("PERSP", size=96), 2) == 1
+    assert grid_scale_for(blocks, view_of("PERSP", size=192), 2) == 2
     blocks.anisotropy = np.full(len(blocks), -0.95)
     assert grid_scale_for(blocks, view_of("PERSP", size=512), 2) == 1
