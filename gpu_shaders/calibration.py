@@ -31,6 +31,11 @@ _FRAMES = (
      {"impostor_resolution": 16, "light_resolution": 128, "slices": 16}, 48),
     (0.15, {"particles_per_block": 8, "prototype_count": 1, "rotations_per_prototype": 1, "particle_radius": 0.03},
      {"impostor_resolution": 8, "light_resolution": 32, "slices": 28}, 32),
+    # Many blocks over a larger image: the gather's per-pixel cost (the VOLUME injection's ray
+    # profiles) against its per-instance cost; without it the estimate of tests/test_cost.py's
+    # 5545-block frame at 128 px came out 2.1x too low (1.3 to 1.9x with this frame at 96 px).
+    (0.2, {"particles_per_block": 8, "prototype_count": 1, "rotations_per_prototype": 1, "particle_radius": 0.05},
+     {"impostor_resolution": 16, "light_resolution": 32, "slices": 8}, 128),
 )
 _CLOUD_RADIUS = 1.0
 _SUN = SunLight(direction=np.array([0.3, 0.2, -0.93]) / np.linalg.norm([0.3, 0.2, -0.93]), radiance=np.ones(3))

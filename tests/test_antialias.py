@@ -282,7 +282,7 @@ def test_antialiasing_removes_the_aliasing_share_of_the_error(product_cases, gat
 
 
 def test_antialiasing_keeps_its_gain_where_the_volume_grid_is_reduced():
-    """From 96 px the VOLUME slice grid is at half the image's resolution (volume_pass.grid_scale_for):
+    """From 192 px the VOLUME slice grid is at half the image's resolution (volume_pass.grid_scale_for):
     the anti-aliased frame keeps the supersampled frame's own grid there, and the aliasing share of
     the sharp cloud's error goes. Keeping the centre-sampled frame's colour grid instead (cheaper)
     removes almost none of it: the aliasing is in the colour too."""
@@ -291,9 +291,10 @@ def test_antialiasing_keeps_its_gain_where_the_volume_grid_is_reduced():
     from impostor_clouds.gpu_shaders.renderer import CloudRenderer
     from render_inputs import SUN as OBLIQUE
     blocks = _sharp_blocks()
-    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), orthographic(1.9, 1.9, 0.1, 100.0), 96, 96)
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), orthographic(1.9, 1.9, 0.1, 100.0), 192, 192)
     particles = expand_particles(blocks)
-    truth = render_continuous(particles, [OBLIQUE], view, subpixels=4)
+    # 2 x 2 sub-pixels (as many rays as 4 x 4 at 96 px): within about 4 % of converged (docs/accuracy.md).
+    truth = render_continuous(particles, [OBLIQUE], view, subpixels=2)
     share = relative_rmse(render_continuous(particles, [OBLIQUE], view), truth)
     plain = relative_rmse(CloudRenderer().render(blocks, [OBLIQUE], view, RenderSettings()).image, truth)
     removed = {}
@@ -301,10 +302,10 @@ def test_antialiasing_keeps_its_gain_where_the_volume_grid_is_reduced():
         image = CloudRenderer(antialias_colour_grid=coarse).render(blocks, [OBLIQUE], view,
                                                                    RenderSettings(antialias=2)).image
         removed[coarse] = (plain ** 2 - relative_rmse(image, truth) ** 2) / share ** 2
-    print(f"96 px sharp cloud: share {100 * share:.1f} %, removed in squares {100 * removed[False]:.0f} % "
+    print(f"192 px sharp cloud: share {100 * share:.1f} %, removed in squares {100 * removed[False]:.0f} % "
           f"(centre frame's colour grid: {100 * removed[True]:.0f} %)")
-    # Measured 151 % and 9 % (share 13.0 %, 22.2 -> 15.4 % and 21.9 %); bounds: two thirds of the
-    # first, and the second below half of the first.
+    # Measured 140 % and 2 % (share 6.4 %, bpy 5.3.1; at 96 px before the ray profiles, when the
+    # grid was halved from 96 px, 151 % and 9 %); bounds: 100 %, and the second below half of the first.
     assert removed[False] > 1.0 and removed[True] < 0.5 * removed[False]
 
 
