@@ -38,53 +38,46 @@ Profile light_profile(Block block, int light, vec3 point)
   return profile;
 }
 
-/* Where `point` lies in light `light`'s slices: window coordinate, depth, the two enclosing
- * slices and the weight between them, and what the slices wrongly hold of the block's own shadow
- * there (`excluded`): they interpolate the block's profile between the enclosing slice depths,
- * while its profile at the point's own depth is what shades the point. A block of one particle
- * is the particle the discrete model leaves out of its own shadow: all of its share goes.
- * `own`: the block's light profile (taken once per fragment, at the median sample: the samples'
- * lines are a few texels apart and the profile varies slowly across them). */
+/* Where `point` lies in light `light`'s slices (light_slices.glsl light_point), and what the
+ * slices wrongly hold of the block's own shadow there: they hold the block's profile at the
+ * slice boundaries around the point (`own`, one per knot of slice_knots), while its profile at
+ * the point's own depth (`shading`) is what shades the point. A block of one particle is the
+ * particle the discrete model leaves out of its own shadow: all of its share goes.
+ * `profile`: the block's light profile (taken once per fragment, at the median sample: the
+ * samples' lines are a few texels apart and the profile varies slowly across them). */
 struct SlicePoint {
-  vec2 uv;
-  float depth;
-  int k_lo;
-  int k_hi;
-  float weight;
-  float excluded;
+  LightPoint at;
+  vec4 own;
+  float shading;
 };
 
-SlicePoint slice_point(Block block, int light, vec3 point, Profile own)
+SlicePoint slice_point(Block block, int light, vec3 point, Profile profile)
 {
-  vec4 light_u = P.lights[5 * light + 0];
-  vec4 light_v = P.lights[5 * light + 1];
   vec4 light_d = P.lights[5 * light + 2];
-  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
+  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w;
   float slices = P.viewport.z;
   SlicePoint s;
-  s.uv = (vec2(dot(point, light_u.xyz), dot(point, light_v.xyz)) - vec2(light_u.w, light_v.w)) / size;
-  s.depth = dot(point, light_d.xyz);
-  float kf = clamp((s.depth - z0) / (z1 - z0) * slices, 0.0, slices);
-  s.k_lo = min(int(floor(kf)), int(slices) - 1);
-  s.k_hi = s.k_lo + 1;
-  s.weight = kf - float(s.k_lo);
+  s.at = light_point(light, point, slices);
   float centre_depth = dot(block.centre, light_d.xyz);
-  float in_slices = mix(
-      profile_before(own, (slice_depth(float(s.k_lo), z0, z1, slices) - centre_depth) / block.scale),
-      profile_before(own, (slice_depth(float(s.k_hi), z0, z1, slices) - centre_depth) / block.scale), s.weight);
-  float shading = block.single_particle ? 0.0 : profile_before(own, (s.depth - centre_depth) / block.scale);
-  s.excluded = block.optical_depth_scale * (in_slices - shading);
+  for (int i = 0; i < 4; i++) {
+    float k = clamp(float(s.at.k_lo - 1 + i), 0.0, slices);
+    s.own[i] = block.optical_depth_scale *
+               profile_before(profile, (slice_depth(k, z0, z1, slices) - centre_depth) / block.scale);
+  }
+  s.shading = block.single_particle ? 0.0 :
+              block.optical_depth_scale * profile_before(profile, (dot(point, light_d.xyz) - centre_depth)
+                                                                  / block.scale);
   return s;
 }
 
-/* Optical depth from the light: interpolated between the enclosing slices, less what the slices
- * wrongly hold of the block's own shadow, times the light's optical depth scale (record 4's z:
- * 1 for a sun, k for a sky light, core/sky.py). */
+/* Optical depth from the light: the slices' lookup (light_slices.glsl slice_curve) of the other
+ * blocks' share (the knots less the block's own) plus the block's own profile at the point,
+ * times the light's optical depth scale (record 4's z: 1 for a sun, k for a sky light,
+ * core/sky.py). Texture fetches: one slice_knots, 1 or 2 (1.75 on average; 2 before). */
 float direct_optical_depth(int light, SlicePoint s)
 {
-  float optical_depth = mix(slice_optical_depth(light, s.k_lo, s.uv), slice_optical_depth(light, s.k_hi, s.uv),
-                            s.weight);
-  return P.lights[5 * light + 4].z * max(optical_depth - s.excluded, 0.0);
+  float others = slice_curve(slice_knots(light, s.at, P.viewport.z) - s.own, s.at.kf - float(s.at.k_lo));
+  return P.lights[5 * light + 4].z * max(others + s.shading, 0.0);
 }
 
 Block fetch_block(int index)

@@ -1,7 +1,16 @@
 /* Looking up the light slices (light_pass.py) and the phase function, shared by the PAPER gather,
  * the VOLUME integration and the shadow pass. Expects samplers bank0..bank5
  * (the slice banks) and a uniform block P with `lights` (5 vec4 per light; record 4's y: the
- * light's first bank tile), `bank_atlas`. */
+ * light's first bank tile), `bank_atlas`.
+ *
+ * The lookup (slice_lookup; docs/accuracy.md "Light slices and brightness"): the optical depth
+ * at a point is a monotone cubic through the four slice boundaries around it, not linear between
+ * the two enclosing ones. Linear overestimates the optical depth where the medium starts inside
+ * a slice (the lit side: the cumulative optical depth is convex there), so fewer slices made a
+ * cloud darker (mean RGB -40 % at 4 slices, +10 % at 64 against 16). Texture fetches per lookup:
+ * the four boundaries lie in one RGBA texel 1 time in 4, else in two: 1.75 on average, at most 2
+ * (the linear lookup it replaces: 1.25 in the VOLUME integration, 2 in the PAPER gather and the
+ * shadow pass, which fetched each boundary alone). */
 
 #define PI 3.14159265358979
 
@@ -25,17 +34,6 @@ vec4 bank_texel(int bank, vec2 coord)
   }
 }
 
-/* Optical depth from light `light` down to its slice k (0 is the light-side bound, OD 0). */
-float slice_optical_depth(int light, int k, vec2 uv)
-{
-  if (k <= 0) {
-    return 0.0;
-  }
-  int group = (k - 1) / 4;
-  int tile = int(P.lights[5 * light + 4].y) + group / MAX_COLOR_SLOTS;
-  return bank_texel(group % MAX_COLOR_SLOTS, atlas_coord(P.bank_atlas, tile, uv))[(k - 1) % 4];
-}
-
 /* Where world `point` lies in light `light`'s slices (S of them): its light-map coordinate, and
  * its fractional slice position kf in [0, S] with the lower enclosing slice k_lo (k_lo + 1 the
  * upper); the point's depth clamped to the slices' range. */
@@ -56,4 +54,53 @@ LightPoint light_point(int light, vec3 point, float slices)
   p.kf = clamp((dot(point, light_d.xyz) - z0) / (z1 - z0) * slices, 0.0, slices);
   p.k_lo = min(int(floor(p.kf)), int(slices) - 1);
   return p;
+}
+
+/* Optical depths at the boundaries k_lo - 1, k_lo, k_lo + 1, k_lo + 2 (clamped to 0..S; boundary 0
+ * holds 0, boundary k >= 1 is component (k - 1) % 4 of group (k - 1) / 4) of light `light` at
+ * `p.uv`: the two texels the four lie in, each fetched once (one where they share it). */
+vec4 slice_knots(int light, LightPoint p, float slices)
+{
+  int count = int(slices);
+  int first = max(p.k_lo - 1, 1), last = min(p.k_lo + 2, count);
+  int group_a = (first - 1) / 4, group_b = (last - 1) / 4;
+  int tile = int(P.lights[5 * light + 4].y);
+  vec4 texel_a = bank_texel(group_a % MAX_COLOR_SLOTS,
+                            atlas_coord(P.bank_atlas, tile + group_a / MAX_COLOR_SLOTS, p.uv));
+  vec4 texel_b = (group_b != group_a) ?
+                     bank_texel(group_b % MAX_COLOR_SLOTS,
+                                atlas_coord(P.bank_atlas, tile + group_b / MAX_COLOR_SLOTS, p.uv)) : texel_a;
+  vec4 knots;
+  for (int i = 0; i < 4; i++) {
+    int k = clamp(p.k_lo - 1 + i, 0, count);
+    knots[i] = (k == 0) ? 0.0 : (((k - 1) / 4 == group_a) ? texel_a[(k - 1) % 4] : texel_b[(k - 1) % 4]);
+  }
+  return knots;
+}
+
+/* Fritsch-Carlson slope at a boundary between the secants `left` and `right` (per slice): their
+ * harmonic mean where both have one sign, else 0, so the curve never overshoots. */
+float monotone_slope(float left, float right)
+{
+  float product = left * right;
+  return (product > 0.0) ? 2.0 * product / (left + right) : 0.0;
+}
+
+/* The monotone cubic Hermite through knots.y (fraction 0) and knots.z (1), its slopes from the
+ * neighbours knots.x and knots.w: core/volume_emulation.monotone_cubic. */
+float slice_curve(vec4 knots, float fraction)
+{
+  float secant = knots.z - knots.y;
+  float m0 = monotone_slope(knots.y - knots.x, secant), m1 = monotone_slope(secant, knots.w - knots.z);
+  float f = fraction, f2 = fraction * fraction, f3 = f2 * fraction;
+  return knots.y + secant * (3.0 * f2 - 2.0 * f3) + m0 * (f3 - 2.0 * f2 + f) + m1 * (f3 - f2);
+}
+
+/* The optical depth from light `light` down to world `point` (the slices' own units: the callers
+ * scale it by the light's optical depth scale): 0 before the first slice, the full column past
+ * the last. */
+float slice_lookup(int light, vec3 point, float slices)
+{
+  LightPoint p = light_point(light, point, slices);
+  return slice_curve(slice_knots(light, p, slices), p.kf - float(p.k_lo));
 }

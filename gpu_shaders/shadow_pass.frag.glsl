@@ -2,23 +2,22 @@
  * (shadow_pass.py): per pixel the surface's view depth gives its world position on the pixel's
  * camera ray, and the light slices the optical depth from the sun down to it.
  *
- * Texture fetches per fragment: scene depth 1; per sun of this draw (up to 4) 2 bank fetches
- * (the two enclosing slices; 1 where the point is before the first slice, 0 outside the light
- * map's window or without a surface): at most 1 + 4 x 2 = 9. */
+ * Texture fetches per fragment: scene depth 1; per sun of this draw (up to 4) one light-slice
+ * lookup (light_slices.glsl slice_lookup: 1 bank fetch where the four boundaries around the
+ * point share a texel, else 2; 0 outside the light map's window or without a surface): at most
+ * 1 + 4 x 2 = 9. */
 
 #define EMPTY_HALF 5e29
 
-/* Optical depth from light `light` down to world `point`: 0 outside the light map's window or
- * before its first slice, linear between the two enclosing slices, the full optical depth of
- * the last slice where the point lies beyond it. */
+/* Optical depth from light `light` down to world `point`: 0 outside the light map's window, else
+ * the slices' lookup (the full column where the point lies beyond the last slice). */
 float surface_optical_depth(int light, vec3 point)
 {
   LightPoint p = light_point(light, point, P.params.x);
   if (any(lessThan(p.uv, vec2(0.0))) || any(greaterThan(p.uv, vec2(1.0)))) {
     return 0.0;
   }
-  return mix(slice_optical_depth(light, p.k_lo, p.uv), slice_optical_depth(light, p.k_lo + 1, p.uv),
-             p.kf - float(p.k_lo));
+  return slice_curve(slice_knots(light, p, P.params.x), p.kf - float(p.k_lo));
 }
 
 void main()

@@ -3,9 +3,10 @@
  * Texture fetches per fragment: material 1, scene depth 1 (occlusion on), one slice texel per 4
  * froxels (K/4: 8 at K = 32). Per non-empty froxel and light: one light-slice lookup at the
  * froxel's far end (its near end is the previous froxel's far end, kept) plus one at its near
- * end when the froxel in front was empty; a lookup is 1 bank fetch where the two enclosing light
- * slices share an RGBA texel (3 cases in 4), else 2. At K = 32 and one sun: 10 + about 1.25 per
- * non-empty froxel in a contiguous medium (50 when all 32 hold medium), at most 10 + 4 x 32.
+ * end when the froxel in front was empty; a lookup (light_slices.glsl slice_lookup) is 1 bank
+ * fetch where the four light-slice boundaries around the point share an RGBA texel (1 case in 4),
+ * else 2. At K = 32 and one sun: 10 + about 1.75 per non-empty froxel in a contiguous medium (66
+ * when all 32 hold medium; 50 with the linear lookup before), at most 10 + 4 x 32.
  * Multiple scattering (n octaves) fetches nothing more: n slice_light integrals of the same
  * looked-up optical depths per froxel and light. */
 
@@ -32,20 +33,11 @@ float froxel_depth(float k)
   return P.froxels.x * pow(P.froxels.y / P.froxels.x, k / P.viewport.z);
 }
 
-/* Optical depth from light `light` down to `point`: linear between the two enclosing slices,
- * both read from one texel where they share it; times the light's optical depth scale (record
- * 4's z: 1 for a sun, k for a sky light, core/sky.py). */
+/* Optical depth from light `light` down to `point` (light_slices.glsl slice_lookup) times the
+ * light's optical depth scale (record 4's z: 1 for a sun, k for a sky light, core/sky.py). */
 float light_optical_depth(int light, vec3 point)
 {
-  LightPoint p = light_point(light, point, P.froxels.z);
-  int k_hi = p.k_lo + 1;
-  int group = (k_hi - 1) / 4;
-  int tile = int(P.lights[5 * light + 4].y) + group / MAX_COLOR_SLOTS;
-  vec4 texel = bank_texel(group % MAX_COLOR_SLOTS, atlas_coord(P.bank_atlas, tile, p.uv));
-  float od_hi = texel[(k_hi - 1) % 4];
-  float od_lo = (p.k_lo == 0) ? 0.0
-                : ((p.k_lo % 4 != 0) ? texel[(p.k_lo - 1) % 4] : slice_optical_depth(light, p.k_lo, p.uv));
-  return P.lights[5 * light + 4].z * mix(od_lo, od_hi, p.kf - float(p.k_lo));
+  return P.lights[5 * light + 4].z * slice_lookup(light, point, P.froxels.z);
 }
 
 /* int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
