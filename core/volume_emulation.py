@@ -5,8 +5,10 @@ The medium's optical depth along each pixel's ray is binned into K camera-depth 
 default, as the GPU does; other placements for the design study) with the exact sun
 transmittance (``LightDepthGrid``) and the HG phase. The chords are exact (perfect impostor
 profiles) and albedo and g are per froxel (the GPU keeps them per pixel), so what it measures is
-the froxel design alone: K, the slice spacing and the light placement. Pure numpy, used by the
-design study (bench/volume_design.py) and by tests.
+the froxel design alone: K, the slice spacing and the light placement. With ``light_slices`` the
+light is read instead through emulated light slices (``SliceLookup``: exact boundaries, the
+lookup alone; bench/light_slices.py). Pure numpy, used by the design studies
+(bench/volume_design.py, bench/light_slices.py) and by tests.
 """
 
 import numpy as np
@@ -19,94 +21,89 @@ from .reference_discrete import particle_arrays
 
 SPACINGS = ("LINEAR", "EXPONENTIAL")
 PLACEMENTS = ("MIDDLE", "QUANTILE", "CENTROID", "ENDS")
-LOOKUPS = ("LINEAR", "MEAN", "CENTRES", "CENTRES_FLAT", "PCHIP", "KINK")
 
 
 class SliceLookup:
     """The light slices' lookup, emulated over an exact ``LightDepthGrid``: S slices across the
     light depths ``depth_range`` (z0, z1) hold the exact optical depth at their boundaries on
-    the point's own light line (no texels), and a point's optical depth is read from them by
-    ``lookup``: "LINEAR" between the two enclosing boundaries (before issue 10's fix), "MEAN"
-    the slice's mean-transmittance depth, constant over the slice, or "CENTRES" those means at
-    the slice centres, linear between them (light_slices.glsl ``slice_lookup`` in
-    docs/accuracy.md, "Light slices and brightness")."""
+    the point's own light line (no texels, as if the light pass's fill were exact), and a
+    point's optical depth is read from the four boundaries around it by ``lookup``, one of
+    LOOKUPS (docs/accuracy.md, "Light slices and brightness"): "CUBIC" is the GPU's
+    (light_slices.glsl slice_curve), "LINEAR" the GPU's before issue 10's fix."""
 
-    def __init__(self, grid, slices, depth_range, lookup="LINEAR"):
+    def __init__(self, grid, slices, depth_range, lookup="CUBIC"):
         if lookup not in LOOKUPS:
             raise CloudError(f"lookup is {lookup!r}: use one of {', '.join(LOOKUPS)}")
-        self.grid, self.slices, self.lookup = grid, int(slices), lookup
+        self.grid, self.slices, self.read = grid, int(slices), LOOKUPS[lookup]
         self.z0, self.z1 = (float(z) for z in depth_range)
 
     def _boundary(self, points, w, k):
-        """Exact optical depth at slice boundary k (0..S, any shape of ints) on each point's line."""
+        """Exact optical depth at slice boundary k (clamped to 0..S) on each point's light line."""
         depth = self.z0 + np.clip(k, 0, self.slices) * (self.z1 - self.z0) / self.slices
         return self.grid.optical_depth(points + (depth - w)[:, None] * self.grid.w[None, :])
 
     def optical_depth(self, points):
+        """(P,) optical depth toward the light at ``points`` (P, 3), read from the slices."""
         points = np.asarray(points, dtype=float).reshape(-1, 3)
         w = points @ self.grid.w
         kf = np.clip((w - self.z0) / (self.z1 - self.z0) * self.slices, 0.0, self.slices)
         k_lo = np.minimum(np.floor(kf), self.slices - 1)
-        fraction = kf - k_lo
-        lo, hi = self._boundary(points, w, k_lo), self._boundary(points, w, k_lo + 1)
-        if self.lookup == "LINEAR":
-            return lo + fraction * (hi - lo)
-        if self.lookup == "MEAN":
-            return mean_transmittance_depth(lo, hi)
-        if self.lookup == "PCHIP":
-            before, after = self._boundary(points, w, k_lo - 1), self._boundary(points, w, k_lo + 2)
-            return monotone_cubic(before, lo, hi, after, fraction)
-        if self.lookup == "KINK":
-            before, after = self._boundary(points, w, k_lo - 1), self._boundary(points, w, k_lo + 2)
-            return kinked_linear(before, lo, hi, after, fraction)
-        return self._centres(points, w, kf, k_lo, lo, hi)
-
-    def _centres(self, points, w, kf, k_lo, lo, hi):
-        """Linear between the mean depths of the slice centres on either side of kf; in the
-        first and last half slices toward 0 at z0 and the full optical depth at z1 ("CENTRES")
-        or flat ("CENTRES_FLAT")."""
-        upper = kf - k_lo >= 0.5
-        own = mean_transmittance_depth(lo, hi)
-        side = np.where(upper, self._boundary(points, w, k_lo + 2), self._boundary(points, w, k_lo - 1))
-        other = np.where(upper, mean_transmittance_depth(hi, side), mean_transmittance_depth(side, lo))
-        weight = np.abs(kf - (k_lo + 0.5))
-        end = (upper & (k_lo + 1 >= self.slices)) | (~upper & (k_lo <= 0))
-        if self.lookup == "CENTRES":
-            other = np.where(end, np.where(upper, hi, 0.0), other)
-            weight = np.where(end, 2.0 * weight, weight)
-        else:
-            other = np.where(end, own, other)
-        return own + weight * (other - own)
+        knots = [self._boundary(points, w, k_lo + i) for i in (-1, 0, 1, 2)]
+        return self.read(*knots, kf - k_lo, k_lo == 0, k_lo == self.slices - 1)
 
 
-def _pchip_slope(left, right):
-    """Fritsch-Carlson slope at a knot between secants ``left`` and ``right`` (per slice): their
-    harmonic mean where they have one sign, else 0, so the curve never overshoots."""
+def linear_lookup(before, lo, hi, after, f, first, last):
+    """Linear between the two enclosing boundaries."""
+    return lo + f * (hi - lo)
+
+
+def mean_lookup(before, lo, hi, after, f, first, last):
+    """The slice's mean-transmittance depth (mean_transmittance_depth), constant over the slice."""
+    return mean_transmittance_depth(lo, hi)
+
+
+def centres_lookup(before, lo, hi, after, f, first, last):
+    """The slices' mean-transmittance depths at their centres, linear between them; toward 0 at
+    z0 and the full column at z1 in the first and last half slices."""
+    upper = f >= 0.5
+    own = mean_transmittance_depth(lo, hi)
+    other = np.where(upper, np.where(last, hi, mean_transmittance_depth(hi, after)),
+                     np.where(first, 0.0, mean_transmittance_depth(before, lo)))
+    weight = np.abs(f - 0.5) * np.where((upper & last) | (~upper & first), 2.0, 1.0)
+    return own + weight * (other - own)
+
+
+def monotone_slope(left, right):
+    """Fritsch-Carlson slope at a boundary between the secants ``left`` and ``right`` (per
+    slice): their harmonic mean where both have one sign, else 0, so the curve never overshoots."""
     product = left * right
     return np.where(product > 0, 2.0 * product / np.where(product > 0, left + right, 1.0), 0.0)
 
 
-def monotone_cubic(before, lo, hi, after, fraction):
-    """Monotone cubic Hermite through the boundary optical depths lo (fraction 0) and hi (1),
-    its slopes from the neighbours ``before`` (-1) and ``after`` (2)."""
+def cubic_lookup(before, lo, hi, after, f, first=None, last=None):
+    """The monotone cubic Hermite through lo (f = 0) and hi (1), its slopes from the neighbours
+    ``before`` (-1) and ``after`` (2): the GPU's lookup (light_slices.glsl slice_curve)."""
     secant = hi - lo
-    m0, m1 = _pchip_slope(lo - before, secant), _pchip_slope(secant, after - hi)
-    f = fraction
+    m0, m1 = monotone_slope(lo - before, secant), monotone_slope(secant, after - hi)
     return lo + secant * (3 * f * f - 2 * f ** 3) + m0 * (f ** 3 - 2 * f * f + f) + m1 * (f ** 3 - f * f)
 
 
-def kinked_linear(before, lo, hi, after, fraction):
-    """Where the secants grow (convex: a surface entering the medium) the least convex
-    piecewise-linear curve with the neighbours' slopes at the ends, max of the two lines; where
-    they shrink (concave) the most concave one, min; else linear."""
-    secant = hi - lo
-    s_prev, s_next = lo - before, after - hi
-    from_lo = lo + fraction * s_prev
-    from_hi = hi - (1.0 - fraction) * s_next
+def kink_lookup(before, lo, hi, after, f, first, last):
+    """Where the secants grow (convex) the least convex broken line with the neighbours' slopes
+    at the ends, the max of the two lines; where they shrink (concave) the min; else linear."""
+    secant, s_prev, s_next = hi - lo, lo - before, after - hi
+    from_lo, from_hi = lo + f * s_prev, hi - (1.0 - f) * s_next
     convex = (s_prev <= secant) & (secant <= s_next)
     concave = (s_prev >= secant) & (secant >= s_next)
-    linear = lo + fraction * secant
-    return np.where(convex, np.maximum(from_lo, from_hi), np.where(concave, np.minimum(from_lo, from_hi), linear))
+    return np.where(convex, np.maximum(from_lo, from_hi),
+                    np.where(concave, np.minimum(from_lo, from_hi), lo + f * secant))
+
+
+def entry_lookup(before, lo, hi, after, f, first, last):
+    """The cubic, but where the light enters the medium (lo = 0) the medium taken to start
+    inside the slice with the next slice's density."""
+    entry = np.maximum(hi - (1.0 - f) * np.maximum(after - hi, hi - lo), 0.0)
+    return np.where(lo <= 0.0, entry, cubic_lookup(before, lo, hi, after, f))
 
 
 def mean_transmittance_depth(before, after):
@@ -118,6 +115,12 @@ def mean_transmittance_depth(before, after):
     small = t < 1e-4
     safe = np.where(small, 1.0, t)
     return before + np.where(small, 0.5 * t - t * t / 24.0, -np.log(-np.expm1(-safe) / safe))
+
+
+# The lookups compared (docs/accuracy.md, "Light slices and brightness"), each of the four
+# boundary optical depths around the point, its fraction f of its slice, first / last slice.
+LOOKUPS = {"LINEAR": linear_lookup, "MEAN": mean_lookup, "CENTRES": centres_lookup, "CUBIC": cubic_lookup,
+           "KINK": kink_lookup, "ENTRY": entry_lookup}
 
 
 def slice_bounds(near, far, count, spacing="LINEAR"):
