@@ -320,7 +320,10 @@ MEASURED = {
     "light map 8": (0.675, 0.556, 0.0809, 0.042, 0.0155, 0.0243),
     "light map 1024": (0.638, 0.366, 0.0809, 0.042, 0.0162, 0.0227),
     "g 0.99 antiparallel, ortho": (1.26, 0.244, 0.012, 0.00608, 0.0161, 0.0179),
-    "g -0.99 parallel": (2.04, 1.41, 0.0809, 0.042, 0.0161, 0.0431),
+    # Light from the camera, g -0.99: the lit front rim is everything. The light slices' monotone
+    # cubic lookup (issue 10) brought it to 0.896 from continuous (bound kept at 1.41) and to 3.04
+    # from the discrete reference (2.04 before), which lights each particle at its centre, deeper.
+    "g -0.99 parallel": (3.04, 1.41, 0.0809, 0.042, 0.0161, 0.0431),
     "dense, inside, slices 1": (0, None, 0, 0, 0.0148, 0.0148),
     "thin, impostor 8, slices 64": (0.149, 0.148, 0.00228, 0.11, 0.146, 0.151),
     # Against the single-scattering discrete reference with the octaves on (21 before them).
