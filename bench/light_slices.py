@@ -4,8 +4,11 @@ render_continuous, on the two clouds of tests/test_density_invariance.py (CONSTA
 orthographic): the CPU emulation with exact slice boundaries and each lookup of
 core/volume_emulation.LOOKUPS, then the GPU (VOLUME and PAPER gathers, its lookup), then where
 the emulated darkening lies (the slice in which the light enters the medium, or deeper).
+``--bench-clouds``: instead, the GPU on the benchmark's validation and contender clouds (96 x 96,
+the benchmark's rel_rmse_covered against render_continuous) at the automatic count and 4..64.
 
     .venv-4.5/bin/python bench/light_slices.py [--lookups LINEAR,CUBIC] [--no-gpu]   (about 5 min on 2 shared cores)
+    .venv-4.5/bin/python bench/light_slices.py --bench-clouds                          (about 1 min)
 """
 
 import argparse
@@ -64,11 +67,41 @@ def entry_share(particles, light, depth_range, slices, lookup, samples=100000):
     return np.sum(weight * looked) / total, np.sum((weight * (looked - exact))[entry]) / total
 
 
+def bench_clouds(size=96):
+    """The GPU on the benchmark's clouds: 'S: mean RGB change from 16 / error' at AUTO and 4..64."""
+    from impostor_clouds.bench import configs, metrics
+    from impostor_clouds.bench.run import shot_view
+    from impostor_clouds.core.slice_count import AUTO_SLICES
+    from impostor_clouds.gpu_start import ensure_gpu
+    from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+    ensure_gpu()
+    renderer = CloudRenderer(reuse=False)
+    cases = list(configs.QUICK.validation_cases) + [configs.QUICK.contender_case]
+    for case in cases:
+        shot = configs.Shot(size, size)
+        shot = configs.backlit(shot) if case.anisotropy > 0.5 else shot
+        blocks, view = configs.cloud_blocks(case), shot_view(shot)
+        truth = render_continuous(expand_particles(blocks), shot.lights(), view)
+        for mode in ("VOLUME", "PAPER"):
+            cells = {}
+            for slices in (AUTO_SLICES, 4, 8, 16, 32, 64):
+                result = renderer.render(blocks, shot.lights(), view, RenderSettings(slices=slices, gather_mode=mode))
+                name = f"auto {result.counters['slices']}" if slices == AUTO_SLICES else str(slices)
+                cells[name] = (result.image[..., :3].mean(), metrics.image_errors(result.image, truth)["rel_rmse_covered"])
+            base = cells["16"][0]
+            print(f"{case.name} {mode}: " + "  ".join(f"{name}: {mean / base - 1.0:+.3f} / {error:.3f}"
+                                                       for name, (mean, error) in cells.items()), flush=True)
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--lookups", default=",".join(LOOKUPS))
     parser.add_argument("--no-gpu", action="store_true")
+    parser.add_argument("--bench-clouds", action="store_true")
     args = parser.parse_args()
+    if args.bench_clouds:
+        bench_clouds()
+        return
     renderer = None
     for cloud, (make, view, light) in cases.CLOUDS.items():
         blocks = make("CONSTANT")

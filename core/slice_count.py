@@ -17,6 +17,12 @@ within 0.1 percentage points of its value at 64 slices (e.g. tau 31: 14.14 % at 
 at 64; 17.4 % at 4); what remains is the block approximation, not the slices. Slices come four to
 a texture, so the count is rounded up to a multiple of 4 (at least 4: one texture costs the same
 for 1 to 4 slices).
+
+The sweep was measured with the light slices' linear lookup. The monotone cubic lookup (issue 10,
+docs/accuracy.md "Light slices and brightness") converges faster, and the rule was kept: its
+counts now meet the 2 % with room (``test_slice_count``: 0.0038 and 0.011 where they were 0.011
+and 0.014), and its error against continuous at the automatic count fell or held (the test cloud
+0.143 -> 0.096, the benchmark clouds within 0.006: docs/accuracy.md).
 """
 
 import math
