@@ -106,6 +106,12 @@ def entry_lookup(before, lo, hi, after, f, first, last):
     return np.where(lo <= 0.0, entry, cubic_lookup(before, lo, hi, after, f))
 
 
+def square_lookup(before, lo, hi, after, f, first, last):
+    """From the two enclosing boundaries alone (the linear lookup's fetches): f^2 where nothing
+    lies in front (lo = 0, the light enters the medium in this slice), else linear."""
+    return lo + (hi - lo) * np.where(lo <= 0.0, f * f, f)
+
+
 def mean_transmittance_depth(before, after):
     """The optical depth whose transmittance is the mean of exp(-od) over a slice's medium,
     weighted by its density, whatever the density's shape: od from ``before`` to ``after``
@@ -120,7 +126,7 @@ def mean_transmittance_depth(before, after):
 # The lookups compared (docs/accuracy.md, "Light slices and brightness"), each of the four
 # boundary optical depths around the point, its fraction f of its slice, first / last slice.
 LOOKUPS = {"LINEAR": linear_lookup, "MEAN": mean_lookup, "CENTRES": centres_lookup, "CUBIC": cubic_lookup,
-           "KINK": kink_lookup, "ENTRY": entry_lookup}
+           "KINK": kink_lookup, "ENTRY": entry_lookup, "SQUARE": square_lookup}
 
 
 def slice_bounds(near, far, count, spacing="LINEAR"):
