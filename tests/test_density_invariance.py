@@ -175,6 +175,25 @@ def test_light_slices_keep_the_brightness_within_the_error_bound():
             assert slices == 4 or change < bound, (cloud, slices)
 
 
+def test_the_cubic_lookup_stays_between_its_boundaries_and_keeps_a_uniform_medium_linear():
+    """The monotone cubic (volume_emulation.cubic_lookup, the GPU's slice_curve): through both
+    enclosing boundaries, never outside them, non-decreasing across the slice; exact (linear) in a
+    uniform medium; flat at the start of the slice where the light enters the medium (nothing in
+    front), so there it stays below the linear lookup that darkened the lit side."""
+    rng = np.random.default_rng(5)
+    steps = rng.exponential(1.0, (4, 2000)) * (rng.random((4, 2000)) > 0.3)
+    before, lo, hi, after = np.cumsum(steps, axis=0)
+    f = np.linspace(0.0, 1.0, 41)[:, None]
+    curve = LOOKUPS["CUBIC"](before, lo, hi, after, f)
+    assert np.allclose(curve[0], lo) and np.allclose(curve[-1], hi)
+    assert np.all(curve >= lo - 1e-12) and np.all(curve <= hi + 1e-12)
+    assert np.all(np.diff(curve, axis=0) >= -1e-12)
+    uniform = LOOKUPS["CUBIC"](1.0, 2.0, 3.0, 4.0, f)
+    assert np.allclose(uniform, 2.0 + f)
+    entry = LOOKUPS["CUBIC"](0.0, 0.0, 2.0, 5.0, f)
+    assert entry[1] < 0.01 * 2.0 and np.all(entry[1:-1] < 2.0 * f[1:-1])
+
+
 def _bilinear(texels, uv):
     """``texels`` (..., L, L) sampled at ``uv`` (P, 2) as the GPU samples a light map: texel
     centres, clamped to the edge ones (atlas.glsl atlas_coord)."""
