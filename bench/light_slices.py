@@ -87,7 +87,8 @@ def bench_clouds(size=96):
             for slices in (AUTO_SLICES, 4, 8, 16, 32, 64):
                 result = renderer.render(blocks, shot.lights(), view, RenderSettings(slices=slices, gather_mode=mode))
                 name = f"auto {result.counters['slices']}" if slices == AUTO_SLICES else str(slices)
-                cells[name] = (result.image[..., :3].mean(), metrics.image_errors(result.image, truth)["rel_rmse_covered"])
+                error = metrics.image_errors(result.image, truth)["rel_rmse_covered"]
+                cells[name] = (result.image[..., :3].mean(), error)
             base = cells["16"][0]
             print(f"{case.name} {mode}: " + "  ".join(f"{name}: {mean / base - 1.0:+.3f} / {error:.3f}"
                                                        for name, (mean, error) in cells.items()), flush=True)
