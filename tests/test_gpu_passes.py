@@ -151,12 +151,13 @@ def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
     print(f"cloud: the references differ by {relative_rmse(discrete, continuous):.3f}")
     # The slices approximate the continuous light integral: that error falls with slices.
     assert errors[4][1] > errors[8][1] > errors[16][1]
-    # The default VOLUME gather measured 0.268 (continuous) and 0.313 (discrete) at 16 slices, bpy
-    # 4.5.17 and 5.3.1 on llvmpipe (the PAPER gather 0.270 and 0.312; 0.42 and 0.45 before the
-    # depth-sliced impostors); what remains is docs/accuracy.md's table: one camera impostor
-    # direction per frame (perspective parallax), the light slices, and the references' own 0.21.
-    # Bound: measured + 0.012 (a real regression, e.g. 4 slices' 0.50, is far above).
-    assert errors[16][1] < 0.268 + 0.012 and errors[16][0] < 0.313 + 0.012
+    # The default VOLUME gather measured 0.107 (continuous) and 0.211 (discrete) at 16 slices, bpy
+    # 5.3.1 on llvmpipe (0.268 and 0.313 before the ray profiles and the cubic light-slice lookup;
+    # the PAPER gather 0.270 and 0.312; 0.42 and 0.45 before the depth-sliced impostors); what
+    # remains is docs/accuracy.md's "Ray profiles": the light slices and the depth profiles'
+    # resolution (the references themselves are 0.21 apart). Issue 9's target was 0.06.
+    # Bound: measured + 0.012 (a real regression, e.g. 4 slices' 0.61, is far above).
+    assert errors[16][1] < 0.107 + 0.012 and errors[16][0] < 0.211 + 0.012
 
 
 def test_flat_blocks_match_the_discrete_reference():

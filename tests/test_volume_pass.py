@@ -40,11 +40,10 @@ def test_cloud_against_the_continuous_reference(cloud_frame):
         errors[mode] = relative_rmse(result.image, continuous)
         print(f"cloud, {mode}: relative RMSE against continuous {errors[mode]:.4f}; ms {result.timings}")
     assert result.counters["gather_mode"] == "PAPER"
-    # Measured 0.241 (VOLUME; 64x64 renders the full-resolution grid) and 0.263 (PAPER). What is left
-    # is the camera impostors' parallax in perspective (0.096 at an orthographic camera,
-    # docs/accuracy.md), not the froxels (0.056 emulated).
-    assert errors["VOLUME"] < 0.25
-    assert errors["VOLUME"] < errors["PAPER"] - 0.015
+    # Measured 0.0863 (VOLUME; 64x64 renders the full-resolution grid; 0.241 before the ray profiles
+    # and the cubic light-slice lookup) and 0.262 (PAPER), bpy 5.3.1. Bound: measured + 0.012.
+    assert errors["VOLUME"] < 0.0863 + 0.012
+    assert errors["VOLUME"] < errors["PAPER"] - 0.15
 
 
 def test_interleaved_blocks_are_integrated_together():
