@@ -6,6 +6,9 @@
   exactly as much as the world one; a turned (or swirling) cloud changes the key and rebuilds.
 - Light slices are kept per (light impostors, the blocks' centres, scales, prototypes and
   density scales, slices, light resolution); a radiance change alone needs no new slices.
+  Each light's slice set is kept on its own (``light_slice_key``: its impostor direction and
+  content, not the other lights'), so turning a sun redraws that sun's slices only, never the
+  sky's (core/sky.py), and a change of the sky redraws none of the suns'.
 
 The tolerances were measured at 128 x 128 on four clouds (the 40-block, 8000-particle cloud of
 the GPU tests; the same dense, density 6 and g = 0.6; at impostor resolution 128; 120 blocks
@@ -76,3 +79,11 @@ def light_blocks_key(blocks):
     return content_key(np.asarray(blocks.centers, dtype=float), np.asarray(blocks.scales, dtype=float),
                        np.asarray(blocks.prototype_ids, dtype=np.int64),
                        np.asarray(blocks.density_scales, dtype=float))
+
+
+def light_slice_key(direction, impostors_key, blocks_key, slices, light_resolution):
+    """Content key of one light's slice set: the direction its impostors were made for (within
+    LIGHT_TOLERANCE of the light's), what they were made of (``prototypes_key`` and impostor
+    resolution), ``light_blocks_key`` of the blocks, the slice count and light resolution."""
+    return content_key(np.asarray(direction, dtype=float), np.frombuffer(repr(impostors_key).encode(), np.uint8),
+                       np.frombuffer(blocks_key, np.uint8), np.array([str(slices), str(light_resolution)]))

@@ -90,3 +90,29 @@ def sky_lights(radiance, directions=SKY_DIRECTIONS, optical_depth_scale=SKY_OPTI
 def light_terms(light):
     """(optical depth scale, anisotropy scale) of a SunLight (1, 1) or a SkyLight."""
     return (float(getattr(light, "optical_depth_scale", 1.0)), float(getattr(light, "anisotropy_scale", 1.0)))
+
+
+def shared_slice_sets(lights, directions, share=True):
+    """Which lights read which light slices: ``(sources, sides)``. ``sources``: the indices of
+    the lights that get a slice set of their own, the suns first (their slots stay put while the
+    sky comes and goes), then the sky's, each in order; ``sides``: per light ``(set, reversed)``,
+    the position of its set in ``sources`` and whether the light travels against the set's
+    direction. A SkyLight exactly opposite (``directions``, unit) an earlier SkyLight with a set
+    of its own reads that set reversed: along -d a point sees the column's total optical depth
+    less what the +d light sees there. So the octahedron's six need three sets, up and down one,
+    the tetrahedron's four four. ``share=False`` (a measurement's switch): one set per light."""
+    is_sky = [isinstance(light, SkyLight) for light in lights]
+    sources = [index for index, sky in enumerate(is_sky) if not sky]
+    sides = {index: (position, False) for position, index in enumerate(sources)}
+    unpaired = []     # sky lights with a set of their own and no reversed partner yet
+    for index in (i for i, sky in enumerate(is_sky) if sky):
+        direction = np.asarray(directions[index], dtype=float)
+        partner = next((j for j in unpaired if share and np.allclose(-direction, directions[j], atol=1e-9)), None)
+        if partner is None:
+            sides[index] = (len(sources), False)
+            sources.append(index)
+            unpaired.append(index)
+        else:
+            sides[index] = (sides[partner][0], True)
+            unpaired.remove(partner)
+    return sources, [sides[index] for index in range(len(lights))]

@@ -25,7 +25,7 @@ struct Block {
  * block's light impostor). */
 Profile light_profile(Block block, int light, vec3 point)
 {
-  int tile = light * P.counts.w + block.prototype;
+  int tile = light_set(light) * P.counts.w + block.prototype;
   vec4 frame_u = instance_texel(light_frames, P.counts.z, 2, tile, 0);
   vec4 frame_v = instance_texel(light_frames, P.counts.z, 2, tile, 1);
   vec3 offset = point - block.centre;
@@ -85,6 +85,22 @@ float direct_optical_depth(int light, SlicePoint s)
   float optical_depth = mix(slice_optical_depth(light, s.k_lo, s.uv), slice_optical_depth(light, s.k_hi, s.uv),
                             s.weight);
   return P.lights[5 * light + 4].z * max(optical_depth - s.excluded, 0.0);
+}
+
+/* direct_optical_depth toward the light's own side (light_sides.glsl). A reversed light reads its
+ * set's slices from the other end: the column total less them, which holds (own.od - in_slices)
+ * of the block where (own.od - its profile at the point) shades the point, so what it wrongly
+ * holds is -excluded (a block of one particle: all its share, own.od - in_slices). */
+float sided_direct_optical_depth(Block block, int light, SlicePoint s, Profile own)
+{
+  if (!light_reversed(light)) {
+    return direct_optical_depth(light, s);
+  }
+  float scale = P.lights[5 * light + 4].z;
+  float excluded = (block.single_particle ? block.optical_depth_scale * own.od : 0.0) - s.excluded;
+  s.excluded = 0.0;
+  float total = slice_optical_depth(light, int(P.viewport.z), s.uv);
+  return reversed_optical_depth(scale * total, direct_optical_depth(light, s) + scale * excluded);
 }
 
 Block fetch_block(int index)
@@ -165,12 +181,13 @@ void main()
   vec3 colour = vec3(0.0);
   for (int light = 0; light < int(P.viewport.w); light++) {
     vec3 radiance = P.lights[5 * light + 3].xyz;
-    float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
+    float cos_theta = dot(light_travel(light), -ray);
     Profile own = light_profile(block, light, median_point);
     /* Per octave (octaves.glsl), the mean over the samples of the light's transmittance. */
     vec4 transmittance = vec4(0.0);
     for (int i = 0; i < samples; i++) {
-      transmittance += octave_transmittance(direct_optical_depth(light, slice_point(block, light, points[i], own)));
+      transmittance += octave_transmittance(
+          sided_direct_optical_depth(block, light, slice_point(block, light, points[i], own), own));
     }
     transmittance /= float(samples);
     /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light. */

@@ -12,7 +12,7 @@ from ..core.optics import profile_self_shadow_factor
 from ..core.rays import near_depth, view_depths, view_projection as view_projection_of
 from ..core.sorting import back_to_front
 from .impostor_pass import DEPTH_SLICES
-from .light_pass import MAX_COLOR_SLOTS
+from .light_pass import MAX_COLOR_SLOTS, light_sides
 from .textures import InstanceData, float_texture, quad_batch, shader_source, uniform_block, vec4
 
 MAX_LIGHTS = 8
@@ -162,6 +162,7 @@ struct GatherParams {{
   vec4 bank_atlas;
   vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile|optical depth scale|g scale */
   OctaveParams octaves;
+  vec4 light_sides[{MAX_LIGHTS}];  /* per light: reversed (1: the column total less its set's optical depth), its slice set */
 }};
 """
 
@@ -186,7 +187,8 @@ def _shader():
     info.fragment_out(0, "VEC4", "gather_out")
     info.vertex_source(shader_source("instance_fetch.glsl", "gather_pass.vert.glsl"))
     info.fragment_source(shader_source("instance_fetch.glsl", "atlas.glsl", "slices.glsl", "block_ray.glsl",
-                                              "light_slices.glsl", "octaves.glsl", "gather_pass.frag.glsl"))
+                                              "light_slices.glsl", "light_sides.glsl", "octaves.glsl",
+                                              "gather_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
 
 
@@ -239,7 +241,7 @@ class GatherPass:
             z0, z1 = light_map.depth_range
             lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
                 vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
-                vec4(light_map.radiance, z1), (size, index * light_slices.passes,
+                vec4(light_map.radiance, z1), (size, light_map.slice_set * light_slices.passes,
                                                              light_map.optical_depth_scale, light_map.anisotropy_scale)]
         view_matrix = np.asarray(view.view_matrix, dtype=float)
         view_projection = view_projection_of(view)
@@ -254,7 +256,7 @@ class GatherPass:
             camera_impostors.atlas.glsl(),
             light_impostors.atlas.glsl() if maps else np.ones(4),
             light_slices.atlas.glsl() if maps else np.ones(4),
-            lights, octaves_for(settings).uniform())
+            lights, octaves_for(settings).uniform(), light_sides(maps, MAX_LIGHTS))
         placeholders = self._placeholders
         shader = self._shader
         with self._framebuffer.bind():

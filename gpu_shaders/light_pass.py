@@ -9,7 +9,7 @@ in up to 6 "bank" textures drawn together (MRT): group g of light l is bank ``g 
 ``l * passes + g // 6`` of the bank's atlas; one draw per light and pass fills 6 groups.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gpu
 import numpy as np
@@ -19,6 +19,9 @@ from .impostor_pass import DEPTH_SLICES
 from .textures import Atlas, InstanceData, quad_batch, read_texture, shader_source, vec4
 
 MAX_COLOR_SLOTS = 6
+# Slice sets the banks hold room for at least: a sun and the sky's three (core/sky.py, Blender's
+# default file), so turning the world light on, or adding a second sun, keeps the slices drawn.
+RESERVED_SETS = 4
 
 
 @dataclass
@@ -26,7 +29,10 @@ class LightMap:
     """Where one light's slices lie: ``frame`` (u, v, d) rows, the square window
     ``(u0, v0, size)`` in (u, v), the depth range ``(z0, z1)`` along d, and ``radiance``; the
     gathers scale the optical depth by ``optical_depth_scale`` and the phase's g by
-    ``anisotropy_scale`` (a sun 1 and 1, a sky light core.sky.SkyLight's)."""
+    ``anisotropy_scale`` (a sun 1 and 1, a sky light core.sky.SkyLight's). ``slice_set``: the
+    slot of the slices it reads (its first bank tile is ``slice_set * passes``); ``reversed``: the
+    light travels along -d of that set (``frame`` is the set's), so its optical depth is the
+    column's total less the set's (core.sky.shared_slice_sets)."""
 
     direction: np.ndarray
     radiance: np.ndarray
@@ -35,18 +41,22 @@ class LightMap:
     depth_range: tuple
     optical_depth_scale: float = 1.0
     anisotropy_scale: float = 1.0
+    slice_set: int = 0
+    reversed: bool = False
 
 
 @dataclass
 class LightSlices:
     """Every light's slices: ``banks`` (textures laid out by ``atlas``), ``maps`` (one LightMap per
-    light, in the order of the light impostors' directions), ``slices`` S and ``resolution``."""
+    light, in the order of the light impostors' directions), ``slices`` S and ``resolution``;
+    ``drawn`` the indices of the lights whose slices the call drew (the others kept theirs)."""
 
     banks: list
     atlas: Atlas
     maps: list
     slices: int
     resolution: int
+    drawn: list = field(default_factory=list)
 
     @property
     def groups(self):
@@ -57,9 +67,11 @@ class LightSlices:
         return -(-self.groups // MAX_COLOR_SLOTS)
 
     def read(self, light_index):
-        """(S, L, L) float32: slice k (1..S) of light ``light_index`` at index k - 1, row 0 at v0."""
+        """(S, L, L) float32: slice k (1..S) of light ``light_index``'s set at index k - 1, row 0
+        at v0 (a reversed light's: the set's own, not yet subtracted from the total)."""
         banks = [read_texture(bank) for bank in self.banks]
-        groups = [self.atlas.crop(banks[group % MAX_COLOR_SLOTS], light_index * self.passes + group // MAX_COLOR_SLOTS)
+        first = self.maps[light_index].slice_set * self.passes
+        groups = [self.atlas.crop(banks[group % MAX_COLOR_SLOTS], first + group // MAX_COLOR_SLOTS)
                   for group in range(self.groups)]
         stacked = np.concatenate([np.moveaxis(texels, -1, 0) for texels in groups])
         return stacked[:self.slices]
@@ -112,6 +124,16 @@ def _shader():
     return gpu.shader.create_from_info(info)
 
 
+def light_sides(maps, count):
+    """(count, 4) per-light records the gathers read beside the light records (uniform
+    ``light_sides``): x 1 for a reversed light (LightMap.reversed), y its slice set (the light
+    impostors' direction index)."""
+    sides = np.zeros((count, 4))
+    for index, light_map in enumerate(maps):
+        sides[index, :2] = (float(light_map.reversed), float(light_map.slice_set))
+    return sides
+
+
 def block_light_data(blocks):
     """InstanceData of per-block records [centre, scale], [optical depth scale, prototype id]."""
     count = len(blocks)
@@ -124,7 +146,8 @@ def block_light_data(blocks):
 
 
 class LightPass:
-    """Renders LightSlices; keeps its shader, batch and bank textures between calls."""
+    """Renders LightSlices; keeps its shader, batch and bank textures between calls, and which
+    slices each slot holds: a light whose ``key`` matches its slot's keeps them undrawn."""
 
     def __init__(self):
         self._shader = None
@@ -132,21 +155,36 @@ class LightPass:
         self._banks = []
         self._framebuffer = None
         self._bank_key = None
+        self._atlas = None
+        self._slot_keys = {}
 
-    def _prepare(self, atlas, banks):
+    def _prepare(self, resolution, passes, sets, banks):
+        """The bank atlas with room for ``sets`` slice sets of ``passes`` tiles (at least
+        RESERVED_SETS), reallocated (every slot's slices dropped) only where the tile size or bank
+        count changes or more tiles are needed than it holds: the sky's slots, after the suns',
+        survive a frame without the sky."""
+        tiles = sets * passes
         if self._shader is None:
             self._shader = _shader()
             self._batch = quad_batch(self._shader)
-        key = (atlas.tile, atlas.count, banks)
-        if self._bank_key != key:
-            self._banks = [atlas.texture() for _ in range(banks)]
+        if self._bank_key != (resolution, banks) or self._atlas.count < tiles:
+            self._atlas = Atlas(resolution, max(tiles, RESERVED_SETS * passes))
+            self._banks = [self._atlas.texture() for _ in range(banks)]
             self._framebuffer = gpu.types.GPUFrameBuffer(color_slots=tuple(self._banks))
-            self._bank_key = key
+            self._bank_key = (resolution, banks)
+            self._slot_keys = {}
+        return self._atlas
 
-    def render(self, blocks, lights, light_impostors, slices, resolution):
+    def forget(self):
+        """Drop what the slots hold: the next call draws every light."""
+        self._slot_keys = {}
+
+    def render(self, blocks, lights, light_impostors, slices, resolution, keys=None):
         """LightSlices of ``blocks`` for ``lights`` (SunLight, non-zero radiance), splatting
-        ``light_impostors`` (Impostors whose direction l is lights[l].direction). Valid until
-        the next call."""
+        ``light_impostors`` (Impostors whose direction l is lights[l].direction). Light l takes
+        slot l; ``keys`` (per light, core.reuse.light_slice_key, or None: draw all) say what its
+        slices are made of: a light whose key its slot already holds is not drawn again. Valid
+        until the next call."""
         slices, resolution = int(slices), int(resolution)
         if not 1 <= slices <= 64:
             raise CloudError(f"slices is {slices}: set a whole number from 1 to 64")
@@ -157,17 +195,45 @@ class LightPass:
                              "directions: render one impostor direction per light")
         groups = -(-slices // 4)
         passes = -(-groups // MAX_COLOR_SLOTS)
-        atlas = Atlas(resolution, max(1, len(lights)) * passes)
-        result = LightSlices(banks=[], atlas=atlas, maps=[], slices=slices, resolution=resolution)
         if not lights or len(blocks) == 0:
-            return result
-        self._prepare(atlas, min(groups, MAX_COLOR_SLOTS))
-        result.banks = self._banks
+            return LightSlices(banks=[], atlas=Atlas(resolution, passes), maps=[], slices=slices,
+                               resolution=resolution)
+        atlas = self._prepare(resolution, passes, len(lights), min(groups, MAX_COLOR_SLOTS))
+        result = LightSlices(banks=self._banks, atlas=atlas, maps=[], slices=slices, resolution=resolution)
+        for light_index, light in enumerate(lights):
+            direction = light_impostors.directions[light_index]
+            frame, window, depth_range = light_map_bounds(blocks, light_impostors.extents, direction)
+            result.maps.append(LightMap(direction=direction, radiance=np.asarray(light.radiance, dtype=float),
+                                        frame=frame, window=window, depth_range=depth_range, slice_set=light_index))
+            slot_key = None if keys is None else (passes, slices, keys[light_index])
+            if slot_key is None or self._slot_keys.get(light_index) != slot_key:
+                result.drawn.append(light_index)
+            if slot_key is None:
+                self._slot_keys.pop(light_index, None)
+            else:
+                self._slot_keys[light_index] = slot_key
+        if result.drawn:
+            self._draw(blocks, result, light_impostors, passes)
+        return result
+
+    def _clear_slots(self, atlas, slots, passes):
+        """Zero the tiles of ``slots`` in every bank (scissored clears: the other slots keep theirs)."""
+        gpu.state.scissor_test_set(True)
+        for light_index in slots:
+            for pass_index in range(passes):
+                x, y = atlas.origin(light_index * passes + pass_index)
+                gpu.state.scissor_set(x, y, atlas.tile, atlas.tile)
+                self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
+        gpu.state.scissor_test_set(False)
+
+    def _draw(self, blocks, result, light_impostors, passes):
+        """Splat every block into the slots of the lights ``result.drawn``."""
+        atlas, resolution, slices = result.atlas, result.resolution, result.slices
         block_data = block_light_data(blocks)
         frame_data = light_impostors.frame_data()
         shader = self._shader
         with self._framebuffer.bind():
-            self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
+            self._clear_slots(atlas, result.drawn, passes)
             gpu.state.depth_test_set("NONE")
             gpu.state.blend_set("ADDITIVE_PREMULT")
             shader.bind()
@@ -179,11 +245,9 @@ class LightPass:
             shader.uniform_sampler("blocks", block_data.texture)
             shader.uniform_sampler("frames", frame_data.texture)
             shader.uniform_sampler("impostors", light_impostors.texture)
-            for light_index, light in enumerate(lights):
-                direction = light_impostors.directions[light_index]
-                frame, window, depth_range = light_map_bounds(blocks, light_impostors.extents, direction)
-                result.maps.append(LightMap(direction=direction, radiance=np.asarray(light.radiance, dtype=float),
-                                            frame=frame, window=window, depth_range=depth_range))
+            for light_index in result.drawn:
+                light_map = result.maps[light_index]
+                frame, window, depth_range = light_map.frame, light_map.window, light_map.depth_range
                 shader.uniform_float("light_u", vec4(frame[0], window[0]))
                 shader.uniform_float("light_v", vec4(frame[1], window[1]))
                 shader.uniform_float("light_d", vec4(frame[2], depth_range[0]))
@@ -195,13 +259,13 @@ class LightPass:
                     shader.uniform_int("group_base", pass_index * MAX_COLOR_SLOTS)
                     self._batch.draw_instanced(shader, instance_start=0, instance_count=len(blocks))
             gpu.state.blend_set("NONE")
-        return result
 
     def texture_bytes(self):
         """GPU memory of the bank textures kept between calls."""
         return sum(bank.width * bank.height * 16 for bank in self._banks)
 
     def free(self):
-        self._shader = self._batch = self._framebuffer = None
+        self._shader = self._batch = self._framebuffer = self._atlas = None
         self._banks = []
         self._bank_key = None
+        self._slot_keys = {}

@@ -2,7 +2,7 @@
 frame, with per-pass timings. Inputs are checked first; a bad input raises CloudError before
 anything is drawn."""
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import time
 
 import gpu
@@ -14,10 +14,11 @@ from ..core.octaves import octaves_for
 from ..core.optics import checked_lights
 from ..core.particles import recentred
 from ..core.rays import check_view
-from ..core.sky import light_terms
+from ..core.sky import SkyLight, light_terms, shared_slice_sets
 from ..core.slice_count import AUTO_SLICES, automatic_slices
 from ..core.supersample import MAX_SUBPIXELS, supersampled_depth, supersampled_view
-from ..core.reuse import CAMERA_TOLERANCE, LIGHT_TOLERANCE, directions_within, light_blocks_key, prototypes_key
+from ..core.reuse import (CAMERA_TOLERANCE, LIGHT_TOLERANCE, directions_within, light_blocks_key,
+                          light_slice_key, prototypes_key)
 from .downsample_pass import DownsamplePass
 from .gather_pass import MAX_LIGHTS, GatherPass, camera_directions
 from .impostor_pass import ImpostorPass, check_prototypes
@@ -130,6 +131,15 @@ def _supersampled_scene_depth(scene_depth, view, subpixels):
     return SceneDepth(depth=depth, texture=texture)
 
 
+def _light_map(light_set, light, reversed_):
+    """The LightMap a gather reads for ``light``: its slice set's (``light_set``), with the light's
+    own radiance and scales; ``reversed_``: it travels against the set's direction."""
+    scale, anisotropy = light_terms(light)
+    direction = -light_set.direction if reversed_ else light_set.direction
+    return replace(light_set, direction=direction, radiance=np.asarray(light.radiance, dtype=float),
+                   optical_depth_scale=scale, anisotropy_scale=anisotropy, reversed=bool(reversed_))
+
+
 class _Kept:
     """An earlier frame's result of one pass and what it was made from (``key``: everything but
     the directions; ``directions`` those it was made for; ``version`` bumped per new result,
@@ -156,8 +166,8 @@ class CloudRenderer:
 
     Work that a frame would repeat is reused (core/reuse.py): impostors while the direction has
     turned less than ``camera_tolerance`` / ``light_tolerance`` radians and the prototypes and
-    resolution are the same, light slices while the lights' impostors, the blocks and the quality
-    settings are. ``reuse=False`` recomputes everything every frame; ``forget()`` drops what is
+    resolution are the same, light slices (each light's set on its own: a turned sun does not
+    redraw the sky's) while that light's impostors, the blocks and the quality settings are. ``reuse=False`` recomputes everything every frame; ``forget()`` drops what is
     kept once. ``culling`` leaves out of the gather the blocks outside the view frustum and,
     given a scene depth on the CPU, those wholly behind opaque surfaces (core/culling.py: the
     image is the same).
@@ -180,19 +190,22 @@ class CloudRenderer:
         # loses most of the anti-aliasing's gain: volume_pass.antialias_grid_scale); False (default):
         # the supersampled frame's own grid.
         self.antialias_colour_grid = bool(antialias_colour_grid)
-        self._camera, self._light_impostors, self._slices = _Kept(), _Kept(), _Kept()
-        self._frame_light = (None, np.zeros(3))
+        self._camera, self._light_impostors = _Kept(), _Kept()
+        self._frame_slices, self._frame_light = None, (None, np.zeros(3))
+        # False: every sky light its own slice set (the unshared baseline; bench/sky_validation.py).
+        self._share_sky_slices = True
 
     def frame_light_slices(self):
         """(LightSlices or None, origin (3,)) of the last frame: its light slices (one LightMap per
-        lit sun, in the order of the lights given; None without a lit sun or a block), valid until
+        lit light, in the order of the lights given, the suns' first where they come first; None without a lit sun or a block), valid until
         the next frame or free(), in the world translated so ``origin`` is its origin
         (core.particles.recentred)."""
         return self._frame_light
 
     def forget(self):
         """Drop every kept result (the next frame recomputes all passes; GPU targets stay)."""
-        self._camera, self._light_impostors, self._slices = _Kept(), _Kept(), _Kept()
+        self._camera, self._light_impostors = _Kept(), _Kept()
+        self.light_pass.forget()
 
     def render(self, blocks, lights, view, settings, scene_depth=None):
         """FrameResult with the image read back to numpy."""
@@ -242,7 +255,10 @@ class CloudRenderer:
 
         ``counters``: ``impostor`` (camera) and ``light_impostor``, ``light``: "ran", "reused"
         or "none" (no lit sun or no block); ``impostors`` rendered this frame; ``light_passes``
-        draws of the light pass this frame; ``skipped_lights`` suns of zero radiance;
+        draws of the light pass this frame, ``sky_light_passes`` those for the sky's slice sets
+        and ``light_sets`` the sets (opposite sky lights share one: core.sky.shared_slice_sets;
+        each set is drawn again only where its own inputs changed); ``skipped_lights`` suns of
+        zero radiance;
         ``slices`` used (0 without a light pass); ``blocks_culled_frustum``,
         ``blocks_culled_occluded``; the gather's ``gather_blocks`` and ``full_screen_blocks``;
         ``gather_mode``, and in VOLUME mode ``volume_slices`` K, ``volume_draws`` and
@@ -270,7 +286,7 @@ class CloudRenderer:
         try:
             texture = self._passes(blocks, lit, lit_directions, view, settings, depth_texture, depth_map,
                                    timings, counters, grid_scale)
-            self._frame_light = (self._slices.value if counters["light"] != "none" else None, origin)
+            self._frame_light = (self._frame_slices if counters["light"] != "none" else None, origin)
         finally:
             gpu.state.blend_set(state[0])
             gpu.state.depth_test_set(state[1])
@@ -297,37 +313,28 @@ class CloudRenderer:
                                                        camera_directions(blocks, extents, view,
                                                                          settings.impostor_views), resolution,
                                                        "camera", self.camera_tolerance, key)
+        # Opposite sky lights share one slice set (core/sky.py): impostors and slices per set.
+        sources, sides = shared_slice_sets(lights, directions, self._share_sky_slices)
         light_impostors, counters["light_impostor"] = self._impostors(
-            self._light_impostors, prototypes, directions, resolution, "lights", self.light_tolerance,
-            key) if lights else (None, "none")
+            self._light_impostors, prototypes, [directions[i] for i in sources], resolution, "lights",
+            self.light_tolerance, key) if lights else (None, "none")
         if self.sync_timings and "ran" in (counters["impostor"], counters["light_impostor"]):
             wait_for(camera.texture)
         timings["impostor"] = (time.perf_counter() - start) * 1e3
         counters["impostors"] = len(prototypes) * ((counters["impostor"] == "ran")
-                                                   + len(lights) * (counters["light_impostor"] == "ran"))
+                                                   + len(sources) * (counters["light_impostor"] == "ran"))
 
         start = time.perf_counter()
-        slices, counters["light"] = None, "none"
+        slices, counters["light"], counters["light_sets"] = None, "none", len(sources)
+        counters["light_passes"] = counters["sky_light_passes"] = 0
         if lights and len(blocks):
-            slice_key = (self._light_impostors.version, light_blocks_key(blocks), settings.slices,
-                         settings.light_resolution)
-            if self.reuse and self._slices.matches(slice_key):
-                slices, counters["light"] = self._slices.value, "reused"
-            else:
-                count = automatic_slices(blocks, light_impostors.directions) if settings.slices == AUTO_SLICES \
-                    else settings.slices
-                slices = self.light_pass.render(blocks, lights, light_impostors, count, settings.light_resolution)
-                self._slices.keep(slice_key, slices)
-                counters["light"] = "ran"
-                if self.sync_timings:
-                    wait_for(slices.banks[0])
-            # The slices hold optical depth only: the radiance is this frame's.
-            for light_map, light in zip(slices.maps, lights):
-                light_map.radiance = np.asarray(light.radiance, dtype=float)
-                light_map.optical_depth_scale, light_map.anisotropy_scale = light_terms(light)
+            slices = self._light_slices(blocks, [lights[i] for i in sources], light_impostors, settings, key,
+                                        counters)
+            slices = replace(slices, maps=[_light_map(slices.maps[light_set], light, reversed_)
+                                           for light, (light_set, reversed_) in zip(lights, sides)])
+        self._frame_slices = slices
         timings["light"] = (time.perf_counter() - start) * 1e3
         counters["slices"] = slices.slices if slices is not None else 0
-        counters["light_passes"] = len(lights) * slices.passes if counters["light"] == "ran" else 0
 
         start = time.perf_counter()
         seen = self._seen_blocks(blocks, view, settings, depth_map, counters)
@@ -344,6 +351,23 @@ class CloudRenderer:
         timings["gather"] = (time.perf_counter() - start) * 1e3
         counters.update(gather_counters)
         return texture
+
+    def _light_slices(self, blocks, lights, light_impostors, settings, impostors_key, counters):
+        """The slice sets of ``lights`` (one per light impostor direction): each drawn again only
+        where its own key (core.reuse.light_slice_key) changed; counters ``light`` ("ran" where
+        any was drawn, else "reused"), ``light_passes`` and of them ``sky_light_passes``."""
+        count = automatic_slices(blocks, light_impostors.directions) if settings.slices == AUTO_SLICES \
+            else settings.slices
+        blocks_key = light_blocks_key(blocks)
+        keys = [light_slice_key(direction, impostors_key, blocks_key, count, settings.light_resolution)
+                for direction in light_impostors.directions] if self.reuse else None
+        slices = self.light_pass.render(blocks, lights, light_impostors, count, settings.light_resolution, keys)
+        counters["light"] = "ran" if slices.drawn else "reused"
+        counters["light_passes"] = len(slices.drawn) * slices.passes
+        counters["sky_light_passes"] = slices.passes * sum(isinstance(lights[i], SkyLight) for i in slices.drawn)
+        if self.sync_timings and slices.drawn:
+            wait_for(slices.banks[0])
+        return slices
 
     def _seen_blocks(self, blocks, view, settings, depth_map, counters):
         """The blocks the gather needs: without those outside the frustum and (with a CPU scene

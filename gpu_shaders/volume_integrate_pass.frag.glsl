@@ -5,7 +5,8 @@
  * froxel's far end (its near end is the previous froxel's far end, kept) plus one at its near
  * end when the froxel in front was empty; a lookup is 1 bank fetch where the two enclosing light
  * slices share an RGBA texel (3 cases in 4), else 2. At K = 32 and one sun: 10 + about 1.25 per
- * non-empty froxel in a contiguous medium (50 when all 32 hold medium), at most 10 + 4 x 32.
+ * non-empty froxel in a contiguous medium (50 when all 32 hold medium), at most 10 + 4 x 32; a
+ * reversed sky light (sided_optical_depth) adds one fetch per lookup, the column total.
  * Multiple scattering (n octaves) fetches nothing more: n slice_light integrals of the same
  * looked-up optical depths per froxel and light. */
 
@@ -46,6 +47,18 @@ float light_optical_depth(int light, vec3 point)
   float od_lo = (p.k_lo == 0) ? 0.0
                 : ((p.k_lo % 4 != 0) ? texel[(p.k_lo - 1) % 4] : slice_optical_depth(light, p.k_lo, p.uv));
   return P.lights[5 * light + 4].z * mix(od_lo, od_hi, p.kf - float(p.k_lo));
+}
+
+/* A light's optical depth toward its own side (light_sides.glsl): a reversed light travels along
+ * -d of its slice set, so it sees the column's total less what the set's light sees. */
+float sided_optical_depth(int light, vec3 point)
+{
+  float od = light_optical_depth(light, point);
+  if (!light_reversed(light)) {
+    return od;
+  }
+  float total = slice_optical_depth(light, int(P.froxels.z), light_point(light, point, P.froxels.z).uv);
+  return reversed_optical_depth(P.lights[5 * light + 4].z * total, od);
 }
 
 /* int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
@@ -122,8 +135,8 @@ void main()
           if (light >= lights) {
             break;
           }
-          float a = (t_kept == t_a) ? at_end[light] : light_optical_depth(light, origin + t_a * ray);
-          at_end[light] = light_optical_depth(light, origin + t_lit * ray);
+          float a = (t_kept == t_a) ? at_end[light] : sided_optical_depth(light, origin + t_a * ray);
+          at_end[light] = sided_optical_depth(light, origin + t_lit * ray);
           lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
         }
         t_kept = t_lit;
@@ -139,7 +152,7 @@ void main()
   vec3 albedo = material.rgb * weight;
   float g = clamp(material.a * weight, -0.999, 0.999);
   for (int light = 0; light < lights; light++) {
-    float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
+    float cos_theta = dot(light_travel(light), -ray);
     /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light (core/sky.py). */
     colour += octave_phase(P.lights[5 * light + 3].xyz, cos_theta, g * P.lights[5 * light + 4].w, albedo,
                            lit[light]);

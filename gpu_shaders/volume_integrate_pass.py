@@ -16,7 +16,7 @@ import numpy as np
 from ..core.model import CloudError
 from ..core.octaves import MAX_OCTAVES, SINGLE
 from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS, OCTAVE_TYPEDEF
-from .light_pass import MAX_COLOR_SLOTS
+from .light_pass import MAX_COLOR_SLOTS, light_sides
 from .textures import float_texture, quad_batch, shader_source, uniform_block, vec4
 from .volume_pass import MAX_VOLUME_SLICES
 
@@ -32,6 +32,7 @@ struct IntegrateParams {{
   vec4 grid;               /* image pixels per slice-grid texel, -, -, - */
   vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile|optical depth scale|g scale */
   OctaveParams octaves;
+  vec4 light_sides[{MAX_LIGHTS}];  /* per light: reversed (1: the column total less its set's optical depth), its slice set */
 }};
 """
 
@@ -54,8 +55,8 @@ def _shader():
     info.vertex_out(interface)
     info.fragment_out(0, "VEC4", "volume_out")
     info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
-    info.fragment_source(shader_source("atlas.glsl", "block_ray.glsl", "light_slices.glsl", "octaves.glsl", "opacity.glsl",
-                                       "volume_integrate_pass.frag.glsl"))
+    info.fragment_source(shader_source("atlas.glsl", "block_ray.glsl", "light_slices.glsl", "light_sides.glsl",
+                                       "octaves.glsl", "opacity.glsl", "volume_integrate_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
 
 
@@ -82,7 +83,7 @@ def light_records(maps, light_slices):
         z0, z1 = light_map.depth_range
         lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
             vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
-            vec4(light_map.radiance, z1), (size, index * light_slices.passes,
+            vec4(light_map.radiance, z1), (size, light_map.slice_set * light_slices.passes,
                                            light_map.optical_depth_scale, light_map.anisotropy_scale)]
     return lights
 
@@ -146,7 +147,8 @@ class VolumeIntegratePass:
             np.linalg.inv(view_projection), -view_matrix[2], (*froxels.grid, froxels.slices, len(maps)),
             (froxels.near, froxels.far, light_slices.slices if maps else 1, float(scene_depth is not None)),
             light_slices.atlas.glsl() if maps else np.ones(4), (float(froxels.grid_scale), 0.0, 0.0, 0.0),
-            light_records(maps, light_slices), octaves.uniform())
+            light_records(maps, light_slices), octaves.uniform(),
+            light_sides(maps, MAX_LIGHTS))
         gpu.state.depth_test_set("NONE")
         gpu.state.blend_set("NONE")
         shader = self._shader

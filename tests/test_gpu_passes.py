@@ -12,6 +12,7 @@ from impostor_clouds.core.optics import self_shadow_factor
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.reference_discrete import render_discrete
 from impostor_clouds.gpu_shaders.impostor_pass import DEPTH_SLICES, ImpostorPass
+from impostor_clouds.gpu_shaders.light_pass import RESERVED_SETS
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from impostor_clouds.gpu_shaders.textures import read_texture
 from image_measures import interior, relative_rmse
@@ -295,9 +296,10 @@ def test_free_releases_everything_and_the_renderer_rebuilds():
     renderer = CloudRenderer()
     first = renderer.render(blocks, [SUN], view_of("ORTHO"), PaperSettings()).image
     # Camera and light impostor atlases (colour + depth: the impostor and its DEPTH_SLICES / 4
-    # slice layers, 3 tiles in a 2 x 2 atlas), 4 banks of 128^2, the 64^2 image.
-    assert DEPTH_SLICES == 8
-    assert renderer.texture_bytes() == 2 * 4 * 64 * 64 * 20 + 4 * 128 * 128 * 16 + 64 * 64 * 16
+    # slice layers, 3 tiles in a 2 x 2 atlas), 4 banks of 2 x 2 tiles of 128^2 (room for
+    # light_pass.RESERVED_SETS slice sets), the 64^2 image.
+    assert DEPTH_SLICES == 8 and RESERVED_SETS == 4
+    assert renderer.texture_bytes() == 2 * 4 * 64 * 64 * 20 + 4 * 256 * 256 * 16 + 64 * 64 * 16
     renderer.free()
     assert renderer.texture_bytes() == 0
     assert np.array_equal(renderer.render(blocks, [SUN], view_of("ORTHO"), PaperSettings()).image, first)

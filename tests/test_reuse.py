@@ -180,10 +180,13 @@ def test_light_turn_reruns_the_light_pass_and_radiance_alone_reuses_it():
     result = renderer.render(blocks, [brighter], view, SETTINGS)
     assert result.counters["light"] == "reused"
     np.testing.assert_allclose(result.image, fresh(blocks, [brighter], view), atol=1e-6)
-    # A second sun, or a sun gone dark, is a different set of light maps.
-    assert renderer.render(blocks, [brighter, SUN], view, SETTINGS).counters["light"] == "ran"
+    # A second sun draws its own slice set only; a sun gone dark leaves the other's as they are
+    # (each light's set is kept on its own).
+    second = renderer.render(blocks, [brighter, SUN], view, SETTINGS)
+    assert second.counters["light"] == "ran" and second.counters["light_passes"] == 1
     dark = renderer.render(blocks, [brighter, SunLight(SUN.direction, np.zeros(3))], view, SETTINGS)
-    assert dark.counters["skipped_lights"] == 1 and dark.counters["light"] == "ran"
+    assert dark.counters["skipped_lights"] == 1 and dark.counters["light"] == "reused"
+    np.testing.assert_allclose(dark.image, fresh(blocks, [brighter], view), atol=1e-6)
 
 
 def test_a_moved_block_is_lit_again_even_when_changed_in_place():
