@@ -68,6 +68,8 @@ def _expected(name, what):
     """(impostors, light slices) counters a change of ``name`` must give."""
     if what in (BLOCK_GEOMETRY, PROTOTYPE_IMPOSTORS):
         return "ran", "reused" if name == "impostor_views" else "ran"   # the fan is the camera's only
+    if name == "world_light":
+        return "reused", "reused"   # turned off: the sun's own slice set is kept (renderer.py)
     if what == LIGHT_SLICES:
         return "reused", "ran"
     if what == PER_INSTANCE:

@@ -13,10 +13,10 @@ import pytest
 
 from impostor_clouds import api, scene_bridge
 from impostor_clouds.core.model import CloudError, RenderSettings, SunLight, View
-from impostor_clouds.core.particles import expand_particles, single_particle_blocks
+from impostor_clouds.core.particles import axis_rotation_matrix, expand_particles, single_particle_blocks
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.sky import (DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_OPTICAL_DEPTH_SCALE, SkyLight,
-                                      sky_directions, sky_lights, world_radiance)
+                                      shared_slice_sets, sky_directions, sky_lights, world_radiance)
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from image_measures import relative_rmse
 from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
@@ -243,3 +243,135 @@ def test_suns_leave_the_sky_fewer_directions_and_a_bad_world_names_itself():
     background.inputs["Strength"].default_value = float("nan")
     with pytest.raises(CloudError, match="world 'Sky'"):
         scene_bridge.frame_lights(scene, depsgraph)
+
+
+# -- opposite sky lights share one slice set; each set is kept on its own --------------------------
+
+
+def _unit(lights):
+    return [np.asarray(light.direction, dtype=float) / np.linalg.norm(light.direction) for light in lights]
+
+
+def test_opposite_sky_lights_share_a_slice_set_and_the_suns_come_first():
+    for directions, sets in zip(DIRECTION_SETS, (3, 4, 1)):
+        lights = sky_lights(WORLD, directions) + [SUN]
+        sources, sides = shared_slice_sets(lights, _unit(lights))
+        assert len(sources) == 1 + sets and sources[0] == len(lights) - 1     # the sun's slot: 0
+        assert sides[-1] == (0, False)
+        for light, (light_set, reversed_) in zip(lights, sides):
+            source = lights[sources[light_set]]
+            assert np.allclose(light.direction, -source.direction if reversed_ else source.direction)
+        assert sum(reversed_ for _, reversed_ in sides) == len(directions) - sets
+    lights = [SUN] + sky_lights(WORLD)
+    sources, sides = shared_slice_sets(lights, _unit(lights), share=False)
+    assert sources == list(range(7)) and not any(reversed_ for _, reversed_ in sides)
+    # A sun opposite a sky light keeps a set of its own (the suns' sets are kept apart).
+    lights = [SunLight(np.array([0.0, 0.0, 1.0]), np.ones(3))] + sky_lights(WORLD)
+    assert len(shared_slice_sets(lights, _unit(lights))[0]) == 4
+
+
+def _reversed_share(renderer, blocks, pair, view, settings):
+    """The image of pair[1] read reversed from pair[0]'s set: the pair's colour less pair[0]'s."""
+    both = renderer.render(blocks, pair, view, settings)
+    assert both.counters["light_sets"] == 1
+    first = renderer.render(blocks, pair[:1], view, settings).image
+    return np.concatenate([both.image[..., :3] - first[..., :3], both.image[..., 3:]], axis=-1)
+
+
+@pytest.mark.slow   # the continuous reference: about 10 s on 2 shared cores
+@pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
+def test_a_reversed_sky_light_against_the_continuous_reference_and_its_own_set(mode):
+    """The world below the cloud (the light travelling up) read reversed from the down light's
+    set, g = 0.5 (the phase sees the turned direction): against the continuous reference lit by
+    it alone as close as the same light with a set of its own, and within float32 rounding of
+    that light's own image."""
+    blocks = replace(cloud_blocks(), anisotropy=np.full(40, 0.5))
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 48, 48)
+    radiance = np.full(3, 2.0)
+    down, up = SkyLight(np.array([0.0, 0.0, -1.0]), radiance), SkyLight(np.array([0.0, 0.0, 1.0]), radiance)
+    settings = RenderSettings(slices=32, gather_mode=mode)
+    renderer = CloudRenderer()
+    shared = _reversed_share(renderer, blocks, [down, up], view, settings)
+    own = CloudRenderer().render(blocks, [up], view, settings).image
+    reference = render_continuous(expand_particles(blocks), [up], view)
+    errors = {"reversed": relative_rmse(shared, reference), "own set": relative_rmse(own, reference),
+              "reversed vs own set": relative_rmse(shared, own)}
+    print(f"{mode}, the up light: {errors}")
+    # Measured (48x48, llvmpipe, 4.5): against the reference VOLUME 0.392 reversed and with its own
+    # set alike (the renderer's own error, lit from below at g = 0.5), PAPER 0.384 alike; the
+    # reversed image 8.1e-6 / 8.6e-6 from the own set's (float32 rounding). Bounds: the own set's
+    # error + 0.005, and 1e-4.
+    assert errors["reversed"] < errors["own set"] + 0.005
+    assert errors["reversed vs own set"] < 1e-4
+    assert np.all(np.isfinite(shared)) and shared[..., :3].sum() > 0.05 * own[..., :3].sum()
+
+
+@pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
+def test_three_shared_slice_sets_give_the_six_sets_image(mode):
+    """A sun and the octahedron's six, g = 0.5: the image with three sky slice sets is the one
+    with six (measured, 64x64, llvmpipe, 4.5: relative RMSE 3.1e-6 in both gathers, float32
+    rounding; bound 1e-4), for 4 sets drawn instead of 7."""
+    blocks = replace(cloud_blocks(), anisotropy=np.full(40, 0.5))
+    lights = [SUN] + sky_lights(WORLD)
+    settings = RenderSettings(slices=32, gather_mode=mode)
+    shared = CloudRenderer().render(blocks, lights, _view(), settings)
+    unshared_renderer = CloudRenderer()
+    unshared_renderer._share_sky_slices = False
+    unshared = unshared_renderer.render(blocks, lights, _view(), settings)
+    passes = shared.counters["light_passes"] // 4
+    assert (shared.counters["light_sets"], unshared.counters["light_sets"]) == (4, 7)
+    assert (shared.counters["light_passes"], unshared.counters["light_passes"]) == (4 * passes, 7 * passes)
+    error = relative_rmse(shared.image, unshared.image)
+    print(f"{mode}: three sky sets against six: relative RMSE {error:.2e}")
+    assert error < 1e-4
+    assert np.array_equal(shared.image[..., 3], unshared.image[..., 3])
+
+
+def _turned(sun, degrees):
+    axis = np.cross(sun.direction, [0.0, 0.0, 1.0])
+    return SunLight(axis_rotation_matrix(axis, np.radians(degrees)) @ sun.direction, sun.radiance)
+
+
+def test_a_turned_sun_redraws_only_its_own_slices_and_the_sky_only_its_own():
+    blocks, view, settings = cloud_blocks(), _view(), RenderSettings(slices=8)
+    sky = sky_lights(WORLD)
+    renderer = CloudRenderer()
+
+    def frame(lights):
+        result = renderer.render(blocks, lights, view, settings)
+        counters = result.counters
+        return result.image, (counters["light_passes"], counters["sky_light_passes"])
+
+    assert frame([SUN] + sky)[1] == (4, 3)                  # 8 slices: one pass per set
+    turned = _turned(SUN, 5.0)
+    image, passes = frame([turned] + sky)
+    assert passes == (1, 0)                                  # the sun's set only
+    fresh = CloudRenderer(reuse=False).render
+    np.testing.assert_allclose(image, fresh(blocks, [turned] + sky, view, settings).image, atol=1e-6)
+    # The reverse: the world's colour, the world light off and on again draw no slice.
+    assert frame([turned] + sky_lights(2.0 * WORLD))[1] == (0, 0)
+    assert frame([turned])[1] == (0, 0)
+    image, passes = frame([turned] + sky)
+    assert passes == (0, 0)
+    np.testing.assert_allclose(image, fresh(blocks, [turned] + sky, view, settings).image, atol=1e-6)
+    # The world turned on for the first time: the sky's three sets drawn, the sun's kept.
+    renderer.forget()
+    frame([SUN])
+    assert frame([SUN] + sky)[1] == (3, 3)
+
+
+@pytest.mark.usefixtures("addon")
+def test_turning_the_sun_object_leaves_the_sky_slices():
+    """The same through the scene (tests/test_settings_cost.py style): rotating the sun lamp
+    redraws one slice set, the sky's three are kept."""
+    scene = cube_cloud_scene(size=48, block_radius=0.5, particles_per_block=20, particle_radius=0.2, density=4.0,
+                             impostor_resolution=16)
+    api.set_render_settings(scene, auto_slices=False, slices=8)
+    scene.world, _ = _world_with_background((0.3, 0.3, 0.3), 1.0)
+    sun = next(obj for obj in scene.objects if obj.type == "LIGHT")
+    _, first = api.render_frame(scene, antialias=1)
+    assert (first["lights"], first["counters"]["light_sets"]) == (7, 4)
+    sun.rotation_euler[0] += 0.3
+    _, turned = api.render_frame(scene, antialias=1)
+    counters = turned["counters"]
+    assert (counters["light"], counters["light_passes"], counters["sky_light_passes"]) == ("ran", 1, 0)
