@@ -6,10 +6,12 @@ direction sets; reports the GPU image's errors at the fitted constants, on those
 held-out one (g = 0.5), and writes the Cycles results the tests keep (tests/data/sky_<case>.npz,
 with this script's settings). Cycles renders already in ``--work`` from the same job are reused
 (16 Cycles renders: about 6 minutes on 2 shared cores; the fits about 3 minutes per direction
-set). ``--cost``: only the frame-time ratios of sun + world to the sun alone.
+set). ``--cost``: only the frame times of sun + world (opposite sky lights sharing a slice set,
+and a set per sky light) as ratios to the sun alone, for a still frame, a frame with the sun
+turned and a full frame (with ``--main-tree``, a copy of main's package too).
 
     .venv-5.3/bin/python bench/sky_validation.py [--work DIR] [--samples 256] [--store] [--sets 6 4 2]
-    .venv-5.3/bin/python bench/sky_validation.py --cost
+    .venv-5.3/bin/python bench/sky_validation.py --cost [--size 128] [--sets 6] [--main-tree /tmp/s_main]
 """
 
 if __name__ == "__main__" and not __package__:
@@ -98,39 +100,74 @@ def error(image, truth):
     return metrics.image_errors(image, truth)["rel_rmse_covered"]
 
 
-def frame_ratios(blocks, shot, view, directions, rounds=5, frames=3):
-    """Median frame ms of sun + world over sun alone, both warm (a still frame: the light slices
-    reused) and full (``reuse=False``: every pass, as an animated cloud pays), measured in
-    interleaved rounds on one renderer per configuration."""
-    ratios = {}
-    for mode, reuse in (("warm", True), ("full", False)):
-        configurations = {"sun": shot.lights(), "sun_world": lights_of("sun_world", shot, directions, 1.0, 0.0)}
-        renderers = {name: CloudRenderer(reuse=reuse) for name in configurations}
-        times = {name: [] for name in configurations}
-        for name, lights in configurations.items():
-            renderers[name].render(blocks, lights, view, SETTINGS)
+def _renderer_class(main_tree):
+    """CloudRenderer of this tree, or of another copy of the package at ``main_tree`` (e.g. main's,
+    exported with ``git archive``), imported under another name beside this one."""
+    if main_tree is None:
+        return CloudRenderer
+    import importlib
+    root = Path(main_tree).resolve().parent / "s_pkgroot"
+    root.mkdir(exist_ok=True)
+    link = root / "impostor_clouds_main"
+    if not link.exists():
+        link.symlink_to(Path(main_tree).resolve(), target_is_directory=True)
+    sys.path.insert(0, str(root))
+    return importlib.import_module("impostor_clouds_main.gpu_shaders.renderer").CloudRenderer
+
+
+def _renderers(shot, directions, main_tree):
+    """{configuration: (lights, renderer class, share the sky's slice sets)}."""
+    sun, sky = shot.lights(), sky_lights(np.asarray(WORLD_COLOUR), directions)
+    configurations = {"world off": (sun, CloudRenderer, True), "world on": (sun + sky, CloudRenderer, True),
+                      "world on, six sets": (sun + sky, CloudRenderer, False)}
+    if main_tree is not None:
+        configurations["world on, main"] = (sun + sky, _renderer_class(main_tree), True)
+    return configurations
+
+
+def frame_times(blocks, shot, view, directions, main_tree=None, rounds=3, frames=3):
+    """{(configuration, frame kind): median ms}. Frame kinds: "still" (everything reused but the
+    gather), "sun turned" (the sun turned 1 degree, past LIGHT_TOLERANCE, every frame: its light
+    impostors and slices again) and "full" (``reuse=False``: every pass, as an animated cloud
+    pays); interleaved rounds, one renderer per configuration and kind."""
+    other = configs.turned(shot, "light", 1.0).lights()
+    times = {}
+    for kind in ("still", "sun turned", "full"):
+        setups = {}
+        for name, (lights, renderer_class, share) in _renderers(shot, directions, main_tree).items():
+            renderer = renderer_class(reuse=kind != "full")
+            renderer._share_sky_slices = share
+            alternate = [other + lights[1:], lights] if kind == "sun turned" else [lights]
+            renderer.render(blocks, lights, view, SETTINGS)
+            setups[name] = (renderer, alternate)
+            times[(name, kind)] = []
         for _ in range(rounds):
-            for name, lights in configurations.items():
-                for _ in range(frames):
+            for name, (renderer, alternate) in setups.items():
+                for frame in range(frames):
                     start = time.perf_counter()
-                    renderers[name].render(blocks, lights, view, SETTINGS)
-                    times[name].append((time.perf_counter() - start) * 1e3)
-        for renderer in renderers.values():
+                    renderer.render(blocks, alternate[frame % len(alternate)], view, SETTINGS)
+                    times[(name, kind)].append((time.perf_counter() - start) * 1e3)
+        for renderer, _ in setups.values():
             renderer.free()
-        ratios[mode] = float(np.median(times["sun_world"]) / np.median(times["sun"]))
-        ratios[mode + "_sun_ms"] = float(np.median(times["sun"]))
-    return ratios
+    return {key: float(np.median(values)) for key, values in times.items()}
 
 
-def cost(sets):
-    """The frame-time ratios on the sparse and dense clouds, per direction set."""
+def cost(sets, size, main_tree=None):
+    """Frame times on the sparse and dense clouds at ``size`` px, per direction set: the world
+    light on (shared slice sets), on with a set per sky light, and (``main_tree``) main's, each as
+    a ratio to the world off."""
     for case in FIT_CASES:
-        shot = shot_of(case)
+        shot = shot_of(case).sized(size)
         blocks = configs.cloud_blocks(case)
         view = shot_view(shot)
         for directions in (d for d in DIRECTION_SETS if len(d) in sets):
-            ratios = frame_ratios(blocks, shot, view, directions)
-            print(f"cost {case.name}, {len(directions)} directions (llvmpipe): {ratios}", flush=True)
+            times = frame_times(blocks, shot, view, directions, main_tree)
+            for kind in ("still", "sun turned", "full"):
+                base = times[("world off", kind)]
+                ratios = ", ".join(f"{name} {times[(name, k)] / base:.2f}x" for name, k in times
+                                   if k == kind and name != "world off")
+                print(f"cost {case.name}, {len(directions)} directions, {size} px, {kind} frame (llvmpipe): "
+                      f"world off {base:.0f} ms; {ratios}", flush=True)
 
 
 def continuous_errors(case, truths, directions, constants):
@@ -177,12 +214,15 @@ def main(argv=None):
     parser.add_argument("--sets", type=int, nargs="*", default=[len(d) for d in DIRECTION_SETS],
                         help="direction counts to fit (6, 4, 2)")
     parser.add_argument("--cost", action="store_true", help="only the frame-time ratios")
+    parser.add_argument("--size", type=int, default=128, help="--cost: image size in pixels")
+    parser.add_argument("--main-tree", default=None,
+                        help="--cost: also time the package copy there (git -C main archive main | tar -x -C DIR)")
     args = parser.parse_args(argv)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     ensure_gpu()
     if args.cost:
-        cost(args.sets)
+        cost(args.sets, args.size, args.main_tree)
         return
     cases = FIT_CASES + ANISOTROPY_CASES + HELD_OUT
     truths, blender = cycles_images(cases, work, args.samples)

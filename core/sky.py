@@ -9,6 +9,12 @@ docs/benchmarks.md "World light") and its phase's g times ``anisotropy_scale`` c
 0 would be isotropic, ``1 / (4 pi)``: the phase averaged over a sixth of the sphere is flatter
 than HG itself). Unattenuated the lights sum to ``sigma_s W``, the exact in-scattering of a uniform world (no
 ground: the world below lights the cloud too, as in Cycles).
+
+Opposite directions share one set of light slices (``shared_slice_sets``): the light travelling
+along -d sees at a point the column's total optical depth less what the +d light sees there, so
+the octahedron's six take three slice sets (up and down one), the tetrahedron's four four. The
+renderer keeps each set on its own (core/reuse.py light_slice_key): turning a sun redraws only
+that sun's, and the sky's stay while the world light is turned off and on.
 """
 
 from dataclasses import dataclass
