@@ -87,20 +87,23 @@ float direct_optical_depth(int light, SlicePoint s)
   return P.lights[5 * light + 4].z * max(optical_depth - s.excluded, 0.0);
 }
 
-/* direct_optical_depth toward the light's own side (light_sides.glsl). A reversed light reads its
- * set's slices from the other end: the column total less them, which holds (own.od - in_slices)
- * of the block where (own.od - its profile at the point) shades the point, so what it wrongly
- * holds is -excluded (a block of one particle: all its share, own.od - in_slices). */
-float sided_direct_optical_depth(Block block, int light, SlicePoint s, Profile own)
+/* direct_optical_depth toward the light's own side (light_sides.glsl; `reversed` a constant at
+ * each call). A reversed light reads its set's slices from the other end: the column total less
+ * them, which holds (own.od - in_slices) of the block where (own.od - its profile at the point)
+ * shades the point, so what it wrongly holds is -excluded (a block of one particle: all its
+ * share, own.od - in_slices). One more bank fetch per sample: the total. */
+float sided_direct_optical_depth(Block block, int light, bool reversed, SlicePoint s, Profile own)
 {
-  if (!light_reversed(light)) {
-    return direct_optical_depth(light, s);
+#ifdef REVERSED_LIGHTS
+  if (reversed) {
+    float scale = P.lights[5 * light + 4].z;
+    float excluded = (block.single_particle ? block.optical_depth_scale * own.od : 0.0) - s.excluded;
+    s.excluded = 0.0;
+    float total = column_total(light, P.viewport.z, s.uv);
+    return reversed_optical_depth(scale * total, direct_optical_depth(light, s) + scale * excluded);
   }
-  float scale = P.lights[5 * light + 4].z;
-  float excluded = (block.single_particle ? block.optical_depth_scale * own.od : 0.0) - s.excluded;
-  s.excluded = 0.0;
-  float total = slice_optical_depth(light, int(P.viewport.z), s.uv);
-  return reversed_optical_depth(scale * total, direct_optical_depth(light, s) + scale * excluded);
+#endif
+  return direct_optical_depth(light, s);
 }
 
 Block fetch_block(int index)
@@ -117,6 +120,26 @@ Block fetch_block(int index)
 float opacity(float od)
 {
   return (od < 1e-3) ? od * (1.0 - 0.5 * od * (1.0 - od / 3.0)) : 1.0 - exp(-od);
+}
+
+/* What light `light` scatters toward the eye at the block's samples (before albedo and the
+ * self-shadowing factor). */
+vec3 light_colour(Block block, int light, bool reversed, vec3 ray, vec3 points[GATHER_SAMPLES], int samples,
+                  vec3 median_point)
+{
+  vec3 radiance = P.lights[5 * light + 3].xyz;
+  float cos_theta = dot(light_travel(light, reversed), -ray);
+  Profile own = light_profile(block, light, median_point);
+  /* Per octave (octaves.glsl), the mean over the samples of the light's transmittance. */
+  vec4 transmittance = vec4(0.0);
+  for (int i = 0; i < samples; i++) {
+    transmittance += octave_transmittance(
+        sided_direct_optical_depth(block, light, reversed, slice_point(block, light, points[i], own), own));
+  }
+  transmittance /= float(samples);
+  /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light. */
+  return octave_phase(radiance, cos_theta, block.anisotropy * P.lights[5 * light + 4].w, block.albedo,
+                      transmittance);
 }
 
 void main()
@@ -179,21 +202,15 @@ void main()
   }
   vec3 median_point = points[samples / 2];
   vec3 colour = vec3(0.0);
-  for (int light = 0; light < int(P.viewport.w); light++) {
-    vec3 radiance = P.lights[5 * light + 3].xyz;
-    float cos_theta = dot(light_travel(light), -ray);
-    Profile own = light_profile(block, light, median_point);
-    /* Per octave (octaves.glsl), the mean over the samples of the light's transmittance. */
-    vec4 transmittance = vec4(0.0);
-    for (int i = 0; i < samples; i++) {
-      transmittance += octave_transmittance(
-          sided_direct_optical_depth(block, light, slice_point(block, light, points[i], own), own));
-    }
-    transmittance /= float(samples);
-    /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light. */
-    colour += octave_phase(radiance, cos_theta, block.anisotropy * P.lights[5 * light + 4].w, block.albedo,
-                           transmittance);
+  /* The lights read plain, then the reversed ones (light_sides.glsl): no per-light branch. */
+  for (int light = 0; light < int(P.light_order.x); light++) {
+    colour += light_colour(block, light, false, ray, points, samples, median_point);
   }
+#ifdef REVERSED_LIGHTS
+  for (int r = 0; r < int(P.light_order.y); r++) {
+    colour += light_colour(block, reversed_slot(r), true, ray, points, samples, median_point);
+  }
+#endif
   colour *= block.albedo * block.self_shadow;
   gather_out = vec4(alpha * colour, alpha);
 }

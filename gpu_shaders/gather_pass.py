@@ -12,7 +12,7 @@ from ..core.optics import profile_self_shadow_factor
 from ..core.rays import near_depth, view_depths, view_projection as view_projection_of
 from ..core.sorting import back_to_front
 from .impostor_pass import DEPTH_SLICES
-from .light_pass import MAX_COLOR_SLOTS, light_sides
+from .light_pass import MAX_COLOR_SLOTS, light_sides, light_slots, total_bank
 from .textures import InstanceData, float_texture, quad_batch, shader_source, uniform_block, vec4
 
 MAX_LIGHTS = 8
@@ -162,19 +162,27 @@ struct GatherParams {{
   vec4 bank_atlas;
   vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile|optical depth scale|g scale */
   OctaveParams octaves;
-  vec4 light_sides[{MAX_LIGHTS}];  /* per light: reversed (1: the column total less its set's optical depth), its slice set */
+  vec4 light_sides[{MAX_LIGHTS}];  /* per slot (light_pass.light_slots): its slice set, -, -, - */
+  vec4 light_order;        /* lights read plain (slots 0 ..), reversed (slots MAX_LIGHTS - 1 down), -, - */
 }};
 """
 
 
-def _shader():
+def _shader(total_bank=None):
+    """The pass's shader; ``total_bank`` (0 .. MAX_COLOR_SLOTS - 1, light_pass.total_bank): the
+    variant with the loop over reversed lights (light_sides.glsl) reading the column totals from
+    that bank, compiled only for frames that have one (the loop costs even when empty)."""
     interface = gpu.types.GPUStageInterfaceInfo("gather_interface")
     interface.flat("INT", "block_index")
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "GatherParams", "P")
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
+    info.define("MAX_LIGHTS", str(MAX_LIGHTS))
     info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
+    if total_bank is not None:
+        info.define("REVERSED_LIGHTS", "1")
+        info.define("TOTAL_BANK", f"bank{total_bank}")
     info.define("MAX_OCTAVES", str(MAX_OCTAVES))
     info.define("GATHER_SAMPLES", str(GATHER_SAMPLES))
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
@@ -198,6 +206,7 @@ class GatherPass:
 
     def __init__(self):
         self._shader = None
+        self._reversed_shaders = {}   # total bank -> the variant with reversed lights
         self._batch = None
         self._target = None
         self._framebuffer = None
@@ -236,7 +245,7 @@ class GatherPass:
         occlusion = _OCCLUSION_CODES[settings.occlusion_mode] if (
             scene_depth is not None and settings.object_occlusion) else 0
         lights = np.zeros((_LIGHT_RECORDS * MAX_LIGHTS, 4))
-        for index, light_map in enumerate(maps):
+        for index, light_map in zip(light_slots(maps, MAX_LIGHTS), maps):
             u0, v0, size = light_map.window
             z0, z1 = light_map.depth_range
             lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
@@ -259,6 +268,10 @@ class GatherPass:
             lights, octaves_for(settings).uniform(), light_sides(maps, MAX_LIGHTS))
         placeholders = self._placeholders
         shader = self._shader
+        if any(light_map.reversed for light_map in maps):
+            bank = total_bank(light_slices.slices)
+            shader = self._reversed_shaders.setdefault(bank, None) or _shader(bank)
+            self._reversed_shaders[bank] = shader
         with self._framebuffer.bind():
             gpu.state.viewport_set(0, 0, width, height)
             self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
@@ -286,4 +299,6 @@ class GatherPass:
         return self._target.width * self._target.height * 16 if self._target is not None else 0
 
     def free(self):
-        self._shader = self._batch = self._target = self._framebuffer = self._placeholders = None
+        self._shader = self._batch = self._target = self._framebuffer = None
+        self._reversed_shaders = {}
+        self._placeholders = None

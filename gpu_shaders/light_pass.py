@@ -124,13 +124,33 @@ def _shader():
     return gpu.shader.create_from_info(info)
 
 
+def light_slots(maps, count):
+    """The record slot (of ``count``) of each LightMap in ``maps``: the plain ones 0, 1, ... in
+    order, the reversed ones ``count - 1``, ``count - 2``, ... (light_sides.glsl: the gathers loop
+    over each kind apart, with no per-light branch)."""
+    plain = [index for index, light_map in enumerate(maps) if not light_map.reversed]
+    reversed_ = [index for index, light_map in enumerate(maps) if light_map.reversed]
+    if len(maps) > count:
+        raise CloudError(f"{len(maps)} lights with radiance: the cloud renderer takes at most {count}")
+    slots = dict(zip(plain, range(len(plain))))
+    slots.update(zip(reversed_, range(count - 1, count - 1 - len(reversed_), -1)))
+    return [slots[index] for index in range(len(maps))]
+
+
+def total_bank(slices):
+    """The bank holding slice ``slices`` (S), the column's total: group (S - 1) // 4's."""
+    return ((int(slices) - 1) // 4) % MAX_COLOR_SLOTS
+
+
 def light_sides(maps, count):
-    """(count, 4) per-light records the gathers read beside the light records (uniform
-    ``light_sides``): x 1 for a reversed light (LightMap.reversed), y its slice set (the light
-    impostors' direction index)."""
-    sides = np.zeros((count, 4))
-    for index, light_map in enumerate(maps):
-        sides[index, :2] = (float(light_map.reversed), float(light_map.slice_set))
+    """(count + 1, 4) uniform rows the gathers read beside the light records: ``light_sides``
+    (per slot: x its slice set, the light impostors' direction index), then ``light_order``
+    (x lights read plain, y reversed)."""
+    sides = np.zeros((count + 1, 4))
+    for light_map, slot in zip(maps, light_slots(maps, count)):
+        sides[slot, 0] = float(light_map.slice_set)
+    reversed_ = sum(bool(light_map.reversed) for light_map in maps)
+    sides[count, :2] = (len(maps) - reversed_, reversed_)
     return sides
 
 

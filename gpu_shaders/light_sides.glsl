@@ -1,23 +1,28 @@
-/* Which side of its slice set a light is on (light_pass.light_sides, core/sky.py
- * shared_slice_sets), for the PAPER gather and the VOLUME integration. Expects a uniform block P
- * with `lights` (5 vec4 per light) and `light_sides` (per light: x 1 for a reversed light, y its
- * slice set). */
+/* Lights read plain and reversed (light_pass.light_slots, core/sky.py shared_slice_sets), for
+ * the PAPER gather and the VOLUME integration. The plain lights take the record slots 0, 1, ...,
+ * the reversed ones (travelling along -d of a set another light reads plain) MAX_LIGHTS - 1,
+ * MAX_LIGHTS - 2, ...: each pass loops over the two kinds apart, so that no per-light branch is
+ * left (llvmpipe runs both sides of a branch: one costs a reversed lookup for every light).
+ * Expects a uniform block P with `lights` (5 vec4 per light), `light_sides` (per slot: x its
+ * slice set), `light_order` (x plain lights, y reversed lights) and `bank_atlas`; in the shader
+ * variant with reversed lights, TOTAL_BANK names the bank sampler of slice S. */
 
-bool light_reversed(int light)
+/* The record slot of reversed light r (0 ..). */
+int reversed_slot(int r)
 {
-  return P.light_sides[light].x > 0.5;
+  return MAX_LIGHTS - 1 - r;
 }
 
 /* The light's slice set: the index of its light impostors' direction. */
 int light_set(int light)
 {
-  return int(P.light_sides[light].y);
+  return int(P.light_sides[light].x);
 }
 
 /* The direction light `light` travels along: its slice set's, turned for a reversed light. */
-vec3 light_travel(int light)
+vec3 light_travel(int light, bool reversed)
 {
-  return light_reversed(light) ? -P.lights[5 * light + 2].xyz : P.lights[5 * light + 2].xyz;
+  return reversed ? -P.lights[5 * light + 2].xyz : P.lights[5 * light + 2].xyz;
 }
 
 /* A reversed light's optical depth from the set's `od` at a point: the column's `total` (the last
@@ -26,3 +31,15 @@ float reversed_optical_depth(float total, float od)
 {
   return max(total - od, 0.0);
 }
+
+#ifdef REVERSED_LIGHTS
+/* The column's total optical depth (slice S of `slices`) of light `light`'s set at light-map
+ * coordinate `uv`: one fetch from TOTAL_BANK, the bank of group (S - 1) / 4 (a shader variant
+ * per bank: through bank_texel's switch llvmpipe fetches from all six, measured 3x the cost). */
+float column_total(int light, float slices, vec2 uv)
+{
+  int last = int(slices) - 1;
+  int tile = int(P.lights[5 * light + 4].y) + (last / 4) / MAX_COLOR_SLOTS;
+  return textureLod(TOTAL_BANK, atlas_coord(P.bank_atlas, tile, uv), 0.0)[last % 4];
+}
+#endif

@@ -49,16 +49,19 @@ float light_optical_depth(int light, vec3 point)
   return P.lights[5 * light + 4].z * mix(od_lo, od_hi, p.kf - float(p.k_lo));
 }
 
-/* A light's optical depth toward its own side (light_sides.glsl): a reversed light travels along
- * -d of its slice set, so it sees the column's total less what the set's light sees. */
-float sided_optical_depth(int light, vec3 point)
+/* light_optical_depth toward the light's own side (light_sides.glsl; `reversed` a constant at
+ * each call): a reversed light travels along -d of its slice set, so it sees the column's total
+ * less what the set's light sees. */
+float sided_optical_depth(int light, bool reversed, vec3 point)
 {
   float od = light_optical_depth(light, point);
-  if (!light_reversed(light)) {
-    return od;
+#ifdef REVERSED_LIGHTS
+  if (reversed) {
+    float total = column_total(light, P.froxels.z, light_point(light, point, P.froxels.z).uv);
+    return reversed_optical_depth(P.lights[5 * light + 4].z * total, od);
   }
-  float total = slice_optical_depth(light, int(P.froxels.z), light_point(light, point, P.froxels.z).uv);
-  return reversed_optical_depth(P.lights[5 * light + 4].z * total, od);
+#endif
+  return od;
 }
 
 /* int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
@@ -101,13 +104,21 @@ void main()
                            / depth_per_t);
   }
   int slices = int(P.viewport.z);
-  int lights = int(P.viewport.w);
+  int plain = int(P.light_order.x), reversed = int(P.light_order.y);
   vec4 lit[MAX_LIGHTS];      /* per light, one value per octave */
   float at_end[MAX_LIGHTS];
   for (int light = 0; light < MAX_LIGHTS; light++) {
     lit[light] = vec4(0.0);
     at_end[light] = 0.0;
   }
+#ifdef REVERSED_LIGHTS
+  vec4 lit_reversed[MAX_LIGHTS / 2];     /* the same for the reversed lights (light_sides.glsl) */
+  float at_end_reversed[MAX_LIGHTS / 2];
+  for (int r = 0; r < MAX_LIGHTS / 2; r++) {
+    lit_reversed[r] = vec4(0.0);
+    at_end_reversed[r] = 0.0;
+  }
+#endif
   float transmittance = 1.0, total = 0.0, t_kept = -1.0;
   /* Boundary depths by a running product (one pow per pixel, not one per slice). */
   float depth_b = froxel_depth(0.0), step_ratio = pow(P.froxels.y / P.froxels.x, 1.0 / P.viewport.z);
@@ -131,14 +142,26 @@ void main()
       /* Behind an optical depth of 9 (transmittance 1e-4) the light is not worth looking up; the
        * optical depth is still summed, for alpha and the material's weights. */
       if (od > 0.0 && t_lit > t_a && transmittance > MIN_TRANSMITTANCE) {
+        /* The lights read plain, then the reversed ones (light_sides.glsl): no per-light branch. */
         for (int light = 0; light < MAX_LIGHTS; light++) {
-          if (light >= lights) {
+          if (light >= plain) {
             break;
           }
-          float a = (t_kept == t_a) ? at_end[light] : sided_optical_depth(light, origin + t_a * ray);
-          at_end[light] = sided_optical_depth(light, origin + t_lit * ray);
+          float a = (t_kept == t_a) ? at_end[light] : sided_optical_depth(light, false, origin + t_a * ray);
+          at_end[light] = sided_optical_depth(light, false, origin + t_lit * ray);
           lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
         }
+#ifdef REVERSED_LIGHTS
+        for (int r = 0; r < MAX_LIGHTS / 2; r++) {
+          if (r >= reversed) {
+            break;
+          }
+          int light = reversed_slot(r);
+          float a = (t_kept == t_a) ? at_end_reversed[r] : sided_optical_depth(light, true, origin + t_a * ray);
+          at_end_reversed[r] = sided_optical_depth(light, true, origin + t_lit * ray);
+          lit_reversed[r] += transmittance * octave_slice_light(od, a, at_end_reversed[r]);
+        }
+#endif
         t_kept = t_lit;
       }
       transmittance *= exp(-od);
@@ -151,11 +174,17 @@ void main()
   vec3 colour = vec3(0.0);
   vec3 albedo = material.rgb * weight;
   float g = clamp(material.a * weight, -0.999, 0.999);
-  for (int light = 0; light < lights; light++) {
-    float cos_theta = dot(light_travel(light), -ray);
+  for (int light = 0; light < plain; light++) {
     /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light (core/sky.py). */
-    colour += octave_phase(P.lights[5 * light + 3].xyz, cos_theta, g * P.lights[5 * light + 4].w, albedo,
-                           lit[light]);
+    colour += octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, false), -ray),
+                           g * P.lights[5 * light + 4].w, albedo, lit[light]);
   }
+#ifdef REVERSED_LIGHTS
+  for (int r = 0; r < reversed; r++) {
+    int light = reversed_slot(r);
+    colour += octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, true), -ray),
+                           g * P.lights[5 * light + 4].w, albedo, lit_reversed[r]);
+  }
+#endif
   volume_out = vec4(colour * material.rgb * weight, opacity(total));
 }

@@ -16,7 +16,7 @@ import numpy as np
 from ..core.model import CloudError
 from ..core.octaves import MAX_OCTAVES, SINGLE
 from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS, OCTAVE_TYPEDEF
-from .light_pass import MAX_COLOR_SLOTS, light_sides
+from .light_pass import MAX_COLOR_SLOTS, light_sides, light_slots, total_bank
 from .textures import float_texture, quad_batch, shader_source, uniform_block, vec4
 from .volume_pass import MAX_VOLUME_SLICES
 
@@ -32,18 +32,25 @@ struct IntegrateParams {{
   vec4 grid;               /* image pixels per slice-grid texel, -, -, - */
   vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile|optical depth scale|g scale */
   OctaveParams octaves;
-  vec4 light_sides[{MAX_LIGHTS}];  /* per light: reversed (1: the column total less its set's optical depth), its slice set */
+  vec4 light_sides[{MAX_LIGHTS}];  /* per slot (light_pass.light_slots): its slice set, -, -, - */
+  vec4 light_order;        /* lights read plain (slots 0 ..), reversed (slots MAX_LIGHTS - 1 down), -, - */
 }};
 """
 
 
-def _shader():
+def _shader(total_bank=None):
+    """The pass's shader; ``total_bank`` (0 .. MAX_COLOR_SLOTS - 1, light_pass.total_bank): the
+    variant with the loop over reversed lights (light_sides.glsl) reading the column totals from
+    that bank, compiled only for frames that have one (the loop costs even when empty)."""
     interface = gpu.types.GPUStageInterfaceInfo("volume_integrate_interface")
     interface.smooth("VEC2", "unused_uv")
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "IntegrateParams", "P")
     info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
+    if total_bank is not None:
+        info.define("REVERSED_LIGHTS", "1")
+        info.define("TOTAL_BANK", f"bank{total_bank}")
     info.define("MAX_LIGHTS", str(MAX_LIGHTS))
     info.define("MAX_OCTAVES", str(MAX_OCTAVES))
     info.define("MAX_VOLUME_SLICES", str(MAX_VOLUME_SLICES))
@@ -76,9 +83,10 @@ def _upsample_shader():
 
 
 def light_records(maps, light_slices):
-    """(_LIGHT_RECORDS * MAX_LIGHTS, 4) per-light uniform records, the gather's layout."""
+    """(_LIGHT_RECORDS * MAX_LIGHTS, 4) per-light uniform records, the gather's layout, each at
+    its slot (light_pass.light_slots: the reversed lights last)."""
     lights = np.zeros((_LIGHT_RECORDS * MAX_LIGHTS, 4))
-    for index, light_map in enumerate(maps):
+    for index, light_map in zip(light_slots(maps, MAX_LIGHTS), maps):
         u0, v0, size = light_map.window
         z0, z1 = light_map.depth_range
         lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
@@ -93,6 +101,7 @@ class VolumeIntegratePass:
 
     def __init__(self):
         self._shader = self._upsample = self._batch = self._placeholders = None
+        self._reversed_shaders = {}   # total bank -> the variant with reversed lights
         self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None
 
     def _prepare(self, width, height, grid):
@@ -152,6 +161,10 @@ class VolumeIntegratePass:
         gpu.state.depth_test_set("NONE")
         gpu.state.blend_set("NONE")
         shader = self._shader
+        if any(light_map.reversed for light_map in maps):
+            bank = total_bank(light_slices.slices)
+            shader = self._reversed_shaders.setdefault(bank, None) or _shader(bank)
+            self._reversed_shaders[bank] = shader
         shader.bind()
         shader.uniform_block("P", params)
         for k in range(MAX_VOLUME_SLICES // 4):
@@ -171,4 +184,5 @@ class VolumeIntegratePass:
 
     def free(self):
         self._shader = self._upsample = self._batch = self._placeholders = None
+        self._reversed_shaders = {}   # total bank -> the variant with reversed lights
         self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None
