@@ -104,7 +104,8 @@ def shared_slice_sets(lights, directions, share=True):
     sky comes and goes), then the sky's, each in order; ``sides``: per light ``(set, reversed)``,
     the position of its set in ``sources`` and whether the light travels against the set's
     direction. A SkyLight exactly opposite (``directions``, unit) an earlier SkyLight with a set
-    of its own reads that set reversed: along -d a point sees the column's total optical depth
+    of its own and the same optical depth scale (the VOLUME gather takes the partner's looked-up
+    optical depth) reads that set reversed: along -d a point sees the column's total optical depth
     less what the +d light sees there. So the octahedron's six need three sets, up and down one,
     the tetrahedron's four four. ``share=False`` (a measurement's switch): one set per light."""
     is_sky = [isinstance(light, SkyLight) for light in lights]
@@ -113,7 +114,8 @@ def shared_slice_sets(lights, directions, share=True):
     unpaired = []     # sky lights with a set of their own and no reversed partner yet
     for index in (i for i, sky in enumerate(is_sky) if sky):
         direction = np.asarray(directions[index], dtype=float)
-        partner = next((j for j in unpaired if share and np.allclose(-direction, directions[j], atol=1e-9)), None)
+        partner = next((j for j in unpaired if share and np.allclose(-direction, directions[j], atol=1e-9)
+                        and light_terms(lights[j])[0] == light_terms(lights[index])[0]), None)
         if partner is None:
             sides[index] = (len(sources), False)
             sources.append(index)

@@ -144,11 +144,14 @@ def total_bank(slices):
 
 def light_sides(maps, count):
     """(count + 1, 4) uniform rows the gathers read beside the light records: ``light_sides``
-    (per slot: x its slice set, the light impostors' direction index), then ``light_order``
-    (x lights read plain, y reversed)."""
+    (per slot: x its slice set, the light impostors' direction index; y a reversed light's
+    partner, the slot reading that set plain), then ``light_order`` (x lights read plain, y
+    reversed)."""
     sides = np.zeros((count + 1, 4))
-    for light_map, slot in zip(maps, light_slots(maps, count)):
-        sides[slot, 0] = float(light_map.slice_set)
+    slots = light_slots(maps, count)
+    plain = {light_map.slice_set: slot for light_map, slot in zip(maps, slots) if not light_map.reversed}
+    for light_map, slot in zip(maps, slots):
+        sides[slot, :2] = (float(light_map.slice_set), float(plain[light_map.slice_set] if light_map.reversed else slot))
     reversed_ = sum(bool(light_map.reversed) for light_map in maps)
     sides[count, :2] = (len(maps) - reversed_, reversed_)
     return sides

@@ -4,7 +4,7 @@
  * MAX_LIGHTS - 2, ...: each pass loops over the two kinds apart, so that no per-light branch is
  * left (llvmpipe runs both sides of a branch: one costs a reversed lookup for every light).
  * Expects a uniform block P with `lights` (5 vec4 per light), `light_sides` (per slot: x its
- * slice set), `light_order` (x plain lights, y reversed lights) and `bank_atlas`; in the shader
+ * slice set, y a reversed light's partner slot), `light_order` (x plain lights, y reversed lights) and `bank_atlas`; in the shader
  * variant with reversed lights, TOTAL_BANK names the bank sampler of slice S. */
 
 /* The record slot of reversed light r (0 ..). */
@@ -17,6 +17,12 @@ int reversed_slot(int r)
 int light_set(int light)
 {
   return int(P.light_sides[light].x);
+}
+
+/* The slot of the light that reads reversed light `light`'s set plain. */
+int light_partner(int light)
+{
+  return int(P.light_sides[light].y);
 }
 
 /* The direction light `light` travels along: its slice set's, turned for a reversed light. */

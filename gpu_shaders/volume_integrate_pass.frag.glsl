@@ -49,20 +49,16 @@ float light_optical_depth(int light, vec3 point)
   return P.lights[5 * light + 4].z * mix(od_lo, od_hi, p.kf - float(p.k_lo));
 }
 
-/* light_optical_depth toward the light's own side (light_sides.glsl; `reversed` a constant at
- * each call): a reversed light travels along -d of its slice set, so it sees the column's total
- * less what the set's light sees. */
-float sided_optical_depth(int light, bool reversed, vec3 point)
-{
-  float od = light_optical_depth(light, point);
 #ifdef REVERSED_LIGHTS
-  if (reversed) {
-    float total = column_total(light, P.froxels.z, light_point(light, point, P.froxels.z).uv);
-    return reversed_optical_depth(P.lights[5 * light + 4].z * total, od);
-  }
-#endif
-  return od;
+/* The optical depth of reversed light `light` at `point` (light_sides.glsl): the column's total
+ * less `partner_od`, what its partner (the light reading the same set plain, of the same optical
+ * depth scale: core/sky.py shared_slice_sets) took there with light_optical_depth. One fetch. */
+float reversed_light_optical_depth(int light, vec3 point, float partner_od)
+{
+  float total = column_total(light, P.froxels.z, light_point(light, point, P.froxels.z).uv);
+  return reversed_optical_depth(P.lights[5 * light + 4].z * total, partner_od);
 }
+#endif
 
 /* int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
  * light optical depth runs linearly from a to b (core/volume_emulation.py), written as
@@ -105,20 +101,13 @@ void main()
   }
   int slices = int(P.viewport.z);
   int plain = int(P.light_order.x), reversed = int(P.light_order.y);
-  vec4 lit[MAX_LIGHTS];      /* per light, one value per octave */
+  vec4 lit[MAX_LIGHTS];      /* per light slot, one value per octave */
   float at_end[MAX_LIGHTS];
+  float at_start[MAX_LIGHTS];   /* this froxel's, for the reversed lights' partners */
   for (int light = 0; light < MAX_LIGHTS; light++) {
     lit[light] = vec4(0.0);
-    at_end[light] = 0.0;
+    at_end[light] = at_start[light] = 0.0;
   }
-#ifdef REVERSED_LIGHTS
-  vec4 lit_reversed[MAX_LIGHTS / 2];     /* the same for the reversed lights (light_sides.glsl) */
-  float at_end_reversed[MAX_LIGHTS / 2];
-  for (int r = 0; r < MAX_LIGHTS / 2; r++) {
-    lit_reversed[r] = vec4(0.0);
-    at_end_reversed[r] = 0.0;
-  }
-#endif
   float transmittance = 1.0, total = 0.0, t_kept = -1.0;
   /* Boundary depths by a running product (one pow per pixel, not one per slice). */
   float depth_b = froxel_depth(0.0), step_ratio = pow(P.froxels.y / P.froxels.x, 1.0 / P.viewport.z);
@@ -147,8 +136,9 @@ void main()
           if (light >= plain) {
             break;
           }
-          float a = (t_kept == t_a) ? at_end[light] : sided_optical_depth(light, false, origin + t_a * ray);
-          at_end[light] = sided_optical_depth(light, false, origin + t_lit * ray);
+          float a = (t_kept == t_a) ? at_end[light] : light_optical_depth(light, origin + t_a * ray);
+          at_start[light] = a;
+          at_end[light] = light_optical_depth(light, origin + t_lit * ray);
           lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
         }
 #ifdef REVERSED_LIGHTS
@@ -156,10 +146,11 @@ void main()
           if (r >= reversed) {
             break;
           }
-          int light = reversed_slot(r);
-          float a = (t_kept == t_a) ? at_end_reversed[r] : sided_optical_depth(light, true, origin + t_a * ray);
-          at_end_reversed[r] = sided_optical_depth(light, true, origin + t_lit * ray);
-          lit_reversed[r] += transmittance * octave_slice_light(od, a, at_end_reversed[r]);
+          int light = reversed_slot(r), partner = light_partner(light);
+          float a = (t_kept == t_a) ? at_end[light]
+                                    : reversed_light_optical_depth(light, origin + t_a * ray, at_start[partner]);
+          at_end[light] = reversed_light_optical_depth(light, origin + t_lit * ray, at_end[partner]);
+          lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
         }
 #endif
         t_kept = t_lit;
@@ -183,7 +174,7 @@ void main()
   for (int r = 0; r < reversed; r++) {
     int light = reversed_slot(r);
     colour += octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, true), -ray),
-                           g * P.lights[5 * light + 4].w, albedo, lit_reversed[r]);
+                           g * P.lights[5 * light + 4].w, albedo, lit[light]);
   }
 #endif
   volume_out = vec4(colour * material.rgb * weight, opacity(total));

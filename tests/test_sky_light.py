@@ -268,6 +268,10 @@ def test_opposite_sky_lights_share_a_slice_set_and_the_suns_come_first():
     # A sun opposite a sky light keeps a set of its own (the suns' sets are kept apart).
     lights = [SunLight(np.array([0.0, 0.0, 1.0]), np.ones(3))] + sky_lights(WORLD)
     assert len(shared_slice_sets(lights, _unit(lights))[0]) == 4
+    # Opposite sky lights of other optical depth scales too (the VOLUME gather subtracts the
+    # partner's scaled lookup).
+    pair = [SkyLight(np.array([0.0, 0.0, -1.0]), np.ones(3), 1.0), SkyLight(np.array([0.0, 0.0, 1.0]), np.ones(3), 2.0)]
+    assert shared_slice_sets(pair, _unit(pair)) == ([0, 1], [(0, False), (1, False)])
 
 
 def _reversed_share(renderer, blocks, pair, view, settings):
