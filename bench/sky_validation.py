@@ -32,7 +32,7 @@ import numpy as np
 
 from ..core.particles import expand_particles
 from ..core.reference_continuous import render_continuous
-from ..core.sky import DIRECTION_SETS, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE, sky_lights
+from ..core.sky import DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE, sky_lights
 from ..gpu_shaders.renderer import CloudRenderer
 from ..gpu_start import ensure_gpu
 from . import configs, cycles_reference, metrics
@@ -170,6 +170,28 @@ def cost(sets, size, main_tree=None):
                       f"world off {base:.0f} ms; {ratios}", flush=True)
 
 
+def map_scales(scales, rounds=3):
+    """The sky's light-map window scale (core.sky.SKY_LIGHT_MAP_SCALE) against the stored Cycles
+    results (tests/data/sky_<case>.npz): per scale and case, the GPU image's relative RMSE (world
+    only, sun + world) and the full frame's light pass ms (median of ``rounds``)."""
+    for scale in scales:
+        for case in FIT_CASES + ANISOTROPY_CASES + HELD_OUT:
+            stored = np.load(DATA / f"sky_{case.name}.npz")
+            shot = shot_of(case)
+            blocks, view = configs.cloud_blocks(case), shot_view(shot)
+            renderer = CloudRenderer(reuse=False)
+            renderer._sky_map_scale = float(scale)
+            errors, light_ms = [], []
+            for tag in ("world", "sun_world"):
+                lights = lights_of(tag, shot, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE, SKY_ANISOTROPY_SCALE)
+                results = [renderer.render(blocks, lights, view, SETTINGS) for _ in range(rounds)]
+                errors.append(error(results[-1].image, stored[tag]))
+                light_ms.append(float(np.median([r.timings["light"] for r in results])))
+            renderer.free()
+            print(f"sky map scale {scale}, {case.name}: GPU vs Cycles world {100 * errors[0]:.1f} %, sun + world "
+                  f"{100 * errors[1]:.1f} %; light pass {light_ms[0]:.0f} / {light_ms[1]:.0f} ms (llvmpipe)", flush=True)
+
+
 def continuous_errors(case, truths, directions, constants):
     """{(tag, k, anisotropy scale): continuous reference vs Cycles} of ``case``."""
     shot = shot_of(case)
@@ -215,6 +237,8 @@ def main(argv=None):
                         help="direction counts to fit (6, 4, 2)")
     parser.add_argument("--cost", action="store_true", help="only the frame-time ratios")
     parser.add_argument("--size", type=int, default=128, help="--cost: image size in pixels")
+    parser.add_argument("--map-scales", type=float, nargs="*", default=None,
+                        help="only the sky light maps' window scales against the stored Cycles results")
     parser.add_argument("--main-tree", default=None,
                         help="--cost: also time the package copy there (git -C main archive main | tar -x -C DIR)")
     args = parser.parse_args(argv)
@@ -223,6 +247,9 @@ def main(argv=None):
     ensure_gpu()
     if args.cost:
         cost(args.sets, args.size, args.main_tree)
+        return
+    if args.map_scales:
+        map_scales(args.map_scales)
         return
     cases = FIT_CASES + ANISOTROPY_CASES + HELD_OUT
     truths, blender = cycles_images(cases, work, args.samples)

@@ -81,9 +81,11 @@ def light_blocks_key(blocks):
                        np.asarray(blocks.density_scales, dtype=float))
 
 
-def light_slice_key(direction, impostors_key, blocks_key, slices, light_resolution):
+def light_slice_key(direction, impostors_key, blocks_key, slices, light_resolution, window_scale=1.0):
     """Content key of one light's slice set: the direction its impostors were made for (within
     LIGHT_TOLERANCE of the light's), what they were made of (``prototypes_key`` and impostor
-    resolution), ``light_blocks_key`` of the blocks, the slice count and light resolution."""
+    resolution), ``light_blocks_key`` of the blocks, the slice count, light resolution and the
+    light map's window scale (gpu_shaders/light_pass.py)."""
     return content_key(np.asarray(direction, dtype=float), np.frombuffer(repr(impostors_key).encode(), np.uint8),
-                       np.frombuffer(blocks_key, np.uint8), np.array([str(slices), str(light_resolution)]))
+                       np.frombuffer(blocks_key, np.uint8),
+                       np.array([str(slices), str(light_resolution), repr(float(window_scale))]))

@@ -55,6 +55,10 @@ def sky_directions(free_lights):
 # directions); held out, a sparse cloud of g 0.5: 37.3 % isotropic, 17.5 % at 0.6.
 SKY_ANISOTROPY_SCALE = 0.6
 
+# The sky's light maps are drawn at 1 / SKY_LIGHT_MAP_SCALE of the suns' texel density (their
+# window that much wider: gpu_shaders/light_pass.py): the sky light is smooth. 1: the suns' own.
+SKY_LIGHT_MAP_SCALE = 1.0
+
 
 @dataclass(frozen=True)
 class SkyLight:

@@ -202,12 +202,14 @@ class LightPass:
         """Drop what the slots hold: the next call draws every light."""
         self._slot_keys = {}
 
-    def render(self, blocks, lights, light_impostors, slices, resolution, keys=None):
+    def render(self, blocks, lights, light_impostors, slices, resolution, keys=None, window_scales=None):
         """LightSlices of ``blocks`` for ``lights`` (SunLight, non-zero radiance), splatting
         ``light_impostors`` (Impostors whose direction l is lights[l].direction). Light l takes
         slot l; ``keys`` (per light, core.reuse.light_slice_key, or None: draw all) say what its
-        slices are made of: a light whose key its slot already holds is not drawn again. Valid
-        until the next call."""
+        slices are made of: a light whose key its slot already holds is not drawn again.
+        ``window_scales`` (per light, default 1): its window widened by that factor about its
+        middle, so its blocks cover the middle 1 / scale of the tile, the texel density of a map
+        1 / scale as wide (core.sky.SKY_LIGHT_MAP_SCALE). Valid until the next call."""
         slices, resolution = int(slices), int(resolution)
         if not 1 <= slices <= 64:
             raise CloudError(f"slices is {slices}: set a whole number from 1 to 64")
@@ -226,6 +228,9 @@ class LightPass:
         for light_index, light in enumerate(lights):
             direction = light_impostors.directions[light_index]
             frame, window, depth_range = light_map_bounds(blocks, light_impostors.extents, direction)
+            if window_scales is not None and window_scales[light_index] != 1.0:
+                scale, (u0, v0, size) = float(window_scales[light_index]), window
+                window = (u0 - 0.5 * (scale - 1.0) * size, v0 - 0.5 * (scale - 1.0) * size, scale * size)
             result.maps.append(LightMap(direction=direction, radiance=np.asarray(light.radiance, dtype=float),
                                         frame=frame, window=window, depth_range=depth_range, slice_set=light_index))
             slot_key = None if keys is None else (passes, slices, keys[light_index])

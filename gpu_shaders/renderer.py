@@ -14,7 +14,7 @@ from ..core.octaves import octaves_for
 from ..core.optics import checked_lights
 from ..core.particles import recentred
 from ..core.rays import check_view
-from ..core.sky import SkyLight, light_terms, shared_slice_sets
+from ..core.sky import SKY_LIGHT_MAP_SCALE, SkyLight, light_terms, shared_slice_sets
 from ..core.slice_count import AUTO_SLICES, automatic_slices
 from ..core.supersample import MAX_SUBPIXELS, supersampled_depth, supersampled_view
 from ..core.reuse import (CAMERA_TOLERANCE, LIGHT_TOLERANCE, directions_within, light_blocks_key,
@@ -194,6 +194,8 @@ class CloudRenderer:
         self._frame_slices, self._frame_light = None, (None, np.zeros(3))
         # False: every sky light its own slice set (the unshared baseline; bench/sky_validation.py).
         self._share_sky_slices = True
+        # The sky's light maps' window scale (core.sky.SKY_LIGHT_MAP_SCALE; others: measurements).
+        self._sky_map_scale = SKY_LIGHT_MAP_SCALE
 
     def frame_light_slices(self):
         """(LightSlices or None, origin (3,)) of the last frame: its light slices (one LightMap per
@@ -359,9 +361,11 @@ class CloudRenderer:
         count = automatic_slices(blocks, light_impostors.directions) if settings.slices == AUTO_SLICES \
             else settings.slices
         blocks_key = light_blocks_key(blocks)
-        keys = [light_slice_key(direction, impostors_key, blocks_key, count, settings.light_resolution)
-                for direction in light_impostors.directions] if self.reuse else None
-        slices = self.light_pass.render(blocks, lights, light_impostors, count, settings.light_resolution, keys)
+        scales = [self._sky_map_scale if isinstance(light, SkyLight) else 1.0 for light in lights]
+        keys = [light_slice_key(direction, impostors_key, blocks_key, count, settings.light_resolution, scale)
+                for direction, scale in zip(light_impostors.directions, scales)] if self.reuse else None
+        slices = self.light_pass.render(blocks, lights, light_impostors, count, settings.light_resolution, keys,
+                                        scales)
         counters["light"] = "ran" if slices.drawn else "reused"
         counters["light_passes"] = len(slices.drawn) * slices.passes
         counters["sky_light_passes"] = slices.passes * sum(isinstance(lights[i], SkyLight) for i in slices.drawn)

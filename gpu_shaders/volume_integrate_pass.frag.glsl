@@ -5,8 +5,9 @@
  * froxel's far end (its near end is the previous froxel's far end, kept) plus one at its near
  * end when the froxel in front was empty; a lookup is 1 bank fetch where the two enclosing light
  * slices share an RGBA texel (3 cases in 4), else 2. At K = 32 and one sun: 10 + about 1.25 per
- * non-empty froxel in a contiguous medium (50 when all 32 hold medium), at most 10 + 4 x 32; a
- * reversed sky light (sided_optical_depth) adds one fetch per lookup, the column total.
+ * non-empty froxel in a contiguous medium (50 when all 32 hold medium), at most 10 + 4 x 32. A
+ * reversed sky light (light_sides.glsl) fetches 1 per lookup, the column total: it takes its
+ * partner's looked-up optical depth.
  * Multiple scattering (n octaves) fetches nothing more: n slice_light integrals of the same
  * looked-up optical depths per froxel and light. */
 
