@@ -56,8 +56,14 @@ def sky_directions(free_lights):
 SKY_ANISOTROPY_SCALE = 0.6
 
 # The sky's light maps are drawn at 1 / SKY_LIGHT_MAP_SCALE of the suns' texel density (their
-# window that much wider: gpu_shaders/light_pass.py): the sky light is smooth. 1: the suns' own.
-SKY_LIGHT_MAP_SCALE = 1.0
+# window that much wider: gpu_shaders/light_pass.py): the sky light is smooth. Measured against
+# the stored Cycles results (bench/sky_validation.py --map-scales; light resolution 128, 64 px,
+# VOLUME), world only relative RMSE sparse / dense / forward / held-out g 0.5 at scale 1: 13.1 /
+# 36.0 / 36.7 / 24.7 %; 2: 13.1 / 35.4 / 36.6 / 24.6 %; 4: 13.0 / 34.4 / 36.2 / 24.3 %; 8: 13.0 /
+# 34.1 / 36.0 / 24.6 %; 16: 14.1 / 38.4 / 36.7 / 29.0 %. The sky's light pass (full frame, world
+# only) 97 / 37 / 16 / 15 / 12 ms. 4: no case worse than the suns' density, 4 to 6x cheaper, and
+# twice as fine as where it breaks.
+SKY_LIGHT_MAP_SCALE = 4.0
 
 
 @dataclass(frozen=True)

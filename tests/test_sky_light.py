@@ -76,6 +76,7 @@ def test_a_sky_light_is_a_sun_with_scaled_optical_depth_and_anisotropy(mode):
     view = _view()
     down, radiance = np.array([0.0, 0.0, -1.0]), np.full(3, 3.0)
     renderer = CloudRenderer()
+    renderer._sky_map_scale = 1.0     # the sun's light map density (core.sky.SKY_LIGHT_MAP_SCALE)
     settings = RenderSettings(slices=32, gather_mode=mode)
     sun, same, darker, isotropic = (renderer.render(blocks, [light], view, settings).image for light in (
         SunLight(down, radiance), SkyLight(down, radiance, 1.0, 1.0), SkyLight(down, radiance, 2.0, 1.0),
@@ -110,7 +111,8 @@ def test_gpu_sky_against_the_continuous_reference_with_the_same_sky(sky_frame, m
         assert np.all(np.isfinite(image))
     print(f"{mode}: relative RMSE against the continuous reference {errors}")
     # Measured (64x64, llvmpipe, 4.5 and 5.3), VOLUME: world 0.245, sun + world 0.224; PAPER: world
-    # 0.255, sun + world 0.239; bounds 10 % above. The same renderer lit by the test's sun alone
+    # 0.255, sun + world 0.239; bounds 10 % above. With the sky's coarser light maps
+    # (core.sky.SKY_LIGHT_MAP_SCALE 4, 4.5): VOLUME 0.239 / 0.219, PAPER 0.252 / 0.235. The same renderer lit by the test's sun alone
     # gives 0.241 and 0.263 (test_volume_pass): the sky adds no error of its own.
     bounds = BOUNDS[mode]
     assert errors["world"] < bounds[0]
@@ -189,7 +191,8 @@ def test_a_black_world_leaves_the_image_and_a_grey_one_lights_the_underside():
 
 # Relative RMSE over the covered pixels, (world only, sun + world), measured at 64x64 (llvmpipe,
 # 4.5 and 5.3; Cycles 4.5.17, 2 x 256 samples, seed noise 2.8 / 1.4 % and 3.3 / 2.5 %). GPU:
-# sparse 13.1 / 12.2 %, sparse g 0.5 (held out of the fit) 24.7 / 20.9 %; the continuous reference
+# sparse 13.1 / 12.2 %, sparse g 0.5 (held out of the fit) 24.7 / 20.9 % (13.0 / 12.2 % and 24.3 /
+# 20.6 % with the sky's coarser light maps, core.sky.SKY_LIGHT_MAP_SCALE 4); the continuous reference
 # with the same sky (the model's own error), sparse: 4.3 / 2.3 %. Bounds: those plus 15 %.
 CYCLES_BOUNDS = {("sparse", "gpu"): (0.151, 0.141), ("sparse_g0.5", "gpu"): (0.285, 0.241),
                  ("sparse", "continuous"): (0.050, 0.027)}
@@ -301,10 +304,10 @@ def test_a_reversed_sky_light_against_the_continuous_reference_and_its_own_set(m
     errors = {"reversed": relative_rmse(shared, reference), "own set": relative_rmse(own, reference),
               "reversed vs own set": relative_rmse(shared, own)}
     print(f"{mode}, the up light: {errors}")
-    # Measured (48x48, llvmpipe, 4.5): against the reference VOLUME 0.392 reversed and with its own
-    # set alike (the renderer's own error, lit from below at g = 0.5), PAPER 0.384 alike; the
-    # reversed image 8.1e-6 / 8.6e-6 from the own set's (float32 rounding). Bounds: the own set's
-    # error + 0.005, and 1e-4.
+    # Measured (48x48, llvmpipe, 4.5): against the reference VOLUME 0.384 reversed and with its own
+    # set alike (the renderer's own error, lit from below at g = 0.5), PAPER 0.380 alike; the
+    # reversed image 3.5e-5 / 3.4e-5 from the own set's (8e-6 with the suns' light map density:
+    # the -d map's texels lie mirrored). Bounds: the own set's error + 0.005, and 1e-4.
     assert errors["reversed"] < errors["own set"] + 0.005
     assert errors["reversed vs own set"] < 1e-4
     assert np.all(np.isfinite(shared)) and shared[..., :3].sum() > 0.05 * own[..., :3].sum()
@@ -313,8 +316,8 @@ def test_a_reversed_sky_light_against_the_continuous_reference_and_its_own_set(m
 @pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
 def test_three_shared_slice_sets_give_the_six_sets_image(mode):
     """A sun and the octahedron's six, g = 0.5: the image with three sky slice sets is the one
-    with six (measured, 64x64, llvmpipe, 4.5: relative RMSE 3.1e-6 in both gathers, float32
-    rounding; bound 1e-4), for 4 sets drawn instead of 7."""
+    with six (measured, 64x64, llvmpipe, 4.5: relative RMSE 1.2e-5 in both gathers, 3.1e-6 with
+    the suns' light map density; bound 1e-4), for 4 sets drawn instead of 7."""
     blocks = replace(cloud_blocks(), anisotropy=np.full(40, 0.5))
     lights = [SUN] + sky_lights(WORLD)
     settings = RenderSettings(slices=32, gather_mode=mode)
