@@ -167,8 +167,8 @@ class CloudRenderer:
     Work that a frame would repeat is reused (core/reuse.py): impostors while the direction has
     turned less than ``camera_tolerance`` / ``light_tolerance`` radians and the prototypes and
     resolution are the same, light slices (each light's set on its own: a turned sun does not
-    redraw the sky's) while that light's impostors, the blocks and the quality settings are. ``reuse=False`` recomputes everything every frame; ``forget()`` drops what is
-    kept once. ``culling`` leaves out of the gather the blocks outside the view frustum and,
+    redraw the sky's) while that light's impostors, the blocks and the quality settings are.
+    ``reuse=False`` recomputes everything every frame; ``forget()`` drops what is kept once. ``culling`` leaves out of the gather the blocks outside the view frustum and,
     given a scene depth on the CPU, those wholly behind opaque surfaces (core/culling.py: the
     image is the same).
     """
@@ -196,11 +196,12 @@ class CloudRenderer:
         self._share_sky_slices = True
         # The sky's light maps' window scale (core.sky.SKY_LIGHT_MAP_SCALE; others: measurements).
         self._sky_map_scale = SKY_LIGHT_MAP_SCALE
+        self._auto_slices = (None, 0)     # (blocks and directions key, the automatic slice count)
 
     def frame_light_slices(self):
         """(LightSlices or None, origin (3,)) of the last frame: its light slices (one LightMap per
-        lit light, in the order of the lights given, the suns' first where they come first; None without a lit sun or a block), valid until
-        the next frame or free(), in the world translated so ``origin`` is its origin
+        lit light, in the order of the lights given; None without a lit light or a block), valid
+        until the next frame or free(), in the world translated so ``origin`` is its origin
         (core.particles.recentred)."""
         return self._frame_light
 
@@ -358,9 +359,13 @@ class CloudRenderer:
         """The slice sets of ``lights`` (one per light impostor direction): each drawn again only
         where its own key (core.reuse.light_slice_key) changed; counters ``light`` ("ran" where
         any was drawn, else "reused"), ``light_passes`` and of them ``sky_light_passes``."""
-        count = automatic_slices(blocks, light_impostors.directions) if settings.slices == AUTO_SLICES \
-            else settings.slices
         blocks_key = light_blocks_key(blocks)
+        count = settings.slices
+        if count == AUTO_SLICES:    # kept: a still frame does not estimate the thickness again
+            auto_key = (blocks_key, np.asarray(light_impostors.directions, dtype=float).tobytes())
+            if self._auto_slices[0] != auto_key:
+                self._auto_slices = (auto_key, automatic_slices(blocks, light_impostors.directions))
+            count = self._auto_slices[1]
         scales = [self._sky_map_scale if isinstance(light, SkyLight) else 1.0 for light in lights]
         keys = [light_slice_key(direction, impostors_key, blocks_key, count, settings.light_resolution, scale)
                 for direction, scale in zip(light_impostors.directions, scales)] if self.reuse else None
