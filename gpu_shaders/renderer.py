@@ -416,4 +416,4 @@ class CloudRenderer:
         for part in self._passes_held():
             part.free()
         self.forget()
-        self._frame_light = (None, np.zeros(3))
+        self._frame_slices, self._frame_light = None, (None, np.zeros(3))
