@@ -9,6 +9,12 @@ docs/benchmarks.md "World light") and its phase's g times ``anisotropy_scale`` c
 0 would be isotropic, ``1 / (4 pi)``: the phase averaged over a sixth of the sphere is flatter
 than HG itself). Unattenuated the lights sum to ``sigma_s W``, the exact in-scattering of a uniform world (no
 ground: the world below lights the cloud too, as in Cycles).
+
+Opposite directions share one set of light slices (``shared_slice_sets``): the light travelling
+along -d sees at a point the column's total optical depth less what the +d light sees there, so
+the octahedron's six take three slice sets (up and down one), the tetrahedron's four four. The
+renderer keeps each set on its own (core/reuse.py light_slice_key): turning a sun redraws only
+that sun's, and the sky's stay while the world light is turned off and on.
 """
 
 from dataclasses import dataclass
@@ -48,6 +54,16 @@ def sky_directions(free_lights):
 # 62.8 %, 0.5: 33.4 %, 0.6: 30.8 %, 0.7: 31.8 % relative RMSE against Cycles (uniform world, six
 # directions); held out, a sparse cloud of g 0.5: 37.3 % isotropic, 17.5 % at 0.6.
 SKY_ANISOTROPY_SCALE = 0.6
+
+# The sky's light maps are drawn at 1 / SKY_LIGHT_MAP_SCALE of the suns' texel density (their
+# window that much wider: gpu_shaders/light_pass.py): the sky light is smooth. Measured against
+# the stored Cycles results (bench/sky_validation.py --map-scales; light resolution 128, 64 px,
+# VOLUME), world only relative RMSE sparse / dense / forward / held-out g 0.5 at scale 1: 13.1 /
+# 36.0 / 36.7 / 24.7 %; 2: 13.1 / 35.4 / 36.6 / 24.6 %; 4: 13.0 / 34.4 / 36.2 / 24.3 %; 8: 13.0 /
+# 34.1 / 36.0 / 24.6 %; 16: 14.1 / 38.4 / 36.7 / 29.0 %. The sky's light pass (full frame, world
+# only) 97 / 37 / 16 / 15 / 12 ms. 4: no case worse than the suns' density, 4 to 6x cheaper, and
+# twice as fine as where it breaks.
+SKY_LIGHT_MAP_SCALE = 4.0
 
 
 @dataclass(frozen=True)
@@ -90,3 +106,31 @@ def sky_lights(radiance, directions=SKY_DIRECTIONS, optical_depth_scale=SKY_OPTI
 def light_terms(light):
     """(optical depth scale, anisotropy scale) of a SunLight (1, 1) or a SkyLight."""
     return (float(getattr(light, "optical_depth_scale", 1.0)), float(getattr(light, "anisotropy_scale", 1.0)))
+
+
+def shared_slice_sets(lights, directions, share=True):
+    """Which lights read which light slices: ``(sources, sides)``. ``sources``: the indices of
+    the lights that get a slice set of their own, the suns first (their slots stay put while the
+    sky comes and goes), then the sky's, each in order; ``sides``: per light ``(set, reversed)``,
+    the position of its set in ``sources`` and whether the light travels against the set's
+    direction. A SkyLight exactly opposite (``directions``, unit) an earlier SkyLight with a set
+    of its own and the same optical depth scale (the VOLUME gather takes the partner's looked-up
+    optical depth) reads that set reversed: along -d a point sees the column's total optical depth
+    less what the +d light sees there. So the octahedron's six need three sets, up and down one,
+    the tetrahedron's four four. ``share=False`` (a measurement's switch): one set per light."""
+    is_sky = [isinstance(light, SkyLight) for light in lights]
+    sources = [index for index, sky in enumerate(is_sky) if not sky]
+    sides = {index: (position, False) for position, index in enumerate(sources)}
+    unpaired = []     # sky lights with a set of their own and no reversed partner yet
+    for index in (i for i, sky in enumerate(is_sky) if sky):
+        direction = np.asarray(directions[index], dtype=float)
+        partner = next((j for j in unpaired if share and np.allclose(-direction, directions[j], atol=1e-9)
+                        and light_terms(lights[j])[0] == light_terms(lights[index])[0]), None)
+        if partner is None:
+            sides[index] = (len(sources), False)
+            sources.append(index)
+            unpaired.append(index)
+        else:
+            sides[index] = (sides[partner][0], True)
+            unpaired.remove(partner)
+    return sources, [sides[index] for index in range(len(lights))]

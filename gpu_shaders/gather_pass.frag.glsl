@@ -25,7 +25,7 @@ struct Block {
  * block's light impostor). */
 Profile light_profile(Block block, int light, vec3 point)
 {
-  int tile = light * P.counts.w + block.prototype;
+  int tile = light_set(light) * P.counts.w + block.prototype;
   vec4 frame_u = instance_texel(light_frames, P.counts.z, 2, tile, 0);
   vec4 frame_v = instance_texel(light_frames, P.counts.z, 2, tile, 1);
   vec3 offset = point - block.centre;
@@ -80,6 +80,26 @@ float direct_optical_depth(int light, SlicePoint s)
   return P.lights[5 * light + 4].z * max(others + s.shading, 0.0);
 }
 
+/* direct_optical_depth toward the light's own side (light_sides.glsl; `reversed` a constant at
+ * each call). A reversed light reads its set's slices from the other end: the column total less
+ * the other blocks' share in front of the point from the set's side, less the block's own profile
+ * at the point from that side; the block's own share from the far side is its whole od less that
+ * profile, so the optical depth is the total less direct_optical_depth, and for a block of one
+ * particle (left out of its own shadow) less its whole od too. One more bank fetch per sample:
+ * the total. */
+float sided_direct_optical_depth(Block block, int light, bool reversed, SlicePoint s, Profile own)
+{
+#ifdef REVERSED_LIGHTS
+  if (reversed) {
+    float scale = P.lights[5 * light + 4].z;
+    float own_whole = block.single_particle ? block.optical_depth_scale * own.od : 0.0;
+    float total = column_total(light, P.viewport.z, s.at.uv);
+    return reversed_optical_depth(scale * total, direct_optical_depth(light, s) + scale * own_whole);
+  }
+#endif
+  return direct_optical_depth(light, s);
+}
+
 Block fetch_block(int index)
 {
   vec4 r0 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 0);
@@ -94,6 +114,26 @@ Block fetch_block(int index)
 float opacity(float od)
 {
   return (od < 1e-3) ? od * (1.0 - 0.5 * od * (1.0 - od / 3.0)) : 1.0 - exp(-od);
+}
+
+/* What light `light` scatters toward the eye at the block's samples (before albedo and the
+ * self-shadowing factor). */
+vec3 light_colour(Block block, int light, bool reversed, vec3 ray, vec3 points[GATHER_SAMPLES], int samples,
+                  vec3 median_point)
+{
+  vec3 radiance = P.lights[5 * light + 3].xyz;
+  float cos_theta = dot(light_travel(light, reversed), -ray);
+  Profile own = light_profile(block, light, median_point);
+  /* Per octave (octaves.glsl), the mean over the samples of the light's transmittance. */
+  vec4 transmittance = vec4(0.0);
+  for (int i = 0; i < samples; i++) {
+    transmittance += octave_transmittance(
+        sided_direct_optical_depth(block, light, reversed, slice_point(block, light, points[i], own), own));
+  }
+  transmittance /= float(samples);
+  /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light. */
+  return octave_phase(radiance, cos_theta, block.anisotropy * P.lights[5 * light + 4].w, block.albedo,
+                      transmittance);
 }
 
 void main()
@@ -156,20 +196,15 @@ void main()
   }
   vec3 median_point = points[samples / 2];
   vec3 colour = vec3(0.0);
-  for (int light = 0; light < int(P.viewport.w); light++) {
-    vec3 radiance = P.lights[5 * light + 3].xyz;
-    float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
-    Profile own = light_profile(block, light, median_point);
-    /* Per octave (octaves.glsl), the mean over the samples of the light's transmittance. */
-    vec4 transmittance = vec4(0.0);
-    for (int i = 0; i < samples; i++) {
-      transmittance += octave_transmittance(direct_optical_depth(light, slice_point(block, light, points[i], own)));
-    }
-    transmittance /= float(samples);
-    /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light. */
-    colour += octave_phase(radiance, cos_theta, block.anisotropy * P.lights[5 * light + 4].w, block.albedo,
-                           transmittance);
+  /* The lights read plain, then the reversed ones (light_sides.glsl): no per-light branch. */
+  for (int light = 0; light < int(P.light_order.x); light++) {
+    colour += light_colour(block, light, false, ray, points, samples, median_point);
   }
+#ifdef REVERSED_LIGHTS
+  for (int r = 0; r < int(P.light_order.y); r++) {
+    colour += light_colour(block, reversed_slot(r), true, ray, points, samples, median_point);
+  }
+#endif
   colour *= block.albedo * block.self_shadow;
   gather_out = vec4(alpha * colour, alpha);
 }

@@ -6,7 +6,9 @@
  * end when the froxel in front was empty; a lookup (light_slices.glsl slice_lookup) is 1 bank
  * fetch where the four light-slice boundaries around the point share an RGBA texel (1 case in 4),
  * else 2. At K = 32 and one sun: 10 + about 1.75 per non-empty froxel in a contiguous medium (66
- * when all 32 hold medium; 50 with the linear lookup before), at most 10 + 4 x 32.
+ * when all 32 hold medium; 50 with the linear lookup before), at most 10 + 4 x 32. A reversed sky
+ * light (light_sides.glsl) fetches 1 per lookup, the column total: it takes its partner's
+ * looked-up optical depth.
  * Multiple scattering (n octaves) fetches nothing more: n slice_light integrals of the same
  * looked-up optical depths per froxel and light. */
 
@@ -39,6 +41,17 @@ float light_optical_depth(int light, vec3 point)
 {
   return P.lights[5 * light + 4].z * slice_lookup(light, point, P.froxels.z);
 }
+
+#ifdef REVERSED_LIGHTS
+/* The optical depth of reversed light `light` at `point` (light_sides.glsl): the column's total
+ * less `partner_od`, what its partner (the light reading the same set plain, of the same optical
+ * depth scale: core/sky.py shared_slice_sets) took there with light_optical_depth. One fetch. */
+float reversed_light_optical_depth(int light, vec3 point, float partner_od)
+{
+  float total = column_total(light, P.froxels.z, light_point(light, point, P.froxels.z).uv);
+  return reversed_optical_depth(P.lights[5 * light + 4].z * total, partner_od);
+}
+#endif
 
 /* int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
  * light optical depth runs linearly from a to b (core/volume_emulation.py), written as
@@ -80,12 +93,13 @@ void main()
                            / depth_per_t);
   }
   int slices = int(P.viewport.z);
-  int lights = int(P.viewport.w);
-  vec4 lit[MAX_LIGHTS];      /* per light, one value per octave */
+  int plain = int(P.light_order.x), reversed = int(P.light_order.y);
+  vec4 lit[MAX_LIGHTS];      /* per light slot, one value per octave */
   float at_end[MAX_LIGHTS];
+  float at_start[MAX_LIGHTS];   /* this froxel's, for the reversed lights' partners */
   for (int light = 0; light < MAX_LIGHTS; light++) {
     lit[light] = vec4(0.0);
-    at_end[light] = 0.0;
+    at_end[light] = at_start[light] = 0.0;
   }
   float transmittance = 1.0, total = 0.0, t_kept = -1.0;
   /* Boundary depths by a running product (one pow per pixel, not one per slice). */
@@ -110,14 +124,28 @@ void main()
       /* Behind an optical depth of 9 (transmittance 1e-4) the light is not worth looking up; the
        * optical depth is still summed, for alpha and the material's weights. */
       if (od > 0.0 && t_lit > t_a && transmittance > MIN_TRANSMITTANCE) {
+        /* The lights read plain, then the reversed ones (light_sides.glsl): no per-light branch. */
         for (int light = 0; light < MAX_LIGHTS; light++) {
-          if (light >= lights) {
+          if (light >= plain) {
             break;
           }
           float a = (t_kept == t_a) ? at_end[light] : light_optical_depth(light, origin + t_a * ray);
+          at_start[light] = a;
           at_end[light] = light_optical_depth(light, origin + t_lit * ray);
           lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
         }
+#ifdef REVERSED_LIGHTS
+        for (int r = 0; r < MAX_LIGHTS / 2; r++) {
+          if (r >= reversed) {
+            break;
+          }
+          int light = reversed_slot(r), partner = light_partner(light);
+          float a = (t_kept == t_a) ? at_end[light]
+                                    : reversed_light_optical_depth(light, origin + t_a * ray, at_start[partner]);
+          at_end[light] = reversed_light_optical_depth(light, origin + t_lit * ray, at_end[partner]);
+          lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
+        }
+#endif
         t_kept = t_lit;
       }
       transmittance *= exp(-od);
@@ -130,11 +158,17 @@ void main()
   vec3 colour = vec3(0.0);
   vec3 albedo = material.rgb * weight;
   float g = clamp(material.a * weight, -0.999, 0.999);
-  for (int light = 0; light < lights; light++) {
-    float cos_theta = dot(P.lights[5 * light + 2].xyz, -ray);
+  for (int light = 0; light < plain; light++) {
     /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light (core/sky.py). */
-    colour += octave_phase(P.lights[5 * light + 3].xyz, cos_theta, g * P.lights[5 * light + 4].w, albedo,
-                           lit[light]);
+    colour += octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, false), -ray),
+                           g * P.lights[5 * light + 4].w, albedo, lit[light]);
   }
+#ifdef REVERSED_LIGHTS
+  for (int r = 0; r < reversed; r++) {
+    int light = reversed_slot(r);
+    colour += octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, true), -ray),
+                           g * P.lights[5 * light + 4].w, albedo, lit[light]);
+  }
+#endif
   volume_out = vec4(colour * material.rgb * weight, opacity(total));
 }
