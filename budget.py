@@ -11,6 +11,7 @@ import numpy as np
 from . import compositing, scene_bridge
 from .core import cost
 from .core.model import CloudError
+from .core.sky import slice_set_count
 from .scene_depth import evaluated_mesh_arrays
 from .ui.preferences import budgets
 
@@ -66,7 +67,7 @@ def workload(obj, depsgraph, settings=None, source=None):
 
 def _light_count(scene, depsgraph):
     try:
-        return max(1, len(scene_bridge.frame_lights(scene, depsgraph)))
+        return max(1, slice_set_count(scene_bridge.frame_lights(scene, depsgraph)))
     except CloudError:
         return 1
 

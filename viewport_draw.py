@@ -35,6 +35,7 @@ from .core import cost
 from .core.coarse import Level
 from .core.culling import ScreenRegion, block_spheres
 from .core.model import CloudError, View
+from .core.sky import slice_set_count
 from .core.supersample import jittered_view
 from .gpu_shaders.accumulate_pass import FrameAccumulator
 from .gpu_shaders.overlay_pass import OverlayPass
@@ -344,7 +345,7 @@ def _coarse_level(blocks, settings, scene, depsgraph, view, measure=True):
     """(Level, fits): the finest coarse Level whose image fits the frame budget (None when the
     full one does), else the coarsest and False."""
     _, _, frame_budget = budgets()
-    lights = max(1, len(scene_bridge.frame_lights(scene, depsgraph, for_viewport=True)))
+    lights = max(1, slice_set_count(scene_bridge.frame_lights(scene, depsgraph, for_viewport=True)))
     center = np.asarray(blocks.centers, dtype=float).reshape(-1, 3).mean(axis=0) if len(blocks) else np.zeros(3)
     for level in (None, *map(Level, _COARSE_FACTORS)):
         coarse_view = view if level is None else level.view(view)

@@ -134,3 +134,9 @@ def shared_slice_sets(lights, directions, share=True):
             sides[index] = (sides[partner][0], True)
             unpaired.remove(partner)
     return sources, [sides[index] for index in range(len(lights))]
+
+
+def slice_set_count(lights):
+    """How many light slice sets ``lights`` (SunLights and SkyLights) draw: the cost model's light
+    count (core/cost.py counts light impostor tiles and light-pass work per set)."""
+    return len(shared_slice_sets(lights, [np.asarray(light.direction, dtype=float) for light in lights])[0])

@@ -16,7 +16,8 @@ from impostor_clouds.core.model import CloudError, RenderSettings, SunLight, Vie
 from impostor_clouds.core.particles import axis_rotation_matrix, expand_particles, single_particle_blocks
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.sky import (DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_OPTICAL_DEPTH_SCALE, SkyLight,
-                                      shared_slice_sets, sky_directions, sky_lights, world_radiance)
+                                      shared_slice_sets, sky_directions, sky_lights, slice_set_count,
+                                      world_radiance)
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from image_measures import relative_rmse
 from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
@@ -275,6 +276,8 @@ def test_opposite_sky_lights_share_a_slice_set_and_the_suns_come_first():
     # partner's scaled lookup).
     pair = [SkyLight(np.array([0.0, 0.0, -1.0]), np.ones(3), 1.0), SkyLight(np.array([0.0, 0.0, 1.0]), np.ones(3), 2.0)]
     assert shared_slice_sets(pair, _unit(pair)) == ([0, 1], [(0, False), (1, False)])
+    # The cost model's light count (budget.py, viewport_draw.py) is the sets drawn, not the lights.
+    assert slice_set_count([SUN] + sky_lights(WORLD)) == 4 and slice_set_count([SUN]) == 1
 
 
 def _reversed_share(renderer, blocks, pair, view, settings):
