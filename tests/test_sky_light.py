@@ -192,10 +192,11 @@ def test_a_black_world_leaves_the_image_and_a_grey_one_lights_the_underside():
 
 # Relative RMSE over the covered pixels, (world only, sun + world), measured at 64x64 (llvmpipe,
 # 4.5 and 5.3; Cycles 4.5.17, 2 x 256 samples, seed noise 2.8 / 1.4 % and 3.3 / 2.5 %). GPU:
-# sparse 13.1 / 12.2 %, sparse g 0.5 (held out of the fit) 24.7 / 20.9 % (13.0 / 12.2 % and 24.3 /
-# 20.6 % with the sky's coarser light maps, core.sky.SKY_LIGHT_MAP_SCALE 4); the continuous reference
-# with the same sky (the model's own error), sparse: 4.3 / 2.3 %. Bounds: those plus 15 %.
-CYCLES_BOUNDS = {("sparse", "gpu"): (0.151, 0.141), ("sparse_g0.5", "gpu"): (0.285, 0.241),
+# sparse 4.8 / 3.3 %, sparse g 0.5 (held out of the fit) 17.5 / 13.2 % (13.1 / 12.2 % and 24.7 /
+# 20.9 % before the ray profiles and the cubic light-slice lookup); the continuous reference with
+# the same sky (the model's own error), sparse: 4.3 / 2.3 %, g 0.5: 17.5 / 12.9 %. Bounds: those
+# plus 15 %.
+CYCLES_BOUNDS = {("sparse", "gpu"): (0.056, 0.038), ("sparse_g0.5", "gpu"): (0.202, 0.152),
                  ("sparse", "continuous"): (0.050, 0.027)}
 
 
