@@ -62,10 +62,11 @@ def test_a_blocks_own_shadow_follows_its_particles(gather_mode):
         assert lo < ratio < hi
 
 
-# Per gather mode, measured on bpy 4.5.17 and 5.3.1, llvmpipe: the 16-slice error against the
-# continuous and the discrete reference, and alpha at impostor resolution 64.
-_ORTHO_MEASURED = {"PAPER": {"continuous": 0.161, "discrete": 0.242, "alpha": 0.0099},
-                   "VOLUME": {"continuous": 0.179, "discrete": 0.253, "alpha": 0.0099}}
+# Per gather mode, measured on bpy 5.3.1, llvmpipe: the 16-slice error against the continuous and
+# the discrete reference, and alpha at impostor resolution 64 (with the linear light-slice lookup,
+# before the cubic: PAPER 0.161 / 0.242, VOLUME 0.179 / 0.253).
+_ORTHO_MEASURED = {"PAPER": {"continuous": 0.145, "discrete": 0.242, "alpha": 0.0099},
+                   "VOLUME": {"continuous": 0.106, "discrete": 0.225, "alpha": 0.0099}}
 
 
 @pytest.mark.parametrize("gather_mode", sorted(_ORTHO_MEASURED))
@@ -80,8 +81,9 @@ def test_orthographic_cloud_error_and_convergence(ortho_cloud, gather_mode):
         colour[slices] = (relative_rmse(image, discrete), relative_rmse(image, continuous))
         print(f"{gather_mode} ortho {slices} slices: discrete {colour[slices][0]:.3f} "
               f"continuous {colour[slices][1]:.3f}")
-    # PAPER measured 0.487 / 0.478, 0.286 / 0.242, 0.242 / 0.161 (0.425 / 0.381 at 16 before the
-    # depth-sliced impostors); the references differ by 0.23.
+    # PAPER measured 0.403 / 0.383, 0.262 / 0.194, 0.242 / 0.145 (0.487 / 0.478, 0.286 / 0.242,
+    # 0.242 / 0.161 with the linear lookup; 0.425 / 0.381 at 16 before the depth-sliced
+    # impostors); the references differ by 0.23.
     assert colour[4][1] > colour[8][1] > colour[16][1]
     assert colour[4][0] > colour[8][0] > colour[16][0]
     # Bound: measured + 0.01.
@@ -94,7 +96,7 @@ def test_orthographic_cloud_error_and_convergence(ortho_cloud, gather_mode):
         alpha[resolution] = alpha_error(image, continuous)
         print(f"{gather_mode} ortho impostors {resolution}: continuous {colour[resolution]:.3f} "
               f"alpha {alpha[resolution]:.4f}")
-    # PAPER measured alpha 0.039, 0.018, 0.0099, 0.0047 (edge texels); colour 0.188, 0.164, 0.161, 0.160.
+    # PAPER measured alpha 0.039, 0.018, 0.0099, 0.0047 (edge texels); colour 0.179, 0.151, 0.145, 0.145.
     assert alpha[16] > alpha[32] > alpha[64] > alpha[128]
     assert alpha[64] < measured["alpha"] * 1.1   # measured + 10 %
     assert colour[16] > colour[64] + 0.015

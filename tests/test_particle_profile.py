@@ -152,9 +152,10 @@ def ortho_smooth_cloud():
 
 
 # tests/test_accuracy.py's constant-particle cloud, 16 slices, against the continuous reference
-# (bpy 4.5.17 and 5.3.1, llvmpipe): PAPER 0.161, VOLUME 0.179. The smooth cloud measured
-# PAPER 0.192, VOLUME 0.210 (docs/accuracy.md "Particle profile"); bound: measured + 0.01.
-_SMOOTH_MEASURED = {"PAPER": 0.192, "VOLUME": 0.210}
+# (bpy 5.3.1, llvmpipe): PAPER 0.145, VOLUME 0.106 (0.161 and 0.179 with the linear light-slice
+# lookup). The smooth cloud measured PAPER 0.177, VOLUME 0.142 (0.192 and 0.210 with the linear
+# lookup; docs/accuracy.md "Particle profile"); bound: measured + 0.01.
+_SMOOTH_MEASURED = {"PAPER": 0.177, "VOLUME": 0.142}
 
 
 @pytest.mark.parametrize("gather_mode", sorted(_SMOOTH_MEASURED))
