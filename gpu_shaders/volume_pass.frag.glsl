@@ -1,12 +1,14 @@
-/* Froxel injection of one block at one pixel (volume_pass.py): the camera impostor texel where the
- * pixel's ray passes the block gives its depth profile; the ray interval [lo, hi] is clipped by the
- * near and far planes and the scene depth; output j holds the block's optical depth in slices
+/* Froxel injection of one block at one pixel (volume_pass.py): the block's camera impostor read
+ * along the pixel's own ray (RayProfile: RAY_PARTS depth profiles, each at the texel where the ray
+ * passes its depth) gives the optical depth along the ray; the ray interval [lo, hi] is clipped by
+ * the near and far planes and the scene depth; output j holds the block's optical depth in slices
  * 4 (first + j) + 0..3 (target index first + j < K/4) or, for target K/4, (od albedo, od g), or
  * for target K/4 + 1 (the full-resolution draw of a reduced grid) the total optical depth.
  *
- * Texture fetches per fragment: block record 3 (texelFetch), camera frame 2, impostor texel and
- * its depth slice layers 1 + DEPTH_SLICES / 4 = 3, scene depth 1 when occlusion is on: 9, for
- * every draw (ceil((K/4 + 1) / 6) draws: 2 at K = 32). */
+ * Texture fetches per fragment: block record 3 (texelFetch), camera frame 2, per ray part its
+ * impostor texel 1 and the depth slice layers its depth range reads (1, or 2 for the parts that
+ * straddle the two layers: 10 layers for 8 parts), scene depth 1 when occlusion is on: 24 at
+ * RAY_PARTS = 8 (9 at 1), for every draw (ceil((K/4 + 1) / 6) draws: 2 at K = 32). */
 
 /* View depth of slice boundary k (0..K): exponential over [near, far]. */
 float froxel_depth(float k)
