@@ -147,6 +147,28 @@ def block_gather_data(blocks, extents, view, directions, self_shadowing):
     return InstanceData(records), count, int(np.count_nonzero(full_screen))
 
 
+# The light uniforms both gathers' parameter blocks end with (light_slices.glsl, light_sides.glsl,
+# octaves.glsl read them).
+LIGHT_UNIFORMS = f"""  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile|optical depth scale|g scale */
+  OctaveParams octaves;
+  vec4 light_sides[{MAX_LIGHTS}];  /* per slot (light_pass.light_slots): its slice set, -, -, - */
+  vec4 light_order;        /* lights read plain (slots 0 ..), reversed (slots MAX_LIGHTS - 1 down), -, - */
+"""
+
+
+def define_lights(info, total_bank):
+    """The defines both gathers' shaders take for their lights; ``total_bank`` (0 .. MAX_COLOR_SLOTS
+    - 1, light_pass.total_bank): the variant with the loop over reversed lights (light_sides.glsl)
+    reading the column totals from that bank, compiled only for frames that have one (the loop
+    costs even when empty); None: without it."""
+    info.define("MAX_LIGHTS", str(MAX_LIGHTS))
+    info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
+    info.define("MAX_OCTAVES", str(MAX_OCTAVES))
+    if total_bank is not None:
+        info.define("REVERSED_LIGHTS", "1")
+        info.define("TOTAL_BANK", f"bank{total_bank}")
+
+
 def _typedefs():
     return OCTAVE_TYPEDEF + f"""
 struct GatherParams {{
@@ -160,30 +182,19 @@ struct GatherParams {{
   vec4 camera_atlas;       /* the Atlas layouts (textures.py) */
   vec4 light_atlas;
   vec4 bank_atlas;
-  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile|optical depth scale|g scale */
-  OctaveParams octaves;
-  vec4 light_sides[{MAX_LIGHTS}];  /* per slot (light_pass.light_slots): its slice set, -, -, - */
-  vec4 light_order;        /* lights read plain (slots 0 ..), reversed (slots MAX_LIGHTS - 1 down), -, - */
-}};
+{LIGHT_UNIFORMS}}};
 """
 
 
 def _shader(total_bank=None):
-    """The pass's shader; ``total_bank`` (0 .. MAX_COLOR_SLOTS - 1, light_pass.total_bank): the
-    variant with the loop over reversed lights (light_sides.glsl) reading the column totals from
-    that bank, compiled only for frames that have one (the loop costs even when empty)."""
+    """The pass's shader (``total_bank``: define_lights)."""
     interface = gpu.types.GPUStageInterfaceInfo("gather_interface")
     interface.flat("INT", "block_index")
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "GatherParams", "P")
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
-    info.define("MAX_LIGHTS", str(MAX_LIGHTS))
-    info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
-    if total_bank is not None:
-        info.define("REVERSED_LIGHTS", "1")
-        info.define("TOTAL_BANK", f"bank{total_bank}")
-    info.define("MAX_OCTAVES", str(MAX_OCTAVES))
+    define_lights(info, total_bank)
     info.define("GATHER_SAMPLES", str(GATHER_SAMPLES))
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
     samplers = ["blocks", "camera_frames", "camera_impostors", "light_frames", "light_impostors", "scene_depth"]

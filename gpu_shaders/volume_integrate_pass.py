@@ -14,8 +14,8 @@ import gpu
 import numpy as np
 
 from ..core.model import CloudError
-from ..core.octaves import MAX_OCTAVES, SINGLE
-from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS, OCTAVE_TYPEDEF
+from ..core.octaves import SINGLE
+from .gather_pass import _LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights
 from .light_pass import MAX_COLOR_SLOTS, light_sides, light_slots, total_bank
 from .textures import float_texture, quad_batch, shader_source, uniform_block, vec4
 from .volume_pass import MAX_VOLUME_SLICES
@@ -30,29 +30,18 @@ struct IntegrateParams {{
   vec4 froxels;            /* near, far, light slices S, occlusion on */
   vec4 bank_atlas;         /* the light banks' Atlas (textures.py) */
   vec4 grid;               /* image pixels per slice-grid texel, -, -, - */
-  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile|optical depth scale|g scale */
-  OctaveParams octaves;
-  vec4 light_sides[{MAX_LIGHTS}];  /* per slot (light_pass.light_slots): its slice set, -, -, - */
-  vec4 light_order;        /* lights read plain (slots 0 ..), reversed (slots MAX_LIGHTS - 1 down), -, - */
-}};
+{LIGHT_UNIFORMS}}};
 """
 
 
 def _shader(total_bank=None):
-    """The pass's shader; ``total_bank`` (0 .. MAX_COLOR_SLOTS - 1, light_pass.total_bank): the
-    variant with the loop over reversed lights (light_sides.glsl) reading the column totals from
-    that bank, compiled only for frames that have one (the loop costs even when empty)."""
+    """The pass's shader (``total_bank``: gather_pass.define_lights)."""
     interface = gpu.types.GPUStageInterfaceInfo("volume_integrate_interface")
     interface.smooth("VEC2", "unused_uv")
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "IntegrateParams", "P")
-    info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
-    if total_bank is not None:
-        info.define("REVERSED_LIGHTS", "1")
-        info.define("TOTAL_BANK", f"bank{total_bank}")
-    info.define("MAX_LIGHTS", str(MAX_LIGHTS))
-    info.define("MAX_OCTAVES", str(MAX_OCTAVES))
+    define_lights(info, total_bank)
     info.define("MAX_VOLUME_SLICES", str(MAX_VOLUME_SLICES))
     samplers = [f"froxels{k}" for k in range(MAX_VOLUME_SLICES // 4)] + ["material", "scene_depth"]
     samplers += [f"bank{slot}" for slot in range(MAX_COLOR_SLOTS)]
