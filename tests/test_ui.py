@@ -168,6 +168,10 @@ def test_source_panel_shows_why_the_last_frame_failed(monkeypatch):
                               view_layer=bpy.context.view_layer,
                               evaluated_depsgraph_get=bpy.context.evaluated_depsgraph_get)
     monkeypatch.setattr(viewport_draw, "bpy", SimpleNamespace(context=context))
+    # No frame budget: over it, the draw shows a coarse image and leaves the full frame (where the
+    # error is found) to the refinement timer, which the wheel does not run; whether this frame
+    # fits depended on the machine's load (the test failed on loaded and slower machines).
+    monkeypatch.setattr(viewport_draw, "budgets", lambda: (float("inf"), float("inf"), float("inf")))
     viewport_draw.draw_callback()
     monkeypatch.undo()
     expected = f"{gather_pass.MAX_LIGHTS + 1} sun lights with radiance: the cloud renderer takes at most " \
