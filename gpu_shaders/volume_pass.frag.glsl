@@ -1,14 +1,17 @@
 /* Froxel injection of one block at one pixel (volume_pass.py): the block's camera impostor read
  * along the pixel's own ray (RayProfile: RAY_PARTS depth profiles, each at the texel where the ray
  * passes its depth) gives the optical depth along the ray; the ray interval [lo, hi] is clipped by
- * the near and far planes and the scene depth; output j holds the block's optical depth in slices
- * 4 (first + j) + 0..3 (target index first + j < K/4) or, for target K/4, (od albedo, od g), or
- * for target K/4 + 1 (the full-resolution draw of a reduced grid) the total optical depth.
+ * the near and far planes and the scene depth. One shader a draw: output j writes target
+ * FIRST_TARGET + j, of DRAW_TARGETS: slices 4 (FIRST_TARGET + j) + 0..3 (a target below K/4),
+ * (od albedo, od g) (target K/4), or the total optical depth (target K/4 + 1, the full-resolution
+ * draw of a reduced grid).
  *
  * Texture fetches per fragment: block record 3 (texelFetch), camera frame 2, per ray part its
  * impostor texel 1 and the depth slice layers its depth range reads (1, or 2 for the parts that
  * straddle the two layers: 10 layers for 8 parts), scene depth 1 when occlusion is on: 24 at
- * RAY_PARTS = 8 (9 at 1), for every draw (ceil((K/4 + 1) / 6) draws: 2 at K = 32). */
+ * RAY_PARTS = 8 (9 at 1), for every draw (ceil((K/4 + 1) / 6) draws: 2 at K = 32, and one more
+ * at full resolution for a reduced grid). Profile evaluations: 4 a slice target + 1, 2 for the
+ * material or the total. */
 
 /* View depth of slice boundary k (0..K): exponential over [near, far]. */
 float froxel_depth(float k)
@@ -105,31 +108,26 @@ float before_on_ray(RayProfile profile, Ray r, float scale, float t)
   return ray_profile_before(profile, (clamp(t, r.lo, r.hi) - r.t_centre) / scale);
 }
 
-/* Output target `target`: slices 4 target + 0..3 (target < K/4), each the profile's optical depth
- * between its boundaries (one profile evaluation per boundary, none for a group outside
- * [lo, hi]); or (od albedo, od g) of the visible interval (target K/4). */
-vec4 target_value(int target, RayProfile profile, Ray r, float scale, float od_scale, vec4 material)
+/* The profile's optical depth over [lo, hi] times od_scale: the block's whole visible share. */
+float visible_od(RayProfile profile, Ray r, float scale, float od_scale)
 {
-  int groups = int(P.viewport.z) / 4;
-  if (target > groups + 1) {
-    return vec4(0.0);
-  }
-  if (target == groups + 1) {
-    return vec4(od_scale * (before_on_ray(profile, r, scale, r.hi) - before_on_ray(profile, r, scale, r.lo)));
-  }
-  if (target == groups) {
-    return od_scale * (before_on_ray(profile, r, scale, r.hi) - before_on_ray(profile, r, scale, r.lo)) * material;
-  }
-  float t_first = (froxel_depth(float(4 * target)) - r.origin_depth) / r.depth_per_t;
-  float t_last = (froxel_depth(float(4 * target + 4)) - r.origin_depth) / r.depth_per_t;
-  if (t_last <= r.lo || t_first >= r.hi) {
-    return vec4(0.0);
-  }
+  return od_scale * (before_on_ray(profile, r, scale, r.hi) - before_on_ray(profile, r, scale, r.lo));
+}
+
+/* Ray distance of froxel boundary k. */
+float froxel_t(Ray r, float k)
+{
+  return (froxel_depth(k) - r.origin_depth) / r.depth_per_t;
+}
+
+/* Slice target `target` (< K/4): slices 4 target + 0..3, each the profile's optical depth between
+ * its boundaries; `before_a` the optical depth in front of boundary 4 target on entry, of
+ * boundary 4 target + 4 on return (consecutive targets share it: 4 profile evaluations a target). */
+vec4 slice_target(int target, RayProfile profile, Ray r, float scale, float od_scale, inout float before_a)
+{
   vec4 result;
-  float before_a = before_on_ray(profile, r, scale, t_first);
   for (int c = 0; c < 4; c++) {
-    float t_b = (c == 3) ? t_last : (froxel_depth(float(4 * target + c + 1)) - r.origin_depth) / r.depth_per_t;
-    float before_b = before_on_ray(profile, r, scale, t_b);
+    float before_b = before_on_ray(profile, r, scale, froxel_t(r, float(4 * target + c + 1)));
     result[c] = od_scale * (before_b - before_a);
     before_a = before_b;
   }
@@ -189,12 +187,32 @@ void main()
   if (r.hi <= r.lo) {
     discard;
   }
-  int first = int(P.viewport.w);
+  /* FIRST_TARGET and DRAW_TARGETS are compile-time (one shader a draw, volume_pass.py): llvmpipe
+   * runs both sides of every branch, so the outputs a draw does not write must not be computed. */
+#if FIRST_TARGET > FROXEL_GROUPS
+  froxels0 = vec4(visible_od(profile, r, r0.w, r1.x));
+#else
+  float before_a = before_on_ray(profile, r, r0.w, froxel_t(r, float(4 * FIRST_TARGET)));
   vec4 material = vec4(r2.xyz, r2.w);
-  froxels0 = target_value(first + 0, profile, r, r0.w, r1.x, material);
-  froxels1 = target_value(first + 1, profile, r, r0.w, r1.x, material);
-  froxels2 = target_value(first + 2, profile, r, r0.w, r1.x, material);
-  froxels3 = target_value(first + 3, profile, r, r0.w, r1.x, material);
-  froxels4 = target_value(first + 4, profile, r, r0.w, r1.x, material);
-  froxels5 = target_value(first + 5, profile, r, r0.w, r1.x, material);
+#  define FROXEL_OUT(slot, out) \
+    out = (FIRST_TARGET + slot < FROXEL_GROUPS) ? \
+          slice_target(FIRST_TARGET + slot, profile, r, r0.w, r1.x, before_a) : \
+          visible_od(profile, r, r0.w, r1.x) * material;
+  FROXEL_OUT(0, froxels0)
+#  if DRAW_TARGETS > 1
+  FROXEL_OUT(1, froxels1)
+#  endif
+#  if DRAW_TARGETS > 2
+  FROXEL_OUT(2, froxels2)
+#  endif
+#  if DRAW_TARGETS > 3
+  FROXEL_OUT(3, froxels3)
+#  endif
+#  if DRAW_TARGETS > 4
+  FROXEL_OUT(4, froxels4)
+#  endif
+#  if DRAW_TARGETS > 5
+  FROXEL_OUT(5, froxels5)
+#  endif
+#endif
 }

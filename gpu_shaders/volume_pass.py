@@ -153,7 +153,9 @@ struct VolumeParams {
 """
 
 
-def _shader(ray_parts):
+def _shader(ray_parts, slices, first, count):
+    """The injection shader of one draw: targets ``first`` .. ``first + count - 1`` (K/4 slice
+    targets, then the material target K/4; K/4 + 1 the full-resolution total optical depth)."""
     interface = gpu.types.GPUStageInterfaceInfo("volume_interface")
     interface.flat("INT", "block_index")
     info = gpu.types.GPUShaderCreateInfo()
@@ -162,11 +164,14 @@ def _shader(ray_parts):
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
     info.define("RAY_PARTS", str(ray_parts))
+    info.define("FROXEL_GROUPS", str(slices // 4))
+    info.define("FIRST_TARGET", str(first))
+    info.define("DRAW_TARGETS", str(count))
     for slot, name in enumerate(("blocks", "camera_frames", "camera_impostors", "scene_depth")):
         info.sampler(slot, "FLOAT_2D", name)
     info.vertex_in(0, "VEC2", "corner")
     info.vertex_out(interface)
-    for slot in range(MAX_COLOR_SLOTS):
+    for slot in range(count):
         info.fragment_out(slot, "VEC4", f"froxels{slot}")
     info.vertex_source(shader_source("instance_fetch.glsl", "gather_pass.vert.glsl"))
     info.fragment_source(shader_source("instance_fetch.glsl", "atlas.glsl", "slices.glsl", "block_ray.glsl",
@@ -184,13 +189,18 @@ class VolumePass:
         self.slices = check_volume_slices(slices)
         self.grid_scale = check_grid_scale(grid_scale)
         self.ray_parts = int(ray_parts)
-        self._shader = self._batch = self._placeholder = None
+        self._shaders, self._batch, self._placeholder = {}, None, None
         self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None
 
+    def _draw_shader(self, first, count):
+        """The shader of the draw into targets first .. first + count - 1 (compiled once)."""
+        if (first, count) not in self._shaders:
+            self._shaders[first, count] = _shader(self.ray_parts, self.slices, first, count)
+        return self._shaders[first, count]
+
     def _prepare(self, width, height, scale):
-        if self._shader is None:
-            self._shader = _shader(self.ray_parts)
-            self._batch = quad_batch(self._shader)
+        if self._batch is None:
+            self._batch = quad_batch(self._draw_shader(0, MAX_COLOR_SLOTS))
             self._placeholder = float_texture(np.full((1, 1, 1), 1e30), format="R32F")
         key = (width, height, self.slices, scale)
         if self._key != key:
@@ -236,27 +246,28 @@ class VolumePass:
             # The last framebuffer at grid scale > 1 is the full-resolution optical depth (target K/4 + 1).
             full = self._optical_depth is not None and index == len(self._framebuffers) - 1
             size, texel = ((width, height), 1) if full else (grid, scale)
+            first = self.slices // 4 + 1 if full else index * MAX_COLOR_SLOTS
+            targets = 1 if full else min(MAX_COLOR_SLOTS, self.slices // 4 + 1 - first)
             params = uniform_block(
                 view_projection, np.linalg.inv(view_projection), -view_matrix[2],
-                (size[0], size[1], self.slices, self.slices // 4 + 1 if full else index * MAX_COLOR_SLOTS),
+                (size[0], size[1], self.slices, first),
                 (froxels.near, froxels.far, texel, float(scene_depth is not None)),
                 np.array([block_data.per_row, camera_frames.per_row, len(self._targets), 0], dtype=np.int32),
                 np.array([camera_impostors.layer_stride, 0, 0, 0], dtype=np.int32),
                 camera_impostors.atlas.glsl())
             textures = (block_data.texture, camera_frames.texture, camera_impostors.texture,
                         scene_depth if scene_depth is not None else self._placeholder)
-            self._draw(framebuffer, size, params, textures, count)
+            self._draw(framebuffer, self._draw_shader(first, targets), size, params, textures, count)
             counters["volume_draws"] += 1
         return froxels, counters
 
-    def _draw(self, framebuffer, size, params, textures, count):
+    def _draw(self, framebuffer, shader, size, params, textures, count):
         """One additive instanced draw of ``count`` block quads into ``framebuffer``."""
         with framebuffer.bind():
             gpu.state.viewport_set(0, 0, size[0], size[1])
             gpu.state.depth_test_set("NONE")
             gpu.state.depth_mask_set(False)
             gpu.state.blend_set("ADDITIVE_PREMULT")
-            shader = self._shader
             shader.bind()
             shader.uniform_block("P", params)
             for name, texture in zip(("blocks", "camera_frames", "camera_impostors", "scene_depth"), textures):
@@ -270,5 +281,5 @@ class VolumePass:
         return sum(t.width * t.height * 16 for t in self._targets) + full
 
     def free(self):
-        self._shader = self._batch = self._placeholder = None
+        self._shaders, self._batch, self._placeholder = {}, None, None
         self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None
