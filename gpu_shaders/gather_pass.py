@@ -12,7 +12,7 @@ from ..core.optics import profile_self_shadow_factor
 from ..core.rays import near_depth, view_depths, view_projection as view_projection_of
 from ..core.sorting import back_to_front
 from .impostor_pass import DEPTH_SLICES
-from .light_pass import MAX_COLOR_SLOTS, light_sides, light_slots, total_bank
+from .light_pass import MAX_COLOR_SLOTS, light_sides, light_slots
 from .textures import InstanceData, float_texture, quad_batch, shader_source, uniform_block, vec4
 
 MAX_LIGHTS = 8
@@ -156,17 +156,14 @@ LIGHT_UNIFORMS = f"""  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light
 """
 
 
-def define_lights(info, total_bank):
-    """The defines both gathers' shaders take for their lights; ``total_bank`` (0 .. MAX_COLOR_SLOTS
-    - 1, light_pass.total_bank): the variant with the loop over reversed lights (light_sides.glsl)
-    reading the column totals from that bank, compiled only for frames that have one (the loop
-    costs even when empty); None: without it."""
+def define_lights(info, reversed_lights):
+    """The defines both gathers' shaders take for their lights; ``reversed_lights``: the variant
+    with the loop over reversed lights (light_sides.glsl), compiled only for frames that have one
+    (the loop costs even when empty)."""
     info.define("MAX_LIGHTS", str(MAX_LIGHTS))
-    info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
     info.define("MAX_OCTAVES", str(MAX_OCTAVES))
-    if total_bank is not None:
+    if reversed_lights:
         info.define("REVERSED_LIGHTS", "1")
-        info.define("TOTAL_BANK", f"bank{total_bank}")
 
 
 def _typedefs():
@@ -186,19 +183,19 @@ struct GatherParams {{
 """
 
 
-def _shader(total_bank=None):
-    """The pass's shader (``total_bank``: define_lights)."""
+def _shader(reversed_lights=False):
+    """The pass's shader (``reversed_lights``: define_lights)."""
     interface = gpu.types.GPUStageInterfaceInfo("gather_interface")
     interface.flat("INT", "block_index")
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "GatherParams", "P")
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
-    define_lights(info, total_bank)
+    define_lights(info, reversed_lights)
     info.define("GATHER_SAMPLES", str(GATHER_SAMPLES))
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
     samplers = ["blocks", "camera_frames", "camera_impostors", "light_frames", "light_impostors", "scene_depth"]
-    samplers += [f"bank{slot}" for slot in range(MAX_COLOR_SLOTS)]
+    samplers += ["light_banks"]
     for slot, name in enumerate(samplers):
         info.sampler(slot, "FLOAT_2D", name)
     info.vertex_in(0, "VEC2", "corner")
@@ -217,7 +214,7 @@ class GatherPass:
 
     def __init__(self):
         self._shader = None
-        self._reversed_shaders = {}   # total bank -> the variant with reversed lights
+        self._reversed_shader = None   # the variant with reversed lights
         self._batch = None
         self._target = None
         self._framebuffer = None
@@ -261,7 +258,7 @@ class GatherPass:
             z0, z1 = light_map.depth_range
             lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
                 vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
-                vec4(light_map.radiance, z1), (size, light_map.slice_set * light_slices.passes,
+                vec4(light_map.radiance, z1), (size, light_slices.first_tile(light_map),
                                                              light_map.optical_depth_scale, light_map.anisotropy_scale)]
         view_matrix = np.asarray(view.view_matrix, dtype=float)
         view_projection = view_projection_of(view)
@@ -275,14 +272,13 @@ class GatherPass:
                      dtype=np.int32),
             camera_impostors.atlas.glsl(),
             light_impostors.atlas.glsl() if maps else np.ones(4),
-            light_slices.atlas.glsl() if maps else np.ones(4),
+            light_slices.packed_atlas.glsl() if maps else np.ones(4),
             lights, octaves_for(settings).uniform(), light_sides(maps, MAX_LIGHTS))
         placeholders = self._placeholders
         shader = self._shader
         if any(light_map.reversed for light_map in maps):
-            bank = total_bank(light_slices.slices)
-            shader = self._reversed_shaders.setdefault(bank, None) or _shader(bank)
-            self._reversed_shaders[bank] = shader
+            self._reversed_shader = self._reversed_shader or _shader(reversed_lights=True)
+            shader = self._reversed_shader
         with self._framebuffer.bind():
             gpu.state.viewport_set(0, 0, width, height)
             self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
@@ -298,9 +294,7 @@ class GatherPass:
                 shader.uniform_sampler("light_frames", light_frames.texture if maps else placeholders["rgba"])
                 shader.uniform_sampler("light_impostors", light_impostors.texture if maps else placeholders["rgba"])
                 shader.uniform_sampler("scene_depth", scene_depth if occlusion else placeholders["depth"])
-                banks = light_slices.banks if maps else []
-                for slot in range(MAX_COLOR_SLOTS):
-                    shader.uniform_sampler(f"bank{slot}", banks[slot] if slot < len(banks) else placeholders["rgba"])
+                shader.uniform_sampler("light_banks", light_slices.packed if maps else placeholders["rgba"])
                 self._batch.draw_instanced(shader, instance_start=0, instance_count=count)
                 gpu.state.blend_set("NONE")
         return self._target, {"gather_blocks": count, "full_screen_blocks": full_screen}
@@ -311,5 +305,5 @@ class GatherPass:
 
     def free(self):
         self._shader = self._batch = self._target = self._framebuffer = None
-        self._reversed_shaders = {}
+        self._reversed_shader = None
         self._placeholders = None

@@ -6,7 +6,10 @@ along the light, docs/accuracy.md) rather than the contract's uniform fraction o
 
 Blender's GPUFrameBuffer takes at most 6 colour slots, so the slice groups (4 slices each) live
 in up to 6 "bank" textures drawn together (MRT): group g of light l is bank ``g % 6``, tile
-``l * passes + g // 6`` of the bank's atlas; one draw per light and pass fills 6 groups.
+``l * passes + g // 6`` of the bank's atlas; one draw per light and pass fills 6 groups. The
+drawn tiles are then copied into one "packed" atlas (group g of light l at tile
+``l * passes * banks + g``), which the lookups read: a shader choosing among six bank samplers by
+a per-fragment index fetched from all six on llvmpipe (light_slices.glsl).
 """
 
 from dataclasses import dataclass, field
@@ -57,6 +60,12 @@ class LightSlices:
     slices: int
     resolution: int
     drawn: list = field(default_factory=list)
+    packed: object = None
+    packed_atlas: Atlas = None
+
+    def first_tile(self, light_map):
+        """The packed atlas tile of group 0 of ``light_map``'s slice set (group g at + g)."""
+        return light_map.slice_set * self.passes * len(self.banks)
 
     @property
     def groups(self):
@@ -124,6 +133,20 @@ def _shader():
     return gpu.shader.create_from_info(info)
 
 
+def _pack_shader():
+    interface = gpu.types.GPUStageInterfaceInfo("light_pack_interface")
+    interface.smooth("VEC2", "uv")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.push_constant("IVEC2", "shift")
+    info.sampler(0, "FLOAT_2D", "bank")
+    info.vertex_in(0, "VEC2", "corner")
+    info.vertex_out(interface)
+    info.fragment_out(0, "VEC4", "color")
+    info.vertex_source(shader_source("overlay_pass.vert.glsl"))
+    info.fragment_source(shader_source("light_pack.frag.glsl"))
+    return gpu.shader.create_from_info(info)
+
+
 def light_slots(maps, count):
     """The record slot (of ``count``) of each LightMap in ``maps``: the plain ones 0, 1, ... in
     order, the reversed ones ``count - 1``, ``count - 2``, ... (light_sides.glsl: the gathers loop
@@ -135,11 +158,6 @@ def light_slots(maps, count):
     slots = dict(zip(plain, range(len(plain))))
     slots.update(zip(reversed_, range(count - 1, count - 1 - len(reversed_), -1)))
     return [slots[index] for index in range(len(maps))]
-
-
-def total_bank(slices):
-    """The bank holding slice ``slices`` (S), the column's total: group (S - 1) // 4's."""
-    return ((int(slices) - 1) // 4) % MAX_COLOR_SLOTS
 
 
 def light_sides(maps, count):
@@ -180,6 +198,7 @@ class LightPass:
         self._bank_key = None
         self._atlas = None
         self._slot_keys = {}
+        self._packed = self._packed_atlas = self._packed_framebuffer = self._pack = None
 
     def _prepare(self, resolution, passes, sets, banks):
         """The bank atlas with room for ``sets`` slice sets of ``passes`` tiles (at least
@@ -190,10 +209,15 @@ class LightPass:
         if self._shader is None:
             self._shader = _shader()
             self._batch = quad_batch(self._shader)
+            self._pack = _pack_shader()
+            self._pack_batch = quad_batch(self._pack)
         if self._bank_key != (resolution, banks) or self._atlas.count < tiles:
             self._atlas = Atlas(resolution, max(tiles, RESERVED_SETS * passes))
             self._banks = [self._atlas.texture() for _ in range(banks)]
             self._framebuffer = gpu.types.GPUFrameBuffer(color_slots=tuple(self._banks))
+            self._packed_atlas = Atlas(resolution, banks * self._atlas.count)
+            self._packed = self._packed_atlas.texture()
+            self._packed_framebuffer = gpu.types.GPUFrameBuffer(color_slots=(self._packed,))
             self._bank_key = (resolution, banks)
             self._slot_keys = {}
         return self._atlas
@@ -224,7 +248,8 @@ class LightPass:
             return LightSlices(banks=[], atlas=Atlas(resolution, passes), maps=[], slices=slices,
                                resolution=resolution)
         atlas = self._prepare(resolution, passes, len(lights), min(groups, MAX_COLOR_SLOTS))
-        result = LightSlices(banks=self._banks, atlas=atlas, maps=[], slices=slices, resolution=resolution)
+        result = LightSlices(banks=self._banks, atlas=atlas, maps=[], slices=slices, resolution=resolution,
+                             packed=self._packed, packed_atlas=self._packed_atlas)
         for light_index, light in enumerate(lights):
             direction = light_impostors.directions[light_index]
             frame, window, depth_range = light_map_bounds(blocks, light_impostors.extents, direction)
@@ -242,7 +267,25 @@ class LightPass:
                 self._slot_keys[light_index] = slot_key
         if result.drawn:
             self._draw(blocks, result, light_impostors, passes)
+            self._pack_tiles(result, passes)
         return result
+
+    def _pack_tiles(self, result, passes):
+        """Copy the tiles of the lights ``result.drawn`` from the banks into the packed atlas."""
+        atlas, packed, tile = result.atlas, result.packed_atlas, result.resolution
+        with self._packed_framebuffer.bind():
+            gpu.state.depth_test_set("NONE")
+            gpu.state.blend_set("NONE")
+            self._pack.bind()
+            for light_index in result.drawn:
+                first = light_index * passes * len(self._banks)
+                for group in range(result.groups):
+                    source = atlas.origin(light_index * passes + group // MAX_COLOR_SLOTS)
+                    target = packed.origin(first + group)
+                    gpu.state.viewport_set(target[0], target[1], tile, tile)
+                    self._pack.uniform_int("shift", (source[0] - target[0], source[1] - target[1]))
+                    self._pack.uniform_sampler("bank", self._banks[group % MAX_COLOR_SLOTS])
+                    self._pack_batch.draw(self._pack)
 
     def _clear_slots(self, atlas, slots, passes):
         """Zero the tiles of ``slots`` in every bank (scissored clears: the other slots keep theirs)."""
@@ -289,11 +332,13 @@ class LightPass:
             gpu.state.blend_set("NONE")
 
     def texture_bytes(self):
-        """GPU memory of the bank textures kept between calls."""
-        return sum(bank.width * bank.height * 16 for bank in self._banks)
+        """GPU memory of the bank textures and the packed atlas kept between calls."""
+        packed = self._packed.width * self._packed.height * 16 if self._packed is not None else 0
+        return sum(bank.width * bank.height * 16 for bank in self._banks) + packed
 
     def free(self):
         self._shader = self._batch = self._framebuffer = self._atlas = None
+        self._packed = self._packed_atlas = self._packed_framebuffer = self._pack = None
         self._banks = []
         self._bank_key = None
         self._slot_keys = {}

@@ -4,8 +4,8 @@
  * MAX_LIGHTS - 2, ...: each pass loops over the two kinds apart, so that no per-light branch is
  * left (llvmpipe runs both sides of a branch: one costs a reversed lookup for every light).
  * Expects a uniform block P with `lights` (5 vec4 per light), `light_sides` (per slot: x its
- * slice set, y a reversed light's partner slot), `light_order` (x plain lights, y reversed lights) and `bank_atlas`; in the shader
- * variant with reversed lights, TOTAL_BANK names the bank sampler of slice S. */
+ * slice set, y a reversed light's partner slot), `light_order` (x plain lights, y reversed lights),
+ * and light_slices.glsl's sampler and atlas. */
 
 /* The record slot of reversed light r (0 ..). */
 int reversed_slot(int r)
@@ -40,12 +40,10 @@ float reversed_optical_depth(float total, float od)
 
 #ifdef REVERSED_LIGHTS
 /* The column's total optical depth (slice S of `slices`) of light `light`'s set at light-map
- * coordinate `uv`: one fetch from TOTAL_BANK, the bank of group (S - 1) / 4 (a shader variant
- * per bank: through bank_texel's switch llvmpipe fetches from all six, measured 3x the cost). */
+ * coordinate `uv`. One fetch. */
 float column_total(int light, float slices, vec2 uv)
 {
   int last = int(slices) - 1;
-  int tile = int(P.lights[5 * light + 4].y) + (last / 4) / MAX_COLOR_SLOTS;
-  return textureLod(TOTAL_BANK, atlas_coord(P.bank_atlas, tile, uv), 0.0)[last % 4];
+  return group_texel(int(P.lights[5 * light + 4].y), last / 4, uv)[last % 4];
 }
 #endif

@@ -1,7 +1,7 @@
 /* Looking up the light slices (light_pass.py) and the phase function, shared by the PAPER gather,
- * the VOLUME integration and the shadow pass. Expects samplers bank0..bank5
- * (the slice banks) and a uniform block P with `lights` (5 vec4 per light; record 4's y: the
- * light's first bank tile), `bank_atlas`.
+ * the VOLUME integration and the shadow pass. Expects the sampler `light_banks` (the packed
+ * atlas of slice groups, light_pass.py) and a uniform block P with `lights` (5 vec4 per light;
+ * record 4's y: the tile of the light's group 0, group g at + g), `bank_atlas` (its Atlas).
  *
  * The lookup (slice_lookup; docs/accuracy.md "Light slices and brightness"): the optical depth
  * at a point is a monotone cubic through the four slice boundaries around it, not linear between
@@ -21,17 +21,11 @@ float phase_hg(float cos_theta, float g)
   return (1.0 - g * g) / (4.0 * PI * pow(denominator, 1.5));
 }
 
-vec4 bank_texel(int bank, vec2 coord)
+/* Slice group `group` of the light whose group 0 is packed tile `tile`, at `uv`. Explicit LOD:
+ * the tile is chosen per fragment, outside uniform control flow. One fetch. */
+vec4 group_texel(int tile, int group, vec2 uv)
 {
-  /* Explicit LOD: the bank is chosen per fragment, outside uniform control flow. */
-  switch (bank) {
-    case 0: return textureLod(bank0, coord, 0.0);
-    case 1: return textureLod(bank1, coord, 0.0);
-    case 2: return textureLod(bank2, coord, 0.0);
-    case 3: return textureLod(bank3, coord, 0.0);
-    case 4: return textureLod(bank4, coord, 0.0);
-    default: return textureLod(bank5, coord, 0.0);
-  }
+  return textureLod(light_banks, atlas_coord(P.bank_atlas, tile + group, uv), 0.0);
 }
 
 /* Where world `point` lies in light `light`'s slices (S of them): its light-map coordinate, and
@@ -65,11 +59,8 @@ vec4 slice_knots(int light, LightPoint p, float slices)
   int first = max(p.k_lo - 1, 1), last = min(p.k_lo + 2, count);
   int group_a = (first - 1) / 4, group_b = (last - 1) / 4;
   int tile = int(P.lights[5 * light + 4].y);
-  vec4 texel_a = bank_texel(group_a % MAX_COLOR_SLOTS,
-                            atlas_coord(P.bank_atlas, tile + group_a / MAX_COLOR_SLOTS, p.uv));
-  vec4 texel_b = (group_b != group_a) ?
-                     bank_texel(group_b % MAX_COLOR_SLOTS,
-                                atlas_coord(P.bank_atlas, tile + group_b / MAX_COLOR_SLOTS, p.uv)) : texel_a;
+  vec4 texel_a = group_texel(tile, group_a, p.uv);
+  vec4 texel_b = (group_b != group_a) ? group_texel(tile, group_b, p.uv) : texel_a;
   vec4 knots;
   for (int i = 0; i < 4; i++) {
     int k = clamp(p.k_lo - 1 + i, 0, count);

@@ -18,7 +18,6 @@ from ..core.model import CloudError
 from ..core.particles import translated_view
 from ..core.rays import camera_rays, ray_t_from_view_depth, view_projection
 from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS
-from .light_pass import MAX_COLOR_SLOTS
 from .scene_depth_pass import EMPTY_DEPTH
 from .textures import float_texture, quad_batch, read_texture, shader_source, uniform_block
 from .volume_integrate_pass import light_records
@@ -33,7 +32,7 @@ struct ShadowParams {{
   vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
   vec4 viewport;           /* width, height, light count, first light of this draw */
   vec4 params;             /* light slices S, -, -, - */
-  vec4 bank_atlas;         /* the light banks' Atlas (textures.py) */
+  vec4 bank_atlas;         /* the packed light slice groups' Atlas (textures.py, light_pass.py) */
   vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile */
 }};
 """
@@ -45,10 +44,8 @@ def _shader():
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "ShadowParams", "P")
-    info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
     info.sampler(0, "FLOAT_2D", "scene_depth")
-    for slot in range(MAX_COLOR_SLOTS):
-        info.sampler(slot + 1, "FLOAT_2D", f"bank{slot}")
+    info.sampler(1, "FLOAT_2D", "light_banks")
     info.vertex_in(0, "VEC2", "corner")
     info.vertex_out(interface)
     info.fragment_out(0, "VEC4", "shadow_out")
@@ -102,14 +99,13 @@ class ShadowPass:
     """Renders the suns' transmittance at the scene's surfaces; keeps its shader and target."""
 
     def __init__(self):
-        self._shader = self._batch = self._placeholder = None
+        self._shader = self._batch = None
         self._target = self._framebuffer = None
 
     def _prepare(self, width, height):
         if self._shader is None:
             self._shader = _shader()
             self._batch = quad_batch(self._shader)
-            self._placeholder = float_texture(np.zeros((1, 1, 4)))
         if self._target is None or (self._target.width, self._target.height) != (width, height):
             self._target = gpu.types.GPUTexture((width, height), format="RGBA32F")
             self._framebuffer = gpu.types.GPUFrameBuffer(color_slots=(self._target,))
@@ -141,15 +137,13 @@ class ShadowPass:
             for first in range(0, len(maps), SUNS_PER_DRAW):
                 params = uniform_block(np.linalg.inv(view_projection(local_view)), -view_matrix[2],
                                        (width, height, len(maps), first), (light_slices.slices, 0.0, 0.0, 0.0),
-                                       light_slices.atlas.glsl(), records)
+                                       light_slices.packed_atlas.glsl(), records)
                 with self._framebuffer.bind():
                     gpu.state.viewport_set(0, 0, width, height)
                     shader.bind()
                     shader.uniform_block("P", params)
                     shader.uniform_sampler("scene_depth", depth_texture)
-                    for slot in range(MAX_COLOR_SLOTS):
-                        bank = light_slices.banks[slot] if slot < len(light_slices.banks) else self._placeholder
-                        shader.uniform_sampler(f"bank{slot}", bank)
+                    shader.uniform_sampler("light_banks", light_slices.packed)
                     self._batch.draw(shader)
                 texels = read_texture(self._target)
                 layers += [texels[..., c] for c in range(min(SUNS_PER_DRAW, len(maps) - first))]
@@ -162,7 +156,7 @@ class ShadowPass:
         return 0 if self._target is None else self._target.width * self._target.height * 16
 
     def free(self):
-        self._shader = self._batch = self._placeholder = None
+        self._shader = self._batch = None
         self._target = self._framebuffer = None
 
 

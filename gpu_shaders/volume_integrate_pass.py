@@ -16,7 +16,7 @@ import numpy as np
 from ..core.model import CloudError
 from ..core.octaves import SINGLE
 from .gather_pass import _LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights
-from .light_pass import MAX_COLOR_SLOTS, light_sides, light_slots, total_bank
+from .light_pass import light_sides, light_slots
 from .textures import float_texture, quad_batch, shader_source, uniform_block, vec4
 from .volume_pass import MAX_VOLUME_SLICES
 
@@ -28,23 +28,23 @@ struct IntegrateParams {{
   vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
   vec4 viewport;           /* width, height, slices K, light count */
   vec4 froxels;            /* near, far, light slices S, occlusion on */
-  vec4 bank_atlas;         /* the light banks' Atlas (textures.py) */
+  vec4 bank_atlas;         /* the packed light slice groups' Atlas (textures.py, light_pass.py) */
   vec4 grid;               /* image pixels per slice-grid texel, -, -, - */
 {LIGHT_UNIFORMS}}};
 """
 
 
-def _shader(total_bank=None):
-    """The pass's shader (``total_bank``: gather_pass.define_lights)."""
+def _shader(reversed_lights=False):
+    """The pass's shader (``reversed_lights``: gather_pass.define_lights)."""
     interface = gpu.types.GPUStageInterfaceInfo("volume_integrate_interface")
     interface.smooth("VEC2", "unused_uv")
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "IntegrateParams", "P")
-    define_lights(info, total_bank)
+    define_lights(info, reversed_lights)
     info.define("MAX_VOLUME_SLICES", str(MAX_VOLUME_SLICES))
     samplers = [f"froxels{k}" for k in range(MAX_VOLUME_SLICES // 4)] + ["material", "scene_depth"]
-    samplers += [f"bank{slot}" for slot in range(MAX_COLOR_SLOTS)]
+    samplers += ["light_banks"]
     for slot, name in enumerate(samplers):
         info.sampler(slot, "FLOAT_2D", name)
     info.vertex_in(0, "VEC2", "corner")
@@ -80,7 +80,7 @@ def light_records(maps, light_slices):
         z0, z1 = light_map.depth_range
         lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
             vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
-            vec4(light_map.radiance, z1), (size, light_map.slice_set * light_slices.passes,
+            vec4(light_map.radiance, z1), (size, light_slices.first_tile(light_map),
                                            light_map.optical_depth_scale, light_map.anisotropy_scale)]
     return lights
 
@@ -90,7 +90,7 @@ class VolumeIntegratePass:
 
     def __init__(self):
         self._shader = self._upsample = self._batch = self._placeholders = None
-        self._reversed_shaders = {}   # total bank -> the variant with reversed lights
+        self._reversed_shader = None   # the variant with reversed lights
         self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None
 
     def _prepare(self, width, height, grid):
@@ -144,16 +144,15 @@ class VolumeIntegratePass:
         params = uniform_block(
             np.linalg.inv(view_projection), -view_matrix[2], (*froxels.grid, froxels.slices, len(maps)),
             (froxels.near, froxels.far, light_slices.slices if maps else 1, float(scene_depth is not None)),
-            light_slices.atlas.glsl() if maps else np.ones(4), (float(froxels.grid_scale), 0.0, 0.0, 0.0),
+            light_slices.packed_atlas.glsl() if maps else np.ones(4), (float(froxels.grid_scale), 0.0, 0.0, 0.0),
             light_records(maps, light_slices), octaves.uniform(),
             light_sides(maps, MAX_LIGHTS))
         gpu.state.depth_test_set("NONE")
         gpu.state.blend_set("NONE")
         shader = self._shader
         if any(light_map.reversed for light_map in maps):
-            bank = total_bank(light_slices.slices)
-            shader = self._reversed_shaders.setdefault(bank, None) or _shader(bank)
-            self._reversed_shaders[bank] = shader
+            self._reversed_shader = self._reversed_shader or _shader(reversed_lights=True)
+            shader = self._reversed_shader
         shader.bind()
         shader.uniform_block("P", params)
         for k in range(MAX_VOLUME_SLICES // 4):
@@ -161,9 +160,7 @@ class VolumeIntegratePass:
             shader.uniform_sampler(f"froxels{k}", texture)
         shader.uniform_sampler("material", froxels.textures[froxels.groups])
         shader.uniform_sampler("scene_depth", scene_depth if scene_depth is not None else self._placeholders["depth"])
-        banks = light_slices.banks if maps else []
-        for slot in range(MAX_COLOR_SLOTS):
-            shader.uniform_sampler(f"bank{slot}", banks[slot] if slot < len(banks) else self._placeholders["rgba"])
+        shader.uniform_sampler("light_banks", light_slices.packed if maps else self._placeholders["rgba"])
         self._batch.draw(shader)
 
     def texture_bytes(self):
@@ -173,5 +170,5 @@ class VolumeIntegratePass:
 
     def free(self):
         self._shader = self._upsample = self._batch = self._placeholders = None
-        self._reversed_shaders = {}   # total bank -> the variant with reversed lights
+        self._reversed_shader = None   # the variant with reversed lights
         self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None

@@ -310,13 +310,15 @@ def test_a_reversed_sky_light_against_the_continuous_reference_and_its_own_set(m
     print(f"{mode}, the up light: {errors}")
     # Measured (48x48, llvmpipe, 5.3.1): against the reference VOLUME 0.196 reversed and with its own
     # set alike (0.384 before the ray profiles and the cubic light-slice lookup), PAPER 0.383 alike;
-    # the reversed image 3.5e-5 (VOLUME) / 1.5e-3 (PAPER) from the own set's. VOLUME's is float32
+    # the reversed image 3.5e-5 (VOLUME; 5.8e-5 since the lookups read the packed slice atlas, whose
+    # larger size moves the bilinear sample positions by rounding) / 1.5e-3 (PAPER) from the own
+    # set's. VOLUME's is float32
     # rounding and the mirrored texels of the -d map (8e-6 at the suns' light map density); PAPER's
     # was 3.4e-5 with the linear lookup and grew with the cubic one's own-block exclusion (the two
     # sides subtract their own impostors' profiles, rendered along +d and -d; not traced further).
     # Bounds: the own set's error + 0.005, and measured x 1.25 + 1e-5 / + 5e-4.
     assert errors["reversed"] < errors["own set"] + 0.005
-    assert errors["reversed vs own set"] < (3.5e-5 * 1.25 + 1e-5 if mode == "VOLUME" else 1.5e-3 * 1.25 + 5e-4)
+    assert errors["reversed vs own set"] < (5.8e-5 * 1.25 + 1e-5 if mode == "VOLUME" else 1.5e-3 * 1.25 + 5e-4)
     assert np.all(np.isfinite(shared)) and shared[..., :3].sum() > 0.05 * own[..., :3].sum()
 
 
