@@ -1,14 +1,13 @@
 /* Front-to-back integration of one pixel's froxels (volume_integrate_pass.py).
  *
  * Texture fetches per fragment: material 1, scene depth 1 (occlusion on), one slice texel per 4
- * froxels (K/4: 8 at K = 32). Per non-empty froxel and light: one light-slice lookup at the
- * froxel's far end (its near end is the previous froxel's far end, kept) plus one at its near
- * end when the froxel in front was empty; a lookup (light_slices.glsl slice_lookup) is 1 bank
- * fetch where the four light-slice boundaries around the point share an RGBA texel (1 case in 4),
- * else 2. At K = 32 and one sun: 10 + about 1.75 per non-empty froxel in a contiguous medium (66
- * when all 32 hold medium; 50 with the linear lookup before), at most 10 + 4 x 32. A reversed sky
- * light (light_sides.glsl) fetches 1 per lookup, the column total: it takes its partner's
- * looked-up optical depth.
+ * froxels (K/4: 8 at K = 32); none more where the ray holds no medium. Per light: one light-slice
+ * lookup at each froxel boundary in front of the scene depth (K + 1; a froxel's near end is the
+ * one in front's far end); a lookup (light_slices.glsl slice_lookup) is 1 fetch from the packed
+ * slice atlas where the four light-slice boundaries around the point share an RGBA texel (1 case
+ * in 4), else 2. At K = 32 and one sun: 10 + about 1.75 x 33 = 68, at most 10 + 2 x 33. A
+ * reversed sky light (light_sides.glsl) fetches 1 per lookup, the column total: it takes its
+ * partner's looked-up optical depth.
  * Multiple scattering (n octaves) fetches nothing more: n slice_light integrals of the same
  * looked-up optical depths per froxel and light. */
 
@@ -93,44 +92,55 @@ void main()
                            / depth_per_t);
   }
   int slices = int(P.viewport.z);
+  /* Constant loop bounds (unrolled: the slice texture and component are known at compile time). */
+  vec4 texels[MAX_VOLUME_SLICES / 4];
+  float total = 0.0;
+  for (int group = 0; group < MAX_VOLUME_SLICES / 4; group++) {
+    texels[group] = (group < slices / 4) ? froxel_texel(group, pixel) : vec4(0.0);
+    total += dot(texels[group], vec4(1.0));
+  }
+  /* No medium on this ray (the target is cleared): llvmpipe skips the rest only where a whole
+   * block of pixels is discarded, as it is outside the cloud's silhouette. */
+  if (total <= 0.0) {
+    discard;
+  }
   int plain = int(P.light_order.x), reversed = int(P.light_order.y);
   vec4 lit[MAX_LIGHTS];      /* per light slot, one value per octave */
-  float at_end[MAX_LIGHTS];
-  float at_start[MAX_LIGHTS];   /* this froxel's, for the reversed lights' partners */
-  for (int light = 0; light < MAX_LIGHTS; light++) {
-    lit[light] = vec4(0.0);
-    at_end[light] = at_start[light] = 0.0;
-  }
-  float transmittance = 1.0, total = 0.0, t_kept = -1.0;
+  float at_end[MAX_LIGHTS];     /* the light's optical depth at the last boundary looked up */
   /* Boundary depths by a running product (one pow per pixel, not one per slice). */
   float depth_b = froxel_depth(0.0), step_ratio = pow(P.froxels.y / P.froxels.x, 1.0 / P.viewport.z);
   float t_a = max((depth_b - origin_depth) / depth_per_t, 0.0);
-  /* Constant loop bounds (unrolled: the slice texture and component are known at compile time). */
+  for (int light = 0; light < MAX_LIGHTS; light++) {
+    lit[light] = vec4(0.0);
+    at_end[light] = (light < plain) ? light_optical_depth(light, origin + t_a * ray) : 0.0;
+  }
+#ifdef REVERSED_LIGHTS
+  for (int r = 0; r < MAX_LIGHTS / 2; r++) {
+    int light = reversed_slot(r);
+    at_end[light] = (r < reversed) ? reversed_light_optical_depth(light, origin + t_a * ray,
+                                                                  at_end[light_partner(light)]) : 0.0;
+  }
+#endif
+  float transmittance = 1.0;
   for (int group = 0; group < MAX_VOLUME_SLICES / 4; group++) {
     if (group >= slices / 4) {
       break;
     }
-    vec4 texel = froxel_texel(group, pixel);
-    if (all(equal(texel, vec4(0.0)))) {
-      depth_b *= step_ratio * step_ratio * step_ratio * step_ratio;
-      t_a = max((depth_b - origin_depth) / depth_per_t, 0.0);
-      continue;
-    }
     for (int c = 0; c < 4; c++) {
-      float od = texel[c];
+      float od = texels[group][c];
       depth_b *= step_ratio;
       float t_b = max((depth_b - origin_depth) / depth_per_t, 0.0);
       float t_lit = min(t_b, t_end);
-      /* Behind an optical depth of 9 (transmittance 1e-4) the light is not worth looking up; the
-       * optical depth is still summed, for alpha and the material's weights. */
-      if (od > 0.0 && t_lit > t_a && transmittance > MIN_TRANSMITTANCE) {
+      /* One light lookup a boundary: each froxel's near end is the one in front's far end. Behind
+       * an optical depth of 9 (transmittance 1e-4) or past the scene depth the light is not
+       * looked up again (nor needed: the transmittance only falls, the cut only nears). */
+      if (t_lit > t_a && transmittance > MIN_TRANSMITTANCE) {
         /* The lights read plain, then the reversed ones (light_sides.glsl): no per-light branch. */
         for (int light = 0; light < MAX_LIGHTS; light++) {
           if (light >= plain) {
             break;
           }
-          float a = (t_kept == t_a) ? at_end[light] : light_optical_depth(light, origin + t_a * ray);
-          at_start[light] = a;
+          float a = at_end[light];
           at_end[light] = light_optical_depth(light, origin + t_lit * ray);
           lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
         }
@@ -139,17 +149,14 @@ void main()
           if (r >= reversed) {
             break;
           }
-          int light = reversed_slot(r), partner = light_partner(light);
-          float a = (t_kept == t_a) ? at_end[light]
-                                    : reversed_light_optical_depth(light, origin + t_a * ray, at_start[partner]);
-          at_end[light] = reversed_light_optical_depth(light, origin + t_lit * ray, at_end[partner]);
+          int light = reversed_slot(r);
+          float a = at_end[light];
+          at_end[light] = reversed_light_optical_depth(light, origin + t_lit * ray, at_end[light_partner(light)]);
           lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
         }
 #endif
-        t_kept = t_lit;
       }
       transmittance *= exp(-od);
-      total += od;
       t_a = t_b;
     }
   }
