@@ -60,9 +60,9 @@ Profile impostor_profile(sampler2D impostors, vec4 atlas, int tile, int layer_st
   return impostor_profile_slices(impostors, atlas, tile, layer_stride, uv, extent, 0, DEPTH_SLICES - 1);
 }
 
-/* Optical depth in front of local depth z: piecewise linear through (front, 0), the depth
- * slices inside [front, back] and (back, od); with one slice it is the uniform-density ramp. */
-float profile_before(Profile p, float z)
+/* Optical depth in front of local depth z, for z in depth slice interval k ([-E + k step,
+ * -E + (k + 1) step]): linear there, through the slices' values clipped to [front, back]. */
+float slice_before(Profile p, int k, float z)
 {
   if (p.od <= 0.0 || z <= p.front) {
     return 0.0;
@@ -71,7 +71,6 @@ float profile_before(Profile p, float z)
     return p.od;
   }
   float step = 2.0 * p.extent / float(DEPTH_SLICES);
-  int k = clamp(int(floor((z + p.extent) / step)), 0, DEPTH_SLICES - 1);
   float z_lo = -p.extent + float(k) * step;
   float z_hi = z_lo + step;
   float f_lo = (k > 0 && z_lo > p.front) ? p.before[k - 1] : 0.0;
@@ -79,6 +78,14 @@ float profile_before(Profile p, float z)
   z_lo = max(z_lo, p.front);
   z_hi = min(z_hi, p.back);
   return clamp(mix(f_lo, f_hi, (z - z_lo) / max(z_hi - z_lo, 1e-30)), 0.0, p.od);
+}
+
+/* Optical depth in front of local depth z: piecewise linear through (front, 0), the depth
+ * slices inside [front, back] and (back, od); with one slice it is the uniform-density ramp. */
+float profile_before(Profile p, float z)
+{
+  float step = 2.0 * p.extent / float(DEPTH_SLICES);
+  return slice_before(p, clamp(int(floor((z + p.extent) / step)), 0, DEPTH_SLICES - 1), z);
 }
 
 /* The local depth where the optical depth in front reaches `target` (the inverse of

@@ -10,8 +10,8 @@
  * impostor texel 1 and the depth slice layers its depth range reads (1, or 2 for the parts that
  * straddle the two layers: 10 layers for 8 parts), scene depth 1 when occlusion is on: 24 at
  * RAY_PARTS = 8 (9 at 1), for every draw (ceil((K/4 + 1) / 6) draws: 2 at K = 32, and one more
- * at full resolution for a reduced grid). Profile evaluations: 4 a slice target + 1, 2 for the
- * material or the total. */
+ * at full resolution for a reduced grid). Ray profile evaluations (RayProfile: RAY_RAMPS
+ * multiply-adds each, no texture fetch): 4 a slice target + 1, 2 for the material or the total. */
 
 /* View depth of slice boundary k (0..K): exponential over [near, far]. */
 float froxel_depth(float k)
@@ -29,74 +29,86 @@ struct Ray {
   float hi;
 };
 
+#if RAY_PARTS > DEPTH_SLICES
+#  define RAY_RAMPS RAY_PARTS
+#else
+#  define RAY_RAMPS DEPTH_SLICES
+#endif
+
 /* The block along one ray: RAY_PARTS impostor profiles, part j covering the block's local
  * depths (along the impostor's direction d) [-E + 2E j / RAY_PARTS, -E + 2E (j + 1) / RAY_PARTS]
  * (E its extent), each read at the texel where the ray passes that part's middle depth. The
  * impostor is taken along d and the ray crosses the block at an angle to it: read at one texel
  * (RAY_PARTS 1, the ray turned onto d), every depth sees the block turned by that angle (the
  * parallax, docs/accuracy.md). Here the ray keeps its own line: at local ray distance z from its
- * closest approach it lies at depth offset_d + z along and at texel local + z drift. */
+ * closest approach it lies at depth offset_d + z along and at texel local + z drift.
+ *
+ * Within one part and one depth slice interval a profile is linear in depth, so the optical
+ * depth in front of ray distance z is a sum of RAY_RAMPS = max(RAY_PARTS, DEPTH_SLICES) clamped
+ * ramps, ramp r rising by od[r] from z = start[r] over 1 / rate[r]: an evaluation is RAY_RAMPS
+ * multiply-adds, with no array read at a computed index (llvmpipe makes those ladders of
+ * branches and runs every branch: 25 evaluations took about twice the rest of the fragment). */
 struct RayProfile {
-  Profile part[RAY_PARTS];
-  float start[RAY_PARTS];     /* part j's optical depth in front of its own range */
-  float in_front[RAY_PARTS];  /* the parts before j: their whole shares */
-  float extent;
-  float offset_d;
-  float along;
+  float start[RAY_RAMPS];
+  float rate[RAY_RAMPS];
+  float od[RAY_RAMPS];
 };
 
-float part_low(RayProfile rp, int j)
-{
-  return rp.extent * (-1.0 + 2.0 * float(j) / float(RAY_PARTS));
-}
-
-/* Optical depth along the ray in front of local ray distance z: the whole shares of the parts
- * in front, and the share of the part holding z's depth; over `along` (a column's optical depth
- * per depth, seen slanted). One profile evaluation. */
+/* Optical depth along the ray in front of local ray distance z (already over `along`: a
+ * column's optical depth per depth, seen slanted). */
 float ray_profile_before(RayProfile rp, float z)
 {
-  float depth = rp.offset_d + z * rp.along;
-  if (depth <= -rp.extent) {
-    return 0.0;
+  float sum = 0.0;
+  for (int r = 0; r < RAY_RAMPS; r++) {
+    sum += rp.od[r] * clamp((z - rp.start[r]) * rp.rate[r], 0.0, 1.0);
   }
-  int j = min(int(floor((depth + rp.extent) * float(RAY_PARTS) / (2.0 * rp.extent))), RAY_PARTS - 1);
-  float share = profile_before(rp.part[j], min(depth, part_low(rp, j + 1))) - rp.start[j];
-  return (rp.in_front[j] + share) / rp.along;
+  return sum;
 }
 
 /* The RayProfile of the ray with closest approach `offset` (world, from the block's centre) to a
- * block of `scale` in impostor tile `tile` (frame u, v, E = frame_u.w; d = u x v); false when
+ * block of `scale` in impostor tile `tile` (frame u, v, E = frame_u.w; d = u x v), or with
+ * RAY_PARTS 1 of the ray turned onto d through texel `local` (offset 0, ray d); false when
  * every part is empty. front, back: the medium's extent in local ray distance.
  * Texture fetches: per part 1 + the depth slice layers its range reads (1 or 2). */
-bool ray_profile(vec3 offset, vec3 ray, float scale, vec4 frame_u, vec4 frame_v, int tile, out RayProfile rp,
-                 out float front, out float back)
+bool ray_profile(vec3 offset, vec3 ray, float scale, vec4 frame_u, vec4 frame_v, int tile, vec2 turned,
+                 out RayProfile rp, out float front, out float back)
 {
   vec3 d = cross(frame_u.xyz, frame_v.xyz);
   float extent = frame_u.w;
-  rp.extent = extent;
-  rp.along = max(dot(ray, d), 0.1);
-  rp.offset_d = dot(offset, d) / scale;
+#if RAY_PARTS == 1
+  float along = 1.0, offset_d = 0.0;
+  vec2 local = turned, drift = vec2(0.0);
+#else
+  float along = max(dot(ray, d), 0.1);
+  float offset_d = dot(offset, d) / scale;
   vec2 local = vec2(dot(offset, frame_u.xyz), dot(offset, frame_v.xyz)) / (scale * extent);
   vec2 drift = vec2(dot(ray, frame_u.xyz), dot(ray, frame_v.xyz)) / extent;
+#endif
   front = 1e30;
   back = -1e30;
   for (int j = 0; j < RAY_PARTS; j++) {
-    float a = part_low(rp, j), b = part_low(rp, j + 1);
-    vec2 at = local + ((0.5 * (a + b) - rp.offset_d) / rp.along) * drift;
+    float middle = extent * (-1.0 + (2.0 * float(j) + 1.0) / float(RAY_PARTS));
+    vec2 at = local + ((middle - offset_d) / along) * drift;
     /* The depth slices (knots at -E + 2E (k + 1) / DEPTH_SLICES) this part's range reads. */
     int first = max(j * DEPTH_SLICES / RAY_PARTS - 1, 0);
     int last = min((j + 1) * DEPTH_SLICES / RAY_PARTS, DEPTH_SLICES - 1);
-    rp.part[j] = impostor_profile_slices(camera_impostors, P.camera_atlas, tile, P.layers.x, 0.5 * at + 0.5, extent,
-                                         first, last);
+    Profile q = impostor_profile_slices(camera_impostors, P.camera_atlas, tile, P.layers.x, 0.5 * at + 0.5, extent,
+                                        first, last);
     if (any(greaterThan(abs(at), vec2(1.0)))) {
-      rp.part[j].od = 0.0;
+      q.od = 0.0;
     }
-    Profile q = rp.part[j];
-    rp.start[j] = profile_before(q, a);
-    rp.in_front[j] = (j == 0) ? 0.0 : rp.in_front[j - 1] + profile_before(rp.part[j - 1], a) - rp.start[j - 1];
-    if (q.od > 0.0 && q.back > a && q.front < b) {
-      front = min(front, (max(q.front, a) - rp.offset_d) / rp.along);
-      back = max(back, (min(q.back, b) - rp.offset_d) / rp.along);
+    /* A constant trip count, so that both loops unroll and the ramps stay in registers. */
+    for (int i = 0; i < RAY_RAMPS / RAY_PARTS; i++) {
+      int r = j * (RAY_RAMPS / RAY_PARTS) + i;
+      int k = r * DEPTH_SLICES / RAY_RAMPS;
+      float lo = max(extent * (-1.0 + 2.0 * float(r) / float(RAY_RAMPS)), q.front);
+      float hi = min(extent * (-1.0 + 2.0 * float(r + 1) / float(RAY_RAMPS)), q.back);
+      bool filled = q.od > 0.0 && hi > lo;
+      rp.od[r] = filled ? (slice_before(q, k, hi) - slice_before(q, k, lo)) / along : 0.0;
+      rp.start[r] = (lo - offset_d) / along;
+      rp.rate[r] = along / max(hi - lo, 1e-30);
+      front = filled ? min(front, rp.start[r]) : front;
+      back = filled ? max(back, (hi - offset_d) / along) : back;
     }
   }
   return back > front;
@@ -145,32 +157,20 @@ void main()
   camera_ray(P.inverse_view_projection, P.viewport.xy, gl_FragCoord.xy, r.origin, r.direction, ray_length);
   vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 0);
   vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 1);
-#if RAY_PARTS == 1
-  vec2 local = ray_impostor_local(r.origin, r.direction, r0.xyz, r0.w, frame_u, frame_v, r.t_centre);
-  if (any(greaterThan(abs(local), vec2(1.0)))) {
-    discard;
-  }
-  RayProfile profile;
-  profile.part[0] = impostor_profile(camera_impostors, P.camera_atlas, camera_tile, P.layers.x,
-                                     0.5 * local + 0.5, frame_u.w);
-  profile.start[0] = 0.0;
-  profile.in_front[0] = 0.0;
-  profile.extent = frame_u.w;
-  profile.offset_d = 0.0;
-  profile.along = 1.0;
-  float front = profile.part[0].front, back = profile.part[0].back;
-  if (profile.part[0].od <= 0.0) {
-    discard;
-  }
-#else
   r.t_centre = dot(r0.xyz - r.origin, r.direction);
-  RayProfile profile;
-  float front, back;
-  if (!ray_profile(r.origin + r.t_centre * r.direction - r0.xyz, r.direction, r0.w, frame_u, frame_v, camera_tile,
-                   profile, front, back)) {
+  vec2 turned = vec2(0.0);
+#if RAY_PARTS == 1
+  turned = ray_impostor_local(r.origin, r.direction, r0.xyz, r0.w, frame_u, frame_v, r.t_centre);
+  if (any(greaterThan(abs(turned), vec2(1.0)))) {
     discard;
   }
 #endif
+  RayProfile profile;
+  float front, back;
+  if (!ray_profile(r.origin + r.t_centre * r.direction - r0.xyz, r.direction, r0.w, frame_u, frame_v, camera_tile,
+                   turned, profile, front, back)) {
+    discard;
+  }
   r.origin_depth = dot(P.depth_row, vec4(r.origin, 1.0));
   r.depth_per_t = dot(P.depth_row.xyz, r.direction);
   /* Within the froxels' [near, far] too, so that the material and total optical depth targets
