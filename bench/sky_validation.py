@@ -228,6 +228,60 @@ def fit(truths, directions):
     return k, c, errors
 
 
+def stored_truths(cases):
+    """{(case name, tag): (stored Cycles image, its seed noise)} from tests/data/sky_<case>.npz."""
+    truths = {}
+    for case in cases:
+        stored = np.load(DATA / f"sky_{case.name}.npz")
+        for index, tag in enumerate(("world", "sun_world")):
+            truths[(case.name, tag)] = (stored[tag], float(stored["noise"][index]))
+    return truths
+
+
+def split_errors(case, truths, constants):
+    """{(tag, k, c'): continuous reference with the split sky (core/sky.py) vs Cycles}; c' None:
+    the model without the split at SKY_ANISOTROPY_SCALE."""
+    shot = shot_of(case)
+    particles = expand_particles(configs.cloud_blocks(case))
+    view = shot_view(shot)
+    sun = render_continuous(particles, shot.lights(), view)
+    errors = {}
+    for k, c in constants:
+        world = sky_lights(np.asarray(WORLD_COLOUR), SKY_DIRECTIONS, k, SKY_ANISOTROPY_SCALE, c)
+        sky = render_continuous(particles, world, view)
+        both = np.concatenate([sun[..., :3] + sky[..., :3], sun[..., 3:]], axis=-1)
+        errors[("world", k, c)] = error(sky, truths[(case.name, "world")][0])
+        errors[("sun_world", k, c)] = error(both, truths[(case.name, "sun_world")][0])
+    print(f"{case.name} (split): " + ", ".join(f"{t} k {k} c' {c}: {100 * e:.1f} %" for (t, k, c), e in errors.items()),
+          flush=True)
+    return errors
+
+
+def split_fit(split_scales, split_ks):
+    """The delta-Eddington split's c' (and k) fitted on the forward cloud against the stored Cycles
+    results (no Cycles run), then the continuous reference's errors on every cloud, before (no
+    split) and after, and the GPU's (VOLUME) at the fitted constants."""
+    cases = FIT_CASES + ANISOTROPY_CASES + HELD_OUT
+    truths = stored_truths(cases)
+    forward = split_errors(ANISOTROPY_CASES[0], truths, [(k, c) for k in split_ks for c in split_scales])
+    k, c = min(((k, c) for k in split_ks for c in split_scales),
+               key=lambda kc: sum(forward[(t, *kc)] ** 2 for t in ("world", "sun_world")))
+    print(f"split fit on {ANISOTROPY_CASES[0].name}: k {k}, c' {c}", flush=True)
+    renderer = CloudRenderer()
+    for case in cases:
+        errors = split_errors(case, truths, [(SKY_OPTICAL_DEPTH_SCALE, None), (k, c)])
+        shot, blocks = shot_of(case), configs.cloud_blocks(case)
+        view = shot_view(shot)
+        for split in (None, c):
+            world = sky_lights(np.asarray(WORLD_COLOUR), SKY_DIRECTIONS, k if split else SKY_OPTICAL_DEPTH_SCALE,
+                               SKY_ANISOTROPY_SCALE, split)
+            gpu = [error(renderer.render(blocks, world if t == "world" else shot.lights() + world, view,
+                                         SETTINGS).image, truths[(case.name, t)][0]) for t in ("world", "sun_world")]
+            model = [errors[(t, k if split else SKY_OPTICAL_DEPTH_SCALE, split)] for t in ("world", "sun_world")]
+            print(f"| {case.name} | {'split' if split else 'before'} | {100 * model[0]:.1f} % | {100 * gpu[0]:.1f} % "
+                  f"| {100 * model[1]:.1f} % | {100 * gpu[1]:.1f} % |", flush=True)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--work", default="/tmp/impostor_sky")
@@ -239,6 +293,10 @@ def main(argv=None):
     parser.add_argument("--size", type=int, default=128, help="--cost: image size in pixels")
     parser.add_argument("--map-scales", type=float, nargs="*", default=None,
                         help="only the sky light maps' window scales against the stored Cycles results")
+    parser.add_argument("--split", type=float, nargs="*", default=None,
+                        help="only the delta-Eddington split's c' values to fit on the forward cloud (stored Cycles results)")
+    parser.add_argument("--split-k", type=float, nargs="*", default=[SKY_OPTICAL_DEPTH_SCALE],
+                        help="--split: the k values to fit with it")
     parser.add_argument("--main-tree", default=None,
                         help="--cost: also time the package copy there (git -C main archive main | tar -x -C DIR)")
     args = parser.parse_args(argv)
@@ -250,6 +308,9 @@ def main(argv=None):
         return
     if args.map_scales:
         map_scales(args.map_scales)
+        return
+    if args.split:
+        split_fit(args.split, args.split_k)
         return
     cases = FIT_CASES + ANISOTROPY_CASES + HELD_OUT
     truths, blender = cycles_images(cases, work, args.samples)

@@ -18,7 +18,7 @@ from .octaves import octave_scattering
 from .optics import SMOOTH_PEAK, LightDepthGrid, checked_lights, henyey_greenstein
 from .rays import camera_rays, iter_tile_hits, ray_ends
 from .reference_discrete import particle_arrays
-from .sky import light_terms
+from .sky import forward_radiance, forward_scattering, light_terms, split_anisotropy, split_fraction
 from .supersample import pixel_averaged
 
 # Longest piece one set of nodes covers, in particle radii and in optical depth: the light
@@ -44,19 +44,53 @@ def _render_lit(particles, lights, view, scene_depth, samples_per_segment, octav
     scaled (0: isotropic), the octaves applied to each."""
     groups = {}
     for light in lights:
-        groups.setdefault(light_terms(light), []).append(light)
-    suns = groups.pop((1.0, 1.0), [])
+        groups.setdefault(_sky_group(light), []).append(light)
+    suns = groups.pop((1.0, 1.0, False), [])
     anisotropy, albedo = _cloud_optics(particles)
 
-    def lit(group, od_scale=1.0, g_scale=1.0):
-        gather = partial(_gather, octaves=octaves, view=view, optics=(anisotropy * g_scale, albedo))
-        return _render_continuous(particles, group, view, scene_depth, samples_per_segment, gather,
+    def lit(group, od_scale=1.0, g_scale=1.0, split=False):
+        these = _split_particles(particles) if split else particles
+        gather = partial(_gather, octaves=octaves, view=view, optics=(_cloud_optics(these)[0] * g_scale, albedo))
+        return _render_continuous(these, group, view, scene_depth, samples_per_segment, gather,
                                   od_scale, g_scale)
 
     image = lit(suns)
-    for (od_scale, g_scale), group in groups.items():
-        image[..., :3] += lit(group, od_scale, g_scale)[..., :3]
+    for (od_scale, g_scale, split), group in groups.items():
+        image[..., :3] += lit(group, od_scale, g_scale, split)[..., :3]
+    image[..., :3] += _forward_delta(image[..., 3], lights, particles, scene_depth, octaves)
     return image
+
+
+def _sky_group(light):
+    """(optical depth scale, anisotropy scale, split) of a light (core/sky.py): a split sky light's
+    anisotropy scale is its split_anisotropy_scale, applied to g' (_split_particles)."""
+    od_scale, g_scale = light_terms(light)
+    split = getattr(light, "split_anisotropy_scale", None)
+    return (od_scale, g_scale, False) if split is None else (od_scale, float(split), True)
+
+
+def _split_particles(particles):
+    """The particles as the split sky lights see them (core/sky.py): g' for g, the albedo times
+    1 - f (the rest is the forward delta's)."""
+    p = particle_arrays(particles)
+    g = p["anisotropy"]
+    return dict(p, anisotropy=split_anisotropy(g), albedo=p["albedo"] * (1.0 - split_fraction(g))[:, None])
+
+
+def _forward_delta(alpha, lights, particles, scene_depth, octaves):
+    """(H, W, 3) the split's forward delta (core/sky.py forward_scattering) of the split sky lights'
+    world, from each ray's total optical depth (-log(1 - alpha)), with the cloud's mean g and
+    albedo; 0 where the ray ends on a scene surface (the world behind is hidden)."""
+    world = forward_radiance(lights)
+    if not np.any(world > 0):
+        return 0.0
+    anisotropy, albedo = _cloud_optics(particles)
+    tau = -np.log(np.maximum(1.0 - np.asarray(alpha, dtype=float), 1e-30))
+    delta = forward_scattering(tau, world, albedo, anisotropy, octaves if octaves is not None and octaves.count > 1
+                               else None)
+    if scene_depth is not None:
+        delta = np.where(np.isfinite(np.asarray(scene_depth, dtype=float))[..., None], 0.0, delta)
+    return delta
 
 
 def octave_samples(particles, lights, view, samples_per_segment=4):
