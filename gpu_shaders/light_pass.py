@@ -43,6 +43,9 @@ class LightMap:
     anisotropy_scale: float = 1.0
     slice_set: int = 0
     reversed: bool = False
+    # A sky light's delta-Eddington split (core.sky.SkyLight.split_anisotropy_scale): the VOLUME
+    # gather's scale of g' instead of anisotropy_scale's of g; None: no split (suns, PAPER).
+    split_anisotropy_scale: float = None
 
 
 @dataclass

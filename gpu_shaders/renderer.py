@@ -137,7 +137,8 @@ def _light_map(light_set, light, reversed_):
     scale, anisotropy = light_terms(light)
     direction = -light_set.direction if reversed_ else light_set.direction
     return replace(light_set, direction=direction, radiance=np.asarray(light.radiance, dtype=float),
-                   optical_depth_scale=scale, anisotropy_scale=anisotropy, reversed=bool(reversed_))
+                   optical_depth_scale=scale, anisotropy_scale=anisotropy, reversed=bool(reversed_),
+                   split_anisotropy_scale=getattr(light, "split_anisotropy_scale", None))
 
 
 class _Kept:

@@ -10,7 +10,9 @@
  * light (light_sides.glsl) fetches 1 per lookup, the column total: it takes its partner's
  * looked-up optical depth.
  * Multiple scattering (n octaves) fetches nothing more: n slice_light integrals of the same
- * looked-up optical depths per froxel and light. */
+ * looked-up optical depths per froxel and light. The sky's delta-Eddington split (core/sky.py)
+ * fetches nothing: its forward delta is a function of the ray's total optical depth, and the
+ * scene depth it needs (is the world behind?) is the occlusion's fetch. */
 
 #define OCCLUSION_ON 0.5
 #define MIN_TRANSMITTANCE 1e-4
@@ -78,6 +80,31 @@ vec4 octave_slice_light(float od, float a, float b)
   return lit;
 }
 
+/* int_0^tau e^-s e^-(a (tau - s)) ds: the world's light the split's forward delta carries along
+ * a ray of total optical depth tau, light extinction scaled by a (core/sky.py forward_transport). */
+float forward_transport(float tau, float a)
+{
+  return (abs(1.0 - a) < 1e-6) ? tau * exp(-tau) : exp(-a * tau) * (1.0 - exp(-(1.0 - a) * tau)) / (1.0 - a);
+}
+
+/* The forward delta per unit W f albedo, summed over the octaves (core/sky.py forward_scattering):
+ * octave i with energy (b albedo)^i and extinction a^i, as octave_phase and octave_slice_light. */
+vec3 octave_forward(float tau, vec3 albedo)
+{
+  vec3 total = vec3(forward_transport(tau, 1.0));
+  vec3 energy = vec3(1.0);
+  float extinction = 1.0;
+  for (int i = 1; i < MAX_OCTAVES; i++) {
+    if (float(i) >= P.octaves.model.x) {
+      break;
+    }
+    energy *= P.octaves.model.z * albedo;
+    extinction *= P.octaves.model.y;
+    total += energy * forward_transport(tau, extinction);
+  }
+  return total;
+}
+
 void main()
 {
   ivec2 pixel = ivec2(gl_FragCoord.xy);
@@ -87,10 +114,12 @@ void main()
   float origin_depth = dot(P.depth_row, vec4(origin, 1.0));
   float depth_per_t = dot(P.depth_row.xyz, ray);
   float t_end = ray_length;
+  bool world_behind = true;   /* no scene surface behind the cloud: the split's forward delta sees the world */
   if (P.froxels.w > OCCLUSION_ON) {
     /* The image pixel under this grid texel's centre. */
-    t_end = min(t_end, (texelFetch(scene_depth, ivec2(gl_FragCoord.xy * P.grid.x), 0).r - origin_depth)
-                           / depth_per_t);
+    float surface = texelFetch(scene_depth, ivec2(gl_FragCoord.xy * P.grid.x), 0).r;
+    world_behind = surface >= OPEN_SCENE_DEPTH;
+    t_end = min(t_end, (surface - origin_depth) / depth_per_t);
   }
   int slices = int(P.viewport.z);
   int plain = int(P.light_order.x), reversed = int(P.light_order.y);
@@ -158,17 +187,30 @@ void main()
   vec3 colour = vec3(0.0);
   vec3 albedo = material.rgb * weight;
   float g = clamp(material.a * weight, -0.999, 0.999);
+  /* The sky's delta-Eddington split (core/sky.py): a split light (light_sides z 1) takes 1 - f of
+   * its light with g' = g / (1 + g); f = g^2 goes to the forward delta below (0 for g <= 0). */
+  float forward_f = (g > 0.0) ? g * g : 0.0;
+  float split_g = (g > 0.0) ? g / (1.0 + g) : g;
   for (int light = 0; light < plain; light++) {
     /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light (core/sky.py). */
-    colour += octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, false), -ray),
-                           g * P.lights[5 * light + 4].w, albedo, lit[light]);
+    bool split = P.light_sides[light].z > 0.5;
+    colour += (split ? 1.0 - forward_f : 1.0)
+            * octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, false), -ray),
+                           (split ? split_g : g) * P.lights[5 * light + 4].w, albedo, lit[light]);
   }
 #ifdef REVERSED_LIGHTS
   for (int r = 0; r < reversed; r++) {
     int light = reversed_slot(r);
-    colour += octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, true), -ray),
-                           g * P.lights[5 * light + 4].w, albedo, lit[light]);
+    bool split = P.light_sides[light].z > 0.5;
+    colour += (split ? 1.0 - forward_f : 1.0)
+            * octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, true), -ray),
+                           (split ? split_g : g) * P.lights[5 * light + 4].w, albedo, lit[light]);
   }
 #endif
+  /* The forward delta: W f albedo x the ray's transport (albedo: the factor below). Where a
+   * surface ends the ray the world behind is hidden (0, as the continuous reference). */
+  if (world_behind) {
+    colour += P.forward.rgb * forward_f * octave_forward(total, albedo);
+  }
   volume_out = vec4(colour * material.rgb * weight, opacity(total));
 }

@@ -15,8 +15,10 @@ import numpy as np
 
 from ..core.model import CloudError
 from ..core.octaves import SINGLE
+from ..core.sky import forward_radiance
 from .gather_pass import _LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights
 from .light_pass import MAX_COLOR_SLOTS, light_sides, light_slots, total_bank
+from .scene_depth_pass import EMPTY_DEPTH
 from .textures import float_texture, quad_batch, shader_source, uniform_block, vec4
 from .volume_pass import MAX_VOLUME_SLICES
 
@@ -30,6 +32,7 @@ struct IntegrateParams {{
   vec4 froxels;            /* near, far, light slices S, occlusion on */
   vec4 bank_atlas;         /* the light banks' Atlas (textures.py) */
   vec4 grid;               /* image pixels per slice-grid texel, -, -, - */
+  vec4 forward;            /* the split sky's world radiance W (core/sky.py forward_radiance), - */
 {LIGHT_UNIFORMS}}};
 """
 
@@ -43,6 +46,7 @@ def _shader(total_bank=None):
     info.uniform_buf(0, "IntegrateParams", "P")
     define_lights(info, total_bank)
     info.define("MAX_VOLUME_SLICES", str(MAX_VOLUME_SLICES))
+    info.define("OPEN_SCENE_DEPTH", f"{0.5 * EMPTY_DEPTH:.1e}")   # no surface behind: the world is seen
     samplers = [f"froxels{k}" for k in range(MAX_VOLUME_SLICES // 4)] + ["material", "scene_depth"]
     samplers += [f"bank{slot}" for slot in range(MAX_COLOR_SLOTS)]
     for slot, name in enumerate(samplers):
@@ -83,6 +87,17 @@ def light_records(maps, light_slices):
             vec4(light_map.radiance, z1), (size, light_map.slice_set * light_slices.passes,
                                            light_map.optical_depth_scale, light_map.anisotropy_scale)]
     return lights
+
+
+def split_sky(maps, records, sides):
+    """The delta-Eddington split of the sky lights (core/sky.py) into the uniform rows, in place:
+    a split light's record 4 w its split_anisotropy_scale (the scale of g') and its ``light_sides``
+    z 1. Returns the ``forward`` row: the split sky's world radiance W (its forward delta's)."""
+    for slot, light_map in zip(light_slots(maps, MAX_LIGHTS), maps):
+        if light_map.split_anisotropy_scale is not None:
+            records[_LIGHT_RECORDS * slot + 4, 3] = light_map.split_anisotropy_scale
+            sides[slot, 2] = 1.0
+    return (*forward_radiance(maps), 0.0)
 
 
 class VolumeIntegratePass:
@@ -141,12 +156,13 @@ class VolumeIntegratePass:
         """Draw the integration into the bound (grid-sized) framebuffer."""
         view_matrix = np.asarray(view.view_matrix, dtype=float)
         view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
+        records, sides = light_records(maps, light_slices), light_sides(maps, MAX_LIGHTS)
+        forward = split_sky(maps, records, sides)
         params = uniform_block(
             np.linalg.inv(view_projection), -view_matrix[2], (*froxels.grid, froxels.slices, len(maps)),
             (froxels.near, froxels.far, light_slices.slices if maps else 1, float(scene_depth is not None)),
             light_slices.atlas.glsl() if maps else np.ones(4), (float(froxels.grid_scale), 0.0, 0.0, 0.0),
-            light_records(maps, light_slices), octaves.uniform(),
-            light_sides(maps, MAX_LIGHTS))
+            forward, records, octaves.uniform(), sides)
         gpu.state.depth_test_set("NONE")
         gpu.state.blend_set("NONE")
         shader = self._shader
