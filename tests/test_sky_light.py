@@ -13,11 +13,13 @@ import pytest
 
 from impostor_clouds import api, scene_bridge
 from impostor_clouds.core.model import CloudError, RenderSettings, SunLight, View
+from impostor_clouds.core.octaves import FITTED
 from impostor_clouds.core.particles import axis_rotation_matrix, expand_particles, single_particle_blocks
 from impostor_clouds.core.reference_continuous import render_continuous
-from impostor_clouds.core.sky import (DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_OPTICAL_DEPTH_SCALE, SkyLight,
+from impostor_clouds.core.sky import (DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_OPTICAL_DEPTH_SCALE,
+                                      SKY_SPLIT_ANISOTROPY_SCALE, SkyLight, forward_radiance, forward_scattering,
                                       shared_slice_sets, sky_directions, sky_lights, slice_set_count,
-                                      world_radiance)
+                                      split_anisotropy, split_fraction, world_radiance)
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from image_measures import relative_rmse
 from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
@@ -40,8 +42,10 @@ def test_sky_lights_share_the_sphere_and_black_gives_none():
         assert np.allclose(np.sum(directions, axis=0), 0.0)   # balanced: no side gets more sky
     # Unattenuated, isotropic phase 1 / (4 pi): the lights sum to the world's radiance.
     assert np.allclose(sum(light.radiance for light in lights) / (4 * np.pi), WORLD)
-    assert all((light.optical_depth_scale, light.anisotropy_scale) == (SKY_OPTICAL_DEPTH_SCALE, SKY_ANISOTROPY_SCALE)
-               for light in lights)
+    assert all((light.optical_depth_scale, light.anisotropy_scale, light.split_anisotropy_scale)
+               == (SKY_OPTICAL_DEPTH_SCALE, SKY_ANISOTROPY_SCALE, SKY_SPLIT_ANISOTROPY_SCALE) for light in lights)
+    assert np.allclose(forward_radiance(lights + [SUN]), WORLD)      # the split sky's world; the sun is not
+    assert np.allclose(forward_radiance(sky_lights(WORLD, split_anisotropy_scale=None)), 0.0)
     assert sky_lights(np.zeros(3)) == []
     with pytest.raises(CloudError, match="world"):
         world_radiance((0.1, float("nan"), 0.1))
@@ -192,23 +196,27 @@ def test_a_black_world_leaves_the_image_and_a_grey_one_lights_the_underside():
 
 # Relative RMSE over the covered pixels, (world only, sun + world), measured at 64x64 (llvmpipe,
 # 4.5 and 5.3; Cycles 4.5.17, 2 x 256 samples, seed noise 2.8 / 1.4 % and 3.3 / 2.5 %). GPU:
-# sparse 4.8 / 3.3 %, sparse g 0.5 (held out of the fit) 17.5 / 13.2 % (13.1 / 12.2 % and 24.7 /
-# 20.9 % before the ray profiles and the cubic light-slice lookup); the continuous reference with
-# the same sky (the model's own error), sparse: 4.3 / 2.3 %, g 0.5: 17.5 / 12.9 %. Bounds: those
-# plus 15 %.
-CYCLES_BOUNDS = {("sparse", "gpu"): (0.056, 0.038), ("sparse_g0.5", "gpu"): (0.202, 0.152),
-                 ("sparse", "continuous"): (0.050, 0.027)}
+# sparse 4.8 / 3.3 %; with the sky's delta-Eddington split (core/sky.py) forward g 0.8 (the split's
+# c' fit) 12.0 / 7.8 % and sparse g 0.5 (held out) 9.9 / 7.7 % (30.6 / 12.8 % and 17.5 / 13.2 %
+# without it); the continuous reference with the same sky (the model's own error): sparse 4.3 /
+# 2.3 %, forward 11.7 / 5.7 %, g 0.5 9.4 / 7.0 %. Bounds: those plus 15 %. Without the split
+# (PLAIN_CYCLES_ERRORS, measured) the world-only bounds fail: the tests check that they would.
+CYCLES_BOUNDS = {("sparse", "gpu"): (0.056, 0.038), ("sparse_g0.5", "gpu"): (0.114, 0.089),
+                 ("forward_g0.8", "gpu"): (0.138, 0.090), ("sparse", "continuous"): (0.050, 0.027),
+                 ("forward_g0.8", "continuous"): (0.135, 0.066)}
+PLAIN_CYCLES_ERRORS = {"sparse_g0.5": 0.175, "forward_g0.8": 0.306}
 
 
-@pytest.mark.slow   # 10 s (sparse: the continuous reference too)
-@pytest.mark.parametrize("case_name", ["sparse", "sparse_g0.5"])
+@pytest.mark.slow   # 10 s (sparse and forward: the continuous reference too)
+@pytest.mark.parametrize("case_name", ["sparse", "sparse_g0.5", "forward_g0.8"])
 def test_sky_against_the_stored_cycles_render(case_name):
     from impostor_clouds.bench import metrics, sky_validation
     from impostor_clouds.bench.run import shot_view
 
     stored = np.load(DATA / f"sky_{case_name}.npz")
     meta = json.loads(str(stored["meta"]))
-    case = next(c for c in sky_validation.FIT_CASES + sky_validation.HELD_OUT if c.name == case_name)
+    case = next(c for c in sky_validation.FIT_CASES + sky_validation.ANISOTROPY_CASES + sky_validation.HELD_OUT
+                if c.name == case_name)
     shot = sky_validation.shot_of(case)
     world = sky_lights(np.asarray(meta["world_colour"]))
     lights = {"world": world, "sun_world": shot.lights() + world}
@@ -216,7 +224,7 @@ def test_sky_against_the_stored_cycles_render(case_name):
     view = shot_view(shot)
     renderer = CloudRenderer()
     methods = {"gpu": lambda these: renderer.render(blocks, these, view, sky_validation.SETTINGS).image}
-    if case_name == "sparse":
+    if case_name != "sparse_g0.5":
         methods["continuous"] = lambda these: render_continuous(expand_particles(blocks), these, view)
     for method, render in methods.items():
         errors = [metrics.image_errors(render(lights[tag]), stored[tag])["rel_rmse_covered"]
@@ -224,6 +232,41 @@ def test_sky_against_the_stored_cycles_render(case_name):
         print(f"{case_name}, {method} vs Cycles (world, sun + world): {errors}")
         bounds = CYCLES_BOUNDS[(case_name, method)]
         assert errors[0] < bounds[0] and errors[1] < bounds[1], (method, errors, bounds)
+    if case_name in PLAIN_CYCLES_ERRORS:
+        # The model without the split fails the world-only bound by far (a wrong model fails).
+        plain = sky_lights(np.asarray(meta["world_colour"]), split_anisotropy_scale=None)
+        error = metrics.image_errors(methods["gpu"](plain), stored["world"])["rel_rmse_covered"]
+        print(f"{case_name}, GPU without the split vs Cycles (world): {error}")
+        assert error == pytest.approx(PLAIN_CYCLES_ERRORS[case_name], abs=0.01)
+        assert error > 1.4 * CYCLES_BOUNDS[(case_name, "gpu")][0]
+
+
+@pytest.mark.slow   # the continuous reference of the forward cloud: about 5 s
+def test_the_split_sky_on_the_gpu_against_the_continuous_reference():
+    """The forward cloud (g 0.8, backlit), world only: the VOLUME gather with the split against
+    the continuous reference with the same split sky, as close as the sun alone is (the split adds
+    no error of its own); the PAPER gather keeps the plain model (core/sky.py)."""
+    from impostor_clouds.bench import sky_validation
+    from impostor_clouds.bench.run import shot_view
+
+    case = sky_validation.ANISOTROPY_CASES[0]
+    shot = sky_validation.shot_of(case)
+    blocks, view = sky_validation.configs.cloud_blocks(case), shot_view(shot)
+    particles = expand_particles(blocks)
+    renderer = CloudRenderer()
+    errors = {}
+    for name, lights in (("split", sky_lights(WORLD)), ("plain", sky_lights(WORLD, split_anisotropy_scale=None)),
+                         ("sun", shot.lights())):
+        image = renderer.render(blocks, lights, view, sky_validation.SETTINGS).image
+        errors[name] = relative_rmse(image, render_continuous(particles, lights, view))
+    paper = replace(sky_validation.SETTINGS, gather_mode="PAPER")
+    split_paper = renderer.render(blocks, sky_lights(WORLD), view, paper).image
+    plain_paper = renderer.render(blocks, sky_lights(WORLD, split_anisotropy_scale=None), view, paper).image
+    print(f"GPU (VOLUME) against the continuous reference, forward cloud: {errors}")
+    # Measured (64x64, llvmpipe, 4.5 and 5.3): split 0.047, plain 0.057, the sun alone 0.074;
+    # bound: the split's + 15 %.
+    assert errors["split"] < 0.047 * 1.15 and errors["split"] < errors["sun"]
+    assert np.array_equal(split_paper, plain_paper)
 
 
 @pytest.mark.usefixtures("addon")
@@ -391,3 +434,70 @@ def test_turning_the_sun_object_leaves_the_sky_slices():
     _, turned = api.render_frame(scene, antialias=1)
     counters = turned["counters"]
     assert (counters["light"], counters["light_passes"], counters["sky_light_passes"]) == ("ran", 1, 0)
+
+
+# -- the delta-Eddington split of the sky's phase (core/sky.py) -------------------------------------
+
+
+def test_the_split_keeps_hg_moments_and_its_forward_transport_is_the_integral():
+    """f = g^2, g' = g / (1 + g): f + (1 - f) g' = g (the first moment), 0 and g itself for g <= 0;
+    forward_transport against Gauss-Legendre quadrature of int e^-s e^-(a (tau - s)) ds."""
+    from impostor_clouds.core.sky import forward_transport
+
+    g = np.array([-0.5, 0.0, 0.3, 0.8, 0.95])
+    f, g_split = split_fraction(g), split_anisotropy(g)
+    assert np.allclose(f[:2], 0.0) and np.allclose(g_split[:2], g[:2])
+    assert np.allclose(f + (1 - f) * g_split, g)
+    nodes, weights = np.polynomial.legendre.leggauss(32)
+    s = 0.5 * (nodes + 1.0)
+    for tau in (0.01, 1.0, 7.0):
+        for a in (1.0, 0.3, 0.09):
+            quadrature = 0.5 * tau * np.sum(weights * np.exp(-s * tau) * np.exp(-a * (tau - s * tau)))
+            assert forward_transport(tau, a) == pytest.approx(quadrature, rel=1e-9)
+
+
+def _anisotropic_blocks(g):
+    return replace(cloud_blocks(), anisotropy=np.full(40, g))
+
+
+@pytest.mark.parametrize("g", [0.0, -0.3])
+def test_an_isotropic_or_backward_cloud_is_unchanged_by_the_split(g):
+    """f = 0 for g <= 0: the split sky gives the plain model's very image (the same g scale), on
+    the GPU (VOLUME) and in the continuous reference."""
+    blocks, view = _anisotropic_blocks(g), view_of("PERSP", size=32, eye=(0.5, -6.0, 1.0))
+    plain = sky_lights(WORLD, split_anisotropy_scale=None)
+    split = sky_lights(WORLD, anisotropy_scale=SKY_ANISOTROPY_SCALE, split_anisotropy_scale=SKY_ANISOTROPY_SCALE)
+    renderer = CloudRenderer()
+    settings = RenderSettings(slices=16)
+    images = [renderer.render(blocks, lights, view, settings).image for lights in (plain, split)]
+    assert np.array_equal(images[0], images[1])
+    few = single_particle_blocks([[0.0, 0.0, 0.0], [0.3, 0.1, 0.2]], [0.5, 0.4], [1.5, 2.0], (0.9, 0.8, 0.7), g)
+    references = [render_continuous(expand_particles(few), lights, view) for lights in (plain, split)]
+    np.testing.assert_allclose(references[0], references[1], rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("multiple_scattering", [False, True])
+def test_the_forward_delta_is_the_world_behind_the_ray(multiple_scattering):
+    """g = 0.8: a wall behind the cloud hides the world, which takes exactly the forward delta
+    W f albedo x transport(tau) away (tau from alpha; with the octaves, each octave's), on the GPU
+    and in the continuous reference; the split lights' own part is unchanged by the wall."""
+    g, albedo = 0.8, np.array([0.9, 0.8, 0.7])
+    view = view_of("PERSP", size=32, eye=(0.5, -6.0, 1.0))
+    wall = np.full((32, 32), 40.0)
+    lights = sky_lights(WORLD)
+    octaves = FITTED if multiple_scattering else None
+    blocks = single_particle_blocks([[0.0, 0.0, 0.0], [0.3, 0.1, 0.2]], [0.6, 0.5], [1.5, 3.0], tuple(albedo), g)
+    settings = RenderSettings(slices=16, multiple_scattering=multiple_scattering)
+    renderer = CloudRenderer()
+    gpu = [renderer.render(blocks, lights, view, settings, scene_depth=d).image for d in (None, wall)]
+    cpu = [render_continuous(expand_particles(blocks), lights, view, scene_depth=d, octaves=octaves)
+           for d in (None, wall)]
+    for name, (open_, walled) in (("gpu", gpu), ("continuous", cpu)):
+        assert np.array_equal(open_[..., 3], walled[..., 3]), name
+        tau = -np.log1p(-open_[..., 3].astype(float))
+        expected = forward_scattering(tau, WORLD, albedo, g, octaves)
+        covered = open_[..., 3] > 0.01
+        assert covered.sum() > 50
+        np.testing.assert_allclose((open_ - walled)[covered, :3], expected[covered], rtol=2e-3, atol=1e-6,
+                                   err_msg=name)
+        assert np.all(expected[covered] > 0.02 * open_[covered, :3])      # the delta is a visible part
