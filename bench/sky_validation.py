@@ -6,11 +6,15 @@ direction sets; reports the GPU image's errors at the fitted constants, on those
 held-out one (g = 0.5), and writes the Cycles results the tests keep (tests/data/sky_<case>.npz,
 with this script's settings). Cycles renders already in ``--work`` from the same job are reused
 (16 Cycles renders: about 6 minutes on 2 shared cores; the fits about 3 minutes per direction
-set). ``--cost``: only the frame times of sun + world (opposite sky lights sharing a slice set,
-and a set per sky light) as ratios to the sun alone, for a still frame, a frame with the sun
+set). ``--split C [C ...]``: the sky's delta-Eddington split (core/sky.py): its c' (and with
+``--split-k`` k) fitted on the forward cloud against the stored Cycles results, then every cloud
+before and after (continuous reference and GPU; seconds, no Cycles run). ``--cost``: only the
+frame times of sun + world (opposite sky lights sharing a slice set, the plain model without the
+split, and a set per sky light) as ratios to the sun alone, for a still frame, a frame with the sun
 turned and a full frame (with ``--main-tree``, a copy of main's package too).
 
     .venv-5.3/bin/python bench/sky_validation.py [--work DIR] [--samples 256] [--store] [--sets 6 4 2]
+    .venv-5.3/bin/python bench/sky_validation.py --split 0.6 0.7 0.8 0.85 0.9 1.0 1.2 1.4 [--split-k 0.9 1 1.1]
     .venv-5.3/bin/python bench/sky_validation.py --cost [--size 128] [--sets 6] [--main-tree /tmp/s_main]
 """
 
@@ -32,7 +36,8 @@ import numpy as np
 
 from ..core.particles import expand_particles
 from ..core.reference_continuous import render_continuous
-from ..core.sky import DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE, sky_lights
+from ..core.sky import (DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE,
+                        SKY_SPLIT_ANISOTROPY_SCALE, sky_lights)
 from ..gpu_shaders.renderer import CloudRenderer
 from ..gpu_start import ensure_gpu
 from . import configs, cycles_reference, metrics
@@ -91,8 +96,10 @@ def cycles_images(cases, work, samples):
     return images, blender
 
 
-def lights_of(tag, shot, directions, scale, anisotropy_scale):
-    sky = sky_lights(np.asarray(WORLD_COLOUR), directions, scale, anisotropy_scale)
+def lights_of(tag, shot, directions, scale, anisotropy_scale, split=None):
+    """The lights of ``tag``; ``split``: the sky's delta-Eddington c' (None: the plain model, which
+    ``fit`` fits)."""
+    sky = sky_lights(np.asarray(WORLD_COLOUR), directions, scale, anisotropy_scale, split)
     return sky if tag == "world" else shot.lights() + sky
 
 
@@ -118,7 +125,9 @@ def _renderer_class(main_tree):
 def _renderers(shot, directions, main_tree):
     """{configuration: (lights, renderer class, share the sky's slice sets)}."""
     sun, sky = shot.lights(), sky_lights(np.asarray(WORLD_COLOUR), directions)
+    plain = sky_lights(np.asarray(WORLD_COLOUR), directions, split_anisotropy_scale=None)
     configurations = {"world off": (sun, CloudRenderer, True), "world on": (sun + sky, CloudRenderer, True),
+                      "world on, no split": (sun + plain, CloudRenderer, True),
                       "world on, six sets": (sun + sky, CloudRenderer, False)}
     if main_tree is not None:
         configurations["world on, main"] = (sun + sky, _renderer_class(main_tree), True)
@@ -152,11 +161,12 @@ def frame_times(blocks, shot, view, directions, main_tree=None, rounds=3, frames
     return {key: float(np.median(values)) for key, values in times.items()}
 
 
-def cost(sets, size, main_tree=None):
-    """Frame times on the sparse and dense clouds at ``size`` px, per direction set: the world
-    light on (shared slice sets), on with a set per sky light, and (``main_tree``) main's, each as
+def cost(sets, size, main_tree=None, names=None):
+    """Frame times on the sparse, dense and forward clouds (``names``: some of them) at ``size``
+    px, per direction set: the world light on (shared slice sets), on without the split, on with
+    a set per sky light, and (``main_tree``) main's, each as
     a ratio to the world off."""
-    for case in FIT_CASES:
+    for case in (c for c in FIT_CASES + ANISOTROPY_CASES if names is None or c.name in names):
         shot = shot_of(case).sized(size)
         blocks = configs.cloud_blocks(case)
         view = shot_view(shot)
@@ -166,8 +176,9 @@ def cost(sets, size, main_tree=None):
                 base = times[("world off", kind)]
                 ratios = ", ".join(f"{name} {times[(name, k)] / base:.2f}x" for name, k in times
                                    if k == kind and name != "world off")
+                split = times[("world on", kind)] / times[("world on, no split", kind)]
                 print(f"cost {case.name}, {len(directions)} directions, {size} px, {kind} frame (llvmpipe): "
-                      f"world off {base:.0f} ms; {ratios}", flush=True)
+                      f"world off {base:.0f} ms; {ratios}; the split over no split {split:.2f}x", flush=True)
 
 
 def map_scales(scales, rounds=3):
@@ -183,7 +194,8 @@ def map_scales(scales, rounds=3):
             renderer._sky_map_scale = float(scale)
             errors, light_ms = [], []
             for tag in ("world", "sun_world"):
-                lights = lights_of(tag, shot, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE, SKY_ANISOTROPY_SCALE)
+                lights = lights_of(tag, shot, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE, SKY_ANISOTROPY_SCALE,
+                                   SKY_SPLIT_ANISOTROPY_SCALE)
                 results = [renderer.render(blocks, lights, view, SETTINGS) for _ in range(rounds)]
                 errors.append(error(results[-1].image, stored[tag]))
                 light_ms.append(float(np.median([r.timings["light"] for r in results])))
@@ -291,6 +303,8 @@ def main(argv=None):
                         help="direction counts to fit (6, 4, 2)")
     parser.add_argument("--cost", action="store_true", help="only the frame-time ratios")
     parser.add_argument("--size", type=int, default=128, help="--cost: image size in pixels")
+    parser.add_argument("--cases", nargs="*", default=None,
+                        help="--cost: only these clouds (sparse, dense, forward_g0.8; default all)")
     parser.add_argument("--map-scales", type=float, nargs="*", default=None,
                         help="only the sky light maps' window scales against the stored Cycles results")
     parser.add_argument("--split", type=float, nargs="*", default=None,
@@ -304,7 +318,7 @@ def main(argv=None):
     work.mkdir(parents=True, exist_ok=True)
     ensure_gpu()
     if args.cost:
-        cost(args.sets, args.size, args.main_tree)
+        cost(args.sets, args.size, args.main_tree, args.cases)
         return
     if args.map_scales:
         map_scales(args.map_scales)

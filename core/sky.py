@@ -63,7 +63,8 @@ def sky_directions(free_lights):
     return next((d for d in DIRECTION_SETS if len(d) <= free_lights), ())
 
 
-# Anisotropy scale of the sky lights, fitted on the forward cloud (g 0.8, backlit): 0 (isotropic)
+# Anisotropy scale of the sky lights without the split (the PAPER gather's, and SkyLights made with
+# split_anisotropy_scale None), fitted on the forward cloud (g 0.8, backlit): 0 (isotropic)
 # 62.8 %, 0.5: 33.4 %, 0.6: 30.8 %, 0.7: 31.8 % relative RMSE against Cycles (uniform world, six
 # directions); held out, a sparse cloud of g 0.5: 37.3 % isotropic, 17.5 % at 0.6.
 SKY_ANISOTROPY_SCALE = 0.6
