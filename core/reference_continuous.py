@@ -39,9 +39,10 @@ def render_continuous(particles, lights, view, scene_depth=None, samples_per_seg
 
 
 def _render_lit(particles, lights, view, scene_depth, samples_per_segment, octaves):
-    """The suns' image plus, per (optical depth scale, anisotropy scale) of the sky lights
+    """The suns' image plus, per (optical depth scale, anisotropy scale, split) of the sky lights
     (core/sky.py), their light: the same integral with the light's optical depth scaled and g
-    scaled (0: isotropic), the octaves applied to each."""
+    scaled (0: isotropic), the octaves applied to each; split sky lights see the split's g' and
+    1 - f, and their world's forward delta is added (_forward_delta)."""
     groups = {}
     for light in lights:
         groups.setdefault(_sky_group(light), []).append(light)

@@ -7,7 +7,10 @@ world positions), taken linear between them and integrated exactly with the slic
 transmittance, times the transmittance in front of the slice. The scene depth ends the last
 slice at the surface. Albedo and anisotropy are the pixel's optical-depth-weighted means; HG
 phase per light, or with multiple scattering the octaves' (core/octaves.py: each octave scales the
-same looked-up light optical depths). Output: premultiplied RGBA (alpha 1 - exp(-sum od)).
+same looked-up light optical depths). The sky's delta-Eddington split (core/sky.py, ``split_sky``):
+split sky lights take 1 - f with g' = g / (1 + g), and where no scene surface is behind, the
+world's forward delta W f albedo x the ray's transport of its total optical depth is added.
+Output: premultiplied RGBA (alpha 1 - exp(-sum od)).
 """
 
 import gpu
