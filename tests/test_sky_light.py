@@ -241,11 +241,13 @@ def test_sky_against_the_stored_cycles_render(case_name):
         assert error > 1.4 * CYCLES_BOUNDS[(case_name, "gpu")][0]
 
 
-@pytest.mark.slow   # the continuous reference of the forward cloud: about 5 s
-def test_the_split_sky_on_the_gpu_against_the_continuous_reference():
+@pytest.mark.slow   # the continuous references of the forward cloud: 5 to 10 s
+@pytest.mark.parametrize("multiple_scattering", [False, True])
+def test_the_split_sky_on_the_gpu_against_the_continuous_reference(multiple_scattering):
     """The forward cloud (g 0.8, backlit), world only: the VOLUME gather with the split against
-    the continuous reference with the same split sky, as close as the sun alone is (the split adds
-    no error of its own); the PAPER gather keeps the plain model (core/sky.py)."""
+    the continuous reference with the same split sky (and the same octaves), closer than the sun
+    alone is (the split adds no error of its own); the PAPER gather keeps the plain model
+    (core/sky.py)."""
     from impostor_clouds.bench import sky_validation
     from impostor_clouds.bench.run import shot_view
 
@@ -253,19 +255,21 @@ def test_the_split_sky_on_the_gpu_against_the_continuous_reference():
     shot = sky_validation.shot_of(case)
     blocks, view = sky_validation.configs.cloud_blocks(case), shot_view(shot)
     particles = expand_particles(blocks)
+    settings = replace(sky_validation.SETTINGS, multiple_scattering=multiple_scattering)
+    octaves = FITTED if multiple_scattering else None
     renderer = CloudRenderer()
     errors = {}
     for name, lights in (("split", sky_lights(WORLD)), ("plain", sky_lights(WORLD, split_anisotropy_scale=None)),
                          ("sun", shot.lights())):
-        image = renderer.render(blocks, lights, view, sky_validation.SETTINGS).image
-        errors[name] = relative_rmse(image, render_continuous(particles, lights, view))
-    paper = replace(sky_validation.SETTINGS, gather_mode="PAPER")
+        image = renderer.render(blocks, lights, view, settings).image
+        errors[name] = relative_rmse(image, render_continuous(particles, lights, view, octaves=octaves))
+    paper = replace(settings, gather_mode="PAPER")
     split_paper = renderer.render(blocks, sky_lights(WORLD), view, paper).image
     plain_paper = renderer.render(blocks, sky_lights(WORLD, split_anisotropy_scale=None), view, paper).image
-    print(f"GPU (VOLUME) against the continuous reference, forward cloud: {errors}")
-    # Measured (64x64, llvmpipe, 4.5 and 5.3): split 0.047, plain 0.057, the sun alone 0.074;
-    # bound: the split's + 15 %.
-    assert errors["split"] < 0.047 * 1.15 and errors["split"] < errors["sun"]
+    print(f"GPU (VOLUME) against the continuous reference, forward cloud, octaves {multiple_scattering}: {errors}")
+    # Measured (64x64, llvmpipe, 4.5 and 5.3): split 0.047, plain 0.057, the sun alone 0.074; with
+    # the octaves 0.032, 0.036, 0.042. Bound: the split's + 15 %.
+    assert errors["split"] < (0.032 if multiple_scattering else 0.047) * 1.15 and errors["split"] < errors["sun"]
     assert np.array_equal(split_paper, plain_paper)
 
 
