@@ -6,11 +6,15 @@ direction sets; reports the GPU image's errors at the fitted constants, on those
 held-out one (g = 0.5), and writes the Cycles results the tests keep (tests/data/sky_<case>.npz,
 with this script's settings). Cycles renders already in ``--work`` from the same job are reused
 (16 Cycles renders: about 6 minutes on 2 shared cores; the fits about 3 minutes per direction
-set). ``--cost``: only the frame times of sun + world (opposite sky lights sharing a slice set,
-and a set per sky light) as ratios to the sun alone, for a still frame, a frame with the sun
+set). ``--split C [C ...]``: the sky's delta-Eddington split (core/sky.py): its c' (and with
+``--split-k`` k) fitted on the forward cloud against the stored Cycles results, then every cloud
+before and after (continuous reference and GPU; seconds, no Cycles run). ``--cost``: only the
+frame times of sun + world (opposite sky lights sharing a slice set, the plain model without the
+split, and a set per sky light) as ratios to the sun alone, for a still frame, a frame with the sun
 turned and a full frame (with ``--main-tree``, a copy of main's package too).
 
     .venv-5.3/bin/python bench/sky_validation.py [--work DIR] [--samples 256] [--store] [--sets 6 4 2]
+    .venv-5.3/bin/python bench/sky_validation.py --split 0.6 0.7 0.8 0.85 0.9 1.0 1.2 1.4 [--split-k 0.9 1 1.1]
     .venv-5.3/bin/python bench/sky_validation.py --cost [--size 128] [--sets 6] [--main-tree /tmp/s_main]
 """
 
@@ -32,7 +36,8 @@ import numpy as np
 
 from ..core.particles import expand_particles
 from ..core.reference_continuous import render_continuous
-from ..core.sky import DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE, sky_lights
+from ..core.sky import (DIRECTION_SETS, SKY_ANISOTROPY_SCALE, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE,
+                        SKY_SPLIT_ANISOTROPY_SCALE, sky_lights)
 from ..gpu_shaders.renderer import CloudRenderer
 from ..gpu_start import ensure_gpu
 from . import configs, cycles_reference, metrics
@@ -91,8 +96,10 @@ def cycles_images(cases, work, samples):
     return images, blender
 
 
-def lights_of(tag, shot, directions, scale, anisotropy_scale):
-    sky = sky_lights(np.asarray(WORLD_COLOUR), directions, scale, anisotropy_scale)
+def lights_of(tag, shot, directions, scale, anisotropy_scale, split=None):
+    """The lights of ``tag``; ``split``: the sky's delta-Eddington c' (None: the plain model, which
+    ``fit`` fits)."""
+    sky = sky_lights(np.asarray(WORLD_COLOUR), directions, scale, anisotropy_scale, split)
     return sky if tag == "world" else shot.lights() + sky
 
 
@@ -118,7 +125,9 @@ def _renderer_class(main_tree):
 def _renderers(shot, directions, main_tree):
     """{configuration: (lights, renderer class, share the sky's slice sets)}."""
     sun, sky = shot.lights(), sky_lights(np.asarray(WORLD_COLOUR), directions)
+    plain = sky_lights(np.asarray(WORLD_COLOUR), directions, split_anisotropy_scale=None)
     configurations = {"world off": (sun, CloudRenderer, True), "world on": (sun + sky, CloudRenderer, True),
+                      "world on, no split": (sun + plain, CloudRenderer, True),
                       "world on, six sets": (sun + sky, CloudRenderer, False)}
     if main_tree is not None:
         configurations["world on, main"] = (sun + sky, _renderer_class(main_tree), True)
@@ -152,11 +161,12 @@ def frame_times(blocks, shot, view, directions, main_tree=None, rounds=3, frames
     return {key: float(np.median(values)) for key, values in times.items()}
 
 
-def cost(sets, size, main_tree=None):
-    """Frame times on the sparse and dense clouds at ``size`` px, per direction set: the world
-    light on (shared slice sets), on with a set per sky light, and (``main_tree``) main's, each as
+def cost(sets, size, main_tree=None, names=None):
+    """Frame times on the sparse, dense and forward clouds (``names``: some of them) at ``size``
+    px, per direction set: the world light on (shared slice sets), on without the split, on with
+    a set per sky light, and (``main_tree``) main's, each as
     a ratio to the world off."""
-    for case in FIT_CASES:
+    for case in (c for c in FIT_CASES + ANISOTROPY_CASES if names is None or c.name in names):
         shot = shot_of(case).sized(size)
         blocks = configs.cloud_blocks(case)
         view = shot_view(shot)
@@ -166,8 +176,9 @@ def cost(sets, size, main_tree=None):
                 base = times[("world off", kind)]
                 ratios = ", ".join(f"{name} {times[(name, k)] / base:.2f}x" for name, k in times
                                    if k == kind and name != "world off")
+                split = times[("world on", kind)] / times[("world on, no split", kind)]
                 print(f"cost {case.name}, {len(directions)} directions, {size} px, {kind} frame (llvmpipe): "
-                      f"world off {base:.0f} ms; {ratios}", flush=True)
+                      f"world off {base:.0f} ms; {ratios}; the split over no split {split:.2f}x", flush=True)
 
 
 def map_scales(scales, rounds=3):
@@ -183,7 +194,8 @@ def map_scales(scales, rounds=3):
             renderer._sky_map_scale = float(scale)
             errors, light_ms = [], []
             for tag in ("world", "sun_world"):
-                lights = lights_of(tag, shot, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE, SKY_ANISOTROPY_SCALE)
+                lights = lights_of(tag, shot, SKY_DIRECTIONS, SKY_OPTICAL_DEPTH_SCALE, SKY_ANISOTROPY_SCALE,
+                                   SKY_SPLIT_ANISOTROPY_SCALE)
                 results = [renderer.render(blocks, lights, view, SETTINGS) for _ in range(rounds)]
                 errors.append(error(results[-1].image, stored[tag]))
                 light_ms.append(float(np.median([r.timings["light"] for r in results])))
@@ -228,6 +240,60 @@ def fit(truths, directions):
     return k, c, errors
 
 
+def stored_truths(cases):
+    """{(case name, tag): (stored Cycles image, its seed noise)} from tests/data/sky_<case>.npz."""
+    truths = {}
+    for case in cases:
+        stored = np.load(DATA / f"sky_{case.name}.npz")
+        for index, tag in enumerate(("world", "sun_world")):
+            truths[(case.name, tag)] = (stored[tag], float(stored["noise"][index]))
+    return truths
+
+
+def split_errors(case, truths, constants):
+    """{(tag, k, c'): continuous reference with the split sky (core/sky.py) vs Cycles}; c' None:
+    the model without the split at SKY_ANISOTROPY_SCALE."""
+    shot = shot_of(case)
+    particles = expand_particles(configs.cloud_blocks(case))
+    view = shot_view(shot)
+    sun = render_continuous(particles, shot.lights(), view)
+    errors = {}
+    for k, c in constants:
+        world = sky_lights(np.asarray(WORLD_COLOUR), SKY_DIRECTIONS, k, SKY_ANISOTROPY_SCALE, c)
+        sky = render_continuous(particles, world, view)
+        both = np.concatenate([sun[..., :3] + sky[..., :3], sun[..., 3:]], axis=-1)
+        errors[("world", k, c)] = error(sky, truths[(case.name, "world")][0])
+        errors[("sun_world", k, c)] = error(both, truths[(case.name, "sun_world")][0])
+    print(f"{case.name} (split): " + ", ".join(f"{t} k {k} c' {c}: {100 * e:.1f} %" for (t, k, c), e in errors.items()),
+          flush=True)
+    return errors
+
+
+def split_fit(split_scales, split_ks):
+    """The delta-Eddington split's c' (and k) fitted on the forward cloud against the stored Cycles
+    results (no Cycles run), then the continuous reference's errors on every cloud, before (no
+    split) and after, and the GPU's (VOLUME) at the fitted constants."""
+    cases = FIT_CASES + ANISOTROPY_CASES + HELD_OUT
+    truths = stored_truths(cases)
+    forward = split_errors(ANISOTROPY_CASES[0], truths, [(k, c) for k in split_ks for c in split_scales])
+    k, c = min(((k, c) for k in split_ks for c in split_scales),
+               key=lambda kc: sum(forward[(t, *kc)] ** 2 for t in ("world", "sun_world")))
+    print(f"split fit on {ANISOTROPY_CASES[0].name}: k {k}, c' {c}", flush=True)
+    renderer = CloudRenderer()
+    for case in cases:
+        errors = split_errors(case, truths, [(SKY_OPTICAL_DEPTH_SCALE, None), (k, c)])
+        shot, blocks = shot_of(case), configs.cloud_blocks(case)
+        view = shot_view(shot)
+        for split in (None, c):
+            world = sky_lights(np.asarray(WORLD_COLOUR), SKY_DIRECTIONS, k if split else SKY_OPTICAL_DEPTH_SCALE,
+                               SKY_ANISOTROPY_SCALE, split)
+            gpu = [error(renderer.render(blocks, world if t == "world" else shot.lights() + world, view,
+                                         SETTINGS).image, truths[(case.name, t)][0]) for t in ("world", "sun_world")]
+            model = [errors[(t, k if split else SKY_OPTICAL_DEPTH_SCALE, split)] for t in ("world", "sun_world")]
+            print(f"| {case.name} | {'split' if split else 'before'} | {100 * model[0]:.1f} % | {100 * gpu[0]:.1f} % "
+                  f"| {100 * model[1]:.1f} % | {100 * gpu[1]:.1f} % |", flush=True)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser()
     parser.add_argument("--work", default="/tmp/impostor_sky")
@@ -237,8 +303,14 @@ def main(argv=None):
                         help="direction counts to fit (6, 4, 2)")
     parser.add_argument("--cost", action="store_true", help="only the frame-time ratios")
     parser.add_argument("--size", type=int, default=128, help="--cost: image size in pixels")
+    parser.add_argument("--cases", nargs="*", default=None,
+                        help="--cost: only these clouds (sparse, dense, forward_g0.8; default all)")
     parser.add_argument("--map-scales", type=float, nargs="*", default=None,
                         help="only the sky light maps' window scales against the stored Cycles results")
+    parser.add_argument("--split", type=float, nargs="*", default=None,
+                        help="only the delta-Eddington split's c' values to fit on the forward cloud (stored Cycles results)")
+    parser.add_argument("--split-k", type=float, nargs="*", default=[SKY_OPTICAL_DEPTH_SCALE],
+                        help="--split: the k values to fit with it")
     parser.add_argument("--main-tree", default=None,
                         help="--cost: also time the package copy there (git -C main archive main | tar -x -C DIR)")
     args = parser.parse_args(argv)
@@ -246,10 +318,13 @@ def main(argv=None):
     work.mkdir(parents=True, exist_ok=True)
     ensure_gpu()
     if args.cost:
-        cost(args.sets, args.size, args.main_tree)
+        cost(args.sets, args.size, args.main_tree, args.cases)
         return
     if args.map_scales:
         map_scales(args.map_scales)
+        return
+    if args.split:
+        split_fit(args.split, args.split_k)
         return
     cases = FIT_CASES + ANISOTROPY_CASES + HELD_OUT
     truths, blender = cycles_images(cases, work, args.samples)

@@ -7,7 +7,10 @@ world positions), taken linear between them and integrated exactly with the slic
 transmittance, times the transmittance in front of the slice. The scene depth ends the last
 slice at the surface. Albedo and anisotropy are the pixel's optical-depth-weighted means; HG
 phase per light, or with multiple scattering the octaves' (core/octaves.py: each octave scales the
-same looked-up light optical depths). Output: premultiplied RGBA (alpha 1 - exp(-sum od)).
+same looked-up light optical depths). The sky's delta-Eddington split (core/sky.py, ``split_sky``):
+split sky lights take 1 - f with g' = g / (1 + g), and where no scene surface is behind, the
+world's forward delta W f albedo x the ray's transport of its total optical depth is added.
+Output: premultiplied RGBA (alpha 1 - exp(-sum od)).
 """
 
 import gpu
@@ -15,8 +18,10 @@ import numpy as np
 
 from ..core.model import CloudError
 from ..core.octaves import SINGLE
+from ..core.sky import forward_radiance
 from .gather_pass import _LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights
 from .light_pass import light_sides, light_slots
+from .scene_depth_pass import EMPTY_DEPTH
 from .textures import float_texture, quad_batch, shader_source, uniform_block, vec4
 from .volume_pass import MAX_VOLUME_SLICES
 
@@ -30,6 +35,7 @@ struct IntegrateParams {{
   vec4 froxels;            /* near, far, light slices S, occlusion on */
   vec4 bank_atlas;         /* the packed light slice groups' Atlas (textures.py, light_pass.py) */
   vec4 grid;               /* image pixels per slice-grid texel, -, -, - */
+  vec4 forward;            /* the split sky's world radiance W (core/sky.py forward_radiance), - */
 {LIGHT_UNIFORMS}}};
 """
 
@@ -43,6 +49,7 @@ def _shader(reversed_lights=False):
     info.uniform_buf(0, "IntegrateParams", "P")
     define_lights(info, reversed_lights)
     info.define("MAX_VOLUME_SLICES", str(MAX_VOLUME_SLICES))
+    info.define("OPEN_SCENE_DEPTH", f"{0.5 * EMPTY_DEPTH:.1e}")   # no surface behind: the world is seen
     samplers = [f"froxels{k}" for k in range(MAX_VOLUME_SLICES // 4)] + ["material", "scene_depth"]
     samplers += ["light_banks"]
     for slot, name in enumerate(samplers):
@@ -83,6 +90,17 @@ def light_records(maps, light_slices):
             vec4(light_map.radiance, z1), (size, light_slices.first_tile(light_map),
                                            light_map.optical_depth_scale, light_map.anisotropy_scale)]
     return lights
+
+
+def split_sky(maps, records, sides):
+    """The delta-Eddington split of the sky lights (core/sky.py) into the uniform rows, in place:
+    a split light's record 4 w its split_anisotropy_scale (the scale of g') and its ``light_sides``
+    z 1. Returns the ``forward`` row: the split sky's world radiance W (its forward delta's)."""
+    for slot, light_map in zip(light_slots(maps, MAX_LIGHTS), maps):
+        if light_map.split_anisotropy_scale is not None:
+            records[_LIGHT_RECORDS * slot + 4, 3] = light_map.split_anisotropy_scale
+            sides[slot, 2] = 1.0
+    return (*forward_radiance(maps), 0.0)
 
 
 class VolumeIntegratePass:
@@ -141,12 +159,13 @@ class VolumeIntegratePass:
         """Draw the integration into the bound (grid-sized) framebuffer."""
         view_matrix = np.asarray(view.view_matrix, dtype=float)
         view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
+        records, sides = light_records(maps, light_slices), light_sides(maps, MAX_LIGHTS)
+        forward = split_sky(maps, records, sides)
         params = uniform_block(
             np.linalg.inv(view_projection), -view_matrix[2], (*froxels.grid, froxels.slices, len(maps)),
             (froxels.near, froxels.far, light_slices.slices if maps else 1, float(scene_depth is not None)),
             light_slices.packed_atlas.glsl() if maps else np.ones(4), (float(froxels.grid_scale), 0.0, 0.0, 0.0),
-            light_records(maps, light_slices), octaves.uniform(),
-            light_sides(maps, MAX_LIGHTS))
+            forward, records, octaves.uniform(), sides)
         gpu.state.depth_test_set("NONE")
         gpu.state.blend_set("NONE")
         shader = self._shader
