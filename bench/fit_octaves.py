@@ -34,6 +34,7 @@ import gpu
 import numpy as np
 
 from ..core import octaves
+from ..core.model import CloudError
 from ..core.optics import henyey_greenstein
 from ..core.particles import expand_particles
 from ..core.rays import camera_rays
@@ -104,7 +105,7 @@ def cycles_images(bench, cases, shot, samples, voxel_size):
 
 class CloudFit:
     """One cloud's reference samples, its Cycles truth, and cached per-pixel sums
-    ``sum w exp(-e OD)`` for each octave extinction e = a^i seen so far."""
+    ``sum w exp(-e OD - k OD_behind)`` for each (e, k) seen so far."""
 
     def __init__(self, bench, case, shot, truth):
         self.case, self.shot = case, shot_for(case, shot)
@@ -120,22 +121,26 @@ class CloudFit:
         self.cos = [-(directions @ np.asarray(light.direction, dtype=float) / np.linalg.norm(light.direction))
                     for light in self.lights]
 
-    def sums(self, light, extinction):
-        key = (light, round(float(extinction), 9))
+    def sums(self, light, extinction, behind=0.0):
+        key = (light, round(float(extinction), 9), round(float(behind), 9))
         if key not in self._sums:
-            pixel, weight, depth, _ = self.per_light[light]
-            lit = weight * np.exp(-extinction * depth)[:, None]
+            pixel, weight, depth, _, far_side = self.per_light[light]
+            lit = weight * np.exp(-extinction * depth - behind * far_side)[:, None]
             self._sums[key] = np.stack([np.bincount(pixel, lit[:, c], minlength=self.pixels) for c in range(3)], 1)
         return self._sums[key]
 
     def image_rgb(self, model):
-        """(P, 3) RGB of ``model`` (octaves.Octaves): the same sum as _gather's, per pixel."""
+        """(P, 3) RGB of ``model`` (octaves.Octaves): the same sum as _gather's, per pixel (the
+        build-up factor 1 - p exp(-k_l OD - k_b OD_behind) expanded into two sums)."""
         energy, extinction, anisotropy = model.terms(self.albedo)
         rgb = np.zeros((self.pixels, 3))
         for light in range(len(self.lights)):
-            for b_i, a_i, c_i in zip(energy, extinction, anisotropy):
+            for i, (b_i, a_i, c_i) in enumerate(zip(energy, extinction, anisotropy)):
                 phase = henyey_greenstein(self.cos[light], self.g * c_i)
-                rgb += b_i[None, :] * phase[:, None] * self.sums(light, a_i)
+                lit = self.sums(light, a_i)
+                if i and model.build_up > 0.0:
+                    lit = lit - model.build_up * self.sums(light, a_i + model.build_up_light, model.build_up_behind)
+                rgb += b_i[None, :] * phase[:, None] * lit
         return rgb
 
     def rel_rmse(self, model):
@@ -152,29 +157,37 @@ def objective(fits, model):
 # The octave count: the fewest whose best mean error is within this of the best count's (each
 # octave costs exps per light lookup on the GPU; 4 octaves fit 1 point better than 3).
 COUNT_TOLERANCE = 0.02
+# The build-up factors searched (p, k_l, k_b): none (the papers' octaves) and a grid.
+BUILD_UPS = ((0.0, 0.0, 0.0),) + tuple(itertools.product((0.5, 0.75, 1.0), (0.0, 0.25, 0.5, 1.0, 2.0),
+                                                         (0.0, 0.05, 0.1, 0.25, 0.5)))
 
 
-def grid_search(fits, log):
-    """The best Octaves over a coarse grid of (a, b, c) with a <= b per octave count, the count
-    chosen by COUNT_TOLERANCE, then two finer grids about the best (a, b, c) of that count."""
+def grid_search(fits, log, build_ups=BUILD_UPS):
+    """The best Octaves over a coarse grid of (a, b, c) with a <= b and ``build_ups`` per octave
+    count, the count chosen by COUNT_TOLERANCE, then coordinate steps about the best of that
+    count."""
     log(f"single scattering: mean rel. RMSE {objective(fits, octaves.SINGLE):.3f}")
     a_values, b_values, c_values = np.arange(1, 11) / 10, np.arange(1, 11) / 10, np.arange(6) / 5
     per_count = {}
     for count in range(2, octaves.MAX_OCTAVES + 1):
-        candidates = [octaves.Octaves(count, float(a), float(b), float(c))
-                      for a, b, c in itertools.product(a_values, b_values, c_values) if a <= b]
+        candidates = [octaves.Octaves(count, float(a), float(b), float(c), *build_up)
+                      for a, b, c in itertools.product(a_values, b_values, c_values) if a <= b
+                      for build_up in build_ups]
         per_count[count] = min((objective(fits, model), model) for model in candidates)
         log(f"{count} octaves: {per_count[count][1]} mean rel. RMSE {per_count[count][0]:.3f}")
     lowest = min(error for error, _ in per_count.values())
     best = next(per_count[count] for count in sorted(per_count) if per_count[count][0] <= lowest + COUNT_TOLERANCE)
+    fields = ("extinction", "energy", "anisotropy") + (("build_up", "build_up_light", "build_up_behind")
+                                                       if best[1].build_up > 0.0 else ())
     for step in (0.05, 0.02):
-        centre = best[1]
-        for da, db, dc in itertools.product((-2, -1, 0, 1, 2), repeat=3):
-            a = round(float(np.clip(centre.extinction + da * step, 0.02, 1.0)), 3)
-            b = round(float(np.clip(centre.energy + db * step, 0.02, 1.0)), 3)
-            c = round(float(np.clip(centre.anisotropy + dc * step * 2, 0.0, 1.0)), 3)
-            if a <= b:
-                model = octaves.Octaves(centre.count, a, b, c)
+        for _ in range(3):
+            for field, sign in itertools.product(fields, (-2, -1, 1, 2)):
+                value = max(round(getattr(best[1], field) + sign * step * (2 if field == "build_up_light" else 1), 3), 0.0)
+                model = replace(best[1], **{field: value})
+                try:
+                    model.validated()
+                except CloudError:
+                    continue
                 best = min(best, (objective(fits, model), model), key=lambda item: item[0])
         log(f"refined at step {step}: {best[1]} mean rel. RMSE {best[0]:.3f}")
     return best[1]
@@ -183,12 +196,13 @@ def grid_search(fits, log):
 # -- the report ---------------------------------------------------------------------------------
 
 CSV_COLUMNS = ("set", "case", "albedo", "density", "anisotropy", "width", "height", "cycles_samples",
-               "cycles_noise_rel", "single_rel_rmse", "octaves_rel_rmse", "single_alpha_rmse", "octaves_alpha_rmse")
+               "cycles_noise_rel", "single_rel_rmse", "plain_octaves_rel_rmse", "octaves_rel_rmse",
+               "single_alpha_rmse", "octaves_alpha_rmse")
 
 
-def error_rows(name, fits, cycles, model, samples):
-    """Per cloud: single scattering and ``model`` (the real render_continuous(octaves=...))
-    against Cycles with BOUNCES bounces."""
+def error_rows(name, fits, cycles, model, samples, plain):
+    """Per cloud: single scattering, ``plain`` (the best octaves without build-up) and ``model``
+    (the real render_continuous(octaves=...)) against Cycles with BOUNCES bounces."""
     rows = []
     for fit in fits:
         single = render_continuous(fit.particles, fit.lights, fit.view)
@@ -199,24 +213,29 @@ def error_rows(name, fits, cycles, model, samples):
                      "anisotropy": fit.case.anisotropy, "width": fit.view.width, "height": fit.view.height,
                      "cycles_samples": 2 * samples, "cycles_noise_rel": noise,
                      "single_rel_rmse": single_errors["rel_rmse_covered"],
+                     "plain_octaves_rel_rmse": metrics.image_errors(
+                         render_continuous(fit.particles, fit.lights, fit.view, octaves=plain), truth)["rel_rmse_covered"],
                      "octaves_rel_rmse": multi_errors["rel_rmse_covered"],
                      "single_alpha_rmse": single_errors["alpha_rmse"],
                      "octaves_alpha_rmse": multi_errors["alpha_rmse"]})
     return rows
 
 
-def summary_markdown(model, rows, seconds):
+def summary_markdown(model, plain, rows, seconds):
     lines = ["# Multiple-scattering octaves fitted against Cycles", "",
              f"Cycles 4.5, {BOUNCES} volume bounces, mean of seeds {SEEDS}; voxel size {VOXEL_SIZE}; "
              f"fit and report by bench/fit_octaves.py in {seconds:.0f} s.", "",
              f"Fitted: n = {model.count}, a = {model.extinction:.3f}, b = {model.energy:.3f}, "
-             f"c = {model.anisotropy:.3f}", "",
-             "| set | cloud | albedo | density | g | Cycles noise | single scattering | octaves |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"c = {model.anisotropy:.3f}; build-up p = {model.build_up:.3f}, k_l = {model.build_up_light:.3f}, "
+             f"k_b = {model.build_up_behind:.3f}", "",
+             f"Without build-up (the papers' octaves, fitted the same way): n = {plain.count}, "
+             f"a = {plain.extinction:.3f}, b = {plain.energy:.3f}, c = {plain.anisotropy:.3f}", "",
+             "| set | cloud | albedo | density | g | Cycles noise | single scattering | octaves without build-up "
+             "| octaves |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['set']} | {r['case']} | {r['albedo']:g} | {r['density']:g} | {r['anisotropy']:g} | "
                      f"{100 * r['cycles_noise_rel']:.1f} % | {100 * r['single_rel_rmse']:.1f} % | "
-                     f"{100 * r['octaves_rel_rmse']:.1f} % |")
+                     f"{100 * r['plain_octaves_rel_rmse']:.1f} % | {100 * r['octaves_rel_rmse']:.1f} % |")
     return "\n".join(lines) + "\n"
 
 
@@ -298,14 +317,15 @@ def main(argv=None):
         held = [CloudFit(bench, case, HELD_OUT_SHOT, held_truth[case.name][0]) for case in HELD_OUT_CASES]
         bench.log(f"reference samples lit: {sum(len(f.per_light[0][0]) for f in fits + held):,} "
                   f"in {time.perf_counter() - start:.0f} s")
+        plain = grid_search(fits, bench.log, build_ups=BUILD_UPS[:1])
         model = grid_search(fits, bench.log)
         if model != octaves.FITTED:
             bench.log(f"the fit {model} is not core/octaves.FITTED {octaves.FITTED}: update FITTED")
-        rows = error_rows("fit", fits, fit_truth, model, SAMPLES) + error_rows("held-out", held, held_truth, model,
-                                                                                HELD_OUT_SAMPLES)
+        rows = error_rows("fit", fits, fit_truth, model, SAMPLES, plain) + error_rows(
+            "held-out", held, held_truth, model, HELD_OUT_SAMPLES, plain)
         header = machine_header("octaves", bench.cycles_blender) + [f"octaves fitted: {model}"]
         write_csv(output / "octaves_fit.csv", header, CSV_COLUMNS, rows)
-        (output / "octaves_fit.md").write_text(summary_markdown(model, rows, time.perf_counter() - start))
+        (output / "octaves_fit.md").write_text(summary_markdown(model, plain, rows, time.perf_counter() - start))
         print((output / "octaves_fit.md").read_text())
     if not args.no_gpu:
         on_gpu = gpu_rows(bench, HELD_OUT_CASES, held_truth)

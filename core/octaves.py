@@ -12,6 +12,17 @@ albedo 0.5 and 0.99 together: fitted over the same clouds, b^i leaves a mean 43 
 RMSE, (b albedo)^i 33 % (bench/fit_octaves.py, docs/benchmarks.md "Multiple scattering"). The
 light slices hold optical depth, so an octave is one more exp of the same lookup, not another pass.
 
+Octaves alone brighten every shadowed point by one factor per octave; real multiple scattering
+also needs medium around the point to build up in: at a cloud's lit rim, or in a thin wisp, light
+has had little to scatter in before and leaks out behind. So octaves i >= 1 take a build-up
+("powder") factor ``1 - p exp(-(k_l OD + k_b OD_behind))`` with OD the light's optical depth
+to the point and OD_behind the optical depth from the point on along the light's direction to
+the cloud's far side (the light column's total less OD: one more light-map fetch on the GPU).
+Fitted, it takes the held-out clouds' error from 22 to 29 % down to 10 to 18 % (the CPU
+reference; bench/results/octaves_fit.md); a factor of OD alone (k_b = 0, no fetch) reaches
+16 to 23 %, a laterally blurred light map (light moving sideways) nothing (docs/benchmarks.md
+"Multiple scattering").
+
 The one model of the CPU reference (``reference_continuous._gather``), the benchmark's fit
 (bench/fit_octaves.py) and, mirrored, the GPU gathers (light_slices.glsl ``octave_transmittance``
 and ``octave_phase``, volume_integrate_pass.frag.glsl ``octave_slice_light``).
@@ -29,12 +40,17 @@ MAX_OCTAVES = 4     # one per vec4 component in the GPU gathers (light_slices.gl
 
 @dataclass(frozen=True)
 class Octaves:
-    """n octaves with extinction scale a, energy scale b and anisotropy scale c."""
+    """n octaves with extinction scale a, energy scale b and anisotropy scale c, and the build-up
+    factor (strength p, rates k_l on the light's optical depth and k_b on the optical depth
+    behind; p = 0: none, the papers' octaves)."""
 
     count: int
     extinction: float    # a
     energy: float        # b
     anisotropy: float    # c
+    build_up: float = 0.0          # p
+    build_up_light: float = 0.0    # k_l
+    build_up_behind: float = 0.0   # k_b
 
     def validated(self):
         require_int(self.count, "scattering_octaves", 1, MAX_OCTAVES)
@@ -42,7 +58,21 @@ class Octaves:
         if not all(np.isfinite((a, b, c))) or not (0.0 < a <= b <= 1.0) or not 0.0 <= c <= 1.0:
             raise CloudError(f"octave constants a={a}, b={b}, c={c}: give 0 < a <= b <= 1 (a above b "
                              "would add energy) and 0 <= c <= 1")
+        p, k_l, k_b = float(self.build_up), float(self.build_up_light), float(self.build_up_behind)
+        if not all(np.isfinite((p, k_l, k_b))) or not 0.0 <= p <= 1.0 or k_l < 0.0 or k_b < 0.0:
+            raise CloudError(f"octave build-up p={p}, k_l={k_l}, k_b={k_b}: give 0 <= p <= 1 (above 1 the "
+                             "factor turns negative) and rates k_l, k_b >= 0")
         return self
+
+    @property
+    def needs_behind(self):
+        """Whether the build-up reads the optical depth behind the point (the column totals)."""
+        return self.count > 1 and self.build_up > 0.0 and self.build_up_behind > 0.0
+
+    def build_up_factor(self, optical_depth, behind):
+        """``1 - p exp(-(k_l OD + k_b OD_behind))``: the share of octaves i >= 1 that built up."""
+        return 1.0 - self.build_up * np.exp(-(self.build_up_light * np.asarray(optical_depth)
+                                              + self.build_up_behind * np.asarray(behind)))
 
     def terms(self, albedo=1.0):
         """(energy (b albedo)^i (count, *albedo's shape), extinction a^i, anisotropy c^i (count,))."""
@@ -51,14 +81,17 @@ class Octaves:
         return energy, self.extinction ** i, self.anisotropy ** i
 
     def uniform(self):
-        """The GLSL ``OctaveParams.model``: count, a, b, c (count 1 is single scattering)."""
-        return np.array([float(self.count), self.extinction, self.energy, self.anisotropy])
+        """The GLSL ``OctaveParams``: ``model`` count, a, b, c (count 1 is single scattering),
+        ``build_up`` p, k_l, k_b, -."""
+        return np.array([[float(self.count), self.extinction, self.energy, self.anisotropy],
+                         [self.build_up, self.build_up_light, self.build_up_behind, 0.0]])
 
 
 # Fitted against Cycles 4.5 with 16 volume bounces by bench/fit_octaves.py (2 cores, 48 x 48,
 # 256 samples x 2 seeds, 8 clouds: albedo 0.5-0.99, density 0.5-8, g 0-0.8); errors in
 # bench/results/octaves_fit.md and docs/benchmarks.md "Multiple scattering".
-FITTED = Octaves(count=3, extinction=0.3, energy=0.62, anisotropy=0.6)
+FITTED = Octaves(count=3, extinction=0.45, energy=1.0, anisotropy=0.55, build_up=1.0, build_up_light=0.96,
+                 build_up_behind=0.05)
 
 # Single scattering: what the switch off means (one octave, today's image).
 SINGLE = Octaves(count=1, extinction=1.0, energy=1.0, anisotropy=1.0)
@@ -72,14 +105,17 @@ def octaves_for(settings):
     return replace(FITTED, count=int(getattr(settings, "scattering_octaves", FITTED.count))).validated()
 
 
-def octave_scattering(cos_theta, g, optical_depth, octaves, albedo):
-    """``sum_i (b albedo)^i HG(cos_theta, g c^i) exp(-a^i optical_depth)``: the phase x light
-    transmittance factor of the in-scattering, (S, 3) for (S,) arrays and an RGB ``albedo``."""
+def octave_scattering(cos_theta, g, optical_depth, octaves, albedo, behind=0.0):
+    """``sum_i (b albedo)^i HG(cos_theta, g c^i) exp(-a^i optical_depth) F_i``, F_0 = 1 and
+    F_i the build-up factor of ``optical_depth`` and ``behind`` (the optical depth from the point
+    to the far side along the light): the phase x light transmittance factor of the
+    in-scattering, (S, 3) for (S,) arrays and an RGB ``albedo``."""
     energy, extinction, anisotropy = octaves.terms(albedo)
+    build_up = octaves.build_up_factor(optical_depth, behind)
     total = 0.0
-    for b_i, a_i, c_i in zip(energy, extinction, anisotropy):
-        total = total + b_i * (henyey_greenstein(cos_theta, np.asarray(g) * c_i)
-                               * np.exp(-a_i * np.asarray(optical_depth)))[..., None]
+    for i, (b_i, a_i, c_i) in enumerate(zip(energy, extinction, anisotropy)):
+        lit = henyey_greenstein(cos_theta, np.asarray(g) * c_i) * np.exp(-a_i * np.asarray(optical_depth))
+        total = total + b_i * (lit * build_up if i else lit)[..., None]
     return total
 
 

@@ -9,6 +9,7 @@ so the view transmittance (its cubic integral) is exact; each piece's in-scatter
 T_light the exact transmittance toward the sun through every sphere (``LightDepthGrid``).
 """
 
+import weakref
 from functools import partial
 
 import numpy as np
@@ -62,15 +63,16 @@ def _render_lit(particles, lights, view, scene_depth, samples_per_segment, octav
 def octave_samples(particles, lights, view, samples_per_segment=4):
     """The reference's quadrature samples lit once, for fitting octaves cheaply (bench/fit_octaves.py):
     ``(alpha (H, W), [per light: pixel (S,), phase-free weight (S, 3), light optical depth (S,),
-    cos_theta (S,)], (g, RGB albedo))``; ``_gather`` with octaves makes the same image from them."""
+    cos_theta (S,), optical depth behind (S,)], (g, RGB albedo))``; ``_gather`` with octaves makes
+    the same image from them."""
     collected = []
 
     def collect(pending, grids, image):
         if pending:
-            collected.append(_lit_samples(pending, grids, view, _cloud_optics(particles)[0]))
+            collected.append(_lit_samples(pending, grids, view, _cloud_optics(particles)[0], behind=True))
 
     image = _render_continuous(particles, lights, view, None, samples_per_segment, collect)
-    per_light = [tuple(np.concatenate([c[light][k] for c in collected]) for k in range(4))
+    per_light = [tuple(np.concatenate([c[light][k] for c in collected]) for k in range(5))
                  for light in range(len(lights))] if collected else []
     return image[..., 3], per_light, _cloud_optics(particles)
 
@@ -207,8 +209,9 @@ def _gather(pending, grids, image, octaves=None, view=None, optics=(0.0, np.ones
         return
     if octaves is not None and octaves.count > 1:
         anisotropy, albedo = optics
-        for pixel, weight, depth, cos_theta in _lit_samples(pending, grids, view, anisotropy):
-            _add_rgb(image, pixel, weight * octave_scattering(cos_theta, anisotropy, depth, octaves, albedo))
+        for pixel, weight, depth, cos_theta, behind in _lit_samples(pending, grids, view, anisotropy,
+                                                                     octaves.needs_behind):
+            _add_rgb(image, pixel, weight * octave_scattering(cos_theta, anisotropy, depth, octaves, albedo, behind))
         return
     pixel = np.concatenate([s["pixel"] for s in pending])
     points = np.concatenate([s["points"] for s in pending])
@@ -221,9 +224,11 @@ def _gather(pending, grids, image, octaves=None, view=None, optics=(0.0, np.ones
             image[:, channel] += np.bincount(pixel, lit * scatter_l[:, channel], minlength=size)
 
 
-def _lit_samples(pending, grids, view, anisotropy):
-    """Per light ``(pixel, weight x scatter / HG(g) (S, 3), light optical depth, cos_theta)``:
-    the samples with the phase taken out, so the octaves can put theirs in."""
+def _lit_samples(pending, grids, view, anisotropy, behind=False):
+    """Per light ``(pixel, weight x scatter / HG(g) (S, 3), light optical depth, cos_theta,
+    optical depth behind)``: the samples with the phase taken out, so the octaves can put theirs
+    in; ``behind``: the optical depth from each sample on along the light to the cloud's far side
+    (the octaves' build-up, core/octaves.py), else 0."""
     pixel = np.concatenate([s["pixel"] for s in pending])
     points = np.concatenate([s["points"] for s in pending])
     weight = np.concatenate([s["weight"] for s in pending])
@@ -233,8 +238,21 @@ def _lit_samples(pending, grids, view, anisotropy):
     for grid, scatter_l in zip(grids, scatter):
         cos_theta = -(directions @ grid.w)
         phase_free = (weight / henyey_greenstein(cos_theta, anisotropy))[:, None] * scatter_l
-        out.append((pixel, phase_free, grid.optical_depth(points), cos_theta))
+        far_side = _behind_grid(grid).optical_depth(points) if behind else np.zeros(len(points))
+        out.append((pixel, phase_free, grid.optical_depth(points), cos_theta, far_side))
     return out
+
+
+_BEHIND_GRIDS = weakref.WeakKeyDictionary()
+
+
+def _behind_grid(grid):
+    """The LightDepthGrid of the same spheres toward -light (optical depth behind a point), made
+    once per grid."""
+    if grid not in _BEHIND_GRIDS:
+        centers = np.outer(grid.cu, grid.u) + np.outer(grid.cv, grid.v) + np.outer(grid.cw, grid.w)
+        _BEHIND_GRIDS[grid] = LightDepthGrid(centers, grid.radii, grid.densities, -grid.w, grid.smooth)
+    return _BEHIND_GRIDS[grid]
 
 
 def _add_rgb(image, pixel, values):

@@ -2,8 +2,9 @@
  * passes the block centre gives (od, front, back) and the block's depth profile; the ray interval
  * is clipped by the near and far planes and the scene depth; sample points in the block (see
  * main) are lit through the light slices; equation 1 comes out premultiplied for ALPHA_PREMULT
- * blending. Multiple scattering (the octaves, octaves.glsl) fetches nothing more: one exp
- * per octave of each sample's looked-up optical depth. */
+ * blending. Multiple scattering (the octaves, octaves.glsl) costs one exp per octave of each
+ * sample's looked-up optical depth, and with the build-up behind the point (OCTAVES_BEHIND, the
+ * fitted octaves) one more bank fetch per sample and light: the column total. */
 
 #define OCCLUSION_DEPTH_IMPOSTOR 1
 #define OCCLUSION_BILLBOARD 2
@@ -127,8 +128,12 @@ vec3 light_colour(Block block, int light, bool reversed, vec3 ray, vec3 points[G
   /* Per octave (octaves.glsl), the mean over the samples of the light's transmittance. */
   vec4 transmittance = vec4(0.0);
   for (int i = 0; i < samples; i++) {
-    transmittance += octave_transmittance(
-        sided_direct_optical_depth(block, light, reversed, slice_point(block, light, points[i], own), own));
+    float od = sided_direct_optical_depth(block, light, reversed, slice_point(block, light, points[i], own), own);
+#ifdef OCTAVES_BEHIND
+    transmittance += octave_transmittance(od, octave_behind(light, points[i], P.viewport.z, od));
+#else
+    transmittance += octave_transmittance(od, 0.0);
+#endif
   }
   transmittance /= float(samples);
   /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light. */

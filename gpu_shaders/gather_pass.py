@@ -24,6 +24,7 @@ _LIGHT_RECORDS = 5
 OCTAVE_TYPEDEF = """
 struct OctaveParams {
   vec4 model;              /* octave count n (1: single scattering), extinction a, energy b, anisotropy c */
+  vec4 build_up;           /* octaves i >= 1: strength p, rate k_l on the light's od, k_b on the od behind, - */
 };
 """
 assert MAX_OCTAVES == 4, "octaves.glsl keeps one octave per vec4 component"
@@ -156,17 +157,34 @@ LIGHT_UNIFORMS = f"""  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light
 """
 
 
-def define_lights(info, total_bank):
+def define_lights(info, total_bank, reversed_lights=True, octaves_behind=False):
     """The defines both gathers' shaders take for their lights; ``total_bank`` (0 .. MAX_COLOR_SLOTS
-    - 1, light_pass.total_bank): the variant with the loop over reversed lights (light_sides.glsl)
-    reading the column totals from that bank, compiled only for frames that have one (the loop
-    costs even when empty); None: without it."""
+    - 1, light_pass.total_bank): the variant reading the column totals from that bank, with
+    ``reversed_lights`` the loop over reversed lights (light_sides.glsl), with ``octaves_behind``
+    the octaves' build-up behind the point (octaves.glsl), compiled only for frames that have one
+    (the loop costs even when empty); None: without them."""
     info.define("MAX_LIGHTS", str(MAX_LIGHTS))
     info.define("MAX_COLOR_SLOTS", str(MAX_COLOR_SLOTS))
     info.define("MAX_OCTAVES", str(MAX_OCTAVES))
     if total_bank is not None:
-        info.define("REVERSED_LIGHTS", "1")
         info.define("TOTAL_BANK", f"bank{total_bank}")
+        if reversed_lights:
+            info.define("REVERSED_LIGHTS", "1")
+        if octaves_behind:
+            info.define("OCTAVES_BEHIND", "1")
+
+
+def lights_variant(variants, make, maps, slices, octaves):
+    """The shader variant (define_lights) a frame's lights and octaves need, made by ``make(bank,
+    reversed_lights, octaves_behind)`` once and kept in ``variants``; None: the plain shader."""
+    reversed_lights = any(light_map.reversed for light_map in maps)
+    octaves_behind = bool(maps) and octaves.needs_behind
+    if not (reversed_lights or octaves_behind):
+        return None
+    key = (total_bank(slices), reversed_lights, octaves_behind)
+    if key not in variants:
+        variants[key] = make(*key)
+    return variants[key]
 
 
 def _typedefs():
@@ -186,15 +204,15 @@ struct GatherParams {{
 """
 
 
-def _shader(total_bank=None):
-    """The pass's shader (``total_bank``: define_lights)."""
+def _shader(total_bank=None, reversed_lights=True, octaves_behind=False):
+    """The pass's shader (the arguments: define_lights)."""
     interface = gpu.types.GPUStageInterfaceInfo("gather_interface")
     interface.flat("INT", "block_index")
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "GatherParams", "P")
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
-    define_lights(info, total_bank)
+    define_lights(info, total_bank, reversed_lights, octaves_behind)
     info.define("GATHER_SAMPLES", str(GATHER_SAMPLES))
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
     samplers = ["blocks", "camera_frames", "camera_impostors", "light_frames", "light_impostors", "scene_depth"]
@@ -217,7 +235,7 @@ class GatherPass:
 
     def __init__(self):
         self._shader = None
-        self._reversed_shaders = {}   # total bank -> the variant with reversed lights
+        self._reversed_shaders = {}   # lights_variant's key -> the variant
         self._batch = None
         self._target = None
         self._framebuffer = None
@@ -278,11 +296,8 @@ class GatherPass:
             light_slices.atlas.glsl() if maps else np.ones(4),
             lights, octaves_for(settings).uniform(), light_sides(maps, MAX_LIGHTS))
         placeholders = self._placeholders
-        shader = self._shader
-        if any(light_map.reversed for light_map in maps):
-            bank = total_bank(light_slices.slices)
-            shader = self._reversed_shaders.setdefault(bank, None) or _shader(bank)
-            self._reversed_shaders[bank] = shader
+        shader = lights_variant(self._reversed_shaders, _shader, maps, light_slices.slices if maps else 1,
+                                octaves_for(settings)) or self._shader
         with self._framebuffer.bind():
             gpu.state.viewport_set(0, 0, width, height)
             self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))

@@ -38,7 +38,7 @@ float reversed_optical_depth(float total, float od)
   return max(total - od, 0.0);
 }
 
-#ifdef REVERSED_LIGHTS
+#ifdef TOTAL_BANK
 /* The column's total optical depth (slice S of `slices`) of light `light`'s set at light-map
  * coordinate `uv`: one fetch from TOTAL_BANK, the bank of group (S - 1) / 4 (a shader variant
  * per bank: through bank_texel's switch llvmpipe fetches from all six, measured 3x the cost). */

@@ -5,16 +5,36 @@
  * i has energy (b albedo)^i, extinction a^i and anisotropy c^i; octave 0 is single scattering.
  * A vec4 holds one value per octave (MAX_OCTAVES is 4), 0 beyond n. */
 
-/* exp(-a^i od) per octave: the light's transmittance each octave sees through optical depth od. */
-vec4 octave_transmittance(float optical_depth)
+/* Octaves i >= 1 take the build-up factor 1 - p exp(-(k_l od + k_b od_behind)) (core/octaves.py
+ * build_up_factor), P.octaves.build_up = (p, k_l, k_b, -); od_behind, the optical depth from the
+ * point on along the light to the cloud's far side, is the light column's total less od: one more
+ * bank fetch per lookup (light_sides.glsl column_total), only in the variant with OCTAVES_BEHIND
+ * (gather_pass.define_lights); without it k_b reads 0 (the octaves' constants then have none). */
+#ifdef OCTAVES_BEHIND
+#define OCTAVE_BEHIND_RATE P.octaves.build_up.z
+/* The light's optical depth behind `point` (od: its optical depth in front), of `slices` slices. */
+float octave_behind(int light, vec3 point, float slices, float optical_depth)
+{
+  float total = P.lights[5 * light + 4].z * column_total(light, slices, light_point(light, point, slices).uv);
+  return max(total - optical_depth, 0.0);
+}
+#else
+#define OCTAVE_BEHIND_RATE 0.0
+#endif
+
+/* exp(-a^i od) per octave, times the build-up factor from octave 1: the light's transmittance
+ * each octave sees through optical depth od with `behind` beyond the point. */
+vec4 octave_transmittance(float optical_depth, float behind)
 {
   vec4 transmittance = vec4(0.0);
   float extinction = 1.0;
+  float build_up = 1.0 - P.octaves.build_up.x * exp(-(P.octaves.build_up.y * optical_depth
+                                                        + OCTAVE_BEHIND_RATE * behind));
   for (int i = 0; i < MAX_OCTAVES; i++) {
     if (float(i) >= P.octaves.model.x) {
       break;
     }
-    transmittance[i] = exp(-extinction * optical_depth);
+    transmittance[i] = exp(-extinction * optical_depth) * ((i == 0) ? 1.0 : build_up);
     extinction *= P.octaves.model.y;
   }
   return transmittance;

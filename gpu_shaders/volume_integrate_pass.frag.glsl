@@ -9,8 +9,10 @@
  * when all 32 hold medium; 50 with the linear lookup before), at most 10 + 4 x 32. A reversed sky
  * light (light_sides.glsl) fetches 1 per lookup, the column total: it takes its partner's
  * looked-up optical depth.
- * Multiple scattering (n octaves) fetches nothing more: n slice_light integrals of the same
- * looked-up optical depths per froxel and light. */
+ * Multiple scattering (n octaves): n slice_light integrals of the same looked-up optical depths
+ * per froxel and light (2n - 1 with the build-up), and with the build-up behind the point
+ * (OCTAVES_BEHIND, the fitted octaves) 1 more fetch per non-empty froxel and light, the column
+ * total at its far end (about 2.75 per non-empty froxel at one sun). */
 
 #define OCCLUSION_ON 0.5
 #define MIN_TRANSMITTANCE 1e-4
@@ -63,19 +65,38 @@ float slice_light(float od, float a, float b)
 }
 
 /* The octaves of slice_light: octave i sees the light's optical depth scaled by a^i
- * (octaves.glsl octave_transmittance), 0 beyond the octave count. */
-vec4 octave_slice_light(float od, float a, float b)
+ * (octaves.glsl octave_transmittance), 0 beyond the octave count; from octave 1 times the build-up
+ * 1 - p exp(-(k_l od + k_b (total - od))) = a difference of two slice_light integrals, `total` the
+ * light column's optical depth at the slice's far end (0 without OCTAVES_BEHIND, k_b then 0). */
+vec4 octave_slice_light(float od, float a, float b, float total)
 {
   vec4 lit = vec4(0.0);
   float extinction = 1.0;
+  float k_b = OCTAVE_BEHIND_RATE;
+  float built = P.octaves.build_up.x * exp(-k_b * total);
+  float rate = P.octaves.build_up.y - k_b;
   for (int i = 0; i < MAX_OCTAVES; i++) {
     if (float(i) >= P.octaves.model.x) {
       break;
     }
     lit[i] = slice_light(od, extinction * a, extinction * b);
+    if (i > 0 && built > 0.0) {
+      lit[i] -= built * slice_light(od, (extinction + rate) * a, (extinction + rate) * b);
+    }
     extinction *= P.octaves.model.y;
   }
   return lit;
+}
+
+/* The light column's optical depth through `point` for the octaves' build-up (octaves.glsl): one
+ * bank fetch with OCTAVES_BEHIND, else none (0). */
+float octave_column(int light, vec3 point)
+{
+#ifdef OCTAVES_BEHIND
+  return octave_behind(light, point, P.froxels.z, 0.0);
+#else
+  return 0.0;
+#endif
 }
 
 void main()
@@ -132,7 +153,8 @@ void main()
           float a = (t_kept == t_a) ? at_end[light] : light_optical_depth(light, origin + t_a * ray);
           at_start[light] = a;
           at_end[light] = light_optical_depth(light, origin + t_lit * ray);
-          lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
+          lit[light] += transmittance * octave_slice_light(od, a, at_end[light],
+                                                           octave_column(light, origin + t_lit * ray));
         }
 #ifdef REVERSED_LIGHTS
         for (int r = 0; r < MAX_LIGHTS / 2; r++) {
@@ -143,7 +165,8 @@ void main()
           float a = (t_kept == t_a) ? at_end[light]
                                     : reversed_light_optical_depth(light, origin + t_a * ray, at_start[partner]);
           at_end[light] = reversed_light_optical_depth(light, origin + t_lit * ray, at_end[partner]);
-          lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
+          lit[light] += transmittance * octave_slice_light(od, a, at_end[light],
+                                                           octave_column(light, origin + t_lit * ray));
         }
 #endif
         t_kept = t_lit;

@@ -15,8 +15,8 @@ import numpy as np
 
 from ..core.model import CloudError
 from ..core.octaves import SINGLE
-from .gather_pass import _LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights
-from .light_pass import MAX_COLOR_SLOTS, light_sides, light_slots, total_bank
+from .gather_pass import _LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights, lights_variant
+from .light_pass import MAX_COLOR_SLOTS, light_sides, light_slots
 from .textures import float_texture, quad_batch, shader_source, uniform_block, vec4
 from .volume_pass import MAX_VOLUME_SLICES
 
@@ -34,14 +34,14 @@ struct IntegrateParams {{
 """
 
 
-def _shader(total_bank=None):
-    """The pass's shader (``total_bank``: gather_pass.define_lights)."""
+def _shader(total_bank=None, reversed_lights=True, octaves_behind=False):
+    """The pass's shader (the arguments: gather_pass.define_lights)."""
     interface = gpu.types.GPUStageInterfaceInfo("volume_integrate_interface")
     interface.smooth("VEC2", "unused_uv")
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "IntegrateParams", "P")
-    define_lights(info, total_bank)
+    define_lights(info, total_bank, reversed_lights, octaves_behind)
     info.define("MAX_VOLUME_SLICES", str(MAX_VOLUME_SLICES))
     samplers = [f"froxels{k}" for k in range(MAX_VOLUME_SLICES // 4)] + ["material", "scene_depth"]
     samplers += [f"bank{slot}" for slot in range(MAX_COLOR_SLOTS)]
@@ -90,7 +90,7 @@ class VolumeIntegratePass:
 
     def __init__(self):
         self._shader = self._upsample = self._batch = self._placeholders = None
-        self._reversed_shaders = {}   # total bank -> the variant with reversed lights
+        self._reversed_shaders = {}   # gather_pass.lights_variant's key -> the variant
         self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None
 
     def _prepare(self, width, height, grid):
@@ -149,11 +149,8 @@ class VolumeIntegratePass:
             light_sides(maps, MAX_LIGHTS))
         gpu.state.depth_test_set("NONE")
         gpu.state.blend_set("NONE")
-        shader = self._shader
-        if any(light_map.reversed for light_map in maps):
-            bank = total_bank(light_slices.slices)
-            shader = self._reversed_shaders.setdefault(bank, None) or _shader(bank)
-            self._reversed_shaders[bank] = shader
+        shader = lights_variant(self._reversed_shaders, _shader, maps, light_slices.slices if maps else 1,
+                                octaves) or self._shader
         shader.bind()
         shader.uniform_block("P", params)
         for k in range(MAX_VOLUME_SLICES // 4):
@@ -173,5 +170,5 @@ class VolumeIntegratePass:
 
     def free(self):
         self._shader = self._upsample = self._batch = self._placeholders = None
-        self._reversed_shaders = {}   # total bank -> the variant with reversed lights
+        self._reversed_shaders = {}   # gather_pass.lights_variant's key -> the variant
         self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None

@@ -51,21 +51,46 @@ def test_energy_grows_with_octaves_and_stays_below_the_albedo_bound(isotropic):
         image = render_continuous(particles, LIGHTS, view, octaves=model)
         assert np.array_equal(image[..., 3], single[..., 3])                 # the view's extinction is real
         assert np.all(rgb(image) >= previous - 1e-6) and rgb(image).sum() > 1.05 * previous.sum()
-        # Each octave sees no more extinction than single scattering and no less than none:
-        # sum b^i x single <= image <= sum b^i x unshadowed (float32 rounding: 1e-5 relative).
-        # sum (b albedo)^i x single <= image <= sum (b albedo)^i x unshadowed (float32: 1e-5 relative).
-        bound = energy_bound(model, CASE.albedo)
-        assert np.all(rgb(image) >= bound * rgb(single) * (1 - 1e-5) - 1e-7)
-        assert np.all(rgb(image) <= bound * unshadowed * (1 + 1e-5) + 1e-6)
+        # Octave 0 is the single scattering; octave i sees no more than all the light (a^i OD
+        # >= 0, build-up <= 1): single <= image <= single + sum_{i>=1} (b albedo)^i x unshadowed
+        # (float32 rounding: 1e-5 relative).
+        bound = energy_bound(model, CASE.albedo) - 1.0
+        assert np.all(rgb(image) >= rgb(single) * (1 - 1e-5) - 1e-7)
+        assert np.all(rgb(image) <= rgb(single) + bound * unshadowed * (1 + 1e-5) + 1e-6)
         # Never above the infinite-bounce bound of the geometric series: unshadowed / (1 - b albedo).
-        assert np.all(rgb(image) <= unshadowed / (1.0 - FITTED.energy * np.asarray(CASE.albedo)) + 1e-6)
+        if FITTED.energy < 1.0:
+            assert np.all(rgb(image) <= unshadowed / (1.0 - FITTED.energy * np.asarray(CASE.albedo)) + 1e-6)
+        # The build-up only takes light away: at most the same octaves without it.
+        plain = render_continuous(particles, LIGHTS, view, octaves=replace(model, build_up=0.0))
+        assert np.all(rgb(image) <= rgb(plain) * (1 + 1e-5) + 1e-7) and rgb(image).sum() < 0.98 * rgb(plain).sum()
         previous = rgb(image)
+
+
+def test_optical_depth_behind_completes_the_light_column():
+    """The build-up's optical depth behind a point (the reference's reversed grid) plus the one in
+    front is the whole column's, what the GPU reads as the light slices' total."""
+    from impostor_clouds.core.optics import LightDepthGrid
+    from impostor_clouds.core.reference_continuous import _behind_grid
+    from impostor_clouds.core.reference_discrete import particle_arrays
+    p = particle_arrays(expand_particles(configs.cloud_blocks(CASE)))
+    direction = np.asarray(LIGHTS[0].direction, dtype=float)
+    grid = LightDepthGrid(p["positions"], p["radii"], p["densities"], direction, p["smooth"])
+    rng = np.random.default_rng(3)
+    points = p["positions"][rng.integers(len(p["radii"]), size=200)] + rng.normal(scale=0.1, size=(200, 3))
+    # The column through each point, from far beyond the cloud on the light's far side.
+    beyond = points + 100.0 * direction / np.linalg.norm(direction)
+    column = grid.optical_depth(beyond)
+    total = grid.optical_depth(points) + _behind_grid(grid).optical_depth(points)
+    assert column.max() > 5.0 and np.allclose(total, column, rtol=1e-9, atol=1e-9)
+    assert _behind_grid(grid) is _behind_grid(grid)
 
 
 def test_octave_constants_are_checked():
     assert FITTED.validated() is FITTED and SceneSettings().scattering_octaves == FITTED.count
     for bad in (Octaves(0, 0.5, 0.5, 0.5), Octaves(MAX_OCTAVES + 1, 0.5, 0.5, 0.5), Octaves(2, 0.6, 0.5, 0.5),
-                Octaves(2, 0.0, 0.5, 0.5), Octaves(2, 0.5, 0.5, 1.5), Octaves(2, float("nan"), 0.5, 0.5)):
+                Octaves(2, 0.0, 0.5, 0.5), Octaves(2, 0.5, 0.5, 1.5), Octaves(2, float("nan"), 0.5, 0.5),
+                Octaves(2, 0.5, 0.5, 0.5, 1.5, 1.0, 0.1), Octaves(2, 0.5, 0.5, 0.5, 1.0, -1.0, 0.1),
+                Octaves(2, 0.5, 0.5, 0.5, 1.0, 1.0, float("inf"))):
         with pytest.raises(CloudError):
             bad.validated()
     for count in (0, MAX_OCTAVES + 1, 2.5, True):
