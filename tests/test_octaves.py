@@ -119,12 +119,13 @@ def test_octaves_off_is_single_scattering(isotropic):
         renderer.free()
 
 
-# GPU against the CPU reference, both with the fitted octaves, on CASE at 32 x 32 (llvmpipe, 4.5
-# and 5.3): the octaves multiply the energy by 3.36 (VOLUME) and 3.59 (PAPER) where the reference's
-# grows 3.57 (5.9 and 0.4 % apart); rel. RMSE against the reference 0.301 / 0.330 with the octaves
-# (0.500 / 0.531 without: the gathers' single-scattering error at this size). Bounds: the gain
-# within 10 %, the error 1.2 x measured.
-GPU_BOUNDS = {"VOLUME": 0.36, "PAPER": 0.395}
+# GPU against the CPU reference, both with the fitted octaves (with the build-up: the gathers'
+# OCTAVES_BEHIND variant), on CASE at 32 x 32 (llvmpipe, 4.5 and 5.3): the octaves multiply the
+# energy by 3.78 (VOLUME) and 3.67 (PAPER) where the reference's grows 3.84 (1.7 and 4.4 % apart);
+# rel. RMSE against the reference 0.046 / 0.261 with the octaves (0.119 / 0.534 without: the
+# gathers' single-scattering error at this size). Bounds: the gain within 10 %, the error 1.2 x
+# measured.
+GPU_BOUNDS = {"VOLUME": 0.056, "PAPER": 0.315}
 
 
 @pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
@@ -159,20 +160,24 @@ def _stored_view(width, height):
 
 # Against the stored Cycles image (fit_octaves.TEST_CASE, 32 x 32, 16 bounces, 2 x 1024 samples:
 # 2.7 % noise in the mean), the continuous reference's rel. RMSE (4.5 and 5.3): single scattering
-# 87.5 %, the fitted octaves 32.7 %. Bounds: the octaves within 3 points (the noise) of measured,
-# single scattering at least 0.9 x measured (so the test tells the two apart).
+# 87.5 %, the fitted octaves with build-up 27.0 %, the octaves shipped before them (n 3, a 0.3,
+# b 0.62, c 0.6, no build-up) 32.7 %. Bounds: the octaves within 3 points (the noise) of measured,
+# single scattering at least 0.9 x measured, and the earlier octaves above the bound (so the test
+# tells the two forms apart).
 SINGLE_MEASURED = 0.875
-FITTED_MEASURED = 0.327
+FITTED_MEASURED = 0.270
 FITTED_MARGIN = 0.03
+EARLIER = Octaves(3, 0.3, 0.62, 0.6)
 
 
 def test_fitted_octaves_against_cycles_with_volume_bounces():
-    """The stored Cycles image: single scattering is far from it, the fitted octaves near."""
+    """The stored Cycles image: single scattering is far from it, the fitted octaves near, nearer
+    than the octaves without build-up."""
     stored = np.load(DATA)
     truth = stored["image"]
     view = _stored_view(truth.shape[1], truth.shape[0])
     particles = expand_particles(configs.cloud_blocks(fit_octaves.TEST_CASE))
-    single = _rel_rmse(render_continuous(particles, fit_octaves.TEST_SHOT.lights(), view), truth)
-    fitted = _rel_rmse(render_continuous(particles, fit_octaves.TEST_SHOT.lights(), view, octaves=FITTED), truth)
-    assert single > SINGLE_MEASURED * 0.9
-    assert fitted < FITTED_MEASURED + FITTED_MARGIN
+    error = lambda model: _rel_rmse(render_continuous(particles, fit_octaves.TEST_SHOT.lights(), view,
+                                                      octaves=model), truth)
+    assert error(None) > SINGLE_MEASURED * 0.9
+    assert error(FITTED) < FITTED_MEASURED + FITTED_MARGIN <= error(EARLIER)
