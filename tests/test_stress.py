@@ -326,8 +326,9 @@ MEASURED = {
     "g -0.99 parallel": (3.04, 1.41, 0.0809, 0.042, 0.0161, 0.0431),
     "dense, inside, slices 1": (0, None, 0, 0, 0.0148, 0.0148),
     "thin, impostor 8, slices 64": (0.149, 0.148, 0.00228, 0.11, 0.146, 0.151),
-    # Against the single-scattering discrete reference with the octaves on (21 before them).
-    "dense, self-shadow, multiple scattering": (61.9, None, 0.158, 0.0527, 0.0148, 0.0224),
+    # Against the single-scattering discrete reference with the octaves on (21 before them, 61.9
+    # with the octaves before their build-up: b 0.62 then, 1.0 now, so more light deep inside).
+    "dense, self-shadow, multiple scattering": (91.7, None, 0.158, 0.0527, 0.0148, 0.0224),
     "radius 1e3, inside, g 0.99": (0.474, 0.308, 0.053, 0.0642, 0.0148, 0.0224),
 }
 
