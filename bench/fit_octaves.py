@@ -7,10 +7,12 @@
 Cycles 4.5 (bench/cycles_reference.py, ``volume_bounces=16``, two seeds, cached in the work
 folder by Bench.run_cycles) renders a set of FIT clouds (albedo 0.5 to 0.99, density 0.5 to 8,
 g 0 to 0.8) and the bench's HELD-OUT clouds (sparse, dense, forward at albedo 0.9, never used to
-fit). The continuous reference's samples are lit once per cloud (``octave_samples``), so a
-parameter set's image is a few bincounts: a grid search over a, b, c per octave count, the
-fewest octaves within COUNT_TOLERANCE of the best count, then two finer grids minimise the mean
-relative RMSE over the fit clouds (about 40 s once Cycles' images are cached; 6 to 9 min with
+fit). The continuous reference's samples are lit once per cloud (``octave_samples``: the light's
+optical depth in front of and behind each sample), so a parameter set's image is a few
+bincounts: a grid search over a, b, c and the build-up (p, k_l, k_b; BUILD_UPS) per octave
+count, the fewest octaves within COUNT_TOLERANCE of the best count, then coordinate steps
+minimise the mean relative RMSE over the fit clouds; the same search without build-up gives the
+report's comparison column (about 4 min once Cycles' images are cached; 6 to 9 min more with
 Cycles on 2 cores).
 Writes ``<output>/octaves_fit.csv`` (per cloud: single scattering, fitted octaves, Cycles noise)
 and ``octaves_fit.md``; then (``--gpu-only``: only) ``octaves_gpu.csv``/``.md``: the GPU gathers

@@ -18,10 +18,10 @@ has had little to scatter in before and leaks out behind. So octaves i >= 1 take
 ("powder") factor ``1 - p exp(-(k_l OD + k_b OD_behind))`` with OD the light's optical depth
 to the point and OD_behind the optical depth from the point on along the light's direction to
 the cloud's far side (the light column's total less OD: one more light-map fetch on the GPU).
-Fitted, it takes the held-out clouds' error from 22 to 29 % down to 10 to 18 % (the CPU
-reference; bench/results/octaves_fit.md); a factor of OD alone (k_b = 0, no fetch) reaches
-16 to 23 %, a laterally blurred light map (light moving sideways) nothing (docs/benchmarks.md
-"Multiple scattering").
+Fitted, it takes the held-out clouds' error (the CPU reference against Cycles with 16 bounces)
+from 21 to 29 % to 12 to 22 % (bench/results/octaves_fit.md); a factor of OD alone (k_b = 0, no
+fetch) reaches 16 to 23 %, a laterally blurred light map (light moving sideways) nothing
+(docs/benchmarks.md "Multiple scattering").
 
 The one model of the CPU reference (``reference_continuous._gather``), the benchmark's fit
 (bench/fit_octaves.py) and, mirrored, the GPU gathers (light_slices.glsl ``octave_transmittance``

@@ -5,7 +5,8 @@
  * left (llvmpipe runs both sides of a branch: one costs a reversed lookup for every light).
  * Expects a uniform block P with `lights` (5 vec4 per light), `light_sides` (per slot: x its
  * slice set, y a reversed light's partner slot), `light_order` (x plain lights, y reversed lights) and `bank_atlas`; in the shader
- * variant with reversed lights, TOTAL_BANK names the bank sampler of slice S. */
+ * variants with reversed lights or the octaves' build-up behind the point (octaves.glsl),
+ * TOTAL_BANK names the bank sampler of slice S. */
 
 /* The record slot of reversed light r (0 ..). */
 int reversed_slot(int r)

@@ -181,3 +181,31 @@ def test_fitted_octaves_against_cycles_with_volume_bounces():
                                                       octaves=model), truth)
     assert error(None) > SINGLE_MEASURED * 0.9
     assert error(FITTED) < FITTED_MEASURED + FITTED_MARGIN <= error(EARLIER)
+
+
+# With the world's sky lights beside the sun (core/sky.py; the gathers' variant with reversed
+# lights and the build-up behind), CASE at 32 x 32, llvmpipe 4.5 and 5.3: energy x 3.28 (VOLUME)
+# and 3.20 (PAPER) where the reference's grows 3.33; rel. RMSE against it 0.046 / 0.239.
+# Bounds: the gain within 10 %, the error 1.2 x measured.
+SKY_BOUNDS = {"VOLUME": 0.055, "PAPER": 0.29}
+
+
+@pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
+def test_gpu_octaves_with_sky_light_match_the_reference(mode):
+    from impostor_clouds.core.sky import sky_lights
+    blocks = configs.cloud_blocks(CASE)
+    particles = expand_particles(blocks)
+    lights = list(LIGHTS) + sky_lights(np.array([0.2, 0.3, 0.5]))
+    view = view_of("PERSP", size=32, eye=(0.0, -6.0, 0.5))
+    reference_off = render_continuous(particles, lights, view)
+    reference_on = render_continuous(particles, lights, view, octaves=FITTED)
+    renderer = CloudRenderer()
+    try:
+        off = renderer.render(blocks, lights, view, RenderSettings(gather_mode=mode)).image
+        on = renderer.render(blocks, lights, view, RenderSettings(gather_mode=mode, multiple_scattering=True)).image
+    finally:
+        renderer.free()
+    gain = on[..., :3].sum() / off[..., :3].sum()
+    reference_gain = reference_on[..., :3].sum() / reference_off[..., :3].sum()
+    assert np.all(np.isfinite(on)) and reference_gain > 2.0 and abs(gain / reference_gain - 1.0) < 0.10
+    assert _rel_rmse(on, reference_on) < SKY_BOUNDS[mode]
