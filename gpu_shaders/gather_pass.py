@@ -24,6 +24,7 @@ _LIGHT_RECORDS = 5
 OCTAVE_TYPEDEF = """
 struct OctaveParams {
   vec4 model;              /* octave count n (1: single scattering), extinction a, energy b, anisotropy c */
+  vec4 build_up;           /* octaves i >= 1: strength p, rate k_l on the light's od, k_b on the od behind, - */
 };
 """
 assert MAX_OCTAVES == 4, "octaves.glsl keeps one octave per vec4 component"
@@ -156,14 +157,28 @@ LIGHT_UNIFORMS = f"""  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light
 """
 
 
-def define_lights(info, reversed_lights):
-    """The defines both gathers' shaders take for their lights; ``reversed_lights``: the variant
-    with the loop over reversed lights (light_sides.glsl), compiled only for frames that have one
-    (the loop costs even when empty)."""
+def define_lights(info, reversed_lights=False, octaves_behind=False):
+    """The defines both gathers' shaders take for their lights: with ``reversed_lights`` the loop
+    over reversed lights (light_sides.glsl), with ``octaves_behind`` the octaves' build-up behind
+    the point (octaves.glsl), each compiled only into the variant for frames that have it (the
+    loop costs even when empty)."""
     info.define("MAX_LIGHTS", str(MAX_LIGHTS))
     info.define("MAX_OCTAVES", str(MAX_OCTAVES))
     if reversed_lights:
         info.define("REVERSED_LIGHTS", "1")
+    if octaves_behind:
+        info.define("OCTAVES_BEHIND", "1")
+
+
+def lights_variant(variants, make, maps, octaves):
+    """The shader variant (define_lights) a frame's lights and octaves need, made by
+    ``make(reversed_lights, octaves_behind)`` once and kept in ``variants``; None: the plain shader."""
+    key = (any(light_map.reversed for light_map in maps), bool(maps) and octaves.needs_behind)
+    if not any(key):
+        return None
+    if key not in variants:
+        variants[key] = make(*key)
+    return variants[key]
 
 
 def _typedefs():
@@ -183,15 +198,15 @@ struct GatherParams {{
 """
 
 
-def _shader(reversed_lights=False):
-    """The pass's shader (``reversed_lights``: define_lights)."""
+def _shader(reversed_lights=False, octaves_behind=False):
+    """The pass's shader (the arguments: define_lights)."""
     interface = gpu.types.GPUStageInterfaceInfo("gather_interface")
     interface.flat("INT", "block_index")
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "GatherParams", "P")
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
-    define_lights(info, reversed_lights)
+    define_lights(info, reversed_lights, octaves_behind)
     info.define("GATHER_SAMPLES", str(GATHER_SAMPLES))
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
     samplers = ["blocks", "camera_frames", "camera_impostors", "light_frames", "light_impostors", "scene_depth"]
@@ -214,7 +229,7 @@ class GatherPass:
 
     def __init__(self):
         self._shader = None
-        self._reversed_shader = None   # the variant with reversed lights
+        self._variants = {}   # lights_variant's key -> the variant
         self._batch = None
         self._target = None
         self._framebuffer = None
@@ -275,10 +290,7 @@ class GatherPass:
             light_slices.packed_atlas.glsl() if maps else np.ones(4),
             lights, octaves_for(settings).uniform(), light_sides(maps, MAX_LIGHTS))
         placeholders = self._placeholders
-        shader = self._shader
-        if any(light_map.reversed for light_map in maps):
-            self._reversed_shader = self._reversed_shader or _shader(reversed_lights=True)
-            shader = self._reversed_shader
+        shader = lights_variant(self._variants, _shader, maps, octaves_for(settings)) or self._shader
         with self._framebuffer.bind():
             gpu.state.viewport_set(0, 0, width, height)
             self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
@@ -305,5 +317,5 @@ class GatherPass:
 
     def free(self):
         self._shader = self._batch = self._target = self._framebuffer = None
-        self._reversed_shader = None
+        self._variants = {}
         self._placeholders = None

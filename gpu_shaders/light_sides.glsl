@@ -38,7 +38,6 @@ float reversed_optical_depth(float total, float od)
   return max(total - od, 0.0);
 }
 
-#ifdef REVERSED_LIGHTS
 /* The column's total optical depth (slice S of `slices`) of light `light`'s set at light-map
  * coordinate `uv`. One fetch. */
 float column_total(int light, float slices, vec2 uv)
@@ -46,4 +45,3 @@ float column_total(int light, float slices, vec2 uv)
   int last = int(slices) - 1;
   return group_texel(int(P.lights[5 * light + 4].y), last / 4, uv)[last % 4];
 }
-#endif

@@ -9,7 +9,9 @@
  * reversed sky light (light_sides.glsl) fetches 1 per lookup, the column total: it takes its
  * partner's looked-up optical depth.
  * Multiple scattering (n octaves) fetches nothing more: n slice_light integrals of the same
- * looked-up optical depths per froxel and light. The sky's delta-Eddington split (core/sky.py)
+ * looked-up optical depths per froxel and light (2n - 1 with the build-up), and with the build-up
+ * behind the point (OCTAVES_BEHIND, the fitted octaves) 1 more fetch per froxel boundary and
+ * light, the column total there (about 2.75 per boundary at one sun). The sky's delta-Eddington split (core/sky.py)
  * fetches nothing: its forward delta is a function of the ray's total optical depth, and the
  * scene depth it needs (is the world behind?) is the occlusion's fetch. */
 
@@ -64,16 +66,24 @@ float slice_light(float od, float a, float b)
 }
 
 /* The octaves of slice_light: octave i sees the light's optical depth scaled by a^i
- * (octaves.glsl octave_transmittance), 0 beyond the octave count. */
-vec4 octave_slice_light(float od, float a, float b)
+ * (octaves.glsl octave_transmittance), 0 beyond the octave count; from octave 1 times the build-up
+ * 1 - p exp(-(k_l od + k_b (total - od))) = a difference of two slice_light integrals, `total` the
+ * light column's optical depth at the slice's far end (0 without OCTAVES_BEHIND, k_b then 0). */
+vec4 octave_slice_light(float od, float a, float b, float total)
 {
   vec4 lit = vec4(0.0);
   float extinction = 1.0;
+  float k_b = OCTAVE_BEHIND_RATE;
+  float built = P.octaves.build_up.x * exp(-k_b * total);
+  float rate = P.octaves.build_up.y - k_b;
   for (int i = 0; i < MAX_OCTAVES; i++) {
     if (float(i) >= P.octaves.model.x) {
       break;
     }
     lit[i] = slice_light(od, extinction * a, extinction * b);
+    if (i > 0 && built > 0.0) {
+      lit[i] -= built * slice_light(od, (extinction + rate) * a, (extinction + rate) * b);
+    }
     extinction *= P.octaves.model.y;
   }
   return lit;
@@ -102,6 +112,17 @@ vec3 octave_forward(float tau, vec3 albedo)
     total += energy * forward_transport(tau, extinction);
   }
   return total;
+}
+
+/* The light column's optical depth through `point` for the octaves' build-up (octaves.glsl): one
+ * bank fetch with OCTAVES_BEHIND, else none (0). */
+float octave_column(int light, vec3 point)
+{
+#ifdef OCTAVES_BEHIND
+  return octave_behind(light, point, P.froxels.z, 0.0);
+#else
+  return 0.0;
+#endif
 }
 
 void main()
@@ -171,7 +192,8 @@ void main()
           }
           float a = at_end[light];
           at_end[light] = light_optical_depth(light, origin + t_lit * ray);
-          lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
+          lit[light] += transmittance * octave_slice_light(od, a, at_end[light],
+                                                           octave_column(light, origin + t_lit * ray));
         }
 #ifdef REVERSED_LIGHTS
         for (int r = 0; r < MAX_LIGHTS / 2; r++) {
@@ -181,7 +203,8 @@ void main()
           int light = reversed_slot(r);
           float a = at_end[light];
           at_end[light] = reversed_light_optical_depth(light, origin + t_lit * ray, at_end[light_partner(light)]);
-          lit[light] += transmittance * octave_slice_light(od, a, at_end[light]);
+          lit[light] += transmittance * octave_slice_light(od, a, at_end[light],
+                                                           octave_column(light, origin + t_lit * ray));
         }
 #endif
       }

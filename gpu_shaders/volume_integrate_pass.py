@@ -19,7 +19,7 @@ import numpy as np
 from ..core.model import CloudError
 from ..core.octaves import SINGLE
 from ..core.sky import forward_radiance
-from .gather_pass import _LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights
+from .gather_pass import _LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights, lights_variant
 from .light_pass import light_sides, light_slots
 from .scene_depth_pass import EMPTY_DEPTH
 from .textures import float_texture, quad_batch, shader_source, uniform_block, vec4
@@ -40,14 +40,14 @@ struct IntegrateParams {{
 """
 
 
-def _shader(reversed_lights=False):
-    """The pass's shader (``reversed_lights``: gather_pass.define_lights)."""
+def _shader(reversed_lights=False, octaves_behind=False):
+    """The pass's shader (the arguments: gather_pass.define_lights)."""
     interface = gpu.types.GPUStageInterfaceInfo("volume_integrate_interface")
     interface.smooth("VEC2", "unused_uv")
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "IntegrateParams", "P")
-    define_lights(info, reversed_lights)
+    define_lights(info, reversed_lights, octaves_behind)
     info.define("MAX_VOLUME_SLICES", str(MAX_VOLUME_SLICES))
     info.define("OPEN_SCENE_DEPTH", f"{0.5 * EMPTY_DEPTH:.1e}")   # no surface behind: the world is seen
     samplers = [f"froxels{k}" for k in range(MAX_VOLUME_SLICES // 4)] + ["material", "scene_depth"]
@@ -108,7 +108,7 @@ class VolumeIntegratePass:
 
     def __init__(self):
         self._shader = self._upsample = self._batch = self._placeholders = None
-        self._reversed_shader = None   # the variant with reversed lights
+        self._variants = {}   # gather_pass.lights_variant's key -> the variant
         self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None
 
     def _prepare(self, width, height, grid):
@@ -168,10 +168,7 @@ class VolumeIntegratePass:
             forward, records, octaves.uniform(), sides)
         gpu.state.depth_test_set("NONE")
         gpu.state.blend_set("NONE")
-        shader = self._shader
-        if any(light_map.reversed for light_map in maps):
-            self._reversed_shader = self._reversed_shader or _shader(reversed_lights=True)
-            shader = self._reversed_shader
+        shader = lights_variant(self._variants, _shader, maps, octaves) or self._shader
         shader.bind()
         shader.uniform_block("P", params)
         for k in range(MAX_VOLUME_SLICES // 4):
@@ -189,5 +186,5 @@ class VolumeIntegratePass:
 
     def free(self):
         self._shader = self._upsample = self._batch = self._placeholders = None
-        self._reversed_shader = None   # the variant with reversed lights
+        self._variants = {}   # gather_pass.lights_variant's key -> the variant
         self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None

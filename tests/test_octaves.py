@@ -51,21 +51,46 @@ def test_energy_grows_with_octaves_and_stays_below_the_albedo_bound(isotropic):
         image = render_continuous(particles, LIGHTS, view, octaves=model)
         assert np.array_equal(image[..., 3], single[..., 3])                 # the view's extinction is real
         assert np.all(rgb(image) >= previous - 1e-6) and rgb(image).sum() > 1.05 * previous.sum()
-        # Each octave sees no more extinction than single scattering and no less than none:
-        # sum b^i x single <= image <= sum b^i x unshadowed (float32 rounding: 1e-5 relative).
-        # sum (b albedo)^i x single <= image <= sum (b albedo)^i x unshadowed (float32: 1e-5 relative).
-        bound = energy_bound(model, CASE.albedo)
-        assert np.all(rgb(image) >= bound * rgb(single) * (1 - 1e-5) - 1e-7)
-        assert np.all(rgb(image) <= bound * unshadowed * (1 + 1e-5) + 1e-6)
+        # Octave 0 is the single scattering; octave i sees no more than all the light (a^i OD
+        # >= 0, build-up <= 1): single <= image <= single + sum_{i>=1} (b albedo)^i x unshadowed
+        # (float32 rounding: 1e-5 relative).
+        bound = energy_bound(model, CASE.albedo) - 1.0
+        assert np.all(rgb(image) >= rgb(single) * (1 - 1e-5) - 1e-7)
+        assert np.all(rgb(image) <= rgb(single) + bound * unshadowed * (1 + 1e-5) + 1e-6)
         # Never above the infinite-bounce bound of the geometric series: unshadowed / (1 - b albedo).
-        assert np.all(rgb(image) <= unshadowed / (1.0 - FITTED.energy * np.asarray(CASE.albedo)) + 1e-6)
+        if FITTED.energy < 1.0:
+            assert np.all(rgb(image) <= unshadowed / (1.0 - FITTED.energy * np.asarray(CASE.albedo)) + 1e-6)
+        # The build-up only takes light away: at most the same octaves without it.
+        plain = render_continuous(particles, LIGHTS, view, octaves=replace(model, build_up=0.0))
+        assert np.all(rgb(image) <= rgb(plain) * (1 + 1e-5) + 1e-7) and rgb(image).sum() < 0.98 * rgb(plain).sum()
         previous = rgb(image)
+
+
+def test_optical_depth_behind_completes_the_light_column():
+    """The build-up's optical depth behind a point (the reference's reversed grid) plus the one in
+    front is the whole column's, what the GPU reads as the light slices' total."""
+    from impostor_clouds.core.optics import LightDepthGrid
+    from impostor_clouds.core.reference_continuous import _behind_grid
+    from impostor_clouds.core.reference_discrete import particle_arrays
+    p = particle_arrays(expand_particles(configs.cloud_blocks(CASE)))
+    direction = np.asarray(LIGHTS[0].direction, dtype=float)
+    grid = LightDepthGrid(p["positions"], p["radii"], p["densities"], direction, p["smooth"])
+    rng = np.random.default_rng(3)
+    points = p["positions"][rng.integers(len(p["radii"]), size=200)] + rng.normal(scale=0.1, size=(200, 3))
+    # The column through each point, from far beyond the cloud on the light's far side.
+    beyond = points + 100.0 * direction / np.linalg.norm(direction)
+    column = grid.optical_depth(beyond)
+    total = grid.optical_depth(points) + _behind_grid(grid).optical_depth(points)
+    assert column.max() > 5.0 and np.allclose(total, column, rtol=1e-9, atol=1e-9)
+    assert _behind_grid(grid) is _behind_grid(grid)
 
 
 def test_octave_constants_are_checked():
     assert FITTED.validated() is FITTED and SceneSettings().scattering_octaves == FITTED.count
     for bad in (Octaves(0, 0.5, 0.5, 0.5), Octaves(MAX_OCTAVES + 1, 0.5, 0.5, 0.5), Octaves(2, 0.6, 0.5, 0.5),
-                Octaves(2, 0.0, 0.5, 0.5), Octaves(2, 0.5, 0.5, 1.5), Octaves(2, float("nan"), 0.5, 0.5)):
+                Octaves(2, 0.0, 0.5, 0.5), Octaves(2, 0.5, 0.5, 1.5), Octaves(2, float("nan"), 0.5, 0.5),
+                Octaves(2, 0.5, 0.5, 0.5, 1.5, 1.0, 0.1), Octaves(2, 0.5, 0.5, 0.5, 1.0, -1.0, 0.1),
+                Octaves(2, 0.5, 0.5, 0.5, 1.0, 1.0, float("inf"))):
         with pytest.raises(CloudError):
             bad.validated()
     for count in (0, MAX_OCTAVES + 1, 2.5, True):
@@ -94,12 +119,13 @@ def test_octaves_off_is_single_scattering(isotropic):
         renderer.free()
 
 
-# GPU against the CPU reference, both with the fitted octaves, on CASE at 32 x 32 (llvmpipe, 4.5
-# and 5.3): the octaves multiply the energy by 3.36 (VOLUME) and 3.59 (PAPER) where the reference's
-# grows 3.57 (5.9 and 0.4 % apart); rel. RMSE against the reference 0.301 / 0.330 with the octaves
-# (0.500 / 0.531 without: the gathers' single-scattering error at this size). Bounds: the gain
-# within 10 %, the error 1.2 x measured.
-GPU_BOUNDS = {"VOLUME": 0.36, "PAPER": 0.395}
+# GPU against the CPU reference, both with the fitted octaves (with the build-up: the gathers'
+# OCTAVES_BEHIND variant), on CASE at 32 x 32 (llvmpipe, 4.5 and 5.3): the octaves multiply the
+# energy by 3.78 (VOLUME) and 3.67 (PAPER) where the reference's grows 3.84 (1.7 and 4.4 % apart);
+# rel. RMSE against the reference 0.046 / 0.261 with the octaves (0.119 / 0.534 without: the
+# gathers' single-scattering error at this size). Bounds: the gain within 10 %, the error 1.2 x
+# measured.
+GPU_BOUNDS = {"VOLUME": 0.056, "PAPER": 0.315}
 
 
 @pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
@@ -134,20 +160,52 @@ def _stored_view(width, height):
 
 # Against the stored Cycles image (fit_octaves.TEST_CASE, 32 x 32, 16 bounces, 2 x 1024 samples:
 # 2.7 % noise in the mean), the continuous reference's rel. RMSE (4.5 and 5.3): single scattering
-# 87.5 %, the fitted octaves 32.7 %. Bounds: the octaves within 3 points (the noise) of measured,
-# single scattering at least 0.9 x measured (so the test tells the two apart).
+# 87.5 %, the fitted octaves with build-up 27.0 %, the octaves shipped before them (n 3, a 0.3,
+# b 0.62, c 0.6, no build-up) 32.7 %. Bounds: the octaves within 3 points (the noise) of measured,
+# single scattering at least 0.9 x measured, and the earlier octaves above the bound (so the test
+# tells the two forms apart).
 SINGLE_MEASURED = 0.875
-FITTED_MEASURED = 0.327
+FITTED_MEASURED = 0.270
 FITTED_MARGIN = 0.03
+EARLIER = Octaves(3, 0.3, 0.62, 0.6)
 
 
 def test_fitted_octaves_against_cycles_with_volume_bounces():
-    """The stored Cycles image: single scattering is far from it, the fitted octaves near."""
+    """The stored Cycles image: single scattering is far from it, the fitted octaves near, nearer
+    than the octaves without build-up."""
     stored = np.load(DATA)
     truth = stored["image"]
     view = _stored_view(truth.shape[1], truth.shape[0])
     particles = expand_particles(configs.cloud_blocks(fit_octaves.TEST_CASE))
-    single = _rel_rmse(render_continuous(particles, fit_octaves.TEST_SHOT.lights(), view), truth)
-    fitted = _rel_rmse(render_continuous(particles, fit_octaves.TEST_SHOT.lights(), view, octaves=FITTED), truth)
-    assert single > SINGLE_MEASURED * 0.9
-    assert fitted < FITTED_MEASURED + FITTED_MARGIN
+    error = lambda model: _rel_rmse(render_continuous(particles, fit_octaves.TEST_SHOT.lights(), view,
+                                                      octaves=model), truth)
+    assert error(None) > SINGLE_MEASURED * 0.9
+    assert error(FITTED) < FITTED_MEASURED + FITTED_MARGIN <= error(EARLIER)
+
+
+# With the world's sky lights beside the sun (core/sky.py; the gathers' variant with reversed
+# lights and the build-up behind), CASE at 32 x 32, llvmpipe 4.5 and 5.3: energy x 3.28 (VOLUME)
+# and 3.20 (PAPER) where the reference's grows 3.33; rel. RMSE against it 0.046 / 0.239.
+# Bounds: the gain within 10 %, the error 1.2 x measured.
+SKY_BOUNDS = {"VOLUME": 0.055, "PAPER": 0.29}
+
+
+@pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
+def test_gpu_octaves_with_sky_light_match_the_reference(mode):
+    from impostor_clouds.core.sky import sky_lights
+    blocks = configs.cloud_blocks(CASE)
+    particles = expand_particles(blocks)
+    lights = list(LIGHTS) + sky_lights(np.array([0.2, 0.3, 0.5]))
+    view = view_of("PERSP", size=32, eye=(0.0, -6.0, 0.5))
+    reference_off = render_continuous(particles, lights, view)
+    reference_on = render_continuous(particles, lights, view, octaves=FITTED)
+    renderer = CloudRenderer()
+    try:
+        off = renderer.render(blocks, lights, view, RenderSettings(gather_mode=mode)).image
+        on = renderer.render(blocks, lights, view, RenderSettings(gather_mode=mode, multiple_scattering=True)).image
+    finally:
+        renderer.free()
+    gain = on[..., :3].sum() / off[..., :3].sum()
+    reference_gain = reference_on[..., :3].sum() / reference_off[..., :3].sum()
+    assert np.all(np.isfinite(on)) and reference_gain > 2.0 and abs(gain / reference_gain - 1.0) < 0.10
+    assert _rel_rmse(on, reference_on) < SKY_BOUNDS[mode]
