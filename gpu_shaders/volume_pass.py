@@ -52,6 +52,13 @@ PEAKED_ANISOTROPY = 0.9
 # 192 px 0.037 / 0.130 / 0.082 / 0.056 against 0.033 / 0.114 / 0.074 / 0.045 (docs/accuracy.md
 # "Ray profiles").
 MIN_GRID_TEXELS = 96
+# Above this many texels the grid's scale rises (to at most MAX_GRID_SCALE) until it holds no
+# more: the grid's memory stays under EEVEE's default froxel grid at 1920x1080 (240 x 135 x 64 at
+# about 40 bytes, 83 MB), where the half grid (960 x 540, 518400 texels) would equal it. A grid
+# texel then covers 3 pixels of 1080 rows, 1/360 of the image, finer than the half grid of 512²
+# (1/256) whose error docs/accuracy.md measures; the image's distance from the full grid's:
+# bench/grid_memory.py, docs/benchmarks.md "Slice grid memory".
+MAX_GRID_TEXELS = 262144
 
 
 @dataclass
@@ -110,14 +117,19 @@ def check_grid_scale(scale, limit=MAX_GRID_SCALE):
     return int(scale)
 
 
-def grid_scale_for(blocks, view, scale):
+def grid_scale_for(blocks, view, scale, max_texels=MAX_GRID_TEXELS):
     """The slice grid's scale for ``blocks`` seen by ``view``: ``scale``, or 1 where the reduced
     grid would keep fewer than MIN_GRID_TEXELS across the image's shorter side, or where a cloud's
     phase function is so peaked (|g| above PEAKED_ANISOTROPY) that it changes across one grid
-    texel (the upsample takes the grid texels' phase, not each pixel's own)."""
+    texel (the upsample takes the grid texels' phase, not each pixel's own); then raised (to at
+    most MAX_GRID_SCALE) while the grid holds more than ``max_texels`` texels (None: no cap)."""
     peaked = len(blocks) and float(np.max(np.abs(np.asarray(blocks.anisotropy, dtype=float)))) > PEAKED_ANISOTROPY
     small = min(int(view.width), int(view.height)) < MIN_GRID_TEXELS * scale
-    return 1 if peaked or small else scale
+    scale = 1 if peaked or small else scale
+    while max_texels is not None and scale < MAX_GRID_SCALE and \
+            np.prod(grid_size(view.width, view.height, scale)) > max_texels:
+        scale += 1
+    return scale
 
 
 def antialias_grid_scale(blocks, view, scale, subpixels):
@@ -185,9 +197,11 @@ class VolumePass:
     slice-grid texel along each axis (> 1: the blocks are drawn once more at full resolution for
     the total optical depth, so alpha keeps every pixel)."""
 
-    def __init__(self, slices=VOLUME_SLICES, grid_scale=VOLUME_GRID_SCALE, ray_parts=RAY_PARTS):
+    def __init__(self, slices=VOLUME_SLICES, grid_scale=VOLUME_GRID_SCALE, ray_parts=RAY_PARTS,
+                 max_grid_texels=MAX_GRID_TEXELS):
         self.slices = check_volume_slices(slices)
         self.grid_scale = check_grid_scale(grid_scale)
+        self.max_grid_texels = max_grid_texels
         self.ray_parts = int(ray_parts)
         self._shaders, self._batch, self._placeholder = {}, None, None
         self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None
@@ -221,7 +235,7 @@ class VolumePass:
         anti-aliased frame's: antialias_grid_scale). Also returns the counters ``gather_blocks``,
         ``full_screen_blocks``, ``volume_draws`` and ``volume_grid_scale``."""
         width, height = int(view.width), int(view.height)
-        scale = grid_scale_for(blocks, view, self.grid_scale) if grid_scale is None else \
+        scale = grid_scale_for(blocks, view, self.grid_scale, self.max_grid_texels) if grid_scale is None else \
             check_grid_scale(grid_scale, MAX_GRID_SCALE * MAX_SUBPIXELS)
         self._prepare(width, height, scale)
         near, far = depth_range

@@ -180,3 +180,20 @@ def test_small_images_and_peaked_phase_keep_the_full_grid():
     assert grid_scale_for(blocks, view_of("PERSP", size=192), 2) == 2
     blocks.anisotropy = np.full(len(blocks), -0.95)
     assert grid_scale_for(blocks, view_of("PERSP", size=512), 2) == 1
+
+
+def test_a_1080p_frame_keeps_the_slice_grid_under_eevees():
+    """At 1920x1080 the half grid (960 x 540: 74.6 MB of slice and material targets and 8.3 MB of
+    full-resolution optical depth) would equal EEVEE's default froxel grid (240 x 135 x 64 x 40
+    bytes, 82.9 MB); above MAX_GRID_TEXELS the scale rises, to 3 there (bench/grid_memory.py: the
+    image 0.47 % from the full grid's, against 1.07 % for the half grid at 512²)."""
+    blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
+    assert grid_scale_for(blocks, view_of("PERSP", size=512), 2) == 2
+    assert grid_scale_for(blocks, View(np.eye(4), np.eye(4), 1024, 1024), 2) == 2
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1920 / 1080, 0.1, 100.0), 1920, 1080)
+    renderer = CloudRenderer()
+    result = renderer.render(blocks, [SUN], view, RenderSettings())
+    assert result.counters["volume_grid_scale"] == 3
+    # 9 RGBA32F targets of 640 x 360 and the R32F optical depth of the image: 41.5 MB.
+    assert renderer.volume_pass.texture_bytes() == 9 * 640 * 360 * 16 + 1920 * 1080 * 4 < 82.9e6
+    assert result.image[..., 3].max() > 0.5 and np.all(np.isfinite(result.image))
