@@ -128,22 +128,29 @@ def test_octaves_off_is_single_scattering(isotropic):
 GPU_BOUNDS = {"VOLUME": 0.056, "PAPER": 0.315}
 
 
-@pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
-def test_gpu_octaves_match_the_reference_with_the_same_octaves(mode):
+def _octave_images(mode, lights):
+    """CASE at 32 x 32 lit by ``lights``: the continuous reference and the ``mode`` gather, each
+    without and with the fitted octaves, and the gather's and the reference's energy gains."""
     blocks = configs.cloud_blocks(CASE)
     particles = expand_particles(blocks)
     view = view_of("PERSP", size=32, eye=(0.0, -6.0, 0.5))
-    reference_off = render_continuous(particles, LIGHTS, view)
-    reference_on = render_continuous(particles, LIGHTS, view, octaves=FITTED)
+    reference_off = render_continuous(particles, lights, view)
+    reference_on = render_continuous(particles, lights, view, octaves=FITTED)
     renderer = CloudRenderer()
     try:
-        off = renderer.render(blocks, LIGHTS, view, RenderSettings(gather_mode=mode)).image
-        on = renderer.render(blocks, LIGHTS, view, RenderSettings(gather_mode=mode, multiple_scattering=True)).image
+        off = renderer.render(blocks, lights, view, RenderSettings(gather_mode=mode)).image
+        on = renderer.render(blocks, lights, view, RenderSettings(gather_mode=mode, multiple_scattering=True)).image
     finally:
         renderer.free()
-    assert np.array_equal(on[..., 3], off[..., 3])
     gain = on[..., :3].sum() / off[..., :3].sum()
     reference_gain = reference_on[..., :3].sum() / reference_off[..., :3].sum()
+    return reference_on, off, on, gain, reference_gain
+
+
+@pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
+def test_gpu_octaves_match_the_reference_with_the_same_octaves(mode):
+    reference_on, off, on, gain, reference_gain = _octave_images(mode, LIGHTS)
+    assert np.array_equal(on[..., 3], off[..., 3])
     assert reference_gain > 2.0 and abs(gain / reference_gain - 1.0) < 0.10
     assert _rel_rmse(on, reference_on) < GPU_BOUNDS[mode]
 
@@ -193,19 +200,7 @@ SKY_BOUNDS = {"VOLUME": 0.055, "PAPER": 0.29}
 @pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
 def test_gpu_octaves_with_sky_light_match_the_reference(mode):
     from impostor_clouds.core.sky import sky_lights
-    blocks = configs.cloud_blocks(CASE)
-    particles = expand_particles(blocks)
     lights = list(LIGHTS) + sky_lights(np.array([0.2, 0.3, 0.5]))
-    view = view_of("PERSP", size=32, eye=(0.0, -6.0, 0.5))
-    reference_off = render_continuous(particles, lights, view)
-    reference_on = render_continuous(particles, lights, view, octaves=FITTED)
-    renderer = CloudRenderer()
-    try:
-        off = renderer.render(blocks, lights, view, RenderSettings(gather_mode=mode)).image
-        on = renderer.render(blocks, lights, view, RenderSettings(gather_mode=mode, multiple_scattering=True)).image
-    finally:
-        renderer.free()
-    gain = on[..., :3].sum() / off[..., :3].sum()
-    reference_gain = reference_on[..., :3].sum() / reference_off[..., :3].sum()
+    reference_on, off, on, gain, reference_gain = _octave_images(mode, lights)
     assert np.all(np.isfinite(on)) and reference_gain > 2.0 and abs(gain / reference_gain - 1.0) < 0.10
     assert _rel_rmse(on, reference_on) < SKY_BOUNDS[mode]
