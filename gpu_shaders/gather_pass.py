@@ -12,7 +12,7 @@ from ..core.optics import profile_self_shadow_factor
 from ..core.rays import near_depth, view_depths, view_projection as view_projection_of
 from ..core.sorting import back_to_front
 from .impostor_pass import DEPTH_SLICES
-from .light_pass import MAX_COLOR_SLOTS, light_sides, light_slots
+from .light_pass import light_sides, light_slots
 from .textures import InstanceData, float_texture, quad_batch, shader_source, uniform_block, vec4
 
 MAX_LIGHTS = 8

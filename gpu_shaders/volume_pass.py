@@ -213,8 +213,8 @@ class VolumePass:
         return self._shaders[first, count]
 
     def _prepare(self, width, height, scale):
-        if self._batch is None:
-            self._batch = quad_batch(self._draw_shader(0, MAX_COLOR_SLOTS))
+        if self._batch is None:   # made with the first draw's shader: no variant compiled for it alone
+            self._batch = quad_batch(self._draw_shader(0, min(MAX_COLOR_SLOTS, self.slices // 4 + 1)))
             self._placeholder = float_texture(np.full((1, 1, 1), 1e30), format="R32F")
         key = (width, height, self.slices, scale)
         if self._key != key:
