@@ -10,8 +10,9 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
 from . import scene_bridge, viewport_draw
-from .core.model import (DISTRIBUTIONS, GATHER_MODES, INVALIDATES, OCCLUSION_MODES, PARTICLE_PROFILES, CloudError,
-                         CloudSettings, SceneSettings)
+from .core.model import (DISTRIBUTIONS, GATHER_MODES, INVALIDATES, MAX_LIGHT_SLICES, MIN_LIGHT_SLICES, OCCLUSION_MODES,
+                         PARTICLE_PROFILES, CloudError, CloudSettings, SceneSettings)
+
 
 _DEFAULTS = CloudSettings()
 _SCENE_DEFAULTS = SceneSettings()
@@ -154,7 +155,7 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
         description="Choose the light slice count from the clouds' optical thickness along each light "
                     "(about 2 % error); off: use Light Slices")
     slices: IntProperty(
-        name="Light Slices", default=_SCENE_DEFAULTS.slices, min=1, max=64, soft_max=32,
+        name="Light Slices", default=_SCENE_DEFAULTS.slices, min=MIN_LIGHT_SLICES, max=MAX_LIGHT_SLICES, soft_max=32,
         update=_invalidates("slices"),
         description="Depth slices of the light attenuation map (more: finer shadows, slower)")
     self_shadowing: BoolProperty(
@@ -197,8 +198,15 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
                     "render alone")
 
     def to_settings(self):
-        """These settings as a ``SceneSettings`` (not validated)."""
-        return SceneSettings(**{name: getattr(self, name) for name in SceneSettings.names()})
+        """These settings as a ``SceneSettings`` (not validated). A whole number stored outside its
+        property's range (a file saved when the range was wider: Light Slices went from 1 to 8)
+        reads as Blender would set it, clamped."""
+        values = {name: getattr(self, name) for name in SceneSettings.names()}
+        for name, value in values.items():
+            rna = self.bl_rna.properties[name]
+            if rna.type == "INT":
+                values[name] = min(max(value, rna.hard_min), rna.hard_max)
+        return SceneSettings(**values)
 
 
 CLASSES = (IMPOSTOR_CLOUDS_PG_cloud, IMPOSTOR_CLOUDS_PG_scene)

@@ -31,7 +31,8 @@ from impostor_clouds.gpu_shaders.volume_pass import froxel_range  # noqa: E402
 from image_measures import relative_rmse  # noqa: E402
 import test_density_invariance as cases  # noqa: E402
 
-SLICES = (4, 8, 16, 32, 64)
+SLICES = (4, 8, 16, 32, 64)     # emulated; the renderer takes MIN_LIGHT_SLICES (8) and up
+GPU_SLICES = SLICES[1:]
 
 
 def row(images, reference):
@@ -84,7 +85,7 @@ def bench_clouds(size=96):
         truth = render_continuous(expand_particles(blocks), shot.lights(), view)
         for mode in ("VOLUME", "PAPER"):
             cells = {}
-            for slices in (AUTO_SLICES, 4, 8, 16, 32, 64):
+            for slices in (AUTO_SLICES,) + GPU_SLICES:
                 result = renderer.render(blocks, shot.lights(), view, RenderSettings(slices=slices, gather_mode=mode))
                 name = f"auto {result.counters['slices']}" if slices == AUTO_SLICES else str(slices)
                 error = metrics.image_errors(result.image, truth)["rel_rmse_covered"]
@@ -134,7 +135,7 @@ def main():
         renderer = renderer or CloudRenderer(reuse=False)
         for mode in ("VOLUME", "PAPER"):
             images = {s: renderer.render(blocks, [light], view, RenderSettings(slices=s, gather_mode=mode)).image
-                      for s in SLICES}
+                      for s in GPU_SLICES}
             print(f"  GPU {mode:8s}     {row(images, reference)}", flush=True)
 
 

@@ -96,7 +96,7 @@ class SceneSettings:
 
     light_resolution: int = 128             # light slice texture size in pixels
     auto_slices: bool = True                # slices from the optical thickness along the light (core/slice_count.py)
-    slices: int = 16                        # light slices S, 1..64, used when auto_slices is off
+    slices: int = 16                        # light slices S, 8..64 (MIN_LIGHT_SLICES), used when auto_slices is off
     self_shadowing: bool = False            # each particle's shadowing of itself (off: docs/benchmarks.md)
     multiple_scattering: bool = False       # multiple scattering as octaves (core/octaves.py), both gathers
     object_occlusion: bool = True           # opaque objects inside the cloud
@@ -115,7 +115,7 @@ class SceneSettings:
         require_int(self.scattering_octaves, "scattering_octaves", 1, 4)   # 4: octaves.MAX_OCTAVES
         if self.gather_mode not in GATHER_MODES:
             raise CloudError(f"gather_mode is {self.gather_mode!r}: use one of {', '.join(GATHER_MODES)}")
-        require_int(self.slices, "slices", 1, 64)
+        require_light_slices(self.slices)
         for name in ("auto_slices", "self_shadowing", "multiple_scattering", "object_occlusion"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise CloudError(f"{name} is {getattr(self, name)!r}: set True or False")
@@ -181,6 +181,21 @@ INVALIDATES = {
                                             # as a sun turned on or off, by the renderer's direction keys)
     "scattering_octaves": UNIFORMS,         # the gathers' octave loop count
 }
+
+
+# Light slices S start at 8: 4 slices, each a quarter of the cloud deep, cannot say where inside
+# its entry slice the medium starts, and darken the dense test cloud by 28 % (the thin one by 8 %)
+# from 16 slices, more than its error against the continuous reference; from 8 the change is within
+# it (docs/accuracy.md "Light slices and brightness", tests/test_density_invariance.py).
+MIN_LIGHT_SLICES = 8
+MAX_LIGHT_SLICES = 64
+
+
+def require_light_slices(value):
+    """Raise CloudError unless ``value`` is a light slice count MIN_LIGHT_SLICES..MAX_LIGHT_SLICES."""
+    if isinstance(value, bool) or int(value) != value or not MIN_LIGHT_SLICES <= value <= MAX_LIGHT_SLICES:
+        raise CloudError(f"slices is {value}: set a whole number from {MIN_LIGHT_SLICES} to {MAX_LIGHT_SLICES} "
+                         f"(fewer light slices darken a dense cloud: they cannot say where its medium starts)")
 
 
 def require_int(value, name, lo, hi):

@@ -15,8 +15,8 @@ the coefficient 5.8, so every measured cloud meets the 2 %:
 Against the continuous reference (64 x 64, four of the clouds) the error at the automatic S is
 within 0.1 percentage points of its value at 64 slices (e.g. tau 31: 14.14 % at 24 slices, 14.06 %
 at 64; 17.4 % at 4); what remains is the block approximation, not the slices. Slices come four to
-a texture, so the count is rounded up to a multiple of 4 (at least 4: one texture costs the same
-for 1 to 4 slices).
+a texture, so the count is rounded up to a multiple of 4, and it is at least MIN_LIGHT_SLICES (8:
+fewer darken a dense cloud more than its error, core/model.py).
 
 The sweep was measured with the light slices' linear lookup. The monotone cubic lookup (issue 10,
 docs/accuracy.md "Light slices and brightness") converges faster, and the rule was kept: its
@@ -29,13 +29,13 @@ import math
 
 import numpy as np
 
-from .model import orthonormal_basis
+from .model import MAX_LIGHT_SLICES, MIN_LIGHT_SLICES, orthonormal_basis
 
 AUTO_SLICES = "AUTO"
 SLICE_ERROR_TARGET = 0.02
 _COEFFICIENT = 5.8
 _EXPONENT = 0.37
-MIN_SLICES, MAX_SLICES = 4, 64
+MIN_SLICES, MAX_SLICES = MIN_LIGHT_SLICES, MAX_LIGHT_SLICES
 
 
 def light_optical_thickness(blocks, direction):

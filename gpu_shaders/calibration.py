@@ -26,7 +26,7 @@ _FRAMES = (
     (0.2, {"particles_per_block": 32, "prototype_count": 1, "rotations_per_prototype": 2, "particle_radius": 0.05},
      {"impostor_resolution": 16, "light_resolution": 64, "slices": 24}, 32),
     (0.45, {"particles_per_block": 400, "prototype_count": 3, "rotations_per_prototype": 2, "particle_radius": 0.1},
-     {"impostor_resolution": 48, "light_resolution": 32, "slices": 4}, 32),
+     {"impostor_resolution": 48, "light_resolution": 32, "slices": 8}, 32),
     (0.3, {"particles_per_block": 16, "prototype_count": 1, "rotations_per_prototype": 2, "particle_radius": 0.07},
      {"impostor_resolution": 16, "light_resolution": 128, "slices": 16}, 48),
     (0.15, {"particles_per_block": 8, "prototype_count": 1, "rotations_per_prototype": 1, "particle_radius": 0.03},
@@ -118,7 +118,7 @@ def calibrate():
     try:
         # One untimed frame first: shader compilation is a once-per-session cost, not a per-unit one.
         _frame_sample(renderer, mesh, 0.6, {"particles_per_block": 8, "prototype_count": 1}, {"impostor_resolution": 8,
-                      "light_resolution": 8, "slices": 4}, 8, repeats=1)
+                      "light_resolution": 8, "slices": 8}, 8, repeats=1)
         frames = [_frame_sample(renderer, mesh, *frame) for frame in _FRAMES]
     finally:
         renderer.free()

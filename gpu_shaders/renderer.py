@@ -9,7 +9,8 @@ import gpu
 import numpy as np
 
 from ..core.culling import block_spheres, occluded_spheres, spheres_in_frustum, subset_blocks
-from ..core.model import GATHER_MODES, OCCLUSION_MODES, CloudError, require_int
+from ..core.model import (GATHER_MODES, MAX_LIGHT_SLICES, MIN_LIGHT_SLICES, OCCLUSION_MODES, CloudError,
+                          require_int, require_light_slices)
 from ..core.octaves import octaves_for
 from ..core.optics import checked_lights
 from ..core.particles import recentred
@@ -46,12 +47,13 @@ class FrameResult:
 
 
 def check_settings(settings):
-    """Raise CloudError naming the first RenderSettings field out of range (``slices``: 1 to 64,
+    """Raise CloudError naming the first RenderSettings field out of range (``slices``: 8 to 64,
     or AUTO_SLICES for the automatic count of core/slice_count.py)."""
     if settings.slices != AUTO_SLICES:
         if isinstance(settings.slices, str):
-            raise CloudError(f"slices is {settings.slices!r}: set a whole number from 1 to 64, or {AUTO_SLICES!r}")
-        require_int(settings.slices, "slices", 1, 64)
+            raise CloudError(f"slices is {settings.slices!r}: set a whole number from {MIN_LIGHT_SLICES} to "
+                             f"{MAX_LIGHT_SLICES}, or {AUTO_SLICES!r}")
+        require_light_slices(settings.slices)
     require_int(settings.impostor_resolution, "impostor_resolution", 8, 1024)
     require_int(settings.impostor_views, "impostor_views", 1, 4)
     require_int(settings.light_resolution, "light_resolution", 8, 1024)

@@ -18,7 +18,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from impostor_clouds.core.model import CloudSettings, RenderSettings, SunLight, View
+from impostor_clouds.core.model import CloudError, CloudSettings, RenderSettings, SunLight, View
 from impostor_clouds.core.particles import blocks_from_centers, expand_particles, make_prototypes
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.rays import camera_rays, view_depths
@@ -36,7 +36,7 @@ LOW_SUN = SunLight(np.array([-0.8, 0.3, -0.35]), np.array([2.0, 2.0, 2.0]))
 
 # Quality changes from RenderSettings() (VOLUME gather, 16 slices, impostors 64, light map 128).
 CHANGES = {
-    "slices 4": {"slices": 4}, "slices 8": {"slices": 8}, "slices 32": {"slices": 32}, "slices 64": {"slices": 64},
+    "slices 8": {"slices": 8}, "slices 32": {"slices": 32}, "slices 64": {"slices": 64},
     "impostor 32": {"impostor_resolution": 32}, "impostor 128": {"impostor_resolution": 128},
     "light 64": {"light_resolution": 64}, "light 256": {"light_resolution": 256},
     "antialias 2": {"antialias": 2}, "impostor views 2": {"impostor_views": 2},
@@ -50,7 +50,7 @@ CHANGES = {
 # cloud's fell to 0.035, the thin cloud's rose to 0.091: its VOLUME image brightened 2 %),
 # presets DRAFT 0.0729, HIGH 0.0273 (mean RGB; mean alpha unchanged).
 MEASURED = {
-    "slices 4": (0.0, 0.279), "slices 8": (0.0, 0.0821), "slices 32": (0.0, 0.0213), "slices 64": (0.0, 0.0238),
+    "slices 8": (0.0, 0.0821), "slices 32": (0.0, 0.0213), "slices 64": (0.0, 0.0238),
     "impostor 32": (0.0034, 0.0085), "impostor 128": (0.0010, 0.0034),
     "light 64": (0.0, 0.0100), "light 256": (0.0, 0.0031),
     "antialias 2": (0.0003, 0.0012), "impostor views 2": (0.0, 0.0),
@@ -152,14 +152,15 @@ def test_quality_presets_keep_the_mean_alpha_and_colour(profile, monkeypatch):
 
 # The light slices alone (CONSTANT, RenderSettings' 16 slices as the base), relative change of the
 # mean RGB, measured as above; the cloud's error against render_continuous at 16 slices (the
-# error bound the issue compares with): test cloud 0.106, thin cloud 0.050.
-SLICE_CHANGES = {4: (0.276, 0.084), 8: (0.081, 0.011), 32: (0.019, 0.0004), 64: (0.021, 0.0003)}
+# error bound the issue compares with): test cloud 0.106, thin cloud 0.050. 4 slices, measured
+# 0.276 / 0.084, are no longer offered (core/model.py MIN_LIGHT_SLICES).
+SLICE_CHANGES = {8: (0.081, 0.011), 32: (0.019, 0.0004), 64: (0.021, 0.0003)}
 
 
 def test_light_slices_keep_the_brightness_within_the_error_bound():
-    """From 16 light slices, 8, 32 and 64 change the mean RGB by less than the cloud's error
-    against the continuous reference at 16 (the issue: "no more than the error bounds"); 4 do
-    not (test cloud 0.276 against 0.106) and are held to their measurement. Before the monotone
+    """From 16 light slices, every count offered (8 to 64) changes the mean RGB by less than the
+    cloud's error against the continuous reference at 16 (the issue: "no more than the error
+    bounds"); 4, which did not (test cloud 0.276 against 0.106), are refused. Before the monotone
     cubic lookup the changes were 0.397 / 0.152 / 0.075 / 0.098 (test cloud) against an error
     of 0.179 at 16, so 8 slices failed; see docs/accuracy.md "Light slices and brightness"."""
     renderer = CloudRenderer(reuse=False)
@@ -172,7 +173,9 @@ def test_light_slices_keep_the_brightness_within_the_error_bound():
             change = relative_change(image, base)[1]
             print(f"{cloud}, {slices} slices: mean RGB change {change:.4f}; error at 16 against continuous {bound:.4f}")
             assert change < measured[index] * 1.25 + MARGIN, (cloud, slices)
-            assert slices == 4 or change < bound, (cloud, slices)
+            assert change < bound, (cloud, slices)
+    with pytest.raises(CloudError, match="slices is 4: set a whole number from 8 to 64"):
+        renderer.render(blocks, [light], view, RenderSettings(slices=4))
 
 
 def test_the_cubic_lookup_stays_between_its_boundaries_and_keeps_a_uniform_medium_linear():

@@ -26,7 +26,7 @@ def _save_scene(path, engine, native=True):
     scene.frame_start, scene.frame_end = 1, 3
     api.create_cloud(primitive_cube(size=1.6), density=2.0, block_radius=0.5, particles_per_block=30,
                      swirl_speed=2.0, impostor_resolution=32)
-    api.set_render_settings(scene, auto_slices=False, slices=4)
+    api.set_render_settings(scene, auto_slices=False, slices=8)
     box = primitive_cube(size=0.5)
     for frame, x in ((1, -1.5), (3, 1.5)):
         box.location = (x, 0.0, 0.0)

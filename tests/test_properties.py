@@ -6,7 +6,8 @@ import bpy
 import pytest
 
 from impostor_clouds import api, properties, scene_bridge
-from impostor_clouds.core.model import INVALIDATES, CloudError, CloudSettings, RenderSettings, SceneSettings
+from impostor_clouds.core.model import (INVALIDATES, MIN_LIGHT_SLICES, CloudError, CloudSettings, RenderSettings,
+                                       SceneSettings)
 from impostor_clouds.core.slice_count import AUTO_SLICES
 from scene_builders import primitive_cube
 
@@ -111,6 +112,22 @@ def test_render_settings_are_the_scenes_and_the_highest_cloud_quality():
     assert scene_bridge.render_settings(scene, [a, b]).slices == 24
     with pytest.raises(CloudError):
         scene_bridge.render_settings(scene, [])
+
+
+def test_a_file_saved_with_four_light_slices_renders_the_fewest_offered(tmp_path):
+    """Light Slices started at 1 before MIN_LIGHT_SLICES (8): such a file still renders, at 8
+    slices, as Blender clamps a value set below a property's minimum; the API refuses 4."""
+    scene = bpy.context.scene
+    properties.apply_scene_settings(scene, auto_slices=False)
+    scene.impostor_clouds["slices"] = 4     # what a file saved with the old range holds
+    path = str(tmp_path / "old.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    scene = bpy.context.scene
+    assert scene.impostor_clouds["slices"] == 4
+    assert scene_bridge.render_settings(scene, [primitive_cube()]).slices == MIN_LIGHT_SLICES
+    with pytest.raises(CloudError, match="slices is 4: set a whole number from 8 to 64"):
+        properties.apply_scene_settings(scene, slices=4)
 
 
 @pytest.mark.parametrize("name", ["self_shadowing", "multiple_scattering", "object_occlusion", "occlusion_mode",

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from impostor_clouds.core.model import CloudError, CloudSettings, RenderSettings, View
+from impostor_clouds.core.model import MIN_LIGHT_SLICES, CloudError, CloudSettings, RenderSettings, View
 from impostor_clouds.core.particles import blocks_from_centers, expand_particles, make_prototypes
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.slice_count import (AUTO_SLICES, SLICE_ERROR_TARGET, automatic_slices,
@@ -40,9 +40,9 @@ def test_thickness_is_the_optical_depth_of_the_thickest_column():
     assert light_optical_thickness(cloud(count=0), DIRECTION) == 0.0
 
 
-def test_slice_count_grows_with_thickness_within_one_to_sixteen_textures():
+def test_slice_count_grows_with_thickness_within_two_to_sixteen_textures():
     counts = [automatic_slices(cloud(density=d), [DIRECTION]) for d in (1e-4, 0.5, 2.0, 8.0, 1e4)]
-    assert counts == sorted(counts) and counts[0] == 4 and counts[-1] == 64
+    assert counts == sorted(counts) and counts[0] == MIN_LIGHT_SLICES and counts[-1] == 64
     assert all(c % 4 == 0 for c in counts) and counts[1] < counts[3]
     # Several lights: the thickest decides.
     sideways = np.cross(DIRECTION, [0.0, 0.0, 1.0])
@@ -51,18 +51,22 @@ def test_slice_count_grows_with_thickness_within_one_to_sixteen_textures():
     assert both == automatic_slices(stretched, [DIRECTION])
 
 
-def test_automatic_count_meets_the_error_target_where_four_slices_do_not():
+def test_automatic_count_meets_the_error_target_where_the_fewest_slices_do_not():
     view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 64, 64)
     renderer = CloudRenderer(reuse=False)
+    fewest = []
     for blocks in (cloud(density=0.5), cloud(density=6.0, count=80, stretch=2.0, seed=7)):
         converged = renderer.render(blocks, [SUN], view, RenderSettings(slices=64)).image
         automatic = renderer.render(blocks, [SUN], view, RenderSettings(slices=AUTO_SLICES))
-        four = renderer.render(blocks, [SUN], view, RenderSettings(slices=4)).image
+        eight = renderer.render(blocks, [SUN], view, RenderSettings(slices=8)).image
         error = relative_rmse_rgba(automatic.image, converged)
         print(f"{automatic.counters['slices']} automatic slices: error {error:.4f}, "
-              f"4 slices {relative_rmse_rgba(four, converged):.4f}")
+              f"8 slices {relative_rmse_rgba(eight, converged):.4f}")
         assert automatic.counters["slices"] == automatic_slices(blocks, [DIRECTION])
-        assert error < SLICE_ERROR_TARGET < relative_rmse_rgba(four, converged)
+        assert error < SLICE_ERROR_TARGET
+        fewest.append(relative_rmse_rgba(eight, converged))
+    # Measured 0.021 (thin, automatic 16) and 0.094 (dense, automatic 44) for 8 slices.
+    assert max(fewest) > 2 * SLICE_ERROR_TARGET
 
 
 def test_automatic_count_is_as_good_as_sixty_four_against_the_reference():
@@ -71,9 +75,9 @@ def test_automatic_count_is_as_good_as_sixty_four_against_the_reference():
     reference = render_continuous(expand_particles(blocks), [SUN], view)
     renderer = CloudRenderer(reuse=False)
     errors = {slices: relative_rmse_rgba(renderer.render(blocks, [SUN], view, RenderSettings(
-        slices=slices, self_shadowing=False)).image, reference) for slices in (4, AUTO_SLICES, 64)}
+        slices=slices, self_shadowing=False)).image, reference) for slices in (8, AUTO_SLICES, 64)}
     print("against the continuous reference:", errors)
-    assert errors[AUTO_SLICES] < errors[64] + 0.005 and errors[AUTO_SLICES] < errors[4]
+    assert errors[AUTO_SLICES] < errors[64] + 0.005 and errors[AUTO_SLICES] < errors[8]
 
 
 def test_the_automatic_count_is_reused_with_the_slices_and_bad_values_are_refused():

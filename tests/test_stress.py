@@ -270,7 +270,7 @@ CASES = [
     replace(DEFAULT, name="g = -0.99", anisotropy=-0.99),
     replace(DEFAULT, name="g = 0.99", anisotropy=0.99),
     # Slices and impostor resolution.
-    replace(DEFAULT, name="slices 1", slices=1),
+    replace(DEFAULT, name="slices 8", slices=8),
     replace(DEFAULT, name="slices 64", slices=64),
     replace(DEFAULT, name="impostor 8", impostor_resolution=8),
     replace(DEFAULT, name="impostor 1024", impostor_resolution=1024),
@@ -279,7 +279,7 @@ CASES = [
     # Combined corners.
     replace(DEFAULT, name="g 0.99 antiparallel, ortho", anisotropy=0.99, light="ANTIPARALLEL", projection="ORTHO"),
     replace(DEFAULT, name="g -0.99 parallel", anisotropy=-0.99, light="PARALLEL"),
-    replace(DEFAULT, name="dense, inside, slices 1", density=1e3, camera="INSIDE", slices=1),
+    replace(DEFAULT, name="dense, inside, slices 8", density=1e3, camera="INSIDE", slices=8),
     replace(DEFAULT, name="thin, impostor 8, slices 64", density=1e-2, impostor_resolution=8, slices=64),
     replace(DEFAULT, name="dense, self-shadow, multiple scattering", density=1e2, self_shadowing=True,
             multiple_scattering=True),
@@ -313,7 +313,9 @@ MEASURED = {
     "light antiparallel": (1.71, 0.938, 0.0809, 0.042, 0.0161, 0.0179),
     "g = -0.99": (0.698, 0.373, 0.0809, 0.042, 0.0148, 0.0224),
     "g = 0.99": (0.632, 0.365, 0.0809, 0.042, 0.0148, 0.0224),
-    "slices 1": (1.03, 0.875, 0.0809, 0.042, 0.0148, 0.0148),
+    # The fewest light slices offered (core/model.py MIN_LIGHT_SLICES; 1 slice measured 1.03 /
+    # 0.875 against the references before the minimum).
+    "slices 8": (0.558, 0.2, 0.021, 0.0106, 0.0148, 0.0224),
     "slices 64": (0.633, 0.364, 0.0809, 0.042, 0.0148, 0.0224),
     "impostor 8": (0.668, 0.393, 0.129, 0.0925, 0.146, 0.151),
     "impostor 1024": (0.634, 0.369, 0.0821, 0.0412, 0.000877, 0.0145),
@@ -324,7 +326,7 @@ MEASURED = {
     # cubic lookup (issue 10) brought it to 0.896 from continuous (bound kept at 1.41) and to 3.04
     # from the discrete reference (2.04 before), which lights each particle at its centre, deeper.
     "g -0.99 parallel": (3.04, 1.41, 0.0809, 0.042, 0.0161, 0.0431),
-    "dense, inside, slices 1": (0, None, 0, 0, 0.0148, 0.0148),
+    "dense, inside, slices 8": (0, None, 0, 0, 0.0148, 0.0224),
     "thin, impostor 8, slices 64": (0.149, 0.148, 0.00228, 0.11, 0.146, 0.151),
     # Against the single-scattering discrete reference with the octaves on (21 before them, 61.9
     # with the octaves before their build-up: b 0.62 then, 1.0 now, so more light deep inside).
