@@ -3,7 +3,8 @@
  * 3: depth slices 4 slice_group + 1 .. + 4, the optical depth in front of each slice depth
  * (added up by blending). particle_smooth 1: the SMOOTH profile, density
  * SMOOTH_PEAK tau (1 - d^2/r^2): k (h^2 - x^2) along the chord, k = SMOOTH_PEAK tau / r^2, x
- * from the chord's middle (core/optics.py). No texture fetch. */
+ * from the chord's middle (core/optics.py). Fragments outside the particle's own tile (tile_rect,
+ * atlas texels) are dropped: one draw covers every tile. No texture fetch. */
 
 /* Optical depth from the chord's entry to depth s along it (s already clipped to [0, 2h]). */
 vec4 partial_optical_depth(vec4 s, float half_chord)
@@ -18,6 +19,9 @@ vec4 partial_optical_depth(vec4 s, float half_chord)
 
 void main()
 {
+  if (any(lessThan(gl_FragCoord.xy, tile_rect.xy)) || any(greaterThanEqual(gl_FragCoord.xy, tile_rect.zw))) {
+    discard;
+  }
   float squared_half_chord = particle_radius * particle_radius - dot(disc_offset, disc_offset);
   if (squared_half_chord <= 0.0) {
     discard;
@@ -30,7 +34,7 @@ void main()
     gl_FragDepth = 0.5;
   }
   else if (mode == 3) {
-    vec4 depths = depth_slice_depths(slice_group, axis_d.w);
+    vec4 depths = depth_slice_depths(slice_group, extent);
     impostor_out = partial_optical_depth(clamp(depths - front, 0.0, 2.0 * half_chord), half_chord);
     gl_FragDepth = 0.5;
   }
@@ -38,6 +42,6 @@ void main()
     /* The colour keeps the exact float depth; the depth buffer only orders the fragments. */
     impostor_out = vec4(0.0, front, back, 1.0);
     float depth = (mode == 1) ? front : back;
-    gl_FragDepth = clamp(0.5 + 0.5 * depth / axis_d.w, 0.0, 1.0);
+    gl_FragDepth = clamp(0.5 + 0.5 * depth / extent, 0.0, 1.0);
   }
 }

@@ -6,7 +6,8 @@ sphere at the texel centre in the prototype's particle profile (constant, or the
 core/optics.py): optical depth by additive float blending (order independent), front
 depth by a LESS depth test, back depth by a GREATER one (no MIN/MAX blend in Blender's gpu).
 A colour mask keeps each draw to its channels of the one target; every impostor of a call is a
-tile of one atlas texture.
+tile of one atlas texture, and one instanced draw per mode (and depth slice layer) covers them
+all, each instance a particle in one tile.
 
 Depth slices (beyond the contract's texel, measured in docs/accuracy.md): DEPTH_SLICES depths
 across [-E, E] along the direction, each holding the optical depth in front of it (additive, four
@@ -17,14 +18,13 @@ atlas tile ``t + l * layer_stride``.
 """
 
 from dataclasses import dataclass
-import itertools
 
 import gpu
 import numpy as np
 
 from ..core.model import PARTICLE_PROFILES, CloudError, orthonormal_basis
 from ..core.optics import SMOOTH_PEAK
-from .textures import Atlas, InstanceData, quad_batch, read_texture, shader_source, vec4
+from .textures import Atlas, InstanceData, quad_batch, read_texture, shader_source
 
 _MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK, _MODE_SLICES = 0, 1, 2, 3
 # Depth slices per impostor (a multiple of 4). Measured on the 8000-particle cloud
@@ -99,10 +99,11 @@ def _shader():
     interface.flat("FLOAT", "particle_radius")
     interface.flat("FLOAT", "particle_density")
     interface.flat("FLOAT", "particle_smooth")
+    interface.flat("FLOAT", "extent")
+    interface.flat("VEC4", "tile_rect")
     info = gpu.types.GPUShaderCreateInfo()
-    info.push_constant("VEC4", "axis_u")
-    info.push_constant("VEC4", "axis_v")
-    info.push_constant("VEC4", "axis_d")   # w: the extent E
+    info.push_constant("VEC4", "atlas")    # Atlas.glsl(): columns, tile texels, width, height
+    info.push_constant("INT", "layer_stride")
     info.push_constant("INT", "per_row")
     info.push_constant("INT", "mode")
     info.push_constant("INT", "slice_group")
@@ -118,14 +119,24 @@ def _shader():
     return gpu.shader.create_from_info(info)
 
 
-def _particle_data(prototype):
-    positions = np.asarray(prototype.positions, dtype=float).reshape(-1, 3)
-    records = np.zeros((len(positions), 2, 4))
-    records[:, 0, :3] = positions
-    records[:, 0, 3] = np.asarray(prototype.radii, dtype=float).reshape(-1)
-    records[:, 1, 0] = np.asarray(prototype.densities, dtype=float).reshape(-1)
-    records[:, 1, 1] = float(prototype.profile == "SMOOTH")
-    return InstanceData(records)
+def _tile_particles(prototypes, frames, extents):
+    """InstanceData of every (tile, particle) pair in tile order: [u, v, d, radius] (the local
+    particle in the tile's impostor axes), [density, smooth, tile, E]. One draw then covers every
+    tile (per-tile draws cost about 0.3 ms each of Python and driver time on llvmpipe)."""
+    records = []
+    for d_index in range(frames.shape[0]):
+        for p_index, prototype in enumerate(prototypes):
+            # The particles are local: the tile's world axes turned into the prototype's frame.
+            local = np.asarray(prototype.rotation, dtype=float).T @ np.asarray(frames[d_index, p_index]).T
+            positions = np.asarray(prototype.positions, dtype=float).reshape(-1, 3)
+            record = np.zeros((len(positions), 2, 4))
+            record[:, 0, :3] = positions @ local
+            record[:, 0, 3] = np.asarray(prototype.radii, dtype=float).reshape(-1)
+            record[:, 1, 0] = np.asarray(prototype.densities, dtype=float).reshape(-1)
+            record[:, 1, 1:] = float(prototype.profile == "SMOOTH"), d_index * len(prototypes) + p_index, \
+                extents[p_index]
+            records.append(record)
+    return InstanceData(np.concatenate(records))
 
 
 def check_prototypes(prototypes):
@@ -195,15 +206,18 @@ class ImpostorPass:
         texture, framebuffer = self._target(slot, atlas)
         frames = np.array([[impostor_frame(p, d) for p in prototypes] for d in directions])
         extents = np.array([p.extent for p in prototypes])
-        data = [_particle_data(p) for p in prototypes]
-        tiles = [(d_index * count + p_index, d_index, p_index)
-                 for d_index in range(len(directions)) for p_index in range(count)]
+        data = _tile_particles(prototypes, frames, extents)
         shader, batch = self._shader, self._batch
         with framebuffer.bind():
             gpu.state.color_mask_set(True, True, True, True)
             framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
             gpu.state.depth_mask_set(True)
+            gpu.state.viewport_set(0, 0, *atlas.size)
             shader.bind()
+            shader.uniform_float("atlas", tuple(float(x) for x in atlas.glsl()))
+            shader.uniform_int("layer_stride", len(directions) * count)
+            shader.uniform_int("per_row", data.per_row)
+            shader.uniform_sampler("particles", data.texture)
             for mode in (_MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK, _MODE_SLICES):
                 groups = [0]
                 if mode == _MODE_OPTICAL_DEPTH:
@@ -228,18 +242,9 @@ class ImpostorPass:
                     gpu.state.color_mask_set(True, True, True, True)
                     groups = range(DEPTH_LAYERS)
                 shader.uniform_int("mode", mode)
-                for (tile, d_index, p_index), group in itertools.product(tiles, groups):
-                    # The particles are local: the shader takes the frame in local axes.
-                    local = np.asarray(prototypes[p_index].rotation, dtype=float).T @ frames[d_index, p_index].T
-                    x, y = atlas.origin(tile + (group + 1) * len(tiles) if mode == _MODE_SLICES else tile)
-                    gpu.state.viewport_set(x, y, resolution, resolution)
+                for group in groups:
                     shader.uniform_int("slice_group", group)
-                    shader.uniform_float("axis_u", vec4(local[:, 0]))
-                    shader.uniform_float("axis_v", vec4(local[:, 1]))
-                    shader.uniform_float("axis_d", vec4(local[:, 2], extents[p_index]))
-                    shader.uniform_int("per_row", data[p_index].per_row)
-                    shader.uniform_sampler("particles", data[p_index].texture)
-                    batch.draw_instanced(shader, instance_start=0, instance_count=data[p_index].count)
+                    batch.draw_instanced(shader, instance_start=0, instance_count=data.count)
             gpu.state.depth_test_set("NONE")
             gpu.state.depth_mask_set(False)
             gpu.state.blend_set("NONE")

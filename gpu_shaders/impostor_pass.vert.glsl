@@ -1,13 +1,21 @@
-/* One instanced quad per particle, covering its disc in the impostor's (u, v) window [-E, E]^2. */
+/* One instanced quad per particle and impostor tile (all of a call's tiles in one draw, the
+ * particles already in each tile's (u, v, d) axes: impostor_pass.py _tile_particles), covering
+ * its disc in the tile's (u, v) window [-E, E]^2. mode 3 draws into the tile's depth slice layer
+ * slice_group + 1. Fetches per vertex: 2 (the record). */
 void main()
 {
-  vec4 sphere = instance_texel(particles, per_row, 2, gl_InstanceID, 0);
-  vec4 material = instance_texel(particles, per_row, 2, gl_InstanceID, 1);
+  vec4 sphere = instance_texel(particles, per_row, 2, gl_InstanceID, 0);     /* u, v, d, radius */
+  vec4 material = instance_texel(particles, per_row, 2, gl_InstanceID, 1);   /* density, smooth, tile, E */
   particle_density = material.x;
   particle_smooth = material.y;
   particle_radius = sphere.w;
-  particle_depth = dot(sphere.xyz, axis_d.xyz);
-  vec2 centre = vec2(dot(sphere.xyz, axis_u.xyz), dot(sphere.xyz, axis_v.xyz));
+  particle_depth = sphere.z;
+  extent = material.w;
+  int tile = int(material.z) + ((mode == 3) ? (slice_group + 1) * layer_stride : 0);
+  int columns = int(atlas.x);
+  vec2 origin = vec2(float(tile % columns), float(tile / columns)) * atlas.y;
+  tile_rect = vec4(origin, origin + atlas.y);
   disc_offset = corner * sphere.w;
-  gl_Position = vec4((centre + disc_offset) / axis_d.w, 0.0, 1.0);
+  vec2 pixel = origin + (0.5 + 0.5 * (sphere.xy + disc_offset) / extent) * atlas.y;
+  gl_Position = vec4(2.0 * pixel / atlas.zw - 1.0, 0.0, 1.0);
 }
