@@ -3,8 +3,9 @@
  * passes its depth) gives the optical depth along the ray; the ray interval [lo, hi] is clipped by
  * the near and far planes and the scene depth. One shader a draw: output j writes target
  * FIRST_TARGET + j, of DRAW_TARGETS: slices 4 (FIRST_TARGET + j) + 0..3 (a target below K/4),
- * (od albedo, od g) (target K/4), or the total optical depth (target K/4 + 1, the full-resolution
- * draw of a reduced grid).
+ * (od albedo, od g) (target K/4), or the total optical depth (target K/4 + 1: the grid's, in the
+ * material's draw, and the full-resolution draw of a reduced grid, whose depth test skips the
+ * pixels that volume_opaque.frag.glsl found opaque).
  *
  * Texture fetches per fragment: block record 3 (texelFetch), camera frame 2, per ray part its
  * impostor texel 1 and the depth slice layers its depth range reads (1, or 2 for the parts that
@@ -197,7 +198,7 @@ void main()
 #  define FROXEL_OUT(slot, out) \
     out = (FIRST_TARGET + slot < FROXEL_GROUPS) ? \
           slice_target(FIRST_TARGET + slot, profile, r, r0.w, r1.x, before_a) : \
-          visible_od(profile, r, r0.w, r1.x) * material;
+          visible_od(profile, r, r0.w, r1.x) * ((FIRST_TARGET + slot == FROXEL_GROUPS) ? material : vec4(1.0));
   FROXEL_OUT(0, froxels0)
 #  if DRAW_TARGETS > 1
   FROXEL_OUT(1, froxels1)

@@ -67,7 +67,9 @@ class Froxels:
     of ``grid`` size), ``slices`` K, ``near``/``far`` the view depths of the first and last slice
     boundaries (boundary k at near (far / near)^(k / K)); ``empty`` when no block lies in front of
     the camera; ``grid_scale`` image pixels per grid texel along each axis; ``optical_depth``
-    (grid_scale > 1) the R32F full-resolution total optical depth, for alpha at full resolution."""
+    (grid_scale > 1) the R32F full-resolution total optical depth, for alpha at full resolution,
+    and ``total`` the grid's R32F total optical depth (or None), by which that draw skips the
+    pixels that are opaque anyway (opacity.glsl ``opaque_from_grid``)."""
 
     textures: list
     slices: int
@@ -77,6 +79,7 @@ class Froxels:
     grid_scale: int = 1
     grid: tuple = (1, 1)
     optical_depth: object = None
+    total: object = None
 
     @property
     def groups(self):
@@ -159,7 +162,7 @@ struct VolumeParams {
   vec4 viewport;           /* width, height, slices K, first target of this draw */
   vec4 froxels;            /* near, far, image pixels per grid texel, occlusion on */
   ivec4 counts;            /* per-row counts: blocks, camera frames; targets (K/4 + 1) */
-  ivec4 layers;            /* depth slice layer stride of the camera impostors */
+  ivec4 layers;            /* depth slice layer stride of the camera impostors, the grid's scale */
   vec4 camera_atlas;
 };
 """
@@ -191,20 +194,42 @@ def _shader(ray_parts, slices, first, count):
     return gpu.shader.create_from_info(info)
 
 
+def _opaque_shader():
+    """The full-screen pass that marks the opaque pixels before the full-resolution draw."""
+    interface = gpu.types.GPUStageInterfaceInfo("volume_opaque_interface")
+    interface.smooth("VEC2", "unused_uv")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.push_constant("FLOAT", "grid_scale")
+    info.push_constant("FLOAT", "froxel_far")
+    info.push_constant("FLOAT", "cut_by_scene")   # 1: occlusion on (an INT push constant beside a FLOAT read wrong here)
+    info.sampler(0, "FLOAT_2D", "grid_total")
+    info.sampler(1, "FLOAT_2D", "scene_depth")
+    info.vertex_in(0, "VEC2", "corner")
+    info.vertex_out(interface)
+    info.fragment_out(0, "VEC4", "opaque_od")
+    info.depth_write("ANY")
+    info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
+    info.fragment_source(shader_source("volume_opaque.frag.glsl"))
+    return gpu.shader.create_from_info(info)
+
+
 class VolumePass:
     """Injects blocks into a Froxels grid; keeps its shader, batch and targets between calls.
     ``slices``: K (a multiple of 4, at most MAX_VOLUME_SLICES); ``grid_scale``: image pixels per
     slice-grid texel along each axis (> 1: the blocks are drawn once more at full resolution for
-    the total optical depth, so alpha keeps every pixel)."""
+    the total optical depth, so alpha keeps every pixel); ``skip_opaque``: that draw skips the
+    pixels the grid's totals show opaque (False: the comparison of tests and bench)."""
 
     def __init__(self, slices=VOLUME_SLICES, grid_scale=VOLUME_GRID_SCALE, ray_parts=RAY_PARTS,
-                 max_grid_texels=MAX_GRID_TEXELS):
+                 max_grid_texels=MAX_GRID_TEXELS, skip_opaque=True):
         self.slices = check_volume_slices(slices)
         self.grid_scale = check_grid_scale(grid_scale)
         self.max_grid_texels = max_grid_texels
         self.ray_parts = int(ray_parts)
+        self.skip_opaque = bool(skip_opaque)
         self._shaders, self._batch, self._placeholder = {}, None, None
         self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None
+        self._total = self._opaque_depth = self._opaque = None
 
     def _draw_shader(self, first, count):
         """The shader of the draw into targets first .. first + count - 1 (compiled once)."""
@@ -219,13 +244,23 @@ class VolumePass:
         key = (width, height, self.slices, scale)
         if self._key != key:
             grid = grid_size(width, height, scale)
-            self._targets = [gpu.types.GPUTexture(grid, format=SLICE_FORMAT) for _ in range(self.slices // 4 + 1)]
-            self._framebuffers = [gpu.types.GPUFrameBuffer(color_slots=tuple(self._targets[i:i + MAX_COLOR_SLOTS]))
-                                  for i in range(0, len(self._targets), MAX_COLOR_SLOTS)]
+            groups = self.slices // 4 + 1
+            self._targets = [gpu.types.GPUTexture(grid, format=SLICE_FORMAT) for _ in range(groups)]
+            # The grid's total optical depth (target K/4 + 1) rides in the material target's draw
+            # where that draw has a slot free (every K but 20); without it nothing is skipped.
+            skips = self.skip_opaque and scale > 1 and groups % MAX_COLOR_SLOTS
+            self._total = gpu.types.GPUTexture(grid, format="R32F") if skips else None
+            slots = self._targets + ([self._total] if self._total is not None else [])
+            self._slot_count = len(slots)
+            self._framebuffers = [gpu.types.GPUFrameBuffer(color_slots=tuple(slots[i:i + MAX_COLOR_SLOTS]))
+                                  for i in range(0, len(slots), MAX_COLOR_SLOTS)]
             self._optical_depth = gpu.types.GPUTexture((width, height), format="R32F") \
                 if scale > 1 else None
+            self._opaque_depth = gpu.types.GPUTexture((width, height), format="DEPTH_COMPONENT32F") \
+                if self._total is not None else None
             if self._optical_depth is not None:
-                self._framebuffers.append(gpu.types.GPUFrameBuffer(color_slots=(self._optical_depth,)))
+                self._framebuffers.append(gpu.types.GPUFrameBuffer(color_slots=(self._optical_depth,),
+                                                                   depth_slot=self._opaque_depth))
             self._key = key
 
     def render(self, blocks, view, camera_impostors, depth_range, scene_depth=None, grid_scale=None):
@@ -242,7 +277,7 @@ class VolumePass:
         grid = grid_size(width, height, scale)
         froxels = Froxels(textures=self._targets, slices=self.slices, near=near, far=max(far, near * (1 + 1e-6)),
                           empty=not far > near, grid_scale=scale, grid=grid,
-                          optical_depth=self._optical_depth)
+                          optical_depth=self._optical_depth, total=self._total)
         block_data, count, full_screen = block_gather_data(blocks, camera_impostors.extents, view,
                                                            camera_impostors.directions, False)
         for framebuffer in self._framebuffers:
@@ -261,25 +296,29 @@ class VolumePass:
             full = self._optical_depth is not None and index == len(self._framebuffers) - 1
             size, texel = ((width, height), 1) if full else (grid, scale)
             first = self.slices // 4 + 1 if full else index * MAX_COLOR_SLOTS
-            targets = 1 if full else min(MAX_COLOR_SLOTS, self.slices // 4 + 1 - first)
+            targets = 1 if full else min(MAX_COLOR_SLOTS, self._slot_count - first)
             params = uniform_block(
                 view_projection, np.linalg.inv(view_projection), -view_matrix[2],
                 (size[0], size[1], self.slices, first),
                 (froxels.near, froxels.far, texel, float(scene_depth is not None)),
                 np.array([block_data.per_row, camera_frames.per_row, len(self._targets), 0], dtype=np.int32),
-                np.array([camera_impostors.layer_stride, 0, 0, 0], dtype=np.int32),
+                np.array([camera_impostors.layer_stride, scale, 0, 0], dtype=np.int32),
                 camera_impostors.atlas.glsl())
             textures = (block_data.texture, camera_frames.texture, camera_impostors.texture,
                         scene_depth if scene_depth is not None else self._placeholder)
-            self._draw(framebuffer, self._draw_shader(first, targets), size, params, textures, count)
+            if full and self._total is not None:
+                self._mark_opaque(framebuffer, size, scale, froxels.far, scene_depth)
+            self._draw(framebuffer, self._draw_shader(first, targets), size, params, textures, count,
+                       depth_test="LESS" if full and self._total is not None else "NONE")
             counters["volume_draws"] += 1
         return froxels, counters
 
-    def _draw(self, framebuffer, shader, size, params, textures, count):
-        """One additive instanced draw of ``count`` block quads into ``framebuffer``."""
+    def _draw(self, framebuffer, shader, size, params, textures, count, depth_test="NONE"):
+        """One additive instanced draw of ``count`` block quads into ``framebuffer`` (``depth_test``
+        LESS: not where _mark_opaque wrote depth 0)."""
         with framebuffer.bind():
             gpu.state.viewport_set(0, 0, size[0], size[1])
-            gpu.state.depth_test_set("NONE")
+            gpu.state.depth_test_set(depth_test)
             gpu.state.depth_mask_set(False)
             gpu.state.blend_set("ADDITIVE_PREMULT")
             shader.bind()
@@ -288,12 +327,39 @@ class VolumePass:
                 shader.uniform_sampler(name, texture)
             self._batch.draw_instanced(shader, instance_start=0, instance_count=count)
             gpu.state.blend_set("NONE")
+            gpu.state.depth_test_set("NONE")
+
+    def _mark_opaque(self, framebuffer, size, scale, far, scene_depth):
+        """Into the full-resolution optical depth ``framebuffer``: at the pixels that are opaque by
+        the grid's totals (volume_opaque.frag.glsl) the grid's optical depth and depth 0, so that
+        the block draw's depth test skips them before shading (a branch in the block shader
+        skipped nothing on llvmpipe: every fragment ran the rest, and the test made the draw 2.4x
+        slower)."""
+        if self._opaque is None:
+            self._opaque = _opaque_shader()
+        with framebuffer.bind():
+            framebuffer.clear(depth=1.0)
+            gpu.state.viewport_set(0, 0, size[0], size[1])
+            gpu.state.depth_test_set("ALWAYS")
+            gpu.state.depth_mask_set(True)
+            self._opaque.bind()
+            self._opaque.uniform_float("grid_scale", float(scale))
+            self._opaque.uniform_float("froxel_far", float(far))
+            self._opaque.uniform_float("cut_by_scene", float(scene_depth is not None))
+            self._opaque.uniform_sampler("grid_total", self._total)
+            self._opaque.uniform_sampler("scene_depth", scene_depth if scene_depth is not None else self._placeholder)
+            self._batch.draw(self._opaque)   # the block quad, (-1, -1) to (1, 1): the whole image
+            gpu.state.depth_mask_set(False)
+            gpu.state.depth_test_set("NONE")
 
     def texture_bytes(self):
         """GPU memory of the slice, material and optical depth targets kept between calls."""
         full = self._optical_depth.width * self._optical_depth.height * 4 if self._optical_depth is not None else 0
-        return sum(t.width * t.height * 16 for t in self._targets) + full
+        total = self._total.width * self._total.height * 4 if self._total is not None else 0
+        total += self._opaque_depth.width * self._opaque_depth.height * 4 if self._opaque_depth is not None else 0
+        return sum(t.width * t.height * 16 for t in self._targets) + full + total
 
     def free(self):
         self._shaders, self._batch, self._placeholder = {}, None, None
         self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None
+        self._total = self._opaque_depth = self._opaque = None

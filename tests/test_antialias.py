@@ -146,10 +146,11 @@ def test_antialias_renders_the_supersampled_frame_box_filtered():
         assert "downsample" in result.timings and result.transmittance is None
         np.testing.assert_allclose(result.image, box_downsample(big, 2), atol=1e-6)
     # The option that keeps the centre-sampled frame's colour grid (2 sub-pixels per texel more):
-    # the alpha is still per sub-pixel (the full-resolution optical depth).
+    # the alpha is still per sub-pixel (the full-resolution optical depth), but for the pixels its
+    # coarser grid shows opaque (VolumePass skip_opaque: within exp(-10) = 4.5e-5; measured 1.1e-5).
     coarse = CloudRenderer(antialias_colour_grid=True).render(blocks, [OBLIQUE], view, RenderSettings(antialias=2))
     assert coarse.counters["volume_grid_scale"] == 2 * result.counters["volume_grid_scale"]
-    np.testing.assert_allclose(coarse.image[..., 3], result.image[..., 3], atol=1e-5)
+    np.testing.assert_allclose(coarse.image[..., 3], result.image[..., 3], atol=5e-5)
     for bad in (0, 9, 2.5):
         with pytest.raises(CloudError, match="antialias"):
             renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=bad))

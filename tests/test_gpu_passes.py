@@ -142,7 +142,7 @@ def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
     assert len(expand_particles(blocks)["radii"]) == 8000
     renderer = CloudRenderer()
     errors = {}
-    for slices in (4, 8, 16):
+    for slices in (8, 16, 32):
         # Every setting the bounds below were measured with, pinned (not the defaults).
         result = renderer.render(blocks, [SUN], view, RenderSettings(slices=slices, impostor_resolution=64,
                                                                      light_resolution=128, self_shadowing=False))
@@ -151,13 +151,13 @@ def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
               f"continuous {errors[slices][1]:.3f}; ms {result.timings}")
     print(f"cloud: the references differ by {relative_rmse(discrete, continuous):.3f}")
     # The slices approximate the continuous light integral: that error falls with slices.
-    assert errors[4][1] > errors[8][1] > errors[16][1]
+    assert errors[8][1] > errors[16][1] > errors[32][1]
     # The default VOLUME gather measured 0.107 (continuous) and 0.211 (discrete) at 16 slices, bpy
     # 5.3.1 on llvmpipe (0.268 and 0.313 before the ray profiles and the cubic light-slice lookup;
     # the PAPER gather 0.270 and 0.312; 0.42 and 0.45 before the depth-sliced impostors); what
     # remains is docs/accuracy.md's "Ray profiles": the light slices and the depth profiles'
     # resolution (the references themselves are 0.21 apart). Issue 9's target was 0.06.
-    # Bound: measured + 0.012 (a real regression, e.g. 4 slices' 0.61, is far above).
+    # Bound: measured + 0.012 (a real regression, e.g. 4 slices' 0.61 before they were refused, is far above).
     assert errors[16][1] < 0.107 + 0.012 and errors[16][0] < 0.211 + 0.012
 
 
@@ -170,14 +170,15 @@ def test_flat_blocks_match_the_discrete_reference():
     reference = render_discrete(expand_particles(blocks), [SUN], view)
     renderer = CloudRenderer()
     errors = {}
-    for slices in (2, 16, 64):
+    for slices in (8, 16, 64):
         image = renderer.render(blocks, [SUN], view, PaperSettings(slices=slices, impostor_resolution=64,
                                                                    light_resolution=128, self_shadowing=False)).image
         errors[slices] = relative_rmse(image, reference)
         print(f"flat b = 1, {slices} slices: relative RMSE against discrete {errors[slices]:.4f}")
-    # Measured 0.2837, 0.0134, 0.0072 (bpy 4.5.17 and 5.3.1, llvmpipe): the rest is the sort by
+    # Measured 0.0228, 0.0087, 0.0072 at 8, 16, 64 slices (bpy 5.3.1, llvmpipe; 2 slices, before
+    # MIN_LIGHT_SLICES, 0.2837): the rest is the sort by
     # centre instead of per ray. Bound: measured + 0.0025 (a third of it).
-    assert errors[2] > errors[16] > errors[64]
+    assert errors[8] > errors[16] > errors[64]
     assert errors[64] < 0.0072 + 0.0025
 
 

@@ -1,6 +1,7 @@
 """The VOLUME gather (froxel injection and integration) against the continuous reference
 (llvmpipe, 64x64), and its CPU emulation."""
 
+import gpu
 import numpy as np
 import pytest
 
@@ -165,12 +166,14 @@ def test_reduced_grid_keeps_alpha_and_follows_the_full_grid():
     alpha = np.max(np.abs(images[2][..., 3] - images[1][..., 3]))
     print(f"192x192, grid 2 against grid 1: colour {difference:.4f}, alpha max {alpha:.2e}")
     assert scales == {1: 1, 2: 2}
-    # Alpha comes from the full-resolution optical depth either way (measured 1e-6 or less).
+    # Alpha comes from the full-resolution optical depth either way (measured 1e-6 or less), but
+    # where the grid's totals show a pixel opaque (OD >= 10: 1 - alpha <= 4.5e-5): measured 4.2e-5.
     assert alpha < 1e-4
     # Measured 0.0326 apart (bpy 5.3.1). Bound: measured + 0.02.
     assert difference < 0.0326 + 0.02
-    # 9 RGBA32F targets of the grid, and at grid 2 one R32F of the image.
-    assert sizes[1] == 9 * 192 * 192 * 16 and sizes[2] == 9 * 96 * 96 * 16 + 192 * 192 * 4
+    # 9 RGBA32F targets of the grid, and at grid 2 one R32F of the grid (its total) and an R32F and
+    # a 32-bit depth of the image (the optical depth and its opaque marks).
+    assert sizes[1] == 9 * 192 * 192 * 16 and sizes[2] == 9 * 96 * 96 * 16 + 96 * 96 * 4 + 2 * 192 * 192 * 4
 
 
 def test_small_images_and_peaked_phase_keep_the_full_grid():
@@ -194,6 +197,41 @@ def test_a_1080p_frame_keeps_the_slice_grid_under_eevees():
     renderer = CloudRenderer()
     result = renderer.render(blocks, [SUN], view, RenderSettings())
     assert result.counters["volume_grid_scale"] == 3
-    # 9 RGBA32F targets of 640 x 360 and the R32F optical depth of the image: 41.5 MB.
-    assert renderer.volume_pass.texture_bytes() == 9 * 640 * 360 * 16 + 1920 * 1080 * 4 < 82.9e6
+    # 9 RGBA32F targets of 640 x 360, the grid's R32F total, the image's R32F optical depth and its
+    # 32-bit depth of opaque marks: 50.7 MB.
+    assert renderer.volume_pass.texture_bytes() == 9 * 640 * 360 * 16 + 640 * 360 * 4 + 2 * 1920 * 1080 * 4 < 82.9e6
     assert result.image[..., 3].max() > 0.5 and np.all(np.isfinite(result.image))
+
+
+def test_opaque_pixels_skip_their_full_resolution_depth_and_thin_objects_keep_theirs():
+    """At a reduced grid the full-resolution optical depth draw skips, by its depth test, the
+    pixels whose four grid texels all hold OD >= 10 (volume_opaque.frag.glsl writes them the
+    grid's optical depth and depth 0): the image stays within exp(-10) of the unskipped one, while
+    a one-pixel bar in front of the dense cloud (scene depth before the froxels' far end) keeps
+    its own, transparent ray."""
+    blocks = cloud_blocks()
+    blocks.density_scales = np.asarray(blocks.density_scales, dtype=float) * 8.0   # a dense cloud
+    view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 192, 192)
+    depth = np.full((192, 192), np.inf, dtype=np.float32)
+    depth[:, 96] = 2.0    # a thin bar in front of the whole cloud
+    images, skipped = {}, {}
+    for skip in (True, False):
+        renderer = CloudRenderer(reuse=False)
+        renderer.volume_pass = VolumePass(skip_opaque=skip)
+        images[skip] = renderer.render(blocks, [SUN], view, RenderSettings(), scene_depth=depth).image
+        marks = renderer.volume_pass._opaque_depth
+        if marks is None:
+            skipped[skip] = 0.0
+            continue
+        framebuffer = gpu.types.GPUFrameBuffer(depth_slot=marks)
+        with framebuffer.bind():
+            marked = np.array(framebuffer.read_depth(0, 0, 192, 192).to_list()) == 0.0
+        skipped[skip] = np.mean(marked)
+    difference = np.max(np.abs(images[True] - images[False]))
+    print(f"opaque pixels skipped: {skipped[True]:.3f} of the image (unskipped {skipped[False]:.3f}); "
+          f"largest difference {difference:.2e}; bar alpha {images[True][:, 96, 3].max():.2e}")
+    # Measured: 0.55 of the image skipped, 0 without the skip; the images 4.5e-5 apart (exp(-10)).
+    # Bounds: half the skipped share; the difference at about twice exp(-10).
+    assert skipped[True] > 0.25 and skipped[False] == 0.0
+    assert difference < 1e-4
+    assert images[True][:, 96, 3].max() < 1e-6 and images[True][:, 95, 3].max() > 0.999
