@@ -22,6 +22,10 @@ from .core.model import CloudError
 
 GRID = "density"
 
+# The default voxel is a quarter of the particle radius: about 2 % optical-depth error along
+# camera rays (docs/benchmarks.md, voxelisation table: h = r/4 to r/5 gave 1.8 to 3.7 %).
+VOXELS_PER_PARTICLE_RADIUS = 4
+
 
 # Where Blender puts a VDB voxel's value, by the Blender that reads the file (measured with
 # tests/test_bake_volume.py's Cycles render, 32x32, 128 spp, h = r/4: alpha relative RMSE against
@@ -100,11 +104,16 @@ def _principled_volume(name, albedo, anisotropy):
     return material
 
 
-def volume_object(cloud, first_path, frames):
+def default_voxel_size(obj):
+    """The bake's default voxel edge for cloud ``obj``: its particle radius / VOXELS_PER_PARTICLE_RADIUS."""
+    return obj.impostor_cloud.particle_radius / VOXELS_PER_PARTICLE_RADIUS
+
+
+def volume_object(cloud, first_path, frames, name=None):
     """A new Volume object beside ``cloud`` showing the baked file (or, for several ``frames``, the
     sequence starting at ``first_path``) with the cloud's optics; linked to the cloud's collections."""
     frames = list(frames)
-    name = f"{cloud.name} Volume"
+    name = name or f"{cloud.name} Volume"
     volume = bpy.data.volumes.new(name)
     volume.filepath = bpy.path.relpath(first_path) if bpy.data.filepath else first_path
     volume.render.precision = "FULL"   # not half floats: thin parts of a cloud matter
@@ -165,3 +174,35 @@ def bake(scene, obj, folder, voxel_size, frames):
     finally:
         scene.frame_set(previous)
     return volume_object(obj, frame_path(folder, obj.name, frames[0]), frames), integrals
+
+
+# Cycles ray types a shadow caster is invisible to: it only blocks shadow rays (the add-on draws
+# the cloud itself, and its own light bounced off the cloud).
+_UNSEEN_RAYS = ("visible_camera", "visible_diffuse", "visible_glossy", "visible_transmission",
+                "visible_volume_scatter")
+
+
+def shadow_caster(cloud, folder, frames):
+    """A Volume object "<cloud> Shadow Caster" showing the .vdb sequence ``frame_path(folder, cloud.name,
+    frame)`` for ``frames`` (files written later, by ``bake_current_frame``) that only casts shadows: the
+    medium the add-on renders, blocking the scene's lights in Blender's own render."""
+    frames = list(frames)
+    obj = volume_object(cloud, frame_path(folder, cloud.name, frames[0]), frames, name=f"{cloud.name} Shadow Caster")
+    for ray in _UNSEEN_RAYS:
+        setattr(obj, ray, False)
+    obj.visible_shadow = True
+    obj.hide_select = True
+    return obj
+
+
+def remove_volume_object(obj):
+    """Remove ``obj`` (a Volume object ``volume_object`` made) with its volume and materials: nothing
+    of it stays in the file."""
+    volume = obj.data
+    materials = [material for material in volume.materials if material is not None]
+    bpy.data.objects.remove(obj)
+    if volume.users == 0:
+        bpy.data.volumes.remove(volume)
+    for material in materials:
+        if material.users == 0:
+            bpy.data.materials.remove(material)

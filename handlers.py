@@ -110,7 +110,7 @@ def _on_render_pre(scene, *args):
 
 @persistent
 def _on_render_cancel(scene, *args):
-    native_render.show_sources()
+    native_render.end_job()
 
 
 @persistent

@@ -28,16 +28,26 @@ What works where (measured, bpy 4.5.17 and 5.3.1 wheels, Workbench, EEVEE, Cycle
 """
 
 import os
+import shutil
+import tempfile
 import time
 
 import bpy
 import numpy as np
 
-from . import api, compositing, scene_bridge
+from . import api, bake_volume, compositing, scene_bridge
 from .core.model import CloudError
 from .operators.render_image import show_image, store_image
 
 _GPU_SAFE_ENGINES = {"CYCLES"}          # engines that leave the GPU usable between frames
+_SHADOW_ENGINES = {"CYCLES"}   # engines in which a Volume object shadows the scene's surfaces
+_NO_CASTER = {   # why the others do not (measured: a plane under the caster, 64 x 64)
+    "BLENDER_WORKBENCH": "Workbench lights the scene by its studio light, not by the suns: render with Cycles",
+    "BLENDER_EEVEE_NEXT": "EEVEE's volumes cast no shadow on surfaces (the plane under a shadow caster was as "
+                          "bright as without it: 0.4 % darker in 4.5.17, 0.8 % in 5.3.1 with volumetric shadows on, where "
+                          "Cycles gives 44 %): render with Cycles",
+}
+_NO_CASTER["BLENDER_EEVEE"] = _NO_CASTER["BLENDER_EEVEE_NEXT"]
 _UNWRITABLE_FORMATS = {"FFMPEG", "AVI_JPEG", "AVI_RAW", "OPEN_EXR_MULTILAYER"}
 
 _job = {}          # this render job: started, frames, gpu_spent (a GPU engine rendered), hidden sources
@@ -52,10 +62,84 @@ def _wanted(scene):
 
 
 def job_started(scene):
-    """render_init: a new job (one still, or one animation)."""
+    """render_init: a new job (one still, or one animation); the clouds' shadow casters made."""
     _job.clear()
     _job.update(started=time.time(), gpu_spent=False, frames=0)
     _frame.clear()
+    if _wanted(scene) and bpy.app.background and scene.impostor_clouds.native_shadows:
+        _make_casters(scene)
+
+
+def _no_shadows(why):
+    print(f"Impostor Clouds: this render has no cloud shadows on the scene: {why}", flush=True)
+
+
+def _make_casters(scene):
+    """One shadow caster per cloud (bake_volume.shadow_caster) for this job's frames: Blender's own
+    render casts the clouds' shadows (render_init is the last moment Blender data may change before
+    the frames; each frame's .vdb is written in render_pre, a file, not data)."""
+    clouds = scene_bridge.cloud_objects(scene)
+    if not clouds:
+        return
+    engine = scene.render.engine
+    if engine not in _SHADOW_ENGINES:
+        _no_shadows(_NO_CASTER.get(engine, f"{engine} is not known to cast volume shadows: render with Cycles"))
+        return
+    if scene.render.image_settings.file_format != "OPEN_EXR":
+        # Only OpenEXR animation frames get clouds (frame_written); a one-frame job of another
+        # format gets the shadows in render_complete (over_render), as an EXR still could.
+        return
+    if not scene_bridge.sun_lights(scene, scene_bridge.evaluated_depsgraph(scene)):
+        _no_shadows("no visible Sun lamp lights the scene; add one for the clouds to cast a shadow")
+        return
+    folder = tempfile.mkdtemp(prefix="impostor_clouds_shadows_")
+    frames = range(min(scene.frame_start, scene.frame_current), max(scene.frame_end, scene.frame_current) + 1)
+    casters = []
+    for cloud in clouds:
+        voxel_size = bake_volume.default_voxel_size(cloud)
+        try:
+            bake_volume.check_size(cloud, voxel_size)
+        except CloudError as error:
+            _no_shadows(f"{cloud.name!r}: {error}")
+            continue
+        casters.append((cloud, bake_volume.shadow_caster(cloud, folder, frames), voxel_size))
+    _job.update(casters=casters, caster_folder=folder, caster_frames=frames)
+
+
+def _bake_casters(scene):
+    """render_pre: each shadow caster's .vdb of this frame (the cloud's particles now, voxelised)."""
+    casters, frames = _job.get("casters"), _job.get("caster_frames", ())
+    if not casters or scene.frame_current not in frames:
+        return
+    _evaluated_at_frame(scene)
+    for cloud, _, voxel_size in casters:
+        bake_volume.bake_current_frame(scene, cloud, scene.frame_current, _job["caster_folder"], voxel_size)
+
+
+def _remove_casters():
+    """The job's shadow casters and their files removed: nothing of them stays in the user's file."""
+    for _, caster, _ in _job.pop("casters", ()):
+        try:
+            bake_volume.remove_volume_object(caster)
+        except ReferenceError:
+            pass
+    folder = _job.pop("caster_folder", None)
+    if folder is not None:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def end_job():
+    """render_complete and render_cancel: the hidden sources shown again, the shadow casters gone."""
+    show_sources()
+    _remove_casters()
+
+
+def _evaluated_at_frame(scene):
+    """The scene's evaluated depsgraph at the frame being rendered."""
+    depsgraph = scene_bridge.evaluated_depsgraph(scene)
+    if depsgraph.scene_eval.frame_current != scene.frame_current:
+        # An animation job moves the render's own depsgraph to the frame, not the one read here.
+        scene.frame_set(scene.frame_current)
 
 
 def cloud_layer(scene):
@@ -64,10 +148,7 @@ def cloud_layer(scene):
     over the scene's sub-pixels (compositing.composite) and its ``shadows`` (sun name:
     transmittance at the surfaces, compositing.sun_shadows; the renders without those suns
     come after Blender's render, in ``over_render``)."""
-    depsgraph = scene_bridge.evaluated_depsgraph(scene)
-    if depsgraph.scene_eval.frame_current != scene.frame_current:
-        # An animation job moves the render's own depsgraph to the frame, not the one read here.
-        scene.frame_set(scene.frame_current)
+    _evaluated_at_frame(scene)
     with compositing.inside_blenders_render():
         _, info = api.render_frame(scene, with_scene=True, depth_layer=False)
     # A copy: the renderer's image may alias a GPU read-back buffer that the next frame reuses.
@@ -98,6 +179,10 @@ def before_frame(scene):
     _job["frames"] = _job.get("frames", 0) + 1
     if not _wanted(scene) or not bpy.app.background:
         return
+    try:
+        _bake_casters(scene)
+    except (CloudError, OSError) as error:
+        _no_shadows(str(error))
     if _job.get("gpu_spent"):
         _skip(scene, f"{scene.render.engine} cannot share the GPU after the first frame of a job; "
                      "render with Cycles, one frame per job (-f N), or scripts/render_animation.py")
@@ -121,6 +206,8 @@ def before_frame(scene):
         for obj in hidden:
             obj.hide_render = True
         _job["hidden"] = hidden
+    if _job.get("casters"):
+        cloud = (*cloud[:2], [])   # Blender's render has the shadows: not darkened twice
     _frame.update(number=scene.frame_current, cloud=cloud)
 
 
@@ -188,7 +275,7 @@ def job_complete(scene):
     """render_complete: a one-frame job (F12, write_still, -f N) gets its composite: the
     written file again and the "Impostor Clouds Render" image. Blender data may change only now:
     doing it between the frames of an animation crashed the next frame (bpy 5.3.1)."""
-    show_sources()
+    end_job()
     if "cloud" not in _frame:
         return
     if _job.get("frames", 0) != 1:

@@ -195,6 +195,11 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
         description="Composite the clouds into Blender's own renders run in background mode "
                     "(blender -b file -a / -f N, render farms) and into F12's image; off: Blender's "
                     "render alone")
+    native_shadows: BoolProperty(
+        name="Shadows in Blender's Renders", default=True,
+        description="In background renders with Cycles or EEVEE, a temporary shadow-only Volume object per "
+                    "cloud (its density baked each frame) casts the clouds' shadows on the scene; it is "
+                    "removed when the render ends")
 
     def to_settings(self):
         """These settings as a ``SceneSettings`` (not validated)."""

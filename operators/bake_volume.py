@@ -8,10 +8,6 @@ from ..core.model import CloudError
 from .common import ModePoll, active_cloud
 from .frame_job import FrameJob
 
-# The default voxel is a quarter of the particle radius: about 2 % optical-depth error along
-# camera rays (docs/benchmarks.md, voxelisation table: h = r/4 to r/5 gave 1.8 to 3.7 %).
-_VOXELS_PER_PARTICLE_RADIUS = 4
-
 
 def _megabytes(count):
     return f"{count / 1e6:.1f} MB" if count >= 1e5 else f"{count / 1e3:.0f} kB"
@@ -38,7 +34,7 @@ class IMPOSTOR_CLOUDS_OT_bake_volume(FrameJob, ModePoll, bpy.types.Operator):
         description="Bake every frame of the scene's range as a .vdb sequence (off: the current frame only)")
 
     def _voxel_size(self, obj):
-        return self.voxel_size or obj.impostor_cloud.particle_radius / _VOXELS_PER_PARTICLE_RADIUS
+        return self.voxel_size or bake_volume.default_voxel_size(obj)
 
     def invoke(self, context, event):
         try:

@@ -18,6 +18,7 @@ class IMPOSTOR_CLOUDS_PT_render(bpy.types.Panel):
         settings = getattr(context.scene, "impostor_clouds", None)
         if settings is not None and "native_renders" in settings.bl_rna.properties:
             layout.prop(settings, "native_renders")
+            layout.prop(settings, "native_shadows")
         column = layout.column(align=True)
         column.operator("impostor_clouds.render_image", icon="RENDER_STILL")
         column.operator("impostor_clouds.render_animation", icon="RENDER_ANIMATION")
