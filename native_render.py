@@ -40,14 +40,10 @@ from .core.model import CloudError
 from .operators.render_image import show_image, store_image
 
 _GPU_SAFE_ENGINES = {"CYCLES"}          # engines that leave the GPU usable between frames
-_SHADOW_ENGINES = {"CYCLES"}   # engines in which a Volume object shadows the scene's surfaces
-_NO_CASTER = {   # why the others do not (measured: a plane under the caster, 64 x 64)
-    "BLENDER_WORKBENCH": "Workbench lights the scene by its studio light, not by the suns: render with Cycles",
-    "BLENDER_EEVEE_NEXT": "EEVEE's volumes cast no shadow on surfaces (the plane under a shadow caster was as "
-                          "bright as without it: 0.4 % darker in 4.5.17, 0.8 % in 5.3.1 with volumetric shadows on, where "
-                          "Cycles gives 44 %): render with Cycles",
-}
-_NO_CASTER["BLENDER_EEVEE"] = _NO_CASTER["BLENDER_EEVEE_NEXT"]
+# Engines in which a Volume object shadows the scene's surfaces. Measured (the plane under a
+# shadow caster, 64 x 64): Cycles 44 % darker, as Cycles rendering the medium; EEVEE within 1 % of
+# the plane without it (4.5.17 and 5.3.1, volumetric shadows on or off): its volumes shadow no surface.
+_SHADOW_ENGINES = {"CYCLES"}
 _UNWRITABLE_FORMATS = {"FFMPEG", "AVI_JPEG", "AVI_RAW", "OPEN_EXR_MULTILAYER"}
 
 _job = {}          # this render job: started, frames, gpu_spent (a GPU engine rendered), hidden sources
@@ -82,12 +78,12 @@ def _make_casters(scene):
     if not clouds:
         return
     engine = scene.render.engine
-    if engine not in _SHADOW_ENGINES:
-        _no_shadows(_NO_CASTER.get(engine, f"{engine} is not known to cast volume shadows: render with Cycles"))
+    if engine == "BLENDER_WORKBENCH":
+        _no_shadows("Workbench lights the scene by its studio light, not by the suns: render with Cycles")
         return
-    if scene.render.image_settings.file_format != "OPEN_EXR":
-        # Only OpenEXR animation frames get clouds (frame_written); a one-frame job of another
-        # format gets the shadows in render_complete (over_render), as an EXR still could.
+    if engine not in _SHADOW_ENGINES or scene.render.image_settings.file_format != "OPEN_EXR":
+        # Only OpenEXR animation frames get clouds (frame_written); a one-frame job gets the shadows
+        # in render_complete (over_render), the frames of an EEVEE animation none (job_complete says so).
         return
     if not scene_bridge.sun_lights(scene, scene_bridge.evaluated_depsgraph(scene)):
         _no_shadows("no visible Sun lamp lights the scene; add one for the clouds to cast a shadow")

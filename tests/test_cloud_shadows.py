@@ -213,6 +213,8 @@ def test_a_native_exr_still_has_the_shadows(tmp_path):
     scene = cloud_shadows.product_scene(samples=2)
     settings = scene.render.image_settings
     settings.file_format, settings.color_mode, settings.color_depth = "OPEN_EXR", "RGBA", "32"
+    # The second render's path; on, a shadow caster casts them (tests/test_native_render.py).
+    scene.impostor_clouds.native_shadows = False
     still = _native_still(scene, tmp_path, "still.exr")
     expected, info = api.render_frame(scene, with_scene=True, depth_layer=False)
     assert info["counters"]["shadow_renders"] == 1

@@ -2,16 +2,19 @@
 ``write_still=True`` in a fresh process (as ``blender -b scene.blend -a`` / ``-f N`` run them,
 the add-on enabled), equal to scripts/render_animation.py's frames; F12's image; the option off."""
 
+import json
 import math
 import os
 import subprocess
 import sys
+import tempfile
 
 import bpy
 import numpy as np
 import pytest
 
 from impostor_clouds import api, compositing
+from impostor_clouds.bench import cloud_shadows
 from scene_builders import add_camera, add_light, primitive_cube, render_size
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -86,11 +89,12 @@ _EXR_OUTPUT = ("settings = bpy.context.scene.render.image_settings; settings.fil
 
 
 def test_an_exr_animation_render_composites_every_frame_like_the_script(blends, tmp_path):
-    """Cycles (``blender -b cycles.blend -a``, EXR output): every frame gets its clouds; not their
-    shadows on the box (no second render between an animation's frames: native_render.py), which
-    the script's frames have, and it says so."""
+    """Cycles (``blender -b cycles.blend -a``, EXR output), Shadows in Blender's Renders off: every
+    frame gets its clouds; not their shadows on the box (no second render between an animation's
+    frames: native_render.py), which the script's frames have, and it says so."""
     native = tmp_path / "native"
-    out = _blender(blends["cycles"], _EXR_OUTPUT + f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
+    out = _blender(blends["cycles"], _EXR_OUTPUT + "bpy.context.scene.impostor_clouds.native_shadows = False; "
+                                                   f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
                                                    "bpy.ops.render.render(animation=True)")
     assert "frames have no cloud shadows on the scene" in out
     script = tmp_path / "script"
@@ -185,3 +189,86 @@ def test_the_interfaces_f12_composite_is_made_from_blenders_render_result(blends
     expected, info = api.render_frame(scene, with_scene=True, depth_layer=False)
     assert info["cloud"][..., 3].max() > 0.5
     np.testing.assert_allclose(pixels.reshape(30, 40, 4), expected, atol=2e-3)
+
+
+def _shadow_shot(path, samples):
+    """bench/cloud_shadows.py's stored shot (a plane under the cube cloud, one sun, Cycles) as an
+    OpenEXR animation of frames 1-2, the cloud 0.6 m further along +x at frame 2; saved to ``path``.
+    Returns (scene, the stored Cycles truth of frame 1's medium over the plane)."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    stored = np.load(cloud_shadows.STORED)
+    scene = cloud_shadows.product_scene(json.loads(str(stored["shot"])), samples=samples)
+    scene.frame_start, scene.frame_end = 1, 2
+    cloud = bpy.data.objects["Cloud"]
+    for frame, x in ((1, 0.0), (2, 0.6)):
+        cloud.location.x = x
+        cloud.keyframe_insert("location", frame=frame)
+    settings = scene.render.image_settings
+    settings.file_format, settings.color_mode, settings.color_depth = "OPEN_EXR", "RGBA", "32"
+    scene.frame_set(1)
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
+    return scene, stored["cycles"]
+
+
+def _caster_folders():
+    return {name for name in os.listdir(tempfile.gettempdir()) if name.startswith("impostor_clouds_shadows_")}
+
+
+_DATA_NAMES = ("names = lambda: [sorted(c.keys()) for c in (bpy.data.objects, bpy.data.volumes, bpy.data.materials)]; "
+               "before = names(); ")
+
+
+def test_an_exr_animation_casts_the_clouds_shadows_like_cycles(addon, tmp_path):
+    """``blender -b shot.blend -a`` (Cycles, OpenEXR): each frame's shadow is cast by Blender's
+    render (a shadow caster per cloud, its density baked in render_pre) and the clouds laid over it
+    without darkening the plane again. Frame 1's shadowed plane pixels (not seen through the cloud)
+    against the stored Cycles render of the same medium: measured mean relative error 3.8 % (4.5.17,
+    32 samples) and 3.6 % (5.3.1), the mean 2.9 % / 2.4 % darker; with the plane darkened twice it
+    would be about 45 %. Bounds: the issue's 5 %; 4 % for the mean. Frame 2's shadow moved with the
+    cloud. Nothing of the casters stays: not in the file saved after the job, not on disk."""
+    scene, truth = _shadow_shot(tmp_path / "shot.blend", samples=32)
+    folders = _caster_folders()
+    native, saved = tmp_path / "native", tmp_path / "after.blend"
+    out = _blender(str(tmp_path / "shot.blend"),
+                   _DATA_NAMES + f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
+                   "bpy.ops.render.render(animation=True); print('same data', names() == before); "
+                   f"bpy.ops.wm.save_as_mainfile(filepath={str(saved)!r})")
+    assert "no cloud shadows" not in out and "same data True" in out
+    assert _caster_folders() == folders
+    columns = []
+    for frame in (1, 2):
+        scene.frame_set(frame)
+        ours, info = cloud_shadows.render_ours(scene)
+        image = compositing.read_image(str(native / f"frame_000{frame}.exr"))[..., :4]
+        np.testing.assert_allclose(image[..., 3], ours[..., 3], atol=1e-4)   # the clouds are laid on
+        assert info["cloud"][..., 3].max() > 0.5
+        plane = np.isfinite(info["scene_depth"]) & (info["cloud"][..., 3] < cloud_shadows.CLOUD_ALPHA)
+        lit = image[plane & (next(iter(info["shadows"].values())) == 1.0)][:, :3].mean()
+        shadowed = plane & (image[..., :3].mean(axis=2) < 0.9 * lit)
+        assert shadowed.sum() > 150
+        columns.append(np.argwhere(shadowed)[:, 1].mean())
+        if frame == 1:
+            errors = cloud_shadows.shadow_errors(image, info, truth)
+            assert errors["pixels"] > 150
+            assert errors["mean_rel"] < 0.05, errors
+            assert abs(errors["ratio_of_means"]) < 0.04, errors
+    assert columns[1] > columns[0] + 1   # the shadow moves with the cloud (+x: right)
+    bpy.ops.wm.open_mainfile(filepath=str(saved))
+    assert len(bpy.data.volumes) == 0 and not [obj for obj in bpy.data.objects if "Shadow Caster" in obj.name]
+
+
+def test_no_shadow_caster_without_a_sun_or_in_workbench(blends, tmp_path):
+    """Bad input gives a message and Blender's frames, no crash, nothing left: Workbench (lit by its
+    studio light) and a Cycles scene with no sun."""
+    native = tmp_path / "workbench"
+    out = _blender(blends["workbench"], _EXR_OUTPUT + _DATA_NAMES +
+                   f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
+                   "bpy.ops.render.render(animation=True); print('same data', names() == before)")
+    assert "no cloud shadows on the scene: Workbench lights the scene by its studio light" in out
+    assert "same data True" in out and len(os.listdir(native)) == 3
+    native = tmp_path / "sunless"
+    out = _blender(blends["cycles"], _EXR_OUTPUT + "bpy.data.objects.remove(bpy.data.objects['sun']); " + _DATA_NAMES +
+                   f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
+                   "bpy.ops.render.render(animation=True); print('same data', names() == before)")
+    assert "no visible Sun lamp lights the scene; add one" in out
+    assert "same data True" in out and len(os.listdir(native)) == 3
