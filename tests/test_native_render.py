@@ -223,17 +223,19 @@ def test_an_exr_animation_casts_the_clouds_shadows_like_cycles(addon, tmp_path):
     render (a shadow caster per cloud, its density baked in render_pre) and the clouds laid over it
     without darkening the plane again. Frame 1's shadowed plane pixels (not seen through the cloud)
     against the stored Cycles render of the same medium: measured mean relative error 3.8 % (4.5.17,
-    32 samples) and 3.6 % (5.3.1), the mean 2.9 % / 2.4 % darker; with the plane darkened twice it
-    would be about 45 %. Bounds: the issue's 5 %; 4 % for the mean. Frame 2's shadow moved with the
-    cloud. Nothing of the casters stays: not in the file saved after the job, not on disk."""
+    32 samples) and 3.6 % (5.3.1), the mean 2.9 % / 2.4 % darker, the one-frame job (``-f 1``) the
+    same; with the plane darkened twice (the caster's shadow times T again) it would be 47 %.
+    Bounds: the issue's 5 %; 4 % for the mean. Frame 2's shadow moved with the cloud. Nothing of
+    the casters stays: not in the file saved after the jobs, not on disk."""
     scene, truth = _shadow_shot(tmp_path / "shot.blend", samples=32)
     folders = _caster_folders()
-    native, saved = tmp_path / "native", tmp_path / "after.blend"
+    native, saved, still = tmp_path / "native", tmp_path / "after.blend", tmp_path / "still.exr"
     out = _blender(str(tmp_path / "shot.blend"),
                    _DATA_NAMES + f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
                    "bpy.ops.render.render(animation=True); print('same data', names() == before); "
-                   f"bpy.ops.wm.save_as_mainfile(filepath={str(saved)!r})")
-    assert "no cloud shadows" not in out and "same data True" in out
+                   f"bpy.context.scene.render.filepath = {str(still)!r}; bpy.ops.render.render(write_still=True); "
+                   f"print('same data', names() == before); bpy.ops.wm.save_as_mainfile(filepath={str(saved)!r})")
+    assert "no cloud shadows" not in out and out.count("same data True") == 2
     assert _caster_folders() == folders
     columns = []
     for frame in (1, 2):
@@ -247,11 +249,12 @@ def test_an_exr_animation_casts_the_clouds_shadows_like_cycles(addon, tmp_path):
         shadowed = plane & (image[..., :3].mean(axis=2) < 0.9 * lit)
         assert shadowed.sum() > 150
         columns.append(np.argwhere(shadowed)[:, 1].mean())
-        if frame == 1:
-            errors = cloud_shadows.shadow_errors(image, info, truth)
-            assert errors["pixels"] > 150
-            assert errors["mean_rel"] < 0.05, errors
-            assert abs(errors["ratio_of_means"]) < 0.04, errors
+        if frame == 1:   # and the one-frame job (-f 1), whose composite comes in render_complete
+            for written in (image, compositing.read_image(str(still))[..., :4]):
+                errors = cloud_shadows.shadow_errors(written, info, truth)
+                assert errors["pixels"] > 150
+                assert errors["mean_rel"] < 0.05, errors
+                assert abs(errors["ratio_of_means"]) < 0.04, errors
     assert columns[1] > columns[0] + 1   # the shadow moves with the cloud (+x: right)
     bpy.ops.wm.open_mainfile(filepath=str(saved))
     assert len(bpy.data.volumes) == 0 and not [obj for obj in bpy.data.objects if "Shadow Caster" in obj.name]
