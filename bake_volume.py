@@ -25,6 +25,10 @@ GRID = "density"
 # The default voxel is a quarter of the particle radius: about 2 % optical-depth error along
 # camera rays (docs/benchmarks.md, voxelisation table: h = r/4 to r/5 gave 1.8 to 3.7 %).
 VOXELS_PER_PARTICLE_RADIUS = 4
+# A shadow caster's voxel: half the radius. Shadows are soft, so it casts them as well as r/4
+# (tests/test_native_render.py's plane against Cycles: mean error 3.7 % at r/2, 3.8 % / 3.6 % at
+# r/4, bpy 4.5.17 / 5.3.1) for 8x fewer voxels (12800 particles: 0.7 s a frame instead of 1.6 s).
+SHADOW_VOXELS_PER_PARTICLE_RADIUS = 2
 
 
 # Where Blender puts a VDB voxel's value, by the Blender that reads the file (measured with
@@ -104,9 +108,9 @@ def _principled_volume(name, albedo, anisotropy):
     return material
 
 
-def default_voxel_size(obj):
-    """The bake's default voxel edge for cloud ``obj``: its particle radius / VOXELS_PER_PARTICLE_RADIUS."""
-    return obj.impostor_cloud.particle_radius / VOXELS_PER_PARTICLE_RADIUS
+def default_voxel_size(obj, per_radius=VOXELS_PER_PARTICLE_RADIUS):
+    """The bake's default voxel edge for cloud ``obj``: its particle radius / ``per_radius``."""
+    return obj.impostor_cloud.particle_radius / per_radius
 
 
 def volume_object(cloud, first_path, frames, name=None):

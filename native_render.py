@@ -92,7 +92,7 @@ def _make_casters(scene):
     frames = range(min(scene.frame_start, scene.frame_current), max(scene.frame_end, scene.frame_current) + 1)
     casters = []
     for cloud in clouds:
-        voxel_size = bake_volume.default_voxel_size(cloud)
+        voxel_size = bake_volume.default_voxel_size(cloud, bake_volume.SHADOW_VOXELS_PER_PARTICLE_RADIUS)
         try:
             bake_volume.check_size(cloud, voxel_size)
         except CloudError as error:

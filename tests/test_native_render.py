@@ -222,8 +222,8 @@ def test_an_exr_animation_casts_the_clouds_shadows_like_cycles(addon, tmp_path):
     """``blender -b shot.blend -a`` (Cycles, OpenEXR): each frame's shadow is cast by Blender's
     render (a shadow caster per cloud, its density baked in render_pre) and the clouds laid over it
     without darkening the plane again. Frame 1's shadowed plane pixels (not seen through the cloud)
-    against the stored Cycles render of the same medium: measured mean relative error 3.8 % (4.5.17,
-    32 samples) and 3.6 % (5.3.1), the mean 2.9 % / 2.4 % darker, the one-frame job (``-f 1``) the
+    against the stored Cycles render of the same medium: measured mean relative error 3.7 % (4.5.17,
+    32 samples, and 5.3.1), the mean 2.9 % / 2.4 % darker, the one-frame job (``-f 1``) the
     same; with the plane darkened twice (the caster's shadow times T again) it would be 47 %.
     Bounds: the issue's 5 %; 4 % for the mean. Frame 2's shadow moved with the cloud. Nothing of
     the casters stays: not in the file saved after the jobs, not on disk."""
