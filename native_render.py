@@ -27,6 +27,7 @@ What works where (measured, bpy 4.5.17 and 5.3.1 wheels, Workbench, EEVEE, Cycle
   shows it in an Image Editor (not testable in the wheel, which has no interface).
 """
 
+import hashlib
 import os
 import shutil
 import tempfile
@@ -108,8 +109,19 @@ def _bake_casters(scene):
     if not casters or scene.frame_current not in frames:
         return
     _evaluated_at_frame(scene)
+    baked = _job.setdefault("caster_baked", {})   # cloud name: (its particles' digest, the file)
     for cloud, _, voxel_size in casters:
-        bake_volume.bake_current_frame(scene, cloud, scene.frame_current, _job["caster_folder"], voxel_size)
+        particles = bake_volume.cloud_particles(cloud)
+        digest = hashlib.sha1(repr(particles.get("smooth")).encode())
+        for key in ("positions", "radii", "densities"):
+            digest.update(np.ascontiguousarray(particles[key]).tobytes())
+        path = bake_volume.frame_path(_job["caster_folder"], cloud.name, scene.frame_current)
+        previous = baked.get(cloud.name)
+        if previous is not None and previous[0] == digest.digest():
+            os.link(previous[1], path)   # a still cloud: the frame before's file again, not voxelised again
+        else:
+            bake_volume.bake_frame(particles, voxel_size, path)
+        baked[cloud.name] = (digest.digest(), path)
 
 
 def _remove_casters():
