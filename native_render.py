@@ -19,9 +19,17 @@ What works where (measured, bpy 4.5.17 and 5.3.1 wheels, Workbench, EEVEE, Cycle
   composite put in the "Impostor Clouds Render" image. The clouds' shadows on the scene
   (compositing.sun_shadows: their transmittance drawn in ``render_pre``) need one more render
   per shadowing sun, without it: a render started in ``render_complete`` works (4.5.17, 5.3.1),
-  one started in ``render_pre`` or ``render_write`` of an animation crashed the process, so
-  animation frames rendered by Blender have no cloud shadows (a message; the script's have).
-  A one-frame job's OpenEXR, composited in ``render_write``, is written again with them then.
+  one started in ``render_pre`` or ``render_write`` of an animation crashed the process.
+- So a Cycles job with OpenEXR output lets Blender cast the shadows (scene option "Shadows in
+  Blender's Renders"): in ``render_init`` (adding objects there works, 4.5.17 and 5.3.1) each
+  cloud gets a shadow caster, a Volume object seen by shadow rays only showing a .vdb sequence in
+  a temporary folder (bake_volume.shadow_caster); ``render_pre`` writes the frame's .vdb (a file,
+  not Blender data: the frame's render reads it after the handler) and leaves the cloud layer's
+  shadows out, so the plane is not darkened twice; ``render_complete`` / ``render_cancel``
+  remove the casters and their files. EEVEE's volumes shadow no surface (measured), Workbench is
+  not lit by suns: their animation frames have no cloud shadows (a message; the script's have).
+  Without casters a one-frame job's OpenEXR, composited in ``render_write``, is written again
+  with the shadows in ``render_complete``.
 - In the interface renders run in a thread: nothing is drawn or changed there. After F12 a
   one-shot timer (handlers.py) composites on the main thread into "Impostor Clouds Render" and
   shows it in an Image Editor (not testable in the wheel, which has no interface).
