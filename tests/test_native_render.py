@@ -193,14 +193,15 @@ def test_the_interfaces_f12_composite_is_made_from_blenders_render_result(blends
 
 def _shadow_shot(path, samples):
     """bench/cloud_shadows.py's stored shot (a plane under the cube cloud, one sun, Cycles) as an
-    OpenEXR animation of frames 1-2, the cloud 0.6 m further along +x at frame 2; saved to ``path``.
+    OpenEXR animation of frames 1-3, the cloud 0.6 m further along +x at frame 2, still from there
+    to frame 3; saved to ``path``.
     Returns (scene, the stored Cycles truth of frame 1's medium over the plane)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     stored = np.load(cloud_shadows.STORED)
     scene = cloud_shadows.product_scene(json.loads(str(stored["shot"])), samples=samples)
-    scene.frame_start, scene.frame_end = 1, 2
+    scene.frame_start, scene.frame_end = 1, 3
     cloud = bpy.data.objects["Cloud"]
-    for frame, x in ((1, 0.0), (2, 0.6)):
+    for frame, x in ((1, 0.0), (2, 0.6), (3, 0.6)):
         cloud.location.x = x
         cloud.keyframe_insert("location", frame=frame)
     settings = scene.render.image_settings
@@ -225,7 +226,7 @@ def test_an_exr_animation_casts_the_clouds_shadows_like_cycles(addon, tmp_path):
     against the stored Cycles render of the same medium: measured mean relative error 3.7 % (4.5.17,
     32 samples, and 5.3.1), the mean 2.9 % / 2.4 % darker, the one-frame job (``-f 1``) the
     same; with the plane darkened twice (the caster's shadow times T again) it would be 47 %.
-    Bounds: the issue's 5 %; 4 % for the mean. Frame 2's shadow moved with the cloud. Nothing of
+    Bounds: the issue's 5 %; 4 % for the mean. Frame 2's shadow moved with the cloud, frame 3's stayed. Nothing of
     the casters stays: not in the file saved after the jobs, not on disk."""
     scene, truth = _shadow_shot(tmp_path / "shot.blend", samples=32)
     folders = _caster_folders()
@@ -256,6 +257,9 @@ def test_an_exr_animation_casts_the_clouds_shadows_like_cycles(addon, tmp_path):
                 assert errors["mean_rel"] < 0.05, errors
                 assert abs(errors["ratio_of_means"]) < 0.04, errors
     assert columns[1] > columns[0] + 1   # the shadow moves with the cloud (+x: right)
+    # Frame 3's cloud is frame 2's (its caster file reused): the same frame.
+    np.testing.assert_array_equal(compositing.read_image(str(native / "frame_0003.exr")),
+                                  compositing.read_image(str(native / "frame_0002.exr")))
     bpy.ops.wm.open_mainfile(filepath=str(saved))
     assert len(bpy.data.volumes) == 0 and not [obj for obj in bpy.data.objects if "Shadow Caster" in obj.name]
 
