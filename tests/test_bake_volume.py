@@ -173,3 +173,28 @@ def test_the_dialog_shows_the_voxel_count_and_file_size_before_baking():
     frames = bpy.context.scene.frame_end - bpy.context.scene.frame_start + 1
     assert f"{cost['voxels']:,} voxels per frame" in text and f"({frames} frame(s))" in text
     assert [name for kind, name, _ in log if kind == "prop"] == ["directory", "voxel_size", "frame_range"]
+
+
+def test_a_shadow_caster_is_seen_by_shadow_rays_only_and_leaves_nothing_when_removed(tmp_path):
+    """native_render's shadow caster: Cycles' camera sees through it (its clouds are drawn by the
+    add-on) where the baked Volume object of the same file is seen; removed, no datablock stays."""
+    from impostor_clouds import compositing
+    obj = _cloud()
+    scene = bpy.context.scene
+    frame = scene.frame_current
+    add_camera((0.0, -4.0, 0.0), (np.pi / 2, 0.0, 0.0))
+    add_light(rotation=(0.6, 0.2, 0.3), energy=3.0)
+    render_size(16, 16)
+    scene.render.engine, scene.cycles.samples, scene.render.film_transparent = "CYCLES", 4, True
+    before = [sorted(data.keys()) for data in (bpy.data.objects, bpy.data.volumes, bpy.data.materials)]
+    caster = bake_volume.shadow_caster(obj, str(tmp_path), [frame])
+    voxel_size = bake_volume.default_voxel_size(obj, bake_volume.SHADOW_VOXELS_PER_PARTICLE_RADIUS)
+    assert voxel_size == pytest.approx(obj.impostor_cloud.particle_radius / 2)
+    bake_volume.bake_current_frame(scene, obj, frame, str(tmp_path), voxel_size)
+    assert caster.name == "Cloud Shadow Caster" and caster.visible_shadow and not caster.visible_camera
+    assert compositing.render_scene(scene, hidden=[obj])[..., 3].max() == 0.0
+    seen = bake_volume.volume_object(obj, bake_volume.frame_path(str(tmp_path), obj.name, frame), [frame])
+    assert compositing.render_scene(scene, hidden=[obj, caster])[..., 3].max() > 0.3
+    for made in (caster, seen):
+        bake_volume.remove_volume_object(made)
+    assert [sorted(data.keys()) for data in (bpy.data.objects, bpy.data.volumes, bpy.data.materials)] == before

@@ -226,8 +226,8 @@ def test_an_exr_animation_casts_the_clouds_shadows_like_cycles(addon, tmp_path):
     against the stored Cycles render of the same medium: measured mean relative error 3.7 % (4.5.17,
     32 samples, and 5.3.1), the mean 2.9 % / 2.4 % darker, the one-frame job (``-f 1``) the
     same; with the plane darkened twice (the caster's shadow times T again) it would be 47 %.
-    Bounds: the issue's 5 %; 4 % for the mean. Frame 2's shadow moved with the cloud, frame 3's stayed. Nothing of
-    the casters stays: not in the file saved after the jobs, not on disk."""
+    Bounds: the issue's 5 %; 4 % for the mean. Frame 2's shadow moved with the cloud, frame 3's
+    stayed. Nothing of the casters stays: not in the file saved after the jobs, not on disk."""
     scene, truth = _shadow_shot(tmp_path / "shot.blend", samples=32)
     folders = _caster_folders()
     native, saved, still = tmp_path / "native", tmp_path / "after.blend", tmp_path / "still.exr"
