@@ -114,22 +114,32 @@ def _make_casters(scene):
 def _bake_casters(scene):
     """render_pre: each shadow caster's .vdb of this frame (the cloud's particles now, voxelised)."""
     casters, frames = _job.get("casters"), _job.get("caster_frames", ())
-    if not casters or scene.frame_current not in frames:
+    if not casters:
+        return
+    if scene.frame_current not in frames:
+        _no_shadows(f"frame {scene.frame_current} is outside the frames {frames.start}-{frames.stop - 1} "
+                    "the job began with")
         return
     _evaluated_at_frame(scene)
     baked = _job.setdefault("caster_baked", {})   # cloud name: (its particles' digest, the file)
     for cloud, _, voxel_size in casters:
         particles = bake_volume.cloud_particles(cloud)
-        digest = hashlib.sha1(repr(particles.get("smooth")).encode())
-        for key in ("positions", "radii", "densities"):
-            digest.update(np.ascontiguousarray(particles[key]).tobytes())
+        digest = _digest(particles)
         path = bake_volume.frame_path(_job["caster_folder"], cloud.name, scene.frame_current)
         previous = baked.get(cloud.name)
-        if previous is not None and previous[0] == digest.digest():
+        if previous is not None and previous[0] == digest:
             os.link(previous[1], path)   # a still cloud: the frame before's file again, not voxelised again
         else:
             bake_volume.bake_frame(particles, voxel_size, path)
-        baked[cloud.name] = (digest.digest(), path)
+        baked[cloud.name] = (digest, path)
+
+
+def _digest(particles):
+    """A digest of the particles a bake voxelises: equal digests, equal grids."""
+    digest = hashlib.sha1(repr(particles.get("smooth")).encode())
+    for key in ("positions", "radii", "densities"):
+        digest.update(np.ascontiguousarray(particles[key]).tobytes())
+    return digest.digest()
 
 
 def _remove_casters():
