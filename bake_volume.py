@@ -113,13 +113,14 @@ def default_voxel_size(obj, per_radius=VOXELS_PER_PARTICLE_RADIUS):
     return obj.impostor_cloud.particle_radius / per_radius
 
 
-def volume_object(cloud, first_path, frames, name=None):
+def volume_object(cloud, first_path, frames, name=None, relative=True):
     """A new Volume object beside ``cloud`` showing the baked file (or, for several ``frames``, the
-    sequence starting at ``first_path``) with the cloud's optics; linked to the cloud's collections."""
+    sequence starting at ``first_path``) with the cloud's optics; linked to the cloud's collections.
+    The path is stored relative to the .blend unless ``relative`` is False."""
     frames = list(frames)
     name = name or f"{cloud.name} Volume"
     volume = bpy.data.volumes.new(name)
-    volume.filepath = bpy.path.relpath(first_path) if bpy.data.filepath else first_path
+    volume.filepath = bpy.path.relpath(first_path) if bpy.data.filepath and relative else first_path
     volume.render.precision = "FULL"   # not half floats: thin parts of a cloud matter
     if len(frames) > 1:
         volume.is_sequence = True
@@ -191,7 +192,9 @@ def shadow_caster(cloud, folder, frames):
     frame)`` for ``frames`` (files written later, by ``bake_current_frame``) that only casts shadows: the
     medium the add-on renders, blocking the scene's lights in Blender's own render."""
     frames = list(frames)
-    obj = volume_object(cloud, frame_path(folder, cloud.name, frames[0]), frames, name=f"{cloud.name} Shadow Caster")
+    first = frame_path(folder, cloud.name, frames[0])
+    # Absolute: a temporary folder, maybe on another drive than the .blend.
+    obj = volume_object(cloud, first, frames, name=f"{cloud.name} Shadow Caster", relative=False)
     for ray in _UNSEEN_RAYS:
         setattr(obj, ray, False)
     obj.visible_shadow = True
