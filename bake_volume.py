@@ -7,6 +7,8 @@ float grid "density" (extinction per world unit), atomically. One frame is one .
 frame range a numbered sequence. The Volume object shows the file (or sequence) with a Principled
 Volume material: Density 1 times the grid, Color the cloud's albedo, Absorption Color black (so
 absorption = density x (1 - albedo)), Anisotropy the cloud's g: the model the add-on renders.
+A shadow caster (``shadow_caster``) is such an object seen by shadow rays only: native_render.py
+makes one per cloud for a Cycles job, so Blender's own render casts the clouds' shadows.
 """
 
 import os
