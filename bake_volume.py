@@ -7,6 +7,8 @@ float grid "density" (extinction per world unit), atomically. One frame is one .
 frame range a numbered sequence. The Volume object shows the file (or sequence) with a Principled
 Volume material: Density 1 times the grid, Color the cloud's albedo, Absorption Color black (so
 absorption = density x (1 - albedo)), Anisotropy the cloud's g: the model the add-on renders.
+A shadow caster (``shadow_caster``) is such an object seen by shadow rays only: native_render.py
+makes one per cloud for a Cycles job, so Blender's own render casts the clouds' shadows.
 """
 
 import os
@@ -21,6 +23,14 @@ from .core import particles, voxelize
 from .core.model import CloudError
 
 GRID = "density"
+
+# The default voxel is a quarter of the particle radius: about 2 % optical-depth error along
+# camera rays (docs/benchmarks.md, voxelisation table: h = r/4 to r/5 gave 1.8 to 3.7 %).
+VOXELS_PER_PARTICLE_RADIUS = 4
+# A shadow caster's voxel: half the radius. Shadows are soft, so it casts them as well as r/4
+# (tests/test_native_render.py's plane against Cycles: mean error 3.7 % at r/2, 3.8 % / 3.6 % at
+# r/4, bpy 4.5.17 / 5.3.1) for 8x fewer voxels (12800 particles: 0.7 s a frame instead of 1.6 s).
+SHADOW_VOXELS_PER_PARTICLE_RADIUS = 2
 
 
 # Where Blender puts a VDB voxel's value, by the Blender that reads the file (measured with
@@ -100,13 +110,19 @@ def _principled_volume(name, albedo, anisotropy):
     return material
 
 
-def volume_object(cloud, first_path, frames):
+def default_voxel_size(obj, per_radius=VOXELS_PER_PARTICLE_RADIUS):
+    """The bake's default voxel edge for cloud ``obj``: its particle radius / ``per_radius``."""
+    return obj.impostor_cloud.particle_radius / per_radius
+
+
+def volume_object(cloud, first_path, frames, name=None, relative=True):
     """A new Volume object beside ``cloud`` showing the baked file (or, for several ``frames``, the
-    sequence starting at ``first_path``) with the cloud's optics; linked to the cloud's collections."""
+    sequence starting at ``first_path``) with the cloud's optics; linked to the cloud's collections.
+    The path is stored relative to the .blend unless ``relative`` is False."""
     frames = list(frames)
-    name = f"{cloud.name} Volume"
+    name = name or f"{cloud.name} Volume"
     volume = bpy.data.volumes.new(name)
-    volume.filepath = bpy.path.relpath(first_path) if bpy.data.filepath else first_path
+    volume.filepath = bpy.path.relpath(first_path) if bpy.data.filepath and relative else first_path
     volume.render.precision = "FULL"   # not half floats: thin parts of a cloud matter
     if len(frames) > 1:
         volume.is_sequence = True
@@ -165,3 +181,37 @@ def bake(scene, obj, folder, voxel_size, frames):
     finally:
         scene.frame_set(previous)
     return volume_object(obj, frame_path(folder, obj.name, frames[0]), frames), integrals
+
+
+# Cycles ray types a shadow caster is invisible to: it only blocks shadow rays (the add-on draws
+# the cloud itself, and its own light bounced off the cloud).
+_UNSEEN_RAYS = ("visible_camera", "visible_diffuse", "visible_glossy", "visible_transmission",
+                "visible_volume_scatter")
+
+
+def shadow_caster(cloud, folder, frames):
+    """A Volume object "<cloud> Shadow Caster" showing the .vdb sequence ``frame_path(folder, cloud.name,
+    frame)`` for ``frames`` (files written later, by ``bake_current_frame``) that only casts shadows: the
+    medium the add-on renders, blocking the scene's lights in Blender's own render."""
+    frames = list(frames)
+    first = frame_path(folder, cloud.name, frames[0])
+    # Absolute: a temporary folder, maybe on another drive than the .blend.
+    obj = volume_object(cloud, first, frames, name=f"{cloud.name} Shadow Caster", relative=False)
+    for ray in _UNSEEN_RAYS:
+        setattr(obj, ray, False)
+    obj.visible_shadow = True
+    obj.hide_select = True
+    return obj
+
+
+def remove_volume_object(obj):
+    """Remove ``obj`` (a Volume object ``volume_object`` made) with its volume and materials: nothing
+    of it stays in the file."""
+    volume = obj.data
+    materials = [material for material in volume.materials if material is not None]
+    bpy.data.objects.remove(obj)
+    if volume.users == 0:
+        bpy.data.volumes.remove(volume)
+    for material in materials:
+        if material.users == 0:
+            bpy.data.materials.remove(material)

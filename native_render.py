@@ -19,25 +19,40 @@ What works where (measured, bpy 4.5.17 and 5.3.1 wheels, Workbench, EEVEE, Cycle
   composite put in the "Impostor Clouds Render" image. The clouds' shadows on the scene
   (compositing.sun_shadows: their transmittance drawn in ``render_pre``) need one more render
   per shadowing sun, without it: a render started in ``render_complete`` works (4.5.17, 5.3.1),
-  one started in ``render_pre`` or ``render_write`` of an animation crashed the process, so
-  animation frames rendered by Blender have no cloud shadows (a message; the script's have).
-  A one-frame job's OpenEXR, composited in ``render_write``, is written again with them then.
+  one started in ``render_pre`` or ``render_write`` of an animation crashed the process.
+- So a Cycles job with OpenEXR output lets Blender cast the shadows (scene option "Shadows in
+  Blender's Renders"): in ``render_init`` (adding objects there works, 4.5.17 and 5.3.1) each
+  cloud gets a shadow caster, a Volume object seen by shadow rays only showing a .vdb sequence in
+  a temporary folder (bake_volume.shadow_caster); ``render_pre`` writes the frame's .vdb (a file,
+  not Blender data: the frame's render reads it after the handler) and leaves the cloud layer's
+  shadows out, so the plane is not darkened twice; ``render_complete`` / ``render_cancel``
+  remove the casters and their files. EEVEE's volumes shadow no surface (measured), Workbench is
+  not lit by suns: their animation frames have no cloud shadows (a message; the script's have).
+  Without casters a one-frame job's OpenEXR, composited in ``render_write``, is written again
+  with the shadows in ``render_complete``.
 - In the interface renders run in a thread: nothing is drawn or changed there. After F12 a
   one-shot timer (handlers.py) composites on the main thread into "Impostor Clouds Render" and
   shows it in an Image Editor (not testable in the wheel, which has no interface).
 """
 
+import hashlib
 import os
+import shutil
+import tempfile
 import time
 
 import bpy
 import numpy as np
 
-from . import api, compositing, scene_bridge
+from . import api, bake_volume, compositing, scene_bridge
 from .core.model import CloudError
 from .operators.render_image import show_image, store_image
 
 _GPU_SAFE_ENGINES = {"CYCLES"}          # engines that leave the GPU usable between frames
+# Engines in which a Volume object shadows the scene's surfaces. Measured (the plane under a
+# shadow caster, 64 x 64): Cycles 44 % darker, as Cycles rendering the medium; EEVEE within 1 % of
+# the plane without it (4.5.17 and 5.3.1, volumetric shadows on or off): its volumes shadow no surface.
+_SHADOW_ENGINES = {"CYCLES"}
 _UNWRITABLE_FORMATS = {"FFMPEG", "AVI_JPEG", "AVI_RAW", "OPEN_EXR_MULTILAYER"}
 
 _job = {}          # this render job: started, frames, gpu_spent (a GPU engine rendered), hidden sources
@@ -52,10 +67,105 @@ def _wanted(scene):
 
 
 def job_started(scene):
-    """render_init: a new job (one still, or one animation)."""
+    """render_init: a new job (one still, or one animation); the clouds' shadow casters made."""
     _job.clear()
     _job.update(started=time.time(), gpu_spent=False, frames=0)
     _frame.clear()
+    if _wanted(scene) and bpy.app.background and scene.impostor_clouds.native_shadows:
+        _make_casters(scene)
+
+
+def _no_shadows(why):
+    print(f"Impostor Clouds: this render has no cloud shadows on the scene: {why}", flush=True)
+
+
+def _make_casters(scene):
+    """One shadow caster per cloud (bake_volume.shadow_caster) for this job's frames: Blender's own
+    render casts the clouds' shadows (render_init is the last moment Blender data may change before
+    the frames; each frame's .vdb is written in render_pre, a file, not data)."""
+    clouds = scene_bridge.cloud_objects(scene)
+    if not clouds:
+        return
+    engine = scene.render.engine
+    if engine == "BLENDER_WORKBENCH":
+        _no_shadows("Workbench lights the scene by its studio light, not by the suns: render with Cycles")
+        return
+    if engine not in _SHADOW_ENGINES or scene.render.image_settings.file_format != "OPEN_EXR":
+        # Only OpenEXR animation frames get clouds (frame_written); a one-frame job gets the shadows
+        # in render_complete (over_render), the frames of an EEVEE animation none (job_complete says so).
+        return
+    if not scene_bridge.sun_lights(scene, scene_bridge.evaluated_depsgraph(scene)):
+        _no_shadows("no visible Sun lamp lights the scene; add one for the clouds to cast a shadow")
+        return
+    folder = tempfile.mkdtemp(prefix="impostor_clouds_shadows_")
+    frames = range(min(scene.frame_start, scene.frame_current), max(scene.frame_end, scene.frame_current) + 1)
+    casters = []
+    for cloud in clouds:
+        voxel_size = bake_volume.default_voxel_size(cloud, bake_volume.SHADOW_VOXELS_PER_PARTICLE_RADIUS)
+        try:
+            bake_volume.check_size(cloud, voxel_size)
+        except CloudError as error:
+            _no_shadows(f"{cloud.name!r}: {error}")
+            continue
+        casters.append((cloud, bake_volume.shadow_caster(cloud, folder, frames), voxel_size))
+    _job.update(casters=casters, caster_folder=folder, caster_frames=frames)
+
+
+def _bake_casters(scene):
+    """render_pre: each shadow caster's .vdb of this frame (the cloud's particles now, voxelised)."""
+    casters, frames = _job.get("casters"), _job.get("caster_frames", ())
+    if not casters:
+        return
+    if scene.frame_current not in frames:
+        _no_shadows(f"frame {scene.frame_current} is outside the frames {frames.start}-{frames.stop - 1} "
+                    "the job began with")
+        return
+    _evaluated_at_frame(scene)
+    baked = _job.setdefault("caster_baked", {})   # cloud name: (its particles' digest, the file)
+    for cloud, _, voxel_size in casters:
+        particles = bake_volume.cloud_particles(cloud)
+        digest = _digest(particles)
+        path = bake_volume.frame_path(_job["caster_folder"], cloud.name, scene.frame_current)
+        previous = baked.get(cloud.name)
+        if previous is not None and previous[0] == digest:
+            os.link(previous[1], path)   # a still cloud: the frame before's file again, not voxelised again
+        else:
+            bake_volume.bake_frame(particles, voxel_size, path)
+        baked[cloud.name] = (digest, path)
+
+
+def _digest(particles):
+    """A digest of the particles a bake voxelises: equal digests, equal grids."""
+    digest = hashlib.sha1(repr(particles.get("smooth")).encode())
+    for key in ("positions", "radii", "densities"):
+        digest.update(np.ascontiguousarray(particles[key]).tobytes())
+    return digest.digest()
+
+
+def _remove_casters():
+    """The job's shadow casters and their files removed: nothing of them stays in the user's file."""
+    for _, caster, _ in _job.pop("casters", ()):
+        try:
+            bake_volume.remove_volume_object(caster)
+        except ReferenceError:
+            pass
+    folder = _job.pop("caster_folder", None)
+    if folder is not None:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def end_job():
+    """render_complete and render_cancel: the hidden sources shown again, the shadow casters gone."""
+    show_sources()
+    _remove_casters()
+
+
+def _evaluated_at_frame(scene):
+    """The scene's evaluated depsgraph at the frame being rendered."""
+    depsgraph = scene_bridge.evaluated_depsgraph(scene)
+    if depsgraph.scene_eval.frame_current != scene.frame_current:
+        # An animation job moves the render's own depsgraph to the frame, not the one read here.
+        scene.frame_set(scene.frame_current)
 
 
 def cloud_layer(scene):
@@ -64,10 +174,7 @@ def cloud_layer(scene):
     over the scene's sub-pixels (compositing.composite) and its ``shadows`` (sun name:
     transmittance at the surfaces, compositing.sun_shadows; the renders without those suns
     come after Blender's render, in ``over_render``)."""
-    depsgraph = scene_bridge.evaluated_depsgraph(scene)
-    if depsgraph.scene_eval.frame_current != scene.frame_current:
-        # An animation job moves the render's own depsgraph to the frame, not the one read here.
-        scene.frame_set(scene.frame_current)
+    _evaluated_at_frame(scene)
     with compositing.inside_blenders_render():
         _, info = api.render_frame(scene, with_scene=True, depth_layer=False)
     # A copy: the renderer's image may alias a GPU read-back buffer that the next frame reuses.
@@ -98,6 +205,10 @@ def before_frame(scene):
     _job["frames"] = _job.get("frames", 0) + 1
     if not _wanted(scene) or not bpy.app.background:
         return
+    try:
+        _bake_casters(scene)
+    except (CloudError, OSError) as error:
+        _no_shadows(str(error))
     if _job.get("gpu_spent"):
         _skip(scene, f"{scene.render.engine} cannot share the GPU after the first frame of a job; "
                      "render with Cycles, one frame per job (-f N), or scripts/render_animation.py")
@@ -121,6 +232,8 @@ def before_frame(scene):
         for obj in hidden:
             obj.hide_render = True
         _job["hidden"] = hidden
+    if _job.get("casters"):
+        cloud = (*cloud[:2], [])   # Blender's render has the shadows: not darkened twice
     _frame.update(number=scene.frame_current, cloud=cloud)
 
 
@@ -188,7 +301,7 @@ def job_complete(scene):
     """render_complete: a one-frame job (F12, write_still, -f N) gets its composite: the
     written file again and the "Impostor Clouds Render" image. Blender data may change only now:
     doing it between the frames of an animation crashed the next frame (bpy 5.3.1)."""
-    show_sources()
+    end_job()
     if "cloud" not in _frame:
         return
     if _job.get("frames", 0) != 1:
