@@ -134,11 +134,12 @@ class CloudFit:
     def image_rgb(self, model):
         """(P, 3) RGB of ``model`` (octaves.Octaves): the same sum as _gather's, per pixel (the
         build-up factor 1 - p exp(-k_l OD - k_b OD_behind) expanded into two sums)."""
-        energy, extinction, anisotropy = model.terms(self.albedo)
+        energy = model.terms(self.albedo)[0]
+        extinction, anisotropy = model.octave_optics(self.g, self.albedo)
         rgb = np.zeros((self.pixels, 3))
         for light in range(len(self.lights)):
-            for i, (b_i, a_i, c_i) in enumerate(zip(energy, extinction, anisotropy)):
-                phase = henyey_greenstein(self.cos[light], self.g * c_i)
+            for i, (b_i, a_i, g_i) in enumerate(zip(energy, extinction, anisotropy)):
+                phase = henyey_greenstein(self.cos[light], g_i)
                 lit = self.sums(light, a_i)
                 if i and model.build_up > 0.0:
                     lit = lit - model.build_up * self.sums(light, a_i + model.build_up_light, model.build_up_behind)
@@ -181,6 +182,11 @@ def grid_search(fits, log, build_ups=BUILD_UPS):
     best = next(per_count[count] for count in sorted(per_count) if per_count[count][0] <= lowest + COUNT_TOLERANCE)
     fields = ("extinction", "energy", "anisotropy") + (("build_up", "build_up_light", "build_up_behind")
                                                        if best[1].build_up > 0.0 else ())
+    return refine(fits, best, fields, log)[1]
+
+
+def refine(fits, best, fields, log):
+    """Coordinate steps of ``fields`` about ``best`` (error, Octaves); the best (error, Octaves)."""
     for step in (0.05, 0.02):
         for _ in range(3):
             for field, sign in itertools.product(fields, (-2, -1, 1, 2)):
@@ -192,53 +198,107 @@ def grid_search(fits, log, build_ups=BUILD_UPS):
                     continue
                 best = min(best, (objective(fits, model), model), key=lambda item: item[0])
         log(f"refined at step {step}: {best[1]} mean rel. RMSE {best[0]:.3f}")
-    return best[1]
+    return best
+
+
+# Similarity (delta-Eddington) scaling of octaves i >= 1 (core/octaves.py): the forms searched,
+# (m, similar_phase): extinction a^i (1 - s albedo |g|^m), anisotropy g c^i or g' c^(i-1).
+SIMILARITY_FORMS = ((2, False), (1, False), (2, True), (1, True))
+SIMILARITY_SCALES = (0.0, 0.25, 0.5, 0.75, 1.0)
+# A form replaces the build-up alone only if it lowers the fit clouds' mean error by this much
+# (half a point: below it the choice would be noise of the fit clouds' Cycles images, 2 to 15 %).
+SIMILARITY_GAIN = 0.005
+
+
+def similarity_search(fits, base, log):
+    """Per SIMILARITY_FORMS form: the best (fit mean error, Octaves) from ``base`` (today's form,
+    fitted), a grid over s, a and c with b and the build-up held, then coordinate steps of every
+    constant. Every form is today's at g = 0, so only the g > 0 fit clouds can move."""
+    out = {}
+    a_values = np.round(np.arange(max(base.extinction - 0.2, 0.05), min(base.extinction + 0.25, base.energy), 0.05), 3)
+    c_values = np.round(np.arange(0.2, 1.01, 0.1), 3)
+    for power, phase in SIMILARITY_FORMS:
+        candidates = [replace(base, extinction=float(a), anisotropy=float(c), similarity=s, similarity_power=power,
+                              similar_phase=phase) for a, c, s in itertools.product(a_values, c_values, SIMILARITY_SCALES)]
+        best = min(((objective(fits, model), model) for model in candidates), key=lambda item: item[0])
+        log(f"similarity m={power} g'={phase}: grid {best[1]} mean rel. RMSE {best[0]:.3f}")
+        fields = ("similarity", "extinction", "energy", "anisotropy", "build_up", "build_up_light", "build_up_behind")
+        out[(power, phase)] = refine(fits, best, fields, log)
+    return out
 
 
 # -- the report ---------------------------------------------------------------------------------
 
 CSV_COLUMNS = ("set", "case", "albedo", "density", "anisotropy", "width", "height", "cycles_samples",
-               "cycles_noise_rel", "single_rel_rmse", "plain_octaves_rel_rmse", "octaves_rel_rmse",
-               "single_alpha_rmse", "octaves_alpha_rmse")
+               "cycles_noise_rel", "single_rel_rmse", "plain_octaves_rel_rmse", "build_up_octaves_rel_rmse",
+               "octaves_rel_rmse", "single_alpha_rmse", "octaves_alpha_rmse")
 
 
-def error_rows(name, fits, cycles, model, samples, plain):
-    """Per cloud: single scattering, ``plain`` (the best octaves without build-up) and ``model``
-    (the real render_continuous(octaves=...)) against Cycles with BOUNCES bounces."""
+def error_rows(name, fits, cycles, model, samples, plain, build_up):
+    """Per cloud: single scattering, ``plain`` (the best octaves without build-up), ``build_up``
+    (the best without similarity) and ``model`` (the real render_continuous(octaves=...)) against
+    Cycles with BOUNCES bounces."""
     rows = []
     for fit in fits:
         single = render_continuous(fit.particles, fit.lights, fit.view)
         multi = render_continuous(fit.particles, fit.lights, fit.view, octaves=model)
         truth, noise, _ = cycles[fit.case.name]
+
+        def rel(other):
+            image = render_continuous(fit.particles, fit.lights, fit.view, octaves=other)
+            return metrics.image_errors(image, truth)["rel_rmse_covered"]
+
         single_errors, multi_errors = metrics.image_errors(single, truth), metrics.image_errors(multi, truth)
         rows.append({"set": name, "case": fit.case.name, "albedo": fit.case.albedo[0], "density": fit.case.density,
                      "anisotropy": fit.case.anisotropy, "width": fit.view.width, "height": fit.view.height,
                      "cycles_samples": 2 * samples, "cycles_noise_rel": noise,
                      "single_rel_rmse": single_errors["rel_rmse_covered"],
-                     "plain_octaves_rel_rmse": metrics.image_errors(
-                         render_continuous(fit.particles, fit.lights, fit.view, octaves=plain), truth)["rel_rmse_covered"],
+                     "plain_octaves_rel_rmse": rel(plain), "build_up_octaves_rel_rmse": rel(build_up),
                      "octaves_rel_rmse": multi_errors["rel_rmse_covered"],
                      "single_alpha_rmse": single_errors["alpha_rmse"],
                      "octaves_alpha_rmse": multi_errors["alpha_rmse"]})
     return rows
 
 
-def summary_markdown(model, plain, rows, seconds):
+def _constants(model):
+    text = (f"n = {model.count}, a = {model.extinction:.3f}, b = {model.energy:.3f}, c = {model.anisotropy:.3f}; "
+            f"build-up p = {model.build_up:.3f}, k_l = {model.build_up_light:.3f}, k_b = {model.build_up_behind:.3f}")
+    if model.similarity > 0.0 or model.similar_phase:
+        text += (f"; similarity s = {model.similarity:.3f}, m = {model.similarity_power}"
+                 f"{', anisotropy g/(1+|g|) c^(i-1)' if model.similar_phase else ''}")
+    return text
+
+
+def candidates_markdown(candidates):
+    """The similarity forms searched: each one's constants, fit-set mean and held-out errors."""
+    lines = ["", "Similarity forms searched (chosen by the fit clouds' mean; the held-out clouds only report; "
+             "errors of the fit's per-pixel sums):", "",
+             "| form | constants | fit mean | sparse | dense | forward_g0.8 |", "|---|---|---|---|---|---|"]
+    for form, (model, fit_mean, held) in candidates.items():
+        lines.append(f"| {form} | {_constants(model)} | {100 * fit_mean:.1f} % | "
+                     + " | ".join(f"{100 * e:.1f} %" for e in held) + " |")
+    return lines
+
+
+def summary_markdown(model, plain, build_up, rows, seconds, candidates):
     lines = ["# Multiple-scattering octaves fitted against Cycles", "",
              f"Cycles 4.5, {BOUNCES} volume bounces, mean of seeds {SEEDS}; voxel size {VOXEL_SIZE}; "
              f"fit and report by bench/fit_octaves.py in {seconds:.0f} s.", "",
-             f"Fitted: n = {model.count}, a = {model.extinction:.3f}, b = {model.energy:.3f}, "
-             f"c = {model.anisotropy:.3f}; build-up p = {model.build_up:.3f}, k_l = {model.build_up_light:.3f}, "
-             f"k_b = {model.build_up_behind:.3f}", "",
+             f"Fitted (chosen): {_constants(model)}", "",
+             f"Build-up without similarity (the form before issue 10's forward work): {_constants(build_up)}", "",
              f"Without build-up (the papers' octaves, fitted the same way): n = {plain.count}, "
              f"a = {plain.extinction:.3f}, b = {plain.energy:.3f}, c = {plain.anisotropy:.3f}", "",
              "| set | cloud | albedo | density | g | Cycles noise | single scattering | octaves without build-up "
-             "| octaves |", "|---|---|---|---|---|---|---|---|---|"]
+             "| build-up, no similarity | octaves (chosen) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['set']} | {r['case']} | {r['albedo']:g} | {r['density']:g} | {r['anisotropy']:g} | "
                      f"{100 * r['cycles_noise_rel']:.1f} % | {100 * r['single_rel_rmse']:.1f} % | "
-                     f"{100 * r['plain_octaves_rel_rmse']:.1f} % | {100 * r['octaves_rel_rmse']:.1f} % |")
-    return "\n".join(lines) + "\n"
+                     f"{100 * r['plain_octaves_rel_rmse']:.1f} % | {100 * r['build_up_octaves_rel_rmse']:.1f} % | "
+                     f"{100 * r['octaves_rel_rmse']:.1f} % |")
+    for name in ("build_up_octaves_rel_rmse", "octaves_rel_rmse"):
+        lines.append("")
+        lines.append(f"Fit-set mean {name}: {100 * np.mean([r[name] for r in rows if r['set'] == 'fit']):.1f} %")
+    return "\n".join(lines + candidates_markdown(candidates)) + "\n"
 
 
 def gpu_rows(bench, cases, cycles, rounds=6, frames=3):
@@ -320,14 +380,22 @@ def main(argv=None):
         bench.log(f"reference samples lit: {sum(len(f.per_light[0][0]) for f in fits + held):,} "
                   f"in {time.perf_counter() - start:.0f} s")
         plain = grid_search(fits, bench.log, build_ups=BUILD_UPS[:1])
-        model = grid_search(fits, bench.log)
+        build_up = grid_search(fits, bench.log)
+        forms = similarity_search(fits, build_up, bench.log)
+        candidates = {f"m={power}{', g prime' if phase else ''}": (found, error, [fit.rel_rmse(found) for fit in held])
+                      for (power, phase), (error, found) in forms.items()}
+        error, model = min(forms.values(), key=lambda item: item[0])
+        if error >= objective(fits, build_up) - SIMILARITY_GAIN:
+            bench.log(f"no similarity form beats the build-up alone by {SIMILARITY_GAIN}: keeping {build_up}")
+            model = build_up
         if model != octaves.FITTED:
             bench.log(f"the fit {model} is not core/octaves.FITTED {octaves.FITTED}: update FITTED")
-        rows = error_rows("fit", fits, fit_truth, model, SAMPLES, plain) + error_rows(
-            "held-out", held, held_truth, model, HELD_OUT_SAMPLES, plain)
+        rows = error_rows("fit", fits, fit_truth, model, SAMPLES, plain, build_up) + error_rows(
+            "held-out", held, held_truth, model, HELD_OUT_SAMPLES, plain, build_up)
         header = machine_header("octaves", bench.cycles_blender) + [f"octaves fitted: {model}"]
         write_csv(output / "octaves_fit.csv", header, CSV_COLUMNS, rows)
-        (output / "octaves_fit.md").write_text(summary_markdown(model, plain, rows, time.perf_counter() - start))
+        (output / "octaves_fit.md").write_text(summary_markdown(model, plain, build_up, rows,
+                                                                time.perf_counter() - start, candidates))
         print((output / "octaves_fit.md").read_text())
     if not args.no_gpu:
         on_gpu = gpu_rows(bench, HELD_OUT_CASES, held_truth)

@@ -51,6 +51,9 @@ class Octaves:
     build_up: float = 0.0          # p
     build_up_light: float = 0.0    # k_l
     build_up_behind: float = 0.0   # k_b
+    similarity: float = 0.0        # s: octaves i >= 1 see extinction a^i (1 - s albedo |g|^m)
+    similarity_power: int = 2      # m: 2 the delta-Eddington f = g^2, 1 the diffusion limit's g
+    similar_phase: bool = False    # octaves i >= 1 take g' c^(i-1), g' = g / (1 + |g|), for g c^i
 
     def validated(self):
         require_int(self.count, "scattering_octaves", 1, MAX_OCTAVES)
@@ -62,7 +65,25 @@ class Octaves:
         if not all(np.isfinite((p, k_l, k_b))) or not 0.0 <= p <= 1.0 or k_l < 0.0 or k_b < 0.0:
             raise CloudError(f"octave build-up p={p}, k_l={k_l}, k_b={k_b}: give 0 <= p <= 1 (above 1 the "
                              "factor turns negative) and rates k_l, k_b >= 0")
+        s = float(self.similarity)
+        if not np.isfinite(s) or not 0.0 <= s <= 1.0 or self.similarity_power not in (1, 2):
+            raise CloudError(f"octave similarity s={s}, m={self.similarity_power}: give 0 <= s <= 1 (above 1 "
+                             "the extinction can turn negative) and m 1 or 2")
         return self
+
+    def octave_optics(self, g, albedo=1.0):
+        """Per octave (count, *g's shape): the extinction scale a^i, from octave 1 times the
+        similarity factor 1 - s mean(albedo) |g|^m, and the anisotropy g c^i (similar_phase:
+        g' c^(i-1) from octave 1). At g = 0 both are the papers' a^i and 0."""
+        g = np.asarray(g, dtype=float)
+        i = np.arange(int(self.count)).reshape((-1,) + (1,) * g.ndim)
+        transport = 1.0 - self.similarity * float(np.mean(albedo)) * np.abs(g) ** self.similarity_power
+        extinction = self.extinction ** i * np.where(i > 0, transport, 1.0)
+        if self.similar_phase:
+            anisotropy = np.where(i > 0, g / (1.0 + np.abs(g)) * self.anisotropy ** np.maximum(i - 1, 0), g)
+        else:
+            anisotropy = g * self.anisotropy ** i
+        return extinction, anisotropy
 
     @property
     def needs_behind(self):
@@ -82,9 +103,10 @@ class Octaves:
 
     def uniform(self):
         """The GLSL ``OctaveParams``: ``model`` count, a, b, c (count 1 is single scattering),
-        ``build_up`` p, k_l, k_b, -."""
+        ``build_up`` p, k_l, k_b, -, ``similarity`` s, m, similar_phase (0 or 1), -."""
         return np.array([[float(self.count), self.extinction, self.energy, self.anisotropy],
-                         [self.build_up, self.build_up_light, self.build_up_behind, 0.0]])
+                         [self.build_up, self.build_up_light, self.build_up_behind, 0.0],
+                         [self.similarity, float(self.similarity_power), float(bool(self.similar_phase)), 0.0]])
 
 
 # Fitted against Cycles 4.5 with 16 volume bounces by bench/fit_octaves.py (2 cores, 48 x 48,
@@ -106,15 +128,17 @@ def octaves_for(settings):
 
 
 def octave_scattering(cos_theta, g, optical_depth, octaves, albedo, behind=0.0):
-    """``sum_i (b albedo)^i HG(cos_theta, g c^i) exp(-a^i optical_depth) F_i``, F_0 = 1 and
+    """``sum_i (b albedo)^i HG(cos_theta, g_i) exp(-e_i optical_depth) F_i`` (e_i, g_i:
+    Octaves.octave_optics, a^i and g c^i without similarity), F_0 = 1 and
     F_i the build-up factor of ``optical_depth`` and ``behind`` (the optical depth from the point
     to the far side along the light): the phase x light transmittance factor of the
     in-scattering, (S, 3) for (S,) arrays and an RGB ``albedo``."""
-    energy, extinction, anisotropy = octaves.terms(albedo)
+    energy = octaves.terms(albedo)[0]
+    extinction, anisotropy = octaves.octave_optics(g, albedo)
     build_up = octaves.build_up_factor(optical_depth, behind)
     total = 0.0
-    for i, (b_i, a_i, c_i) in enumerate(zip(energy, extinction, anisotropy)):
-        lit = henyey_greenstein(cos_theta, np.asarray(g) * c_i) * np.exp(-a_i * np.asarray(optical_depth))
+    for i, (b_i, a_i, g_i) in enumerate(zip(energy, extinction, anisotropy)):
+        lit = henyey_greenstein(cos_theta, g_i) * np.exp(-a_i * np.asarray(optical_depth))
         total = total + b_i * (lit * build_up if i else lit)[..., None]
     return total
 

@@ -125,20 +125,21 @@ vec3 light_colour(Block block, int light, bool reversed, vec3 ray, vec3 points[G
   vec3 radiance = P.lights[5 * light + 3].xyz;
   float cos_theta = dot(light_travel(light, reversed), -ray);
   Profile own = light_profile(block, light, median_point);
+  /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light. */
+  float g = block.anisotropy * P.lights[5 * light + 4].w;
   /* Per octave (octaves.glsl), the mean over the samples of the light's transmittance. */
+  float similarity = octave_similarity(g, block.albedo);
   vec4 transmittance = vec4(0.0);
   for (int i = 0; i < samples; i++) {
     float od = sided_direct_optical_depth(block, light, reversed, slice_point(block, light, points[i], own), own);
 #ifdef OCTAVES_BEHIND
-    transmittance += octave_transmittance(od, octave_behind(light, points[i], P.viewport.z, od));
+    transmittance += octave_transmittance(od, octave_behind(light, points[i], P.viewport.z, od), similarity);
 #else
-    transmittance += octave_transmittance(od, 0.0);
+    transmittance += octave_transmittance(od, 0.0, similarity);
 #endif
   }
   transmittance /= float(samples);
-  /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light. */
-  return octave_phase(radiance, cos_theta, block.anisotropy * P.lights[5 * light + 4].w, block.albedo,
-                      transmittance);
+  return octave_phase(radiance, cos_theta, g, block.albedo, transmittance);
 }
 
 void main()

@@ -22,9 +22,20 @@ float octave_behind(int light, vec3 point, float slices, float optical_depth)
 #define OCTAVE_BEHIND_RATE 0.0
 #endif
 
-/* exp(-a^i od) per octave, times the build-up factor from octave 1: the light's transmittance
- * each octave sees through optical depth od with `behind` beyond the point. */
-vec4 octave_transmittance(float optical_depth, float behind)
+/* The similarity (delta-Eddington) factor of octaves i >= 1 (core/octaves.py octave_optics):
+ * their extinction a^i (1 - s mean(albedo) |g|^m), P.octaves.similarity = (s, m, g' phase, -);
+ * exactly 1 at s = 0 or g = 0 (today's octaves bit for bit). No fetch. */
+float octave_similarity(float g, vec3 albedo)
+{
+  float magnitude = abs(g);
+  float power = (P.octaves.similarity.y > 1.5) ? magnitude * magnitude : magnitude;
+  return 1.0 - P.octaves.similarity.x * dot(albedo, vec3(1.0 / 3.0)) * power;
+}
+
+/* exp(-e_i od) per octave, e_0 = 1 and e_i = a^i `similarity` (octave_similarity), times the
+ * build-up factor from octave 1: the light's transmittance each octave sees through optical depth
+ * od with `behind` beyond the point. */
+vec4 octave_transmittance(float optical_depth, float behind, float similarity)
 {
   vec4 transmittance = vec4(0.0);
   float extinction = 1.0;
@@ -34,27 +45,31 @@ vec4 octave_transmittance(float optical_depth, float behind)
     if (float(i) >= P.octaves.model.x) {
       break;
     }
-    transmittance[i] = exp(-extinction * optical_depth) * ((i == 0) ? 1.0 : build_up);
+    transmittance[i] = (i == 0) ? exp(-optical_depth) : exp(-extinction * similarity * optical_depth) * build_up;
     extinction *= P.octaves.model.y;
   }
   return transmittance;
 }
 
-/* radiance x sum_i (b albedo)^i HG(cos_theta, g c^i) light[i]: the octaves' phase-weighted light
- * per channel (core/octaves.py octave_scattering); octave 0 in single scattering's own order of
- * products, so that one octave is its image bit for bit. */
+/* radiance x sum_i (b albedo)^i HG(cos_theta, g_i) light[i]: the octaves' phase-weighted light
+ * per channel (core/octaves.py octave_scattering), g_i = g c^i, or with the g' phase
+ * (P.octaves.similarity.z) g / (1 + |g|) c^(i-1) from octave 1; octave 0 in single scattering's
+ * own order of products, so that one octave is its image bit for bit. */
 vec3 octave_phase(vec3 radiance, float cos_theta, float g, vec3 albedo, vec4 light)
 {
   vec3 total = radiance * phase_hg(cos_theta, g) * light.x;
   vec3 energy = vec3(1.0);
   float anisotropy = 1.0;
+  bool similar_phase = P.octaves.similarity.z > 0.5;
+  float reduced = g / (1.0 + abs(g));
   for (int i = 1; i < MAX_OCTAVES; i++) {
     if (float(i) >= P.octaves.model.x) {
       break;
     }
     energy *= P.octaves.model.z * albedo;
+    float octave_g = reduced * anisotropy;
     anisotropy *= P.octaves.model.w;
-    total += radiance * energy * phase_hg(cos_theta, g * anisotropy) * light[i];
+    total += radiance * energy * phase_hg(cos_theta, similar_phase ? octave_g : g * anisotropy) * light[i];
   }
   return total;
 }

@@ -65,11 +65,12 @@ float slice_light(float od, float a, float b)
   return (abs(rate) < 1e-4) ? od * exp(-a) * (1.0 - 0.5 * rate) : od * (exp(-a) - exp(-(od + b))) / rate;
 }
 
-/* The octaves of slice_light: octave i sees the light's optical depth scaled by a^i
- * (octaves.glsl octave_transmittance), 0 beyond the octave count; from octave 1 times the build-up
+/* The octaves of slice_light: octave i sees the light's optical depth scaled by a^i, from
+ * octave 1 times `similarity` (octaves.glsl octave_transmittance, octave_similarity), 0 beyond
+ * the octave count; from octave 1 times the build-up
  * 1 - p exp(-(k_l od + k_b (total - od))) = a difference of two slice_light integrals, `total` the
  * light column's optical depth at the slice's far end (0 without OCTAVES_BEHIND, k_b then 0). */
-vec4 octave_slice_light(float od, float a, float b, float total)
+vec4 octave_slice_light(float od, float a, float b, float total, float similarity)
 {
   vec4 lit = vec4(0.0);
   float extinction = 1.0;
@@ -80,9 +81,10 @@ vec4 octave_slice_light(float od, float a, float b, float total)
     if (float(i) >= P.octaves.model.x) {
       break;
     }
-    lit[i] = slice_light(od, extinction * a, extinction * b);
+    float e = (i == 0) ? extinction : extinction * similarity;
+    lit[i] = slice_light(od, e * a, e * b);
     if (i > 0 && built > 0.0) {
-      lit[i] -= built * slice_light(od, (extinction + rate) * a, (extinction + rate) * b);
+      lit[i] -= built * slice_light(od, (e + rate) * a, (e + rate) * b);
     }
     extinction *= P.octaves.model.y;
   }
@@ -125,6 +127,13 @@ float octave_column(int light, vec3 point)
 #endif
 }
 
+/* The g light slot `light` sees: a split sky light's g', times record 4's w, 1 for a sun and
+ * the sky's anisotropy scale for a sky light (core/sky.py). */
+float light_g(int light, float g, float split_g)
+{
+  return ((P.light_sides[light].z > 0.5) ? split_g : g) * P.lights[5 * light + 4].w;
+}
+
 void main()
 {
   ivec2 pixel = ivec2(gl_FragCoord.xy);
@@ -155,6 +164,18 @@ void main()
     discard;
   }
   int plain = int(P.light_order.x), reversed = int(P.light_order.y);
+  vec4 material = texelFetch(material, pixel, 0);
+  float weight = (total > 0.0) ? 1.0 / total : 0.0;
+  vec3 albedo = material.rgb * weight;
+  float g = clamp(material.a * weight, -0.999, 0.999);
+  /* The sky's delta-Eddington split (core/sky.py): a split light (light_sides z 1) takes 1 - f of
+   * its light with g' = g / (1 + g); f = g^2 goes to the forward delta below (0 for g <= 0). */
+  float forward_f = (g > 0.0) ? g * g : 0.0;
+  float split_g = (g > 0.0) ? g / (1.0 + g) : g;
+  float similar[MAX_LIGHTS];    /* per light slot, the octaves' similarity factor (octaves.glsl) */
+  for (int light = 0; light < MAX_LIGHTS; light++) {
+    similar[light] = octave_similarity(light_g(light, g, split_g), albedo);
+  }
   vec4 lit[MAX_LIGHTS];      /* per light slot, one value per octave */
   float at_end[MAX_LIGHTS];     /* the light's optical depth at the last boundary looked up */
   /* Boundary depths by a running product (one pow per pixel, not one per slice). */
@@ -193,7 +214,7 @@ void main()
           float a = at_end[light];
           at_end[light] = light_optical_depth(light, origin + t_lit * ray);
           lit[light] += transmittance * octave_slice_light(od, a, at_end[light],
-                                                           octave_column(light, origin + t_lit * ray));
+                                                           octave_column(light, origin + t_lit * ray), similar[light]);
         }
 #ifdef REVERSED_LIGHTS
         for (int r = 0; r < MAX_LIGHTS / 2; r++) {
@@ -204,7 +225,7 @@ void main()
           float a = at_end[light];
           at_end[light] = reversed_light_optical_depth(light, origin + t_lit * ray, at_end[light_partner(light)]);
           lit[light] += transmittance * octave_slice_light(od, a, at_end[light],
-                                                           octave_column(light, origin + t_lit * ray));
+                                                           octave_column(light, origin + t_lit * ray), similar[light]);
         }
 #endif
       }
@@ -212,21 +233,12 @@ void main()
       t_a = t_b;
     }
   }
-  vec4 material = texelFetch(material, pixel, 0);
-  float weight = (total > 0.0) ? 1.0 / total : 0.0;
   vec3 colour = vec3(0.0);
-  vec3 albedo = material.rgb * weight;
-  float g = clamp(material.a * weight, -0.999, 0.999);
-  /* The sky's delta-Eddington split (core/sky.py): a split light (light_sides z 1) takes 1 - f of
-   * its light with g' = g / (1 + g); f = g^2 goes to the forward delta below (0 for g <= 0). */
-  float forward_f = (g > 0.0) ? g * g : 0.0;
-  float split_g = (g > 0.0) ? g / (1.0 + g) : g;
   for (int light = 0; light < plain; light++) {
-    /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light (core/sky.py). */
     bool split = P.light_sides[light].z > 0.5;
     colour += (split ? 1.0 - forward_f : 1.0)
             * octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, false), -ray),
-                           (split ? split_g : g) * P.lights[5 * light + 4].w, albedo, lit[light]);
+                           light_g(light, g, split_g), albedo, lit[light]);
   }
 #ifdef REVERSED_LIGHTS
   for (int r = 0; r < reversed; r++) {
@@ -234,7 +246,7 @@ void main()
     bool split = P.light_sides[light].z > 0.5;
     colour += (split ? 1.0 - forward_f : 1.0)
             * octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, true), -ray),
-                           (split ? split_g : g) * P.lights[5 * light + 4].w, albedo, lit[light]);
+                           light_g(light, g, split_g), albedo, lit[light]);
   }
 #endif
   /* The forward delta: W f albedo x the ray's transport (albedo: the factor below). Where a

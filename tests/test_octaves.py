@@ -66,6 +66,35 @@ def test_energy_grows_with_octaves_and_stays_below_the_albedo_bound(isotropic):
         previous = rgb(image)
 
 
+def _without_similarity(model):
+    return replace(model, similarity=0.0, similarity_power=2, similar_phase=False)
+
+
+def test_similarity_is_todays_octaves_at_g0(isotropic):
+    """At g = 0 the similarity scaling (core/octaves.py octave_optics) is the octaves without it:
+    the CPU reference bit for bit, whatever s, m and the phase form."""
+    particles, view, _, _ = isotropic
+    today = render_continuous(particles, LIGHTS, view, octaves=_without_similarity(FITTED))
+    for model in (FITTED, replace(FITTED, similarity=1.0, similarity_power=1, similar_phase=True)):
+        assert np.array_equal(render_continuous(particles, LIGHTS, view, octaves=model), today)
+        extinction, anisotropy = model.octave_optics(0.0, CASE.albedo)
+        assert np.array_equal(extinction, model.extinction ** np.arange(model.count)) and not anisotropy.any()
+
+
+def test_similarity_adds_light_within_the_unshadowed_bound():
+    """At g > 0 the similarity lowers octaves i >= 1's extinction: more light than without it,
+    growing with s, and never more than the same octaves with no extinction and no build-up."""
+    particles = expand_particles(configs.cloud_blocks(replace(CASE, anisotropy=0.8)))
+    view = view_of("PERSP", size=24, eye=(0.0, -6.0, 0.5))
+    model = replace(FITTED, similarity=0.5, similarity_power=2)
+    rgb = lambda m: render_continuous(particles, LIGHTS, view, octaves=m)[..., :3].astype(np.float64)
+    without, half, full = rgb(_without_similarity(model)), rgb(model), rgb(replace(model, similarity=1.0))
+    unshadowed = rgb(replace(model, extinction=1e-12, build_up=0.0, similarity=0.0))
+    assert np.all(half >= without * (1 - 1e-6)) and half.sum() > 1.01 * without.sum()
+    assert np.all(full >= half * (1 - 1e-6)) and full.sum() > half.sum()
+    assert np.all(full <= unshadowed * (1 + 1e-5) + 1e-7)
+
+
 def test_optical_depth_behind_completes_the_light_column():
     """The build-up's optical depth behind a point (the reference's reversed grid) plus the one in
     front is the whole column's, what the GPU reads as the light slices' total."""
@@ -90,7 +119,8 @@ def test_octave_constants_are_checked():
     for bad in (Octaves(0, 0.5, 0.5, 0.5), Octaves(MAX_OCTAVES + 1, 0.5, 0.5, 0.5), Octaves(2, 0.6, 0.5, 0.5),
                 Octaves(2, 0.0, 0.5, 0.5), Octaves(2, 0.5, 0.5, 1.5), Octaves(2, float("nan"), 0.5, 0.5),
                 Octaves(2, 0.5, 0.5, 0.5, 1.5, 1.0, 0.1), Octaves(2, 0.5, 0.5, 0.5, 1.0, -1.0, 0.1),
-                Octaves(2, 0.5, 0.5, 0.5, 1.0, 1.0, float("inf"))):
+                Octaves(2, 0.5, 0.5, 0.5, 1.0, 1.0, float("inf")), Octaves(2, 0.5, 0.5, 0.5, similarity=1.5),
+                Octaves(2, 0.5, 0.5, 0.5, similarity=-0.1), Octaves(2, 0.5, 0.5, 0.5, similarity_power=3)):
         with pytest.raises(CloudError):
             bad.validated()
     for count in (0, MAX_OCTAVES + 1, 2.5, True):
@@ -117,6 +147,58 @@ def test_octaves_off_is_single_scattering(isotropic):
             assert off[..., 3].max() > 0.5 and np.array_equal(off, one)
     finally:
         renderer.free()
+
+
+def test_gpu_similarity_is_todays_octaves_at_g0(monkeypatch):
+    """Both gathers at g = 0: the fitted octaves' image is bit for bit the one without the
+    similarity scaling (octaves.glsl octave_similarity is exactly 1 there)."""
+    from impostor_clouds.core import octaves as octave_module
+    blocks = configs.cloud_blocks(replace(CASE, anisotropy=0.0))
+    view = view_of("PERSP", size=32, eye=(0.0, -6.0, 0.5))
+    strong = replace(FITTED, similarity=1.0, similarity_power=1, similar_phase=True)
+    renderer = CloudRenderer()
+    try:
+        for mode in ("VOLUME", "PAPER"):
+            settings = RenderSettings(gather_mode=mode, multiple_scattering=True)
+            images = []
+            for model in (_without_similarity(FITTED), FITTED, strong):
+                monkeypatch.setattr(octave_module, "FITTED", model)
+                images.append(renderer.render(blocks, LIGHTS, view, settings).image)
+            assert images[0][..., :3].max() > 0.0
+            assert np.array_equal(images[0], images[1]) and np.array_equal(images[0], images[2])
+    finally:
+        renderer.free()
+
+
+SIMILARITY_GAIN_BOUNDS = {"VOLUME": 0.01, "PAPER": 0.096}
+
+
+@pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
+def test_gpu_similarity_gain_matches_the_reference(mode, monkeypatch):
+    """At g = 0.8 the similarity's gain (its image over the same octaves without it) on each
+    gather against the CPU reference's: the GPU mirror (octaves.glsl octave_similarity, the g'
+    phase) scales the same octaves by the same factors. s = 1, m = 2, g' phase, CASE at g 0.8, 32 x
+    32, llvmpipe 4.5 and 5.3: the reference gains x 1.249, VOLUME 1.247 (0.2 % apart), PAPER
+    1.329 (6.4 %: its block samples' light optical depths differ from the reference's, and the
+    similarity scales them; the g' phase alone is 0.01 % apart on both). Bounds: 1 % and 1.5 x
+    PAPER's measured."""
+    from impostor_clouds.core import octaves as octave_module
+    blocks = configs.cloud_blocks(replace(CASE, anisotropy=0.8))
+    particles = expand_particles(blocks)
+    view = view_of("PERSP", size=32, eye=(0.0, -6.0, 0.5))
+    strong = replace(FITTED, similarity=1.0, similarity_power=2, similar_phase=True)
+    sums, reference = [], []
+    renderer = CloudRenderer()
+    try:
+        for model in (_without_similarity(FITTED), strong):
+            monkeypatch.setattr(octave_module, "FITTED", model)
+            settings = RenderSettings(gather_mode=mode, multiple_scattering=True)
+            sums.append(renderer.render(blocks, LIGHTS, view, settings).image[..., :3].astype(np.float64).sum())
+            reference.append(render_continuous(particles, LIGHTS, view, octaves=model)[..., :3].sum())
+    finally:
+        renderer.free()
+    gain, reference_gain = sums[1] / sums[0], reference[1] / reference[0]
+    assert reference_gain > 1.2 and abs(gain / reference_gain - 1.0) < SIMILARITY_GAIN_BOUNDS[mode]
 
 
 # GPU against the CPU reference, both with the fitted octaves (with the build-up: the gathers'
