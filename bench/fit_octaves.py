@@ -204,7 +204,6 @@ def refine(fits, best, fields, log):
 # Similarity (delta-Eddington) scaling of octaves i >= 1 (core/octaves.py): the forms searched,
 # (m, similar_phase): extinction a^i (1 - s albedo |g|^m), anisotropy g c^i or g' c^(i-1).
 SIMILARITY_FORMS = ((2, False), (1, False), (2, True), (1, True))
-SIMILARITY_SCALES = (0.0, 0.25, 0.5, 0.75, 1.0)
 # A form replaces the build-up alone only if it lowers the fit clouds' mean error by this much
 # (half a point: below it the choice would be noise of the fit clouds' Cycles images, 2 to 15 %).
 SIMILARITY_GAIN = 0.005
@@ -212,18 +211,18 @@ SIMILARITY_GAIN = 0.005
 
 def similarity_search(fits, base, log):
     """Per SIMILARITY_FORMS form: the best (fit mean error, Octaves) from ``base`` (today's form,
-    fitted), a grid over s, a and c with b and the build-up held, then coordinate steps of every
-    constant. Every form is today's at g = 0, so only the g > 0 fit clouds can move."""
+    fitted): a grid over s and c, then coordinate steps of both. a, b and the build-up are held:
+    with them every form is today's octaves exactly at g = 0 (c scales only g), so the g = 0
+    clouds (sparse and dense among them) cannot move."""
     out = {}
-    a_values = np.round(np.arange(max(base.extinction - 0.2, 0.05), min(base.extinction + 0.25, base.energy), 0.05), 3)
-    c_values = np.round(np.arange(0.2, 1.01, 0.1), 3)
+    c_values = np.round(np.arange(0.0, 1.01, 0.1), 3)
+    scales = np.round(np.arange(0.0, 1.001, 0.1), 3)
     for power, phase in SIMILARITY_FORMS:
-        candidates = [replace(base, extinction=float(a), anisotropy=float(c), similarity=s, similarity_power=power,
-                              similar_phase=phase) for a, c, s in itertools.product(a_values, c_values, SIMILARITY_SCALES)]
+        candidates = [replace(base, anisotropy=float(c), similarity=float(s), similarity_power=power,
+                              similar_phase=phase) for c, s in itertools.product(c_values, scales)]
         best = min(((objective(fits, model), model) for model in candidates), key=lambda item: item[0])
         log(f"similarity m={power} g'={phase}: grid {best[1]} mean rel. RMSE {best[0]:.3f}")
-        fields = ("similarity", "extinction", "energy", "anisotropy", "build_up", "build_up_light", "build_up_behind")
-        out[(power, phase)] = refine(fits, best, fields, log)
+        out[(power, phase)] = refine(fits, best, ("similarity", "anisotropy"), log)
     return out
 
 
@@ -363,6 +362,9 @@ def main(argv=None):
     parser.add_argument("--test-data", action="store_true", help="render tests/data/octaves_cycles.npz only")
     parser.add_argument("--no-gpu", action="store_true", help="skip the GPU images and timings")
     parser.add_argument("--gpu-only", action="store_true", help="only the GPU images and timings (no fit)")
+    parser.add_argument("--shipped-build-up", action="store_true",
+                        help="take the build-up form's constants from core/octaves.FITTED (its grid search "
+                             "reproduces them) and fit only the similarity on top")
     args = parser.parse_args(argv)
     ensure_gpu()
     bench = Bench(configs.QUICK, args.output, args.work)
@@ -380,7 +382,8 @@ def main(argv=None):
         bench.log(f"reference samples lit: {sum(len(f.per_light[0][0]) for f in fits + held):,} "
                   f"in {time.perf_counter() - start:.0f} s")
         plain = grid_search(fits, bench.log, build_ups=BUILD_UPS[:1])
-        build_up = grid_search(fits, bench.log)
+        build_up = (replace(octaves.FITTED, similarity=0.0, similarity_power=2, similar_phase=False)
+                    if args.shipped_build_up else grid_search(fits, bench.log))
         forms = similarity_search(fits, build_up, bench.log)
         candidates = {f"m={power}{', g prime' if phase else ''}": (found, error, [fit.rel_rmse(found) for fit in held])
                       for (power, phase), (error, found) in forms.items()}

@@ -4,7 +4,9 @@
  * main) are lit through the light slices; equation 1 comes out premultiplied for ALPHA_PREMULT
  * blending. Multiple scattering (the octaves, octaves.glsl) costs one exp per octave of each
  * sample's looked-up optical depth, and with the build-up behind the point (OCTAVES_BEHIND, the
- * fitted octaves) one more bank fetch per sample and light: the column total. */
+ * fitted octaves) one more bank fetch per sample and light: the column total. The octaves'
+ * similarity scaling (octaves.glsl octave_similarity, from the block's g and albedo) fetches
+ * nothing: one factor per block and light. */
 
 #define OCCLUSION_DEPTH_IMPOSTOR 1
 #define OCCLUSION_BILLBOARD 2
