@@ -123,11 +123,11 @@ class CloudFit:
         self.cos = [-(directions @ np.asarray(light.direction, dtype=float) / np.linalg.norm(light.direction))
                     for light in self.lights]
 
-    def sums(self, light, extinction, behind=0.0):
-        key = (light, round(float(extinction), 9), round(float(behind), 9))
+    def sums(self, light, extinction, behind=0.0, view=0.0):
+        key = (light, round(float(extinction), 9), round(float(behind), 9), round(float(view), 9))
         if key not in self._sums:
-            pixel, weight, depth, _, far_side = self.per_light[light]
-            lit = weight * np.exp(-extinction * depth - behind * far_side)[:, None]
+            pixel, weight, depth, _, far_side, view_depth = self.per_light[light]
+            lit = weight * np.exp(-extinction * depth - behind * far_side + view * view_depth)[:, None]
             self._sums[key] = np.stack([np.bincount(pixel, lit[:, c], minlength=self.pixels) for c in range(3)], 1)
         return self._sums[key]
 
@@ -136,13 +136,15 @@ class CloudFit:
         build-up factor 1 - p exp(-k_l OD - k_b OD_behind) expanded into two sums)."""
         energy = model.terms(self.albedo)[0]
         extinction, anisotropy = model.octave_optics(self.g, self.albedo)
+        view = float(model.view_gain(self.g, self.albedo))
         rgb = np.zeros((self.pixels, 3))
         for light in range(len(self.lights)):
             for i, (b_i, a_i, g_i) in enumerate(zip(energy, extinction, anisotropy)):
                 phase = henyey_greenstein(self.cos[light], g_i)
-                lit = self.sums(light, a_i)
+                lit = self.sums(light, a_i, 0.0, view if i else 0.0)
                 if i and model.build_up > 0.0:
-                    lit = lit - model.build_up * self.sums(light, a_i + model.build_up_light, model.build_up_behind)
+                    lit = lit - model.build_up * self.sums(light, a_i + model.build_up_light, model.build_up_behind,
+                                                           view)
                 rgb += b_i[None, :] * phase[:, None] * lit
         return rgb
 
@@ -202,8 +204,14 @@ def refine(fits, best, fields, log):
 
 
 # Similarity (delta-Eddington) scaling of octaves i >= 1 (core/octaves.py): the forms searched,
-# (m, similar_phase): extinction a^i (1 - s albedo |g|^m), anisotropy g c^i or g' c^(i-1).
-SIMILARITY_FORMS = ((2, False), (1, False), (2, True), (1, True))
+# (name, m, similar_phase, fields fitted besides c): light extinction a^i (1 - s albedo |g|^m),
+# view extinction 1 - s_v albedo |g|^m, anisotropy g c^i or g' c^(i-1).
+SIMILARITY_FORMS = (("light, m=2", 2, False, ("similarity",)), ("light, m=1", 1, False, ("similarity",)),
+                    ("light, g' phase, m=2", 2, True, ("similarity",)),
+                    ("light, g' phase, m=1", 1, True, ("similarity",)),
+                    ("view, m=2", 2, False, ("view_similarity",)), ("view, m=1", 1, False, ("view_similarity",)),
+                    ("light and view, m=2", 2, False, ("similarity", "view_similarity")),
+                    ("light and view, m=1", 1, False, ("similarity", "view_similarity")))
 # A form replaces the build-up alone only if it lowers the fit clouds' mean error by this much
 # (half a point: below it the choice would be noise of the fit clouds' Cycles images, 2 to 15 %).
 SIMILARITY_GAIN = 0.005
@@ -211,18 +219,18 @@ SIMILARITY_GAIN = 0.005
 
 def similarity_search(fits, base, log):
     """Per SIMILARITY_FORMS form: the best (fit mean error, Octaves) from ``base`` (today's form,
-    fitted): a grid over s and c, then coordinate steps of both. a, b and the build-up are held:
-    with them every form is today's octaves exactly at g = 0 (c scales only g), so the g = 0
-    clouds (sparse and dense among them) cannot move."""
+    fitted): a grid over c and the form's scales (0 to 1 by 0.1), then coordinate steps of them.
+    a, b and the build-up are held: with them every form is today's octaves exactly at g = 0
+    (c scales only g), so the g = 0 clouds (sparse and dense among them) cannot move."""
     out = {}
-    c_values = np.round(np.arange(0.0, 1.01, 0.1), 3)
-    scales = np.round(np.arange(0.0, 1.001, 0.1), 3)
-    for power, phase in SIMILARITY_FORMS:
-        candidates = [replace(base, anisotropy=float(c), similarity=float(s), similarity_power=power,
-                              similar_phase=phase) for c, s in itertools.product(c_values, scales)]
+    steps = [float(v) for v in np.round(np.arange(0.0, 1.001, 0.1), 3)]
+    for name, power, phase, fields in SIMILARITY_FORMS:
+        form = replace(base, similarity_power=power, similar_phase=phase)
+        candidates = [replace(form, anisotropy=c, **dict(zip(fields, scales)))
+                      for c in steps for scales in itertools.product(steps, repeat=len(fields))]
         best = min(((objective(fits, model), model) for model in candidates), key=lambda item: item[0])
-        log(f"similarity m={power} g'={phase}: grid {best[1]} mean rel. RMSE {best[0]:.3f}")
-        out[(power, phase)] = refine(fits, best, ("similarity", "anisotropy"), log)
+        log(f"similarity {name}: grid {best[1]} mean rel. RMSE {best[0]:.4f}")
+        out[name] = refine(fits, best, fields + ("anisotropy",), log)
     return out
 
 
@@ -262,9 +270,9 @@ def error_rows(name, fits, cycles, model, samples, plain, build_up):
 def _constants(model):
     text = (f"n = {model.count}, a = {model.extinction:.3f}, b = {model.energy:.3f}, c = {model.anisotropy:.3f}; "
             f"build-up p = {model.build_up:.3f}, k_l = {model.build_up_light:.3f}, k_b = {model.build_up_behind:.3f}")
-    if model.similarity > 0.0 or model.similar_phase:
-        text += (f"; similarity s = {model.similarity:.3f}, m = {model.similarity_power}"
-                 f"{', anisotropy g/(1+|g|) c^(i-1)' if model.similar_phase else ''}")
+    if model.similarity > 0.0 or model.similar_phase or model.view_similarity > 0.0:
+        text += (f"; similarity s = {model.similarity:.3f}, s_v = {model.view_similarity:.3f}, "
+                 f"m = {model.similarity_power}{', anisotropy g/(1+|g|) c^(i-1)' if model.similar_phase else ''}")
     return text
 
 
@@ -385,8 +393,8 @@ def main(argv=None):
         build_up = (replace(octaves.FITTED, similarity=0.0, similarity_power=2, similar_phase=False)
                     if args.shipped_build_up else grid_search(fits, bench.log))
         forms = similarity_search(fits, build_up, bench.log)
-        candidates = {f"m={power}{', g prime' if phase else ''}": (found, error, [fit.rel_rmse(found) for fit in held])
-                      for (power, phase), (error, found) in forms.items()}
+        candidates = {name: (found, error, [fit.rel_rmse(found) for fit in held])
+                      for name, (error, found) in forms.items()}
         error, model = min(forms.values(), key=lambda item: item[0])
         if error >= objective(fits, build_up) - SIMILARITY_GAIN:
             bench.log(f"no similarity form beats the build-up alone by {SIMILARITY_GAIN}: keeping {build_up}")

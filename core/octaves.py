@@ -54,6 +54,7 @@ class Octaves:
     similarity: float = 0.0        # s: octaves i >= 1 see extinction a^i (1 - s albedo |g|^m)
     similarity_power: int = 2      # m: 2 the delta-Eddington f = g^2, 1 the diffusion limit's g
     similar_phase: bool = False    # octaves i >= 1 take g' c^(i-1), g' = g / (1 + |g|), for g c^i
+    view_similarity: float = 0.0   # s_v: octaves i >= 1 see the view's optical depth x (1 - s_v albedo |g|^m)
 
     def validated(self):
         require_int(self.count, "scattering_octaves", 1, MAX_OCTAVES)
@@ -65,11 +66,18 @@ class Octaves:
         if not all(np.isfinite((p, k_l, k_b))) or not 0.0 <= p <= 1.0 or k_l < 0.0 or k_b < 0.0:
             raise CloudError(f"octave build-up p={p}, k_l={k_l}, k_b={k_b}: give 0 <= p <= 1 (above 1 the "
                              "factor turns negative) and rates k_l, k_b >= 0")
-        s = float(self.similarity)
-        if not np.isfinite(s) or not 0.0 <= s <= 1.0 or self.similarity_power not in (1, 2):
-            raise CloudError(f"octave similarity s={s}, m={self.similarity_power}: give 0 <= s <= 1 (above 1 "
-                             "the extinction can turn negative) and m 1 or 2")
+        s, s_v = float(self.similarity), float(self.view_similarity)
+        if not np.isfinite((s, s_v)).all() or not (0.0 <= s <= 1.0 and 0.0 <= s_v <= 1.0) \
+                or self.similarity_power not in (1, 2):
+            raise CloudError(f"octave similarity s={s}, s_v={s_v}, m={self.similarity_power}: give s and s_v "
+                             "from 0 to 1 (above 1 an extinction can turn negative) and m 1 or 2")
         return self
+
+    def view_gain(self, g, albedo=1.0):
+        """s_v mean(albedo) |g|^m: octaves i >= 1 see the view's optical depth OD_v scaled by 1
+        minus this, so their light is the single scattering's view transmittance times
+        exp(view_gain OD_v) (0 at g = 0)."""
+        return self.view_similarity * float(np.mean(albedo)) * np.abs(np.asarray(g, dtype=float)) ** self.similarity_power
 
     def octave_optics(self, g, albedo=1.0):
         """Per octave (count, *g's shape): the extinction scale a^i, from octave 1 times the
@@ -103,17 +111,18 @@ class Octaves:
 
     def uniform(self):
         """The GLSL ``OctaveParams``: ``model`` count, a, b, c (count 1 is single scattering),
-        ``build_up`` p, k_l, k_b, -, ``similarity`` s, m, similar_phase (0 or 1), -."""
+        ``build_up`` p, k_l, k_b, -, ``similarity`` s, m, similar_phase (0 or 1), s_v."""
         return np.array([[float(self.count), self.extinction, self.energy, self.anisotropy],
                          [self.build_up, self.build_up_light, self.build_up_behind, 0.0],
-                         [self.similarity, float(self.similarity_power), float(bool(self.similar_phase)), 0.0]])
+                         [self.similarity, float(self.similarity_power), float(bool(self.similar_phase)),
+                          self.view_similarity]])
 
 
 # Fitted against Cycles 4.5 with 16 volume bounces by bench/fit_octaves.py (2 cores, 48 x 48,
 # 256 samples x 2 seeds, 8 clouds: albedo 0.5-0.99, density 0.5-8, g 0-0.8); errors in
 # bench/results/octaves_fit.md and docs/benchmarks.md "Multiple scattering".
-FITTED = Octaves(count=3, extinction=0.45, energy=1.0, anisotropy=0.55, build_up=1.0, build_up_light=0.96,
-                 build_up_behind=0.05)
+FITTED = Octaves(count=3, extinction=0.45, energy=1.0, anisotropy=0.5, build_up=1.0, build_up_light=0.96,
+                 build_up_behind=0.05, view_similarity=0.37)
 
 # Single scattering: what the switch off means (one octave, today's image).
 SINGLE = Octaves(count=1, extinction=1.0, energy=1.0, anisotropy=1.0)
@@ -127,15 +136,18 @@ def octaves_for(settings):
     return replace(FITTED, count=int(getattr(settings, "scattering_octaves", FITTED.count))).validated()
 
 
-def octave_scattering(cos_theta, g, optical_depth, octaves, albedo, behind=0.0):
+def octave_scattering(cos_theta, g, optical_depth, octaves, albedo, behind=0.0, view_depth=0.0):
     """``sum_i (b albedo)^i HG(cos_theta, g_i) exp(-e_i optical_depth) F_i`` (e_i, g_i:
     Octaves.octave_optics, a^i and g c^i without similarity), F_0 = 1 and
     F_i the build-up factor of ``optical_depth`` and ``behind`` (the optical depth from the point
-    to the far side along the light): the phase x light transmittance factor of the
-    in-scattering, (S, 3) for (S,) arrays and an RGB ``albedo``."""
+    to the far side along the light), times exp(view_gain view_depth) with the view
+    similarity (``view_depth``: the view's optical depth to the point): the phase x light
+    transmittance factor of the in-scattering, (S, 3) for (S,) arrays and an RGB ``albedo``."""
     energy = octaves.terms(albedo)[0]
     extinction, anisotropy = octaves.octave_optics(g, albedo)
     build_up = octaves.build_up_factor(optical_depth, behind)
+    if octaves.view_similarity > 0.0:
+        build_up = build_up * np.exp(octaves.view_gain(g, albedo) * np.asarray(view_depth))
     total = 0.0
     for i, (b_i, a_i, g_i) in enumerate(zip(energy, extinction, anisotropy)):
         lit = henyey_greenstein(cos_theta, g_i) * np.exp(-a_i * np.asarray(optical_depth))

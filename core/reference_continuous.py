@@ -107,7 +107,7 @@ def octave_samples(particles, lights, view, samples_per_segment=4):
             collected.append(_lit_samples(pending, grids, view, _cloud_optics(particles)[0], behind=True))
 
     image = _render_continuous(particles, lights, view, None, samples_per_segment, collect)
-    per_light = [tuple(np.concatenate([c[light][k] for c in collected]) for k in range(5))
+    per_light = [tuple(np.concatenate([c[light][k] for c in collected]) for k in range(6))
                  for light in range(len(lights))] if collected else []
     return image[..., 3], per_light, _cloud_optics(particles)
 
@@ -191,7 +191,8 @@ def _tile_samples(hits, p, lights, nodes, weights, piece, image):
     offset = offset.ravel()
     t_sample = seg_t[seg] + offset
     weight = np.tile(weights, len(piece_len)) * np.repeat(0.5 * piece_len, len(nodes))
-    weight *= np.exp(-(ahead[seg] + _quadratic_integral(seg_local[seg], offset)))
+    view_depth = ahead[seg] + _quadratic_integral(seg_local[seg], offset)
+    weight *= np.exp(-view_depth)
     sample_scatter = seg_scatter[:, seg]
     sample_scatter = (sample_scatter[..., 0] + sample_scatter[..., 1] * t_sample[None, :, None]
                       + sample_scatter[..., 2] * (t_sample * t_sample)[None, :, None])
@@ -200,6 +201,7 @@ def _tile_samples(hits, p, lights, nodes, weights, piece, image):
     return {"pixel": hits["pixels"][sample_ray],
             "points": hits["origins"][sample_ray] + t_ray[:, None] * hits["directions"][sample_ray],
             "weight": weight,
+            "view_depth": view_depth,
             "scatter": sample_scatter}
 
 
@@ -244,9 +246,10 @@ def _gather(pending, grids, image, octaves=None, view=None, optics=(0.0, np.ones
         return
     if octaves is not None and octaves.count > 1:
         anisotropy, albedo = optics
-        for pixel, weight, depth, cos_theta, behind in _lit_samples(pending, grids, view, anisotropy,
-                                                                     octaves.needs_behind):
-            _add_rgb(image, pixel, weight * octave_scattering(cos_theta, anisotropy, depth, octaves, albedo, behind))
+        for pixel, weight, depth, cos_theta, behind, view_depth in _lit_samples(pending, grids, view, anisotropy,
+                                                                                 octaves.needs_behind):
+            _add_rgb(image, pixel, weight * octave_scattering(cos_theta, anisotropy, depth, octaves, albedo, behind,
+                                                              view_depth))
         return
     pixel = np.concatenate([s["pixel"] for s in pending])
     points = np.concatenate([s["points"] for s in pending])
@@ -261,20 +264,21 @@ def _gather(pending, grids, image, octaves=None, view=None, optics=(0.0, np.ones
 
 def _lit_samples(pending, grids, view, anisotropy, behind=False):
     """Per light ``(pixel, weight x scatter / HG(g) (S, 3), light optical depth, cos_theta,
-    optical depth behind)``: the samples with the phase taken out, so the octaves can put theirs
+    optical depth behind, view optical depth)``: the samples with the phase taken out, so the octaves can put theirs
     in; ``behind``: the optical depth from each sample on along the light to the cloud's far side
     (the octaves' build-up, core/octaves.py), else 0."""
     pixel = np.concatenate([s["pixel"] for s in pending])
     points = np.concatenate([s["points"] for s in pending])
     weight = np.concatenate([s["weight"] for s in pending])
     scatter = np.concatenate([s["scatter"] for s in pending], axis=1)
+    view_depth = np.concatenate([s["view_depth"] for s in pending])
     directions = camera_rays(view)[1].reshape(-1, 3)[pixel]
     out = []
     for grid, scatter_l in zip(grids, scatter):
         cos_theta = -(directions @ grid.w)
         phase_free = (weight / henyey_greenstein(cos_theta, anisotropy))[:, None] * scatter_l
         far_side = _behind_grid(grid).optical_depth(points) if behind else np.zeros(len(points))
-        out.append((pixel, phase_free, grid.optical_depth(points), cos_theta, far_side))
+        out.append((pixel, phase_free, grid.optical_depth(points), cos_theta, far_side, view_depth))
     return out
 
 

@@ -25,7 +25,7 @@ OCTAVE_TYPEDEF = """
 struct OctaveParams {
   vec4 model;              /* octave count n (1: single scattering), extinction a, energy b, anisotropy c */
   vec4 build_up;           /* octaves i >= 1: strength p, rate k_l on the light's od, k_b on the od behind, - */
-  vec4 similarity;         /* octaves i >= 1: scale s of 1 - s albedo |g|^m, power m, g' phase (0/1), - */
+  vec4 similarity;         /* octaves i >= 1: scale s of 1 - s albedo |g|^m, power m, g' phase (0/1), view scale s_v */
 };
 """
 assert MAX_OCTAVES == 4, "octaves.glsl keeps one octave per vec4 component"

@@ -22,14 +22,27 @@ float octave_behind(int light, vec3 point, float slices, float optical_depth)
 #define OCTAVE_BEHIND_RATE 0.0
 #endif
 
+/* |g|^m, m = P.octaves.similarity.y (1 or 2). */
+float octave_g_power(float g)
+{
+  float magnitude = abs(g);
+  return (P.octaves.similarity.y > 1.5) ? magnitude * magnitude : magnitude;
+}
+
 /* The similarity (delta-Eddington) factor of octaves i >= 1 (core/octaves.py octave_optics):
  * their extinction a^i (1 - s mean(albedo) |g|^m), P.octaves.similarity = (s, m, g' phase, -);
  * exactly 1 at s = 0 or g = 0 (today's octaves bit for bit). No fetch. */
 float octave_similarity(float g, vec3 albedo)
 {
-  float magnitude = abs(g);
-  float power = (P.octaves.similarity.y > 1.5) ? magnitude * magnitude : magnitude;
-  return 1.0 - P.octaves.similarity.x * dot(albedo, vec3(1.0 / 3.0)) * power;
+  return 1.0 - P.octaves.similarity.x * dot(albedo, vec3(1.0 / 3.0)) * octave_g_power(g);
+}
+
+/* s_v mean(albedo) |g|^m (core/octaves.py view_gain): octaves i >= 1 see the view's optical
+ * depth scaled by 1 minus this; exactly 0 at s_v = 0 or g = 0. Only the VOLUME integration has
+ * each octave's view transmittance (the PAPER gather's blocks blend in hardware: it reads none). */
+float octave_view_gain(float g, vec3 albedo)
+{
+  return P.octaves.similarity.w * dot(albedo, vec3(1.0 / 3.0)) * octave_g_power(g);
 }
 
 /* exp(-e_i od) per octave, e_0 = 1 and e_i = a^i `similarity` (octave_similarity), times the

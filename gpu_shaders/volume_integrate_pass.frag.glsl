@@ -59,13 +59,15 @@ float reversed_light_optical_depth(int light, vec3 point, float partner_od)
 }
 #endif
 
-/* int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
+/* int_0^1 od e^(-view s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
  * light optical depth runs linearly from a to b (core/volume_emulation.py), written as
- * od (e^-a - e^-(od + b)) / (od + b - a) so that neither exponential overflows. */
-float slice_light(float od, float a, float b)
+ * od (e^-a - e^-(view + b)) / (view + b - a) so that neither exponential overflows. `view` is the
+ * view's optical depth through the slice the light attenuates by: od for single scattering,
+ * od (1 - view gain) for octaves i >= 1 with the view similarity (octaves.glsl octave_view_gain). */
+float slice_light(float od, float view, float a, float b)
 {
-  float rate = od + b - a;
-  return (abs(rate) < 1e-4) ? od * exp(-a) * (1.0 - 0.5 * rate) : od * (exp(-a) - exp(-(od + b))) / rate;
+  float rate = view + b - a;
+  return (abs(rate) < 1e-4) ? od * exp(-a) * (1.0 - 0.5 * rate) : od * (exp(-a) - exp(-(view + b))) / rate;
 }
 
 /* The octaves of slice_light: octave i sees the light's optical depth scaled by a^i, from
@@ -73,7 +75,7 @@ float slice_light(float od, float a, float b)
  * the octave count; from octave 1 times the build-up
  * 1 - p exp(-(k_l od + k_b (total - od))) = a difference of two slice_light integrals, `total` the
  * light column's optical depth at the slice's far end (0 without OCTAVES_BEHIND, k_b then 0). */
-vec4 octave_slice_light(float od, float a, float b, float total, float similarity)
+vec4 octave_slice_light(float od, float a, float b, float total, float similarity, float view)
 {
   vec4 lit = vec4(0.0);
   float extinction = 1.0;
@@ -85,9 +87,10 @@ vec4 octave_slice_light(float od, float a, float b, float total, float similarit
       break;
     }
     float e = (i == 0) ? extinction : extinction * similarity;
-    lit[i] = slice_light(od, e * a, e * b);
+    float v = (i == 0) ? od : view;
+    lit[i] = slice_light(od, v, e * a, e * b);
     if (i > 0 && built > 0.0) {
-      lit[i] -= built * slice_light(od, (e + rate) * a, (e + rate) * b);
+      lit[i] -= built * slice_light(od, v, (e + rate) * a, (e + rate) * b);
     }
     extinction *= P.octaves.model.y;
   }
@@ -128,6 +131,13 @@ float octave_column(int light, vec3 point)
 #else
   return 0.0;
 #endif
+}
+
+/* The view transmittance per octave in front of a froxel: the running product for octave 0 (and
+ * for all at view gain 0, bit for bit); exp(-(1 - gain) view_od) for octaves i >= 1. */
+vec4 viewed_transmittance(float transmittance, float view_od, float gain)
+{
+  return (gain > 0.0) ? vec4(transmittance, vec3(exp(-(1.0 - gain) * view_od))) : vec4(transmittance);
 }
 
 /* The g light slot `light` sees: a split sky light's g', times record 4's w, 1 for a sun and
@@ -176,9 +186,12 @@ void main()
   float forward_f = (g > 0.0) ? g * g : 0.0;
   float split_g = (g > 0.0) ? g / (1.0 + g) : g;
   float similar[MAX_LIGHTS];    /* per light slot, the octaves' similarity factor (octaves.glsl) */
+  float view_gain[MAX_LIGHTS];  /* per light slot, the octaves' view gain (octaves.glsl) */
   for (int light = 0; light < MAX_LIGHTS; light++) {
     similar[light] = octave_similarity(light_g(light, g, split_g), albedo);
+    view_gain[light] = octave_view_gain(light_g(light, g, split_g), albedo);
   }
+  float view_od = 0.0;          /* the view's optical depth in front of the froxel */
   vec4 lit[MAX_LIGHTS];      /* per light slot, one value per octave */
   float at_end[MAX_LIGHTS];     /* the light's optical depth at the last boundary looked up */
   /* Boundary depths by a running product (one pow per pixel, not one per slice). */
@@ -216,8 +229,9 @@ void main()
           }
           float a = at_end[light];
           at_end[light] = light_optical_depth(light, origin + t_lit * ray);
-          lit[light] += transmittance * octave_slice_light(od, a, at_end[light],
-                                                           octave_column(light, origin + t_lit * ray), similar[light]);
+          lit[light] += viewed_transmittance(transmittance, view_od, view_gain[light])
+                        * octave_slice_light(od, a, at_end[light], octave_column(light, origin + t_lit * ray),
+                                             similar[light], od * (1.0 - view_gain[light]));
         }
 #ifdef REVERSED_LIGHTS
         for (int r = 0; r < MAX_LIGHTS / 2; r++) {
@@ -227,12 +241,14 @@ void main()
           int light = reversed_slot(r);
           float a = at_end[light];
           at_end[light] = reversed_light_optical_depth(light, origin + t_lit * ray, at_end[light_partner(light)]);
-          lit[light] += transmittance * octave_slice_light(od, a, at_end[light],
-                                                           octave_column(light, origin + t_lit * ray), similar[light]);
+          lit[light] += viewed_transmittance(transmittance, view_od, view_gain[light])
+                        * octave_slice_light(od, a, at_end[light], octave_column(light, origin + t_lit * ray),
+                                             similar[light], od * (1.0 - view_gain[light]));
         }
 #endif
       }
       transmittance *= exp(-od);
+      view_od += od;
       t_a = t_b;
     }
   }

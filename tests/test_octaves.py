@@ -67,7 +67,7 @@ def test_energy_grows_with_octaves_and_stays_below_the_albedo_bound(isotropic):
 
 
 def _without_similarity(model):
-    return replace(model, similarity=0.0, similarity_power=2, similar_phase=False)
+    return replace(model, similarity=0.0, similarity_power=2, similar_phase=False, view_similarity=0.0)
 
 
 def test_similarity_is_todays_octaves_at_g0(isotropic):
@@ -170,27 +170,30 @@ def test_gpu_similarity_is_todays_octaves_at_g0(monkeypatch):
         renderer.free()
 
 
-SIMILARITY_GAIN_BOUNDS = {"VOLUME": 0.01, "PAPER": 0.096}
+SIMILARITY_GAIN_BOUNDS = {("light", "VOLUME"): 0.01, ("light", "PAPER"): 0.098, ("view", "VOLUME"): 0.01}
 
 
-@pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
-def test_gpu_similarity_gain_matches_the_reference(mode, monkeypatch):
-    """At g = 0.8 the similarity's gain (its image over the same octaves without it) on each
-    gather against the CPU reference's: the GPU mirror (octaves.glsl octave_similarity, the g'
-    phase) scales the same octaves by the same factors. s = 1, m = 2, g' phase, CASE at g 0.8, 32 x
-    32, llvmpipe 4.5 and 5.3: the reference gains x 1.249, VOLUME 1.247 (0.2 % apart), PAPER
-    1.329 (6.4 %: its block samples' light optical depths differ from the reference's, and the
-    similarity scales them; the g' phase alone is 0.01 % apart on both). Bounds: 1 % and 1.5 x
-    PAPER's measured."""
+@pytest.mark.parametrize("form, mode", list(SIMILARITY_GAIN_BOUNDS))
+def test_gpu_similarity_gain_matches_the_reference(form, mode, monkeypatch):
+    """At g = 0.8 the similarity's gain (its image over the same octaves without it) on the
+    gathers against the CPU reference's: the GPU mirror scales the same octaves by the same
+    factors. ``light``: s = 1, m = 2 and the g' phase (octaves.glsl octave_similarity); ``view``:
+    the fitted view similarity (octave_view_gain; VOLUME only, PAPER reads none). CASE at g 0.8,
+    32 x 32, llvmpipe 4.5 and 5.3, the gains: light: reference x 1.175, VOLUME 1.173 (0.2 %
+    apart), PAPER 1.252 (6.5 %: its block samples' light optical depths differ from the
+    reference's, and the similarity scales them); view: reference 1.206, VOLUME 1.204 (0.1 %).
+    Bounds: 1 % (VOLUME) and 1.5 x PAPER's measured."""
     from impostor_clouds.core import octaves as octave_module
     blocks = configs.cloud_blocks(replace(CASE, anisotropy=0.8))
     particles = expand_particles(blocks)
     view = view_of("PERSP", size=32, eye=(0.0, -6.0, 0.5))
-    strong = replace(FITTED, similarity=1.0, similarity_power=2, similar_phase=True)
+    base = _without_similarity(FITTED)
+    strong = (replace(base, similarity=1.0, similarity_power=2, similar_phase=True) if form == "light"
+              else replace(base, view_similarity=FITTED.view_similarity, similarity_power=FITTED.similarity_power))
     sums, reference = [], []
     renderer = CloudRenderer()
     try:
-        for model in (_without_similarity(FITTED), strong):
+        for model in (base, strong):
             monkeypatch.setattr(octave_module, "FITTED", model)
             settings = RenderSettings(gather_mode=mode, multiple_scattering=True)
             sums.append(renderer.render(blocks, LIGHTS, view, settings).image[..., :3].astype(np.float64).sum())
@@ -198,16 +201,17 @@ def test_gpu_similarity_gain_matches_the_reference(mode, monkeypatch):
     finally:
         renderer.free()
     gain, reference_gain = sums[1] / sums[0], reference[1] / reference[0]
-    assert reference_gain > 1.2 and abs(gain / reference_gain - 1.0) < SIMILARITY_GAIN_BOUNDS[mode]
+    assert reference_gain > 1.05 and abs(gain / reference_gain - 1.0) < SIMILARITY_GAIN_BOUNDS[(form, mode)]
 
 
 # GPU against the CPU reference, both with the fitted octaves (with the build-up: the gathers'
-# OCTAVES_BEHIND variant), on CASE at 32 x 32 (llvmpipe, 4.5 and 5.3): the octaves multiply the
-# energy by 3.78 (VOLUME) and 3.67 (PAPER) where the reference's grows 3.84 (1.7 and 4.4 % apart);
-# rel. RMSE against the reference 0.046 / 0.261 with the octaves (0.119 / 0.534 without: the
-# gathers' single-scattering error at this size). Bounds: the gain within 10 %, the error 1.2 x
-# measured.
-GPU_BOUNDS = {"VOLUME": 0.056, "PAPER": 0.315}
+# OCTAVES_BEHIND variant; with the view similarity, which only VOLUME has), on CASE at 32 x 32
+# (llvmpipe, 4.5 and 5.3): the octaves multiply the energy by 4.05 (VOLUME) and 3.79 (PAPER)
+# where the reference's grows 4.12 (1.7 and 7.8 % apart: PAPER lacks the view similarity); rel.
+# RMSE against the reference 0.045 / 0.269. Bounds: the gain within 10 % (VOLUME) and 15 %
+# (PAPER), the error 1.2 x measured.
+GAIN_BOUNDS = {"VOLUME": 0.10, "PAPER": 0.15}
+GPU_BOUNDS = {"VOLUME": 0.054, "PAPER": 0.323}
 
 
 def _octave_images(mode, lights):
@@ -233,7 +237,7 @@ def _octave_images(mode, lights):
 def test_gpu_octaves_match_the_reference_with_the_same_octaves(mode):
     reference_on, off, on, gain, reference_gain = _octave_images(mode, LIGHTS)
     assert np.array_equal(on[..., 3], off[..., 3])
-    assert reference_gain > 2.0 and abs(gain / reference_gain - 1.0) < 0.10
+    assert reference_gain > 2.0 and abs(gain / reference_gain - 1.0) < GAIN_BOUNDS[mode]
     assert _rel_rmse(on, reference_on) < GPU_BOUNDS[mode]
 
 
@@ -247,16 +251,18 @@ def _stored_view(width, height):
     return View(look_at(shot.location, shot.target), perspective(fov, 1.0, 0.1, 100.0), width, height)
 
 
-# Against the stored Cycles image (fit_octaves.TEST_CASE, 32 x 32, 16 bounces, 2 x 1024 samples:
-# 2.7 % noise in the mean), the continuous reference's rel. RMSE (4.5 and 5.3): single scattering
-# 87.5 %, the fitted octaves with build-up 27.0 %, the octaves shipped before them (n 3, a 0.3,
-# b 0.62, c 0.6, no build-up) 32.7 %. Bounds: the octaves within 3 points (the noise) of measured,
-# single scattering at least 0.9 x measured, and the earlier octaves above the bound (so the test
-# tells the two forms apart).
+# Against the stored Cycles image (fit_octaves.TEST_CASE, g 0.4, 32 x 32, 16 bounces, 2 x 1024
+# samples: 2.7 % noise in the mean), the continuous reference's rel. RMSE (4.5 and 5.3): single
+# scattering 87.5 %, the fitted octaves with build-up and view similarity 23.0 %, the build-up
+# octaves shipped before the similarity (c 0.55, no similarity) 27.0 %, the octaves shipped before
+# those (n 3, a 0.3, b 0.62, c 0.6, no build-up) 32.7 %. Bounds: the octaves within 3 points (the
+# noise) of measured, single scattering at least 0.9 x measured, and both earlier forms above the
+# bound (so the test tells the forms apart).
 SINGLE_MEASURED = 0.875
-FITTED_MEASURED = 0.270
+FITTED_MEASURED = 0.230
 FITTED_MARGIN = 0.03
 EARLIER = Octaves(3, 0.3, 0.62, 0.6)
+BUILD_UP_ONLY = Octaves(3, 0.45, 1.0, 0.55, 1.0, 0.96, 0.05)
 
 
 def test_fitted_octaves_against_cycles_with_volume_bounces():
@@ -269,14 +275,14 @@ def test_fitted_octaves_against_cycles_with_volume_bounces():
     error = lambda model: _rel_rmse(render_continuous(particles, fit_octaves.TEST_SHOT.lights(), view,
                                                       octaves=model), truth)
     assert error(None) > SINGLE_MEASURED * 0.9
-    assert error(FITTED) < FITTED_MEASURED + FITTED_MARGIN <= error(EARLIER)
+    assert error(FITTED) < FITTED_MEASURED + FITTED_MARGIN <= min(error(EARLIER), error(BUILD_UP_ONLY))
 
 
 # With the world's sky lights beside the sun (core/sky.py; the gathers' variant with reversed
-# lights and the build-up behind), CASE at 32 x 32, llvmpipe 4.5 and 5.3: energy x 3.28 (VOLUME)
-# and 3.20 (PAPER) where the reference's grows 3.33; rel. RMSE against it 0.046 / 0.239.
-# Bounds: the gain within 10 %, the error 1.2 x measured.
-SKY_BOUNDS = {"VOLUME": 0.055, "PAPER": 0.29}
+# lights and the build-up behind), CASE at 32 x 32, llvmpipe 4.5 and 5.3: energy x 3.55 (VOLUME)
+# and 3.24 (PAPER, no view similarity) where the reference's grows 3.60 (1.3 and 10.2 % apart);
+# rel. RMSE against it 0.047 / 0.245. Bounds: the gain as GAIN_BOUNDS, the error 1.2 x measured.
+SKY_BOUNDS = {"VOLUME": 0.057, "PAPER": 0.294}
 
 
 @pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
@@ -284,5 +290,5 @@ def test_gpu_octaves_with_sky_light_match_the_reference(mode):
     from impostor_clouds.core.sky import sky_lights
     lights = list(LIGHTS) + sky_lights(np.array([0.2, 0.3, 0.5]))
     reference_on, off, on, gain, reference_gain = _octave_images(mode, lights)
-    assert np.all(np.isfinite(on)) and reference_gain > 2.0 and abs(gain / reference_gain - 1.0) < 0.10
+    assert np.all(np.isfinite(on)) and reference_gain > 2.0 and abs(gain / reference_gain - 1.0) < GAIN_BOUNDS[mode]
     assert _rel_rmse(on, reference_on) < SKY_BOUNDS[mode]
