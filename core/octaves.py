@@ -23,6 +23,21 @@ from 21 to 29 % to 12 to 22 % (bench/results/octaves_fit.md); a factor of OD alo
 fetch) reaches 16 to 23 %, a laterally blurred light map (light moving sideways) nothing
 (docs/benchmarks.md "Multiple scattering").
 
+Forward-scattering clouds (g 0.8) seen against the sun came out too dark where the view sees
+deep into them (-17 to -38 % at view optical depth above 3) and too bright in thin parts. The
+delta-Eddington (similarity) view of it: a fraction f = g^2 of each scattering keeps going
+straight, so multiply-scattered light sees the extinction sigma (1 - albedo f). Three such
+scalings of octaves i >= 1, each exactly today's octaves at g = 0 (sparse and dense cannot move):
+the light's optical depth times ``1 - s albedo |g|^m`` (``similarity``), the view's optical depth
+to the point times ``1 - s_v albedo |g|^m`` (``view_similarity``: the octave's light is
+exp(view_gain OD_view) times the single scattering's view transmittance), and the anisotropy
+g' c^(i-1) with g' = g / (1 + |g|) (``similar_phase``). Fitted on the fit clouds with a, b and
+the build-up held (bench/fit_octaves.py), only the view scaling lowers their mean error (27.4 ->
+26.5 %, s_v 0.37, m 2, c 0.55 -> 0.5; the light scaling and the g' phase 27.3 to 27.4 %); the
+held-out forward cloud goes 21.6 -> 16.9 % (bench/results/octaves_fit.md). The VOLUME gather
+has it (volume_integrate_pass.frag.glsl: each octave's own view transmittance); the PAPER gather
+blends its blocks in hardware, so has one view transmittance for all octaves and reads s_v not.
+
 The one model of the CPU reference (``reference_continuous._gather``), the benchmark's fit
 (bench/fit_octaves.py) and, mirrored, the GPU gathers (light_slices.glsl ``octave_transmittance``
 and ``octave_phase``, volume_integrate_pass.frag.glsl ``octave_slice_light``).
