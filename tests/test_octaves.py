@@ -83,7 +83,9 @@ def test_similarity_is_todays_octaves_at_g0(isotropic):
 
 def test_similarity_adds_light_within_the_unshadowed_bound():
     """At g > 0 the similarity lowers octaves i >= 1's extinction: more light than without it,
-    growing with s, and never more than the same octaves with no extinction and no build-up."""
+    growing with s, never more than the same octaves with no light extinction and no build-up,
+    and those (with the fitted view similarity) at most 1 / (1 - view gain) times the same
+    without the view similarity: below the albedo bound's unshadowed light by that factor."""
     particles = expand_particles(configs.cloud_blocks(replace(CASE, anisotropy=0.8)))
     view = view_of("PERSP", size=24, eye=(0.0, -6.0, 0.5))
     model = replace(FITTED, similarity=0.5, similarity_power=2)
@@ -93,6 +95,14 @@ def test_similarity_adds_light_within_the_unshadowed_bound():
     assert np.all(half >= without * (1 - 1e-6)) and half.sum() > 1.01 * without.sum()
     assert np.all(full >= half * (1 - 1e-6)) and full.sum() > half.sum()
     assert np.all(full <= unshadowed * (1 + 1e-5) + 1e-7)
+    # The view similarity: octave i >= 1's view extinction falls to (1 - u), so per pixel its
+    # unshadowed light is int_0^T e^-(1 - u) tau d tau <= (1 - e^-T) / (1 - u), at most 1 / (1 - u)
+    # times the same octaves' without it (quadrature: 1e-3).
+    u = float(model.view_gain(0.8, CASE.albedo))
+    single = rgb(SINGLE)
+    no_view = rgb(replace(model, extinction=1e-12, build_up=0.0, similarity=0.0, view_similarity=0.0))
+    assert 0.15 < u < 0.3 and (unshadowed - single).sum() > (1.05 * (no_view - single)).sum()
+    assert np.all(unshadowed - single <= (no_view - single) / (1.0 - u) * (1 + 1e-3) + 1e-7)
 
 
 def test_optical_depth_behind_completes_the_light_column():
