@@ -13,8 +13,9 @@
  * behind the point (OCTAVES_BEHIND, the fitted octaves) 1 more fetch per froxel boundary and
  * light, the column total there (about 2.75 per boundary at one sun). The octaves' similarity
  * scaling (octaves.glsl octave_similarity, from the pixel's od-weighted g and albedo) fetches
- * nothing: the material texel is read before the froxel loop instead of after it (1 pow-free
- * factor per light slot per pixel). The sky's delta-Eddington split (core/sky.py)
+ * nothing: the material texel is read before the froxel loop instead of after it (2 factors
+ * per light slot per pixel); its view similarity (octave_view_gain) adds one exp per froxel and
+ * light where the gain is not 0 (viewed_transmittance), no fetch. The sky's delta-Eddington split (core/sky.py)
  * fetches nothing: its forward delta is a function of the ray's total optical depth, and the
  * scene depth it needs (is the world behind?) is the occlusion's fetch. */
 
