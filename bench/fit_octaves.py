@@ -340,7 +340,8 @@ def gpu_rows(bench, cases, cycles, rounds=6, frames=3):
 
 def gpu_markdown(rows, renderer):
     lines = ["# The fitted octaves on the GPU gathers", "",
-             f"core/octaves.FITTED = {octaves.FITTED}; {renderer}; QUICK render settings. Rel. RMSE against "
+             f"VOLUME: core/octaves.FITTED = {octaves.FITTED}; PAPER (no per-octave view transmittance): "
+             f"FITTED_WITHOUT_VIEW = {octaves.FITTED_WITHOUT_VIEW}; {renderer}; QUICK render settings. Rel. RMSE against "
              f"Cycles with {BOUNCES} bounces at {HELD_OUT_SHOT.width} x {HELD_OUT_SHOT.height}; frame and "
              f"gather-pass ms at {TIMING_SIZE} x {TIMING_SIZE} (median rounds) and the median of the rounds' "
              "octaves / single ratios.", "",
@@ -371,8 +372,8 @@ def main(argv=None):
     parser.add_argument("--no-gpu", action="store_true", help="skip the GPU images and timings")
     parser.add_argument("--gpu-only", action="store_true", help="only the GPU images and timings (no fit)")
     parser.add_argument("--shipped-build-up", action="store_true",
-                        help="take the build-up form's constants from core/octaves.FITTED (its grid search "
-                             "reproduces them) and fit only the similarity on top")
+                        help="take the build-up form's constants from core/octaves.FITTED_WITHOUT_VIEW (its "
+                             "grid search reproduces them) and fit only the similarity on top")
     args = parser.parse_args(argv)
     ensure_gpu()
     bench = Bench(configs.QUICK, args.output, args.work)
@@ -390,8 +391,7 @@ def main(argv=None):
         bench.log(f"reference samples lit: {sum(len(f.per_light[0][0]) for f in fits + held):,} "
                   f"in {time.perf_counter() - start:.0f} s")
         plain = grid_search(fits, bench.log, build_ups=BUILD_UPS[:1])
-        build_up = (replace(octaves.FITTED, similarity=0.0, similarity_power=2, similar_phase=False)
-                    if args.shipped_build_up else grid_search(fits, bench.log))
+        build_up = octaves.FITTED_WITHOUT_VIEW if args.shipped_build_up else grid_search(fits, bench.log)
         forms = similarity_search(fits, build_up, bench.log)
         candidates = {name: (found, error, [fit.rel_rmse(found) for fit in held])
                       for name, (error, found) in forms.items()}
@@ -401,6 +401,8 @@ def main(argv=None):
             model = build_up
         if model != octaves.FITTED:
             bench.log(f"the fit {model} is not core/octaves.FITTED {octaves.FITTED}: update FITTED")
+        if not args.shipped_build_up and build_up != octaves.FITTED_WITHOUT_VIEW:
+            bench.log(f"the build-up form {build_up} is not core/octaves.FITTED_WITHOUT_VIEW: update it")
         rows = error_rows("fit", fits, fit_truth, model, SAMPLES, plain, build_up) + error_rows(
             "held-out", held, held_truth, model, HELD_OUT_SAMPLES, plain, build_up)
         header = machine_header("octaves", bench.cycles_blender) + [f"octaves fitted: {model}"]

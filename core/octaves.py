@@ -36,7 +36,8 @@ the build-up held (bench/fit_octaves.py), only the view scaling lowers their mea
 26.5 %, s_v 0.37, m 2, c 0.55 -> 0.5; the light scaling and the g' phase 27.3 to 27.4 %); the
 held-out forward cloud goes 21.6 -> 16.9 % (bench/results/octaves_fit.md). The VOLUME gather
 has it (volume_integrate_pass.frag.glsl: each octave's own view transmittance); the PAPER gather
-blends its blocks in hardware, so has one view transmittance for all octaves and reads s_v not.
+blends its blocks in hardware, so has one view transmittance for all octaves: it takes the form
+fitted without the view similarity (FITTED_WITHOUT_VIEW, octaves_for).
 
 The one model of the CPU reference (``reference_continuous._gather``), the benchmark's fit
 (bench/fit_octaves.py) and, mirrored, the GPU gathers (light_slices.glsl ``octave_transmittance``
@@ -139,16 +140,25 @@ class Octaves:
 FITTED = Octaves(count=3, extinction=0.45, energy=1.0, anisotropy=0.5, build_up=1.0, build_up_light=0.96,
                  build_up_behind=0.05, view_similarity=0.37)
 
+# The same form without the view similarity, fitted the same way (bench/fit_octaves.py's
+# build-up form): what the PAPER gather takes, which has one view transmittance for all octaves
+# (its blocks blend in hardware). Its c (0.55) is the one fitted without the view similarity;
+# PAPER with FITTED's c 0.5 and no view similarity is 23.5 % from Cycles on the forward cloud
+# against 20.5 % with this (docs/benchmarks.md "Multiple scattering").
+FITTED_WITHOUT_VIEW = Octaves(count=3, extinction=0.45, energy=1.0, anisotropy=0.55, build_up=1.0,
+                              build_up_light=0.96, build_up_behind=0.05)
+
 # Single scattering: what the switch off means (one octave, today's image).
 SINGLE = Octaves(count=1, extinction=1.0, energy=1.0, anisotropy=1.0)
 
 
 def octaves_for(settings):
-    """The Octaves a RenderSettings/SceneSettings asks for: FITTED with its octave count when
-    ``multiple_scattering`` is on, else SINGLE."""
+    """The Octaves a RenderSettings/SceneSettings asks for: FITTED (FITTED_WITHOUT_VIEW for the
+    PAPER gather) with its octave count when ``multiple_scattering`` is on, else SINGLE."""
     if not getattr(settings, "multiple_scattering", False):
         return SINGLE
-    return replace(FITTED, count=int(getattr(settings, "scattering_octaves", FITTED.count))).validated()
+    fitted = FITTED_WITHOUT_VIEW if getattr(settings, "gather_mode", "VOLUME") == "PAPER" else FITTED
+    return replace(fitted, count=int(getattr(settings, "scattering_octaves", fitted.count))).validated()
 
 
 def octave_scattering(cos_theta, g, optical_depth, octaves, albedo, behind=0.0, view_depth=0.0):

@@ -12,7 +12,8 @@ import pytest
 
 from impostor_clouds.bench import configs, fit_octaves
 from impostor_clouds.core.model import CloudError, RenderSettings, SceneSettings, View
-from impostor_clouds.core.octaves import FITTED, MAX_OCTAVES, SINGLE, Octaves, energy_bound, octaves_for
+from impostor_clouds.core.octaves import (FITTED, FITTED_WITHOUT_VIEW, MAX_OCTAVES, SINGLE, Octaves, energy_bound,
+                                          octaves_for)
 from impostor_clouds.core.particles import expand_particles
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
@@ -138,6 +139,9 @@ def test_octave_constants_are_checked():
             SceneSettings(scattering_octaves=count).validated()
     assert octaves_for(RenderSettings()) is SINGLE
     assert octaves_for(RenderSettings(multiple_scattering=True, scattering_octaves=2)) == replace(FITTED, count=2)
+    assert FITTED_WITHOUT_VIEW.validated() is FITTED_WITHOUT_VIEW and FITTED_WITHOUT_VIEW.view_similarity == 0.0
+    assert octaves_for(RenderSettings(gather_mode="PAPER", multiple_scattering=True)) == FITTED_WITHOUT_VIEW
+    assert octaves_for(RenderSettings(gather_mode="PAPER")) is SINGLE
 
 
 def test_octaves_off_is_single_scattering(isotropic):
@@ -173,6 +177,7 @@ def test_gpu_similarity_is_todays_octaves_at_g0(monkeypatch):
             images = []
             for model in (_without_similarity(FITTED), FITTED, strong):
                 monkeypatch.setattr(octave_module, "FITTED", model)
+                monkeypatch.setattr(octave_module, "FITTED_WITHOUT_VIEW", model)
                 images.append(renderer.render(blocks, LIGHTS, view, settings).image)
             assert images[0][..., :3].max() > 0.0
             assert np.array_equal(images[0], images[1]) and np.array_equal(images[0], images[2])
@@ -205,6 +210,7 @@ def test_gpu_similarity_gain_matches_the_reference(form, mode, monkeypatch):
     try:
         for model in (base, strong):
             monkeypatch.setattr(octave_module, "FITTED", model)
+            monkeypatch.setattr(octave_module, "FITTED_WITHOUT_VIEW", model)
             settings = RenderSettings(gather_mode=mode, multiple_scattering=True)
             sums.append(renderer.render(blocks, LIGHTS, view, settings).image[..., :3].astype(np.float64).sum())
             reference.append(render_continuous(particles, LIGHTS, view, octaves=model)[..., :3].sum())
@@ -214,14 +220,14 @@ def test_gpu_similarity_gain_matches_the_reference(form, mode, monkeypatch):
     assert reference_gain > 1.05 and abs(gain / reference_gain - 1.0) < SIMILARITY_GAIN_BOUNDS[(form, mode)]
 
 
-# GPU against the CPU reference, both with the fitted octaves (with the build-up: the gathers'
-# OCTAVES_BEHIND variant; with the view similarity, which only VOLUME has), on CASE at 32 x 32
-# (llvmpipe, 4.5 and 5.3): the octaves multiply the energy by 4.05 (VOLUME) and 3.79 (PAPER)
-# where the reference's grows 4.12 (1.7 and 7.8 % apart: PAPER lacks the view similarity); rel.
-# RMSE against the reference 0.045 / 0.269. Bounds: the gain within 10 % (VOLUME) and 15 %
-# (PAPER), the error 1.2 x measured.
-GAIN_BOUNDS = {"VOLUME": 0.10, "PAPER": 0.15}
-GPU_BOUNDS = {"VOLUME": 0.054, "PAPER": 0.323}
+# GPU against the CPU reference, both with the gather's fitted octaves (octaves_for: VOLUME
+# FITTED, with the view similarity; PAPER FITTED_WITHOUT_VIEW; with the build-up: the gathers'
+# OCTAVES_BEHIND variant), on CASE at 32 x 32 (llvmpipe, 4.5 and 5.3): the octaves multiply the
+# energy by 4.05 (VOLUME) and 3.67 (PAPER) where the reference's grows 4.12 and 3.85 (1.7 and
+# 4.4 % apart); rel. RMSE against the reference 0.045 / 0.261. Bounds: the gain within 10 %,
+# the error 1.2 x measured.
+GAIN_BOUNDS = {"VOLUME": 0.10, "PAPER": 0.10}
+GPU_BOUNDS = {"VOLUME": 0.054, "PAPER": 0.315}
 
 
 def _octave_images(mode, lights):
@@ -231,7 +237,9 @@ def _octave_images(mode, lights):
     particles = expand_particles(blocks)
     view = view_of("PERSP", size=32, eye=(0.0, -6.0, 0.5))
     reference_off = render_continuous(particles, lights, view)
-    reference_on = render_continuous(particles, lights, view, octaves=FITTED)
+    # Each gather's own octaves (core/octaves.octaves_for: PAPER takes FITTED_WITHOUT_VIEW).
+    reference_on = render_continuous(particles, lights, view, octaves=octaves_for(
+        RenderSettings(gather_mode=mode, multiple_scattering=True)))
     renderer = CloudRenderer()
     try:
         off = renderer.render(blocks, lights, view, RenderSettings(gather_mode=mode)).image
@@ -290,9 +298,9 @@ def test_fitted_octaves_against_cycles_with_volume_bounces():
 
 # With the world's sky lights beside the sun (core/sky.py; the gathers' variant with reversed
 # lights and the build-up behind), CASE at 32 x 32, llvmpipe 4.5 and 5.3: energy x 3.55 (VOLUME)
-# and 3.24 (PAPER, no view similarity) where the reference's grows 3.60 (1.3 and 10.2 % apart);
-# rel. RMSE against it 0.047 / 0.245. Bounds: the gain as GAIN_BOUNDS, the error 1.2 x measured.
-SKY_BOUNDS = {"VOLUME": 0.057, "PAPER": 0.294}
+# and 3.20 (PAPER) where the reference's grows 3.60 and 3.48 (1.3 and 8.2 % apart); rel. RMSE
+# against it 0.047 / 0.247. Bounds: the gain as GAIN_BOUNDS, the error 1.2 x measured.
+SKY_BOUNDS = {"VOLUME": 0.057, "PAPER": 0.296}
 
 
 @pytest.mark.parametrize("mode", ["VOLUME", "PAPER"])
