@@ -129,8 +129,8 @@ vec3 light_colour(Block block, int light, bool reversed, vec3 ray, vec3 points[G
   Profile own = light_profile(block, light, median_point);
   /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light. */
   float g = block.anisotropy * P.lights[5 * light + 4].w;
-  /* Per octave (octaves.glsl), the mean over the samples of the light's transmittance. */
   float similarity = octave_similarity(g, block.albedo);
+  /* Per octave (octaves.glsl), the mean over the samples of the light's transmittance. */
   vec4 transmittance = vec4(0.0);
   for (int i = 0; i < samples; i++) {
     float od = sided_direct_optical_depth(block, light, reversed, slice_point(block, light, points[i], own), own);
