@@ -40,8 +40,9 @@ blends its blocks in hardware, so has one view transmittance for all octaves: it
 fitted without the view similarity (FITTED_WITHOUT_VIEW, octaves_for).
 
 The one model of the CPU reference (``reference_continuous._gather``), the benchmark's fit
-(bench/fit_octaves.py) and, mirrored, the GPU gathers (light_slices.glsl ``octave_transmittance``
-and ``octave_phase``, volume_integrate_pass.frag.glsl ``octave_slice_light``).
+(bench/fit_octaves.py) and, mirrored, the GPU gathers (octaves.glsl ``octave_transmittance``,
+``octave_phase``, ``octave_similarity`` and ``octave_view_gain``, volume_integrate_pass.frag.glsl
+``octave_slice_light`` and ``viewed_transmittance``).
 """
 
 from dataclasses import dataclass, replace
