@@ -11,7 +11,11 @@
  * Multiple scattering (n octaves) fetches nothing more: n slice_light integrals of the same
  * looked-up optical depths per froxel and light (2n - 1 with the build-up), and with the build-up
  * behind the point (OCTAVES_BEHIND, the fitted octaves) 1 more fetch per froxel boundary and
- * light, the column total there (about 2.75 per boundary at one sun). The sky's delta-Eddington split (core/sky.py)
+ * light, the column total there (about 2.75 per boundary at one sun). The octaves' similarity
+ * scaling (octaves.glsl octave_similarity, from the pixel's od-weighted g and albedo) fetches
+ * nothing: the material texel is read before the froxel loop instead of after it (2 factors
+ * per light slot per pixel); its view similarity (octave_view_gain) adds one exp per froxel and
+ * light where the gain is not 0 (viewed_transmittance), no fetch. The sky's delta-Eddington split (core/sky.py)
  * fetches nothing: its forward delta is a function of the ray's total optical depth, and the
  * scene depth it needs (is the world behind?) is the occlusion's fetch. */
 
@@ -56,20 +60,23 @@ float reversed_light_optical_depth(int light, vec3 point, float partner_od)
 }
 #endif
 
-/* int_0^1 od e^(-od s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
+/* int_0^1 od e^(-view s) e^-(a + (b - a) s) ds: a uniform slice of view optical depth od whose
  * light optical depth runs linearly from a to b (core/volume_emulation.py), written as
- * od (e^-a - e^-(od + b)) / (od + b - a) so that neither exponential overflows. */
-float slice_light(float od, float a, float b)
+ * od (e^-a - e^-(view + b)) / (view + b - a) so that neither exponential overflows. `view` is the
+ * view's optical depth through the slice the light attenuates by: od for single scattering,
+ * od (1 - view gain) for octaves i >= 1 with the view similarity (octaves.glsl octave_view_gain). */
+float slice_light(float od, float view, float a, float b)
 {
-  float rate = od + b - a;
-  return (abs(rate) < 1e-4) ? od * exp(-a) * (1.0 - 0.5 * rate) : od * (exp(-a) - exp(-(od + b))) / rate;
+  float rate = view + b - a;
+  return (abs(rate) < 1e-4) ? od * exp(-a) * (1.0 - 0.5 * rate) : od * (exp(-a) - exp(-(view + b))) / rate;
 }
 
-/* The octaves of slice_light: octave i sees the light's optical depth scaled by a^i
- * (octaves.glsl octave_transmittance), 0 beyond the octave count; from octave 1 times the build-up
+/* The octaves of slice_light: octave i sees the light's optical depth scaled by a^i, from
+ * octave 1 times `similarity` (octaves.glsl octave_transmittance, octave_similarity), 0 beyond
+ * the octave count; from octave 1 times the build-up
  * 1 - p exp(-(k_l od + k_b (total - od))) = a difference of two slice_light integrals, `total` the
  * light column's optical depth at the slice's far end (0 without OCTAVES_BEHIND, k_b then 0). */
-vec4 octave_slice_light(float od, float a, float b, float total)
+vec4 octave_slice_light(float od, float a, float b, float total, float similarity, float view)
 {
   vec4 lit = vec4(0.0);
   float extinction = 1.0;
@@ -80,9 +87,11 @@ vec4 octave_slice_light(float od, float a, float b, float total)
     if (float(i) >= P.octaves.model.x) {
       break;
     }
-    lit[i] = slice_light(od, extinction * a, extinction * b);
+    float e = (i == 0) ? extinction : extinction * similarity;
+    float v = (i == 0) ? od : view;
+    lit[i] = slice_light(od, v, e * a, e * b);
     if (i > 0 && built > 0.0) {
-      lit[i] -= built * slice_light(od, (extinction + rate) * a, (extinction + rate) * b);
+      lit[i] -= built * slice_light(od, v, (e + rate) * a, (e + rate) * b);
     }
     extinction *= P.octaves.model.y;
   }
@@ -125,6 +134,20 @@ float octave_column(int light, vec3 point)
 #endif
 }
 
+/* The view transmittance per octave in front of a froxel: the running product for octave 0 (and
+ * for all at view gain 0, bit for bit); exp(-(1 - gain) view_od) for octaves i >= 1. */
+vec4 viewed_transmittance(float transmittance, float view_od, float gain)
+{
+  return (gain > 0.0) ? vec4(transmittance, vec3(exp(-(1.0 - gain) * view_od))) : vec4(transmittance);
+}
+
+/* The g light slot `light` sees: a split sky light's g', times record 4's w, 1 for a sun and
+ * the sky's anisotropy scale for a sky light (core/sky.py). */
+float light_g(int light, float g, float split_g)
+{
+  return ((P.light_sides[light].z > 0.5) ? split_g : g) * P.lights[5 * light + 4].w;
+}
+
 void main()
 {
   ivec2 pixel = ivec2(gl_FragCoord.xy);
@@ -155,6 +178,21 @@ void main()
     discard;
   }
   int plain = int(P.light_order.x), reversed = int(P.light_order.y);
+  vec4 material = texelFetch(material, pixel, 0);
+  float weight = (total > 0.0) ? 1.0 / total : 0.0;
+  vec3 albedo = material.rgb * weight;
+  float g = clamp(material.a * weight, -0.999, 0.999);
+  /* The sky's delta-Eddington split (core/sky.py): a split light (light_sides z 1) takes 1 - f of
+   * its light with g' = g / (1 + g); f = g^2 goes to the forward delta below (0 for g <= 0). */
+  float forward_f = (g > 0.0) ? g * g : 0.0;
+  float split_g = (g > 0.0) ? g / (1.0 + g) : g;
+  float similar[MAX_LIGHTS];    /* per light slot, the octaves' similarity factor (octaves.glsl) */
+  float view_gain[MAX_LIGHTS];  /* per light slot, the octaves' view gain (octaves.glsl) */
+  for (int light = 0; light < MAX_LIGHTS; light++) {
+    similar[light] = octave_similarity(light_g(light, g, split_g), albedo);
+    view_gain[light] = octave_view_gain(light_g(light, g, split_g), albedo);
+  }
+  float view_od = 0.0;          /* the view's optical depth in front of the froxel */
   vec4 lit[MAX_LIGHTS];      /* per light slot, one value per octave */
   float at_end[MAX_LIGHTS];     /* the light's optical depth at the last boundary looked up */
   /* Boundary depths by a running product (one pow per pixel, not one per slice). */
@@ -192,8 +230,9 @@ void main()
           }
           float a = at_end[light];
           at_end[light] = light_optical_depth(light, origin + t_lit * ray);
-          lit[light] += transmittance * octave_slice_light(od, a, at_end[light],
-                                                           octave_column(light, origin + t_lit * ray));
+          lit[light] += viewed_transmittance(transmittance, view_od, view_gain[light])
+                        * octave_slice_light(od, a, at_end[light], octave_column(light, origin + t_lit * ray),
+                                             similar[light], od * (1.0 - view_gain[light]));
         }
 #ifdef REVERSED_LIGHTS
         for (int r = 0; r < MAX_LIGHTS / 2; r++) {
@@ -203,30 +242,23 @@ void main()
           int light = reversed_slot(r);
           float a = at_end[light];
           at_end[light] = reversed_light_optical_depth(light, origin + t_lit * ray, at_end[light_partner(light)]);
-          lit[light] += transmittance * octave_slice_light(od, a, at_end[light],
-                                                           octave_column(light, origin + t_lit * ray));
+          lit[light] += viewed_transmittance(transmittance, view_od, view_gain[light])
+                        * octave_slice_light(od, a, at_end[light], octave_column(light, origin + t_lit * ray),
+                                             similar[light], od * (1.0 - view_gain[light]));
         }
 #endif
       }
       transmittance *= exp(-od);
+      view_od += od;
       t_a = t_b;
     }
   }
-  vec4 material = texelFetch(material, pixel, 0);
-  float weight = (total > 0.0) ? 1.0 / total : 0.0;
   vec3 colour = vec3(0.0);
-  vec3 albedo = material.rgb * weight;
-  float g = clamp(material.a * weight, -0.999, 0.999);
-  /* The sky's delta-Eddington split (core/sky.py): a split light (light_sides z 1) takes 1 - f of
-   * its light with g' = g / (1 + g); f = g^2 goes to the forward delta below (0 for g <= 0). */
-  float forward_f = (g > 0.0) ? g * g : 0.0;
-  float split_g = (g > 0.0) ? g / (1.0 + g) : g;
   for (int light = 0; light < plain; light++) {
-    /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light (core/sky.py). */
     bool split = P.light_sides[light].z > 0.5;
     colour += (split ? 1.0 - forward_f : 1.0)
             * octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, false), -ray),
-                           (split ? split_g : g) * P.lights[5 * light + 4].w, albedo, lit[light]);
+                           light_g(light, g, split_g), albedo, lit[light]);
   }
 #ifdef REVERSED_LIGHTS
   for (int r = 0; r < reversed; r++) {
@@ -234,7 +266,7 @@ void main()
     bool split = P.light_sides[light].z > 0.5;
     colour += (split ? 1.0 - forward_f : 1.0)
             * octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, true), -ray),
-                           (split ? split_g : g) * P.lights[5 * light + 4].w, albedo, lit[light]);
+                           light_g(light, g, split_g), albedo, lit[light]);
   }
 #endif
   /* The forward delta: W f albedo x the ray's transport (albedo: the factor below). Where a
