@@ -122,7 +122,7 @@ def _shader():
 def _tile_particles(prototypes, frames, extents):
     """InstanceData of every (tile, particle) pair in tile order: [u, v, d, radius] (the local
     particle in the tile's impostor axes), [density, smooth, tile, E]. One draw then covers every
-    tile (per-tile draws cost about 0.3 ms each of Python and driver time on llvmpipe)."""
+    tile: about 10 % faster than a draw per tile on llvmpipe (docs/architecture.md "Impostors")."""
     records = []
     for d_index in range(frames.shape[0]):
         for p_index, prototype in enumerate(prototypes):
