@@ -60,7 +60,7 @@ def light_optical_thickness(blocks, direction):
 
 def automatic_slices(blocks, directions):
     """Slices meeting SLICE_ERROR_TARGET for the thickest of the lights ``directions`` (D, 3):
-    ``5.8 tau^0.37`` rounded up to a multiple of 4, from 4 to 64."""
+    ``5.8 tau^0.37`` rounded up to a multiple of 4, from MIN_SLICES (8) to 64."""
     thickness = max((light_optical_thickness(blocks, d) for d in np.asarray(directions, dtype=float).reshape(-1, 3)),
                     default=0.0)
     slices = _COEFFICIENT * thickness ** _EXPONENT
