@@ -19,7 +19,7 @@ from ..core.particles import translated_view
 from ..core.rays import camera_rays, ray_t_from_view_depth, view_projection
 from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS
 from .scene_depth_pass import EMPTY_DEPTH
-from .textures import float_texture, quad_batch, read_texture, shader_source, uniform_block
+from .textures import float_texture, full_screen_shader, quad_batch, read_texture, uniform_block
 from .volume_integrate_pass import light_records
 
 SUNS_PER_DRAW = 4
@@ -38,21 +38,16 @@ struct ShadowParams {{
 """
 
 
-def _shader():
-    interface = gpu.types.GPUStageInterfaceInfo("shadow_interface")
-    interface.smooth("VEC2", "unused_uv")
-    info = gpu.types.GPUShaderCreateInfo()
+def _setup(info):
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "ShadowParams", "P")
     info.sampler(0, "FLOAT_2D", "scene_depth")
     info.sampler(1, "FLOAT_2D", "light_banks")
-    info.vertex_in(0, "VEC2", "corner")
-    info.vertex_out(interface)
-    info.fragment_out(0, "VEC4", "shadow_out")
-    info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
-    info.fragment_source(shader_source("atlas.glsl", "block_ray.glsl", "light_slices.glsl",
-                                       "shadow_pass.frag.glsl"))
-    return gpu.shader.create_from_info(info)
+
+
+def _shader():
+    return full_screen_shader("shadow", "shadow_out", ("atlas.glsl", "block_ray.glsl", "light_slices.glsl",
+                                                       "shadow_pass.frag.glsl"), _setup)
 
 
 def surface_points(depth, view):

@@ -23,6 +23,22 @@ def shader_source(*filenames):
     return "\n".join((_HERE / name).read_text() for name in filenames)
 
 
+def full_screen_shader(name, output, fragment_sources, setup):
+    """The shader of a full-screen pass (quad_batch's corners drawn as they are, ``unused_uv``
+    their position): ``setup(info)`` adds the pass's own typedefs, uniforms, samplers and
+    defines; one VEC4 output ``output``; the fragment stage the GLSL files ``fragment_sources``."""
+    interface = gpu.types.GPUStageInterfaceInfo(f"{name}_interface")
+    interface.smooth("VEC2", "unused_uv")
+    info = gpu.types.GPUShaderCreateInfo()
+    setup(info)
+    info.vertex_in(0, "VEC2", "corner")
+    info.vertex_out(interface)
+    info.fragment_out(0, "VEC4", output)
+    info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
+    info.fragment_source(shader_source(*fragment_sources))
+    return gpu.shader.create_from_info(info)
+
+
 def quad_batch(shader):
     """The quad with ``corner`` attributes (-1, -1) to (1, 1) as a TRI_STRIP batch of ``shader``
     (instanced once per block or particle by the passes)."""

@@ -22,7 +22,7 @@ from ..core.sky import forward_radiance
 from .gather_pass import _LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights, lights_variant
 from .light_pass import light_sides, light_slots
 from .scene_depth_pass import EMPTY_DEPTH
-from .textures import float_texture, quad_batch, shader_source, uniform_block, vec4
+from .textures import float_texture, full_screen_shader, quad_batch, uniform_block, vec4
 from .volume_pass import MAX_VOLUME_SLICES
 
 
@@ -42,9 +42,14 @@ struct IntegrateParams {{
 
 def _shader(reversed_lights=False, octaves_behind=False):
     """The pass's shader (the arguments: gather_pass.define_lights)."""
-    interface = gpu.types.GPUStageInterfaceInfo("volume_integrate_interface")
-    interface.smooth("VEC2", "unused_uv")
-    info = gpu.types.GPUShaderCreateInfo()
+    def setup(info):
+        _setup(info, reversed_lights, octaves_behind)
+    return full_screen_shader("volume_integrate", "volume_out", (
+        "atlas.glsl", "block_ray.glsl", "light_slices.glsl", "light_sides.glsl", "octaves.glsl", "opacity.glsl",
+        "volume_integrate_pass.frag.glsl"), setup)
+
+
+def _setup(info, reversed_lights, octaves_behind):
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "IntegrateParams", "P")
     define_lights(info, reversed_lights, octaves_behind)
@@ -54,28 +59,17 @@ def _shader(reversed_lights=False, octaves_behind=False):
     samplers += ["light_banks"]
     for slot, name in enumerate(samplers):
         info.sampler(slot, "FLOAT_2D", name)
-    info.vertex_in(0, "VEC2", "corner")
-    info.vertex_out(interface)
-    info.fragment_out(0, "VEC4", "volume_out")
-    info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
-    info.fragment_source(shader_source("atlas.glsl", "block_ray.glsl", "light_slices.glsl", "light_sides.glsl",
-                                       "octaves.glsl", "opacity.glsl", "volume_integrate_pass.frag.glsl"))
-    return gpu.shader.create_from_info(info)
 
 
-def _upsample_shader():
-    interface = gpu.types.GPUStageInterfaceInfo("volume_upsample_interface")
-    interface.smooth("VEC2", "unused_uv")
-    info = gpu.types.GPUShaderCreateInfo()
+def _upsample_setup(info):
     info.push_constant("VEC4", "upsample")
     info.sampler(0, "FLOAT_2D", "grid_image")
     info.sampler(1, "FLOAT_2D", "optical_depth")
-    info.vertex_in(0, "VEC2", "corner")
-    info.vertex_out(interface)
-    info.fragment_out(0, "VEC4", "upsampled")
-    info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
-    info.fragment_source(shader_source("opacity.glsl", "volume_upsample.frag.glsl"))
-    return gpu.shader.create_from_info(info)
+
+
+def _upsample_shader():
+    return full_screen_shader("volume_upsample", "upsampled", ("opacity.glsl", "volume_upsample.frag.glsl"),
+                              _upsample_setup)
 
 
 def light_records(maps, light_slices):

@@ -26,7 +26,7 @@ from ..core.supersample import MAX_SUBPIXELS
 from .gather_pass import BLOCK_TEXELS, block_gather_data, near_depth
 from .impostor_pass import DEPTH_SLICES
 from .light_pass import MAX_COLOR_SLOTS
-from .textures import float_texture, quad_batch, shader_source, uniform_block
+from .textures import float_texture, full_screen_shader, quad_batch, shader_source, uniform_block
 
 # Camera-depth slices K. CPU emulation (bench/volume_design.py, docs/accuracy.md): on the
 # 8000-particle cloud at 64x64, exponential spacing over the cloud's depth range with the light
@@ -194,23 +194,18 @@ def _shader(ray_parts, slices, first, count):
     return gpu.shader.create_from_info(info)
 
 
-def _opaque_shader():
-    """The full-screen pass that marks the opaque pixels before the full-resolution draw."""
-    interface = gpu.types.GPUStageInterfaceInfo("volume_opaque_interface")
-    interface.smooth("VEC2", "unused_uv")
-    info = gpu.types.GPUShaderCreateInfo()
+def _opaque_setup(info):
     info.push_constant("FLOAT", "grid_scale")
     info.push_constant("FLOAT", "froxel_far")
     info.push_constant("FLOAT", "cut_by_scene")   # 1: occlusion on (an INT push constant beside a FLOAT read wrong here)
     info.sampler(0, "FLOAT_2D", "grid_total")
     info.sampler(1, "FLOAT_2D", "scene_depth")
-    info.vertex_in(0, "VEC2", "corner")
-    info.vertex_out(interface)
-    info.fragment_out(0, "VEC4", "opaque_od")
     info.depth_write("ANY")
-    info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
-    info.fragment_source(shader_source("volume_opaque.frag.glsl"))
-    return gpu.shader.create_from_info(info)
+
+
+def _opaque_shader():
+    """The full-screen pass that marks the opaque pixels before the full-resolution draw."""
+    return full_screen_shader("volume_opaque", "opaque_od", ("volume_opaque.frag.glsl",), _opaque_setup)
 
 
 class VolumePass:
