@@ -67,9 +67,8 @@ class Froxels:
     of ``grid`` size), ``slices`` K, ``near``/``far`` the view depths of the first and last slice
     boundaries (boundary k at near (far / near)^(k / K)); ``empty`` when no block lies in front of
     the camera; ``grid_scale`` image pixels per grid texel along each axis; ``optical_depth``
-    (grid_scale > 1) the R32F full-resolution total optical depth, for alpha at full resolution,
-    and ``total`` the grid's R32F total optical depth (or None), by which that draw skips the
-    pixels that are opaque anyway (opacity.glsl ``opaque_from_grid``)."""
+    (grid_scale > 1) the R32F full-resolution total optical depth, for alpha at full resolution
+    (where the grid shows a pixel opaque, the grid's: VolumePass._mark_opaque)."""
 
     textures: list
     slices: int
@@ -79,7 +78,6 @@ class Froxels:
     grid_scale: int = 1
     grid: tuple = (1, 1)
     optical_depth: object = None
-    total: object = None
 
     @property
     def groups(self):
@@ -162,7 +160,7 @@ struct VolumeParams {
   vec4 viewport;           /* width, height, slices K, first target of this draw */
   vec4 froxels;            /* near, far, image pixels per grid texel, occlusion on */
   ivec4 counts;            /* per-row counts: blocks, camera frames; targets (K/4 + 1) */
-  ivec4 layers;            /* depth slice layer stride of the camera impostors, the grid's scale */
+  ivec4 layers;            /* depth slice layer stride of the camera impostors */
   vec4 camera_atlas;
 };
 """
@@ -272,7 +270,7 @@ class VolumePass:
         grid = grid_size(width, height, scale)
         froxels = Froxels(textures=self._targets, slices=self.slices, near=near, far=max(far, near * (1 + 1e-6)),
                           empty=not far > near, grid_scale=scale, grid=grid,
-                          optical_depth=self._optical_depth, total=self._total)
+                          optical_depth=self._optical_depth)
         block_data, count, full_screen = block_gather_data(blocks, camera_impostors.extents, view,
                                                            camera_impostors.directions, False)
         for framebuffer in self._framebuffers:
@@ -297,7 +295,7 @@ class VolumePass:
                 (size[0], size[1], self.slices, first),
                 (froxels.near, froxels.far, texel, float(scene_depth is not None)),
                 np.array([block_data.per_row, camera_frames.per_row, len(self._targets), 0], dtype=np.int32),
-                np.array([camera_impostors.layer_stride, scale, 0, 0], dtype=np.int32),
+                np.array([camera_impostors.layer_stride, 0, 0, 0], dtype=np.int32),
                 camera_impostors.atlas.glsl())
             textures = (block_data.texture, camera_frames.texture, camera_impostors.texture,
                         scene_depth if scene_depth is not None else self._placeholder)
