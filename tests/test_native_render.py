@@ -7,7 +7,6 @@ import math
 import os
 import subprocess
 import sys
-import tempfile
 
 import bpy
 import numpy as np
@@ -48,12 +47,15 @@ def _save_scene(path, engine, native=True):
     return str(path)
 
 
-def _blender(blend, code):
-    """A fresh process with the add-on enabled, the .blend opened, then ``code`` (a render call)."""
+def _blender(blend, code, temp=None):
+    """A fresh process with the add-on enabled, the .blend opened, then ``code`` (a render call);
+    ``temp`` its temporary folder (TMPDIR), else the inherited one."""
     program = (f"import sys, os; sys.path.insert(0, {PKGROOT!r}); import bpy, impostor_clouds; "
                f"impostor_clouds.register(); bpy.ops.wm.open_mainfile(filepath={blend!r}); {code}; "
                "sys.stdout.flush(); os._exit(0)")
-    process = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, cwd=REPO, timeout=600)
+    env = dict(os.environ, TMPDIR=str(temp)) if temp is not None else None
+    process = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, cwd=REPO, timeout=600,
+                             env=env)
     assert process.returncode == 0, process.stderr[-3000:]
     return process.stdout
 
@@ -211,8 +213,8 @@ def _shadow_shot(path, samples):
     return scene, stored["cycles"]
 
 
-def _caster_folders():
-    return {name for name in os.listdir(tempfile.gettempdir()) if name.startswith("impostor_clouds_shadows_")}
+def _caster_folders(root):
+    return {name for name in os.listdir(root) if name.startswith("impostor_clouds_shadows_")}
 
 
 _DATA_NAMES = ("names = lambda: [sorted(c.keys()) for c in (bpy.data.objects, bpy.data.volumes, bpy.data.materials)]; "
@@ -229,15 +231,19 @@ def test_an_exr_animation_casts_the_clouds_shadows_like_cycles(addon, tmp_path):
     Bounds: the issue's 5 %; 4 % for the mean. Frame 2's shadow moved with the cloud, frame 3's
     stayed. Nothing of the casters stays: not in the file saved after the jobs, not on disk."""
     scene, truth = _shadow_shot(tmp_path / "shot.blend", samples=32)
-    folders = _caster_folders()
+    # The job's own temporary folder: a suite running beside this one (4.5 and 5.3 at once) makes
+    # caster folders of its own in the shared one.
+    temp = tmp_path / "tmp"
+    temp.mkdir()
     native, saved, still = tmp_path / "native", tmp_path / "after.blend", tmp_path / "still.exr"
     out = _blender(str(tmp_path / "shot.blend"),
                    _DATA_NAMES + f"bpy.context.scene.render.filepath = {str(native) + '/frame_'!r}; "
                    "bpy.ops.render.render(animation=True); print('same data', names() == before); "
                    f"bpy.context.scene.render.filepath = {str(still)!r}; bpy.ops.render.render(write_still=True); "
-                   f"print('same data', names() == before); bpy.ops.wm.save_as_mainfile(filepath={str(saved)!r})")
+                   f"print('same data', names() == before); bpy.ops.wm.save_as_mainfile(filepath={str(saved)!r})",
+                   temp=temp)
     assert "no cloud shadows" not in out and out.count("same data True") == 2
-    assert _caster_folders() == folders
+    assert _caster_folders(temp) == set()
     columns = []
     for frame in (1, 2):
         scene.frame_set(frame)
