@@ -2,8 +2,10 @@
  *
  * Texture fetches per fragment: material 1, scene depth 1 (occlusion on), one slice texel per 4
  * froxels (K/4: 8 at K = 32); none more where the ray holds no medium. Per light: one light-slice
- * lookup at each froxel boundary in front of the scene depth (K + 1; a froxel's near end is the
- * one in front's far end); a lookup (light_slices.glsl slice_lookup) is 1 fetch from the packed
+ * lookup at each froxel boundary of the span of froxels that hold medium on the ray, in front of
+ * the scene depth and of transmittance 1e-4 (at most K + 1; a froxel's near end is the one in
+ * front's far end: the loop over that span took the pass from 78 to 45 ms at 512², where the
+ * lookups at every boundary were 62 % of it, docs/architecture.md); a lookup (light_slices.glsl slice_lookup) is 1 fetch from the packed
  * slice atlas where the four light-slice boundaries around the point share an RGBA texel (1 case
  * in 4), else 2. At K = 32 and one sun: 10 + about 1.75 x 33 = 68, at most 10 + 2 x 33. A
  * reversed sky light (light_sides.glsl) fetches 1 per lookup, the column total: it takes its
@@ -192,11 +194,24 @@ void main()
     similar[light] = octave_similarity(light_g(light, g, split_g), albedo);
     view_gain[light] = octave_view_gain(light_g(light, g, split_g), albedo);
   }
+  /* The froxels that hold medium on this ray: k_first .. k_last. The loop below runs over that
+   * span only, and stops where the transmittance falls below MIN_TRANSMITTANCE or the scene
+   * surface is passed: a loop whose trip count varies runs until every pixel of a block of pixels
+   * is done (llvmpipe checks the mask at each iteration), where an if inside an unrolled loop ran
+   * its light lookups on every pixel. */
+  int k_first = MAX_VOLUME_SLICES, k_last = -1;
+  for (int group = 0; group < MAX_VOLUME_SLICES / 4; group++) {
+    for (int c = 0; c < 4; c++) {
+      bool filled = texels[group][c] > 0.0;
+      k_first = filled ? min(k_first, 4 * group + c) : k_first;
+      k_last = filled ? 4 * group + c : k_last;
+    }
+  }
   float view_od = 0.0;          /* the view's optical depth in front of the froxel */
   vec4 lit[MAX_LIGHTS];      /* per light slot, one value per octave */
   float at_end[MAX_LIGHTS];     /* the light's optical depth at the last boundary looked up */
   /* Boundary depths by a running product (one pow per pixel, not one per slice). */
-  float depth_b = froxel_depth(0.0), step_ratio = pow(P.froxels.y / P.froxels.x, 1.0 / P.viewport.z);
+  float depth_b = froxel_depth(float(k_first)), step_ratio = pow(P.froxels.y / P.froxels.x, 1.0 / P.viewport.z);
   float t_a = max((depth_b - origin_depth) / depth_per_t, 0.0);
   for (int light = 0; light < MAX_LIGHTS; light++) {
     lit[light] = vec4(0.0);
@@ -210,48 +225,46 @@ void main()
   }
 #endif
   float transmittance = 1.0;
-  for (int group = 0; group < MAX_VOLUME_SLICES / 4; group++) {
-    if (group >= slices / 4) {
+  for (int k = k_first; k <= k_last; k++) {
+    /* Behind an optical depth of 9 (transmittance 1e-4) or past the scene depth nothing more is
+     * seen (the transmittance only falls, the cut only nears). */
+    if (transmittance <= MIN_TRANSMITTANCE || t_a >= t_end) {
       break;
     }
-    for (int c = 0; c < 4; c++) {
-      float od = texels[group][c];
-      depth_b *= step_ratio;
-      float t_b = max((depth_b - origin_depth) / depth_per_t, 0.0);
-      float t_lit = min(t_b, t_end);
-      /* One light lookup a boundary: each froxel's near end is the one in front's far end. Behind
-       * an optical depth of 9 (transmittance 1e-4) or past the scene depth the light is not
-       * looked up again (nor needed: the transmittance only falls, the cut only nears). */
-      if (t_lit > t_a && transmittance > MIN_TRANSMITTANCE) {
-        /* The lights read plain, then the reversed ones (light_sides.glsl): no per-light branch. */
-        for (int light = 0; light < MAX_LIGHTS; light++) {
-          if (light >= plain) {
-            break;
-          }
-          float a = at_end[light];
-          at_end[light] = light_optical_depth(light, origin + t_lit * ray);
-          lit[light] += viewed_transmittance(transmittance, view_od, view_gain[light])
-                        * octave_slice_light(od, a, at_end[light], octave_column(light, origin + t_lit * ray),
-                                             similar[light], od * (1.0 - view_gain[light]));
+    float od = texels[k / 4][k % 4];
+    depth_b *= step_ratio;
+    float t_b = max((depth_b - origin_depth) / depth_per_t, 0.0);
+    float t_lit = min(t_b, t_end);
+    if (t_lit > t_a) {
+      /* One light lookup a boundary: each froxel's near end is the one in front's far end. The
+       * lights read plain, then the reversed ones (light_sides.glsl): no per-light branch. */
+      for (int light = 0; light < MAX_LIGHTS; light++) {
+        if (light >= plain) {
+          break;
         }
-#ifdef REVERSED_LIGHTS
-        for (int r = 0; r < MAX_LIGHTS / 2; r++) {
-          if (r >= reversed) {
-            break;
-          }
-          int light = reversed_slot(r);
-          float a = at_end[light];
-          at_end[light] = reversed_light_optical_depth(light, origin + t_lit * ray, at_end[light_partner(light)]);
-          lit[light] += viewed_transmittance(transmittance, view_od, view_gain[light])
-                        * octave_slice_light(od, a, at_end[light], octave_column(light, origin + t_lit * ray),
-                                             similar[light], od * (1.0 - view_gain[light]));
-        }
-#endif
+        float a = at_end[light];
+        at_end[light] = light_optical_depth(light, origin + t_lit * ray);
+        lit[light] += viewed_transmittance(transmittance, view_od, view_gain[light])
+                      * octave_slice_light(od, a, at_end[light], octave_column(light, origin + t_lit * ray),
+                                           similar[light], od * (1.0 - view_gain[light]));
       }
-      transmittance *= exp(-od);
-      view_od += od;
-      t_a = t_b;
+#ifdef REVERSED_LIGHTS
+      for (int r = 0; r < MAX_LIGHTS / 2; r++) {
+        if (r >= reversed) {
+          break;
+        }
+        int light = reversed_slot(r);
+        float a = at_end[light];
+        at_end[light] = reversed_light_optical_depth(light, origin + t_lit * ray, at_end[light_partner(light)]);
+        lit[light] += viewed_transmittance(transmittance, view_od, view_gain[light])
+                      * octave_slice_light(od, a, at_end[light], octave_column(light, origin + t_lit * ray),
+                                           similar[light], od * (1.0 - view_gain[light]));
+      }
+#endif
     }
+    transmittance *= exp(-od);
+    view_od += od;
+    t_a = t_b;
   }
   vec3 colour = vec3(0.0);
   for (int light = 0; light < plain; light++) {

@@ -12,7 +12,10 @@
  * straddle the two layers: 10 layers for 8 parts), scene depth 1 when occlusion is on: 24 at
  * RAY_PARTS = 8 (9 at 1), for every draw (ceil((K/4 + 1) / 6) draws: 2 at K = 32, and one more
  * at full resolution for a reduced grid). Ray profile evaluations (RayProfile: RAY_RAMPS
- * multiply-adds each, no texture fetch): 4 a slice target + 1, 2 for the material or the total. */
+ * multiply-adds each, no texture fetch): 2 (the block's ray interval's ends: the material and the
+ * total take their difference), and in a draw with slice targets one for each of its froxel
+ * boundaries strictly inside that interval (boundary_values; it was 4 a slice target + 1 for every
+ * fragment: the grid's two draws took 129 ms, now 89, at 512², docs/architecture.md). */
 
 /* View depth of slice boundary k (0..K): exponential over [near, far]. */
 float froxel_depth(float k)
@@ -121,31 +124,39 @@ float before_on_ray(RayProfile profile, Ray r, float scale, float t)
   return ray_profile_before(profile, (clamp(t, r.lo, r.hi) - r.t_centre) / scale);
 }
 
-/* The profile's optical depth over [lo, hi] times od_scale: the block's whole visible share. */
-float visible_od(RayProfile profile, Ray r, float scale, float od_scale)
-{
-  return od_scale * (before_on_ray(profile, r, scale, r.hi) - before_on_ray(profile, r, scale, r.lo));
-}
-
 /* Ray distance of froxel boundary k. */
 float froxel_t(Ray r, float k)
 {
   return (froxel_depth(k) - r.origin_depth) / r.depth_per_t;
 }
 
-/* Slice target `target` (< K/4): slices 4 target + 0..3, each the profile's optical depth between
- * its boundaries; `before_a` the optical depth in front of boundary 4 target on entry, of
- * boundary 4 target + 4 on return (consecutive targets share it: 4 profile evaluations a target). */
-vec4 slice_target(int target, RayProfile profile, Ray r, float scale, float od_scale, inout float before_a)
+/* Fractional froxel boundary index of ray distance t: boundary k sits at froxel_t(r, k). */
+float froxel_index(Ray r, float t)
 {
-  vec4 result;
-  for (int c = 0; c < 4; c++) {
-    float before_b = before_on_ray(profile, r, scale, froxel_t(r, float(4 * target + c + 1)));
-    result[c] = od_scale * (before_b - before_a);
-    before_a = before_b;
-  }
-  return result;
+  float depth = max(r.origin_depth + t * r.depth_per_t, 1e-30);
+  return P.viewport.z * log(depth / P.froxels.x) / log(P.froxels.y / P.froxels.x);
 }
+
+#if FIRST_TARGET < FROXEL_GROUPS && DRAW_SLICE_TARGETS > 0
+#  define DRAW_BOUNDARIES (4 * DRAW_SLICE_TARGETS + 1)
+/* The profile's optical depth in front of this draw's froxel boundaries 4 FIRST_TARGET + i (i =
+ * 0 .. 4 DRAW_SLICE_TARGETS). Only the boundaries inside the block's ray interval [lo, hi] are
+ * evaluated, by a loop whose trip count varies (llvmpipe runs it until every pixel of a block of
+ * pixels is done); in front of lo the value is the one at lo, behind hi the one at hi. */
+void boundary_values(RayProfile profile, Ray r, float scale, float at_lo, float at_hi,
+                     out float before[DRAW_BOUNDARIES])
+{
+  int base = 4 * FIRST_TARGET;
+  float k_lo = froxel_index(r, r.lo), k_hi = froxel_index(r, r.hi);
+  for (int i = 0; i < DRAW_BOUNDARIES; i++) {
+    before[i] = (float(base + i) <= k_lo) ? at_lo : at_hi;
+  }
+  int first = max(int(ceil(k_lo)), base), last = min(int(floor(k_hi)), base + DRAW_BOUNDARIES - 1);
+  for (int k = first; k <= last; k++) {
+    before[k - base] = before_on_ray(profile, r, scale, froxel_t(r, float(k)));
+  }
+}
+#endif
 
 void main()
 {
@@ -190,30 +201,73 @@ void main()
   }
   /* FIRST_TARGET and DRAW_TARGETS are compile-time (one shader a draw, volume_pass.py): llvmpipe
    * runs both sides of every branch, so the outputs a draw does not write must not be computed. */
+  float at_lo = before_on_ray(profile, r, r0.w, r.lo), at_hi = before_on_ray(profile, r, r0.w, r.hi);
+  float visible = r1.x * (at_hi - at_lo);
 #if FIRST_TARGET > FROXEL_GROUPS
-  froxels0 = vec4(visible_od(profile, r, r0.w, r1.x));
+  froxels0 = vec4(visible);
 #else
-  float before_a = before_on_ray(profile, r, r0.w, froxel_t(r, float(4 * FIRST_TARGET)));
+#  if DRAW_SLICE_TARGETS > 0
+  float before[DRAW_BOUNDARIES];
+  boundary_values(profile, r, r0.w, at_lo, at_hi, before);
+#  endif
   vec4 material = vec4(r2.xyz, r2.w);
-#  define FROXEL_OUT(slot, out) \
-    out = (FIRST_TARGET + slot < FROXEL_GROUPS) ? \
-          slice_target(FIRST_TARGET + slot, profile, r, r0.w, r1.x, before_a) : \
-          visible_od(profile, r, r0.w, r1.x) * ((FIRST_TARGET + slot == FROXEL_GROUPS) ? material : vec4(1.0));
-  FROXEL_OUT(0, froxels0)
+  /* Output slot j: slices 4 (FIRST_TARGET + j) + c, c = 0..3 (below DRAW_SLICE_TARGETS), then the
+   * material (target K/4) or the total optical depth. */
+#  define SLICES_OF(j) (r1.x * (vec4(before[4 * j + 1], before[4 * j + 2], before[4 * j + 3], before[4 * j + 4]) \
+                                - vec4(before[4 * j], before[4 * j + 1], before[4 * j + 2], before[4 * j + 3])))
+#  if DRAW_TARGETS > 0
+#    if DRAW_SLICE_TARGETS > 0
+  froxels0 = SLICES_OF(0);
+#    elif FIRST_TARGET + 0 == FROXEL_GROUPS
+  froxels0 = visible * material;
+#    else
+  froxels0 = vec4(visible);
+#    endif
+#  endif
 #  if DRAW_TARGETS > 1
-  FROXEL_OUT(1, froxels1)
+#    if DRAW_SLICE_TARGETS > 1
+  froxels1 = SLICES_OF(1);
+#    elif FIRST_TARGET + 1 == FROXEL_GROUPS
+  froxels1 = visible * material;
+#    else
+  froxels1 = vec4(visible);
+#    endif
 #  endif
 #  if DRAW_TARGETS > 2
-  FROXEL_OUT(2, froxels2)
+#    if DRAW_SLICE_TARGETS > 2
+  froxels2 = SLICES_OF(2);
+#    elif FIRST_TARGET + 2 == FROXEL_GROUPS
+  froxels2 = visible * material;
+#    else
+  froxels2 = vec4(visible);
+#    endif
 #  endif
 #  if DRAW_TARGETS > 3
-  FROXEL_OUT(3, froxels3)
+#    if DRAW_SLICE_TARGETS > 3
+  froxels3 = SLICES_OF(3);
+#    elif FIRST_TARGET + 3 == FROXEL_GROUPS
+  froxels3 = visible * material;
+#    else
+  froxels3 = vec4(visible);
+#    endif
 #  endif
 #  if DRAW_TARGETS > 4
-  FROXEL_OUT(4, froxels4)
+#    if DRAW_SLICE_TARGETS > 4
+  froxels4 = SLICES_OF(4);
+#    elif FIRST_TARGET + 4 == FROXEL_GROUPS
+  froxels4 = visible * material;
+#    else
+  froxels4 = vec4(visible);
+#    endif
 #  endif
 #  if DRAW_TARGETS > 5
-  FROXEL_OUT(5, froxels5)
+#    if DRAW_SLICE_TARGETS > 5
+  froxels5 = SLICES_OF(5);
+#    elif FIRST_TARGET + 5 == FROXEL_GROUPS
+  froxels5 = visible * material;
+#    else
+  froxels5 = vec4(visible);
+#    endif
 #  endif
 #endif
 }
