@@ -35,9 +35,12 @@ def test_each_description_names_exactly_what_its_preset_sets(name):
 
 @pytest.mark.parametrize("name", sorted(preferences.QUALITY_PRESETS))
 def test_a_cloud_made_with_each_preset_renders_with_what_it_says(name, monkeypatch):
+    # A time budget no frame reaches: the estimate is calibrated on this machine's speed, and HIGH's
+    # cube came to 2.2 s against the default 2 s with another suite running beside this one (the
+    # budget's refusal is tested in test_cost).
     chosen = SimpleNamespace(quality=name, impostor_cache_size=preferences.DEFAULT_IMPOSTOR_CACHE,
                              particle_budget=preferences.DEFAULT_PARTICLE_BUDGET,
-                             time_budget=preferences.DEFAULT_TIME_BUDGET, frame_budget=preferences.DEFAULT_FRAME_BUDGET)
+                             time_budget=600.0, frame_budget=preferences.DEFAULT_FRAME_BUDGET)
     monkeypatch.setattr(preferences, "addon_preferences", lambda context=None: chosen)
     preset = preferences.QUALITY_PRESETS[name]
     add_camera((0.0, -7.0, 0.0), (math.pi / 2, 0.0, 0.0))

@@ -10,7 +10,7 @@ import bpy
 from mathutils import Matrix
 import pytest
 
-from impostor_clouds import api, viewport_draw
+from impostor_clouds import api, budget, viewport_draw
 from impostor_clouds.core.model import CloudSettings, SceneSettings, View
 from impostor_clouds.gpu_shaders import gather_pass
 from impostor_clouds.ui import panels, preferences
@@ -172,6 +172,9 @@ def test_source_panel_shows_why_the_last_frame_failed(monkeypatch):
     # error is found) to the refinement timer, which the wheel does not run; whether this frame
     # fits depended on the machine's load (the test failed on loaded and slower machines).
     monkeypatch.setattr(viewport_draw, "budgets", lambda: (float("inf"), float("inf"), float("inf")))
+    # Nor a time budget: nine suns' light passes came over the 2 s one with another suite beside
+    # this one, and the cloud was left out before its frame could fail.
+    monkeypatch.setattr(budget, "budgets", lambda: (float("inf"), float("inf"), float("inf")))
     viewport_draw.draw_callback()
     monkeypatch.undo()
     expected = f"{gather_pass.MAX_LIGHTS + 1} sun lights with radiance: the cloud renderer takes at most " \
