@@ -138,7 +138,6 @@ float froxel_index(Ray r, float t)
 }
 
 #if FIRST_TARGET < FROXEL_GROUPS && DRAW_SLICE_TARGETS > 0
-#  define DRAW_BOUNDARIES (4 * DRAW_SLICE_TARGETS + 1)
 /* The profile's optical depth in front of this draw's froxel boundaries 4 FIRST_TARGET + i (i =
  * 0 .. 4 DRAW_SLICE_TARGETS). Only the boundaries inside the block's ray interval [lo, hi] are
  * evaluated, by a loop whose trip count varies (llvmpipe runs it until every pixel of a block of
@@ -206,68 +205,34 @@ void main()
 #if FIRST_TARGET > FROXEL_GROUPS
   froxels0 = vec4(visible);
 #else
-#  if DRAW_SLICE_TARGETS > 0
   float before[DRAW_BOUNDARIES];
+#  if DRAW_SLICE_TARGETS > 0
   boundary_values(profile, r, r0.w, at_lo, at_hi, before);
 #  endif
   vec4 material = vec4(r2.xyz, r2.w);
   /* Output slot j: slices 4 (FIRST_TARGET + j) + c, c = 0..3 (below DRAW_SLICE_TARGETS), then the
-   * material (target K/4) or the total optical depth. */
-#  define SLICES_OF(j) (r1.x * (vec4(before[4 * j + 1], before[4 * j + 2], before[4 * j + 3], before[4 * j + 4]) \
-                                - vec4(before[4 * j], before[4 * j + 1], before[4 * j + 2], before[4 * j + 3])))
-#  if DRAW_TARGETS > 0
-#    if DRAW_SLICE_TARGETS > 0
-  froxels0 = SLICES_OF(0);
-#    elif FIRST_TARGET + 0 == FROXEL_GROUPS
-  froxels0 = visible * material;
-#    else
-  froxels0 = vec4(visible);
-#    endif
-#  endif
+   * material (target K/4) or the total optical depth. The conditions are compile-time; the index
+   * is clamped so that the branch not taken stays inside before[] (DRAW_BOUNDARIES >= 5). */
+#  define SLICES_AT(i) (r1.x * (vec4(before[i + 1], before[i + 2], before[i + 3], before[i + 4]) \
+                                - vec4(before[i], before[i + 1], before[i + 2], before[i + 3])))
+#  define FROXEL_OUT(slot, out) \
+    out = (slot < DRAW_SLICE_TARGETS) ? SLICES_AT(4 * min(slot, max(DRAW_SLICE_TARGETS - 1, 0))) : \
+          visible * ((FIRST_TARGET + slot == FROXEL_GROUPS) ? material : vec4(1.0));
+  FROXEL_OUT(0, froxels0)
 #  if DRAW_TARGETS > 1
-#    if DRAW_SLICE_TARGETS > 1
-  froxels1 = SLICES_OF(1);
-#    elif FIRST_TARGET + 1 == FROXEL_GROUPS
-  froxels1 = visible * material;
-#    else
-  froxels1 = vec4(visible);
-#    endif
+  FROXEL_OUT(1, froxels1)
 #  endif
 #  if DRAW_TARGETS > 2
-#    if DRAW_SLICE_TARGETS > 2
-  froxels2 = SLICES_OF(2);
-#    elif FIRST_TARGET + 2 == FROXEL_GROUPS
-  froxels2 = visible * material;
-#    else
-  froxels2 = vec4(visible);
-#    endif
+  FROXEL_OUT(2, froxels2)
 #  endif
 #  if DRAW_TARGETS > 3
-#    if DRAW_SLICE_TARGETS > 3
-  froxels3 = SLICES_OF(3);
-#    elif FIRST_TARGET + 3 == FROXEL_GROUPS
-  froxels3 = visible * material;
-#    else
-  froxels3 = vec4(visible);
-#    endif
+  FROXEL_OUT(3, froxels3)
 #  endif
 #  if DRAW_TARGETS > 4
-#    if DRAW_SLICE_TARGETS > 4
-  froxels4 = SLICES_OF(4);
-#    elif FIRST_TARGET + 4 == FROXEL_GROUPS
-  froxels4 = visible * material;
-#    else
-  froxels4 = vec4(visible);
-#    endif
+  FROXEL_OUT(4, froxels4)
 #  endif
 #  if DRAW_TARGETS > 5
-#    if DRAW_SLICE_TARGETS > 5
-  froxels5 = SLICES_OF(5);
-#    elif FIRST_TARGET + 5 == FROXEL_GROUPS
-  froxels5 = visible * material;
-#    else
-  froxels5 = vec4(visible);
-#    endif
+  FROXEL_OUT(5, froxels5)
 #  endif
 #endif
 }

@@ -180,7 +180,10 @@ def _shader(ray_parts, slices, first, count):
     info.define("FROXEL_GROUPS", str(slices // 4))
     info.define("FIRST_TARGET", str(first))
     info.define("DRAW_TARGETS", str(count))
-    info.define("DRAW_SLICE_TARGETS", str(max(0, min(count, slices // 4 - first))))
+    slice_targets = max(0, min(count, slices // 4 - first))
+    info.define("DRAW_SLICE_TARGETS", str(slice_targets))
+    # The froxel boundaries the draw's slice targets need (at least 5: volume_pass.frag.glsl FROXEL_OUT).
+    info.define("DRAW_BOUNDARIES", str(4 * max(slice_targets, 1) + 1))
     for slot, name in enumerate(("blocks", "camera_frames", "camera_impostors", "scene_depth")):
         info.sampler(slot, "FLOAT_2D", name)
     info.vertex_in(0, "VEC2", "corner")
