@@ -4,10 +4,10 @@
  * froxels (K/4: 8 at K = 32); none more where the ray holds no medium. Per light: one light-slice
  * lookup at each froxel boundary of the span of froxels that hold medium on the ray, in front of
  * the scene depth and of transmittance 1e-4 (at most K + 1; a froxel's near end is the one in
- * front's far end: the loop over that span took the pass from 78 to 45 ms at 512², where the
- * lookups at every boundary were 62 % of it, docs/architecture.md); a lookup (light_slices.glsl slice_lookup) is 1 fetch from the packed
- * slice atlas where the four light-slice boundaries around the point share an RGBA texel (1 case
- * in 4), else 2. At K = 32 and one sun: 10 + about 1.75 x 33 = 68, at most 10 + 2 x 33. A
+ * front's far end; the loop over that span: docs/architecture.md "Integration"); a lookup
+ * (light_slices.glsl slice_lookup) is 1 fetch from the packed slice atlas where the four
+ * light-slice boundaries around the point share an RGBA texel (1 case in 4), else 2. At K = 32
+ * and one sun, with medium in every froxel: 10 + about 1.75 x 33 = 68, at most 10 + 2 x 33. A
  * reversed sky light (light_sides.glsl) fetches 1 per lookup, the column total: it takes its
  * partner's looked-up optical depth.
  * Multiple scattering (n octaves) fetches nothing more: n slice_light integrals of the same

@@ -15,7 +15,7 @@
  * multiply-adds each, no texture fetch): 2 (the block's ray interval's ends: the material and the
  * total take their difference), and in a draw with slice targets one for each of its froxel
  * boundaries strictly inside that interval (boundary_values; it was 4 a slice target + 1 for every
- * fragment: the grid's two draws took 129 ms, now 89, at 512², docs/architecture.md). */
+ * fragment: docs/architecture.md "Injection"). */
 
 /* View depth of slice boundary k (0..K): exponential over [near, far]. */
 float froxel_depth(float k)
