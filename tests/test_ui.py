@@ -174,7 +174,7 @@ def test_source_panel_shows_why_the_last_frame_failed(monkeypatch):
     monkeypatch.setattr(viewport_draw, "budgets", lambda: (float("inf"), float("inf"), float("inf")))
     # Nor a time budget: nine suns' light passes came over the 2 s one with another suite beside
     # this one, and the cloud was left out before its frame could fail.
-    monkeypatch.setattr(budget, "budgets", lambda: (float("inf"), float("inf"), float("inf")))
+    monkeypatch.setattr(budget, "budgets", lambda context=None: (float("inf"), float("inf"), float("inf")))
     viewport_draw.draw_callback()
     monkeypatch.undo()
     expected = f"{gather_pass.MAX_LIGHTS + 1} sun lights with radiance: the cloud renderer takes at most " \
