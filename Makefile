@@ -10,9 +10,11 @@ PYTEST_ARGS ?= -q
 venvs:
 	@for v in $(VERSIONS); do scripts/bootstrap.sh $$v; done
 
-# Every Blender's suite at once (scripts/run_tests.sh: about 13 to 16 minutes on 2 cores).
 test: venvs
-	@PYTEST_ARGS="$(PYTEST_ARGS)" scripts/run_tests.sh $(VERSIONS)
+	@set -e; for v in $(VERSIONS); do \
+	  echo "== Blender $$v"; \
+	  .venv-$$v/bin/python -m pytest tests $(PYTEST_ARGS); \
+	done
 
 # The long random-use run (tests/test_fuzz.py) on the current release: FUZZ_EXAMPLES scenarios of
 # 6 frames each (make test runs 100: 55 to 110 s measured on 2 cores; 300 took 282 s, so 2000 about 30 minutes).

@@ -14,10 +14,7 @@ PKGROOT = REPO / ".pytest_pkgroot"
 PKGROOT.mkdir(exist_ok=True)
 _link = PKGROOT / "impostor_clouds"
 if not _link.exists():
-    try:
-        _link.symlink_to(REPO, target_is_directory=True)
-    except FileExistsError:   # the other Blender's suite, started at the same time (make test)
-        pass
+    _link.symlink_to(REPO, target_is_directory=True)
 sys.path.insert(0, str(PKGROOT))
 
 import bpy  # noqa: E402
