@@ -8,13 +8,22 @@ void main()
   vec4 block = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, gl_InstanceID, 0);
   vec4 block_extra = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, gl_InstanceID, 1);
   vec4 block_place = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, gl_InstanceID, 3);
+  int camera_tile = int(block_extra.w);
+  vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 0);
+  vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 1);
+#ifdef BLOCK_RECORD_OUT
+  /* The VOLUME injection's fragments take the record from here (volume_pass.py): the same for
+   * every fragment of the block, fetched once a vertex, not once a fragment. */
+  block_centre = block;
+  block_extra_out = block_extra;
+  block_material = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, gl_InstanceID, 2);
+  camera_frame_u = frame_u;
+  camera_frame_v = frame_v;
+#endif
   if (block_place.y > 0.5) {
     gl_Position = vec4(corner, 0.0, 1.0);
     return;
   }
-  int camera_tile = int(block_extra.w);
-  vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 0);
-  vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 1);
   vec3 world = block.xyz + block_place.z * block.w * frame_u.w * (corner.x * frame_u.xyz + corner.y * frame_v.xyz);
   gl_Position = P.view_projection * vec4(world, 1.0);
 }

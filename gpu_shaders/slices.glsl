@@ -28,15 +28,32 @@ struct Profile {
   float before[DEPTH_SLICES];
 };
 
-/* The Profile at `uv` (0..1 across the tile) of impostor tile `tile`; its depth slice layers lie
- * `layer_stride` tiles apart in the atlas. od is 0 where no particle covers the texel. Only the
- * layers holding depth slices first..last are read (the others left 0): 1 + their layer count
- * fetches. */
-Profile impostor_profile_slices(sampler2D impostors, vec4 atlas, int tile, int layer_stride, vec2 uv, float extent,
-                                int first, int last)
+/* Where an impostor tile and its depth slice layers lie in the atlas (atlas_tile_origin), for a
+ * shader that reads one tile at many texels. */
+struct ImpostorTile {
+  vec2 origin;
+  vec2 layer_origin[DEPTH_SLICES / 4];
+};
+
+ImpostorTile locate_impostor_tile(vec4 atlas, int tile, int layer_stride)
+{
+  ImpostorTile t;
+  t.origin = atlas_tile_origin(atlas, tile);
+  for (int layer = 0; layer < DEPTH_SLICES / 4; layer++) {
+    t.layer_origin[layer] = atlas_tile_origin(atlas, tile + (layer + 1) * layer_stride);
+  }
+  return t;
+}
+
+/* The Profile at `uv` (0..1 across the tile) of impostor tile `t`. od is 0 where no particle
+ * covers the texel. Only the layers holding depth slices first..last are read (the others left
+ * 0): 1 + their layer count fetches. */
+Profile impostor_profile_at(sampler2D impostors, vec4 atlas, ImpostorTile t, vec2 uv, float extent, int first,
+                            int last)
 {
   Profile p;
-  vec4 texel = textureLod(impostors, atlas_coord(atlas, tile, uv), 0.0);
+  vec2 texel_at = atlas_tile_texel(atlas, uv);
+  vec4 texel = textureLod(impostors, (t.origin + texel_at) / atlas.zw, 0.0);
   p.extent = extent;
   p.od = (texel.a > 0.0) ? texel.r : 0.0;
   /* Bilinear: empty texels are all zero, so depth / coverage averages the covered neighbours. */
@@ -45,13 +62,20 @@ Profile impostor_profile_slices(sampler2D impostors, vec4 atlas, int tile, int l
   for (int layer = 0; layer < DEPTH_SLICES / 4; layer++) {
     /* Constant bounds, so the loops unroll and before[] stays in registers. */
     vec4 group = (layer >= first / 4 && layer <= last / 4)
-                 ? textureLod(impostors, atlas_coord(atlas, tile + (layer + 1) * layer_stride, uv), 0.0)
+                 ? textureLod(impostors, (t.layer_origin[layer] + texel_at) / atlas.zw, 0.0)
                  : vec4(0.0);
     for (int c = 0; c < 4; c++) {
       p.before[4 * layer + c] = group[c];
     }
   }
   return p;
+}
+
+/* The Profile at `uv` of impostor tile `tile`, its depth slice layers `layer_stride` tiles apart. */
+Profile impostor_profile_slices(sampler2D impostors, vec4 atlas, int tile, int layer_stride, vec2 uv, float extent,
+                                int first, int last)
+{
+  return impostor_profile_at(impostors, atlas, locate_impostor_tile(atlas, tile, layer_stride), uv, extent, first, last);
 }
 
 /* The whole Profile: 1 + DEPTH_SLICES / 4 fetches. */

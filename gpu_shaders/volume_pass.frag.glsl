@@ -7,11 +7,13 @@
  * material's draw, and the full-resolution draw of a reduced grid, whose depth test skips the
  * pixels that volume_opaque.frag.glsl found opaque).
  *
- * Texture fetches per fragment: block record 3 (texelFetch), camera frame 2, per ray part its
- * impostor texel 1 and the depth slice layers its depth range reads (1, or 2 for the parts that
- * straddle the two layers: 10 layers for 8 parts), scene depth 1 when occlusion is on: 24 at
- * RAY_PARTS = 8 (9 at 1), for every draw (ceil((K/4 + 1) / 6) draws: 2 at K = 32, and one more
- * at full resolution for a reduced grid). Ray profile evaluations (RayProfile: RAY_RAMPS
+ * Texture fetches per fragment: per ray part its impostor texel 1 and the depth slice layers its
+ * depth range reads (1, or 2 for the parts that straddle the two layers: 10 layers for 8 parts),
+ * scene depth 1 when occlusion is on: 19 at RAY_PARTS = 8 (4 at 1), for every draw
+ * (ceil((K/4 + 1) / 6) draws: 2 at K = 32, and one more at full resolution for a reduced grid).
+ * The block record (3 texels) and its camera frame (2) are fetched per vertex and come as flat
+ * inputs (gather_pass.vert.glsl BLOCK_RECORD_OUT); the atlas tiles' origins (an integer division,
+ * which llvmpipe does lane by lane) once per fragment, not per fetch (ImpostorTile). Ray profile evaluations (RayProfile: RAY_RAMPS
  * multiply-adds each, no texture fetch): 2 (the block's ray interval's ends: the material and the
  * total take their difference), and in a draw with slice targets one for each of its froxel
  * boundaries strictly inside that interval (boundary_values; it was 4 a slice target + 1 for every
@@ -90,14 +92,14 @@ bool ray_profile(vec3 offset, vec3 ray, float scale, vec4 frame_u, vec4 frame_v,
 #endif
   front = 1e30;
   back = -1e30;
+  ImpostorTile impostor = locate_impostor_tile(P.camera_atlas, tile, P.layers.x);
   for (int j = 0; j < RAY_PARTS; j++) {
     float middle = extent * (-1.0 + (2.0 * float(j) + 1.0) / float(RAY_PARTS));
     vec2 at = local + ((middle - offset_d) / along) * drift;
     /* The depth slices (knots at -E + 2E (k + 1) / DEPTH_SLICES) this part's range reads. */
     int first = max(j * DEPTH_SLICES / RAY_PARTS - 1, 0);
     int last = min((j + 1) * DEPTH_SLICES / RAY_PARTS, DEPTH_SLICES - 1);
-    Profile q = impostor_profile_slices(camera_impostors, P.camera_atlas, tile, P.layers.x, 0.5 * at + 0.5, extent,
-                                        first, last);
+    Profile q = impostor_profile_at(camera_impostors, P.camera_atlas, impostor, 0.5 * at + 0.5, extent, first, last);
     if (any(greaterThan(abs(at), vec2(1.0)))) {
       q.od = 0.0;
     }
@@ -108,7 +110,18 @@ bool ray_profile(vec3 offset, vec3 ray, float scale, vec4 frame_u, vec4 frame_v,
       float lo = max(extent * (-1.0 + 2.0 * float(r) / float(RAY_RAMPS)), q.front);
       float hi = min(extent * (-1.0 + 2.0 * float(r + 1) / float(RAY_RAMPS)), q.back);
       bool filled = q.od > 0.0 && hi > lo;
+#if RAY_RAMPS == DEPTH_SLICES
+      /* Ramp r is depth slice interval k itself, so slice_before at its ends is a slice value (or
+       * 0 in front of the medium, od behind it): slice_before's interpolation without its
+       * arithmetic, the same numbers. */
+      float z_lo = extent * (-1.0 + 2.0 * float(r) / float(RAY_RAMPS));
+      float slice_lo = (k > 0) ? q.before[max(k - 1, 0)] : 0.0;
+      float at_lo = (z_lo <= q.front) ? 0.0 : ((z_lo >= q.back) ? q.od : clamp(slice_lo, 0.0, q.od));
+      float at_hi = (hi >= q.back) ? q.od : clamp(max(q.before[k], (z_lo > q.front) ? slice_lo : 0.0), 0.0, q.od);
+      rp.od[r] = filled ? (at_hi - at_lo) / along : 0.0;
+#else
       rp.od[r] = filled ? (slice_before(q, k, hi) - slice_before(q, k, lo)) / along : 0.0;
+#endif
       rp.start[r] = (lo - offset_d) / along;
       rp.rate[r] = along / max(hi - lo, 1e-30);
       front = filled ? min(front, rp.start[r]) : front;
@@ -159,15 +172,12 @@ void boundary_values(RayProfile profile, Ray r, float scale, float at_lo, float 
 
 void main()
 {
-  vec4 r0 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, block_index, 0);
-  vec4 r1 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, block_index, 1);
-  vec4 r2 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, block_index, 2);
+  vec4 r0 = block_centre, r1 = block_extra_out, r2 = block_material;
+  vec4 frame_u = camera_frame_u, frame_v = camera_frame_v;
   int camera_tile = int(r1.w);
   Ray r;
   float ray_length;
   camera_ray(P.inverse_view_projection, P.viewport.xy, gl_FragCoord.xy, r.origin, r.direction, ray_length);
-  vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 0);
-  vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, camera_tile, 1);
   r.t_centre = dot(r0.xyz - r.origin, r.direction);
   vec2 turned = vec2(0.0);
 #if RAY_PARTS == 1

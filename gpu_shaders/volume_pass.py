@@ -59,6 +59,12 @@ MIN_GRID_TEXELS = 96
 # (1/256) whose error docs/accuracy.md measures; the image's distance from the full grid's:
 # bench/grid_memory.py, docs/benchmarks.md "Slice grid memory".
 MAX_GRID_TEXELS = 262144
+# Optical depth from which a pixel of a reduced grid counts as opaque (volume_opaque.frag.glsl):
+# its alpha is then the grid's, within exp(-5) = 0.0067 of its own. At 5 (it was 10) the bench
+# clouds' errors against the continuous reference moved by 0.01 point or less at 256², and the
+# full-resolution draw skipped 48 % of the contender cloud's covered pixels at 512² against 24 %
+# (docs/accuracy.md "Speed").
+OPAQUE_OD = 5.0
 
 
 @dataclass
@@ -171,10 +177,15 @@ def _shader(ray_parts, slices, first, count):
     targets, then the material target K/4; K/4 + 1 the full-resolution total optical depth)."""
     interface = gpu.types.GPUStageInterfaceInfo("volume_interface")
     interface.flat("INT", "block_index")
+    # The block's record (gather_pass.vert.glsl BLOCK_RECORD_OUT): centre and scale; density
+    # scale, prototype, self-shadow factor, camera tile; albedo and g; its camera impostor's frame.
+    for name in ("block_centre", "block_extra_out", "block_material", "camera_frame_u", "camera_frame_v"):
+        interface.flat("VEC4", name)
     info = gpu.types.GPUShaderCreateInfo()
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "VolumeParams", "P")
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
+    info.define("BLOCK_RECORD_OUT", "1")
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
     info.define("RAY_PARTS", str(ray_parts))
     info.define("FROXEL_GROUPS", str(slices // 4))
@@ -197,6 +208,7 @@ def _shader(ray_parts, slices, first, count):
 
 
 def _opaque_setup(info):
+    info.define("OPAQUE_OD", repr(float(OPAQUE_OD)))
     info.push_constant("FLOAT", "grid_scale")
     info.push_constant("FLOAT", "froxel_far")
     info.push_constant("FLOAT", "cut_by_scene")   # 1: occlusion on (an INT push constant beside a FLOAT read wrong here)

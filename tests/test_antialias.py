@@ -135,6 +135,7 @@ def test_downsample_pass_is_the_box_filter_and_sees_surfaces_through_their_own_c
 def test_antialias_renders_the_supersampled_frame_box_filtered():
     from impostor_clouds.core.model import RenderSettings
     from impostor_clouds.gpu_shaders.renderer import CloudRenderer
+    from impostor_clouds.gpu_shaders.volume_pass import OPAQUE_OD
     from render_inputs import SUN as OBLIQUE, cloud_blocks
     blocks, view = cloud_blocks(), View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)),
                                         orthographic(1.9, 1.9, 0.1, 100.0), 24, 24)
@@ -147,10 +148,10 @@ def test_antialias_renders_the_supersampled_frame_box_filtered():
         np.testing.assert_allclose(result.image, box_downsample(big, 2), atol=1e-6)
     # The option that keeps the centre-sampled frame's colour grid (2 sub-pixels per texel more):
     # the alpha is still per sub-pixel (the full-resolution optical depth), but for the pixels its
-    # coarser grid shows opaque (VolumePass skip_opaque: within exp(-10) = 4.5e-5; measured 1.1e-5).
+    # coarser grid shows opaque (VolumePass skip_opaque: within exp(-OPAQUE_OD) = 6.7e-3; measured 2.4e-3).
     coarse = CloudRenderer(antialias_colour_grid=True).render(blocks, [OBLIQUE], view, RenderSettings(antialias=2))
     assert coarse.counters["volume_grid_scale"] == 2 * result.counters["volume_grid_scale"]
-    np.testing.assert_allclose(coarse.image[..., 3], result.image[..., 3], atol=5e-5)
+    np.testing.assert_allclose(coarse.image[..., 3], result.image[..., 3], atol=math.exp(-OPAQUE_OD))
     for bad in (0, 9, 2.5):
         with pytest.raises(CloudError, match="antialias"):
             renderer.render(blocks, [OBLIQUE], view, RenderSettings(antialias=bad))

@@ -1,6 +1,8 @@
 """The VOLUME gather (froxel injection and integration) against the continuous reference
 (llvmpipe, 64x64), and its CPU emulation."""
 
+import math
+
 import gpu
 import numpy as np
 import pytest
@@ -10,7 +12,7 @@ from impostor_clouds.core.particles import expand_particles, single_particle_blo
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.volume_emulation import render_volume_emulated, slice_bounds
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
-from impostor_clouds.gpu_shaders.volume_pass import VOLUME_SLICES, VolumePass, froxel_range, grid_scale_for
+from impostor_clouds.gpu_shaders.volume_pass import OPAQUE_OD, VOLUME_SLICES, VolumePass, froxel_range, grid_scale_for
 from image_measures import interior, relative_rmse
 from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
 
@@ -167,8 +169,9 @@ def test_reduced_grid_keeps_alpha_and_follows_the_full_grid():
     print(f"192x192, grid 2 against grid 1: colour {difference:.4f}, alpha max {alpha:.2e}")
     assert scales == {1: 1, 2: 2}
     # Alpha comes from the full-resolution optical depth either way (measured 1e-6 or less), but
-    # where the grid's totals show a pixel opaque (OD >= 10: 1 - alpha <= 4.5e-5): measured 4.2e-5.
-    assert alpha < 1e-4
+    # where the grid's totals show a pixel opaque (OD >= OPAQUE_OD 5: 1 - alpha <= exp(-5) = 6.7e-3,
+    # the grid's alpha then stands in): measured 5.8e-3. Bound: exp(-OPAQUE_OD).
+    assert alpha < math.exp(-OPAQUE_OD)
     # Measured 0.0326 apart (bpy 5.3.1). Bound: measured + 0.02.
     assert difference < 0.0326 + 0.02
     # 9 RGBA32F targets of the grid, and at grid 2 one R32F of the grid (its total) and an R32F and
@@ -205,8 +208,8 @@ def test_a_1080p_frame_keeps_the_slice_grid_under_eevees():
 
 def test_opaque_pixels_skip_their_full_resolution_depth_and_thin_objects_keep_theirs():
     """At a reduced grid the full-resolution optical depth draw skips, by its depth test, the
-    pixels whose four grid texels all hold OD >= 10 (volume_opaque.frag.glsl writes them the
-    grid's optical depth and depth 0): the image stays within exp(-10) of the unskipped one, while
+    pixels whose four grid texels all hold OD >= OPAQUE_OD (volume_opaque.frag.glsl writes them the
+    grid's optical depth and depth 0): the image stays within about exp(-OPAQUE_OD) of the unskipped one, while
     a one-pixel bar in front of the dense cloud (scene depth before the froxels' far end) keeps
     its own, transparent ray."""
     blocks = cloud_blocks()
@@ -230,8 +233,9 @@ def test_opaque_pixels_skip_their_full_resolution_depth_and_thin_objects_keep_th
     difference = np.max(np.abs(images[True] - images[False]))
     print(f"opaque pixels skipped: {skipped[True]:.3f} of the image (unskipped {skipped[False]:.3f}); "
           f"largest difference {difference:.2e}; bar alpha {images[True][:, 96, 3].max():.2e}")
-    # Measured: 0.55 of the image skipped, 0 without the skip; the images 4.5e-5 apart (exp(-10)).
-    # Bounds: half the skipped share; the difference at about twice exp(-10).
+    # Measured: 0.59 of the image skipped (0.55 at OPAQUE_OD 10), 0 without the skip; the images
+    # 1.0e-2 apart (exp(-5) = 6.7e-3 of alpha, times a colour above 1). Bounds: half the skipped
+    # share; the difference at twice exp(-OPAQUE_OD).
     assert skipped[True] > 0.25 and skipped[False] == 0.0
-    assert difference < 1e-4
+    assert difference < 2.0 * math.exp(-OPAQUE_OD)
     assert images[True][:, 96, 3].max() < 1e-6 and images[True][:, 95, 3].max() > 0.999
