@@ -2,8 +2,8 @@
  * that are opaque without their own optical depth get it from the grid, and depth 0, so that the
  * block draw's depth test (LESS, before shading: the block shader writes no depth) skips them.
  * A pixel is opaque when the four grid texels around it (its bilinear footprint) each hold at
- * least OPAQUE_OD (volume_pass.py) and, with occlusion on, no scene surface at the pixel lies before the froxels'
- * far depth (a thin object in front of a dense cloud keeps its own ray). Fetches per pixel: 4
+ * least OPAQUE_OD (volume_pass.py) and, with occlusion on, no scene surface at the pixel lies
+ * before the froxels' far depth (a thin object in front of a dense cloud keeps its own ray). Fetches per pixel: 4
  * grid totals, 1 scene depth. */
 
 void main()

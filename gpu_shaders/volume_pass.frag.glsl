@@ -12,8 +12,8 @@
  * scene depth 1 when occlusion is on: 19 at RAY_PARTS = 8 (4 at 1), for every draw
  * (ceil((K/4 + 1) / 6) draws: 2 at K = 32, and one more at full resolution for a reduced grid).
  * The block record (3 texels) and its camera frame (2) are fetched per vertex and come as flat
- * inputs (gather_pass.vert.glsl BLOCK_RECORD_OUT); the atlas tiles' origins (an integer division,
- * which llvmpipe does lane by lane) once per fragment, not per fetch (ImpostorTile). Ray profile evaluations (RayProfile: RAY_RAMPS
+ * inputs (gather_pass.vert.glsl BLOCK_RECORD_OUT); the atlas tiles' origins once per fragment,
+ * not per fetch (ImpostorTile). Ray profile evaluations (RayProfile: RAY_RAMPS
  * multiply-adds each, no texture fetch): 2 (the block's ray interval's ends: the material and the
  * total take their difference), and in a draw with slice targets one for each of its froxel
  * boundaries strictly inside that interval (boundary_values; it was 4 a slice target + 1 for every
@@ -112,8 +112,8 @@ bool ray_profile(vec3 offset, vec3 ray, float scale, vec4 frame_u, vec4 frame_v,
       bool filled = q.od > 0.0 && hi > lo;
 #if RAY_RAMPS == DEPTH_SLICES
       /* Ramp r is depth slice interval k itself, so slice_before at its ends is a slice value (or
-       * 0 in front of the medium, od behind it): slice_before's interpolation without its
-       * arithmetic, the same numbers. */
+       * 0 in front of the medium, od behind it): slice_before's values without its
+       * interpolation's arithmetic (the image within 1e-5). */
       float z_lo = extent * (-1.0 + 2.0 * float(r) / float(RAY_RAMPS));
       float slice_lo = (k > 0) ? q.before[max(k - 1, 0)] : 0.0;
       float at_lo = (z_lo <= q.front) ? 0.0 : ((z_lo >= q.back) ? q.od : clamp(slice_lo, 0.0, q.od));
