@@ -71,17 +71,11 @@ Profile impostor_profile_at(sampler2D impostors, vec4 atlas, ImpostorTile t, vec
   return p;
 }
 
-/* The Profile at `uv` of impostor tile `tile`, its depth slice layers `layer_stride` tiles apart. */
-Profile impostor_profile_slices(sampler2D impostors, vec4 atlas, int tile, int layer_stride, vec2 uv, float extent,
-                                int first, int last)
-{
-  return impostor_profile_at(impostors, atlas, locate_impostor_tile(atlas, tile, layer_stride), uv, extent, first, last);
-}
-
 /* The whole Profile: 1 + DEPTH_SLICES / 4 fetches. */
 Profile impostor_profile(sampler2D impostors, vec4 atlas, int tile, int layer_stride, vec2 uv, float extent)
 {
-  return impostor_profile_slices(impostors, atlas, tile, layer_stride, uv, extent, 0, DEPTH_SLICES - 1);
+  return impostor_profile_at(impostors, atlas, locate_impostor_tile(atlas, tile, layer_stride), uv, extent, 0,
+                             DEPTH_SLICES - 1);
 }
 
 /* Optical depth in front of local depth z, for z in depth slice interval k ([-E + k step,
