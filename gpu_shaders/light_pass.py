@@ -25,6 +25,12 @@ MAX_COLOR_SLOTS = 6
 # Slice sets the banks hold room for at least: a sun and the sky's three (core/sky.py, Blender's
 # default file), so turning the world light on, or adding a second sun, keeps the slices drawn.
 RESERVED_SETS = 4
+# Light impostor texels per light-map texel across a block (light_impostor_resolution, VOLUME mode):
+# at 1, 1.5 and 2 the error against the continuous reference stayed within 0.04 points of the
+# settings' 64 on clouds of 200 to 1000 blocks (docs/accuracy.md "Light impostors at the light
+# map's density"); the camera's impostors, read along each ray at the parts' own texels, lost
+# 0.3 to 0.5 points when matched to the pixels, and keep the settings' resolution.
+LIGHT_OVERSAMPLE = 1.0
 
 
 @dataclass
@@ -101,6 +107,21 @@ def light_map_bounds(blocks, extents, direction):
     size = float(max(hi[0] - lo[0], hi[1] - lo[1]))
     middle = 0.5 * (lo + hi)
     return frame, (middle[0] - 0.5 * size, middle[1] - 0.5 * size, size), (float(lo[2]), float(hi[2]))
+
+
+def light_impostor_resolution(blocks, extents, directions, light_resolution, window_scales, limit,
+                              oversample=LIGHT_OVERSAMPLE):
+    """The light impostors' resolution that the light maps of ``directions`` can use: a light map
+    reads its impostors once a texel, bilinearly, so finer texels are drawn and never seen.
+    ``oversample`` texels per light-map texel across the largest block (light_map_bounds's window
+    over ``light_resolution`` texels, widened by the light's ``window_scales`` factor), rounded up
+    to a multiple of 8, from 8 (ImpostorPass's least) to ``limit``."""
+    radius = np.asarray(blocks.scales, dtype=float) * extents[np.asarray(blocks.prototype_ids, dtype=np.int64)]
+    texels = 0.0
+    for direction, scale in zip(directions, window_scales):
+        _, (_, _, size), _ = light_map_bounds(blocks, extents, direction)
+        texels = max(texels, 2.0 * float(np.max(radius)) * light_resolution / (size * float(scale)))
+    return int(min(int(limit), max(8, 8 * int(np.ceil(float(oversample) * texels / 8.0)))))
 
 
 def _shader():

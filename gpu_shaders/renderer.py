@@ -23,7 +23,7 @@ from ..core.reuse import (CAMERA_TOLERANCE, LIGHT_TOLERANCE, directions_within, 
 from .downsample_pass import DownsamplePass
 from .gather_pass import MAX_LIGHTS, GatherPass, camera_directions
 from .impostor_pass import ImpostorPass, check_prototypes
-from .light_pass import LightPass
+from .light_pass import LIGHT_OVERSAMPLE, LightPass, light_impostor_resolution
 from .scene_depth_pass import EMPTY_DEPTH, SceneDepth
 from .textures import float_texture, read_texture, wait_for
 from .volume_integrate_pass import VolumeIntegratePass
@@ -200,6 +200,9 @@ class CloudRenderer:
         # The sky's light maps' window scale (core.sky.SKY_LIGHT_MAP_SCALE; others: measurements).
         self._sky_map_scale = SKY_LIGHT_MAP_SCALE
         self._auto_slices = (None, 0)     # (blocks and directions key, the automatic slice count)
+        # VOLUME mode's light impostor texels per light-map texel (light_pass.light_impostor_resolution);
+        # None: the settings' impostor_resolution, as in PAPER mode (the measurements' baseline).
+        self.light_impostor_oversample = LIGHT_OVERSAMPLE
 
     def frame_light_slices(self):
         """(LightSlices or None, origin (3,)) of the last frame: its light slices (one LightMap per
@@ -321,9 +324,13 @@ class CloudRenderer:
                                                        "camera", self.camera_tolerance, key)
         # Opposite sky lights share one slice set (core/sky.py): impostors and slices per set.
         sources, sides = shared_slice_sets(lights, directions, self._share_sky_slices)
+        light_resolution = self._light_impostor_resolution(blocks, extents, [lights[i] for i in sources],
+                                                           [directions[i] for i in sources], settings)
+        light_key = (key[0], light_resolution)
         light_impostors, counters["light_impostor"] = self._impostors(
-            self._light_impostors, prototypes, [directions[i] for i in sources], resolution, "lights",
-            self.light_tolerance, key) if lights else (None, "none")
+            self._light_impostors, prototypes, [directions[i] for i in sources], light_resolution, "lights",
+            self.light_tolerance, light_key) if lights else (None, "none")
+        counters["light_impostor_resolution"] = light_resolution if lights else 0
         if self.sync_timings and "ran" in (counters["impostor"], counters["light_impostor"]):
             wait_for(camera.texture)
         timings["impostor"] = (time.perf_counter() - start) * 1e3
@@ -334,7 +341,7 @@ class CloudRenderer:
         slices, counters["light"], counters["light_sets"] = None, "none", len(sources)
         counters["light_passes"] = counters["sky_light_passes"] = 0
         if lights and len(blocks):
-            slices = self._light_slices(blocks, [lights[i] for i in sources], light_impostors, settings, key,
+            slices = self._light_slices(blocks, [lights[i] for i in sources], light_impostors, settings, light_key,
                                         counters)
             slices = replace(slices, maps=[_light_map(slices.maps[light_set], light, reversed_)
                                            for light, (light_set, reversed_) in zip(lights, sides)])
@@ -357,6 +364,19 @@ class CloudRenderer:
         timings["gather"] = (time.perf_counter() - start) * 1e3
         counters.update(gather_counters)
         return texture
+
+    def _light_impostor_resolution(self, blocks, extents, lights, directions, settings):
+        """The light impostors' resolution: in VOLUME mode, where only the light maps read them, what
+        the light maps can use (light_pass.light_impostor_resolution, at most the settings'); in
+        PAPER mode the settings', as the paper (its gather also reads a block's own share of the
+        slices from them at its camera samples)."""
+        resolution = int(settings.impostor_resolution)
+        oversample = self.light_impostor_oversample
+        if settings.gather_mode != "VOLUME" or not lights or len(blocks) == 0 or oversample is None:
+            return resolution
+        scales = [self._sky_map_scale if isinstance(light, SkyLight) else 1.0 for light in lights]
+        return light_impostor_resolution(blocks, extents, directions, int(settings.light_resolution), scales,
+                                         resolution, oversample)
 
     def _light_slices(self, blocks, lights, light_impostors, settings, impostors_key, counters):
         """The slice sets of ``lights`` (one per light impostor direction): each drawn again only
