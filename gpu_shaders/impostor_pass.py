@@ -3,18 +3,21 @@ image of the block's optical depth, front and back depth and coverage over [-E, 
 
 Draws of the prototype's particles as instanced quads, each fragment the analytic chord of its
 sphere at the texel centre in the prototype's particle profile (constant, or the smooth cubic of
-core/optics.py): optical depth by additive float blending (order independent), front
-depth by a LESS depth test, back depth by a GREATER one (no MIN/MAX blend in Blender's gpu).
-A colour mask keeps each draw to its channels of the one target; every impostor of a call is a
-tile of one atlas texture, and one instanced draw per mode (and depth slice layer) covers them
-all, each instance a particle in one tile.
+core/optics.py): optical depth and the depth slices by additive float blending (order
+independent), front depth by a LESS depth test, back depth by a GREATER one (no MIN/MAX blend in
+Blender's gpu). Every impostor of a call is a tile of one atlas texture, and one instanced draw
+per kind covers them all, each instance a particle in one tile: the additive draw writes the
+optical depth and every depth slice layer at once, into 1 + DEPTH_LAYERS accumulation targets of
+the main tiles' layout (MRT), copied then into the atlas's layer regions; the front and back
+draws write the atlas's main tiles, a colour mask keeping each to its channels.
 
 Depth slices (beyond the contract's texel, measured in docs/accuracy.md): DEPTH_SLICES depths
 across [-E, E] along the direction, each holding the optical depth in front of it (additive, four
 to a tile). They give the block's real density profile along each texel's line where the contract
 assumes it uniform over [front, back]; the gather places its light samples by it and the light
 pass and gather take a block's own shadow from it. Layer l (1..DEPTH_SLICES / 4) of tile t is
-atlas tile ``t + l * layer_stride``.
+atlas tile ``t + l * layer_stride``: the atlas is 1 + DEPTH_LAYERS copies of the main tiles'
+layout stacked in rows (layer_stride the tiles of one copy, its last row padded).
 """
 
 from dataclasses import dataclass
@@ -24,14 +27,16 @@ import numpy as np
 
 from ..core.model import PARTICLE_PROFILES, CloudError, orthonormal_basis
 from ..core.optics import SMOOTH_PEAK
-from .textures import Atlas, InstanceData, quad_batch, read_texture, shader_source
+from .textures import MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture, shader_source
 
-_MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK, _MODE_SLICES = 0, 1, 2, 3
+_MODE_FRONT, _MODE_BACK = 1, 2
 # Depth slices per impostor (a multiple of 4). Measured on the 8000-particle cloud
 # (docs/accuracy.md): 4 slices leave 0.18 relative error, 8 leave 0.145, 16 0.136 (orthographic,
 # against the continuous reference) at twice the impostor and profile fetches of 8.
 DEPTH_SLICES = 8
 DEPTH_LAYERS = DEPTH_SLICES // 4
+# The additive draw's targets: the optical depth and the layers (at most Blender's 6 colour slots).
+assert 1 + DEPTH_LAYERS <= MAX_COLOR_SLOTS
 
 
 def impostor_frame(prototype, direction):
@@ -57,14 +62,11 @@ class Impostors:
     frames: np.ndarray
     extents: np.ndarray
     resolution: int
+    layer_stride: int
 
     @property
     def prototype_count(self):
         return len(self.extents)
-
-    @property
-    def layer_stride(self):
-        return len(self.directions) * self.prototype_count
 
     def tile(self, direction_index, prototype_index):
         return int(direction_index) * self.prototype_count + int(prototype_index)
@@ -92,8 +94,10 @@ class Impostors:
                                for layer in range(1, DEPTH_LAYERS + 1)], axis=-1)
 
 
-def _shader():
-    interface = gpu.types.GPUStageInterfaceInfo("impostor_interface")
+def _shader(accumulate):
+    """The impostor shader: ``accumulate`` the additive draw (optical depth and every depth slice
+    layer, one target each), else the front and back draws (``mode``, gl_FragDepth)."""
+    interface = gpu.types.GPUStageInterfaceInfo(f"impostor_interface_{int(accumulate)}")
     interface.smooth("VEC2", "disc_offset")
     interface.flat("FLOAT", "particle_depth")
     interface.flat("FLOAT", "particle_radius")
@@ -103,17 +107,22 @@ def _shader():
     interface.flat("VEC4", "tile_rect")
     info = gpu.types.GPUShaderCreateInfo()
     info.push_constant("VEC4", "atlas")    # Atlas.glsl(): columns, tile texels, width, height
-    info.push_constant("INT", "layer_stride")
     info.push_constant("INT", "per_row")
-    info.push_constant("INT", "mode")
-    info.push_constant("INT", "slice_group")
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
     info.define("SMOOTH_PEAK", repr(float(SMOOTH_PEAK)))
     info.sampler(0, "FLOAT_2D", "particles")
     info.vertex_in(0, "VEC2", "corner")
     info.vertex_out(interface)
     info.fragment_out(0, "VEC4", "impostor_out")
-    info.depth_write("ANY")
+    if accumulate:
+        info.define("ACCUMULATE")
+        for layer in range(DEPTH_LAYERS):
+            info.fragment_out(1 + layer, "VEC4", f"layer{layer}_out")
+        info.define("WRITE_LAYERS", " ".join(f"layer{layer}_out = slice_group_depth({layer}, front, half_chord);"
+                                             for layer in range(DEPTH_LAYERS)))
+    else:
+        info.push_constant("INT", "mode")
+        info.depth_write("ANY")
     info.vertex_source(shader_source("instance_fetch.glsl", "impostor_pass.vert.glsl"))
     info.fragment_source(shader_source("atlas.glsl", "slices.glsl", "impostor_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
@@ -164,26 +173,32 @@ def check_prototypes(prototypes):
 
 
 class ImpostorPass:
-    """Renders Impostors; keeps its shader, quad batch and atlas targets (per slot name)."""
+    """Renders Impostors; keeps its shaders, quad batch and atlas targets (per slot name)."""
 
     def __init__(self):
-        self._shader = None
+        self._shaders = None
         self._batch = None
-        self._targets = {}   # slot -> ((resolution, tiles), colour atlas, depth texture, framebuffer)
+        self._copy = None
+        self._targets = {}   # slot -> _Targets
 
     def _prepare(self):
-        if self._shader is None:
-            self._shader = _shader()
-            self._batch = quad_batch(self._shader)
+        if self._shaders is None:
+            self._shaders = {accumulate: _shader(accumulate) for accumulate in (True, False)}
+            self._batch = quad_batch(self._shaders[True])
+            self._copy = TexelCopy()
 
-    def _target(self, slot, atlas):
-        key = (atlas.tile, atlas.count)
+    def _target(self, slot, atlas, layout):
+        """(atlas texture, its framebuffer with depth, the accumulation textures, their framebuffer).
+        The depth texture is kept too: a framebuffer does not hold its attachments alive."""
+        key = (atlas.tile, atlas.count, layout.count)
         if slot not in self._targets or self._targets[slot][0] != key:
             texture = atlas.texture()
             depth = gpu.types.GPUTexture(atlas.size, format="DEPTH_COMPONENT32F")
             framebuffer = gpu.types.GPUFrameBuffer(color_slots=(texture,), depth_slot=depth)
-            self._targets[slot] = (key, texture, depth, framebuffer)
-        return self._targets[slot][1], self._targets[slot][3]
+            layers = tuple(layout.texture() for _ in range(1 + DEPTH_LAYERS))
+            self._targets[slot] = (key, depth, texture, framebuffer, layers,
+                                   gpu.types.GPUFrameBuffer(color_slots=layers))
+        return self._targets[slot][2:]
 
     def render(self, prototypes, directions, resolution, slot="camera"):
         """Impostors of ``prototypes`` for the world ``directions`` (D, 3) at ``resolution``^2.
@@ -200,62 +215,58 @@ class ImpostorPass:
         resolution = int(resolution)
         if not 8 <= resolution <= 1024:
             raise CloudError(f"impostor resolution is {resolution}: set a whole number from 8 to 1024")
-        count = len(prototypes)
-        atlas = Atlas(resolution, (1 + DEPTH_LAYERS) * len(directions) * count)
+        # The main tiles' layout; the atlas stacks 1 + DEPTH_LAYERS copies of it in rows.
+        layout = Atlas(resolution, len(directions) * len(prototypes))
+        stride = layout.columns * layout.rows
+        atlas = Atlas(resolution, (1 + DEPTH_LAYERS) * stride, columns=layout.columns)
         self._prepare()
-        texture, framebuffer = self._target(slot, atlas)
+        texture, framebuffer, layers, layer_framebuffer = self._target(slot, atlas, layout)
         frames = np.array([[impostor_frame(p, d) for p in prototypes] for d in directions])
         extents = np.array([p.extent for p in prototypes])
         data = _tile_particles(prototypes, frames, extents)
-        shader, batch = self._shader, self._batch
-        with framebuffer.bind():
+        with layer_framebuffer.bind():
             gpu.state.color_mask_set(True, True, True, True)
-            framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+            layer_framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
+            # Every fragment adds its optical depth and depth slices (no depth test).
+            gpu.state.blend_set("ADDITIVE_PREMULT")
+            self._draw(self._shaders[True], layout, data, "NONE", (True, True, True, True))
+            gpu.state.blend_set("NONE")
+        with framebuffer.bind():
+            # The optical depth (red, the rest 0) into the main tiles, the layers into their regions:
+            # every texel of the atlas is written.
+            for layer, source in enumerate(layers):
+                self._copy.copy(source, (0, 0), (0, layer * layout.size[1]), layout.size)
             gpu.state.depth_mask_set(True)
-            gpu.state.viewport_set(0, 0, *atlas.size)
-            shader.bind()
-            shader.uniform_float("atlas", tuple(float(x) for x in atlas.glsl()))
-            shader.uniform_int("layer_stride", len(directions) * count)
-            shader.uniform_int("per_row", data.per_row)
-            shader.uniform_sampler("particles", data.texture)
-            for mode in (_MODE_OPTICAL_DEPTH, _MODE_FRONT, _MODE_BACK, _MODE_SLICES):
-                groups = [0]
-                if mode == _MODE_OPTICAL_DEPTH:
-                    # Every fragment adds (no depth test), red channel only.
-                    gpu.state.depth_test_set("NONE")
-                    gpu.state.blend_set("ADDITIVE_PREMULT")
-                    gpu.state.color_mask_set(True, False, False, False)
-                elif mode == _MODE_FRONT:
-                    # Front depth and coverage: the nearest fragment wins.
-                    gpu.state.blend_set("NONE")
-                    gpu.state.depth_test_set("LESS")
-                    gpu.state.color_mask_set(False, True, False, True)
-                elif mode == _MODE_BACK:
-                    # Back depth: the farthest fragment wins.
-                    framebuffer.clear(depth=0.0)
-                    gpu.state.depth_test_set("GREATER")
-                    gpu.state.color_mask_set(False, False, True, False)
-                else:
-                    # Depth slices: every fragment adds, all four channels of the layer's tiles.
-                    gpu.state.depth_test_set("NONE")
-                    gpu.state.blend_set("ADDITIVE_PREMULT")
-                    gpu.state.color_mask_set(True, True, True, True)
-                    groups = range(DEPTH_LAYERS)
-                shader.uniform_int("mode", mode)
-                for group in groups:
-                    shader.uniform_int("slice_group", group)
-                    batch.draw_instanced(shader, instance_start=0, instance_count=data.count)
+            framebuffer.clear(depth=1.0)
+            # Front depth and coverage: the nearest fragment wins; back depth: the farthest.
+            self._draw(self._shaders[False], atlas, data, "LESS", (False, True, False, True), _MODE_FRONT)
+            framebuffer.clear(depth=0.0)
+            self._draw(self._shaders[False], atlas, data, "GREATER", (False, False, True, False), _MODE_BACK)
             gpu.state.depth_test_set("NONE")
             gpu.state.depth_mask_set(False)
-            gpu.state.blend_set("NONE")
             gpu.state.color_mask_set(True, True, True, True)
         return Impostors(texture=texture, atlas=atlas, directions=directions, frames=frames, extents=extents,
-                         resolution=resolution)
+                         resolution=resolution, layer_stride=stride)
+
+    def _draw(self, shader, atlas, data, depth_test, mask, mode=None):
+        """One instanced draw of every (tile, particle) quad of ``data`` over ``atlas``'s main tiles
+        (``mode``: front or back depth)."""
+        gpu.state.viewport_set(0, 0, *atlas.size)
+        gpu.state.depth_test_set(depth_test)
+        gpu.state.color_mask_set(*mask)
+        shader.bind()
+        shader.uniform_float("atlas", tuple(float(x) for x in atlas.glsl()))
+        shader.uniform_int("per_row", data.per_row)
+        shader.uniform_sampler("particles", data.texture)
+        if mode is not None:
+            shader.uniform_int("mode", mode)
+        self._batch.draw_instanced(shader, instance_start=0, instance_count=data.count)
 
     def texture_bytes(self):
-        """GPU memory of the targets kept between calls (colour atlases and their depth)."""
-        return sum(texture.width * texture.height * (16 + 4) for _, texture, _, _ in self._targets.values())
+        """GPU memory of the targets kept between calls (atlases, their depth, the accumulation targets)."""
+        return sum(texture.width * texture.height * (16 + 4) + sum(layer.width * layer.height * 16 for layer in layers)
+                   for _, _, texture, _, layers, _ in self._targets.values())
 
     def free(self):
-        self._shader = self._batch = None
+        self._shaders = self._batch = self._copy = None
         self._targets = {}

@@ -1,7 +1,7 @@
 /* One instanced quad per particle and impostor tile (all of a call's tiles in one draw, the
  * particles already in each tile's (u, v, d) axes: impostor_pass.py _tile_particles), covering
- * its disc in the tile's (u, v) window [-E, E]^2. mode 3 draws into the tile's depth slice layer
- * slice_group + 1. Fetches per vertex: 2 (the record). */
+ * its disc in the tile's (u, v) window [-E, E]^2 of the main tiles (the additive draw's targets
+ * have their layout; the atlas's layers are copies of it). Fetches per vertex: 2 (the record). */
 void main()
 {
   vec4 sphere = instance_texel(particles, per_row, 2, gl_InstanceID, 0);     /* u, v, d, radius */
@@ -11,7 +11,7 @@ void main()
   particle_radius = sphere.w;
   particle_depth = sphere.z;
   extent = material.w;
-  int tile = int(material.z) + ((mode == 3) ? (slice_group + 1) * layer_stride : 0);
+  int tile = int(material.z);
   int columns = int(atlas.x);
   vec2 origin = vec2(float(tile % columns), float(tile / columns)) * atlas.y;
   tile_rect = vec4(origin, origin + atlas.y);

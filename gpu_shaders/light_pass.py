@@ -19,9 +19,8 @@ import numpy as np
 
 from ..core.model import CloudError, orthonormal_basis
 from .impostor_pass import DEPTH_SLICES
-from .textures import Atlas, InstanceData, quad_batch, read_texture, shader_source, vec4
+from .textures import MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture, shader_source, vec4
 
-MAX_COLOR_SLOTS = 6
 # Slice sets the banks hold room for at least: a sun and the sky's three (core/sky.py, Blender's
 # default file), so turning the world light on, or adding a second sun, keeps the slices drawn.
 RESERVED_SETS = 4
@@ -157,20 +156,6 @@ def _shader():
     return gpu.shader.create_from_info(info)
 
 
-def _pack_shader():
-    interface = gpu.types.GPUStageInterfaceInfo("light_pack_interface")
-    interface.smooth("VEC2", "uv")
-    info = gpu.types.GPUShaderCreateInfo()
-    info.push_constant("IVEC2", "shift")
-    info.sampler(0, "FLOAT_2D", "bank")
-    info.vertex_in(0, "VEC2", "corner")
-    info.vertex_out(interface)
-    info.fragment_out(0, "VEC4", "color")
-    info.vertex_source(shader_source("overlay_pass.vert.glsl"))
-    info.fragment_source(shader_source("light_pack.frag.glsl"))
-    return gpu.shader.create_from_info(info)
-
-
 def light_slots(maps, count):
     """The record slot (of ``count``) of each LightMap in ``maps``: the plain ones 0, 1, ... in
     order, the reversed ones ``count - 1``, ``count - 2``, ... (light_sides.glsl: the gathers loop
@@ -233,8 +218,7 @@ class LightPass:
         if self._shader is None:
             self._shader = _shader()
             self._batch = quad_batch(self._shader)
-            self._pack = _pack_shader()
-            self._pack_batch = quad_batch(self._pack)
+            self._pack = TexelCopy()
         if self._bank_key != (resolution, banks) or self._atlas.count < tiles:
             self._atlas = Atlas(resolution, max(tiles, RESERVED_SETS * passes))
             self._banks = [self._atlas.texture() for _ in range(banks)]
@@ -300,16 +284,12 @@ class LightPass:
         with self._packed_framebuffer.bind():
             gpu.state.depth_test_set("NONE")
             gpu.state.blend_set("NONE")
-            self._pack.bind()
             for light_index in result.drawn:
                 first = light_index * passes * len(self._banks)
                 for group in range(result.groups):
                     source = atlas.origin(light_index * passes + group // MAX_COLOR_SLOTS)
                     target = packed.origin(first + group)
-                    gpu.state.viewport_set(target[0], target[1], tile, tile)
-                    self._pack.uniform_int("shift", (source[0] - target[0], source[1] - target[1]))
-                    self._pack.uniform_sampler("bank", self._banks[group % MAX_COLOR_SLOTS])
-                    self._pack_batch.draw(self._pack)
+                    self._pack.copy(self._banks[group % MAX_COLOR_SLOTS], source, target, (tile, tile))
 
     def _clear_slots(self, atlas, slots, passes):
         """Zero the tiles of ``slots`` in every bank (scissored clears: the other slots keep theirs)."""

@@ -13,6 +13,9 @@ _HERE = Path(__file__).resolve().parent
 # GL 4.5 guarantees 16384 texels per side.
 _MAX_TEXTURE_SIZE = 16384
 
+# Blender's GPUFrameBuffer takes at most this many colour slots.
+MAX_COLOR_SLOTS = 6
+
 # Widest instance-data texture row; rows wrap beyond it.
 _MAX_ROW_TEXELS = 4096
 
@@ -37,6 +40,35 @@ def full_screen_shader(name, output, fragment_sources, setup):
     info.vertex_source("void main() { unused_uv = corner; gl_Position = vec4(corner, 0.0, 1.0); }")
     info.fragment_source(shader_source(*fragment_sources))
     return gpu.shader.create_from_info(info)
+
+
+class TexelCopy:
+    """Copies rectangles of texels between textures of one format (texel_copy.frag.glsl) into the
+    bound framebuffer: no filtering, no blending."""
+
+    def __init__(self):
+        interface = gpu.types.GPUStageInterfaceInfo("texel_copy_interface")
+        interface.smooth("VEC2", "uv")
+        info = gpu.types.GPUShaderCreateInfo()
+        info.push_constant("IVEC2", "shift")
+        info.sampler(0, "FLOAT_2D", "source")
+        info.vertex_in(0, "VEC2", "corner")
+        info.vertex_out(interface)
+        info.fragment_out(0, "VEC4", "color")
+        info.vertex_source(shader_source("overlay_pass.vert.glsl"))
+        info.fragment_source(shader_source("texel_copy.frag.glsl"))
+        self.shader = gpu.shader.create_from_info(info)
+        self.batch = quad_batch(self.shader)
+
+    def copy(self, source, source_origin, target_origin, size):
+        """The ``size`` (w, h) texels of ``source`` from ``source_origin`` (x, y) into the bound
+        framebuffer at ``target_origin`` (leaves that viewport set)."""
+        gpu.state.viewport_set(int(target_origin[0]), int(target_origin[1]), int(size[0]), int(size[1]))
+        self.shader.bind()
+        self.shader.uniform_int("shift", (int(source_origin[0] - target_origin[0]),
+                                          int(source_origin[1] - target_origin[1])))
+        self.shader.uniform_sampler("source", source)
+        self.batch.draw(self.shader)
 
 
 def quad_batch(shader):
@@ -66,18 +98,18 @@ def read_texture(texture, channels=4):
 
 
 class Atlas:
-    """``count`` square tiles of ``tile`` texels side by side in one 2D texture, row by row.
+    """``count`` square tiles of ``tile`` texels side by side in one 2D texture, row by row
+    (``columns`` to a row, by default about the square root of ``count``).
 
     Used instead of array textures: Blender 4.5's GPUFrameBuffer cannot attach one layer of an
     array texture. GLSL: ``atlas_coord(atlas, tile, uv)`` from atlas.glsl with ``glsl()``.
     """
 
-    def __init__(self, tile, count):
+    def __init__(self, tile, count, columns=None):
         self.tile = int(tile)
         self.count = int(count)
-        self.columns = max(1, int(np.ceil(np.sqrt(self.count))))
-        rows = max(1, -(-self.count // self.columns))
-        self.size = (self.columns * self.tile, rows * self.tile)
+        self.columns = int(columns) if columns else max(1, int(np.ceil(np.sqrt(self.count))))
+        self.size = (self.columns * self.tile, self.rows * self.tile)
         if max(self.size) > _MAX_TEXTURE_SIZE:
             raise CloudError(f"{self.count} tiles of {self.tile} texels need a {self.size[0]}x{self.size[1]} "
                              "texture: lower the impostor or light resolution, or use fewer prototypes")
@@ -85,6 +117,10 @@ class Atlas:
     def origin(self, index):
         """(x, y) texel of tile ``index``'s lower-left corner."""
         return (index % self.columns) * self.tile, (index // self.columns) * self.tile
+
+    @property
+    def rows(self):
+        return max(1, -(-self.count // self.columns))
 
     def crop(self, image, index):
         x, y = self.origin(index)

@@ -25,8 +25,7 @@ from ..core.sorting import view_depths
 from ..core.supersample import MAX_SUBPIXELS
 from .gather_pass import BLOCK_TEXELS, block_gather_data, near_depth
 from .impostor_pass import DEPTH_SLICES
-from .light_pass import MAX_COLOR_SLOTS
-from .textures import float_texture, full_screen_shader, quad_batch, shader_source, uniform_block
+from .textures import MAX_COLOR_SLOTS, float_texture, full_screen_shader, quad_batch, shader_source, uniform_block
 
 # Camera-depth slices K. CPU emulation (bench/volume_design.py, docs/accuracy.md): on the
 # 8000-particle cloud at 64x64, exponential spacing over the cloud's depth range with the light

@@ -298,10 +298,12 @@ def test_free_releases_everything_and_the_renderer_rebuilds():
     renderer = CloudRenderer()
     first = renderer.render(blocks, [SUN], view_of("ORTHO"), PaperSettings()).image
     # Camera and light impostor atlases (colour + depth: the impostor and its DEPTH_SLICES / 4
-    # slice layers, 3 tiles in a 2 x 2 atlas), 4 banks of 2 x 2 tiles of 128^2 (room for
-    # light_pass.RESERVED_SETS slice sets) and their packed copy (16 tiles, 4 x 4), the 64^2 image.
+    # slice layers, 3 tiles in a column) and their additive draw's 3 one-tile targets, 4 banks of
+    # 2 x 2 tiles of 128^2 (room for light_pass.RESERVED_SETS slice sets) and their packed copy
+    # (16 tiles, 4 x 4), the 64^2 image.
     assert DEPTH_SLICES == 8 and RESERVED_SETS == 4
-    assert renderer.texture_bytes() == 2 * 4 * 64 * 64 * 20 + 4 * 256 * 256 * 16 + 512 * 512 * 16 + 64 * 64 * 16
+    assert renderer.texture_bytes() == 2 * 3 * 64 * 64 * (20 + 16) + 4 * 256 * 256 * 16 + 512 * 512 * 16 + \
+        64 * 64 * 16
     renderer.free()
     assert renderer.texture_bytes() == 0
     assert np.array_equal(renderer.render(blocks, [SUN], view_of("ORTHO"), PaperSettings()).image, first)

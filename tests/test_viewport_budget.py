@@ -238,7 +238,12 @@ def test_an_edited_mesh_is_refilled_by_the_refinement_not_in_the_draw(scene, mon
     fills = []
     original = scene_bridge.fill_steps
     monkeypatch.setattr(scene_bridge, "fill_steps", lambda *args: fills.append(1) or (yield from original(*args)))
-    monkeypatch.setattr(budget, "budgets", lambda context=None: (PARTICLE_BUDGET, TIME_BUDGET, 1e-6))
+    # The frame budget the draw decides by is viewport_draw's (it reads the preferences itself):
+    # with only budget.budgets patched, the refill's estimate against the real 100 ms budget
+    # decided, and a calibration on a loaded machine put it under.
+    tiny = lambda context=None: (PARTICLE_BUDGET, TIME_BUDGET, 1e-6)   # noqa: E731
+    monkeypatch.setattr(budget, "budgets", tiny)
+    monkeypatch.setattr(viewport_draw, "budgets", tiny)
     viewport_draw.scene_changed()
     _, _, seconds = timed_draw(scene)
     assert fills == [] and viewport_draw.runtime["refining"]     # nothing refilled in the draw
