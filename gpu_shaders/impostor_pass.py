@@ -179,7 +179,8 @@ class ImpostorPass:
         self._shaders = None
         self._batch = None
         self._copy = None
-        self._targets = {}   # slot -> _Targets
+        # slot -> (key, depth, atlas texture, its framebuffer, accumulation targets, their framebuffer)
+        self._targets = {}
 
     def _prepare(self):
         if self._shaders is None:
