@@ -28,7 +28,16 @@ TIME_BUDGET = 60.0
 
 @pytest.fixture(autouse=True)
 def time_budget(monkeypatch):
-    monkeypatch.setattr(budget, "budgets", lambda context=None: (PARTICLE_BUDGET, TIME_BUDGET, FRAME_BUDGET))
+    set_budgets(monkeypatch, PARTICLE_BUDGET, TIME_BUDGET, FRAME_BUDGET)
+
+
+def set_budgets(monkeypatch, particles, seconds, frame):
+    """The preferences' budgets as both readers see them: budget.py the particle and time budgets,
+    viewport_draw the frame budget (each imports ui.preferences.budgets itself, so patching one
+    leaves the other at the preferences': the draw then judged by the real 100 ms)."""
+    budgets = lambda context=None: (particles, seconds, frame)   # noqa: E731
+    monkeypatch.setattr(budget, "budgets", budgets)
+    monkeypatch.setattr(viewport_draw, "budgets", budgets)
 
 
 def cloud_scene(size, **settings):
@@ -73,8 +82,8 @@ def test_slider_drags_never_block_a_draw_beyond_the_budget_and_the_image_converg
     timed_draw(scene)
     finish_refining()                                    # calibrated
     # Once through the sequence unmeasured: llvmpipe compiles a shader's machine code for each new
-    # draw state at its first draw (up to 1.2 s for the froxel injection's, measured with an empty
-    # Mesa shader cache), which no frame budget can foresee; the budget holds for the draws after.
+    # draw state at its first draw (a draw of this sequence took 1.2 s with an empty Mesa shader
+    # cache), which no frame budget can foresee; the budget holds for the draws after.
     initial = {name: getattr(cloud, name) for name, _ in changes}
     for name, value in changes:
         setattr(cloud, name, value)
@@ -206,7 +215,7 @@ def test_orbiting_a_built_cloud_over_the_budget_draws_a_live_coarse_image(scene)
 
 
 def test_build_anyway_draws_a_cloud_over_the_budget_until_its_settings_change(scene, monkeypatch):
-    monkeypatch.setattr(budget, "budgets", lambda context=None: (5000, TIME_BUDGET, FRAME_BUDGET))
+    set_budgets(monkeypatch, 5000, TIME_BUDGET, FRAME_BUDGET)
     obj = bpy.data.objects["Cloud"]
     obj.impostor_cloud.block_radius = 0.3                # about 300 blocks of 50: over 5,000 particles
     _, drawn, _ = timed_draw(scene)
@@ -238,12 +247,7 @@ def test_an_edited_mesh_is_refilled_by_the_refinement_not_in_the_draw(scene, mon
     fills = []
     original = scene_bridge.fill_steps
     monkeypatch.setattr(scene_bridge, "fill_steps", lambda *args: fills.append(1) or (yield from original(*args)))
-    # The frame budget the draw decides by is viewport_draw's (it reads the preferences itself):
-    # with only budget.budgets patched, the refill's estimate against the real 100 ms budget
-    # decided, and a calibration on a loaded machine put it under.
-    tiny = lambda context=None: (PARTICLE_BUDGET, TIME_BUDGET, 1e-6)   # noqa: E731
-    monkeypatch.setattr(budget, "budgets", tiny)
-    monkeypatch.setattr(viewport_draw, "budgets", tiny)
+    set_budgets(monkeypatch, PARTICLE_BUDGET, TIME_BUDGET, 1e-6)
     viewport_draw.scene_changed()
     _, _, seconds = timed_draw(scene)
     assert fills == [] and viewport_draw.runtime["refining"]     # nothing refilled in the draw
