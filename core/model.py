@@ -304,11 +304,12 @@ def orthonormal_basis(direction):
     The one frame every impostor and light map uses, on the CPU and (passed as uniforms) on the GPU.
     """
     d = np.asarray(direction, dtype=float)
-    d = d / np.linalg.norm(d)
-    helper = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(helper, d)
-    u /= np.linalg.norm(u)
-    v = np.cross(d, u)
+    d = d / math.sqrt(float(d @ d))
+    # helper x d written out: np.cross on 3-vectors costs about 60 us, and the impostor pass takes
+    # one frame per prototype and direction every frame.
+    u = np.array([-d[1], d[0], 0.0]) if abs(d[2]) < 0.9 else np.array([d[2], 0.0, -d[0]])
+    u /= math.sqrt(float(u @ u))
+    v = np.array([d[1] * u[2] - d[2] * u[1], d[2] * u[0] - d[0] * u[2], d[0] * u[1] - d[1] * u[0]])
     return u, v, d
 
 

@@ -1,7 +1,9 @@
-/* The sphere's chord at the texel centre. ACCUMULATE (the additive draw, order independent):
- * the optical depth into impostor_out.r and, into layer l's target, the optical depth in front
- * of depth slices 4 l + 1 .. 4 l + 4 (WRITE_LAYERS). Else mode 1: front depth, 2: back depth
- * (kept by the depth test: LESS for front, GREATER for back). particle_smooth 1: the SMOOTH
+/* The sphere's chord at the texel centre, added (one additive draw, order independent): into
+ * impostor_out the optical depth, exp(-DEPTH_SHARPNESS front / E) and exp(DEPTH_SHARPNESS back / E)
+ * (E the tile's extent; the sums' logarithms are a smooth minimum and maximum of the fragments'
+ * front and back depths, within ln(n) E / DEPTH_SHARPNESS of the nearest and farthest of n:
+ * impostor_resolve.frag.glsl) and the fragment count; into layer l's target the optical
+ * depth in front of depth slices 4 l + 1 .. 4 l + 4 (WRITE_LAYERS). particle_smooth 1: the SMOOTH
  * profile, density SMOOTH_PEAK tau (1 - d^2/r^2): k (h^2 - x^2) along the chord, k =
  * SMOOTH_PEAK tau / r^2, x from the chord's middle (core/optics.py). Fragments outside the
  * particle's own tile (tile_rect, atlas texels) are dropped: one draw covers every tile. No
@@ -36,14 +38,10 @@ void main()
   }
   float half_chord = sqrt(squared_half_chord);
   float front = particle_depth - half_chord;
-#ifdef ACCUMULATE
-  impostor_out = vec4(partial_optical_depth(vec4(2.0 * half_chord), half_chord).x, 0.0, 0.0, 0.0);
-  WRITE_LAYERS
-#else
   float back = particle_depth + half_chord;
-  /* The colour keeps the exact float depth; the depth buffer only orders the fragments. */
-  impostor_out = vec4(0.0, front, back, 1.0);
-  float depth = (mode == 1) ? front : back;
-  gl_FragDepth = clamp(0.5 + 0.5 * depth / extent, 0.0, 1.0);
-#endif
+  /* Every particle lies within the extent, so |depth| / E <= 1 and the exponentials stay within
+   * exp(+-DEPTH_SHARPNESS), inside float range summed over 1e10 fragments. */
+  impostor_out = vec4(partial_optical_depth(vec4(2.0 * half_chord), half_chord).x,
+                      exp(-DEPTH_SHARPNESS * front / extent), exp(DEPTH_SHARPNESS * back / extent), 1.0);
+  WRITE_LAYERS
 }

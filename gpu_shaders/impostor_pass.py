@@ -3,13 +3,13 @@ image of the block's optical depth, front and back depth and coverage over [-E, 
 
 Draws of the prototype's particles as instanced quads, each fragment the analytic chord of its
 sphere at the texel centre in the prototype's particle profile (constant, or the smooth cubic of
-core/optics.py): optical depth and the depth slices by additive float blending (order
-independent), front depth by a LESS depth test, back depth by a GREATER one (no MIN/MAX blend in
-Blender's gpu). Every impostor of a call is a tile of one atlas texture, and one instanced draw
-per kind covers them all, each instance a particle in one tile: the additive draw writes the
-optical depth and every depth slice layer at once, into 1 + DEPTH_LAYERS accumulation targets of
-the main tiles' layout (MRT), copied then into the atlas's layer regions; the front and back
-draws write the atlas's main tiles, a colour mask keeping each to its channels.
+core/optics.py), all by additive float blending (order independent): the optical depth, the
+depth slices, and the front and back depths as smooth minimum and maximum (sums of
+exponentials, DEPTH_SHARPNESS: Blender's gpu has no MIN/MAX blend, and the two depth-tested draws
+this replaces cost twice the additive one). Every impostor of a call is a tile of one atlas
+texture, and one instanced draw covers them all, each instance a particle in one tile, into
+1 + DEPTH_LAYERS accumulation targets of the main tiles' layout (MRT), copied then into the
+atlas's regions (the first resolved to depths by impostor_resolve.frag.glsl).
 
 Depth slices (beyond the contract's texel, measured in docs/accuracy.md): DEPTH_SLICES depths
 across [-E, E] along the direction, each holding the optical depth in front of it (additive, four
@@ -29,7 +29,11 @@ from ..core.model import PARTICLE_PROFILES, CloudError, orthonormal_basis
 from ..core.optics import SMOOTH_PEAK
 from .textures import MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture, shader_source
 
-_MODE_FRONT, _MODE_BACK = 1, 2
+# The smooth minimum's sharpness S: front = -ln(sum exp(-S z / E)) E / S (E the tile's extent),
+# so |z| / E <= 1 and every sum stays below exp(S) n (float holds n up to 5e10 at S = 64). It lies
+# at most ln(n) E / S in front of the nearest of n fragments (n at one depth; 0.011 E for two),
+# exact for one (a flat block's particle). See docs/accuracy.md "Impostors' front and back".
+DEPTH_SHARPNESS = 64.0
 # Depth slices per impostor (a multiple of 4). Measured on the 8000-particle cloud
 # (docs/accuracy.md): 4 slices leave 0.18 relative error, 8 leave 0.145, 16 0.136 (orthographic,
 # against the continuous reference) at twice the impostor and profile fetches of 8.
@@ -94,10 +98,10 @@ class Impostors:
                                for layer in range(1, DEPTH_LAYERS + 1)], axis=-1)
 
 
-def _shader(accumulate):
-    """The impostor shader: ``accumulate`` the additive draw (optical depth and every depth slice
-    layer, one target each), else the front and back draws (``mode``, gl_FragDepth)."""
-    interface = gpu.types.GPUStageInterfaceInfo(f"impostor_interface_{int(accumulate)}")
+def _shader():
+    """The impostor shader: one additive draw of the optical depth, the front and back depths'
+    exponential sums and every depth slice layer, one target each."""
+    interface = gpu.types.GPUStageInterfaceInfo("impostor_interface")
     interface.smooth("VEC2", "disc_offset")
     interface.flat("FLOAT", "particle_depth")
     interface.flat("FLOAT", "particle_radius")
@@ -109,20 +113,16 @@ def _shader(accumulate):
     info.push_constant("VEC4", "atlas")    # Atlas.glsl(): columns, tile texels, width, height
     info.push_constant("INT", "per_row")
     info.define("DEPTH_SLICES", str(DEPTH_SLICES))
+    info.define("DEPTH_SHARPNESS", repr(DEPTH_SHARPNESS))
     info.define("SMOOTH_PEAK", repr(float(SMOOTH_PEAK)))
     info.sampler(0, "FLOAT_2D", "particles")
     info.vertex_in(0, "VEC2", "corner")
     info.vertex_out(interface)
     info.fragment_out(0, "VEC4", "impostor_out")
-    if accumulate:
-        info.define("ACCUMULATE")
-        for layer in range(DEPTH_LAYERS):
-            info.fragment_out(1 + layer, "VEC4", f"layer{layer}_out")
-        info.define("WRITE_LAYERS", " ".join(f"layer{layer}_out = slice_group_depth({layer}, front, half_chord);"
-                                             for layer in range(DEPTH_LAYERS)))
-    else:
-        info.push_constant("INT", "mode")
-        info.depth_write("ANY")
+    for layer in range(DEPTH_LAYERS):
+        info.fragment_out(1 + layer, "VEC4", f"layer{layer}_out")
+    info.define("WRITE_LAYERS", " ".join(f"layer{layer}_out = slice_group_depth({layer}, front, half_chord);"
+                                         for layer in range(DEPTH_LAYERS)))
     info.vertex_source(shader_source("instance_fetch.glsl", "impostor_pass.vert.glsl"))
     info.fragment_source(shader_source("atlas.glsl", "slices.glsl", "impostor_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
@@ -176,30 +176,33 @@ class ImpostorPass:
     """Renders Impostors; keeps its shaders, quad batch and atlas targets (per slot name)."""
 
     def __init__(self):
-        self._shaders = None
+        self._shader = None
         self._batch = None
-        self._copy = None
-        # slot -> (key, depth, atlas texture, its framebuffer, accumulation targets, their framebuffer)
+        self._copy = self._resolve = None
+        # slot -> (key, atlas texture, its framebuffer, accumulation targets, their framebuffer)
         self._targets = {}
 
     def _prepare(self):
-        if self._shaders is None:
-            self._shaders = {accumulate: _shader(accumulate) for accumulate in (True, False)}
-            self._batch = quad_batch(self._shaders[True])
+        if self._shader is None:
+            self._shader = _shader()
+            self._batch = quad_batch(self._shader)
             self._copy = TexelCopy()
+            self._resolve = TexelCopy(("instance_fetch.glsl", "impostor_resolve.frag.glsl"),
+                                      (("INT", "per_row"), ("INT", "columns"), ("INT", "tile_texels"),
+                                       ("FLOAT", "sharpness")),
+                                      ("extents",))
 
     def _target(self, slot, atlas, layout):
-        """(atlas texture, its framebuffer with depth, the accumulation textures, their framebuffer).
-        The depth texture is kept too: a framebuffer does not hold its attachments alive."""
+        """(atlas texture, its framebuffer, the accumulation textures, their framebuffer). The
+        textures are kept: a framebuffer does not hold its attachments alive."""
         key = (atlas.tile, atlas.count, layout.count)
         if slot not in self._targets or self._targets[slot][0] != key:
             texture = atlas.texture()
-            depth = gpu.types.GPUTexture(atlas.size, format="DEPTH_COMPONENT32F")
-            framebuffer = gpu.types.GPUFrameBuffer(color_slots=(texture,), depth_slot=depth)
+            framebuffer = gpu.types.GPUFrameBuffer(color_slots=(texture,))
             layers = tuple(layout.texture() for _ in range(1 + DEPTH_LAYERS))
-            self._targets[slot] = (key, depth, texture, framebuffer, layers,
+            self._targets[slot] = (key, texture, framebuffer, layers,
                                    gpu.types.GPUFrameBuffer(color_slots=layers))
-        return self._targets[slot][2:]
+        return self._targets[slot][1:]
 
     def render(self, prototypes, directions, resolution, slot="camera"):
         """Impostors of ``prototypes`` for the world ``directions`` (D, 3) at ``resolution``^2.
@@ -225,49 +228,38 @@ class ImpostorPass:
         frames = np.array([[impostor_frame(p, d) for p in prototypes] for d in directions])
         extents = np.array([p.extent for p in prototypes])
         data = _tile_particles(prototypes, frames, extents)
+        tile_extents = InstanceData(np.tile(extents, len(directions))[:, None, None] * np.ones((1, 1, 4)))
         with layer_framebuffer.bind():
-            gpu.state.color_mask_set(True, True, True, True)
             layer_framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
-            # Every fragment adds its optical depth and depth slices (no depth test).
             gpu.state.blend_set("ADDITIVE_PREMULT")
-            self._draw(self._shaders[True], layout, data, "NONE", (True, True, True, True))
+            self._draw(layout, data)
             gpu.state.blend_set("NONE")
         with framebuffer.bind():
-            # The optical depth (red, the rest 0) into the main tiles, the layers into their regions:
-            # every texel of the atlas is written.
-            for layer, source in enumerate(layers):
+            # The main tiles resolved to (od, front, back, coverage), the layers copied into their
+            # regions: every texel of the atlas is written.
+            self._resolve.copy(layers[0], (0, 0), (0, 0), layout.size, extents=tile_extents.texture,
+                               per_row=tile_extents.per_row, columns=layout.columns, tile_texels=layout.tile,
+                               sharpness=DEPTH_SHARPNESS)
+            for layer, source in enumerate(layers[1:], start=1):
                 self._copy.copy(source, (0, 0), (0, layer * layout.size[1]), layout.size)
-            gpu.state.depth_mask_set(True)
-            framebuffer.clear(depth=1.0)
-            # Front depth and coverage: the nearest fragment wins; back depth: the farthest.
-            self._draw(self._shaders[False], atlas, data, "LESS", (False, True, False, True), _MODE_FRONT)
-            framebuffer.clear(depth=0.0)
-            self._draw(self._shaders[False], atlas, data, "GREATER", (False, False, True, False), _MODE_BACK)
-            gpu.state.depth_test_set("NONE")
-            gpu.state.depth_mask_set(False)
-            gpu.state.color_mask_set(True, True, True, True)
         return Impostors(texture=texture, atlas=atlas, directions=directions, frames=frames, extents=extents,
                          resolution=resolution, layer_stride=stride)
 
-    def _draw(self, shader, atlas, data, depth_test, mask, mode=None):
-        """One instanced draw of every (tile, particle) quad of ``data`` over ``atlas``'s main tiles
-        (``mode``: front or back depth)."""
+    def _draw(self, atlas, data):
+        """One instanced draw of every (tile, particle) quad of ``data`` over ``atlas``'s tiles."""
         gpu.state.viewport_set(0, 0, *atlas.size)
-        gpu.state.depth_test_set(depth_test)
-        gpu.state.color_mask_set(*mask)
-        shader.bind()
-        shader.uniform_float("atlas", tuple(float(x) for x in atlas.glsl()))
-        shader.uniform_int("per_row", data.per_row)
-        shader.uniform_sampler("particles", data.texture)
-        if mode is not None:
-            shader.uniform_int("mode", mode)
-        self._batch.draw_instanced(shader, instance_start=0, instance_count=data.count)
+        gpu.state.depth_test_set("NONE")
+        self._shader.bind()
+        self._shader.uniform_float("atlas", tuple(float(x) for x in atlas.glsl()))
+        self._shader.uniform_int("per_row", data.per_row)
+        self._shader.uniform_sampler("particles", data.texture)
+        self._batch.draw_instanced(self._shader, instance_start=0, instance_count=data.count)
 
     def texture_bytes(self):
-        """GPU memory of the targets kept between calls (atlases, their depth, the accumulation targets)."""
-        return sum(texture.width * texture.height * (16 + 4) + sum(layer.width * layer.height * 16 for layer in layers)
-                   for _, _, texture, _, layers, _ in self._targets.values())
+        """GPU memory of the targets kept between calls (atlases and the accumulation targets)."""
+        return sum(texture.width * texture.height * 16 + sum(layer.width * layer.height * 16 for layer in layers)
+                   for _, texture, _, layers, _ in self._targets.values())
 
     def free(self):
-        self._shaders = self._batch = self._copy = None
+        self._shader = self._batch = self._copy = self._resolve = None
         self._targets = {}

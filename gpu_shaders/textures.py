@@ -43,31 +43,48 @@ def full_screen_shader(name, output, fragment_sources, setup):
 
 
 class TexelCopy:
-    """Copies rectangles of texels between textures of one format (texel_copy.frag.glsl) into the
-    bound framebuffer: no filtering, no blending."""
+    """Copies rectangles of texels between textures of one format into the bound framebuffer: no
+    filtering, no blending. ``fragment``: the copy's fragment sources (texel_copy.frag.glsl, or
+    a copy that also converts each texel: impostor_resolve.frag.glsl), ``constants`` its push
+    constants as (type, name) pairs and ``samplers`` its other samplers' names, all given to
+    copy() by name."""
 
-    def __init__(self):
+    def __init__(self, fragment=("texel_copy.frag.glsl",), constants=(), samplers=()):
         interface = gpu.types.GPUStageInterfaceInfo("texel_copy_interface")
         interface.smooth("VEC2", "uv")
         info = gpu.types.GPUShaderCreateInfo()
         info.push_constant("IVEC2", "shift")
-        info.sampler(0, "FLOAT_2D", "source")
+        self._ints = set()
+        for kind, name in constants:
+            info.push_constant(kind, name)
+            if kind == "INT":
+                self._ints.add(name)
+        for slot, name in enumerate(("source",) + tuple(samplers)):
+            info.sampler(slot, "FLOAT_2D", name)
         info.vertex_in(0, "VEC2", "corner")
         info.vertex_out(interface)
         info.fragment_out(0, "VEC4", "color")
         info.vertex_source(shader_source("overlay_pass.vert.glsl"))
-        info.fragment_source(shader_source("texel_copy.frag.glsl"))
+        info.fragment_source(shader_source(*fragment))
         self.shader = gpu.shader.create_from_info(info)
         self.batch = quad_batch(self.shader)
 
-    def copy(self, source, source_origin, target_origin, size):
+    def copy(self, source, source_origin, target_origin, size, **inputs):
         """The ``size`` (w, h) texels of ``source`` from ``source_origin`` (x, y) into the bound
-        framebuffer at ``target_origin`` (leaves that viewport set)."""
+        framebuffer at ``target_origin`` (leaves that viewport set); ``inputs`` the constants'
+        values and the samplers' textures."""
         gpu.state.viewport_set(int(target_origin[0]), int(target_origin[1]), int(size[0]), int(size[1]))
         self.shader.bind()
         self.shader.uniform_int("shift", (int(source_origin[0] - target_origin[0]),
                                           int(source_origin[1] - target_origin[1])))
         self.shader.uniform_sampler("source", source)
+        for name, value in inputs.items():
+            if isinstance(value, gpu.types.GPUTexture):
+                self.shader.uniform_sampler(name, value)
+            elif name in self._ints:
+                self.shader.uniform_int(name, int(value))
+            else:
+                self.shader.uniform_float(name, float(value))
         self.batch.draw(self.shader)
 
 

@@ -11,7 +11,7 @@ from impostor_clouds.core.particles import (blocks_from_centers, expand_particle
 from impostor_clouds.core.optics import self_shadow_factor
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.reference_discrete import render_discrete
-from impostor_clouds.gpu_shaders.impostor_pass import DEPTH_SLICES, ImpostorPass
+from impostor_clouds.gpu_shaders.impostor_pass import DEPTH_SHARPNESS, DEPTH_SLICES, ImpostorPass
 from impostor_clouds.gpu_shaders.light_pass import RESERVED_SETS
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from impostor_clouds.gpu_shaders.textures import read_texture
@@ -23,9 +23,11 @@ from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
 PaperSettings = partial(RenderSettings, gather_mode="PAPER")
 
 
-def analytic_impostor(prototype, local_axes, resolution):
+def analytic_impostor(prototype, local_axes, resolution, smooth=True):
     """Per texel (od, front, back, covered) of the contract and the DEPTH_SLICES depth slices
-    (optical depth in front of E (-1 + 2k / DEPTH_SLICES)), in numpy."""
+    (optical depth in front of E (-1 + 2k / DEPTH_SLICES)), in numpy. ``smooth``: front and back
+    the impostor pass's smooth minimum and maximum (DEPTH_SHARPNESS), else the exact ones. Also
+    the number of particles over each texel."""
     u, v, d = local_axes
     extent = prototype.extent
     centres = extent * (-1.0 + (2.0 * np.arange(resolution) + 1.0) / resolution)
@@ -36,14 +38,20 @@ def analytic_impostor(prototype, local_axes, resolution):
     inside = squared_half > 0
     half = np.sqrt(np.maximum(squared_half, 0.0))
     covered = inside.any(axis=-1)
-    front = np.where(inside, p @ d - half, np.inf).min(axis=-1)
-    back = np.where(inside, p @ d + half, -np.inf).max(axis=-1)
+    if smooth:
+        with np.errstate(divide="ignore"):
+            front = -np.log(np.where(inside, np.exp(-DEPTH_SHARPNESS * (p @ d - half) / extent), 0.0).sum(axis=-1))
+            back = np.log(np.where(inside, np.exp(DEPTH_SHARPNESS * (p @ d + half) / extent), 0.0).sum(axis=-1))
+        front, back = front * extent / DEPTH_SHARPNESS, back * extent / DEPTH_SHARPNESS
+    else:
+        front = np.where(inside, p @ d - half, np.inf).min(axis=-1)
+        back = np.where(inside, p @ d + half, -np.inf).max(axis=-1)
     slice_depths = extent * (-1.0 + 2.0 * np.arange(1, DEPTH_SLICES + 1) / DEPTH_SLICES)
     slices = (np.clip(slice_depths[:, None, None, None] - (p @ d - half), 0.0, 2.0 * half)
               * prototype.densities).sum(axis=-1)
     texel = np.stack([(2.0 * half * prototype.densities).sum(axis=-1), np.where(covered, front, 0.0),
                       np.where(covered, back, 0.0), covered.astype(float)], axis=-1)
-    return texel, np.moveaxis(slices, 0, -1)
+    return texel, np.moveaxis(slices, 0, -1), inside.sum(axis=-1)
 
 
 def test_impostor_matches_the_analytic_chords():
@@ -52,11 +60,18 @@ def test_impostor_matches_the_analytic_chords():
     impostors = ImpostorPass().render(prototypes, [direction], 48)
     for index, prototype in enumerate(prototypes):
         local_axes = (prototype.rotation.T @ impostors.frames[0, index].T).T
-        expected, expected_slices = analytic_impostor(prototype, local_axes, 48)
+        expected, expected_slices, counts = analytic_impostor(prototype, local_axes, 48)
         got = impostors.read(0, index)
         assert np.array_equal(got[..., 3], expected[..., 3])
         assert np.max(np.abs(got[..., 0] - expected[..., 0])) < 1e-5 * max(1.0, expected[..., 0].max())
+        # Front and back: the smooth minimum and maximum to float32 (measured 3.5e-6; the exact
+        # ones are up to 0.018 away, E 1.2), and outside the exact ones by at most ln(n) E /
+        # DEPTH_SHARPNESS, n the particles a texel holds.
         assert np.max(np.abs(got[..., 1:3] - expected[..., 1:3])) < 1e-5
+        exact = analytic_impostor(prototype, local_axes, 48, smooth=False)[0]
+        spread = np.log(np.maximum(counts, 1)) * prototype.extent / DEPTH_SHARPNESS
+        assert np.all(got[..., 1] <= exact[..., 1] + 1e-5) and np.all(got[..., 2] >= exact[..., 2] - 1e-5)
+        assert np.all(exact[..., 1] - got[..., 1] <= spread + 1e-5) and np.all(got[..., 2] - exact[..., 2] <= spread + 1e-5)
         # Depth slices: measured 1.1e-4 of the largest (float32 chords at texel centres).
         slices = impostors.read_slices(0, index)
         assert np.max(np.abs(slices - expected_slices)) < 1e-4 * max(1.0, expected[..., 0].max())
@@ -297,12 +312,12 @@ def test_free_releases_everything_and_the_renderer_rebuilds():
     blocks = single_particle_blocks([[0.0, 0.0, 0.0]], [0.6], [1.5], (0.9, 0.8, 0.7), 0.0)
     renderer = CloudRenderer()
     first = renderer.render(blocks, [SUN], view_of("ORTHO"), PaperSettings()).image
-    # Camera and light impostor atlases (colour + depth: the impostor and its DEPTH_SLICES / 4
-    # slice layers, 3 tiles in a column) and their additive draw's 3 one-tile targets, 4 banks of
+    # Camera and light impostor atlases (the impostor and its DEPTH_SLICES / 4 slice layers, 3
+    # tiles in a column, no depth buffer) and their additive draw's 3 one-tile targets, 4 banks of
     # 2 x 2 tiles of 128^2 (room for light_pass.RESERVED_SETS slice sets) and their packed copy
     # (16 tiles, 4 x 4), the 64^2 image.
     assert DEPTH_SLICES == 8 and RESERVED_SETS == 4
-    assert renderer.texture_bytes() == 2 * 3 * 64 * 64 * (20 + 16) + 4 * 256 * 256 * 16 + 512 * 512 * 16 + \
+    assert renderer.texture_bytes() == 2 * 3 * 64 * 64 * (16 + 16) + 4 * 256 * 256 * 16 + 512 * 512 * 16 + \
         64 * 64 * 16
     renderer.free()
     assert renderer.texture_bytes() == 0
