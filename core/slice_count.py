@@ -1,28 +1,20 @@
 """The automatic light slice count: from the clouds' optical thickness along each light.
 
-``RenderSettings(slices=AUTO_SLICES)`` asks the renderer for it. The rule was fitted to a sweep
-of S = 1..64 on nine clouds (40 to 200 blocks of 200 particles, density 0.5 to 8 per unit,
-spread 0.4 to 1.2, stretched along the light 1 to 3 times; 96 x 96): the slice error, relative
-RMSE against the same cloud at 64 slices, falls steadily with S, and the S where it reaches 2 %
-follows the optical thickness tau (``light_optical_thickness``) as ``4.7 tau^0.37`` (within
--19 % / +24 %; the extent along the light, in blocks, added nothing to the fit). The rule takes
-the coefficient 5.8, so every measured cloud meets the 2 %:
+``RenderSettings(slices=AUTO_SLICES)`` asks the renderer for it (the add-on's default). The slice
+error, the colour's relative RMSE against the same cloud at 64 slices, falls steadily with S, and
+the S where it reaches SLICE_ERROR_TARGET (2 %) grows with the optical thickness tau
+(``light_optical_thickness``) as about ``6.2 tau^0.40`` (least squares on the clouds that reach
+it by 64). The rule is ``7.5 tau^0.40``, rounded up to a multiple of 4 (slices come four to a
+texture), from MIN_LIGHT_SLICES to MAX_LIGHT_SLICES. Fitted 2026-12-24 (VOLUME; 64 x 64, the
+benchmark's clouds at 96 x 96) on 14 clouds and checked on 7 more made for the check
+(docs/accuracy.md "The automatic slice count"): 11 of the 17 below the cap meet the 2 % at
+their count, the rest are 2.5 to 6 % (stretched along the light, a wide cloud, one of small
+dense particles); 4 take the cap of 64, 2 to 9 % from 48 slices (not converged at 64 either).
 
-    tau                    7.7   12.5   30.9   39.4   50.2   124    182    359
-    S for 2 % (measured)   9.5    9.7   18.1   18.0   22.4   28.0   34.3   34.5
-    automatic S           16     16     24     24     28     36     40     52
-
-Against the continuous reference (64 x 64, four of the clouds) the error at the automatic S is
-within 0.1 percentage points of its value at 64 slices (e.g. tau 31: 14.14 % at 24 slices, 14.06 %
-at 64; 17.4 % at 4); what remains is the block approximation, not the slices. Slices come four to
-a texture, so the count is rounded up to a multiple of 4, and it is at least MIN_LIGHT_SLICES (8:
-fewer darken a dense cloud more than its error, core/model.py).
-
-The sweep was measured with the light slices' linear lookup. The monotone cubic lookup (issue 10,
-docs/accuracy.md "Light slices and brightness") converges faster, and the rule was kept: its
-counts now meet the 2 % with room (``test_slice_count``: 0.0038 and 0.011 where they were 0.011
-and 0.014), and its error against continuous at the automatic count fell or held (the test cloud
-0.143 -> 0.096, the benchmark clouds within 0.006: docs/accuracy.md).
+It was ``5.8 tau^0.37`` on the thickness of one grid of cells, fitted to the error of colour and
+alpha together (relative_rmse_rgba): alpha does not depend on the light slices and on a dark
+dense cloud it is most of the magnitude, so its counts left up to 21 % in the colour (the tests'
+8000-particle cloud 4.6 % at 20 slices, 1.6 % at 36 now).
 """
 
 import math
@@ -33,16 +25,16 @@ from .model import MAX_LIGHT_SLICES, MIN_LIGHT_SLICES, orthonormal_basis
 
 AUTO_SLICES = "AUTO"
 SLICE_ERROR_TARGET = 0.02
-_COEFFICIENT = 5.8
-_EXPONENT = 0.37
+_COEFFICIENT = 7.5
+_EXPONENT = 0.4
 MIN_SLICES, MAX_SLICES = MIN_LIGHT_SLICES, MAX_LIGHT_SLICES
 
 
 def light_optical_thickness(blocks, direction):
     """The largest optical depth along ``direction`` through the blocks, estimated per block
     column: each block adds its mean optical depth across its disc (its particles' extinction
-    times volume over the disc's area ``pi (s E)^2``) to the light-map cell, one block diameter
-    wide, that its centre falls in."""
+    times volume over the disc's area ``pi (s E)^2``) to the cell, one block diameter wide, that
+    its centre falls in; the largest cell of four grids half a cell apart."""
     if len(blocks) == 0:
         return 0.0
     frame = np.array(orthonormal_basis(direction))
@@ -53,14 +45,22 @@ def light_optical_thickness(blocks, direction):
     scales = np.asarray(blocks.scales, dtype=float)
     column = scales * np.asarray(blocks.density_scales, dtype=float) * mass[ids]
     local = np.asarray(blocks.centers, dtype=float).reshape(-1, 3) @ frame[:2].T
+    local -= local.min(axis=0)
     cell = 2.0 * float(np.median(scales * extents[ids]))
-    _, cells = np.unique(np.floor(local / cell).astype(np.int64), axis=0, return_inverse=True)
-    return float(np.bincount(cells.reshape(-1), weights=column).max())
+    # The grid from the blocks' own corner, so that moving the cloud (the renderer recentres it)
+    # keeps its count, and the largest column of the grid and of the grid shifted by half a cell
+    # in u, v or both: one binning alone split a dense column between cells or not as the blocks
+    # fell (the same cloud measured 48 and 56 slices, moved).
+    thickest = 0.0
+    for shift in ((0.0, 0.0), (0.5, 0.0), (0.0, 0.5), (0.5, 0.5)):
+        _, cells = np.unique(np.floor(local / cell + shift).astype(np.int64), axis=0, return_inverse=True)
+        thickest = max(thickest, float(np.bincount(cells.reshape(-1), weights=column).max()))
+    return thickest
 
 
 def automatic_slices(blocks, directions):
     """Slices meeting SLICE_ERROR_TARGET for the thickest of the lights ``directions`` (D, 3):
-    ``5.8 tau^0.37`` rounded up to a multiple of 4, from MIN_SLICES (8) to 64."""
+    ``7.5 tau^0.40`` rounded up to a multiple of 4, from MIN_SLICES (8) to 64."""
     thickness = max((light_optical_thickness(blocks, d) for d in np.asarray(directions, dtype=float).reshape(-1, 3)),
                     default=0.0)
     slices = _COEFFICIENT * thickness ** _EXPONENT

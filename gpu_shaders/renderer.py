@@ -385,7 +385,9 @@ class CloudRenderer:
         blocks_key = light_blocks_key(blocks)
         count = settings.slices
         if count == AUTO_SLICES:    # kept: a still frame does not estimate the thickness again
-            auto_key = (blocks_key, np.asarray(light_impostors.directions, dtype=float).tobytes())
+            # The prototypes too: the thickness is their particles' densities and radii (a cloud's
+            # density changes them, not the instances).
+            auto_key = (blocks_key, repr(impostors_key), np.asarray(light_impostors.directions, dtype=float).tobytes())
             if self._auto_slices[0] != auto_key:
                 self._auto_slices = (auto_key, automatic_slices(blocks, light_impostors.directions))
             count = self._auto_slices[1]

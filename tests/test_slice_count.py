@@ -9,7 +9,7 @@ from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.slice_count import (AUTO_SLICES, SLICE_ERROR_TARGET, automatic_slices,
                                               light_optical_thickness)
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
-from image_measures import relative_rmse_rgba
+from image_measures import relative_rmse
 from render_inputs import SUN, look_at, perspective
 
 DIRECTION = SUN.direction / np.linalg.norm(SUN.direction)
@@ -55,17 +55,20 @@ def test_automatic_count_meets_the_error_target_where_the_fewest_slices_do_not()
     view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 64, 64)
     renderer = CloudRenderer(reuse=False)
     fewest = []
-    for blocks in (cloud(density=0.5), cloud(density=6.0, count=80, stretch=2.0, seed=7)):
+    # A thin cloud and a dense one under the 64 slices' cap (where the error is 0 by definition).
+    for blocks in (cloud(density=0.5), cloud(density=2.0, count=80, seed=7)):
         converged = renderer.render(blocks, [SUN], view, RenderSettings(slices=64)).image
         automatic = renderer.render(blocks, [SUN], view, RenderSettings(slices=AUTO_SLICES))
         eight = renderer.render(blocks, [SUN], view, RenderSettings(slices=8)).image
-        error = relative_rmse_rgba(automatic.image, converged)
+        # The colour's error: alpha does not depend on the slices (the rule was once fitted to
+        # colour and alpha together, which hid up to 21 % in the colour of dark clouds).
+        error = relative_rmse(automatic.image, converged)
         print(f"{automatic.counters['slices']} automatic slices: error {error:.4f}, "
-              f"8 slices {relative_rmse_rgba(eight, converged):.4f}")
+              f"8 slices {relative_rmse(eight, converged):.4f}")
         assert automatic.counters["slices"] == automatic_slices(blocks, [DIRECTION])
         assert error < SLICE_ERROR_TARGET
-        fewest.append(relative_rmse_rgba(eight, converged))
-    # Measured 0.021 (thin, automatic 16) and 0.094 (dense, automatic 44) for 8 slices.
+        fewest.append(relative_rmse(eight, converged))
+    # Measured 0.107 (thin, automatic 20: error 0.0120) and 0.297 (dense, automatic 48: error 0.0117) for 8 slices.
     assert max(fewest) > 2 * SLICE_ERROR_TARGET
 
 
@@ -74,10 +77,12 @@ def test_automatic_count_is_as_good_as_sixty_four_against_the_reference():
     view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 48, 48)
     reference = render_continuous(expand_particles(blocks), [SUN], view)
     renderer = CloudRenderer(reuse=False)
-    errors = {slices: relative_rmse_rgba(renderer.render(blocks, [SUN], view, RenderSettings(
+    errors = {slices: relative_rmse(renderer.render(blocks, [SUN], view, RenderSettings(
         slices=slices, self_shadowing=False)).image, reference) for slices in (8, AUTO_SLICES, 64)}
     print("against the continuous reference:", errors)
-    assert errors[AUTO_SLICES] < errors[64] + 0.005 and errors[AUTO_SLICES] < errors[8]
+    # The colour's error: measured 0.0926 at the automatic count, 0.0882 at 64 and 0.1316 at 8
+    # (bpy 5.3.1); bound: the measured gap 0.0044 + 0.004.
+    assert errors[AUTO_SLICES] < errors[64] + 0.0084 and errors[AUTO_SLICES] < errors[8]
 
 
 def test_the_automatic_count_is_reused_with_the_slices_and_bad_values_are_refused():
@@ -87,6 +92,13 @@ def test_the_automatic_count_is_reused_with_the_slices_and_bad_values_are_refuse
     first = renderer.render(blocks, [SUN], view, RenderSettings(slices=AUTO_SLICES))
     second = renderer.render(blocks, [SUN], view, RenderSettings(slices=AUTO_SLICES))
     assert second.counters["light"] == "reused" and second.counters["slices"] == first.counters["slices"]
+    # A denser cloud on the same instances (its prototypes' particles change, its blocks do not)
+    # gets its own count: the kept count was once keyed by the instances alone, and the benchmark's
+    # dense cloud, drawn after the sparse one, kept the sparse one's 8.
+    denser = cloud(density=6.0)
+    assert automatic_slices(denser, [DIRECTION]) > first.counters["slices"]
+    assert renderer.render(denser, [SUN], view, RenderSettings(slices=AUTO_SLICES)).counters["slices"] == \
+        automatic_slices(denser, [DIRECTION])
     for bad in ("auto", "SIXTEEN", 0, 65):
         with pytest.raises(CloudError, match="slices"):
             renderer.render(blocks, [SUN], view, RenderSettings(slices=bad))
