@@ -1,5 +1,6 @@
 """The GPU passes against their contracts and the CPU references (llvmpipe, small images)."""
 
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
@@ -174,6 +175,27 @@ def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
     # resolution (the references themselves are 0.21 apart). Issue 9's target was 0.06.
     # Bound: measured + 0.012 (a real regression, e.g. 4 slices' 0.61 before they were refused, is far above).
     assert errors[16][1] < 0.107 + 0.012 and errors[16][0] < 0.211 + 0.012
+
+
+def test_bad_prototypes_are_refused_by_name_among_rotated_copies():
+    # Rotated copies share their particle arrays and are checked once (check_prototypes); a bad
+    # prototype with arrays of its own, anywhere in the list, is still found and named.
+    good = make_prototypes(CloudSettings(particles_per_block=10, prototype_count=2, rotations_per_prototype=2))
+    positions = good[3].positions.copy()
+    positions[4, 1] = np.nan
+    bad = [(3, replace(good[3], positions=positions), "non-finite"),
+           (2, replace(good[2], radii=np.zeros(10)), "radii <= 0"),
+           (1, replace(good[1], densities=-good[1].densities), "negative"),
+           (0, replace(good[0], rotation=2.0 * np.eye(3)), "rotation"),
+           (3, replace(good[3], rotation=np.full((3, 3), np.nan)), "rotation")]
+    for index, prototype, problem in bad:
+        prototypes = list(good)
+        prototypes[index] = prototype
+        with pytest.raises(CloudError, match=f"prototype {index} .*{problem}"):
+            ImpostorPass().render(prototypes, [[0.0, 0.0, 1.0]], 16)
+    with pytest.raises(CloudError, match="prototype 1 profile is 'FUZZY'"):
+        ImpostorPass().render([good[0], replace(good[1], profile="FUZZY")], [[0.0, 0.0, 1.0]], 16)
+    assert ImpostorPass().render(good, [[0.0, 0.0, 1.0]], 16).resolution == 16
 
 
 def test_flat_blocks_match_the_discrete_reference():
