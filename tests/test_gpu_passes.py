@@ -12,6 +12,7 @@ from impostor_clouds.core.particles import (blocks_from_centers, expand_particle
 from impostor_clouds.core.optics import self_shadow_factor
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.reference_discrete import render_discrete
+from impostor_clouds.core.slice_count import AUTO_SLICES
 from impostor_clouds.gpu_shaders.impostor_pass import DEPTH_SHARPNESS, DEPTH_SLICES, ImpostorPass
 from impostor_clouds.gpu_shaders.light_pass import RESERVED_SETS
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
@@ -175,6 +176,12 @@ def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
     # resolution (the references themselves are 0.21 apart). Issue 9's target was 0.06.
     # Bound: measured + 0.012 (a real regression, e.g. 4 slices' 0.61 before they were refused, is far above).
     assert errors[16][1] < 0.107 + 0.012 and errors[16][0] < 0.211 + 0.012
+    # The add-on's default, the automatic count (core/slice_count.py): 36 slices, 0.088 from the
+    # continuous reference (0.081 from the pixel-averaged one; issue 9's target 0.06 is not met).
+    automatic = renderer.render(blocks, [SUN], view, RenderSettings(slices=AUTO_SLICES, impostor_resolution=64,
+                                                                    light_resolution=128, self_shadowing=False))
+    assert automatic.counters["slices"] == 36
+    assert relative_rmse(automatic.image, continuous) < min(0.088 + 0.012, errors[16][1])
 
 
 def test_bad_prototypes_are_refused_by_name_among_rotated_copies():
