@@ -40,6 +40,18 @@ def test_thickness_is_the_optical_depth_of_the_thickest_column():
     assert light_optical_thickness(cloud(count=0), DIRECTION) == 0.0
 
 
+def test_thickness_and_count_do_not_move_with_the_cloud():
+    # The renderer recentres the blocks; the estimate bins from the blocks' own corner, over four
+    # grids half a cell apart. From the origin, one grid gave the cloud below 48 slices and, moved
+    # by the recentring, 56.
+    from dataclasses import replace
+    blocks = cloud(density=2.0, count=80, seed=7)
+    for offset in ((3.0, -2.0, 1.5), (-0.37, 0.11, 0.05), (100.0, 0.0, -50.0)):
+        moved = replace(blocks, centers=blocks.centers + np.array(offset))
+        assert light_optical_thickness(moved, DIRECTION) == pytest.approx(light_optical_thickness(blocks, DIRECTION))
+        assert automatic_slices(moved, [DIRECTION]) == automatic_slices(blocks, [DIRECTION])
+
+
 def test_slice_count_grows_with_thickness_within_two_to_sixteen_textures():
     counts = [automatic_slices(cloud(density=d), [DIRECTION]) for d in (1e-4, 0.5, 2.0, 8.0, 1e4)]
     assert counts == sorted(counts) and counts[0] == MIN_LIGHT_SLICES and counts[-1] == 64
