@@ -20,15 +20,14 @@ import sys
 
 import numpy as np
 
-from ..core.model import CloudSettings, RenderSettings, View
-from ..core.particles import blocks_from_centers, make_prototypes
+from ..core.model import RenderSettings, View
 from ..core.slice_count import SLICE_ERROR_TARGET, automatic_slices, light_optical_thickness
 from . import configs
 from .run import shot_view
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from image_measures import relative_rmse  # noqa: E402
-from render_inputs import SUN, cloud_blocks, look_at, perspective  # noqa: E402
+from render_inputs import SUN, cloud_blocks, look_at, perspective, stretched_cloud  # noqa: E402
 
 SLICES = (8, 12, 16, 20, 24, 28, 32, 40, 48, 64)
 # (density, blocks, spread, stretch along the light, particles a block, particle radius or None)
@@ -40,23 +39,11 @@ CHECK = [(1, 60, 0.8, 1, 100, None), (3, 30, 0.5, 1, 400, None), (0.3, 100, 1.0,
          (1.5, 150, 0.9, 1.5, 100, None)]
 
 
-def made_cloud(density, count, spread, stretch, particles, radius, seed):
-    """Blocks about the origin, stretched along the tests' sun by ``stretch``."""
-    direction = SUN.direction / np.linalg.norm(SUN.direction)
-    options = dict(particles_per_block=particles, prototype_count=2, rotations_per_prototype=2, density=density)
-    if radius is not None:
-        options["particle_radius"] = radius
-    settings = CloudSettings(**options)
-    centres = np.random.default_rng(seed).normal(0.0, spread, (count, 3))
-    centres += (stretch - 1.0) * np.outer(centres @ direction, direction)
-    return blocks_from_centers(settings, make_prototypes(settings), centres)
-
-
 def clouds(check):
     """[(name, blocks, lights, view)]."""
     view = View(look_at((0.5, -6.0, 1.0), (0.0, 0.0, 0.0)), perspective(0.6, 1.0, 0.1, 100.0), 64, 64)
     made = [(f"d{p[0]} n{p[1]} s{p[2]} x{p[3]} p{p[4]}" + (f" r{p[5]}" if p[5] else ""),
-             made_cloud(*p, seed=(90 if check else 40) + i), [SUN], view)
+             stretched_cloud(*p[:5], radius=p[5], seed=(90 if check else 40) + i), [SUN], view)
             for i, p in enumerate(CHECK if check else FIT)]
     if check:
         return made

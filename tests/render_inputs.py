@@ -1,5 +1,5 @@
 """What the renderer tests give the renderer, without Blender: camera matrices and views, the
-oblique coloured sun, the 8000-particle cloud."""
+oblique coloured sun, the 8000-particle cloud and clouds stretched along the sun."""
 
 import math
 
@@ -56,4 +56,18 @@ def cloud_blocks():
     """8000 particles: 40 blocks of 200 about the origin, CloudSettings defaults otherwise."""
     settings = CloudSettings(particles_per_block=200, prototype_count=2, rotations_per_prototype=2)
     centres = np.random.default_rng(3).normal(0.0, 0.6, (40, 3))
+    return blocks_from_centers(settings, make_prototypes(settings), centres)
+
+
+def stretched_cloud(density=2.0, count=40, spread=0.6, stretch=1.0, particles=200, seed=40, radius=None):
+    """``count`` blocks of ``particles`` about the origin (normal, ``spread``), stretched along SUN
+    by ``stretch``; ``radius`` the particles' (None: CloudSettings' default). The clouds of the
+    automatic slice count's fit and tests (bench/slice_count_fit.py, tests/test_slice_count.py)."""
+    direction = SUN.direction / np.linalg.norm(SUN.direction)
+    options = dict(particles_per_block=particles, prototype_count=2, rotations_per_prototype=2, density=density)
+    if radius is not None:
+        options["particle_radius"] = radius
+    settings = CloudSettings(**options)
+    centres = np.random.default_rng(seed).normal(0.0, spread, (count, 3))
+    centres += (stretch - 1.0) * np.outer(centres @ direction, direction)
     return blocks_from_centers(settings, make_prototypes(settings), centres)

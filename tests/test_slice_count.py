@@ -3,24 +3,19 @@
 import numpy as np
 import pytest
 
-from impostor_clouds.core.model import MIN_LIGHT_SLICES, CloudError, CloudSettings, RenderSettings, View
-from impostor_clouds.core.particles import blocks_from_centers, expand_particles, make_prototypes
+from impostor_clouds.core.model import MIN_LIGHT_SLICES, CloudError, RenderSettings, View
+from impostor_clouds.core.particles import expand_particles
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.slice_count import (AUTO_SLICES, SLICE_ERROR_TARGET, automatic_slices,
                                               light_optical_thickness)
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from image_measures import relative_rmse
-from render_inputs import SUN, look_at, perspective
+from render_inputs import SUN, look_at, perspective, stretched_cloud
 
 DIRECTION = SUN.direction / np.linalg.norm(SUN.direction)
 
 
-def cloud(density=2.0, count=40, spread=0.6, stretch=1.0, particles=200, seed=40):
-    settings = CloudSettings(particles_per_block=particles, prototype_count=2, rotations_per_prototype=2,
-                             density=density)
-    centres = np.random.default_rng(seed).normal(0.0, spread, (count, 3))
-    centres += (stretch - 1.0) * np.outer(centres @ DIRECTION, DIRECTION)
-    return blocks_from_centers(settings, make_prototypes(settings), centres)
+cloud = stretched_cloud
 
 
 def test_thickness_is_the_optical_depth_of_the_thickest_column():
