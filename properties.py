@@ -10,8 +10,8 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, PointerProperty
 
 from . import scene_bridge, viewport_draw
-from .core.model import (DISTRIBUTIONS, GATHER_MODES, INVALIDATES, MAX_LIGHT_SLICES, MIN_LIGHT_SLICES, OCCLUSION_MODES,
-                         PARTICLE_PROFILES, CloudError, CloudSettings, SceneSettings)
+from .core.model import (DEPTH_DETAILS, DISTRIBUTIONS, GATHER_MODES, INVALIDATES, MAX_LIGHT_SLICES, MIN_LIGHT_SLICES,
+                         OCCLUSION_MODES, PARTICLE_PROFILES, CloudError, CloudSettings, SceneSettings)
 
 
 _DEFAULTS = CloudSettings()
@@ -45,6 +45,12 @@ _PROFILE_ITEMS = (
 )
 assert tuple(item[0] for item in _PROFILE_ITEMS) == PARTICLE_PROFILES
 assert tuple(item[0] for item in _GATHER_ITEMS) == GATHER_MODES
+_DEPTH_DETAIL_ITEMS = (
+    ("STANDARD", "Standard", "8 depth knots a block texel and 32 camera-depth slices"),
+    ("FINE", "Fine", "16 depth knots a block texel and 40 camera-depth slices: about 10 to 20 % closer to "
+                     "Cycles on dense clouds, for about 1.5 times the frame time"),
+)
+assert tuple(item[0] for item in _DEPTH_DETAIL_ITEMS) == tuple(DEPTH_DETAILS)
 
 
 def _rebuild_blocks(self, context):
@@ -176,6 +182,10 @@ class IMPOSTOR_CLOUDS_PG_scene(bpy.types.PropertyGroup):
     gather_mode: EnumProperty(
         name="Gather", items=_GATHER_ITEMS, default=_SCENE_DEFAULTS.gather_mode, update=_invalidates("gather_mode"),
         description="How the blocks are gathered into the image")
+    depth_detail: EnumProperty(
+        name="Depth Detail", items=_DEPTH_DETAIL_ITEMS, default=_SCENE_DEFAULTS.depth_detail,
+        update=_invalidates("depth_detail"),
+        description="How finely each block's density is followed along the view and the light")
     final_antialias: IntProperty(
         name="Final Anti-Aliasing", default=_SCENE_DEFAULTS.final_antialias, min=1, max=8, soft_max=4,
         update=_invalidates("final_antialias"),

@@ -47,7 +47,8 @@ PASSES = ("impostor", "light", "gather", "readback")
 ERROR_PREFIXES = ("cyc_", "cont_", "cycms_")
 COLUMNS = (
     ("experiment", "case", "method", "particles", "blocks", "particles_per_block", "width", "height",
-     "slices", "impostor_resolution", "light_resolution", "self_shadowing", "multiple_scattering", "samples",
+     "slices", "impostor_resolution", "light_resolution", "depth_detail", "self_shadowing", "multiple_scattering",
+     "samples",
      "frame_ms_median", "frame_ms_min", "frame_ms_max", "frames", "python_ms_median")
     + tuple(f"pass_{name}_ms" for name in PASSES)
     + ("first_frame_ms", "texture_mb", "peak_rss_mb", "cycles_noise_rel")
@@ -185,7 +186,8 @@ class Bench:
         row.update(first_frame_ms=first_ms, texture_mb=renderer.texture_bytes() / 2 ** 20,
                    peak_rss_mb=metrics.peak_memory_mb(), slices=settings.slices,
                    impostor_resolution=settings.impostor_resolution,
-                   light_resolution=settings.light_resolution, self_shadowing=int(settings.self_shadowing),
+                   light_resolution=settings.light_resolution, depth_detail=settings.depth_detail,
+                   self_shadowing=int(settings.self_shadowing),
                    multiple_scattering=int(settings.multiple_scattering))
         return row
 
@@ -401,6 +403,9 @@ class Bench:
                 if resolution == plan.render.impostor_resolution:
                     image, timing = self.time_ours(flat, shot, settings)
                     rows.append({**base, **timing, "method": "flat", "_image": image})
+        # The FINE depth detail (core/model.py DEPTH_DETAILS) at the default slices and resolution.
+        image, timing = self.time_ours(blocks, shot, replace(plan.render, depth_detail="FINE"))
+        rows.append({**base, **timing, "method": "hierarchical_fine", "_image": image})
         # A still view: the renderer reuses the impostors and light slices of the previous frame.
         image, timing = self.time_ours(blocks, shot, plan.render, renderer=self.static_renderer)
         rows.append({**base, **timing, "method": "hierarchical_still", "_image": image})
@@ -429,8 +434,9 @@ class Bench:
         big = shot.sized(plan.headline_size)
         big_truth = {"cont_": self.continuous(particles, big, key=case.name)}
         big_base = self.describe(case, blocks, big, experiment="headline")
-        for method, these in (("hierarchical", blocks), ("flat", flat)):
-            image, timing = self.time_ours(these, big, plan.render)
+        for method, these, settings in (("hierarchical", blocks, plan.render), ("flat", flat, plan.render),
+                                        ("hierarchical_fine", blocks, replace(plan.render, depth_detail="FINE"))):
+            image, timing = self.time_ours(these, big, settings)
             rows.append(self.errors({**big_base, **timing, "method": method}, image, big_truth))
         if self.use_eevee:
             big_job = {**job, "camera": big.camera_spec()}

@@ -25,6 +25,22 @@ PARTICLE_PROFILES = ("CONSTANT", "SMOOTH")
 
 
 @dataclass(frozen=True)
+class DepthDetail:
+    """How finely a block's density is followed in depth (``RenderSettings.depth_detail``)."""
+
+    depth_slices: int     # knots of each impostor texel's depth profile (gpu_shaders/impostor_pass.py)
+    ray_parts: int        # camera impostor profiles along each ray (gpu_shaders/volume_pass.py RayProfile)
+    volume_slices: int    # camera-depth slices K of the VOLUME gather (gpu_shaders/volume_pass.py)
+
+
+# FINE: twice the knots, one ray part per knot interval, and K = 40 (still two injection draws).
+# On the 8000-particle test cloud at 64 px it is 0.060 from the continuous reference against
+# 0.088, on the benchmark clouds 8 to 19 % less error, for about 1.5x the frame at 512²
+# (docs/accuracy.md "Depth detail").
+DEPTH_DETAILS = {"STANDARD": DepthDetail(8, 8, 32), "FINE": DepthDetail(16, 16, 40)}
+
+
+@dataclass(frozen=True)
 class CloudSettings:
     """Every setting of one cloud source (the Blender PropertyGroup mirrors these names)."""
 
@@ -105,6 +121,7 @@ class SceneSettings:
     final_antialias: int = 2                # samples per pixel axis of final renders (docs/accuracy.md "Aliasing")
     world_light: bool = True                # a non-black uniform world lights the clouds (core/sky.py)
     scattering_octaves: int = 3             # octaves when multiple_scattering is on (1: single; core/octaves.FITTED)
+    depth_detail: str = "STANDARD"          # one of DEPTH_DETAILS: the impostors' depth profiles and froxels
 
     def validated(self):
         """Return self, or raise CloudError naming the first bad setting and its fix."""
@@ -121,6 +138,7 @@ class SceneSettings:
                 raise CloudError(f"{name} is {getattr(self, name)!r}: set True or False")
         if self.occlusion_mode not in OCCLUSION_MODES:
             raise CloudError(f"occlusion_mode is {self.occlusion_mode!r}: use one of {', '.join(OCCLUSION_MODES)}")
+        require_depth_detail(self.depth_detail)
         return self
 
     @classmethod
@@ -180,6 +198,7 @@ INVALIDATES = {
     "world_light": LIGHT_SLICES,            # adds or drops the sky lights: their slices (and light impostors,
                                             # as a sun turned on or off, by the renderer's direction keys)
     "scattering_octaves": UNIFORMS,         # the gathers' octave loop count
+    "depth_detail": UNIFORMS,               # the renderer's impostor keys redraw the impostors; the fill stays
 }
 
 
@@ -189,6 +208,12 @@ INVALIDATES = {
 # it (docs/accuracy.md "Light slices and brightness", tests/test_density_invariance.py).
 MIN_LIGHT_SLICES = 8
 MAX_LIGHT_SLICES = 64
+
+
+def require_depth_detail(value):
+    """Raise CloudError unless ``value`` names one of DEPTH_DETAILS."""
+    if not isinstance(value, str) or value not in DEPTH_DETAILS:
+        raise CloudError(f"depth_detail is {value!r}: use one of {', '.join(DEPTH_DETAILS)}")
 
 
 def require_light_slices(value):
@@ -298,6 +323,7 @@ class RenderSettings:
                                             # final renders: SceneSettings.final_antialias, docs/accuracy.md "Aliasing")
     gather_mode: str = "VOLUME"             # one of GATHER_MODES (VOLUME ignores self_shadowing)
     scattering_octaves: int = 3             # octaves when multiple_scattering is on (core/octaves.FITTED)
+    depth_detail: str = "STANDARD"          # one of DEPTH_DETAILS
 
 
 def orthonormal_basis(direction):

@@ -171,12 +171,11 @@ def define_lights(info, reversed_lights=False, octaves_behind=False):
         info.define("OCTAVES_BEHIND", "1")
 
 
-def lights_variant(variants, make, maps, octaves):
-    """The shader variant (define_lights) a frame's lights and octaves need, made by
-    ``make(reversed_lights, octaves_behind)`` once and kept in ``variants``; None: the plain shader."""
-    key = (any(light_map.reversed for light_map in maps), bool(maps) and octaves.needs_behind)
-    if not any(key):
-        return None
+def lights_variant(variants, make, maps, octaves, *counts):
+    """The shader variant (define_lights) a frame's lights and octaves need with the compiled-in
+    ``counts`` (the depth slices, the froxels), made by ``make(reversed_lights, octaves_behind,
+    *counts)`` once and kept in ``variants``."""
+    key = (any(light_map.reversed for light_map in maps), bool(maps) and octaves.needs_behind, *counts)
     if key not in variants:
         variants[key] = make(*key)
     return variants[key]
@@ -199,8 +198,8 @@ struct GatherParams {{
 """
 
 
-def _shader(reversed_lights=False, octaves_behind=False):
-    """The pass's shader (the arguments: define_lights)."""
+def _shader(reversed_lights=False, octaves_behind=False, depth_slices=DEPTH_SLICES):
+    """The pass's shader for impostors of ``depth_slices`` (the other arguments: define_lights)."""
     interface = gpu.types.GPUStageInterfaceInfo("gather_interface")
     interface.flat("INT", "block_index")
     info = gpu.types.GPUShaderCreateInfo()
@@ -209,7 +208,7 @@ def _shader(reversed_lights=False, octaves_behind=False):
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
     define_lights(info, reversed_lights, octaves_behind)
     info.define("GATHER_SAMPLES", str(GATHER_SAMPLES))
-    info.define("DEPTH_SLICES", str(DEPTH_SLICES))
+    info.define("DEPTH_SLICES", str(depth_slices))
     samplers = ["blocks", "camera_frames", "camera_impostors", "light_frames", "light_impostors", "scene_depth"]
     samplers += ["light_banks"]
     for slot, name in enumerate(samplers):
@@ -291,7 +290,7 @@ class GatherPass:
             light_slices.packed_atlas.glsl() if maps else np.ones(4),
             lights, octaves_for(settings).uniform(), light_sides(maps, MAX_LIGHTS))
         placeholders = self._placeholders
-        shader = lights_variant(self._variants, _shader, maps, octaves_for(settings)) or self._shader
+        shader = lights_variant(self._variants, _shader, maps, octaves_for(settings), camera_impostors.depth_slices)
         with self._framebuffer.bind():
             gpu.state.viewport_set(0, 0, width, height)
             self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))

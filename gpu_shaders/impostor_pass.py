@@ -8,15 +8,15 @@ depth slices, and the front and back depths as smooth minimum and maximum (sums 
 exponentials, DEPTH_SHARPNESS: Blender's gpu has no MIN/MAX blend, and the two depth-tested draws
 this replaces cost twice the additive one). Every impostor of a call is a tile of one atlas
 texture, and one instanced draw covers them all, each instance a particle in one tile, into
-1 + DEPTH_LAYERS accumulation targets of the main tiles' layout (MRT), copied then into the
+1 + depth_slices / 4 accumulation targets of the main tiles' layout (MRT), copied then into the
 atlas's regions (the first resolved to depths by impostor_resolve.frag.glsl).
 
-Depth slices (beyond the contract's texel, measured in docs/accuracy.md): DEPTH_SLICES depths
-across [-E, E] along the direction, each holding the optical depth in front of it (additive, four
-to a tile). They give the block's real density profile along each texel's line where the contract
+Depth slices (beyond the contract's texel, measured in docs/accuracy.md): ``depth_slices`` depths
+across [-E, E] along the direction (DEPTH_SLICES, or the frame's core.model.DEPTH_DETAILS), each
+holding the optical depth in front of it (additive, four to a tile). They give the block's real density profile along each texel's line where the contract
 assumes it uniform over [front, back]; the gather places its light samples by it and the light
-pass and gather take a block's own shadow from it. Layer l (1..DEPTH_SLICES / 4) of tile t is
-atlas tile ``t + l * layer_stride``: the atlas is 1 + DEPTH_LAYERS copies of the main tiles'
+pass and gather take a block's own shadow from it. Layer l (1..depth_slices / 4) of tile t is
+atlas tile ``t + l * layer_stride``: the atlas is 1 + depth_slices / 4 copies of the main tiles'
 layout stacked in rows (layer_stride the tiles of one copy, its last row padded).
 """
 
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import gpu
 import numpy as np
 
-from ..core.model import PARTICLE_PROFILES, CloudError, orthonormal_basis
+from ..core.model import DEPTH_DETAILS, PARTICLE_PROFILES, CloudError, orthonormal_basis
 from ..core.optics import SMOOTH_PEAK
 from .textures import MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture, shader_source
 
@@ -34,13 +34,12 @@ from .textures import MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batc
 # at most ln(n) E / S in front of the nearest of n fragments (n at one depth; 0.011 E for two),
 # exact for one (a flat block's particle). See docs/accuracy.md "Impostors' front and back".
 DEPTH_SHARPNESS = 64.0
-# Depth slices per impostor (a multiple of 4). Measured on the 8000-particle cloud
-# (docs/accuracy.md): 4 slices leave 0.18 relative error, 8 leave 0.145, 16 0.136 (orthographic,
-# against the continuous reference) at twice the impostor and profile fetches of 8.
-DEPTH_SLICES = 8
-DEPTH_LAYERS = DEPTH_SLICES // 4
+# Depth slices per impostor (a multiple of 4): the default detail's. The FINE detail's 16 halve
+# the knot spacing (docs/accuracy.md "Depth detail"; 8 against 4 measured there too).
+DEPTH_SLICES = DEPTH_DETAILS["STANDARD"].depth_slices
 # The additive draw's targets: the optical depth and the layers (at most Blender's 6 colour slots).
-assert 1 + DEPTH_LAYERS <= MAX_COLOR_SLOTS
+MAX_DEPTH_SLICES = 4 * (MAX_COLOR_SLOTS - 1)
+assert all(d.depth_slices % 4 == 0 and d.depth_slices <= MAX_DEPTH_SLICES for d in DEPTH_DETAILS.values())
 
 
 def impostor_frame(prototype, direction):
@@ -56,8 +55,9 @@ class Impostors:
     """Impostors of every prototype for a few directions, as tiles of one RGBA32F atlas texture.
 
     Tile ``d * prototype_count + p`` is prototype p seen along ``directions[d]``; its depth
-    slice layer l (1..DEPTH_LAYERS) is tile ``tile + l * layer_stride``. ``frames`` (D, P, 3, 3)
-    the world (u, v, d) axes of each; ``extents`` (P,) the local extents E.
+    slice layer l (1..depth_slices / 4) is tile ``tile + l * layer_stride``. ``frames`` (D, P, 3, 3)
+    the world (u, v, d) axes of each; ``extents`` (P,) the local extents E; ``depth_slices`` the
+    knots of each texel's depth profile (the shaders that read them compile it in).
     """
 
     texture: object
@@ -67,6 +67,7 @@ class Impostors:
     extents: np.ndarray
     resolution: int
     layer_stride: int
+    depth_slices: int = DEPTH_SLICES
 
     @property
     def prototype_count(self):
@@ -90,15 +91,24 @@ class Impostors:
         return self.atlas.crop(read_texture(self.texture), self.tile(direction_index, prototype_index))
 
     def read_slices(self, direction_index, prototype_index):
-        """(R, R, DEPTH_SLICES) float32: the optical depth in front of local depth
-        ``E (-1 + 2k / DEPTH_SLICES)`` at index k - 1, row 0 at v = -E."""
+        """(R, R, depth_slices) float32: the optical depth in front of local depth
+        ``E (-1 + 2k / depth_slices)`` at index k - 1, row 0 at v = -E."""
         texels = read_texture(self.texture)
         tile = self.tile(direction_index, prototype_index)
         return np.concatenate([self.atlas.crop(texels, tile + layer * self.layer_stride)
-                               for layer in range(1, DEPTH_LAYERS + 1)], axis=-1)
+                               for layer in range(1, self.depth_slices // 4 + 1)], axis=-1)
 
 
-def _shader():
+def check_depth_slices(depth_slices):
+    """``depth_slices`` as an int; CloudError unless a multiple of 4 from 4 to MAX_DEPTH_SLICES."""
+    if isinstance(depth_slices, bool) or int(depth_slices) != depth_slices \
+            or not 4 <= depth_slices <= MAX_DEPTH_SLICES or depth_slices % 4:
+        raise CloudError(f"impostor depth slices is {depth_slices}: give a multiple of 4 from 4 to "
+                         f"{MAX_DEPTH_SLICES}")
+    return int(depth_slices)
+
+
+def _shader(depth_slices):
     """The impostor shader: one additive draw of the optical depth, the front and back depths'
     exponential sums and every depth slice layer, one target each."""
     interface = gpu.types.GPUStageInterfaceInfo("impostor_interface")
@@ -112,17 +122,17 @@ def _shader():
     info = gpu.types.GPUShaderCreateInfo()
     info.push_constant("VEC4", "atlas")    # Atlas.glsl(): columns, tile texels, width, height
     info.push_constant("INT", "per_row")
-    info.define("DEPTH_SLICES", str(DEPTH_SLICES))
+    info.define("DEPTH_SLICES", str(depth_slices))
     info.define("DEPTH_SHARPNESS", repr(DEPTH_SHARPNESS))
     info.define("SMOOTH_PEAK", repr(float(SMOOTH_PEAK)))
     info.sampler(0, "FLOAT_2D", "particles")
     info.vertex_in(0, "VEC2", "corner")
     info.vertex_out(interface)
     info.fragment_out(0, "VEC4", "impostor_out")
-    for layer in range(DEPTH_LAYERS):
+    for layer in range(depth_slices // 4):
         info.fragment_out(1 + layer, "VEC4", f"layer{layer}_out")
     info.define("WRITE_LAYERS", " ".join(f"layer{layer}_out = slice_group_depth({layer}, front, half_chord);"
-                                         for layer in range(DEPTH_LAYERS)))
+                                         for layer in range(depth_slices // 4)))
     info.vertex_source(shader_source("instance_fetch.glsl", "impostor_pass.vert.glsl"))
     info.fragment_source(shader_source("atlas.glsl", "slices.glsl", "impostor_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
@@ -184,36 +194,38 @@ class ImpostorPass:
     """Renders Impostors; keeps its shaders, quad batch and atlas targets (per slot name)."""
 
     def __init__(self):
-        self._shader = None
+        self._shaders = {}    # depth slices -> the impostor shader
         self._batch = None
         self._copy = self._resolve = None
         # slot -> (key, atlas texture, its framebuffer, accumulation targets, their framebuffer)
         self._targets = {}
 
-    def _prepare(self):
-        if self._shader is None:
-            self._shader = _shader()
-            self._batch = quad_batch(self._shader)
+    def _prepare(self, depth_slices):
+        if depth_slices not in self._shaders:
+            self._shaders[depth_slices] = _shader(depth_slices)
+        if self._batch is None:
+            self._batch = quad_batch(self._shaders[depth_slices])
             self._copy = TexelCopy()
             self._resolve = TexelCopy(("instance_fetch.glsl", "impostor_resolve.frag.glsl"),
                                       (("INT", "per_row"), ("INT", "columns"), ("INT", "tile_texels"),
                                        ("FLOAT", "sharpness")),
                                       ("extents",))
 
-    def _target(self, slot, atlas, layout):
+    def _target(self, slot, atlas, layout, depth_slices):
         """(atlas texture, its framebuffer, the accumulation textures, their framebuffer). The
         textures are kept: a framebuffer does not hold its attachments alive."""
-        key = (atlas.tile, atlas.count, layout.count)
+        key = (atlas.tile, atlas.count, layout.count, depth_slices)
         if slot not in self._targets or self._targets[slot][0] != key:
             texture = atlas.texture()
             framebuffer = gpu.types.GPUFrameBuffer(color_slots=(texture,))
-            layers = tuple(layout.texture() for _ in range(1 + DEPTH_LAYERS))
+            layers = tuple(layout.texture() for _ in range(1 + depth_slices // 4))
             self._targets[slot] = (key, texture, framebuffer, layers,
                                    gpu.types.GPUFrameBuffer(color_slots=layers))
         return self._targets[slot][1:]
 
-    def render(self, prototypes, directions, resolution, slot="camera"):
-        """Impostors of ``prototypes`` for the world ``directions`` (D, 3) at ``resolution``^2.
+    def render(self, prototypes, directions, resolution, slot="camera", depth_slices=DEPTH_SLICES):
+        """Impostors of ``prototypes`` for the world ``directions`` (D, 3) at ``resolution``^2,
+        with ``depth_slices`` knots of depth profile a texel.
 
         ``slot`` names the target kept for the next call (one per use, e.g. camera and lights):
         the Impostors returned stay valid until the next call for the same slot.
@@ -227,12 +239,13 @@ class ImpostorPass:
         resolution = int(resolution)
         if not 8 <= resolution <= 1024:
             raise CloudError(f"impostor resolution is {resolution}: set a whole number from 8 to 1024")
-        # The main tiles' layout; the atlas stacks 1 + DEPTH_LAYERS copies of it in rows.
+        depth_slices = check_depth_slices(depth_slices)
+        # The main tiles' layout; the atlas stacks 1 + depth_slices / 4 copies of it in rows.
         layout = Atlas(resolution, len(directions) * len(prototypes))
         stride = layout.columns * layout.rows
-        atlas = Atlas(resolution, (1 + DEPTH_LAYERS) * stride, columns=layout.columns)
-        self._prepare()
-        texture, framebuffer, layers, layer_framebuffer = self._target(slot, atlas, layout)
+        atlas = Atlas(resolution, (1 + depth_slices // 4) * stride, columns=layout.columns)
+        self._prepare(depth_slices)
+        texture, framebuffer, layers, layer_framebuffer = self._target(slot, atlas, layout, depth_slices)
         frames = np.array([[impostor_frame(p, d) for p in prototypes] for d in directions])
         extents = np.array([p.extent for p in prototypes])
         data = _tile_particles(prototypes, frames, extents)
@@ -240,7 +253,7 @@ class ImpostorPass:
         with layer_framebuffer.bind():
             layer_framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
             gpu.state.blend_set("ADDITIVE_PREMULT")
-            self._draw(layout, data)
+            self._draw(self._shaders[depth_slices], layout, data)
             gpu.state.blend_set("NONE")
         with framebuffer.bind():
             # The main tiles resolved to (od, front, back, coverage), the layers copied into their
@@ -251,17 +264,17 @@ class ImpostorPass:
             for layer, source in enumerate(layers[1:], start=1):
                 self._copy.copy(source, (0, 0), (0, layer * layout.size[1]), layout.size)
         return Impostors(texture=texture, atlas=atlas, directions=directions, frames=frames, extents=extents,
-                         resolution=resolution, layer_stride=stride)
+                         resolution=resolution, layer_stride=stride, depth_slices=depth_slices)
 
-    def _draw(self, atlas, data):
+    def _draw(self, shader, atlas, data):
         """One instanced draw of every (tile, particle) quad of ``data`` over ``atlas``'s tiles."""
         gpu.state.viewport_set(0, 0, *atlas.size)
         gpu.state.depth_test_set("NONE")
-        self._shader.bind()
-        self._shader.uniform_float("atlas", tuple(float(x) for x in atlas.glsl()))
-        self._shader.uniform_int("per_row", data.per_row)
-        self._shader.uniform_sampler("particles", data.texture)
-        self._batch.draw_instanced(self._shader, instance_start=0, instance_count=data.count)
+        shader.bind()
+        shader.uniform_float("atlas", tuple(float(x) for x in atlas.glsl()))
+        shader.uniform_int("per_row", data.per_row)
+        shader.uniform_sampler("particles", data.texture)
+        self._batch.draw_instanced(shader, instance_start=0, instance_count=data.count)
 
     def texture_bytes(self):
         """GPU memory of the targets kept between calls (atlases and the accumulation targets)."""
@@ -269,5 +282,5 @@ class ImpostorPass:
                    for _, texture, _, layers, _ in self._targets.values())
 
     def free(self):
-        self._shader = self._batch = self._copy = self._resolve = None
+        self._shaders, self._batch, self._copy, self._resolve = {}, None, None, None
         self._targets = {}

@@ -18,8 +18,8 @@ import gpu
 import numpy as np
 
 from ..core.model import CloudError, orthonormal_basis
-from .impostor_pass import DEPTH_SLICES
 from .textures import MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture, shader_source, vec4
+from .impostor_pass import DEPTH_SLICES
 
 # Slice sets the banks hold room for at least: a sun and the sky's three (core/sky.py, Blender's
 # default file), so turning the world light on, or adding a second sun, keeps the slices drawn.
@@ -123,7 +123,8 @@ def light_impostor_resolution(blocks, extents, directions, light_resolution, win
     return int(min(int(limit), max(8, 8 * int(np.ceil(float(oversample) * texels / 8.0)))))
 
 
-def _shader():
+def _shader(depth_slices):
+    """The light pass's shader for impostors of ``depth_slices`` depth slices."""
     interface = gpu.types.GPUStageInterfaceInfo("light_interface")
     interface.smooth("VEC2", "impostor_uv")
     interface.flat("INT", "impostor_tile")
@@ -143,7 +144,7 @@ def _shader():
     info.push_constant("INT", "frames_per_row")
     info.push_constant("INT", "group_base")
     info.push_constant("INT", "layer_stride")
-    info.define("DEPTH_SLICES", str(DEPTH_SLICES))
+    info.define("DEPTH_SLICES", str(depth_slices))
     info.sampler(0, "FLOAT_2D", "blocks")
     info.sampler(1, "FLOAT_2D", "frames")
     info.sampler(2, "FLOAT_2D", "impostors")
@@ -200,7 +201,7 @@ class LightPass:
     slices each slot holds: a light whose ``key`` matches its slot's keeps them undrawn."""
 
     def __init__(self):
-        self._shader = None
+        self._shaders = {}    # the light impostors' depth slices -> the shader
         self._batch = None
         self._banks = []
         self._framebuffer = None
@@ -215,9 +216,8 @@ class LightPass:
         count changes or more tiles are needed than it holds: the sky's slots, after the suns',
         survive a frame without the sky."""
         tiles = sets * passes
-        if self._shader is None:
-            self._shader = _shader()
-            self._batch = quad_batch(self._shader)
+        if self._batch is None:
+            self._batch = quad_batch(self._shader_for(DEPTH_SLICES))
             self._pack = TexelCopy()
         if self._bank_key != (resolution, banks) or self._atlas.count < tiles:
             self._atlas = Atlas(resolution, max(tiles, RESERVED_SETS * passes))
@@ -229,6 +229,11 @@ class LightPass:
             self._bank_key = (resolution, banks)
             self._slot_keys = {}
         return self._atlas
+
+    def _shader_for(self, depth_slices):
+        if depth_slices not in self._shaders:
+            self._shaders[depth_slices] = _shader(depth_slices)
+        return self._shaders[depth_slices]
 
     def forget(self):
         """Drop what the slots hold: the next call draws every light."""
@@ -306,7 +311,7 @@ class LightPass:
         atlas, resolution, slices = result.atlas, result.resolution, result.slices
         block_data = block_light_data(blocks)
         frame_data = light_impostors.frame_data()
-        shader = self._shader
+        shader = self._shader_for(light_impostors.depth_slices)
         with self._framebuffer.bind():
             self._clear_slots(atlas, result.drawn, passes)
             gpu.state.depth_test_set("NONE")
@@ -341,7 +346,8 @@ class LightPass:
         return sum(bank.width * bank.height * 16 for bank in self._banks) + packed
 
     def free(self):
-        self._shader = self._batch = self._framebuffer = self._atlas = None
+        self._shaders = {}
+        self._batch = self._framebuffer = self._atlas = None
         self._packed = self._packed_atlas = self._packed_framebuffer = self._pack = None
         self._banks = []
         self._bank_key = None

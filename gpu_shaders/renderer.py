@@ -9,8 +9,8 @@ import gpu
 import numpy as np
 
 from ..core.culling import block_spheres, occluded_spheres, spheres_in_frustum, subset_blocks
-from ..core.model import (GATHER_MODES, MAX_LIGHT_SLICES, MIN_LIGHT_SLICES, OCCLUSION_MODES, CloudError,
-                          require_int, require_light_slices)
+from ..core.model import (DEPTH_DETAILS, GATHER_MODES, MAX_LIGHT_SLICES, MIN_LIGHT_SLICES, OCCLUSION_MODES,
+                          CloudError, require_depth_detail, require_int, require_light_slices)
 from ..core.octaves import octaves_for
 from ..core.optics import checked_lights
 from ..core.particles import recentred
@@ -62,6 +62,7 @@ def check_settings(settings):
         raise CloudError(f"occlusion_mode is {settings.occlusion_mode!r}: use one of {', '.join(OCCLUSION_MODES)}")
     if settings.gather_mode not in GATHER_MODES:
         raise CloudError(f"gather_mode is {settings.gather_mode!r}: use one of {', '.join(GATHER_MODES)}")
+    require_depth_detail(settings.depth_detail)
 
 
 def check_blocks(blocks):
@@ -304,10 +305,11 @@ class CloudRenderer:
         return FrameResult(image=None, timings=timings, counters=counters, texture=texture)
 
     def _impostors(self, kept, prototypes, directions, resolution, slot, tolerance, key):
-        """(Impostors, "ran" or "reused")."""
+        """(Impostors, "ran" or "reused"); ``key`` ends with the impostors' depth slices."""
         if self.reuse and kept.matches(key, directions, tolerance):
             return kept.value, "reused"
-        kept.keep(key, self.impostor_pass.render(prototypes, directions, resolution, slot=slot), directions)
+        kept.keep(key, self.impostor_pass.render(prototypes, directions, resolution, slot=slot,
+                                                 depth_slices=key[-1]), directions)
         return kept.value, "ran"
 
     def _passes(self, blocks, lights, directions, view, settings, scene_depth, depth_map, timings, counters,
@@ -315,7 +317,8 @@ class CloudRenderer:
         prototypes = blocks.prototypes
         extents = np.array([p.extent for p in prototypes])
         resolution = int(settings.impostor_resolution)
-        key = (prototypes_key(prototypes), resolution)
+        depth_slices = DEPTH_DETAILS[settings.depth_detail].depth_slices
+        key = (prototypes_key(prototypes), resolution, depth_slices)
 
         start = time.perf_counter()
         camera, counters["impostor"] = self._impostors(self._camera, prototypes,
@@ -326,7 +329,7 @@ class CloudRenderer:
         sources, sides = shared_slice_sets(lights, directions, self._share_sky_slices)
         light_resolution = self._light_impostor_resolution(blocks, extents, [lights[i] for i in sources],
                                                            [directions[i] for i in sources], settings)
-        light_key = (key[0], light_resolution)
+        light_key = (key[0], light_resolution, depth_slices)
         light_impostors, counters["light_impostor"] = self._impostors(
             self._light_impostors, prototypes, [directions[i] for i in sources], light_resolution, "lights",
             self.light_tolerance, light_key) if lights else (None, "none")
@@ -424,7 +427,8 @@ class CloudRenderer:
         integration. The scene depth cuts the medium (either occlusion mode) when object
         occlusion is on."""
         cut = scene_depth if settings.object_occlusion else None
-        froxels, counters = self.volume_pass.render(blocks, view, camera, depth_range, cut, grid_scale)
+        froxels, counters = self.volume_pass.render(blocks, view, camera, depth_range, cut, grid_scale,
+                                                    DEPTH_DETAILS[settings.depth_detail])
         counters["volume_slices"] = froxels.slices
         return self.volume_integrate_pass.render(froxels, view, slices, cut, octaves_for(settings)), counters
 

@@ -1,7 +1,7 @@
 /* Front-to-back integration of one pixel's froxels (volume_integrate_pass.py).
  *
  * Texture fetches per fragment: material 1, scene depth 1 (occlusion on), one slice texel per 4
- * froxels (K/4: 8 at K = 32); none more where the ray holds no medium. Per light: one light-slice
+ * froxels (K/4: 8 at K = 32, 10 at the FINE depth detail's 40); none more where the ray holds no medium. Per light: one light-slice
  * lookup at each froxel boundary of the span of froxels that hold medium on the ray, in front of
  * the scene depth and of transmittance 1e-4 (at most K + 1; a froxel's near end is the one in
  * front's far end; the loop over that span: docs/architecture.md "Integration"); a lookup
@@ -24,18 +24,14 @@
 #define OCCLUSION_ON 0.5
 #define MIN_TRANSMITTANCE 1e-4
 
+/* Slice texel `group` (0 .. VOLUME_SLICES / 4 - 1) at `pixel`: FROXEL_CASES, one case a slice
+ * target (volume_integrate_pass.py). */
 vec4 froxel_texel(int group, ivec2 pixel)
 {
   switch (group) {
-    case 0: return texelFetch(froxels0, pixel, 0);
-    case 1: return texelFetch(froxels1, pixel, 0);
-    case 2: return texelFetch(froxels2, pixel, 0);
-    case 3: return texelFetch(froxels3, pixel, 0);
-    case 4: return texelFetch(froxels4, pixel, 0);
-    case 5: return texelFetch(froxels5, pixel, 0);
-    case 6: return texelFetch(froxels6, pixel, 0);
-    default: return texelFetch(froxels7, pixel, 0);
+    FROXEL_CASES
   }
+  return vec4(0.0);
 }
 
 /* View depth of slice boundary k (0..K): exponential over [near, far], as volume_pass.frag.glsl. */
@@ -166,12 +162,11 @@ void main()
     world_behind = surface >= OPEN_SCENE_DEPTH;
     t_end = min(t_end, (surface - origin_depth) / depth_per_t);
   }
-  int slices = int(P.viewport.z);
   /* Constant loop bounds (unrolled: the slice texture and component are known at compile time). */
-  vec4 texels[MAX_VOLUME_SLICES / 4];
+  vec4 texels[VOLUME_SLICES / 4];
   float total = 0.0;
-  for (int group = 0; group < MAX_VOLUME_SLICES / 4; group++) {
-    texels[group] = (group < slices / 4) ? froxel_texel(group, pixel) : vec4(0.0);
+  for (int group = 0; group < VOLUME_SLICES / 4; group++) {
+    texels[group] = froxel_texel(group, pixel);
     total += dot(texels[group], vec4(1.0));
   }
   /* No medium on this ray (the target is cleared): llvmpipe skips the rest only where a whole
@@ -199,8 +194,8 @@ void main()
    * surface is passed: a loop whose trip count varies runs until every pixel of a block of pixels
    * is done (llvmpipe checks the mask at each iteration), where an if inside an unrolled loop ran
    * its light lookups on every pixel. */
-  int k_first = MAX_VOLUME_SLICES, k_last = -1;
-  for (int group = 0; group < MAX_VOLUME_SLICES / 4; group++) {
+  int k_first = VOLUME_SLICES, k_last = -1;
+  for (int group = 0; group < VOLUME_SLICES / 4; group++) {
     for (int c = 0; c < 4; c++) {
       bool filled = texels[group][c] > 0.0;
       k_first = filled ? min(k_first, 4 * group + c) : k_first;

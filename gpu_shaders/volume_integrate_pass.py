@@ -23,7 +23,7 @@ from .gather_pass import _LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPE
 from .light_pass import light_sides, light_slots
 from .scene_depth_pass import EMPTY_DEPTH
 from .textures import float_texture, full_screen_shader, quad_batch, uniform_block, vec4
-from .volume_pass import MAX_VOLUME_SLICES
+from .volume_pass import VOLUME_SLICES
 
 
 def _typedefs():
@@ -40,22 +40,24 @@ struct IntegrateParams {{
 """
 
 
-def _shader(reversed_lights=False, octaves_behind=False):
-    """The pass's shader (the arguments: gather_pass.define_lights)."""
+def _shader(reversed_lights=False, octaves_behind=False, slices=VOLUME_SLICES):
+    """The pass's shader for K = ``slices`` froxels (the other arguments: gather_pass.define_lights)."""
     def setup(info):
-        _setup(info, reversed_lights, octaves_behind)
+        _setup(info, reversed_lights, octaves_behind, slices)
     return full_screen_shader("volume_integrate", "volume_out", (
         "atlas.glsl", "block_ray.glsl", "light_slices.glsl", "light_sides.glsl", "octaves.glsl", "opacity.glsl",
         "volume_integrate_pass.frag.glsl"), setup)
 
 
-def _setup(info, reversed_lights, octaves_behind):
+def _setup(info, reversed_lights, octaves_behind, slices):
     info.typedef_source(_typedefs())
     info.uniform_buf(0, "IntegrateParams", "P")
     define_lights(info, reversed_lights, octaves_behind)
-    info.define("MAX_VOLUME_SLICES", str(MAX_VOLUME_SLICES))
+    info.define("VOLUME_SLICES", str(slices))
+    info.define("FROXEL_CASES", " ".join(f"case {k}: return texelFetch(froxels{k}, pixel, 0);"
+                                         for k in range(slices // 4)))
     info.define("OPEN_SCENE_DEPTH", f"{0.5 * EMPTY_DEPTH:.1e}")   # no surface behind: the world is seen
-    samplers = [f"froxels{k}" for k in range(MAX_VOLUME_SLICES // 4)] + ["material", "scene_depth"]
+    samplers = [f"froxels{k}" for k in range(slices // 4)] + ["material", "scene_depth"]
     samplers += ["light_banks"]
     for slot, name in enumerate(samplers):
         info.sampler(slot, "FLOAT_2D", name)
@@ -162,12 +164,11 @@ class VolumeIntegratePass:
             forward, records, octaves.uniform(), sides)
         gpu.state.depth_test_set("NONE")
         gpu.state.blend_set("NONE")
-        shader = lights_variant(self._variants, _shader, maps, octaves) or self._shader
+        shader = lights_variant(self._variants, _shader, maps, octaves, froxels.slices)
         shader.bind()
         shader.uniform_block("P", params)
-        for k in range(MAX_VOLUME_SLICES // 4):
-            texture = froxels.textures[k] if k < froxels.groups else self._placeholders["rgba"]
-            shader.uniform_sampler(f"froxels{k}", texture)
+        for k in range(froxels.groups):
+            shader.uniform_sampler(f"froxels{k}", froxels.textures[k])
         shader.uniform_sampler("material", froxels.textures[froxels.groups])
         shader.uniform_sampler("scene_depth", scene_depth if scene_depth is not None else self._placeholders["depth"])
         shader.uniform_sampler("light_banks", light_slices.packed if maps else self._placeholders["rgba"])

@@ -20,21 +20,21 @@ import gpu
 import numpy as np
 
 from ..core.culling import block_reach, block_spheres, spheres_in_frustum
-from ..core.model import CloudError
+from ..core.model import DEPTH_DETAILS, CloudError
 from ..core.sorting import view_depths
 from ..core.supersample import MAX_SUBPIXELS
 from .gather_pass import BLOCK_TEXELS, block_gather_data, near_depth
-from .impostor_pass import DEPTH_SLICES
 from .textures import MAX_COLOR_SLOTS, float_texture, full_screen_shader, quad_batch, shader_source, uniform_block
 
-# Camera-depth slices K. CPU emulation (bench/volume_design.py, docs/accuracy.md): on the
-# 8000-particle cloud at 64x64, exponential spacing over the cloud's depth range with the light
-# at both slice ends leaves 0.123 / 0.052 / 0.019 of the continuous reference at K = 16 / 32 / 64.
-# 32 is the most the integration samples: 8 slice textures + material + depth + 6 light banks
-# are 16 samplers.
-VOLUME_SLICES = 32
-MAX_VOLUME_SLICES = 32
-RAY_PARTS = 8     # camera impostor profiles along each ray (volume_pass.frag.glsl RayProfile)
+# Camera-depth slices K, the default depth detail's (core/model.py DEPTH_DETAILS). CPU emulation
+# (bench/volume_design.py, docs/accuracy.md): on the 8000-particle cloud at 64x64, exponential
+# spacing over the cloud's depth range with the light at both slice ends leaves 0.123 / 0.052 /
+# 0.019 of the continuous reference at K = 16 / 32 / 64. Up to 40 the slice and material targets
+# and the grid's total take two draws of Blender's 6 colour slots (the FINE detail's K).
+VOLUME_SLICES = DEPTH_DETAILS["STANDARD"].volume_slices
+MAX_VOLUME_SLICES = 40
+# Camera impostor profiles along each ray (volume_pass.frag.glsl RayProfile), the default detail's.
+RAY_PARTS = DEPTH_DETAILS["STANDARD"].ray_parts
 SLICE_FORMAT = "RGBA32F"     # the froxel targets: float32 sums of many blocks' shares
 # Image pixels per slice-grid texel along each axis (1: the grid at full resolution).
 VOLUME_GRID_SCALE = 2
@@ -171,9 +171,10 @@ struct VolumeParams {
 """
 
 
-def _shader(ray_parts, slices, first, count):
+def _shader(ray_parts, slices, depth_slices, first, count):
     """The injection shader of one draw: targets ``first`` .. ``first + count - 1`` (K/4 slice
-    targets, then the material target K/4; K/4 + 1 the full-resolution total optical depth)."""
+    targets, then the material target K/4; K/4 + 1 the full-resolution total optical depth), for
+    camera impostors of ``depth_slices``."""
     interface = gpu.types.GPUStageInterfaceInfo("volume_interface")
     interface.flat("INT", "block_index")
     # The block's record (gather_pass.vert.glsl BLOCK_RECORD_OUT): centre and scale; density
@@ -185,7 +186,7 @@ def _shader(ray_parts, slices, first, count):
     info.uniform_buf(0, "VolumeParams", "P")
     info.define("BLOCK_TEXELS", str(BLOCK_TEXELS))
     info.define("BLOCK_RECORD_OUT", "1")
-    info.define("DEPTH_SLICES", str(DEPTH_SLICES))
+    info.define("DEPTH_SLICES", str(depth_slices))
     info.define("RAY_PARTS", str(ray_parts))
     info.define("FROXEL_GROUPS", str(slices // 4))
     info.define("FIRST_TARGET", str(first))
@@ -223,36 +224,44 @@ def _opaque_shader():
 
 class VolumePass:
     """Injects blocks into a Froxels grid; keeps its shader, batch and targets between calls.
-    ``slices``: K (a multiple of 4, at most MAX_VOLUME_SLICES); ``grid_scale``: image pixels per
+    ``slices``: K (a multiple of 4, at most MAX_VOLUME_SLICES) and ``ray_parts``, or None: the
+    frame's depth detail's (core/model.py DEPTH_DETAILS); ``grid_scale``: image pixels per
     slice-grid texel along each axis (> 1: the blocks are drawn once more at full resolution for
     the total optical depth, so alpha keeps every pixel); ``skip_opaque``: that draw skips the
     pixels the grid's totals show opaque (False: the comparison of tests and bench)."""
 
-    def __init__(self, slices=VOLUME_SLICES, grid_scale=VOLUME_GRID_SCALE, ray_parts=RAY_PARTS,
+    def __init__(self, slices=None, grid_scale=VOLUME_GRID_SCALE, ray_parts=None,
                  max_grid_texels=MAX_GRID_TEXELS, skip_opaque=True):
-        self.slices = check_volume_slices(slices)
+        self.slices = None if slices is None else check_volume_slices(slices)
         self.grid_scale = check_grid_scale(grid_scale)
         self.max_grid_texels = max_grid_texels
-        self.ray_parts = int(ray_parts)
+        self.ray_parts = None if ray_parts is None else int(ray_parts)
         self.skip_opaque = bool(skip_opaque)
         self._shaders, self._batch, self._placeholder = {}, None, None
         self._targets, self._framebuffers, self._key, self._optical_depth = [], [], None, None
         self._total = self._opaque_depth = self._opaque = None
 
-    def _draw_shader(self, first, count):
-        """The shader of the draw into targets first .. first + count - 1 (compiled once)."""
-        if (first, count) not in self._shaders:
-            self._shaders[first, count] = _shader(self.ray_parts, self.slices, first, count)
-        return self._shaders[first, count]
+    def _draw_shader(self, counts, first, count):
+        """The shader of the draw into targets first .. first + count - 1 for ``counts`` (ray
+        parts, K, depth slices), compiled once."""
+        if (*counts, first, count) not in self._shaders:
+            self._shaders[(*counts, first, count)] = _shader(*counts, first, count)
+        return self._shaders[(*counts, first, count)]
 
-    def _prepare(self, width, height, scale):
+    def counts(self, detail, depth_slices):
+        """(ray parts, K, depth slices) of a frame of DepthDetail ``detail`` whose camera impostors
+        have ``depth_slices``: this pass's own slices and ray parts where it was given them."""
+        return (self.ray_parts or detail.ray_parts, self.slices or detail.volume_slices, int(depth_slices))
+
+    def _prepare(self, width, height, scale, counts):
+        slices = counts[1]
         if self._batch is None:   # made with the first draw's shader: no variant compiled for it alone
-            self._batch = quad_batch(self._draw_shader(0, min(MAX_COLOR_SLOTS, self.slices // 4 + 1)))
+            self._batch = quad_batch(self._draw_shader(counts, 0, min(MAX_COLOR_SLOTS, slices // 4 + 1)))
             self._placeholder = float_texture(np.full((1, 1, 1), 1e30), format="R32F")
-        key = (width, height, self.slices, scale)
+        key = (width, height, slices, scale)
         if self._key != key:
             grid = grid_size(width, height, scale)
-            groups = self.slices // 4 + 1
+            groups = slices // 4 + 1
             self._targets = [gpu.types.GPUTexture(grid, format=SLICE_FORMAT) for _ in range(groups)]
             # The grid's total optical depth (target K/4 + 1) rides in the material target's draw
             # where that draw has a slot free (every K but 20); without it nothing is skipped.
@@ -271,19 +280,23 @@ class VolumePass:
                                                                    depth_slot=self._opaque_depth))
             self._key = key
 
-    def render(self, blocks, view, camera_impostors, depth_range, scene_depth=None, grid_scale=None):
+    def render(self, blocks, view, camera_impostors, depth_range, scene_depth=None, grid_scale=None,
+               detail=DEPTH_DETAILS["STANDARD"]):
         """Froxels of ``blocks`` (valid until the next call) over ``depth_range`` (near, far:
         froxel_range); ``scene_depth`` an R32F GPUTexture of linear view depth (1e30 where
         empty) cutting the medium, or None. ``grid_scale`` replaces grid_scale_for's (an
-        anti-aliased frame's: antialias_grid_scale). Also returns the counters ``gather_blocks``,
-        ``full_screen_blocks``, ``volume_draws`` and ``volume_grid_scale``."""
+        anti-aliased frame's: antialias_grid_scale); ``detail`` the frame's DepthDetail. Also
+        returns the counters ``gather_blocks``, ``full_screen_blocks``, ``volume_draws`` and
+        ``volume_grid_scale``."""
         width, height = int(view.width), int(view.height)
         scale = grid_scale_for(blocks, view, self.grid_scale, self.max_grid_texels) if grid_scale is None else \
             check_grid_scale(grid_scale, MAX_GRID_SCALE * MAX_SUBPIXELS)
-        self._prepare(width, height, scale)
+        counts = self.counts(detail, camera_impostors.depth_slices)
+        slices = counts[1]
+        self._prepare(width, height, scale, counts)
         near, far = depth_range
         grid = grid_size(width, height, scale)
-        froxels = Froxels(textures=self._targets, slices=self.slices, near=near, far=max(far, near * (1 + 1e-6)),
+        froxels = Froxels(textures=self._targets, slices=slices, near=near, far=max(far, near * (1 + 1e-6)),
                           empty=not far > near, grid_scale=scale, grid=grid,
                           optical_depth=self._optical_depth)
         block_data, count, full_screen = block_gather_data(blocks, camera_impostors.extents, view,
@@ -303,11 +316,11 @@ class VolumePass:
             # The last framebuffer at grid scale > 1 is the full-resolution optical depth (target K/4 + 1).
             full = self._optical_depth is not None and index == len(self._framebuffers) - 1
             size, texel = ((width, height), 1) if full else (grid, scale)
-            first = self.slices // 4 + 1 if full else index * MAX_COLOR_SLOTS
+            first = slices // 4 + 1 if full else index * MAX_COLOR_SLOTS
             targets = 1 if full else min(MAX_COLOR_SLOTS, self._slot_count - first)
             params = uniform_block(
                 view_projection, np.linalg.inv(view_projection), -view_matrix[2],
-                (size[0], size[1], self.slices, first),
+                (size[0], size[1], slices, first),
                 (froxels.near, froxels.far, texel, float(scene_depth is not None)),
                 np.array([block_data.per_row, camera_frames.per_row, len(self._targets), 0], dtype=np.int32),
                 np.array([camera_impostors.layer_stride, 0, 0, 0], dtype=np.int32),
@@ -316,7 +329,7 @@ class VolumePass:
                         scene_depth if scene_depth is not None else self._placeholder)
             if full and self._total is not None:
                 self._mark_opaque(framebuffer, size, scale, froxels.far, scene_depth)
-            self._draw(framebuffer, self._draw_shader(first, targets), size, params, textures, count,
+            self._draw(framebuffer, self._draw_shader(counts, first, targets), size, params, textures, count,
                        depth_test="LESS" if full and self._total is not None else "NONE")
             counters["volume_draws"] += 1
         return froxels, counters

@@ -6,7 +6,8 @@ from functools import partial
 import numpy as np
 import pytest
 
-from impostor_clouds.core.model import CloudError, CloudSettings, Prototype, RenderSettings, SunLight, View
+from impostor_clouds.core.model import (DEPTH_DETAILS, CloudError, CloudSettings, Prototype, RenderSettings, SunLight,
+                                        View)
 from impostor_clouds.core.particles import (blocks_from_centers, expand_particles, flat_blocks,
                                             make_prototypes, single_particle_blocks)
 from impostor_clouds.core.optics import self_shadow_factor
@@ -25,9 +26,9 @@ from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
 PaperSettings = partial(RenderSettings, gather_mode="PAPER")
 
 
-def analytic_impostor(prototype, local_axes, resolution, smooth=True):
-    """Per texel (od, front, back, covered) of the contract and the DEPTH_SLICES depth slices
-    (optical depth in front of E (-1 + 2k / DEPTH_SLICES)), in numpy. ``smooth``: front and back
+def analytic_impostor(prototype, local_axes, resolution, smooth=True, depth_slices=DEPTH_SLICES):
+    """Per texel (od, front, back, covered) of the contract and the ``depth_slices`` depth slices
+    (optical depth in front of E (-1 + 2k / depth_slices)), in numpy. ``smooth``: front and back
     the impostor pass's smooth minimum and maximum (DEPTH_SHARPNESS), else the exact ones. Also
     the number of particles over each texel."""
     u, v, d = local_axes
@@ -48,7 +49,7 @@ def analytic_impostor(prototype, local_axes, resolution, smooth=True):
     else:
         front = np.where(inside, p @ d - half, np.inf).min(axis=-1)
         back = np.where(inside, p @ d + half, -np.inf).max(axis=-1)
-    slice_depths = extent * (-1.0 + 2.0 * np.arange(1, DEPTH_SLICES + 1) / DEPTH_SLICES)
+    slice_depths = extent * (-1.0 + 2.0 * np.arange(1, depth_slices + 1) / depth_slices)
     slices = (np.clip(slice_depths[:, None, None, None] - (p @ d - half), 0.0, 2.0 * half)
               * prototype.densities).sum(axis=-1)
     texel = np.stack([(2.0 * half * prototype.densities).sum(axis=-1), np.where(covered, front, 0.0),
@@ -56,13 +57,15 @@ def analytic_impostor(prototype, local_axes, resolution, smooth=True):
     return texel, np.moveaxis(slices, 0, -1), inside.sum(axis=-1)
 
 
-def test_impostor_matches_the_analytic_chords():
+@pytest.mark.parametrize("depth_slices", sorted({d.depth_slices for d in DEPTH_DETAILS.values()}))
+def test_impostor_matches_the_analytic_chords(depth_slices):
     prototypes = make_prototypes(CloudSettings(particles_per_block=30, prototype_count=1, rotations_per_prototype=2))
     direction = np.array([0.3, 0.2, -1.0])
-    impostors = ImpostorPass().render(prototypes, [direction], 48)
+    impostors = ImpostorPass().render(prototypes, [direction], 48, depth_slices=depth_slices)
+    assert impostors.depth_slices == depth_slices
     for index, prototype in enumerate(prototypes):
         local_axes = (prototype.rotation.T @ impostors.frames[0, index].T).T
-        expected, expected_slices, counts = analytic_impostor(prototype, local_axes, 48)
+        expected, expected_slices, counts = analytic_impostor(prototype, local_axes, 48, depth_slices=depth_slices)
         got = impostors.read(0, index)
         assert np.array_equal(got[..., 3], expected[..., 3])
         assert np.max(np.abs(got[..., 0] - expected[..., 0])) < 1e-5 * max(1.0, expected[..., 0].max())
@@ -182,6 +185,15 @@ def test_cloud_error_against_both_references_falls_with_slices(cloud_frame):
                                                                     light_resolution=128, self_shadowing=False))
     assert automatic.counters["slices"] == 36
     assert relative_rmse(automatic.image, continuous) < min(0.088 + 0.012, errors[16][1])
+    # The FINE depth detail (core/model.py DEPTH_DETAILS: 16 depth knots a texel, a ray part per
+    # knot interval, K = 40) measured 0.060 there, issue 9's target (STANDARD's knots spread a
+    # particle's optical depth over a quarter of the block's depth: docs/accuracy.md "Depth
+    # detail"). Bound: measured + 0.008, and at least 0.02 below STANDARD's.
+    fine = renderer.render(blocks, [SUN], view, RenderSettings(slices=AUTO_SLICES, impostor_resolution=64,
+                                                               light_resolution=128, depth_detail="FINE"))
+    print(f"cloud, automatic slices, FINE: continuous {relative_rmse(fine.image, continuous):.3f}")
+    assert fine.counters["volume_slices"] == 40 and fine.counters["slices"] == 36
+    assert relative_rmse(fine.image, continuous) < min(0.060 + 0.008, relative_rmse(automatic.image, continuous) - 0.02)
 
 
 def test_bad_prototypes_are_refused_by_name_among_rotated_copies():
@@ -317,6 +329,7 @@ def test_zero_radiance_light_runs_no_light_pass():
     {"settings": RenderSettings(impostor_resolution=4)},
     {"settings": RenderSettings(light_resolution=2048)},
     {"settings": RenderSettings(occlusion_mode="NONE")},
+    {"settings": RenderSettings(depth_detail="ULTRA")},
     {"view": View(np.eye(4), np.eye(4), 0, 64)},
     {"centres": [[np.nan, 0.0, 0.0]]},
     {"scene_depth": np.zeros((3, 3))},

@@ -149,7 +149,7 @@ def test_set_render_settings_validates_everything_before_setting_anything():
     assert scene.impostor_clouds.to_settings() == got
     for bad, match in (({"slices": 0}, "slices"), ({"occlusion_mode": "SOFT"}, "occlusion_mode"),
                        ({"light_resolution": 4}, "light_resolution"), ({"density": 2.0}, "density: a cloud setting"),
-                       ({"self_shadowing": "yes"}, "True or False")):
+                       ({"self_shadowing": "yes"}, "True or False"), ({"depth_detail": "ULTRA"}, "depth_detail")):
         with pytest.raises(CloudError, match=match):
             api.set_render_settings(scene, multiple_scattering=True, **bad)
         assert scene.impostor_clouds.to_settings() == got
@@ -190,7 +190,7 @@ def test_each_setting_tags_its_class_of_the_invalidation_table(monkeypatch):
         changed = {bool: lambda v: not v, int: lambda v: v + 1, float: lambda v: v + 0.01,
                    tuple: lambda v: tuple(x * 0.5 for x in v)}.get(type(value))
         changed = changed(value) if changed else {"distribution": "UNIFORM", "occlusion_mode": "BILLBOARD", "gather_mode": "PAPER",
-                                                      "particle_profile": "SMOOTH"}[name]
+                                                      "particle_profile": "SMOOTH", "depth_detail": "FINE"}[name]
         setattr(group, name, changed)
         assert tags == [INVALIDATES[name]], name
     tags.clear()

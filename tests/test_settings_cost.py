@@ -50,6 +50,8 @@ def _changed(name, value):
         return value - 1     # the default is near the most there is (4)
     if name == "particle_profile":
         return "SMOOTH"
+    if name == "depth_detail":
+        return "FINE"
     if isinstance(value, bool):
         return not value
     if isinstance(value, int):
@@ -70,6 +72,8 @@ def _expected(name, what):
         return "ran", "reused" if name == "impostor_views" else "ran"   # the fan is the camera's only
     if name == "world_light":
         return "reused", "reused"   # turned off: the sun's own slice set is kept (renderer.py)
+    if name == "depth_detail":
+        return "ran", "ran"         # the renderer's impostor keys hold the depth slices; the blocks stay
     if what == LIGHT_SLICES:
         return "reused", "ran"
     if what == PER_INSTANCE:

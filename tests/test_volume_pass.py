@@ -7,12 +7,12 @@ import gpu
 import numpy as np
 import pytest
 
-from impostor_clouds.core.model import CloudError, RenderSettings, SunLight, View
+from impostor_clouds.core.model import DEPTH_DETAILS, CloudError, RenderSettings, SunLight, View
 from impostor_clouds.core.particles import expand_particles, single_particle_blocks
 from impostor_clouds.core.reference_continuous import render_continuous
 from impostor_clouds.core.volume_emulation import render_volume_emulated, slice_bounds
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
-from impostor_clouds.gpu_shaders.volume_pass import OPAQUE_OD, VOLUME_SLICES, VolumePass, froxel_range, grid_scale_for
+from impostor_clouds.gpu_shaders.volume_pass import OPAQUE_OD, VolumePass, froxel_range, grid_scale_for
 from image_measures import interior, relative_rmse
 from render_inputs import SUN, cloud_blocks, look_at, perspective, view_of
 
@@ -103,8 +103,9 @@ def test_one_sphere_cut_through_its_middle():
     assert alpha_error < 1e-3
 
 
+@pytest.mark.parametrize("detail", sorted(DEPTH_DETAILS))
 @pytest.mark.parametrize("case", ["plain", "dense", "camera inside", "no light", "nothing in front"])
-def test_volume_image_is_finite_with_alpha_in_range(case):
+def test_volume_image_is_finite_with_alpha_in_range(case, detail):
     blocks = cloud_blocks()
     if case == "dense":
         # Light optical depths of hundreds: the slice integral must not overflow (it did, to NaN).
@@ -113,7 +114,7 @@ def test_volume_image_is_finite_with_alpha_in_range(case):
     target = (0.0, 10.0, 0.0) if case == "nothing in front" else (0.0, 1.0, 0.0)
     view = View(look_at(eye, target), perspective(0.9, 1.0, 0.1, 100.0), 48, 48)
     lights = [] if case == "no light" else [SUN, SIDE_LIGHT]
-    result = CloudRenderer().render(blocks, lights, view, RenderSettings(gather_mode="VOLUME"))
+    result = CloudRenderer().render(blocks, lights, view, RenderSettings(gather_mode="VOLUME", depth_detail=detail))
     image = result.image
     print(case, "alpha max", image[..., 3].max(), "colour max", image[..., :3].max())
     assert np.all(np.isfinite(image))
@@ -125,7 +126,8 @@ def test_volume_image_is_finite_with_alpha_in_range(case):
         assert image[..., 3].max() > 0.5
     if case == "no light":
         assert np.all(image[..., :3] == 0.0)
-    assert result.counters["volume_slices"] == VOLUME_SLICES
+    assert result.counters["volume_slices"] == DEPTH_DETAILS[detail].volume_slices
+    assert result.counters["volume_draws"] == (2 if case != "nothing in front" else 0)   # K = 40 in two draws too
 
 
 def test_emulation_error_falls_with_slices(cloud_frame):
@@ -143,7 +145,7 @@ def test_emulation_error_falls_with_slices(cloud_frame):
 def test_bad_gather_mode_and_volume_slices_raise():
     with pytest.raises(CloudError, match="gather_mode"):
         CloudRenderer().render(cloud_blocks(), [SUN], view_of("PERSP"), RenderSettings(gather_mode="FROXEL"))
-    for slices in (0, 6, 36, 2.5):
+    for slices in (0, 6, 44, 2.5):
         with pytest.raises(CloudError, match="volume slices"):
             VolumePass(slices)
     for scale in (0, 5, 1.5):
@@ -204,6 +206,10 @@ def test_a_1080p_frame_keeps_the_slice_grid_under_eevees():
     # 32-bit depth of opaque marks: 50.7 MB.
     assert renderer.volume_pass.texture_bytes() == 9 * 640 * 360 * 16 + 640 * 360 * 4 + 2 * 1920 * 1080 * 4 < 82.9e6
     assert result.image[..., 3].max() > 0.5 and np.all(np.isfinite(result.image))
+    # The FINE depth detail's K = 40: 11 targets, 58.1 MB, still under EEVEE's.
+    result = renderer.render(blocks, [SUN], view, RenderSettings(depth_detail="FINE"))
+    assert result.counters["volume_grid_scale"] == 3 and result.counters["volume_slices"] == 40
+    assert renderer.volume_pass.texture_bytes() == 11 * 640 * 360 * 16 + 640 * 360 * 4 + 2 * 1920 * 1080 * 4 < 82.9e6
 
 
 def test_opaque_pixels_skip_their_full_resolution_depth_and_thin_objects_keep_theirs():

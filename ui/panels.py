@@ -154,7 +154,7 @@ class IMPOSTOR_CLOUDS_PT_scene(_CloudSettingsPanel, bpy.types.Panel):
 
     bl_label = "Scene (All Clouds)"
     bl_options = {"DEFAULT_CLOSED"}
-    properties = ("gather_mode", "auto_slices", "slices", "light_resolution", "self_shadowing",
+    properties = ("gather_mode", "depth_detail", "auto_slices", "slices", "light_resolution", "self_shadowing",
                   "multiple_scattering", "scattering_octaves", "object_occlusion", "occlusion_mode",
                   "final_antialias", "world_light")
 
