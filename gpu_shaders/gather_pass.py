@@ -238,6 +238,7 @@ class GatherPass:
     def _prepare(self, width, height):
         if self._shader is None:
             self._shader = _shader()
+            self._variants[(False, False, DEPTH_SLICES)] = self._shader   # lights_variant's plain key
             self._batch = quad_batch(self._shader)
             self._placeholders = {
                 "rgba": float_texture(np.zeros((1, 1, 4))),

@@ -110,6 +110,7 @@ class VolumeIntegratePass:
     def _prepare(self, width, height, grid):
         if self._shader is None:
             self._shader = _shader()
+            self._variants[(False, False, VOLUME_SLICES)] = self._shader   # lights_variant's plain key
             self._upsample = _upsample_shader()
             self._batch = quad_batch(self._shader)
             self._placeholders = {"rgba": float_texture(np.zeros((1, 1, 4))),
