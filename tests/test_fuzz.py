@@ -28,7 +28,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from impostor_clouds import api
-from impostor_clouds.core.model import DISTRIBUTIONS, CloudError, CloudSettings, SunLight
+from impostor_clouds.core.model import DEPTH_DETAILS, DISTRIBUTIONS, CloudError, CloudSettings, SunLight
 from impostor_clouds.scene_bridge import view_from_camera
 from scene_builders import add_camera, add_light, cube, emitter
 from test_lifecycle import live_gpu_objects
@@ -63,6 +63,7 @@ _valid = {
     "auto_slices": st.booleans(),
     "impostor_resolution": st.integers(8, 128),
     "impostor_views": st.integers(1, 4),
+    "depth_detail": st.sampled_from(sorted(DEPTH_DETAILS)),
 }
 # Values a script may pass by mistake: each must be refused with CloudError.
 _invalid = {
@@ -76,12 +77,13 @@ _invalid = {
     "impostor_resolution": st.sampled_from([4, 2048]),
     "distribution": st.just("SQUARE"),
     "swirl_speed": st.just(math.nan),
+    "depth_detail": st.sampled_from(["ULTRA", 1]),
 }
 
 
 @st.composite
 def cloud_settings(draw):
-    """Some of the per-cloud settings (the scene-level switches are left out), now and then one bad."""
+    """Some of the settings (per cloud, and the scene's slices and depth detail), now and then one bad."""
     names = draw(st.lists(st.sampled_from(sorted(_valid)), min_size=1, max_size=len(_valid), unique=True))
     chosen = {name: draw(_valid[name]) for name in names}
     if draw(st.integers(0, 9)) == 0:
