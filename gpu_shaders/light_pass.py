@@ -18,8 +18,8 @@ import gpu
 import numpy as np
 
 from ..core.model import CloudError, orthonormal_basis
-from .textures import MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture, shader_source, vec4
 from .impostor_pass import DEPTH_SLICES
+from .textures import MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture, shader_source, vec4
 
 # Slice sets the banks hold room for at least: a sun and the sky's three (core/sky.py, Blender's
 # default file), so turning the world light on, or adding a second sun, keeps the slices drawn.

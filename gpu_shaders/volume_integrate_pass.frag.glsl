@@ -1,8 +1,8 @@
 /* Front-to-back integration of one pixel's froxels (volume_integrate_pass.py).
  *
  * Texture fetches per fragment: material 1, scene depth 1 (occlusion on), one slice texel per 4
- * froxels (K/4: 8 at K = 32, 10 at the FINE depth detail's 40); none more where the ray holds no medium. Per light: one light-slice
- * lookup at each froxel boundary of the span of froxels that hold medium on the ray, in front of
+ * froxels (K/4: 8 at K = 32, 10 at the FINE depth detail's 40); none more where the ray holds no
+ * medium. Per light: one light-slice lookup at each froxel boundary of the span of froxels that hold medium on the ray, in front of
  * the scene depth and of transmittance 1e-4 (at most K + 1; a froxel's near end is the one in
  * front's far end; the loop over that span: docs/architecture.md "Integration"); a lookup
  * (light_slices.glsl slice_lookup) is 1 fetch from the packed slice atlas where the four

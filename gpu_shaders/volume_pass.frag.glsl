@@ -9,8 +9,9 @@
  *
  * Texture fetches per fragment: per ray part its impostor texel 1 and the depth slice layers its
  * depth range reads (1, or 2 for the parts that straddle the two layers: 10 layers for 8 parts),
- * scene depth 1 when occlusion is on: 19 at RAY_PARTS = 8 (4 at 1), for every draw
- * (ceil((K/4 + 1) / 6) draws: 2 at K = 32, and one more at full resolution for a reduced grid).
+ * scene depth 1 when occlusion is on: 19 at RAY_PARTS = 8 (4 at 1; 36 at the FINE depth detail's
+ * 16 parts of 16 depth slices, parts 4, 8 and 12 straddling two layers), for every draw
+ * (ceil((K/4 + 1) / 6) draws: 2 at K = 32 and 40, and one more at full resolution for a reduced grid).
  * The block record (3 texels) and its camera frame (2) are fetched per vertex and come as flat
  * inputs (gather_pass.vert.glsl BLOCK_RECORD_OUT); the atlas tiles' origins once per fragment,
  * not per fetch (ImpostorTile). Ray profile evaluations (RayProfile: RAY_RAMPS

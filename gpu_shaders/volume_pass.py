@@ -248,7 +248,7 @@ class VolumePass:
             self._shaders[(*counts, first, count)] = _shader(*counts, first, count)
         return self._shaders[(*counts, first, count)]
 
-    def counts(self, detail, depth_slices):
+    def _counts(self, detail, depth_slices):
         """(ray parts, K, depth slices) of a frame of DepthDetail ``detail`` whose camera impostors
         have ``depth_slices``: this pass's own slices and ray parts where it was given them."""
         return (self.ray_parts or detail.ray_parts, self.slices or detail.volume_slices, int(depth_slices))
@@ -291,7 +291,7 @@ class VolumePass:
         width, height = int(view.width), int(view.height)
         scale = grid_scale_for(blocks, view, self.grid_scale, self.max_grid_texels) if grid_scale is None else \
             check_grid_scale(grid_scale, MAX_GRID_SCALE * MAX_SUBPIXELS)
-        counts = self.counts(detail, camera_impostors.depth_slices)
+        counts = self._counts(detail, camera_impostors.depth_slices)
         slices = counts[1]
         self._prepare(width, height, scale, counts)
         near, far = depth_range
