@@ -47,8 +47,8 @@ assert tuple(item[0] for item in _PROFILE_ITEMS) == PARTICLE_PROFILES
 assert tuple(item[0] for item in _GATHER_ITEMS) == GATHER_MODES
 _DEPTH_DETAIL_ITEMS = (
     ("STANDARD", "Standard", "8 depth knots a block texel and 32 camera-depth slices"),
-    ("FINE", "Fine", "16 depth knots a block texel and 40 camera-depth slices: about 10 to 20 % closer to "
-                     "Cycles on dense clouds, for about 1.5 times the frame time"),
+    ("FINE", "Fine", "16 depth knots a block texel and 40 camera-depth slices: about 8 to 19 % closer to "
+                     "the true medium on the benchmark clouds, for about 1.5 times the frame time"),
 )
 assert tuple(item[0] for item in _DEPTH_DETAIL_ITEMS) == tuple(DEPTH_DETAILS)
 

@@ -228,7 +228,6 @@ class GatherPass:
     placeholder textures (bound where a frame has no lights or no scene depth) between calls."""
 
     def __init__(self):
-        self._shader = None
         self._variants = {}   # lights_variant's key -> the variant
         self._batch = None
         self._target = None
@@ -236,10 +235,7 @@ class GatherPass:
         self._placeholders = None
 
     def _prepare(self, width, height):
-        if self._shader is None:
-            self._shader = _shader()
-            self._variants[(False, False, DEPTH_SLICES)] = self._shader   # lights_variant's plain key
-            self._batch = quad_batch(self._shader)
+        if self._placeholders is None:
             self._placeholders = {
                 "rgba": float_texture(np.zeros((1, 1, 4))),
                 "depth": float_texture(np.full((1, 1, 1), 1e30), format="R32F"),
@@ -292,6 +288,8 @@ class GatherPass:
             lights, octaves_for(settings).uniform(), light_sides(maps, MAX_LIGHTS))
         placeholders = self._placeholders
         shader = lights_variant(self._variants, _shader, maps, octaves_for(settings), camera_impostors.depth_slices)
+        if self._batch is None:   # made with the first shader the frames need: no other compiled for it
+            self._batch = quad_batch(shader)
         with self._framebuffer.bind():
             gpu.state.viewport_set(0, 0, width, height)
             self._framebuffer.clear(color=(0.0, 0.0, 0.0, 0.0))
@@ -317,6 +315,6 @@ class GatherPass:
         return self._target.width * self._target.height * 16 if self._target is not None else 0
 
     def free(self):
-        self._shader = self._batch = self._target = self._framebuffer = None
+        self._batch = self._target = self._framebuffer = None
         self._variants = {}
         self._placeholders = None

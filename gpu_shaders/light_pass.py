@@ -18,7 +18,6 @@ import gpu
 import numpy as np
 
 from ..core.model import CloudError, orthonormal_basis
-from .impostor_pass import DEPTH_SLICES
 from .textures import MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture, shader_source, vec4
 
 # Slice sets the banks hold room for at least: a sun and the sky's three (core/sky.py, Blender's
@@ -216,8 +215,7 @@ class LightPass:
         count changes or more tiles are needed than it holds: the sky's slots, after the suns',
         survive a frame without the sky."""
         tiles = sets * passes
-        if self._batch is None:
-            self._batch = quad_batch(self._shader_for(DEPTH_SLICES))
+        if self._pack is None:
             self._pack = TexelCopy()
         if self._bank_key != (resolution, banks) or self._atlas.count < tiles:
             self._atlas = Atlas(resolution, max(tiles, RESERVED_SETS * passes))
@@ -312,6 +310,8 @@ class LightPass:
         block_data = block_light_data(blocks)
         frame_data = light_impostors.frame_data()
         shader = self._shader_for(light_impostors.depth_slices)
+        if self._batch is None:   # made with the first shader the frames need: no other compiled for it
+            self._batch = quad_batch(shader)
         with self._framebuffer.bind():
             self._clear_slots(atlas, result.drawn, passes)
             gpu.state.depth_test_set("NONE")

@@ -103,16 +103,14 @@ class VolumeIntegratePass:
     """Integrates Froxels into an RGBA32F image; keeps its shader, batch and target."""
 
     def __init__(self):
-        self._shader = self._upsample = self._batch = self._placeholders = None
+        self._upsample = self._batch = self._placeholders = None
         self._variants = {}   # gather_pass.lights_variant's key -> the variant
         self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None
 
     def _prepare(self, width, height, grid):
-        if self._shader is None:
-            self._shader = _shader()
-            self._variants[(False, False, VOLUME_SLICES)] = self._shader   # lights_variant's plain key
+        if self._upsample is None:
             self._upsample = _upsample_shader()
-            self._batch = quad_batch(self._shader)
+            self._batch = quad_batch(self._upsample)   # the full-screen quad of both shaders
             self._placeholders = {"rgba": float_texture(np.zeros((1, 1, 4))),
                                   "depth": float_texture(np.full((1, 1, 1), 1e30), format="R32F")}
         if self._target is None or (self._target.width, self._target.height) != (width, height):
@@ -181,6 +179,6 @@ class VolumeIntegratePass:
         return sum(t.width * t.height * 16 for t in targets)
 
     def free(self):
-        self._shader = self._upsample = self._batch = self._placeholders = None
+        self._upsample = self._batch = self._placeholders = None
         self._variants = {}   # gather_pass.lights_variant's key -> the variant
         self._target = self._framebuffer = self._grid_target = self._grid_framebuffer = None
