@@ -418,7 +418,13 @@ def composite(cloud, scene_image, transmittance=None):
                          f"{scene_image.shape[1]}x{scene_image.shape[0]}: render both at the scene's resolution")
     weight = 1.0 - cloud[..., 3]
     if transmittance is not None:
-        weight = np.where(scene_image[..., 3] < 1.0, np.asarray(transmittance, dtype=np.float32), weight)
+        # At most what the cloud leaves of the pixel, over the scene's coverage: the scene render's
+        # own pixel filter need not cover the cloud's sub-pixels (a wider filter at an object's
+        # edge), and the scene seen through the cloud cannot fill more than the cloud leaves. It
+        # binds only there; the composite's alpha stays within 1.
+        room = weight / np.maximum(scene_image[..., 3], np.float32(1e-12))
+        seen = np.minimum(np.asarray(transmittance, dtype=np.float32), room)
+        weight = np.where(scene_image[..., 3] < 1.0, seen, weight)
     return cloud + weight[..., None] * scene_image
 
 

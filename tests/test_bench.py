@@ -97,6 +97,32 @@ def test_pareto_front():
     assert plots.pareto_front(points) == [(0.5, 0.9), (1.0, 0.5), (3.0, 0.2)]
 
 
+def test_knot_profiles_hold_one_chord_exactly_and_more_knots_misplace_less():
+    """bench/knot_profiles.py: every profile holds one constant chord (its medium linear between
+    front and back) within the depth grid's resolution; on the tests' cloud the product's 8 knots
+    misplace more medium than 16 or than 8 spread over the texel's own [front, back] (measured
+    9.3 / 3.1 / 4.7 % at the froxel's width over 1500 lines: bench/results/knot_profiles.md)."""
+    from impostor_clouds.bench import knot_profiles
+    from impostor_clouds.core.model import Prototype
+    from render_inputs import cloud_blocks
+    one = Prototype(positions=np.array([[0.1, 0.0, 0.2]]), radii=np.array([0.5]), densities=np.array([2.0]))
+    depths = np.linspace(-one.extent, one.extent, knot_profiles.SAMPLES)
+    chord, front, back = knot_profiles.exact_profile(one, np.array([0.1, 0.1, 0.0]), np.array([0.0, 0.0, 1.0]),
+                                                     depths)
+    half = math.sqrt(0.5 ** 2 - 0.1 ** 2)
+    assert (front, back) == pytest.approx((0.2 - half, 0.2 + half))
+    assert chord[-1] == pytest.approx(2.0 * 2.0 * half)
+    rng = np.random.default_rng(0)
+    for n in (8, 16):
+        for name, profile in knot_profiles.profiles(depths, chord, front, back, one.extent, n).items():
+            # The depth grid's 2000 steps: measured at most 0.0032 (CENTROID, its interval's centre from
+            # the sampled density where the chord ends between samples), SPAN 0.00035, the others 0.
+            assert knot_profiles.bin_error(depths, chord, profile, 0.1, rng) < 0.005, (name, n)
+    errors = knot_profiles.measure(cloud_blocks().prototypes[0], 150, (0.231,), rng)
+    assert errors[("FIXED", 16, 0.231)] < errors[("SPAN", 8, 0.231)] < errors[("FIXED", 8, 0.231)]
+    assert 0.05 < errors[("FIXED", 8, 0.231)] < 0.14   # 9.3 % over 1500 lines; 150 sample that loosely
+
+
 # Cycles included: make test builds the venv whose Blender renders the .vdb ground truth (about
 # 10 s of this test's run on 2 cores, measured with bpy 5.3.1 driving Cycles of 4.5.17).
 @pytest.mark.slow   # 14 s measured

@@ -150,6 +150,29 @@ def test_composite_is_cloud_over_scene():
         compositing.composite(cloud, scene_image[:, :1])
 
 
+def test_composite_through_the_transmittance_never_fills_more_than_the_cloud_leaves():
+    """An object's edge pixel, 4 sub-pixels: the object (flat colour) in two, in front of the
+    cloud; the cloud, opaque, in the other two. The sub-pixels' composites all have alpha 1.
+    From the pixel means (cloud alpha 0.5, the cloud's transmittance over the object's sub-pixels
+    1, the object's coverage 0.5) the composite is exactly their mean. A scene render whose own
+    pixel filter gives the edge 0.6 (Blender's is 1.5 px wide) would make it 1.1 (test_fuzz found
+    1.29 on an 8 x 8 frame: cloud alpha 0.50, transmittance 1, the scene's coverage 0.80); the
+    scene's weight is held to what the cloud leaves, 0.5 / 0.6."""
+    colour = np.array([0.2, 0.4, 0.6], dtype=np.float32)
+    cloud_sub = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.9, 0.8, 0.7, 1.0], [0.9, 0.8, 0.7, 1.0]],
+                         dtype=np.float32)
+    scene_sub = np.array([[*colour, 1.0], [*colour, 1.0], [0.0] * 4, [0.0] * 4], dtype=np.float32)
+    truth = compositing.composite(cloud_sub[None], scene_sub[None]).mean(axis=1)[0]
+    cloud = cloud_sub.mean(axis=0)[None, None]
+    transmittance = np.ones((1, 1), dtype=np.float32)
+    exact = compositing.composite(cloud, scene_sub.mean(axis=0)[None, None], transmittance)[0, 0]
+    np.testing.assert_allclose(exact, truth, rtol=1e-6)
+    assert truth[3] == 1.0
+    wider = np.array([[[*(0.6 * colour), 0.6]]], dtype=np.float32)
+    held = compositing.composite(cloud, wider, transmittance)[0, 0]
+    np.testing.assert_allclose(held, [*(cloud[0, 0, :3] + 0.5 * colour), 1.0], rtol=1e-6)
+
+
 # -- opaque objects in the cloud: the scene depth through the gather ---------------------------
 
 from impostor_clouds import api  # noqa: E402
