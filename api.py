@@ -290,16 +290,23 @@ def render_frame(scene, camera=None, width=None, height=None, with_scene=False, 
         "height": height,
     }
     if with_scene:
-        shadow_start = time.perf_counter()
-        shadows, info["counters"]["shadows"] = compositing.sun_shadows(scene, renderer, depth, view, antialias,
-                                                                       frame["shadow_suns"])
-        info["timings"]["shadow"] = (time.perf_counter() - shadow_start) * 1000.0
-        info["counters"]["shadow_renders"] = len(shadows)
-        pixel_depth = None if depth is None else SceneDepth(nearest_depth(depth.depth, antialias), None)
-        image, layers = compositing.over_scene(scene, camera, result.image, pixel_depth, clouds,
-                                               transmittance=result.transmittance, shadows=shadows)
-        info["timings"].update(layers.pop("timings"), scene_depth=depth_ms)
-        info.update(layers, transmittance=result.transmittance,
-                    shadows={name: transmittance for name, transmittance in shadows})
-        return image, info
+        return _over_scene(scene, camera, renderer, frame, depth, result, info, depth_ms)
     return result.image, info
+
+
+def _over_scene(scene, camera, renderer, frame, depth, result, info, depth_ms):
+    """render_frame's ``(image, info)`` with the scene: the clouds' shadows on it, then the
+    clouds composited over its render (``info`` completed in place)."""
+    view, antialias = frame["view"], frame["settings"].antialias
+    shadow_start = time.perf_counter()
+    shadows, info["counters"]["shadows"] = compositing.sun_shadows(scene, renderer, depth, view, antialias,
+                                                                   frame["shadow_suns"])
+    info["timings"]["shadow"] = (time.perf_counter() - shadow_start) * 1000.0
+    info["counters"]["shadow_renders"] = len(shadows)
+    pixel_depth = None if depth is None else SceneDepth(nearest_depth(depth.depth, antialias), None)
+    image, layers = compositing.over_scene(scene, camera, result.image, pixel_depth, frame["clouds"],
+                                           transmittance=result.transmittance, shadows=shadows)
+    info["timings"].update(layers.pop("timings"), scene_depth=depth_ms)
+    info.update(layers, transmittance=result.transmittance,
+                shadows={name: transmittance for name, transmittance in shadows})
+    return image, info

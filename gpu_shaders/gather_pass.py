@@ -158,6 +158,20 @@ LIGHT_UNIFORMS = f"""  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light
 """
 
 
+def light_records(maps, light_slices):
+    """(_LIGHT_RECORDS * MAX_LIGHTS, 4) per-light uniform records (LIGHT_UNIFORMS ``lights``) of
+    both gathers, each at its slot (light_pass.light_slots: the reversed lights last)."""
+    lights = np.zeros((_LIGHT_RECORDS * MAX_LIGHTS, 4))
+    for index, light_map in zip(light_slots(maps, MAX_LIGHTS), maps):
+        u0, v0, size = light_map.window
+        z0, z1 = light_map.depth_range
+        lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
+            vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
+            vec4(light_map.radiance, z1), (size, light_slices.first_tile(light_map),
+                                           light_map.optical_depth_scale, light_map.anisotropy_scale)]
+    return lights
+
+
 def define_lights(info, reversed_lights=False, octaves_behind=False):
     """The defines both gathers' shaders take for their lights: with ``reversed_lights`` the loop
     over reversed lights (light_sides.glsl), with ``octaves_behind`` the octaves' build-up behind
@@ -264,14 +278,7 @@ class GatherPass:
         light_frames = light_impostors.frame_data() if maps else None
         occlusion = _OCCLUSION_CODES[settings.occlusion_mode] if (
             scene_depth is not None and settings.object_occlusion) else 0
-        lights = np.zeros((_LIGHT_RECORDS * MAX_LIGHTS, 4))
-        for index, light_map in zip(light_slots(maps, MAX_LIGHTS), maps):
-            u0, v0, size = light_map.window
-            z0, z1 = light_map.depth_range
-            lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
-                vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
-                vec4(light_map.radiance, z1), (size, light_slices.first_tile(light_map),
-                                                             light_map.optical_depth_scale, light_map.anisotropy_scale)]
+        lights = light_records(maps, light_slices)
         view_matrix = np.asarray(view.view_matrix, dtype=float)
         view_projection = view_projection_of(view)
         params = uniform_block(

@@ -17,10 +17,9 @@ import numpy as np
 from ..core.model import CloudError
 from ..core.particles import translated_view
 from ..core.rays import camera_rays, ray_t_from_view_depth, view_projection
-from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS
+from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS, light_records
 from .scene_depth_pass import EMPTY_DEPTH
 from .textures import float_texture, full_screen_shader, quad_batch, read_texture, uniform_block
-from .volume_integrate_pass import light_records
 
 SUNS_PER_DRAW = 4
 

@@ -19,10 +19,11 @@ import numpy as np
 from ..core.model import CloudError
 from ..core.octaves import SINGLE
 from ..core.sky import forward_radiance
-from .gather_pass import _LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights, lights_variant
+from .gather_pass import (_LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights, light_records,
+                          lights_variant)
 from .light_pass import light_sides, light_slots
 from .scene_depth_pass import EMPTY_DEPTH
-from .textures import float_texture, full_screen_shader, quad_batch, uniform_block, vec4
+from .textures import float_texture, full_screen_shader, quad_batch, uniform_block
 from .volume_pass import VOLUME_SLICES
 
 
@@ -72,20 +73,6 @@ def _upsample_setup(info):
 def _upsample_shader():
     return full_screen_shader("volume_upsample", "upsampled", ("opacity.glsl", "volume_upsample.frag.glsl"),
                               _upsample_setup)
-
-
-def light_records(maps, light_slices):
-    """(_LIGHT_RECORDS * MAX_LIGHTS, 4) per-light uniform records, the gather's layout, each at
-    its slot (light_pass.light_slots: the reversed lights last)."""
-    lights = np.zeros((_LIGHT_RECORDS * MAX_LIGHTS, 4))
-    for index, light_map in zip(light_slots(maps, MAX_LIGHTS), maps):
-        u0, v0, size = light_map.window
-        z0, z1 = light_map.depth_range
-        lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
-            vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
-            vec4(light_map.radiance, z1), (size, light_slices.first_tile(light_map),
-                                           light_map.optical_depth_scale, light_map.anisotropy_scale)]
-    return lights
 
 
 def split_sky(maps, records, sides):
