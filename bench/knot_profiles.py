@@ -77,8 +77,9 @@ def quantile(depths, c, front, back, n):
     return np.interp(depths, at, levels)
 
 
-def centroid(depths, c, front, back, extent, n):
-    knots = extent * (-1.0 + 2.0 * np.arange(n + 1) / n)
+def centroid(depths, c, front, back, knots):
+    """FIXED's intervals between ``knots``, each interval's medium placed about its own centre."""
+    n = len(knots) - 1
     density = np.gradient(c, depths)
     out = np.zeros_like(depths)
     for k in range(n):
@@ -100,10 +101,11 @@ def bin_error(depths, c, profile, width, rng):
 
 
 def profiles(depths, c, front, back, extent, n):
-    return {"FIXED": fixed(depths, c, front, back, extent * (-1.0 + 2.0 * np.arange(n + 1) / n)),
+    knots = extent * (-1.0 + 2.0 * np.arange(n + 1) / n)
+    return {"FIXED": fixed(depths, c, front, back, knots),
             "SPAN": fixed(depths, c, front, back, front + (back - front) * np.arange(n + 1) / n),
             "QUANTILE": quantile(depths, c, front, back, n),
-            "CENTROID": centroid(depths, c, front, back, extent, n)}
+            "CENTROID": centroid(depths, c, front, back, knots)}
 
 
 def froxel_width(blocks, view, slices=32):
