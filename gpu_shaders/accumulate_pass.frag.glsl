@@ -3,5 +3,5 @@
 void main()
 {
   ivec2 texel = ivec2(gl_FragCoord.xy);
-  color_out = mix(texelFetch(previous, texel, 0), texelFetch(frame, texel, 0), weight.x);
+  color_out = mix(texelFetch(previous, texel, 0), texelFetch(frame, texel, 0), weight);
 }

@@ -18,7 +18,7 @@ DEFAULT_SAMPLES = 16
 
 def _shader():
     info = gpu.types.GPUShaderCreateInfo()
-    info.push_constant("VEC4", "weight")   # x: 1 / k
+    info.push_constant("FLOAT", "weight")   # 1 / k
     info.vertex_in(0, "VEC2", "corner")
     info.sampler(0, "FLOAT_2D", "previous")
     info.sampler(1, "FLOAT_2D", "frame")
@@ -72,7 +72,7 @@ class FrameAccumulator:
             gpu.state.depth_test_set("NONE")
             gpu.state.blend_set("NONE")
             self._shader.bind()
-            self._shader.uniform_float("weight", (1.0 / (self.count + 1), 0.0, 0.0, 0.0))
+            self._shader.uniform_float("weight", 1.0 / (self.count + 1))
             self._shader.uniform_sampler("previous", self._targets[1 - target] if self.count else frame)
             self._shader.uniform_sampler("frame", frame)
             self._batch.draw(self._shader)

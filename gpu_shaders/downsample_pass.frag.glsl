@@ -7,8 +7,8 @@
  * through; 1 - mean alpha where no sub-pixel has one. */
 void main()
 {
-  int block_side = int(block.x + 0.5);
-  bool has_depth = block.y > 0.5;
+  int block_side = int(subpixels + 0.5);
+  bool has_depth = has_scene_depth > 0.5;
   ivec2 base = ivec2(gl_FragCoord.xy) * block_side;
   vec4 sum = vec4(0.0);
   float surface_clear = 0.0;

@@ -16,8 +16,9 @@ from .textures import float_texture, quad_batch, shader_source
 def _shader():
     info = gpu.types.GPUShaderCreateInfo()
     info.define("EMPTY_DEPTH", f"{EMPTY_DEPTH:.1e}")
-    # x: n, y: 1 with a scene depth (a VEC4: INT push constants beside two samplers read back wrong here).
-    info.push_constant("VEC4", "block")
+    # FLOATs: INT push constants beside the two samplers read back wrong here (llvmpipe, bpy 5.3.1).
+    info.push_constant("FLOAT", "subpixels")         # n
+    info.push_constant("FLOAT", "has_scene_depth")   # 1 with a scene depth
     info.vertex_in(0, "VEC2", "corner")
     info.sampler(0, "FLOAT_2D", "image")
     info.sampler(1, "FLOAT_2D", "scene_depth")
@@ -58,7 +59,8 @@ class DownsamplePass:
             gpu.state.depth_mask_set(False)
             gpu.state.blend_set("NONE")
             self._shader.bind()
-            self._shader.uniform_float("block", (float(subpixels), float(scene_depth is not None), 0.0, 0.0))
+            self._shader.uniform_float("subpixels", float(subpixels))
+            self._shader.uniform_float("has_scene_depth", float(scene_depth is not None))
             self._shader.uniform_sampler("image", image)
             self._shader.uniform_sampler("scene_depth", scene_depth if scene_depth is not None else self._placeholder)
             self._batch.draw(self._shader)

@@ -28,12 +28,12 @@ struct Block {
  * block's light impostor). */
 Profile light_profile(Block block, int light, vec3 point)
 {
-  int tile = light_set(light) * P.counts.w + block.prototype;
-  vec4 frame_u = instance_texel(light_frames, P.counts.z, 2, tile, 0);
-  vec4 frame_v = instance_texel(light_frames, P.counts.z, 2, tile, 1);
+  int tile = light_set(light) * P.prototype_count + block.prototype;
+  vec4 frame_u = instance_texel(light_frames, P.light_frames_per_row, 2, tile, 0);
+  vec4 frame_v = instance_texel(light_frames, P.light_frames_per_row, 2, tile, 1);
   vec3 offset = point - block.centre;
   vec2 local = vec2(dot(offset, frame_u.xyz), dot(offset, frame_v.xyz)) / (block.scale * frame_u.w);
-  Profile profile = impostor_profile(light_impostors, P.light_atlas, tile, P.layers.y,
+  Profile profile = impostor_profile(light_impostors, P.light_atlas, tile, P.light_layer_stride,
                                      clamp(0.5 * local + 0.5, 0.0, 1.0), frame_u.w);
   if (any(greaterThan(abs(local), vec2(1.0)))) {
     profile.od = 0.0;
@@ -56,31 +56,30 @@ struct SlicePoint {
 
 SlicePoint slice_point(Block block, int light, vec3 point, Profile profile)
 {
-  vec4 light_d = P.lights[5 * light + 2];
-  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w;
-  float slices = P.viewport.z;
+  LightRecord record = P.lights[light];
+  float slices = P.light_slices;
   SlicePoint s;
   s.at = light_point(light, point, slices);
-  float centre_depth = dot(block.centre, light_d.xyz);
+  float centre_depth = dot(block.centre, record.d);
   for (int i = 0; i < 4; i++) {
     float k = clamp(float(s.at.k_lo - 1 + i), 0.0, slices);
     s.own[i] = block.optical_depth_scale *
-               profile_before(profile, (slice_depth(k, z0, z1, slices) - centre_depth) / block.scale);
+               profile_before(profile, (slice_depth(k, record.z0, record.z1, slices) - centre_depth) / block.scale);
   }
   s.shading = block.single_particle ? 0.0 :
-              block.optical_depth_scale * profile_before(profile, (dot(point, light_d.xyz) - centre_depth)
+              block.optical_depth_scale * profile_before(profile, (dot(point, record.d) - centre_depth)
                                                                   / block.scale);
   return s;
 }
 
 /* Optical depth from the light: the slices' lookup (light_slices.glsl slice_curve) of the other
  * blocks' share (the knots less the block's own) plus the block's own profile at the point,
- * times the light's optical depth scale (record 4's z: 1 for a sun, k for a sky light,
+ * times the light's optical depth scale (its record's optical_depth_scale: 1 for a sun, k for a sky light,
  * core/sky.py). Texture fetches: one slice_knots, 1 or 2 (1.75 on average; 2 before). */
 float direct_optical_depth(int light, SlicePoint s)
 {
-  float others = slice_curve(slice_knots(light, s.at, P.viewport.z) - s.own, s.at.kf - float(s.at.k_lo));
-  return P.lights[5 * light + 4].z * max(others + s.shading, 0.0);
+  float others = slice_curve(slice_knots(light, s.at, P.light_slices) - s.own, s.at.kf - float(s.at.k_lo));
+  return P.lights[light].optical_depth_scale * max(others + s.shading, 0.0);
 }
 
 /* direct_optical_depth toward the light's own side (light_sides.glsl; `reversed` a constant at
@@ -94,9 +93,9 @@ float sided_direct_optical_depth(Block block, int light, bool reversed, SlicePoi
 {
 #ifdef REVERSED_LIGHTS
   if (reversed) {
-    float scale = P.lights[5 * light + 4].z;
+    float scale = P.lights[light].optical_depth_scale;
     float own_whole = block.single_particle ? block.optical_depth_scale * own.od : 0.0;
-    float total = column_total(light, P.viewport.z, s.at.uv);
+    float total = column_total(light, P.light_slices, s.at.uv);
     return reversed_optical_depth(scale * total, direct_optical_depth(light, s) + scale * own_whole);
   }
 #endif
@@ -105,10 +104,10 @@ float sided_direct_optical_depth(Block block, int light, bool reversed, SlicePoi
 
 Block fetch_block(int index)
 {
-  vec4 r0 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 0);
-  vec4 r1 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 1);
-  vec4 r2 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 2);
-  vec4 r3 = instance_texel(blocks, P.counts.x, BLOCK_TEXELS, index, 3);
+  vec4 r0 = instance_texel(blocks, P.blocks_per_row, BLOCK_TEXELS, index, 0);
+  vec4 r1 = instance_texel(blocks, P.blocks_per_row, BLOCK_TEXELS, index, 1);
+  vec4 r2 = instance_texel(blocks, P.blocks_per_row, BLOCK_TEXELS, index, 2);
+  vec4 r3 = instance_texel(blocks, P.blocks_per_row, BLOCK_TEXELS, index, 3);
   return Block(r0.xyz, r0.w, r1.x, int(r1.y), r1.z, int(r1.w), r2.xyz, r2.w, r3.x, r3.w > 0.5);
 }
 
@@ -124,18 +123,18 @@ float opacity(float od)
 vec3 light_colour(Block block, int light, bool reversed, vec3 ray, vec3 points[GATHER_SAMPLES], int samples,
                   vec3 median_point)
 {
-  vec3 radiance = P.lights[5 * light + 3].xyz;
+  vec3 radiance = P.lights[light].radiance;
   float cos_theta = dot(light_travel(light, reversed), -ray);
   Profile own = light_profile(block, light, median_point);
   /* Record 4's w scales g: 1 for a sun, the sky's anisotropy scale for a sky light. */
-  float g = block.anisotropy * P.lights[5 * light + 4].w;
+  float g = block.anisotropy * P.lights[light].anisotropy_scale;
   float similarity = octave_similarity(g, block.albedo);
   /* Per octave (octaves.glsl), the mean over the samples of the light's transmittance. */
   vec4 transmittance = vec4(0.0);
   for (int i = 0; i < samples; i++) {
     float od = sided_direct_optical_depth(block, light, reversed, slice_point(block, light, points[i], own), own);
 #ifdef OCTAVES_BEHIND
-    transmittance += octave_transmittance(od, octave_behind(light, points[i], P.viewport.z, od), similarity);
+    transmittance += octave_transmittance(od, octave_behind(light, points[i], P.light_slices, od), similarity);
 #else
     transmittance += octave_transmittance(od, 0.0, similarity);
 #endif
@@ -149,14 +148,14 @@ void main()
   Block block = fetch_block(block_index);
   vec3 origin, ray;
   float ray_length, t_centre;
-  camera_ray(P.inverse_view_projection, P.viewport.xy, gl_FragCoord.xy, origin, ray, ray_length);
-  vec4 frame_u = instance_texel(camera_frames, P.counts.y, 2, block.camera_tile, 0);
-  vec4 frame_v = instance_texel(camera_frames, P.counts.y, 2, block.camera_tile, 1);
+  camera_ray(P.inverse_view_projection, P.image_size, gl_FragCoord.xy, origin, ray, ray_length);
+  vec4 frame_u = instance_texel(camera_frames, P.camera_frames_per_row, 2, block.camera_tile, 0);
+  vec4 frame_v = instance_texel(camera_frames, P.camera_frames_per_row, 2, block.camera_tile, 1);
   vec2 local = ray_impostor_local(origin, ray, block.centre, block.scale, frame_u, frame_v, t_centre);
   if (any(greaterThan(abs(local), vec2(1.0)))) {
     discard;
   }
-  Profile profile = impostor_profile(camera_impostors, P.camera_atlas, block.camera_tile, P.layers.x,
+  Profile profile = impostor_profile(camera_impostors, P.camera_atlas, block.camera_tile, P.camera_layer_stride,
                                      0.5 * local + 0.5, frame_u.w);
   if (profile.od <= 0.0) {
     discard;
@@ -165,7 +164,7 @@ void main()
   float t_back = t_centre + block.scale * profile.back;
   float lo = max(t_front, 0.0);
   float hi = min(t_back, ray_length);
-  int occlusion = int(P.options.z);
+  int occlusion = int(P.occlusion);
   if (occlusion != 0) {
     float scene = texelFetch(scene_depth, ivec2(gl_FragCoord.xy), 0).r;
     if (occlusion == OCCLUSION_BILLBOARD) {
@@ -205,11 +204,11 @@ void main()
   vec3 median_point = points[samples / 2];
   vec3 colour = vec3(0.0);
   /* The lights read plain, then the reversed ones (light_sides.glsl): no per-light branch. */
-  for (int light = 0; light < int(P.light_order.x); light++) {
+  for (int light = 0; light < int(P.plain_lights); light++) {
     colour += light_colour(block, light, false, ray, points, samples, median_point);
   }
 #ifdef REVERSED_LIGHTS
-  for (int r = 0; r < int(P.light_order.y); r++) {
+  for (int r = 0; r < int(P.reversed_lights); r++) {
     colour += light_colour(block, reversed_slot(r), true, ray, points, samples, median_point);
   }
 #endif

@@ -12,20 +12,29 @@ from ..core.optics import profile_self_shadow_factor
 from ..core.rays import near_depth, view_depths, view_projection as view_projection_of
 from ..core.sorting import back_to_front
 from .impostor_pass import DEPTH_SLICES
-from .light_pass import light_sides, light_slots
-from .textures import InstanceData, float_texture, quad_batch, shader_source, uniform_block, vec4
+from .light_pass import LIGHT_RECORD, LIGHT_TYPEDEF, light_record, light_sides, light_slots
+from .textures import ATLAS_TYPEDEF, InstanceData, float_texture, quad_batch, shader_source, uniform_block
 
 MAX_LIGHTS = 8
 BLOCK_TEXELS = 4
 # Light samples per fragment along the block's visible interval (see gather_pass.frag.glsl).
 GATHER_SAMPLES = 4
-_LIGHT_RECORDS = 5
-# The multiple-scattering octaves both gathers read (octaves.glsl): one vec4 per octave value.
+# The multiple-scattering octaves both gathers read (octaves.glsl; core/octaves.Octaves.uniform
+# fills it in this order, the fields' names).
 OCTAVE_TYPEDEF = """
 struct OctaveParams {
-  vec4 model;              /* octave count n (1: single scattering), extinction a, energy b, anisotropy c */
-  vec4 build_up;           /* octaves i >= 1: strength p, rate k_l on the light's od, k_b on the od behind, - */
-  vec4 similarity;         /* octaves i >= 1: scale s of 1 - s albedo |g|^m, power m, g' phase (0/1), view scale s_v */
+  float count;             /* octaves n (1: single scattering) */
+  float extinction;        /* a */
+  float energy;            /* b */
+  float anisotropy;        /* c */
+  float build_up;          /* octaves i >= 1: strength p */
+  float build_up_light;    /* rate k_l on the light's optical depth */
+  float build_up_behind;   /* rate k_b on the optical depth behind */
+  float pad;
+  float similarity;        /* octaves i >= 1: s of 1 - s albedo |g|^m */
+  float similarity_power;  /* m */
+  float similar_phase;     /* 1: the g' phase */
+  float view_similarity;   /* s_v */
 };
 """
 assert MAX_OCTAVES == 4, "octaves.glsl keeps one octave per vec4 component"
@@ -149,26 +158,23 @@ def block_gather_data(blocks, extents, view, directions, self_shadowing):
     return InstanceData(records), count, int(np.count_nonzero(full_screen))
 
 
-# The light uniforms both gathers' parameter blocks end with (light_slices.glsl, light_sides.glsl,
-# octaves.glsl read them).
-LIGHT_UNIFORMS = f"""  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile|optical depth scale|g scale */
+# The light uniforms both gathers' parameter blocks end with, each light at its slot
+# (light_pass.light_slots: the plain lights from slot 0 up, the reversed from MAX_LIGHTS - 1 down).
+LIGHT_UNIFORMS = f"""  LightRecord lights[{MAX_LIGHTS}];
   OctaveParams octaves;
-  vec4 light_sides[{MAX_LIGHTS}];  /* per slot (light_pass.light_slots): its slice set, -, -, - */
-  vec4 light_order;        /* lights read plain (slots 0 ..), reversed (slots MAX_LIGHTS - 1 down), -, - */
+  LightSide light_sides[{MAX_LIGHTS}];
+  float plain_lights;      /* lights read plain */
+  float reversed_lights;   /* lights read reversed */
+  vec2 pad_lights;
 """
 
 
 def light_records(maps, light_slices):
-    """(_LIGHT_RECORDS * MAX_LIGHTS, 4) per-light uniform records (LIGHT_UNIFORMS ``lights``) of
-    both gathers, each at its slot (light_pass.light_slots: the reversed lights last)."""
-    lights = np.zeros((_LIGHT_RECORDS * MAX_LIGHTS, 4))
+    """(MAX_LIGHTS,) LIGHT_RECORD: the gathers' and the shadow pass's per-light uniform records
+    (LIGHT_UNIFORMS ``lights``), each at its slot (light_pass.light_slots: the reversed lights last)."""
+    lights = np.zeros(MAX_LIGHTS, dtype=LIGHT_RECORD)
     for index, light_map in zip(light_slots(maps, MAX_LIGHTS), maps):
-        u0, v0, size = light_map.window
-        z0, z1 = light_map.depth_range
-        lights[_LIGHT_RECORDS * index:_LIGHT_RECORDS * (index + 1)] = [
-            vec4(light_map.frame[0], u0), vec4(light_map.frame[1], v0), vec4(light_map.frame[2], z0),
-            vec4(light_map.radiance, z1), (size, light_slices.first_tile(light_map),
-                                           light_map.optical_depth_scale, light_map.anisotropy_scale)]
+        lights[index] = light_record(light_map, light_slices.first_tile(light_map))
     return lights
 
 
@@ -196,18 +202,24 @@ def lights_variant(variants, make, maps, octaves, *counts):
 
 
 def _typedefs():
-    return OCTAVE_TYPEDEF + f"""
+    return ATLAS_TYPEDEF + OCTAVE_TYPEDEF + LIGHT_TYPEDEF + f"""
 struct GatherParams {{
   mat4 view_projection;
   mat4 inverse_view_projection;
   vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
-  vec4 viewport;           /* width, height, slices S, light count */
-  vec4 options;            /* -, -, occlusion code, light resolution */
-  ivec4 counts;            /* per-row counts: blocks, camera frames, light frames; prototypes */
-  ivec4 layers;            /* depth slice layer strides: camera, light impostors */
-  vec4 camera_atlas;       /* the Atlas layouts (textures.py) */
-  vec4 light_atlas;
-  vec4 bank_atlas;
+  vec2 image_size;         /* pixels */
+  float light_slices;      /* S */
+  float occlusion;         /* _OCCLUSION_CODES, 0 without */
+  int blocks_per_row;      /* instance_texel rows */
+  int camera_frames_per_row;
+  int light_frames_per_row;
+  int prototype_count;
+  int camera_layer_stride; /* depth slice layer strides of the impostors */
+  int light_layer_stride;
+  ivec2 pad_strides;
+  AtlasLayout camera_atlas;
+  AtlasLayout light_atlas;
+  AtlasLayout bank_atlas;  /* the packed light slice groups' (light_pass.py) */
 {LIGHT_UNIFORMS}}};
 """
 
@@ -283,8 +295,7 @@ class GatherPass:
         view_projection = view_projection_of(view)
         params = uniform_block(
             view_projection, np.linalg.inv(view_projection), -view_matrix[2],
-            (width, height, light_slices.slices if maps else 1, len(maps)),
-            (0.0, 0.0, occlusion, light_slices.resolution if maps else 1),
+            (width, height, light_slices.slices if maps else 1, occlusion),
             np.array([block_data.per_row, camera_frames.per_row,
                       light_frames.per_row if maps else 1, camera_impostors.prototype_count], dtype=np.int32),
             np.array([camera_impostors.layer_stride, light_impostors.layer_stride if maps else 1, 0, 0],
@@ -292,7 +303,7 @@ class GatherPass:
             camera_impostors.atlas.glsl(),
             light_impostors.atlas.glsl() if maps else np.ones(4),
             light_slices.packed_atlas.glsl() if maps else np.ones(4),
-            lights, octaves_for(settings).uniform(), light_sides(maps, MAX_LIGHTS))
+            lights, octaves_for(settings).uniform(), *light_sides(maps, MAX_LIGHTS))
         placeholders = self._placeholders
         shader = lights_variant(self._variants, _shader, maps, octaves_for(settings), camera_impostors.depth_slices)
         if self._batch is None:   # made with the first shader the frames need: no other compiled for it

@@ -27,7 +27,8 @@ import numpy as np
 
 from ..core.model import DEPTH_DETAILS, PARTICLE_PROFILES, CloudError, orthonormal_basis
 from ..core.optics import SMOOTH_PEAK
-from .textures import MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture, shader_source
+from .textures import (ATLAS_TYPEDEF, MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, atlas_constants, quad_batch,
+                       read_texture, shader_source)
 
 # The smooth minimum's sharpness S: front = -ln(sum exp(-S z / E)) E / S (E the tile's extent),
 # so |z| / E <= 1 and every sum stays below exp(S) n (float holds n up to 5e10 at S = 64). It lies
@@ -120,7 +121,8 @@ def _shader(depth_slices):
     interface.flat("FLOAT", "extent")
     interface.flat("VEC4", "tile_rect")
     info = gpu.types.GPUShaderCreateInfo()
-    info.push_constant("VEC4", "atlas")    # Atlas.glsl(): columns, tile texels, width, height
+    info.typedef_source(ATLAS_TYPEDEF)
+    atlas_constants(info, "atlas")
     info.push_constant("INT", "per_row")
     info.define("DEPTH_SLICES", str(depth_slices))
     info.define("DEPTH_SHARPNESS", repr(DEPTH_SHARPNESS))
@@ -271,7 +273,7 @@ class ImpostorPass:
         gpu.state.viewport_set(0, 0, *atlas.size)
         gpu.state.depth_test_set("NONE")
         shader.bind()
-        shader.uniform_float("atlas", tuple(float(x) for x in atlas.glsl()))
+        atlas.set_constants(shader, "atlas")
         shader.uniform_int("per_row", data.per_row)
         shader.uniform_sampler("particles", data.texture)
         self._batch.draw_instanced(shader, instance_start=0, instance_count=data.count)

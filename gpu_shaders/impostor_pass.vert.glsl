@@ -12,10 +12,10 @@ void main()
   particle_depth = sphere.z;
   extent = material.w;
   int tile = int(material.z);
-  int columns = int(atlas.x);
-  vec2 origin = vec2(float(tile % columns), float(tile / columns)) * atlas.y;
-  tile_rect = vec4(origin, origin + atlas.y);
+  int columns = int(atlas_columns);
+  vec2 origin = vec2(float(tile % columns), float(tile / columns)) * atlas_tile_texels;
+  tile_rect = vec4(origin, origin + atlas_tile_texels);
   disc_offset = corner * sphere.w;
-  vec2 pixel = origin + (0.5 + 0.5 * (sphere.xy + disc_offset) / extent) * atlas.y;
-  gl_Position = vec4(2.0 * pixel / atlas.zw - 1.0, 0.0, 1.0);
+  vec2 pixel = origin + (0.5 + 0.5 * (sphere.xy + disc_offset) / extent) * atlas_tile_texels;
+  gl_Position = vec4(2.0 * pixel / atlas_size - 1.0, 0.0, 1.0);
 }

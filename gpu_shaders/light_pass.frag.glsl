@@ -4,10 +4,11 @@
 vec4 slice_group(int group, Profile profile)
 {
   vec4 result = vec4(0.0);
-  for (int c = 0; c < 4 && float(4 * group + c + 1) <= depth_range.z; c++) {
+  float slices = float(P.slice_count);
+  for (int c = 0; c < 4 && float(4 * group + c + 1) <= slices; c++) {
     float k = float(4 * group + c + 1);
     result[c] = optical_depth_scale *
-                profile_before(profile, (slice_depth(k, light_d.w, depth_range.x, depth_range.z) - block_depth)
+                profile_before(profile, (slice_depth(k, P.light.z0, P.light.z1, slices) - block_depth)
                                             / block_scale);
   }
   return result;
@@ -15,7 +16,7 @@ vec4 slice_group(int group, Profile profile)
 
 void main()
 {
-  Profile profile = impostor_profile(impostors, impostor_atlas, impostor_tile, layer_stride, impostor_uv,
+  Profile profile = impostor_profile(impostors, P.impostor_atlas, impostor_tile, P.layer_stride, impostor_uv,
                                      block_extent);
   if (profile.od <= 0.0) {
     discard;

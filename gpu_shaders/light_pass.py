@@ -18,7 +18,8 @@ import gpu
 import numpy as np
 
 from ..core.model import CloudError, orthonormal_basis
-from .textures import MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture, shader_source, vec4
+from .textures import (ATLAS_TYPEDEF, MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture,
+                       shader_source, uniform_block)
 
 # Slice sets the banks hold room for at least: a sun and the sky's three (core/sky.py, Blender's
 # default file), so turning the world light on, or adding a second sun, keeps the slices drawn.
@@ -122,6 +123,68 @@ def light_impostor_resolution(blocks, extents, directions, light_resolution, win
     return int(min(int(limit), max(8, 8 * int(np.ceil(float(oversample) * texels / 8.0)))))
 
 
+# A light map's uniform record and its record slot's side, as the gathers, the shadow pass and the
+# light pass read them (light_slices.glsl, light_sides.glsl, octaves.glsl); LIGHT_RECORD and
+# LIGHT_SIDE are their numpy forms, the same fields in the same order.
+LIGHT_TYPEDEF = """
+struct LightRecord {
+  vec3 u;                  /* the light map's frame: its window's axes u, v and the direction d */
+  float u0;                /* the window's corner on u and v */
+  vec3 v;
+  float v0;
+  vec3 d;
+  float z0;                /* the slices' depth range along d */
+  vec3 radiance;
+  float z1;
+  float window_size;       /* the window's side */
+  float first_tile;        /* the packed atlas tile of the light's slice group 0 (group g at + g) */
+  float optical_depth_scale;
+  float anisotropy_scale;  /* of g; a split sky light's scale of g' (volume_integrate_pass.split_sky) */
+};
+
+struct LightSide {
+  float slice_set;         /* the light impostors' direction index of the light's slices */
+  float partner;           /* a reversed light's partner: the slot reading its set plain */
+  float split;             /* 1: a split sky light (volume_integrate_pass.split_sky) */
+  float pad;
+};
+"""
+
+LIGHT_RECORD = np.dtype([("u", "<f4", 3), ("u0", "<f4"), ("v", "<f4", 3), ("v0", "<f4"), ("d", "<f4", 3),
+                         ("z0", "<f4"), ("radiance", "<f4", 3), ("z1", "<f4"), ("window_size", "<f4"),
+                         ("first_tile", "<f4"), ("optical_depth_scale", "<f4"), ("anisotropy_scale", "<f4")])
+LIGHT_SIDE = np.dtype([("slice_set", "<f4"), ("partner", "<f4"), ("split", "<f4"), ("pad", "<f4")])
+
+
+def light_record(light_map, first_tile=0):
+    """A LIGHT_RECORD of ``light_map`` whose slice group 0 is packed tile ``first_tile``."""
+    record = np.zeros((), dtype=LIGHT_RECORD)
+    record["u"], record["v"], record["d"] = light_map.frame
+    record["u0"], record["v0"], record["window_size"] = light_map.window
+    record["z0"], record["z1"] = light_map.depth_range
+    record["radiance"] = light_map.radiance
+    record["first_tile"] = first_tile
+    record["optical_depth_scale"] = light_map.optical_depth_scale
+    record["anisotropy_scale"] = light_map.anisotropy_scale
+    return record
+
+
+def _typedefs():
+    return ATLAS_TYPEDEF + LIGHT_TYPEDEF + """
+struct LightPassParams {
+  LightRecord light;       /* the light map drawn: its frame, window and depth range */
+  AtlasLayout impostor_atlas;
+  int light_index;         /* the light map's index: its light impostors' direction */
+  int prototype_count;
+  int blocks_per_row;      /* instance_texel rows */
+  int frames_per_row;
+  int layer_stride;        /* depth slice layer stride of the light impostors */
+  int slice_count;         /* S */
+  ivec2 pad;
+};
+"""
+
+
 def _shader(depth_slices):
     """The light pass's shader for impostors of ``depth_slices`` depth slices."""
     interface = gpu.types.GPUStageInterfaceInfo("light_interface")
@@ -132,17 +195,9 @@ def _shader(depth_slices):
     interface.flat("FLOAT", "block_extent")
     interface.flat("FLOAT", "optical_depth_scale")
     info = gpu.types.GPUShaderCreateInfo()
-    info.push_constant("VEC4", "light_u")       # w: u0
-    info.push_constant("VEC4", "light_v")       # w: v0
-    info.push_constant("VEC4", "light_d")       # w: z0
-    info.push_constant("VEC4", "depth_range")   # z1, window size, S
-    info.push_constant("VEC4", "impostor_atlas")
-    info.push_constant("INT", "light_index")
-    info.push_constant("INT", "prototype_count")
-    info.push_constant("INT", "blocks_per_row")
-    info.push_constant("INT", "frames_per_row")
+    info.typedef_source(_typedefs())
+    info.uniform_buf(0, "LightPassParams", "P")
     info.push_constant("INT", "group_base")
-    info.push_constant("INT", "layer_stride")
     info.define("DEPTH_SLICES", str(depth_slices))
     info.sampler(0, "FLOAT_2D", "blocks")
     info.sampler(1, "FLOAT_2D", "frames")
@@ -170,18 +225,18 @@ def light_slots(maps, count):
 
 
 def light_sides(maps, count):
-    """(count + 1, 4) uniform rows the gathers read beside the light records: ``light_sides``
-    (per slot: x its slice set, the light impostors' direction index; y a reversed light's
-    partner, the slot reading that set plain), then ``light_order`` (x lights read plain, y
-    reversed)."""
-    sides = np.zeros((count + 1, 4))
+    """The uniforms the gathers read beside the light records (gather_pass.LIGHT_UNIFORMS):
+    ``light_sides``, (count,) LIGHT_SIDE per slot (its slice set, the light impostors' direction
+    index; a reversed light's partner, the slot reading that set plain), and the row of the
+    lights read plain and reversed."""
+    sides = np.zeros(count, dtype=LIGHT_SIDE)
     slots = light_slots(maps, count)
     plain = {light_map.slice_set: slot for light_map, slot in zip(maps, slots) if not light_map.reversed}
     for light_map, slot in zip(maps, slots):
-        sides[slot, :2] = (float(light_map.slice_set), float(plain[light_map.slice_set] if light_map.reversed else slot))
+        sides[slot]["slice_set"] = light_map.slice_set
+        sides[slot]["partner"] = plain[light_map.slice_set] if light_map.reversed else slot
     reversed_ = sum(bool(light_map.reversed) for light_map in maps)
-    sides[count, :2] = (len(maps) - reversed_, reversed_)
-    return sides
+    return sides, (len(maps) - reversed_, reversed_, 0.0, 0.0)
 
 
 def block_light_data(blocks):
@@ -317,22 +372,15 @@ class LightPass:
             gpu.state.depth_test_set("NONE")
             gpu.state.blend_set("ADDITIVE_PREMULT")
             shader.bind()
-            shader.uniform_float("impostor_atlas", light_impostors.atlas.glsl())
-            shader.uniform_int("prototype_count", light_impostors.prototype_count)
-            shader.uniform_int("blocks_per_row", block_data.per_row)
-            shader.uniform_int("frames_per_row", frame_data.per_row)
-            shader.uniform_int("layer_stride", light_impostors.layer_stride)
             shader.uniform_sampler("blocks", block_data.texture)
             shader.uniform_sampler("frames", frame_data.texture)
             shader.uniform_sampler("impostors", light_impostors.texture)
             for light_index in result.drawn:
-                light_map = result.maps[light_index]
-                frame, window, depth_range = light_map.frame, light_map.window, light_map.depth_range
-                shader.uniform_float("light_u", vec4(frame[0], window[0]))
-                shader.uniform_float("light_v", vec4(frame[1], window[1]))
-                shader.uniform_float("light_d", vec4(frame[2], depth_range[0]))
-                shader.uniform_float("depth_range", (depth_range[1], window[2], float(slices), 0.0))
-                shader.uniform_int("light_index", light_index)
+                params = uniform_block(light_record(result.maps[light_index]), light_impostors.atlas.glsl(),
+                                       np.array([light_index, light_impostors.prototype_count, block_data.per_row,
+                                                 frame_data.per_row], dtype=np.int32),
+                                       np.array([light_impostors.layer_stride, slices, 0, 0], dtype=np.int32))
+                shader.uniform_block("P", params)
                 for pass_index in range(passes):
                     x, y = atlas.origin(light_index * passes + pass_index)
                     gpu.state.viewport_set(x, y, resolution, resolution)

@@ -1,7 +1,7 @@
 /* Looking up the light slices (light_pass.py) and the phase function, shared by the PAPER gather,
  * the VOLUME integration and the shadow pass. Expects the sampler `light_banks` (the packed
- * atlas of slice groups, light_pass.py) and a uniform block P with `lights` (5 vec4 per light;
- * record 4's y: the tile of the light's group 0, group g at + g), `bank_atlas` (its Atlas).
+ * atlas of slice groups, light_pass.py) and a uniform block P with `lights` (LightRecord,
+ * light_pass.LIGHT_TYPEDEF) and `bank_atlas` (the packed atlas's AtlasLayout).
  *
  * The lookup (slice_lookup; docs/accuracy.md "Light slices and brightness"): the optical depth
  * at a point is a monotone cubic through the four slice boundaries around it, not linear between
@@ -39,13 +39,10 @@ struct LightPoint {
 
 LightPoint light_point(int light, vec3 point, float slices)
 {
-  vec4 light_u = P.lights[5 * light + 0];
-  vec4 light_v = P.lights[5 * light + 1];
-  vec4 light_d = P.lights[5 * light + 2];
-  float z0 = light_d.w, z1 = P.lights[5 * light + 3].w, size = P.lights[5 * light + 4].x;
+  LightRecord record = P.lights[light];
   LightPoint p;
-  p.uv = (vec2(dot(point, light_u.xyz), dot(point, light_v.xyz)) - vec2(light_u.w, light_v.w)) / size;
-  p.kf = clamp((dot(point, light_d.xyz) - z0) / (z1 - z0) * slices, 0.0, slices);
+  p.uv = (vec2(dot(point, record.u), dot(point, record.v)) - vec2(record.u0, record.v0)) / record.window_size;
+  p.kf = clamp((dot(point, record.d) - record.z0) / (record.z1 - record.z0) * slices, 0.0, slices);
   p.k_lo = min(int(floor(p.kf)), int(slices) - 1);
   return p;
 }
@@ -58,7 +55,7 @@ vec4 slice_knots(int light, LightPoint p, float slices)
   int count = int(slices);
   int first = max(p.k_lo - 1, 1), last = min(p.k_lo + 2, count);
   int group_a = (first - 1) / 4, group_b = (last - 1) / 4;
-  int tile = int(P.lights[5 * light + 4].y);
+  int tile = int(P.lights[light].first_tile);
   vec4 texel_a = group_texel(tile, group_a, p.uv);
   vec4 texel_b = (group_b != group_a) ? group_texel(tile, group_b, p.uv) : texel_a;
   vec4 knots;

@@ -13,11 +13,11 @@
  * the slices' lookup (the full column where the point lies beyond the last slice). */
 float surface_optical_depth(int light, vec3 point)
 {
-  LightPoint p = light_point(light, point, P.params.x);
+  LightPoint p = light_point(light, point, P.light_slices);
   if (any(lessThan(p.uv, vec2(0.0))) || any(greaterThan(p.uv, vec2(1.0)))) {
     return 0.0;
   }
-  return slice_curve(slice_knots(light, p, P.params.x), p.kf - float(p.k_lo));
+  return slice_curve(slice_knots(light, p, P.light_slices), p.kf - float(p.k_lo));
 }
 
 void main()
@@ -28,11 +28,11 @@ void main()
   if (depth < EMPTY_HALF) {
     vec3 origin, ray;
     float ray_length;
-    camera_ray(P.inverse_view_projection, P.viewport.xy, gl_FragCoord.xy, origin, ray, ray_length);
+    camera_ray(P.inverse_view_projection, P.image_size, gl_FragCoord.xy, origin, ray, ray_length);
     float origin_depth = dot(P.depth_row, vec4(origin, 1.0));
     vec3 point = origin + (depth - origin_depth) / dot(P.depth_row.xyz, ray) * ray;
-    int first = int(P.viewport.w);
-    int count = int(P.viewport.z);
+    int first = int(P.first_light);
+    int count = int(P.light_count);
     for (int c = 0; c < 4; c++) {
       if (first + c < count) {
         transmittance[c] = exp(-surface_optical_depth(first + c, point));

@@ -17,22 +17,26 @@ import numpy as np
 from ..core.model import CloudError
 from ..core.particles import translated_view
 from ..core.rays import camera_rays, ray_t_from_view_depth, view_projection
-from .gather_pass import _LIGHT_RECORDS, MAX_LIGHTS, light_records
+from .gather_pass import MAX_LIGHTS, light_records
+from .light_pass import LIGHT_TYPEDEF
 from .scene_depth_pass import EMPTY_DEPTH
-from .textures import float_texture, full_screen_shader, quad_batch, read_texture, uniform_block
+from .textures import ATLAS_TYPEDEF, float_texture, full_screen_shader, quad_batch, read_texture, uniform_block
 
 SUNS_PER_DRAW = 4
 
 
 def _typedefs():
-    return f"""
+    return ATLAS_TYPEDEF + LIGHT_TYPEDEF + f"""
 struct ShadowParams {{
   mat4 inverse_view_projection;
   vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
-  vec4 viewport;           /* width, height, light count, first light of this draw */
-  vec4 params;             /* light slices S, -, -, - */
-  vec4 bank_atlas;         /* the packed light slice groups' Atlas (textures.py, light_pass.py) */
-  vec4 lights[{_LIGHT_RECORDS * MAX_LIGHTS}];  /* per light: u|u0, v|v0, d|z0, radiance|z1, size|first bank tile */
+  vec2 image_size;         /* pixels */
+  float light_count;
+  float first_light;       /* of this draw */
+  float light_slices;      /* S */
+  float pad0, pad1, pad2;
+  AtlasLayout bank_atlas;  /* the packed light slice groups' (light_pass.py) */
+  LightRecord lights[{MAX_LIGHTS}];
 }};
 """
 

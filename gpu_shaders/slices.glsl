@@ -35,7 +35,7 @@ struct ImpostorTile {
   vec2 layer_origin[DEPTH_SLICES / 4];
 };
 
-ImpostorTile locate_impostor_tile(vec4 atlas, int tile, int layer_stride)
+ImpostorTile locate_impostor_tile(AtlasLayout atlas, int tile, int layer_stride)
 {
   ImpostorTile t;
   t.origin = atlas_tile_origin(atlas, tile);
@@ -48,12 +48,12 @@ ImpostorTile locate_impostor_tile(vec4 atlas, int tile, int layer_stride)
 /* The Profile at `uv` (0..1 across the tile) of impostor tile `t`. od is 0 where no particle
  * covers the texel. Only the layers holding depth slices first..last are read (the others left
  * 0): 1 + their layer count fetches. */
-Profile impostor_profile_at(sampler2D impostors, vec4 atlas, ImpostorTile t, vec2 uv, float extent, int first,
+Profile impostor_profile_at(sampler2D impostors, AtlasLayout atlas, ImpostorTile t, vec2 uv, float extent, int first,
                             int last)
 {
   Profile p;
   vec2 texel_at = atlas_tile_texel(atlas, uv);
-  vec4 texel = textureLod(impostors, (t.origin + texel_at) / atlas.zw, 0.0);
+  vec4 texel = textureLod(impostors, (t.origin + texel_at) / atlas.size, 0.0);
   p.extent = extent;
   p.od = (texel.a > 0.0) ? texel.r : 0.0;
   /* Bilinear: empty texels are all zero, so depth / coverage averages the covered neighbours. */
@@ -62,7 +62,7 @@ Profile impostor_profile_at(sampler2D impostors, vec4 atlas, ImpostorTile t, vec
   for (int layer = 0; layer < DEPTH_SLICES / 4; layer++) {
     /* Constant bounds, so the loops unroll and before[] stays in registers. */
     vec4 group = (layer >= first / 4 && layer <= last / 4)
-                 ? textureLod(impostors, (t.layer_origin[layer] + texel_at) / atlas.zw, 0.0)
+                 ? textureLod(impostors, (t.layer_origin[layer] + texel_at) / atlas.size, 0.0)
                  : vec4(0.0);
     for (int c = 0; c < 4; c++) {
       p.before[4 * layer + c] = group[c];
@@ -72,7 +72,7 @@ Profile impostor_profile_at(sampler2D impostors, vec4 atlas, ImpostorTile t, vec
 }
 
 /* The whole Profile: 1 + DEPTH_SLICES / 4 fetches. */
-Profile impostor_profile(sampler2D impostors, vec4 atlas, int tile, int layer_stride, vec2 uv, float extent)
+Profile impostor_profile(sampler2D impostors, AtlasLayout atlas, int tile, int layer_stride, vec2 uv, float extent)
 {
   return impostor_profile_at(impostors, atlas, locate_impostor_tile(atlas, tile, layer_stride), uv, extent, 0,
                              DEPTH_SLICES - 1);

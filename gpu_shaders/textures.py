@@ -114,12 +114,24 @@ def read_texture(texture, channels=4):
     return np.array(buffer, dtype=np.float32).reshape(texture.height, texture.width, channels)
 
 
+# An Atlas's layout in GLSL (atlas.glsl), filled from Atlas.glsl() in this order: std140 packs it
+# as one vec4, in a uniform block or from three push constants (atlas_constants).
+ATLAS_TYPEDEF = """
+struct AtlasLayout {
+  float columns;           /* tiles to a row */
+  float tile_texels;       /* a tile's side */
+  vec2 size;               /* the texture's width and height */
+};
+"""
+
+
 class Atlas:
     """``count`` square tiles of ``tile`` texels side by side in one 2D texture, row by row
     (``columns`` to a row, by default about the square root of ``count``).
 
     Used instead of array textures: Blender 4.5's GPUFrameBuffer cannot attach one layer of an
-    array texture. GLSL: ``atlas_coord(atlas, tile, uv)`` from atlas.glsl with ``glsl()``.
+    array texture. GLSL: ``atlas_coord(atlas, tile, uv)`` from atlas.glsl with ``glsl()`` as its
+    AtlasLayout (ATLAS_TYPEDEF).
     """
 
     def __init__(self, tile, count, columns=None):
@@ -144,7 +156,14 @@ class Atlas:
         return image[y:y + self.tile, x:x + self.tile]
 
     def glsl(self):
+        """The AtlasLayout (ATLAS_TYPEDEF) as its uniform block row: columns, tile texels, size."""
         return np.array([self.columns, self.tile, self.size[0], self.size[1]], dtype=np.float64)
+
+    def set_constants(self, shader, prefix):
+        """Sets the push constants ``prefix``_columns, _tile_texels and _size (atlas_constants)."""
+        shader.uniform_float(f"{prefix}_columns", float(self.columns))
+        shader.uniform_float(f"{prefix}_tile_texels", float(self.tile))
+        shader.uniform_float(f"{prefix}_size", (float(self.size[0]), float(self.size[1])))
 
     def texture(self):
         return gpu.types.GPUTexture(self.size, format="RGBA32F")
@@ -170,16 +189,31 @@ class InstanceData:
         self.texture = float_texture(padded.reshape(rows, self.per_row * texels, 4))
 
 
-def uniform_block(*values):
-    """A GPUUniformBuf of vec4s, ivec4s and mat4s, in order (std140 needs no padding for those).
+def atlas_constants(info, prefix):
+    """Declares an AtlasLayout's push constants ``prefix``_columns, _tile_texels and _size
+    (Atlas.set_constants); the shader makes its AtlasLayout of them."""
+    info.push_constant("FLOAT", f"{prefix}_columns")
+    info.push_constant("FLOAT", f"{prefix}_tile_texels")
+    info.push_constant("VEC2", f"{prefix}_size")
 
-    Each value is a 4-vector, an (n, 4) array of vec4s, or a (4, 4) matrix (numpy row-major;
-    GLSL mat4 is column-major, hence the transpose); int32 arrays go up as ivec4, anything
-    else as float.
+
+def uniform_block(*values):
+    """A GPUUniformBuf of 16-byte std140 rows, in the order of the block's struct fields.
+
+    Each value is a row of four scalars (the struct's next four floats or ints, or two and a
+    vec2), an (n, 4) array of rows, a (4, 4) matrix (numpy row-major; GLSL mat4 is column-major,
+    hence the transpose), or a structured array of records, each a struct of whole rows (a vec3
+    sharing its row with the float after it, as LIGHT_RECORD). int32 arrays go up as ints,
+    other rows as floats.
     """
     parts = []
     for value in values:
         value = np.asarray(value)
+        if value.dtype.names is not None:
+            if value.dtype.itemsize % 16:
+                raise ValueError("uniform block records must be whole 16-byte rows")
+            parts.append(np.ascontiguousarray(value).tobytes())
+            continue
         if value.size % 4:
             raise ValueError("uniform block values must be whole vec4s")
         if value.shape == (4, 4):
@@ -187,11 +221,6 @@ def uniform_block(*values):
         dtype = np.int32 if value.dtype == np.int32 else np.float32
         parts.append(np.ascontiguousarray(value, dtype=dtype).tobytes())
     return gpu.types.GPUUniformBuf(b"".join(parts))
-
-
-def vec4(xyz, w=0.0):
-    """A 4-vector from a 3-vector and a fourth component."""
-    return np.append(np.asarray(xyz, dtype=np.float64).reshape(3), float(w))
 
 
 def wait_for(texture):

@@ -37,14 +37,14 @@ vec4 froxel_texel(int group, ivec2 pixel)
 /* View depth of slice boundary k (0..K): exponential over [near, far], as volume_pass.frag.glsl. */
 float froxel_depth(float k)
 {
-  return P.froxels.x * pow(P.froxels.y / P.froxels.x, k / P.viewport.z);
+  return P.froxel_near * pow(P.froxel_far / P.froxel_near, k / P.froxel_slices);
 }
 
 /* Optical depth from light `light` down to `point` (light_slices.glsl slice_lookup) times the
- * light's optical depth scale (record 4's z: 1 for a sun, k for a sky light, core/sky.py). */
+ * light's optical depth scale (its record's optical_depth_scale: 1 for a sun, k for a sky light, core/sky.py). */
 float light_optical_depth(int light, vec3 point)
 {
-  return P.lights[5 * light + 4].z * slice_lookup(light, point, P.froxels.z);
+  return P.lights[light].optical_depth_scale * slice_lookup(light, point, P.light_slices);
 }
 
 #ifdef REVERSED_LIGHTS
@@ -53,8 +53,8 @@ float light_optical_depth(int light, vec3 point)
  * depth scale: core/sky.py shared_slice_sets) took there with light_optical_depth. One fetch. */
 float reversed_light_optical_depth(int light, vec3 point, float partner_od)
 {
-  float total = column_total(light, P.froxels.z, light_point(light, point, P.froxels.z).uv);
-  return reversed_optical_depth(P.lights[5 * light + 4].z * total, partner_od);
+  float total = column_total(light, P.light_slices, light_point(light, point, P.light_slices).uv);
+  return reversed_optical_depth(P.lights[light].optical_depth_scale * total, partner_od);
 }
 #endif
 
@@ -79,10 +79,10 @@ vec4 octave_slice_light(float od, float a, float b, float total, float similarit
   vec4 lit = vec4(0.0);
   float extinction = 1.0;
   float k_b = OCTAVE_BEHIND_RATE;
-  float built = P.octaves.build_up.x * exp(-k_b * total);
-  float rate = P.octaves.build_up.y - k_b;
+  float built = P.octaves.build_up * exp(-k_b * total);
+  float rate = P.octaves.build_up_light - k_b;
   for (int i = 0; i < MAX_OCTAVES; i++) {
-    if (float(i) >= P.octaves.model.x) {
+    if (float(i) >= P.octaves.count) {
       break;
     }
     float e = (i == 0) ? extinction : extinction * similarity;
@@ -91,7 +91,7 @@ vec4 octave_slice_light(float od, float a, float b, float total, float similarit
     if (i > 0 && built > 0.0) {
       lit[i] -= built * slice_light(od, v, (e + rate) * a, (e + rate) * b);
     }
-    extinction *= P.octaves.model.y;
+    extinction *= P.octaves.extinction;
   }
   return lit;
 }
@@ -111,11 +111,11 @@ vec3 octave_forward(float tau, vec3 albedo)
   vec3 energy = vec3(1.0);
   float extinction = 1.0;
   for (int i = 1; i < MAX_OCTAVES; i++) {
-    if (float(i) >= P.octaves.model.x) {
+    if (float(i) >= P.octaves.count) {
       break;
     }
-    energy *= P.octaves.model.z * albedo;
-    extinction *= P.octaves.model.y;
+    energy *= P.octaves.energy * albedo;
+    extinction *= P.octaves.extinction;
     total += energy * forward_transport(tau, extinction);
   }
   return total;
@@ -126,7 +126,7 @@ vec3 octave_forward(float tau, vec3 albedo)
 float octave_column(int light, vec3 point)
 {
 #ifdef OCTAVES_BEHIND
-  return octave_behind(light, point, P.froxels.z, 0.0);
+  return octave_behind(light, point, P.light_slices, 0.0);
 #else
   return 0.0;
 #endif
@@ -139,11 +139,11 @@ vec4 viewed_transmittance(float transmittance, float view_od, float gain)
   return (gain > 0.0) ? vec4(transmittance, vec3(exp(-(1.0 - gain) * view_od))) : vec4(transmittance);
 }
 
-/* The g light slot `light` sees: a split sky light's g', times record 4's w, 1 for a sun and
+/* The g light slot `light` sees: a split sky light's g', times its record's anisotropy_scale, 1 for a sun and
  * the sky's anisotropy scale for a sky light (core/sky.py). */
 float light_g(int light, float g, float split_g)
 {
-  return ((P.light_sides[light].z > 0.5) ? split_g : g) * P.lights[5 * light + 4].w;
+  return ((P.light_sides[light].split > 0.5) ? split_g : g) * P.lights[light].anisotropy_scale;
 }
 
 void main()
@@ -151,14 +151,14 @@ void main()
   ivec2 pixel = ivec2(gl_FragCoord.xy);
   vec3 origin, ray;
   float ray_length;
-  camera_ray(P.inverse_view_projection, P.viewport.xy, gl_FragCoord.xy, origin, ray, ray_length);
+  camera_ray(P.inverse_view_projection, P.grid_size, gl_FragCoord.xy, origin, ray, ray_length);
   float origin_depth = dot(P.depth_row, vec4(origin, 1.0));
   float depth_per_t = dot(P.depth_row.xyz, ray);
   float t_end = ray_length;
   bool world_behind = true;   /* no scene surface behind the cloud: the split's forward delta sees the world */
-  if (P.froxels.w > OCCLUSION_ON) {
+  if (P.occlusion > OCCLUSION_ON) {
     /* The image pixel under this grid texel's centre. */
-    float surface = texelFetch(scene_depth, ivec2(gl_FragCoord.xy * P.grid.x), 0).r;
+    float surface = texelFetch(scene_depth, ivec2(gl_FragCoord.xy * P.grid_scale), 0).r;
     world_behind = surface >= OPEN_SCENE_DEPTH;
     t_end = min(t_end, (surface - origin_depth) / depth_per_t);
   }
@@ -174,7 +174,7 @@ void main()
   if (total <= 0.0) {
     discard;
   }
-  int plain = int(P.light_order.x), reversed = int(P.light_order.y);
+  int plain = int(P.plain_lights), reversed = int(P.reversed_lights);
   vec4 material = texelFetch(material, pixel, 0);
   float weight = (total > 0.0) ? 1.0 / total : 0.0;
   vec3 albedo = material.rgb * weight;
@@ -206,7 +206,7 @@ void main()
   vec4 lit[MAX_LIGHTS];      /* per light slot, one value per octave */
   float at_end[MAX_LIGHTS];     /* the light's optical depth at the last boundary looked up */
   /* Boundary depths by a running product (one pow per pixel, not one per slice). */
-  float depth_b = froxel_depth(float(k_first)), step_ratio = pow(P.froxels.y / P.froxels.x, 1.0 / P.viewport.z);
+  float depth_b = froxel_depth(float(k_first)), step_ratio = pow(P.froxel_far / P.froxel_near, 1.0 / P.froxel_slices);
   float t_a = max((depth_b - origin_depth) / depth_per_t, 0.0);
   for (int light = 0; light < MAX_LIGHTS; light++) {
     lit[light] = vec4(0.0);
@@ -263,24 +263,24 @@ void main()
   }
   vec3 colour = vec3(0.0);
   for (int light = 0; light < plain; light++) {
-    bool split = P.light_sides[light].z > 0.5;
+    bool split = P.light_sides[light].split > 0.5;
     colour += (split ? 1.0 - forward_f : 1.0)
-            * octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, false), -ray),
+            * octave_phase(P.lights[light].radiance, dot(light_travel(light, false), -ray),
                            light_g(light, g, split_g), albedo, lit[light]);
   }
 #ifdef REVERSED_LIGHTS
   for (int r = 0; r < reversed; r++) {
     int light = reversed_slot(r);
-    bool split = P.light_sides[light].z > 0.5;
+    bool split = P.light_sides[light].split > 0.5;
     colour += (split ? 1.0 - forward_f : 1.0)
-            * octave_phase(P.lights[5 * light + 3].xyz, dot(light_travel(light, true), -ray),
+            * octave_phase(P.lights[light].radiance, dot(light_travel(light, true), -ray),
                            light_g(light, g, split_g), albedo, lit[light]);
   }
 #endif
   /* The forward delta: W f albedo x the ray's transport (albedo: the factor below). Where a
    * surface ends the ray the world behind is hidden (0, as the continuous reference). */
   if (world_behind) {
-    colour += P.forward.rgb * forward_f * octave_forward(total, albedo);
+    colour += P.forward_radiance * forward_f * octave_forward(total, albedo);
   }
   volume_out = vec4(colour * material.rgb * weight, opacity(total));
 }

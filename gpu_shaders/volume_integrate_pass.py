@@ -19,24 +19,29 @@ import numpy as np
 from ..core.model import CloudError
 from ..core.octaves import SINGLE
 from ..core.sky import forward_radiance
-from .gather_pass import (_LIGHT_RECORDS, LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights, light_records,
+from .gather_pass import (LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights, light_records,
                           lights_variant)
-from .light_pass import light_sides, light_slots
+from .light_pass import LIGHT_TYPEDEF, light_sides, light_slots
 from .scene_depth_pass import EMPTY_DEPTH
-from .textures import float_texture, full_screen_shader, quad_batch, uniform_block
+from .textures import ATLAS_TYPEDEF, float_texture, full_screen_shader, quad_batch, uniform_block
 from .volume_pass import VOLUME_SLICES
 
 
 def _typedefs():
-    return OCTAVE_TYPEDEF + f"""
+    return ATLAS_TYPEDEF + OCTAVE_TYPEDEF + LIGHT_TYPEDEF + f"""
 struct IntegrateParams {{
   mat4 inverse_view_projection;
   vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
-  vec4 viewport;           /* width, height, slices K, light count */
-  vec4 froxels;            /* near, far, light slices S, occlusion on */
-  vec4 bank_atlas;         /* the packed light slice groups' Atlas (textures.py, light_pass.py) */
-  vec4 grid;               /* image pixels per slice-grid texel, -, -, - */
-  vec4 forward;            /* the split sky's world radiance W (core/sky.py forward_radiance), - */
+  vec2 grid_size;          /* the slice grid's texels: the target's pixels */
+  float froxel_slices;     /* K */
+  float pad0;
+  float froxel_near;       /* the froxels' depth range */
+  float froxel_far;
+  float light_slices;      /* S */
+  float occlusion;         /* 1: cut at the scene depth */
+  AtlasLayout bank_atlas;  /* the packed light slice groups' (light_pass.py) */
+  vec3 forward_radiance;   /* the split sky's world radiance W (core/sky.py forward_radiance) */
+  float grid_scale;        /* image pixels per slice-grid texel */
 {LIGHT_UNIFORMS}}};
 """
 
@@ -65,7 +70,8 @@ def _setup(info, reversed_lights, octaves_behind, slices):
 
 
 def _upsample_setup(info):
-    info.push_constant("VEC4", "upsample")
+    info.push_constant("VEC2", "grid_size")     # the slice grid's texels
+    info.push_constant("FLOAT", "grid_scale")   # image pixels per texel
     info.sampler(0, "FLOAT_2D", "grid_image")
     info.sampler(1, "FLOAT_2D", "optical_depth")
 
@@ -76,14 +82,13 @@ def _upsample_shader():
 
 
 def split_sky(maps, records, sides):
-    """The delta-Eddington split of the sky lights (core/sky.py) into the uniform rows, in place:
-    a split light's record 4 w its split_anisotropy_scale (the scale of g') and its ``light_sides``
-    z 1. Returns the ``forward`` row: the split sky's world radiance W (its forward delta's)."""
+    """The delta-Eddington split of the sky lights (core/sky.py) into the light records and sides
+    (gather_pass.light_records, light_pass.light_sides), in place: a split light's
+    anisotropy_scale is its split_anisotropy_scale (the scale of g'), its side's split 1."""
     for slot, light_map in zip(light_slots(maps, MAX_LIGHTS), maps):
         if light_map.split_anisotropy_scale is not None:
-            records[_LIGHT_RECORDS * slot + 4, 3] = light_map.split_anisotropy_scale
-            sides[slot, 2] = 1.0
-    return (*forward_radiance(maps), 0.0)
+            records[slot]["anisotropy_scale"] = light_map.split_anisotropy_scale
+            sides[slot]["split"] = 1.0
 
 
 class VolumeIntegratePass:
@@ -131,7 +136,8 @@ class VolumeIntegratePass:
             with self._framebuffer.bind():
                 gpu.state.viewport_set(0, 0, width, height)
                 self._upsample.bind()
-                self._upsample.uniform_float("upsample", (float(froxels.grid_scale), *froxels.grid, 0.0))
+                self._upsample.uniform_float("grid_size", tuple(float(n) for n in froxels.grid))
+                self._upsample.uniform_float("grid_scale", float(froxels.grid_scale))
                 self._upsample.uniform_sampler("grid_image", self._grid_target)
                 self._upsample.uniform_sampler("optical_depth", froxels.optical_depth)
                 self._batch.draw(self._upsample)
@@ -141,13 +147,13 @@ class VolumeIntegratePass:
         """Draw the integration into the bound (grid-sized) framebuffer."""
         view_matrix = np.asarray(view.view_matrix, dtype=float)
         view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
-        records, sides = light_records(maps, light_slices), light_sides(maps, MAX_LIGHTS)
-        forward = split_sky(maps, records, sides)
+        records, (sides, order) = light_records(maps, light_slices), light_sides(maps, MAX_LIGHTS)
+        split_sky(maps, records, sides)
         params = uniform_block(
-            np.linalg.inv(view_projection), -view_matrix[2], (*froxels.grid, froxels.slices, len(maps)),
+            np.linalg.inv(view_projection), -view_matrix[2], (*froxels.grid, froxels.slices, 0.0),
             (froxels.near, froxels.far, light_slices.slices if maps else 1, float(scene_depth is not None)),
-            light_slices.packed_atlas.glsl() if maps else np.ones(4), (float(froxels.grid_scale), 0.0, 0.0, 0.0),
-            forward, records, octaves.uniform(), sides)
+            light_slices.packed_atlas.glsl() if maps else np.ones(4),
+            (*forward_radiance(maps), float(froxels.grid_scale)), records, octaves.uniform(), sides, order)
         gpu.state.depth_test_set("NONE")
         gpu.state.blend_set("NONE")
         shader = lights_variant(self._variants, _shader, maps, octaves, froxels.slices)

@@ -23,7 +23,7 @@
 /* View depth of slice boundary k (0..K): exponential over [near, far]. */
 float froxel_depth(float k)
 {
-  return P.froxels.x * pow(P.froxels.y / P.froxels.x, k / P.viewport.z);
+  return P.froxel_near * pow(P.froxel_far / P.froxel_near, k / P.froxel_slices);
 }
 
 struct Ray {
@@ -93,7 +93,7 @@ bool ray_profile(vec3 offset, vec3 ray, float scale, vec4 frame_u, vec4 frame_v,
 #endif
   front = 1e30;
   back = -1e30;
-  ImpostorTile impostor = locate_impostor_tile(P.camera_atlas, tile, P.layers.x);
+  ImpostorTile impostor = locate_impostor_tile(P.camera_atlas, tile, P.camera_layer_stride);
   for (int j = 0; j < RAY_PARTS; j++) {
     float middle = extent * (-1.0 + (2.0 * float(j) + 1.0) / float(RAY_PARTS));
     vec2 at = local + ((middle - offset_d) / along) * drift;
@@ -148,7 +148,7 @@ float froxel_t(Ray r, float k)
 float froxel_index(Ray r, float t)
 {
   float depth = max(r.origin_depth + t * r.depth_per_t, 1e-30);
-  return P.viewport.z * log(depth / P.froxels.x) / log(P.froxels.y / P.froxels.x);
+  return P.froxel_slices * log(depth / P.froxel_near) / log(P.froxel_far / P.froxel_near);
 }
 
 #if FIRST_TARGET < FROXEL_GROUPS && DRAW_SLICE_TARGETS > 0
@@ -178,7 +178,7 @@ void main()
   int camera_tile = int(r1.w);
   Ray r;
   float ray_length;
-  camera_ray(P.inverse_view_projection, P.viewport.xy, gl_FragCoord.xy, r.origin, r.direction, ray_length);
+  camera_ray(P.inverse_view_projection, P.target_size, gl_FragCoord.xy, r.origin, r.direction, ray_length);
   r.t_centre = dot(r0.xyz - r.origin, r.direction);
   vec2 turned = vec2(0.0);
 #if RAY_PARTS == 1
@@ -199,11 +199,11 @@ void main()
    * hold the same medium as the slices' sum: a ray from inside the cloud otherwise weights the
    * albedo by medium in front of near that no slice holds (the mean albedo came out 8 % above
    * the cloud's in tests/test_fuzz.py). */
-  r.lo = max(max(r.t_centre + r0.w * front, 0.0), (P.froxels.x - r.origin_depth) / r.depth_per_t);
-  r.hi = min(min(r.t_centre + r0.w * back, ray_length), (P.froxels.y - r.origin_depth) / r.depth_per_t);
-  if (P.froxels.w > 0.5) {
-    /* The image pixel under this grid texel's centre (P.froxels.z image pixels per texel). */
-    float scene = texelFetch(scene_depth, ivec2(gl_FragCoord.xy * P.froxels.z), 0).r;
+  r.lo = max(max(r.t_centre + r0.w * front, 0.0), (P.froxel_near - r.origin_depth) / r.depth_per_t);
+  r.hi = min(min(r.t_centre + r0.w * back, ray_length), (P.froxel_far - r.origin_depth) / r.depth_per_t);
+  if (P.occlusion > 0.5) {
+    /* The image pixel under this grid texel's centre (P.grid_scale image pixels per texel). */
+    float scene = texelFetch(scene_depth, ivec2(gl_FragCoord.xy * P.grid_scale), 0).r;
     r.hi = min(r.hi, (scene - r.origin_depth) / r.depth_per_t);
   }
   if (r.hi <= r.lo) {

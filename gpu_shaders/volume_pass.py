@@ -24,7 +24,8 @@ from ..core.model import DEPTH_DETAILS, CloudError
 from ..core.sorting import view_depths
 from ..core.supersample import MAX_SUBPIXELS
 from .gather_pass import BLOCK_TEXELS, block_gather_data, near_depth
-from .textures import MAX_COLOR_SLOTS, float_texture, full_screen_shader, quad_batch, shader_source, uniform_block
+from .textures import (ATLAS_TYPEDEF, MAX_COLOR_SLOTS, float_texture, full_screen_shader, quad_batch, shader_source,
+                       uniform_block)
 
 # Camera-depth slices K, the default depth detail's (core/model.py DEPTH_DETAILS). CPU emulation
 # (bench/volume_design.py, docs/accuracy.md): on the 8000-particle cloud at 64x64, exponential
@@ -157,16 +158,23 @@ def check_volume_slices(slices):
 
 
 def _typedefs():
-    return """
+    return ATLAS_TYPEDEF + """
 struct VolumeParams {
   mat4 view_projection;
   mat4 inverse_view_projection;
   vec4 depth_row;          /* view depth = dot(depth_row, vec4(p, 1)) */
-  vec4 viewport;           /* width, height, slices K, first target of this draw */
-  vec4 froxels;            /* near, far, image pixels per grid texel, occlusion on */
-  ivec4 counts;            /* per-row counts: blocks, camera frames; targets (K/4 + 1) */
-  ivec4 layers;            /* depth slice layer stride of the camera impostors */
-  vec4 camera_atlas;
+  vec2 target_size;        /* this draw's target: the slice grid, or the full-resolution optical depth */
+  float froxel_slices;     /* K */
+  float pad0;
+  float froxel_near;       /* the froxels' depth range */
+  float froxel_far;
+  float grid_scale;        /* image pixels per texel of the target */
+  float occlusion;         /* 1: cut at the scene depth */
+  int blocks_per_row;      /* instance_texel rows */
+  int camera_frames_per_row;
+  int camera_layer_stride; /* depth slice layer stride of the camera impostors */
+  int pad1;
+  AtlasLayout camera_atlas;
 };
 """
 
@@ -320,10 +328,9 @@ class VolumePass:
             targets = 1 if full else min(MAX_COLOR_SLOTS, self._slot_count - first)
             params = uniform_block(
                 view_projection, np.linalg.inv(view_projection), -view_matrix[2],
-                (size[0], size[1], slices, first),
+                (size[0], size[1], slices, 0.0),
                 (froxels.near, froxels.far, texel, float(scene_depth is not None)),
-                np.array([block_data.per_row, camera_frames.per_row, len(self._targets), 0], dtype=np.int32),
-                np.array([camera_impostors.layer_stride, 0, 0, 0], dtype=np.int32),
+                np.array([block_data.per_row, camera_frames.per_row, camera_impostors.layer_stride, 0], dtype=np.int32),
                 camera_impostors.atlas.glsl())
             textures = (block_data.texture, camera_frames.texture, camera_impostors.texture,
                         scene_depth if scene_depth is not None else self._placeholder)
