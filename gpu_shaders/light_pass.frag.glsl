@@ -1,6 +1,8 @@
 /* The block's optical depth at this light-map texel, split over the slices of this pass:
  * output j holds slices 4 (group_base + j) + 1 .. + 4, each the optical depth of the block in
- * front of the slice, read from the block's depth profile (its impostor's depth slices). */
+ * front of the slice, read from the block's depth profile (its impostor's depth slices).
+ * Texture fetches per fragment: 1 + DEPTH_SLICES / 4 (the profile, impostor_profile: 3 at the
+ * STANDARD depth detail, 5 at FINE), none in the slices' loop. */
 vec4 slice_group(int group, Profile profile)
 {
   vec4 result = vec4(0.0);

@@ -1,4 +1,5 @@
-/* One instanced quad per block, its light-direction impostor laid over the light map's window. */
+/* One instanced quad per block, its light-direction impostor laid over the light map's window.
+ * Fetches per vertex: 4 (the block's 2 record texels, its light impostor frame's 2). */
 void main()
 {
   vec4 block = instance_texel(blocks, P.blocks_per_row, 2, gl_InstanceID, 0);
