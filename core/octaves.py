@@ -126,13 +126,6 @@ class Octaves:
         energy = (self.energy * np.asarray(albedo, dtype=float)[None, ...]) ** i.reshape((-1,) + (1,) * np.ndim(albedo))
         return energy, self.extinction ** i, self.anisotropy ** i
 
-    def uniform(self):
-        """The GLSL ``OctaveParams``: ``model`` count, a, b, c (count 1 is single scattering),
-        ``build_up`` p, k_l, k_b, -, ``similarity`` s, m, similar_phase (0 or 1), s_v."""
-        return np.array([[float(self.count), self.extinction, self.energy, self.anisotropy],
-                         [self.build_up, self.build_up_light, self.build_up_behind, 0.0],
-                         [self.similarity, float(self.similarity_power), float(bool(self.similar_phase)),
-                          self.view_similarity]])
 
 
 # Fitted against Cycles 4.5 with 16 volume bounces by bench/fit_octaves.py (2 cores, 48 x 48,

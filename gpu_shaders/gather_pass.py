@@ -9,18 +9,19 @@ import numpy as np
 from ..core.model import OCCLUSION_MODES, CloudError, orthonormal_basis
 from ..core.octaves import MAX_OCTAVES, octaves_for
 from ..core.optics import profile_self_shadow_factor
-from ..core.rays import near_depth, view_depths, view_projection as view_projection_of
+from ..core.rays import near_depth, view_depths
 from ..core.sorting import back_to_front
 from .impostor_pass import DEPTH_SLICES
 from .light_pass import LIGHT_RECORD, LIGHT_TYPEDEF, light_record, light_sides, light_slots
-from .textures import ATLAS_TYPEDEF, InstanceData, float_texture, quad_batch, shader_source, uniform_block
+from .std140 import struct_dtype
+from .textures import (ATLAS_TYPEDEF, NO_ATLAS, InstanceData, fill_view, float_texture, quad_batch, shader_source,
+                       uniform_block)
 
 MAX_LIGHTS = 8
 BLOCK_TEXELS = 4
 # Light samples per fragment along the block's visible interval (see gather_pass.frag.glsl).
 GATHER_SAMPLES = 4
-# The multiple-scattering octaves both gathers read (octaves.glsl; core/octaves.Octaves.uniform
-# fills it in this order, the fields' names).
+# The multiple-scattering octaves both gathers read (octaves.glsl): core/octaves.Octaves' fields.
 OCTAVE_TYPEDEF = """
 struct OctaveParams {
   float count;             /* octaves n (1: single scattering) */
@@ -178,6 +179,18 @@ def light_records(maps, light_slices):
     return lights
 
 
+def fill_lights(params, maps, light_slices, octaves):
+    """Fills the LIGHT_UNIFORMS fields of a gather's ``params`` record: the light records and
+    sides of the frame's light ``maps`` and the multiple-scattering ``octaves``."""
+    params["lights"] = light_records(maps, light_slices)
+    params["light_sides"] = light_sides(maps, MAX_LIGHTS)
+    reversed_ = sum(bool(light_map.reversed) for light_map in maps)
+    params["plain_lights"], params["reversed_lights"] = len(maps) - reversed_, reversed_
+    for name in params["octaves"].dtype.names:
+        if name != "pad":
+            params["octaves"][name] = getattr(octaves, name)
+
+
 def define_lights(info, reversed_lights=False, octaves_behind=False):
     """The defines both gathers' shaders take for their lights: with ``reversed_lights`` the loop
     over reversed lights (light_sides.glsl), with ``octaves_behind`` the octaves' build-up behind
@@ -224,6 +237,9 @@ struct GatherParams {{
 """
 
 
+_PARAMS = struct_dtype(_typedefs(), "GatherParams")
+
+
 def _shader(reversed_lights=False, octaves_behind=False, depth_slices=DEPTH_SLICES):
     """The pass's shader for impostors of ``depth_slices`` (the other arguments: define_lights)."""
     interface = gpu.types.GPUStageInterfaceInfo("gather_interface")
@@ -247,6 +263,25 @@ def _shader(reversed_lights=False, octaves_behind=False, depth_slices=DEPTH_SLIC
                                               "light_slices.glsl", "light_sides.glsl", "octaves.glsl",
                                               "gather_pass.frag.glsl"))
     return gpu.shader.create_from_info(info)
+
+
+def _params(view, maps, light_slices, settings, occlusion, block_data, camera_impostors, light_impostors,
+            camera_frames, light_frames):
+    """The frame's GatherParams record."""
+    params = np.zeros((), dtype=_PARAMS)
+    fill_view(params, view)
+    params["image_size"] = (view.width, view.height)
+    params["light_slices"], params["occlusion"] = light_slices.slices if maps else 1, occlusion
+    params["blocks_per_row"], params["camera_frames_per_row"] = block_data.per_row, camera_frames.per_row
+    params["light_frames_per_row"] = light_frames.per_row if maps else 1
+    params["prototype_count"] = camera_impostors.prototype_count
+    params["camera_layer_stride"] = camera_impostors.layer_stride
+    params["light_layer_stride"] = light_impostors.layer_stride if maps else 1
+    params["camera_atlas"] = camera_impostors.atlas.layout()
+    params["light_atlas"] = light_impostors.atlas.layout() if maps else NO_ATLAS
+    params["bank_atlas"] = light_slices.packed_atlas.layout() if maps else NO_ATLAS
+    fill_lights(params, maps, light_slices, octaves_for(settings))
+    return params
 
 
 class GatherPass:
@@ -290,20 +325,8 @@ class GatherPass:
         light_frames = light_impostors.frame_data() if maps else None
         occlusion = _OCCLUSION_CODES[settings.occlusion_mode] if (
             scene_depth is not None and settings.object_occlusion) else 0
-        lights = light_records(maps, light_slices)
-        view_matrix = np.asarray(view.view_matrix, dtype=float)
-        view_projection = view_projection_of(view)
-        params = uniform_block(
-            view_projection, np.linalg.inv(view_projection), -view_matrix[2],
-            (width, height, light_slices.slices if maps else 1, occlusion),
-            np.array([block_data.per_row, camera_frames.per_row,
-                      light_frames.per_row if maps else 1, camera_impostors.prototype_count], dtype=np.int32),
-            np.array([camera_impostors.layer_stride, light_impostors.layer_stride if maps else 1, 0, 0],
-                     dtype=np.int32),
-            camera_impostors.atlas.glsl(),
-            light_impostors.atlas.glsl() if maps else np.ones(4),
-            light_slices.packed_atlas.glsl() if maps else np.ones(4),
-            lights, octaves_for(settings).uniform(), *light_sides(maps, MAX_LIGHTS))
+        params = uniform_block(_params(view, maps, light_slices, settings, occlusion, block_data, camera_impostors,
+                                       light_impostors, camera_frames, light_frames))
         placeholders = self._placeholders
         shader = lights_variant(self._variants, _shader, maps, octaves_for(settings), camera_impostors.depth_slices)
         if self._batch is None:   # made with the first shader the frames need: no other compiled for it

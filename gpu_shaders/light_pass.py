@@ -18,6 +18,7 @@ import gpu
 import numpy as np
 
 from ..core.model import CloudError, orthonormal_basis
+from .std140 import struct_dtype
 from .textures import (ATLAS_TYPEDEF, MAX_COLOR_SLOTS, Atlas, InstanceData, TexelCopy, quad_batch, read_texture,
                        shader_source, uniform_block)
 
@@ -125,7 +126,7 @@ def light_impostor_resolution(blocks, extents, directions, light_resolution, win
 
 # A light map's uniform record and its record slot's side, as the gathers, the shadow pass and the
 # light pass read them (light_slices.glsl, light_sides.glsl, octaves.glsl); LIGHT_RECORD and
-# LIGHT_SIDE are their numpy forms, the same fields in the same order.
+# LIGHT_SIDE are their numpy records.
 LIGHT_TYPEDEF = """
 struct LightRecord {
   vec3 u;                  /* the light map's frame: its window's axes u, v and the direction d */
@@ -150,10 +151,8 @@ struct LightSide {
 };
 """
 
-LIGHT_RECORD = np.dtype([("u", "<f4", 3), ("u0", "<f4"), ("v", "<f4", 3), ("v0", "<f4"), ("d", "<f4", 3),
-                         ("z0", "<f4"), ("radiance", "<f4", 3), ("z1", "<f4"), ("window_size", "<f4"),
-                         ("first_tile", "<f4"), ("optical_depth_scale", "<f4"), ("anisotropy_scale", "<f4")])
-LIGHT_SIDE = np.dtype([("slice_set", "<f4"), ("partner", "<f4"), ("split", "<f4"), ("pad", "<f4")])
+LIGHT_RECORD = struct_dtype(LIGHT_TYPEDEF, "LightRecord")
+LIGHT_SIDE = struct_dtype(LIGHT_TYPEDEF, "LightSide")
 
 
 def light_record(light_map, first_tile=0):
@@ -183,6 +182,9 @@ struct LightPassParams {
   ivec2 pad;
 };
 """
+
+
+_PARAMS = struct_dtype(_typedefs(), "LightPassParams")
 
 
 def _shader(depth_slices):
@@ -225,18 +227,15 @@ def light_slots(maps, count):
 
 
 def light_sides(maps, count):
-    """The uniforms the gathers read beside the light records (gather_pass.LIGHT_UNIFORMS):
-    ``light_sides``, (count,) LIGHT_SIDE per slot (its slice set, the light impostors' direction
-    index; a reversed light's partner, the slot reading that set plain), and the row of the
-    lights read plain and reversed."""
+    """(count,) LIGHT_SIDE: per record slot its light's slice set (the light impostors' direction
+    index) and a reversed light's partner (the slot reading that set plain)."""
     sides = np.zeros(count, dtype=LIGHT_SIDE)
     slots = light_slots(maps, count)
     plain = {light_map.slice_set: slot for light_map, slot in zip(maps, slots) if not light_map.reversed}
     for light_map, slot in zip(maps, slots):
         sides[slot]["slice_set"] = light_map.slice_set
         sides[slot]["partner"] = plain[light_map.slice_set] if light_map.reversed else slot
-    reversed_ = sum(bool(light_map.reversed) for light_map in maps)
-    return sides, (len(maps) - reversed_, reversed_, 0.0, 0.0)
+    return sides
 
 
 def block_light_data(blocks):
@@ -372,15 +371,19 @@ class LightPass:
             gpu.state.depth_test_set("NONE")
             gpu.state.blend_set("ADDITIVE_PREMULT")
             shader.bind()
+            params = np.zeros((), dtype=_PARAMS)
+            params["impostor_atlas"] = light_impostors.atlas.layout()
+            params["prototype_count"] = light_impostors.prototype_count
+            params["blocks_per_row"], params["frames_per_row"] = block_data.per_row, frame_data.per_row
+            params["layer_stride"], params["slice_count"] = light_impostors.layer_stride, slices
             shader.uniform_sampler("blocks", block_data.texture)
             shader.uniform_sampler("frames", frame_data.texture)
             shader.uniform_sampler("impostors", light_impostors.texture)
             for light_index in result.drawn:
-                params = uniform_block(light_record(result.maps[light_index]), light_impostors.atlas.glsl(),
-                                       np.array([light_index, light_impostors.prototype_count, block_data.per_row,
-                                                 frame_data.per_row], dtype=np.int32),
-                                       np.array([light_impostors.layer_stride, slices, 0, 0], dtype=np.int32))
-                shader.uniform_block("P", params)
+                params["light"] = light_record(result.maps[light_index])
+                params["light_index"] = light_index
+                block = uniform_block(params)   # kept while the draws read it: freed, it would read zeros
+                shader.uniform_block("P", block)
                 for pass_index in range(passes):
                     x, y = atlas.origin(light_index * passes + pass_index)
                     gpu.state.viewport_set(x, y, resolution, resolution)

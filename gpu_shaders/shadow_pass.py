@@ -20,7 +20,8 @@ from ..core.rays import camera_rays, ray_t_from_view_depth, view_projection
 from .gather_pass import MAX_LIGHTS, light_records
 from .light_pass import LIGHT_TYPEDEF
 from .scene_depth_pass import EMPTY_DEPTH
-from .textures import ATLAS_TYPEDEF, float_texture, full_screen_shader, quad_batch, read_texture, uniform_block
+from .std140 import struct_dtype
+from .textures import ATLAS_TYPEDEF, fill_view, float_texture, full_screen_shader, quad_batch, read_texture, uniform_block
 
 SUNS_PER_DRAW = 4
 
@@ -93,6 +94,21 @@ def could_be_shadowed(depth, view, light_slices, origin):
     return np.array(result, dtype=bool)
 
 
+_PARAMS = struct_dtype(_typedefs(), "ShadowParams")
+
+
+def _params(local_view, light_slices):
+    """The ShadowParams record of ``local_view`` (the view in the slices' recentred world) but for
+    each draw's first_light."""
+    params = np.zeros((), dtype=_PARAMS)
+    fill_view(params, local_view)
+    params["image_size"] = (local_view.width, local_view.height)
+    params["light_count"], params["light_slices"] = len(light_slices.maps), light_slices.slices
+    params["bank_atlas"] = light_slices.packed_atlas.layout()
+    params["lights"] = light_records(light_slices.maps, light_slices)
+    return params
+
+
 class ShadowPass:
     """Renders the suns' transmittance at the scene's surfaces; keeps its shader and target."""
 
@@ -123,9 +139,7 @@ class ShadowPass:
             return np.ones((0, height, width), dtype=np.float32)
         self._prepare(width, height)
         # The slices' world: float32 arithmetic on numbers about the cloud's size (recentred).
-        local_view = translated_view(view, origin)
-        view_matrix = np.asarray(local_view.view_matrix, dtype=float)
-        records = light_records(maps, light_slices)
+        params = _params(translated_view(view, origin), light_slices)
         shader = self._shader
         layers = []
         state = (gpu.state.blend_get(), gpu.state.depth_test_get())
@@ -133,13 +147,12 @@ class ShadowPass:
             gpu.state.depth_test_set("NONE")
             gpu.state.blend_set("NONE")
             for first in range(0, len(maps), SUNS_PER_DRAW):
-                params = uniform_block(np.linalg.inv(view_projection(local_view)), -view_matrix[2],
-                                       (width, height, len(maps), first), (light_slices.slices, 0.0, 0.0, 0.0),
-                                       light_slices.packed_atlas.glsl(), records)
+                params["first_light"] = first
+                block = uniform_block(params)
                 with self._framebuffer.bind():
                     gpu.state.viewport_set(0, 0, width, height)
                     shader.bind()
-                    shader.uniform_block("P", params)
+                    shader.uniform_block("P", block)
                     shader.uniform_sampler("scene_depth", depth_texture)
                     shader.uniform_sampler("light_banks", light_slices.packed)
                     self._batch.draw(shader)

@@ -8,6 +8,7 @@ from gpu_extras.batch import batch_for_shader
 import numpy as np
 
 from ..core.model import CloudError
+from ..core.rays import view_projection
 
 _HERE = Path(__file__).resolve().parent
 # GL 4.5 guarantees 16384 texels per side.
@@ -114,8 +115,8 @@ def read_texture(texture, channels=4):
     return np.array(buffer, dtype=np.float32).reshape(texture.height, texture.width, channels)
 
 
-# An Atlas's layout in GLSL (atlas.glsl), filled from Atlas.glsl() in this order: std140 packs it
-# as one vec4, in a uniform block or from three push constants (atlas_constants).
+# An Atlas's layout in GLSL (atlas.glsl): a uniform block field filled with Atlas.layout(), or
+# three push constants (atlas_constants).
 ATLAS_TYPEDEF = """
 struct AtlasLayout {
   float columns;           /* tiles to a row */
@@ -123,6 +124,8 @@ struct AtlasLayout {
   vec2 size;               /* the texture's width and height */
 };
 """
+# The layout of a pass's atlas uniform when it has none to read (no lights): no lookup divides by 0.
+NO_ATLAS = (1.0, 1.0, (1.0, 1.0))
 
 
 class Atlas:
@@ -130,7 +133,7 @@ class Atlas:
     (``columns`` to a row, by default about the square root of ``count``).
 
     Used instead of array textures: Blender 4.5's GPUFrameBuffer cannot attach one layer of an
-    array texture. GLSL: ``atlas_coord(atlas, tile, uv)`` from atlas.glsl with ``glsl()`` as its
+    array texture. GLSL: ``atlas_coord(atlas, tile, uv)`` from atlas.glsl with ``layout()`` as its
     AtlasLayout (ATLAS_TYPEDEF).
     """
 
@@ -155,9 +158,9 @@ class Atlas:
         x, y = self.origin(index)
         return image[y:y + self.tile, x:x + self.tile]
 
-    def glsl(self):
-        """The AtlasLayout (ATLAS_TYPEDEF) as its uniform block row: columns, tile texels, size."""
-        return np.array([self.columns, self.tile, self.size[0], self.size[1]], dtype=np.float64)
+    def layout(self):
+        """The AtlasLayout (ATLAS_TYPEDEF) fields: columns, tile texels, size."""
+        return float(self.columns), float(self.tile), (float(self.size[0]), float(self.size[1]))
 
     def set_constants(self, shader, prefix):
         """Sets the push constants ``prefix``_columns, _tile_texels and _size (atlas_constants)."""
@@ -197,30 +200,19 @@ def atlas_constants(info, prefix):
     info.push_constant("VEC2", f"{prefix}_size")
 
 
-def uniform_block(*values):
-    """A GPUUniformBuf of 16-byte std140 rows, in the order of the block's struct fields.
+def uniform_block(record):
+    """A GPUUniformBuf of ``record``: a struct record of std140.struct_dtype, filled by field name."""
+    return gpu.types.GPUUniformBuf(np.ascontiguousarray(record).tobytes())
 
-    Each value is a row of four scalars (the struct's next four floats or ints, or two and a
-    vec2), an (n, 4) array of rows, a (4, 4) matrix (numpy row-major; GLSL mat4 is column-major,
-    hence the transpose), or a structured array of records, each a struct of whole rows (a vec3
-    sharing its row with the float after it, as LIGHT_RECORD). int32 arrays go up as ints,
-    other rows as floats.
-    """
-    parts = []
-    for value in values:
-        value = np.asarray(value)
-        if value.dtype.names is not None:
-            if value.dtype.itemsize % 16:
-                raise ValueError("uniform block records must be whole 16-byte rows")
-            parts.append(np.ascontiguousarray(value).tobytes())
-            continue
-        if value.size % 4:
-            raise ValueError("uniform block values must be whole vec4s")
-        if value.shape == (4, 4):
-            value = value.T
-        dtype = np.int32 if value.dtype == np.int32 else np.float32
-        parts.append(np.ascontiguousarray(value, dtype=dtype).tobytes())
-    return gpu.types.GPUUniformBuf(b"".join(parts))
+
+def fill_view(params, view):
+    """Fills a pass's record with ``view``'s camera: ``view_projection`` where its struct has one,
+    ``inverse_view_projection``, and ``depth_row`` (view depth = dot(depth_row, vec4(p, 1)))."""
+    matrix = view_projection(view)
+    if "view_projection" in params.dtype.names:
+        params["view_projection"] = matrix.T   # GLSL mat4 is column-major
+    params["inverse_view_projection"] = np.linalg.inv(matrix).T
+    params["depth_row"] = -np.asarray(view.view_matrix, dtype=float)[2]
 
 
 def wait_for(texture):

@@ -19,11 +19,11 @@ import numpy as np
 from ..core.model import CloudError
 from ..core.octaves import SINGLE
 from ..core.sky import forward_radiance
-from .gather_pass import (LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights, light_records,
-                          lights_variant)
-from .light_pass import LIGHT_TYPEDEF, light_sides, light_slots
+from .gather_pass import LIGHT_UNIFORMS, MAX_LIGHTS, OCTAVE_TYPEDEF, define_lights, fill_lights, lights_variant
+from .light_pass import LIGHT_TYPEDEF, light_slots
 from .scene_depth_pass import EMPTY_DEPTH
-from .textures import ATLAS_TYPEDEF, float_texture, full_screen_shader, quad_batch, uniform_block
+from .std140 import struct_dtype
+from .textures import ATLAS_TYPEDEF, NO_ATLAS, fill_view, float_texture, full_screen_shader, quad_batch, uniform_block
 from .volume_pass import VOLUME_SLICES
 
 
@@ -69,6 +69,9 @@ def _setup(info, reversed_lights, octaves_behind, slices):
         info.sampler(slot, "FLOAT_2D", name)
 
 
+_PARAMS = struct_dtype(_typedefs(), "IntegrateParams")
+
+
 def _upsample_setup(info):
     info.push_constant("VEC2", "grid_size")     # the slice grid's texels
     info.push_constant("FLOAT", "grid_scale")   # image pixels per texel
@@ -89,6 +92,20 @@ def split_sky(maps, records, sides):
         if light_map.split_anisotropy_scale is not None:
             records[slot]["anisotropy_scale"] = light_map.split_anisotropy_scale
             sides[slot]["split"] = 1.0
+
+
+def _params(froxels, view, maps, light_slices, occlusion, octaves):
+    """The frame's IntegrateParams record."""
+    params = np.zeros((), dtype=_PARAMS)
+    fill_view(params, view)
+    params["grid_size"], params["grid_scale"], params["froxel_slices"] = froxels.grid, froxels.grid_scale, froxels.slices
+    params["froxel_near"], params["froxel_far"] = froxels.near, froxels.far
+    params["light_slices"], params["occlusion"] = light_slices.slices if maps else 1, occlusion
+    params["bank_atlas"] = light_slices.packed_atlas.layout() if maps else NO_ATLAS
+    params["forward_radiance"] = forward_radiance(maps)
+    fill_lights(params, maps, light_slices, octaves)
+    split_sky(maps, params["lights"], params["light_sides"])
+    return params
 
 
 class VolumeIntegratePass:
@@ -145,15 +162,7 @@ class VolumeIntegratePass:
 
     def _integrate(self, froxels, view, maps, light_slices, scene_depth, octaves):
         """Draw the integration into the bound (grid-sized) framebuffer."""
-        view_matrix = np.asarray(view.view_matrix, dtype=float)
-        view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
-        records, (sides, order) = light_records(maps, light_slices), light_sides(maps, MAX_LIGHTS)
-        split_sky(maps, records, sides)
-        params = uniform_block(
-            np.linalg.inv(view_projection), -view_matrix[2], (*froxels.grid, froxels.slices, 0.0),
-            (froxels.near, froxels.far, light_slices.slices if maps else 1, float(scene_depth is not None)),
-            light_slices.packed_atlas.glsl() if maps else np.ones(4),
-            (*forward_radiance(maps), float(froxels.grid_scale)), records, octaves.uniform(), sides, order)
+        params = uniform_block(_params(froxels, view, maps, light_slices, scene_depth is not None, octaves))
         gpu.state.depth_test_set("NONE")
         gpu.state.blend_set("NONE")
         shader = lights_variant(self._variants, _shader, maps, octaves, froxels.slices)

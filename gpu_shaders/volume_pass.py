@@ -24,8 +24,9 @@ from ..core.model import DEPTH_DETAILS, CloudError
 from ..core.sorting import view_depths
 from ..core.supersample import MAX_SUBPIXELS
 from .gather_pass import BLOCK_TEXELS, block_gather_data, near_depth
-from .textures import (ATLAS_TYPEDEF, MAX_COLOR_SLOTS, float_texture, full_screen_shader, quad_batch, shader_source,
-                       uniform_block)
+from .std140 import struct_dtype
+from .textures import (ATLAS_TYPEDEF, MAX_COLOR_SLOTS, fill_view, float_texture, full_screen_shader, quad_batch,
+                       shader_source, uniform_block)
 
 # Camera-depth slices K, the default depth detail's (core/model.py DEPTH_DETAILS). CPU emulation
 # (bench/volume_design.py, docs/accuracy.md): on the 8000-particle cloud at 64x64, exponential
@@ -179,6 +180,21 @@ struct VolumeParams {
 """
 
 
+_PARAMS = struct_dtype(_typedefs(), "VolumeParams")
+
+
+def _params(view, froxels, slices, occlusion, block_data, camera_frames, camera_impostors):
+    """The frame's VolumeParams record but for each draw's own target_size and grid_scale."""
+    params = np.zeros((), dtype=_PARAMS)
+    fill_view(params, view)
+    params["froxel_slices"], params["froxel_near"], params["froxel_far"] = slices, froxels.near, froxels.far
+    params["occlusion"] = occlusion
+    params["blocks_per_row"], params["camera_frames_per_row"] = block_data.per_row, camera_frames.per_row
+    params["camera_layer_stride"] = camera_impostors.layer_stride
+    params["camera_atlas"] = camera_impostors.atlas.layout()
+    return params
+
+
 def _shader(ray_parts, slices, depth_slices, first, count):
     """The injection shader of one draw: targets ``first`` .. ``first + count - 1`` (K/4 slice
     targets, then the material target K/4; K/4 + 1 the full-resolution total optical depth), for
@@ -318,25 +334,19 @@ class VolumePass:
             froxels.empty = True
             return froxels, counters
         camera_frames = camera_impostors.frame_data()
-        view_matrix = np.asarray(view.view_matrix, dtype=float)
-        view_projection = np.asarray(view.projection_matrix, dtype=float) @ view_matrix
+        params = _params(view, froxels, slices, scene_depth is not None, block_data, camera_frames, camera_impostors)
         for index, framebuffer in enumerate(self._framebuffers):
             # The last framebuffer at grid scale > 1 is the full-resolution optical depth (target K/4 + 1).
             full = self._optical_depth is not None and index == len(self._framebuffers) - 1
             size, texel = ((width, height), 1) if full else (grid, scale)
             first = slices // 4 + 1 if full else index * MAX_COLOR_SLOTS
             targets = 1 if full else min(MAX_COLOR_SLOTS, self._slot_count - first)
-            params = uniform_block(
-                view_projection, np.linalg.inv(view_projection), -view_matrix[2],
-                (size[0], size[1], slices, 0.0),
-                (froxels.near, froxels.far, texel, float(scene_depth is not None)),
-                np.array([block_data.per_row, camera_frames.per_row, camera_impostors.layer_stride, 0], dtype=np.int32),
-                camera_impostors.atlas.glsl())
+            params["target_size"], params["grid_scale"] = size, texel
             textures = (block_data.texture, camera_frames.texture, camera_impostors.texture,
                         scene_depth if scene_depth is not None else self._placeholder)
             if full and self._total is not None:
                 self._mark_opaque(framebuffer, size, scale, froxels.far, scene_depth)
-            self._draw(framebuffer, self._draw_shader(counts, first, targets), size, params, textures, count,
+            self._draw(framebuffer, self._draw_shader(counts, first, targets), size, uniform_block(params), textures, count,
                        depth_test="LESS" if full and self._total is not None else "NONE")
             counters["volume_draws"] += 1
         return froxels, counters
