@@ -1,5 +1,6 @@
 """What the renderer tests give the renderer, without Blender: camera matrices and views, the
-oblique coloured sun, the 8000-particle cloud and clouds stretched along the sun."""
+oblique coloured sun, the 8000-particle cloud, clouds stretched along the sun, and the scene
+depth of a plane."""
 
 import math
 
@@ -7,6 +8,7 @@ import numpy as np
 
 from impostor_clouds.core.model import CloudSettings, SunLight, View
 from impostor_clouds.core.particles import blocks_from_centers, make_prototypes
+from impostor_clouds.core.rays import camera_rays, view_depths
 
 SUN = SunLight(np.array([0.48, 0.6, -0.64]), np.array([3.0, 2.0, 1.0]))
 
@@ -71,3 +73,13 @@ def stretched_cloud(density=2.0, count=40, spread=0.6, stretch=1.0, particles=20
     centres = np.random.default_rng(seed).normal(0.0, spread, (count, 3))
     centres += (stretch - 1.0) * np.outer(centres @ direction, direction)
     return blocks_from_centers(settings, make_prototypes(settings), centres)
+
+
+def plane_depth(view, height):
+    """(view depth (H, W), inf where the ray misses it, world points) of the plane z = height."""
+    origins, directions = camera_rays(view)
+    t = (height - origins[..., 2]) / directions[..., 2]
+    points = origins + t[..., None] * directions
+    depth = view_depths(points, view).astype(np.float32)
+    depth[t < 0] = np.inf
+    return depth, points

@@ -15,22 +15,11 @@ from impostor_clouds.bench import cloud_shadows
 from impostor_clouds.core.model import RenderSettings, SunLight, View
 from impostor_clouds.core.optics import LightDepthGrid
 from impostor_clouds.core.particles import expand_particles
-from impostor_clouds.core.rays import camera_rays, view_depths
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from impostor_clouds.gpu_shaders.shadow_pass import ShadowPass, could_be_shadowed, depth_texture, surface_points
-from render_inputs import SUN, cloud_blocks, look_at, orthographic, perspective
+from render_inputs import SUN, cloud_blocks, look_at, orthographic, perspective, plane_depth
 
 pytestmark = pytest.mark.usefixtures("addon")
-
-
-def _plane_depth(view, height):
-    """(view depth (H, W), inf where the ray misses it, world points) of the plane z = height."""
-    origins, directions = camera_rays(view)
-    t = (height - origins[..., 2]) / directions[..., 2]
-    points = origins + t[..., None] * directions
-    depth = view_depths(points, view).astype(np.float32)
-    depth[t < 0] = np.inf
-    return depth, points
 
 
 @pytest.mark.parametrize("height, mean_bound", [(-2.5, 0.012), (-0.3, 0.035)])
@@ -47,7 +36,7 @@ def test_shadow_pass_matches_the_exact_optical_depth(height, mean_bound):
     renderer.render(blocks, [SUN], view, RenderSettings())
     slices, origin = renderer.frame_light_slices()
     assert slices is not None and len(slices.maps) == 1
-    depth, points = _plane_depth(view, height)
+    depth, points = plane_depth(view, height)
     transmittance = ShadowPass().render(depth_texture(depth), view, slices, origin)
     assert transmittance.shape == (1, 96, 96) and np.all(np.isfinite(transmittance))
     particles = expand_particles(blocks)
@@ -63,19 +52,19 @@ def test_shadow_pass_matches_the_exact_optical_depth(height, mean_bound):
     assert np.all((transmittance >= 0.0) & (transmittance <= 1.0))
     # The cheap test agrees: the plane can be shadowed; a plane above the cloud cannot.
     assert could_be_shadowed(depth, view, slices, origin).tolist() == [True]
-    above, _ = _plane_depth(View(look_at((0.0, -6.0, 8.0), (0.0, 0.0, 4.0)), view.projection_matrix, 96, 96), 4.0)
+    above, _ = plane_depth(View(look_at((0.0, -6.0, 8.0), (0.0, 0.0, 4.0)), view.projection_matrix, 96, 96), 4.0)
     assert could_be_shadowed(above, View(look_at((0.0, -6.0, 8.0), (0.0, 0.0, 4.0)), view.projection_matrix, 96, 96),
                              slices, origin).tolist() == [False]
 
 
 def test_surface_points_are_on_the_surface():
     view = View(look_at((0.0, -6.0, 3.0), (0.0, 0.0, -1.5)), perspective(0.9, 1.0, 0.1, 100.0), 32, 32)
-    depth, points = _plane_depth(view, -1.0)
+    depth, points = plane_depth(view, -1.0)
     found, seen = surface_points(depth, view)
     assert seen.sum() > 100 and found.shape == (seen.sum(), 3)
     np.testing.assert_allclose(found, points[seen], atol=1e-4)
     ortho = View(view.view_matrix, orthographic(3.0, 3.0, 0.1, 100.0), 32, 32)
-    depth, points = _plane_depth(ortho, -1.0)
+    depth, points = plane_depth(ortho, -1.0)
     found, seen = surface_points(depth, ortho)
     np.testing.assert_allclose(found, points[seen], atol=1e-4)
 

@@ -8,14 +8,13 @@ import numpy as np
 import pytest
 
 from impostor_clouds.core.model import RenderSettings, SunLight
-from impostor_clouds.core.rays import camera_rays, view_depths
 from impostor_clouds.core.sky import sky_lights
 from impostor_clouds.gpu_shaders import (gather_pass, light_pass, shadow_pass, textures, volume_integrate_pass,
                                          volume_pass)
 from impostor_clouds.gpu_shaders.renderer import CloudRenderer
 from impostor_clouds.gpu_shaders.shadow_pass import ShadowPass, depth_texture
 from impostor_clouds.gpu_shaders.std140 import struct_dtype, struct_fields, struct_gaps
-from render_inputs import SUN, cloud_blocks, view_of
+from render_inputs import SUN, cloud_blocks, plane_depth, view_of
 
 _HAND_WORKED = """
 struct A { float x; vec3 y; vec2 z; float w[2]; };
@@ -90,14 +89,6 @@ def _leaves(record, path=""):
             yield path + name, np.asarray(value, dtype=float).ravel()
 
 
-def _plane_depth(view, height):
-    origins, directions = camera_rays(view)
-    t = (height - origins[..., 2]) / directions[..., 2]
-    depth = view_depths(origins + t[..., None] * directions, view).astype(np.float32)
-    depth[t < 0] = np.inf
-    return depth
-
-
 # Fields 0 in test_every_field_the_shaders_read_is_filled's frame, and why.
 _ZERO_IN_THIS_FRAME = {
     "ShadowParams.first_light",                 # one draw holds all the suns (SUNS_PER_DRAW)
@@ -119,7 +110,7 @@ def test_every_field_the_shaders_read_is_filled(uploads, gather_mode):
     view = view_of("PERSP", 200)
     lights = [SUN, SunLight(np.array([-0.3, 0.9, 0.3]) / np.linalg.norm([-0.3, 0.9, 0.3]), np.array([1.0, 1.5, 2.0]))]
     renderer = CloudRenderer(reuse=False)
-    depth = _plane_depth(view, -0.2)
+    depth, _ = plane_depth(view, -0.2)
     image = renderer.render(cloud_blocks(), lights + list(sky_lights(np.array([0.2, 0.3, 0.5])))[:6], view,
                             RenderSettings(gather_mode=gather_mode, multiple_scattering=True), scene_depth=depth).image
     assert image[..., 3].max() > 0.5
