@@ -164,9 +164,8 @@ class Atlas:
 
     def set_constants(self, shader, prefix):
         """Sets the push constants ``prefix``_columns, _tile_texels and _size (atlas_constants)."""
-        shader.uniform_float(f"{prefix}_columns", float(self.columns))
-        shader.uniform_float(f"{prefix}_tile_texels", float(self.tile))
-        shader.uniform_float(f"{prefix}_size", (float(self.size[0]), float(self.size[1])))
+        for name, value in zip(("columns", "tile_texels", "size"), self.layout()):
+            shader.uniform_float(f"{prefix}_{name}", value)
 
     def texture(self):
         return gpu.types.GPUTexture(self.size, format="RGBA32F")
